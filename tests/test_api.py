@@ -1,0 +1,27 @@
+"""The public surface: every name in __all__ imports, and the light-import promises hold."""
+
+import subprocess
+import sys
+
+import vger_jax
+
+
+def test_every_public_name_resolves():
+    missing = [n for n in vger_jax.__all__ if not hasattr(vger_jax, n)]
+    assert not missing
+    assert len(set(vger_jax.__all__)) == len(vger_jax.__all__)
+
+
+def test_import_needs_neither_torch_nor_open3d_and_sets_the_xla_flag():
+    code = ("import os, sys; os.environ.pop('XLA_FLAGS', None); import vger_jax; "
+            "print('torch' in sys.modules, 'open3d' in sys.modules, 'matplotlib' in sys.modules, "
+            "'xla_cpu_use_fusion_emitters=false' in os.environ['XLA_FLAGS'])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["False", "False", "False", "True"]
+
+
+def test_user_xla_flag_choice_is_kept():
+    code = ("import os; os.environ['XLA_FLAGS'] = '--xla_cpu_use_fusion_emitters=true'; import vger_jax; "
+            "print(os.environ['XLA_FLAGS'])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "--xla_cpu_use_fusion_emitters=true"

@@ -1,0 +1,45 @@
+"""vger_jax: VGER in JAX — from one RGB image to a collision-avoiding motion policy.
+
+The public API is re-exported here explicitly; ``__all__`` lists it. Stages live in their own
+sub-packages (``cloud``, ``udf``, ``policy``, ``metrics``, ``viz``).
+"""
+
+from vger_jax._env import configure_xla_flags as _configure_xla_flags
+
+_configure_xla_flags()  # before anything imports jax
+
+from vger_jax.cloud import (  # noqa: E402
+    CloudError,
+    PointCloud,
+    Similarity,
+    default_cloud_path,
+    drop_nonfinite,
+    filter_confidence,
+    load_cloud,
+    normalize_cloud,
+    prepare_cloud,
+    save_cloud,
+    subsample_cloud,
+)
+from vger_jax.udf import (  # noqa: E402
+    UDF,
+    FitResult,
+    RunMismatchError,
+    UDFConfig,
+    UDFFormatError,
+    fit_udf,
+    load_training_points,
+    udf_accuracy,
+)
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "__version__",
+    # cloud
+    "CloudError", "PointCloud", "Similarity", "default_cloud_path", "drop_nonfinite", "filter_confidence",
+    "load_cloud", "normalize_cloud", "prepare_cloud", "save_cloud", "subsample_cloud",
+    # udf
+    "UDF", "FitResult", "RunMismatchError", "UDFConfig", "UDFFormatError", "fit_udf", "load_training_points",
+    "udf_accuracy",
+]

@@ -1,0 +1,101 @@
+"""The ``vger`` command line. Each subcommand is a typed function; tyro turns its signature
+and docstring into flags and help, so the two cannot drift apart."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated, Literal, Optional
+
+import tyro
+
+Preset = Literal["quick", "paper"]
+
+
+def demo(out: Path = Path("runs/demo"), preset: Optional[Preset] = None, seed: int = 0) -> None:
+    """Runs the main job on the embedded default: fits a UDF to the shipped synthetic tabletop
+    cloud and writes the UDF, metrics.json and fit.png into OUT.
+
+    Args:
+        out: Run folder (created; a re-run with the same settings resumes or re-reports).
+        preset: UDF recipe; default: quick on a CPU, paper on a GPU.
+        seed: Seed for initialisation, sampling and noise.
+    """
+    import jax
+
+    from vger_jax.cloud import default_cloud_path
+    from vger_jax.udf.command import fit_command, summarize_fit
+
+    preset = preset or ("quick" if jax.default_backend() == "cpu" else "paper")
+    print(f"vger demo: fitting a UDF ({preset} preset) to the embedded synthetic default cloud")
+    metrics = fit_command(default_cloud_path(), out / "udf", preset=preset, seed=seed)
+    print(summarize_fit(metrics, out / "udf"))
+
+
+def fit(
+    cloud: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="CLOUD")],
+    out: Path,
+    preset: Preset = "quick",
+    steps: Optional[int] = None,
+    seed: int = 0,
+    n_points: Optional[int] = None,
+    confidence_percentile: Optional[float] = None,
+    confidence_threshold: Optional[float] = None,
+    nn_backend: Literal["auto", "kdtree", "brute"] = "auto",
+) -> None:
+    """Fits a SIREN unsigned distance field to a point cloud (PLY, PCD, XYZ or NPZ).
+
+    Writes into OUT: udf.json + udf_params.msgpack (the field), training_points.npz,
+    checkpoint/ (an interrupted fit resumes when re-run), metrics.json (loss curve, accuracy,
+    timings) and fit.png (field slices with the points, loss curve).
+
+    Args:
+        cloud: Point cloud file.
+        out: Output folder (new, empty, or an earlier run of the same fit).
+        preset: quick (CPU, about a minute) or paper (the paper's 16 000-step recipe).
+        steps: Total optimiser steps (default: the preset's).
+        seed: Seed for initialisation, sampling and noise.
+        n_points: Points kept after filtering, |P| (default: the preset's).
+        confidence_percentile: Drop points below this percentile of confidence.
+        confidence_threshold: Drop points with confidence below this value.
+        nn_backend: Exact nearest-neighbour targets: kdtree (host), brute (in jit), auto.
+    """
+    from vger_jax.udf.command import fit_command, summarize_fit
+
+    overrides = {k: v for k, v in dict(n_points=n_points, confidence_percentile=confidence_percentile,
+                                       confidence_threshold=confidence_threshold).items() if v is not None}
+    metrics = fit_command(cloud, out, preset=preset, steps=steps, seed=seed, nn_backend=nn_backend, **overrides)
+    print(summarize_fit(metrics, out))
+
+
+COMMANDS = {"demo": demo, "fit": fit}
+
+
+def _user_errors() -> tuple[type[BaseException], ...]:
+    from vger_jax.cloud import CloudError
+    from vger_jax.udf import RunMismatchError, UDFFormatError
+
+    return (CloudError, RunMismatchError, UDFFormatError, FileNotFoundError, FileExistsError, ValueError,
+            FloatingPointError)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``vger`` console script. Returns the exit status."""
+    import vger_jax  # noqa: F401  (sets the XLA flags before jax starts)
+
+    try:
+        tyro.extras.subcommand_cli_from_dict(COMMANDS, prog="vger", args=argv,
+                                             description="VGER in JAX: one image to a collision-avoiding policy.")
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    except KeyboardInterrupt:
+        print("vger: interrupted; re-run the same command to resume", file=sys.stderr)
+        return 130
+    except _user_errors() as err:
+        print(f"vger: error: {err}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

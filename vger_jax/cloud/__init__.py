@@ -1,0 +1,30 @@
+"""The point-cloud stage: read a cloud, clean it, rescale it to [-1, 1], subsample it.
+
+open3d is imported only when a PCD file is read or written.
+"""
+
+from vger_jax.cloud.io import default_cloud_path, load_cloud, save_cloud
+from vger_jax.cloud.preprocess import (
+    drop_nonfinite,
+    farthest_point_indices,
+    filter_confidence,
+    normalize_cloud,
+    prepare_cloud,
+    subsample_cloud,
+)
+from vger_jax.cloud.types import CloudError, PointCloud, Similarity
+
+__all__ = [
+    "CloudError",
+    "PointCloud",
+    "Similarity",
+    "default_cloud_path",
+    "drop_nonfinite",
+    "farthest_point_indices",
+    "filter_confidence",
+    "load_cloud",
+    "normalize_cloud",
+    "prepare_cloud",
+    "save_cloud",
+    "subsample_cloud",
+]

@@ -1,0 +1,1 @@
+"""Evaluation metrics: trajectories (Fréchet, clearance, success) and reconstructions (Chamfer, ICP)."""

@@ -1,0 +1,136 @@
+"""Configuration of a UDF fit. Defaults are the paper's (Table A1)."""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Literal
+
+NNBackend = Literal["auto", "kdtree", "brute"]
+
+
+@dataclasses.dataclass(frozen=True)
+class UDFConfig:
+    """Everything that determines a fit; a fit is a deterministic function of (cloud, config).
+
+    The paper trains 2000 *epochs* per learning rate with |P| = 10 000 and |B_s| = 5000, i.e.
+    2 steps an epoch and 16 000 steps in all. ``steps`` overrides the total; the learning-rate
+    boundaries then keep their fractions of the run.
+    """
+
+    # --- the point set (Sec. 3.2) ---
+    n_points: int = 10_000  # |P|: points kept after filtering (uniform subsample)
+    subsample: Literal["uniform", "farthest"] = "uniform"  # how |P| is drawn from the cloud
+    confidence_threshold: float | None = None  # drop points with confidence below this
+    confidence_percentile: float | None = None  # or below this percentile of confidence
+    # --- queries (multi-scale noise) ---
+    surface_batch: int = 5_000  # |B_s|: surface points per step
+    queries_per_point: int = 1  # noisy queries drawn around each surface point, |B_q| = |B_s|·this
+    sigma_min: float = 0.0025  # σ_min of the log-uniform noise scale
+    sigma_max: float = 0.1  # σ_max of the log-uniform noise scale
+    # --- the network ---
+    hidden_layers: int = 3  # SIREN sine layers
+    width: int = 256  # SIREN width
+    omega0: float = 25.0  # SIREN ω0
+    output: Literal["abs", "linear"] = "abs"  # f = |readout| (non-negative; see siren.py) or the raw readout
+    # --- the loss ---
+    alpha_surf: float = 0.5  # weight of L_surf = mean |f(p)|
+    alpha_eik: float = 0.1  # weight of L_eik = mean (|∇f(q)| − 1)²
+    # --- optimisation ---
+    learning_rates: tuple[float, ...] = (3e-4, 1e-4, 5e-5, 1e-5)  # Adam, piecewise constant
+    epochs_per_lr: int = 2000  # epochs spent at each learning rate
+    steps: int | None = None  # total steps; None: epochs_per_lr · len(learning_rates) · steps_per_epoch
+    seed: int = 0  # initialisation, sampling, noise
+    # --- execution (does not change the maths, except 'brute' vs 'kdtree' rounding) ---
+    nn_backend: NNBackend = "auto"  # exact NN targets: host KD-tree (CPU) or brute force in jit (GPU)
+    steps_per_chunk: int = 200  # steps per jitted lax.scan dispatch
+    checkpoint_every: int = 10  # chunks between checkpoints when a checkpoint folder is given
+
+    def __post_init__(self):
+        errors = []
+        for name in ("n_points", "surface_batch", "queries_per_point", "hidden_layers", "width",
+                     "epochs_per_lr", "steps_per_chunk", "checkpoint_every"):
+            if getattr(self, name) < 1:
+                errors.append(f"{name} must be >= 1 (got {getattr(self, name)})")
+        if not 0 < self.sigma_min <= self.sigma_max:
+            errors.append(f"need 0 < sigma_min <= sigma_max (got {self.sigma_min}, {self.sigma_max})")
+        if not self.learning_rates or any(lr <= 0 for lr in self.learning_rates):
+            errors.append(f"learning_rates must be positive and non-empty (got {self.learning_rates})")
+        if self.steps is not None and self.steps < 1:
+            errors.append(f"steps must be >= 1 (got {self.steps})")
+        if self.omega0 <= 0:
+            errors.append(f"omega0 must be > 0 (got {self.omega0})")
+        if self.confidence_threshold is not None and self.confidence_percentile is not None:
+            errors.append("give confidence_threshold or confidence_percentile, not both")
+        if self.output not in ("abs", "linear"):
+            errors.append(f"output must be abs or linear (got {self.output!r})")
+        if self.nn_backend not in ("auto", "kdtree", "brute"):
+            errors.append(f"nn_backend must be auto, kdtree or brute (got {self.nn_backend!r})")
+        if errors:
+            raise ValueError("invalid UDFConfig: " + "; ".join(errors))
+        object.__setattr__(self, "learning_rates", tuple(float(v) for v in self.learning_rates))
+
+    # --- derived quantities ---
+    @property
+    def steps_per_epoch(self) -> int:
+        """Steps that visit |P| once (at least one)."""
+        return max(1, self.n_points // self.surface_batch)
+
+    @property
+    def total_steps(self) -> int:
+        if self.steps is not None:
+            return self.steps
+        return self.epochs_per_lr * len(self.learning_rates) * self.steps_per_epoch
+
+    @property
+    def lr_boundaries(self) -> tuple[int, ...]:
+        """Step at which each learning rate after the first begins."""
+        n = len(self.learning_rates)
+        return tuple(int(round(self.total_steps * i / n)) for i in range(1, n))
+
+    @property
+    def query_batch(self) -> int:
+        return self.surface_batch * self.queries_per_point
+
+    def replace(self, **changes) -> "UDFConfig":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, d: dict) -> "UDFConfig":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - known
+        if unknown:
+            raise ValueError(f"unknown UDFConfig fields: {sorted(unknown)}")
+        d = dict(d)
+        if "learning_rates" in d:
+            d["learning_rates"] = tuple(d["learning_rates"])
+        return cls(**d)
+
+    # --- presets ---
+    @classmethod
+    def paper(cls, **overrides) -> "UDFConfig":
+        """The paper's recipe: |P| = 10 000, |B_s| = 5000, 16 000 steps, SIREN 3×256, ω0 = 25."""
+        return cls(**overrides)
+
+    @classmethod
+    def quick(cls, **overrides) -> "UDFConfig":
+        """A CPU preset for demos and tests: the paper's network and loss, fewer points and
+        steps (|P| = 4000, |B_s| = 2000, 1200 steps), about a minute on two cores."""
+        base = dict(n_points=4000, surface_batch=2000, epochs_per_lr=150, steps_per_chunk=100)
+        base.update(overrides)
+        return cls(**base)
+
+    @classmethod
+    def preset(cls, name: str, **overrides) -> "UDFConfig":
+        presets = {"paper": cls.paper, "quick": cls.quick}
+        if name not in presets:
+            raise ValueError(f"unknown UDF preset {name!r}; choose one of {sorted(presets)}")
+        return presets[name](**overrides)
+
+
+def lr_at(config: UDFConfig, step: int) -> float:
+    """The learning rate in force at ``step`` (host-side mirror of the optax schedule)."""
+    i = sum(step >= b for b in config.lr_boundaries)
+    return config.learning_rates[i]

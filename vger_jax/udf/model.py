@@ -1,0 +1,115 @@
+"""A trained UDF as a value: SIREN parameters + config + the normalisation that maps the
+user's frame into the network's [-1, 1] frame.
+
+``udf(x)`` takes points (..., 3) in the cloud's own units and returns distances (...) in the
+same units. ``UDF`` is a pytree (its parameters and transform are leaves; the config is
+static), so it can be passed through ``jit``, ``vmap`` and ``grad`` — including
+``jax.grad(loss)(udf)`` for gradients with respect to the network weights.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import serialization, struct
+
+from vger_jax.storage import atomic_save_npz, atomic_write_bytes, atomic_write_json
+from vger_jax.udf.config import UDFConfig
+from vger_jax.udf.siren import Siren, init_siren, siren_for
+
+FORMAT_VERSION = 1
+PARAMS_FILE = "udf_params.msgpack"
+META_FILE = "udf.json"
+POINTS_FILE = "training_points.npz"
+
+
+class UDFFormatError(ValueError):
+    """A UDF folder that is missing, incomplete, corrupt or of another format version."""
+
+
+@struct.dataclass
+class UDF:
+    params: dict  # flax SIREN parameters
+    center: jax.Array  # (3,) normalisation centre, user units
+    scale: jax.Array  # () normalisation scale: x_n = (x − center) / scale
+    config: UDFConfig = struct.field(pytree_node=False)
+
+    @property
+    def module(self) -> Siren:
+        return siren_for(self.config)
+
+    def normalized(self, xn: jax.Array) -> jax.Array:
+        """The network itself: distances in normalised units at normalised points (..., 3)."""
+        return self.module.apply({"params": self.params}, xn)
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        """Unsigned distance (...) at points x (..., 3), both in the cloud's own units."""
+        x = jnp.asarray(x)
+        xn = (x - self.center.astype(x.dtype)) / self.scale.astype(x.dtype)
+        return self.scale.astype(x.dtype) * self.normalized(xn)
+
+    # --- persistence ---
+    def save(self, directory: str | Path, training_points: np.ndarray | None = None) -> Path:
+        """Writes the UDF into ``directory`` (created if needed).
+
+        Each file is written atomically; ``udf.json`` is written last and holds the SHA-256
+        of the parameter file, so a half-written save is detected on load.
+        ``training_points`` (N, 3), user units, are kept beside it for figures and reports.
+        """
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        blob = serialization.to_bytes(jax.device_get(self.params))
+        atomic_write_bytes(directory / PARAMS_FILE, blob)
+        if training_points is not None:
+            atomic_save_npz(directory / POINTS_FILE, points=np.asarray(training_points, np.float32))
+        meta = {
+            "format": "vger_jax.udf",
+            "format_version": FORMAT_VERSION,
+            "config": self.config.to_dict(),
+            "center": np.asarray(self.center, np.float64).tolist(),
+            "scale": float(self.scale),
+            "params_sha256": hashlib.sha256(blob).hexdigest(),
+        }
+        atomic_write_json(directory / META_FILE, meta)
+        return directory
+
+    @classmethod
+    def load(cls, directory: str | Path) -> "UDF":
+        directory = Path(directory)
+        meta_path, params_path = directory / META_FILE, directory / PARAMS_FILE
+        if not meta_path.is_file():
+            raise UDFFormatError(f"{directory}: not a UDF folder (no {META_FILE}); write one with `vger fit`")
+        try:
+            meta = json.loads(meta_path.read_text())
+        except json.JSONDecodeError as err:
+            raise UDFFormatError(f"{meta_path}: corrupt JSON ({err})") from err
+        if meta.get("format") != "vger_jax.udf":
+            raise UDFFormatError(f"{meta_path}: not a vger_jax UDF file")
+        if meta.get("format_version") != FORMAT_VERSION:
+            raise UDFFormatError(
+                f"{meta_path}: format version {meta.get('format_version')} is not the supported {FORMAT_VERSION}")
+        if not params_path.is_file():
+            raise UDFFormatError(f"{directory}: {PARAMS_FILE} is missing")
+        blob = params_path.read_bytes()
+        if hashlib.sha256(blob).hexdigest() != meta["params_sha256"]:
+            raise UDFFormatError(f"{params_path}: contents do not match {META_FILE} (interrupted or altered save)")
+        config = UDFConfig.from_dict(meta["config"])
+        _, template = init_siren(jax.random.key(0), config.hidden_layers, config.width, config.omega0, config.output)
+        params = serialization.from_bytes(template, blob)
+        return cls(params=jax.tree.map(jnp.asarray, params),
+                   center=jnp.asarray(meta["center"], jnp.float32),
+                   scale=jnp.asarray(meta["scale"], jnp.float32), config=config)
+
+
+def load_training_points(directory: str | Path) -> np.ndarray:
+    """The training points (N, 3), user units, saved beside a UDF."""
+    path = Path(directory) / POINTS_FILE
+    if not path.is_file():
+        raise UDFFormatError(f"{directory}: {POINTS_FILE} is missing")
+    with np.load(path) as data:
+        return np.asarray(data["points"])

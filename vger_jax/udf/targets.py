@@ -1,0 +1,62 @@
+"""Exact nearest-neighbour distance targets d(q) = min_p |q − p|.
+
+Two backends with the same answer (to float32 rounding):
+
+* ``kdtree``: scipy cKDTree on the host, in float64. Best on the CPU, where XLA and the tree
+  share the same cores anyway and the tree is O(log N) per query.
+* ``brute``: chunked exhaustive search inside jit. Best on a GPU. It uses direct differences
+  |q − p|², never the expansion |q|² − 2 q·p + |p|²: in float32 that expansion loses the
+  small distances that matter most (hundreds of percent of error for d < 0.005), and on GPUs
+  the matmul it invites may run in TF32, which is worse (PAPER_NOTES §5).
+"""
+
+from __future__ import annotations
+
+import functools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy.spatial import cKDTree
+
+
+def nearest_distance_brute(queries: jax.Array, points: jax.Array, block: int = 512) -> jax.Array:
+    """Distances (Q,) from queries (Q, 3) to their nearest point among points (N, 3).
+
+    Memory is O(block · N); XLA fuses the difference, square, sum and min per block.
+    """
+    q_shape = queries.shape[:-1]
+    q = queries.reshape(-1, 3)
+
+    def nearest(qi):
+        diff = qi[:, None, :] - points[None, :, :]
+        return jnp.min(jnp.sum(diff * diff, axis=-1), axis=-1)
+
+    d2 = _blocked(nearest, q, block)
+    return jnp.sqrt(d2).reshape(q_shape)
+
+
+def _blocked(fn, q: jax.Array, block: int) -> jax.Array:
+    n = q.shape[0]
+    pad = (-n) % block
+    qp = jnp.concatenate([q, jnp.broadcast_to(q[:1], (pad, 3))]) if pad else q
+    out = jax.lax.map(fn, qp.reshape(-1, block, 3))
+    return out.reshape(-1)[:n]
+
+
+class KDTreeTargets:
+    """Host-side exact targets from a cKDTree built once over the training points (float64)."""
+
+    def __init__(self, points: np.ndarray, workers: int = -1):
+        self.tree = cKDTree(np.asarray(points, np.float64))
+        self.workers = workers
+
+    def __call__(self, queries) -> np.ndarray:
+        q = np.asarray(queries, np.float64)
+        d, _ = self.tree.query(q.reshape(-1, 3), k=1, workers=self.workers)
+        return d.reshape(q.shape[:-1]).astype(np.float32)
+
+
+@functools.partial(jax.jit, static_argnames=("block",))
+def brute_targets(queries: jax.Array, points: jax.Array, block: int = 512) -> jax.Array:
+    return nearest_distance_brute(queries, points, block)

@@ -1,0 +1,300 @@
+"""Fitting a SIREN UDF to a point cloud (Sec. 3.2): L = L_fit + α_surf L_surf + α_eik L_eik.
+
+The loop runs ``steps_per_chunk`` optimiser steps per dispatch inside one jitted
+``lax.scan``. Batches are a pure function of (points, seed, step) (see ``sampling.py``), so
+an interrupted fit resumed from its checkpoint ends bit-for-bit where an uninterrupted one
+would. Exact nearest-neighbour targets come from a host KD-tree (computed for the next chunk
+while the current one trains) or from brute force inside jit (``targets.py``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import json
+import time
+import warnings
+from pathlib import Path
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+from flax import serialization, struct
+
+from vger_jax.cloud import PointCloud, Similarity, prepare_cloud
+from vger_jax.numerics import safe_norm
+from vger_jax.storage import atomic_save_npz, atomic_write_bytes, atomic_write_json
+from vger_jax.udf.config import UDFConfig
+from vger_jax.udf.model import UDF
+from vger_jax.udf.sampling import Batches, sample_chunk, stream_keys
+from vger_jax.udf.siren import Siren, init_siren, siren_for
+from vger_jax.udf.targets import KDTreeTargets, brute_targets
+
+LOSS_NAMES = ("loss", "fit", "surf", "eik")
+CHECKPOINT_FORMAT = 1
+
+
+class RunMismatchError(ValueError):
+    """A checkpoint or output folder that belongs to a different run (config or cloud)."""
+
+
+class TrainState(struct.PyTreeNode):
+    step: jax.Array  # () int32, steps taken
+    params: dict
+    opt_state: optax.OptState
+
+
+def make_lr_schedule(config: UDFConfig) -> optax.Schedule:
+    """The paper's piecewise-constant learning rates (each for an equal share of the steps)."""
+    return optax.join_schedules(
+        [optax.constant_schedule(lr) for lr in config.learning_rates], list(config.lr_boundaries))
+
+
+def make_optimizer(config: UDFConfig) -> optax.GradientTransformation:
+    """Adam with the piecewise-constant schedule."""
+    return optax.adam(make_lr_schedule(config))
+
+
+def udf_loss(params, module: Siren, config: UDFConfig, surface: jax.Array, queries: jax.Array,
+             targets: jax.Array):
+    """Returns (L, (L, L_fit, L_surf, L_eik)). surface (B_s,3), queries (B_q,3), targets (B_q,)."""
+    f = lambda x: module.apply({"params": params}, x)
+    f_surface = f(surface)
+    f_q, grad_q = jax.vmap(jax.value_and_grad(f))(queries)
+    l_fit = jnp.mean((f_q - targets) ** 2)
+    l_surf = jnp.mean(jnp.abs(f_surface))
+    # safe_norm: the gradient of |∇f| stays finite where ∇f vanishes (PAPER_NOTES §5).
+    l_eik = jnp.mean((safe_norm(grad_q) - 1.0) ** 2)
+    loss = l_fit + config.alpha_surf * l_surf + config.alpha_eik * l_eik
+    return loss, jnp.stack([loss, l_fit, l_surf, l_eik])
+
+
+def init_state(config: UDFConfig) -> TrainState:
+    key_init, _, _ = stream_keys(config.seed)
+    _, params = init_siren(key_init, config.hidden_layers, config.width, config.omega0, config.output)
+    return TrainState(step=jnp.zeros((), jnp.int32), params=params,
+                      opt_state=make_optimizer(config).init(params))
+
+
+def make_train_chunk(config: UDFConfig) -> Callable:
+    """Returns jitted ``train_chunk(state, batches, targets) -> (state, losses (S, 4))``."""
+    module = siren_for(config)
+    optimizer = make_optimizer(config)
+    grad_fn = jax.grad(functools.partial(udf_loss, module=module, config=config), has_aux=True)
+
+    def step(state: TrainState, batch):
+        surface, queries, targets = batch
+        grads, losses = grad_fn(state.params, surface=surface, queries=queries, targets=targets)
+        updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        return TrainState(step=state.step + 1, params=params, opt_state=opt_state), losses
+
+    def train_chunk(state, batches: Batches, targets):
+        return jax.lax.scan(step, state, (batches.surface, batches.queries, targets))
+
+    return jax.jit(train_chunk, donate_argnums=0)
+
+
+def resolve_backend(config: UDFConfig) -> str:
+    if config.nn_backend != "auto":
+        return config.nn_backend
+    return "kdtree" if jax.default_backend() == "cpu" else "brute"
+
+
+@dataclasses.dataclass
+class FitResult:
+    """What ``fit_udf`` returns. ``history`` holds one row per step, columns LOSS_NAMES."""
+
+    udf: UDF
+    history: np.ndarray  # (steps, 4): loss, fit, surf, eik
+    training_points: np.ndarray  # (N, 3) user units: the |P| points the field was fitted to
+    transform: Similarity
+    report: dict  # preprocessing counts, backend, timings, warnings
+
+
+def _fingerprint(config: UDFConfig, points: np.ndarray) -> dict:
+    maths = {k: v for k, v in config.to_dict().items() if k not in ("steps_per_chunk", "checkpoint_every")}
+    maths = json.loads(json.dumps(maths))  # the form it takes in meta.json (tuples become lists)
+    return {"config": maths, "points_sha256": hashlib.sha256(np.ascontiguousarray(points).tobytes()).hexdigest()}
+
+
+def _describe_difference(old: dict, new: dict) -> str:
+    diffs = [f"{k}: {old['config'].get(k)!r} -> {v!r}" for k, v in new["config"].items()
+             if old["config"].get(k) != v]
+    if old.get("points_sha256") != new["points_sha256"]:
+        diffs.append("the point cloud differs")
+    return "; ".join(diffs) or "unknown difference"
+
+
+class Checkpointer:
+    """Train state + loss history in a folder; ``meta.json`` is written last and names the
+    hashes of the other two files, so an interrupted write is never mistaken for a checkpoint."""
+
+    def __init__(self, directory: Path, fingerprint: dict):
+        self.directory = Path(directory)
+        self.fingerprint = fingerprint
+
+    @property
+    def meta_path(self) -> Path:
+        return self.directory / "meta.json"
+
+    def check_compatible(self) -> None:
+        if not self.meta_path.is_file():
+            return
+        old = json.loads(self.meta_path.read_text())
+        if old.get("fingerprint") != self.fingerprint:
+            raise RunMismatchError(
+                f"{self.directory} holds a checkpoint of a different run ({_describe_difference(old.get('fingerprint', {'config': {}}), self.fingerprint)}); "
+                "choose another output folder or delete it")
+
+    def save(self, state: TrainState, history: np.ndarray) -> None:
+        blob = serialization.to_bytes(jax.device_get(state))
+        atomic_write_bytes(self.directory / "state.msgpack", blob)
+        atomic_save_npz(self.directory / "history.npz", history=history)
+        hist_blob = (self.directory / "history.npz").read_bytes()
+        atomic_write_json(self.meta_path, {
+            "format_version": CHECKPOINT_FORMAT, "fingerprint": self.fingerprint,
+            "step": int(state.step), "state_sha256": hashlib.sha256(blob).hexdigest(),
+            "history_sha256": hashlib.sha256(hist_blob).hexdigest()})
+
+    def restore(self, template: TrainState) -> tuple[TrainState, np.ndarray] | None:
+        if not self.meta_path.is_file():
+            return None
+        self.check_compatible()
+        meta = json.loads(self.meta_path.read_text())
+        blob = (self.directory / "state.msgpack").read_bytes()
+        hist_blob = (self.directory / "history.npz").read_bytes()
+        if (hashlib.sha256(blob).hexdigest() != meta["state_sha256"]
+                or hashlib.sha256(hist_blob).hexdigest() != meta["history_sha256"]):
+            raise RunMismatchError(f"{self.directory}: checkpoint files do not match meta.json (corrupt)")
+        state = serialization.from_bytes(jax.device_get(template), blob)
+        with np.load(self.directory / "history.npz") as data:
+            history = np.asarray(data["history"])
+        return jax.tree.map(jnp.asarray, state), history
+
+
+def fit_udf(cloud: PointCloud, config: UDFConfig | None = None, *, checkpoint_dir: str | Path | None = None,
+            progress: bool = True, on_chunk: Callable[[int, np.ndarray], None] | None = None) -> FitResult:
+    """Fits a SIREN UDF to ``cloud`` (user units) and returns it with its loss history.
+
+    Preprocessing (``vger_jax.cloud.prepare_cloud``): drop non-finite points, the
+    confidence filter in ``config``, normalisation to [-1, 1], subsampling to |P|.
+    With ``checkpoint_dir`` the train state is saved every ``config.checkpoint_every``
+    chunks and a later call with the same cloud and config resumes from it.
+    ``on_chunk(step, losses)`` is called after each chunk (losses (S, 4)).
+    """
+    config = config or UDFConfig()
+    report: dict = {"warnings": []}
+
+    def warn(msg: str) -> None:
+        report["warnings"].append(msg)
+        warnings.warn(msg, stacklevel=3)
+
+    prepared, transform, prep = prepare_cloud(
+        cloud, n_points=config.n_points, confidence_threshold=config.confidence_threshold,
+        confidence_percentile=config.confidence_percentile, method=config.subsample, seed=config.seed)
+    report["preprocessing"] = prep
+    points_np = np.asarray(prepared.points, np.float32)
+    n = len(points_np)
+    where = f" ({cloud.source})" if cloud.source else ""
+    if n < config.n_points:
+        warn(f"cloud{where} has {n} points after preprocessing; |P| = {config.n_points} was asked, using all {n}")
+    if n < config.surface_batch:
+        warn(f"cloud{where} has {n} points, fewer than the surface batch |B_s| = {config.surface_batch}: "
+             "surface batches are drawn with replacement")
+    report["n_points"] = n
+    report["surface_batch_with_replacement"] = n < config.surface_batch
+
+    backend = resolve_backend(config)
+    report["nn_backend"] = backend
+    report["device"] = str(jax.devices()[0])
+    points = jnp.asarray(points_np)
+    kdtree = KDTreeTargets(points_np) if backend == "kdtree" else None
+
+    def targets_for(batches: Batches):
+        if kdtree is not None:
+            return jnp.asarray(kdtree(np.asarray(batches.queries)))
+        return brute_targets(batches.queries, points)
+
+    total = config.total_steps
+    chunk = config.steps_per_chunk
+    state = init_state(config)
+    history = np.zeros((0, len(LOSS_NAMES)), np.float32)
+    ckpt = None
+    if checkpoint_dir is not None:
+        ckpt = Checkpointer(Path(checkpoint_dir), _fingerprint(config, points_np))
+        restored = ckpt.restore(state)
+        if restored is not None:
+            state, history = restored
+            report["resumed_from_step"] = int(state.step)
+
+    train_chunk = make_train_chunk(config)
+    sample = jax.jit(sample_chunk, static_argnums=(1, 3))
+    compiled: dict[int, Callable] = {}
+    compile_s = 0.0
+
+    def get_compiled(batches, targets):
+        nonlocal compile_s
+        s = batches.queries.shape[0]
+        if s not in compiled:
+            t0 = time.perf_counter()
+            compiled[s] = train_chunk.lower(state, batches, targets).compile()
+            compile_s += time.perf_counter() - t0
+        return compiled[s]
+
+    step = int(state.step)
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=total, initial=step, desc="fit UDF", unit="step", dynamic_ncols=True)
+    train_s = 0.0
+    chunks_done = 0
+    try:
+        if step < total:
+            size = min(chunk, total - step)
+            batches = sample(points, config, jnp.asarray(step, jnp.int32), size)
+            targets = targets_for(batches)
+        while step < total:
+            fn = get_compiled(batches, targets)
+            next_step = step + size
+            t0 = time.perf_counter()
+            if next_step < total:  # draw the next chunk while this one trains
+                next_size = min(chunk, total - next_step)
+                next_batches = sample(points, config, jnp.asarray(next_step, jnp.int32), next_size)
+            state, losses = fn(state, batches, targets)
+            if next_step < total:
+                next_targets = targets_for(next_batches)
+            losses = np.asarray(losses)
+            train_s += time.perf_counter() - t0
+            history = np.concatenate([history, losses])
+            step = next_step
+            chunks_done += 1
+            if not np.all(np.isfinite(losses)):
+                bad = int(np.argmax(~np.all(np.isfinite(losses), axis=1))) + step - len(losses)
+                raise FloatingPointError(f"UDF fit diverged: non-finite loss at step {bad}")
+            if ckpt is not None and (chunks_done % config.checkpoint_every == 0 or step >= total):
+                ckpt.save(state, history)
+            if bar is not None:
+                bar.update(len(losses))
+                bar.set_postfix(loss=f"{losses[-1, 0]:.2e}", fit=f"{losses[-1, 1]:.1e}")
+            if on_chunk is not None:
+                on_chunk(step, losses)
+            if next_step < total:
+                batches, targets, size = next_batches, next_targets, next_size
+    finally:
+        if bar is not None:
+            bar.close()
+
+    steps_run = total - report.get("resumed_from_step", 0)
+    report["timings"] = {"compile_s": compile_s, "train_s": train_s,
+                         "steps_per_s": steps_run / train_s if train_s > 0 else None}
+    report["steps"] = total
+    report["epochs"] = total / config.steps_per_epoch
+    udf = UDF(params=state.params, center=jnp.asarray(transform.center, jnp.float32),
+              scale=jnp.asarray(transform.scale, jnp.float32), config=config)
+    return FitResult(udf=udf, history=history, training_points=transform.to_world(points_np).astype(np.float32),
+                     transform=transform, report=report)

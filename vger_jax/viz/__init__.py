@@ -1,0 +1,1 @@
+"""Figures (matplotlib) for every stage."""
