@@ -30,6 +30,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--nn-backend", default="auto", choices=["auto", "kdtree", "brute"])
     parser.add_argument("--steps-per-chunk", type=int, default=200)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--far-fraction", type=float, default=0.0, help="share of uniform box queries (paper: 0)")
     args = parser.parse_args(argv)
 
     from vger_jax.cloud import load_cloud
@@ -40,7 +41,7 @@ def main(argv=None) -> dict:
     cloud_path = args.cloud or default_cloud_path()
     cloud = load_cloud(cloud_path)
     config = UDFConfig.paper(steps=args.steps, nn_backend=args.nn_backend, seed=args.seed,
-                             steps_per_chunk=args.steps_per_chunk)
+                             steps_per_chunk=args.steps_per_chunk, far_fraction=args.far_fraction)
     t0 = time.perf_counter()
     result = fit_udf(cloud, config, progress=False)
     wall = time.perf_counter() - t0
@@ -55,6 +56,7 @@ def main(argv=None) -> dict:
         "n_points": result.report["n_points"],
         "surface_batch": config.surface_batch,
         "steps": config.total_steps,
+        "far_fraction": config.far_fraction,
         "nn_backend": result.report["nn_backend"],
         "compile_s": t["compile_s"],
         "train_s": t["train_s"],

@@ -189,3 +189,12 @@ def test_flat_and_collinear_clouds_fit_without_dividing_by_zero(rng):
         res = fit_udf(PointCloud(pts), RESUME.replace(steps=10), progress=False)
         assert np.all(np.isfinite(res.history))
         assert np.isfinite(float(res.udf(jnp.zeros(3))))
+
+
+def test_far_queries_teach_the_field_free_space():
+    """With far_fraction = 0 (the paper) the field is unconstrained far from the points."""
+    cloud = PointCloud(sphere_points(1500))
+    near = fit_udf(cloud, TINY, progress=False)
+    far = fit_udf(cloud, TINY.replace(far_fraction=0.25), progress=False)
+    box = lambda r: udf_accuracy(r.udf, r.training_points, n_queries=3000)["uniform_box"]["all"]["mean"]
+    assert box(far) < 0.5 * box(near)

@@ -42,6 +42,7 @@ def fit(
     confidence_percentile: Optional[float] = None,
     confidence_threshold: Optional[float] = None,
     nn_backend: Literal["auto", "kdtree", "brute"] = "auto",
+    far_fraction: Optional[float] = None,
 ) -> None:
     """Fits a SIREN unsigned distance field to a point cloud (PLY, PCD, XYZ or NPZ).
 
@@ -59,11 +60,14 @@ def fit(
         confidence_percentile: Drop points below this percentile of confidence.
         confidence_threshold: Drop points with confidence below this value.
         nn_backend: Exact nearest-neighbour targets: kdtree (host), brute (in jit), auto.
+        far_fraction: Share of queries drawn uniformly in the box, teaching the field far from
+            the points (not in the paper; quick preset: 0.25, paper preset: 0).
     """
     from vger_jax.udf.command import fit_command, summarize_fit
 
     overrides = {k: v for k, v in dict(n_points=n_points, confidence_percentile=confidence_percentile,
-                                       confidence_threshold=confidence_threshold).items() if v is not None}
+                                       confidence_threshold=confidence_threshold,
+                                       far_fraction=far_fraction).items() if v is not None}
     metrics = fit_command(cloud, out, preset=preset, steps=steps, seed=seed, nn_backend=nn_backend, **overrides)
     print(summarize_fit(metrics, out))
 

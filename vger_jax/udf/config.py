@@ -27,6 +27,8 @@ class UDFConfig:
     queries_per_point: int = 1  # noisy queries drawn around each surface point, |B_q| = |B_s|·this
     sigma_min: float = 0.0025  # σ_min of the log-uniform noise scale
     sigma_max: float = 0.1  # σ_max of the log-uniform noise scale
+    far_fraction: float = 0.0  # share of B_q drawn uniformly in the box [-box_margin, box_margin]³ (not in the paper)
+    box_margin: float = 1.1  # half-width of that box, normalised units
     # --- the network ---
     hidden_layers: int = 3  # SIREN sine layers
     width: int = 256  # SIREN width
@@ -55,6 +57,8 @@ class UDFConfig:
             errors.append(f"need 0 < sigma_min <= sigma_max (got {self.sigma_min}, {self.sigma_max})")
         if not self.learning_rates or any(lr <= 0 for lr in self.learning_rates):
             errors.append(f"learning_rates must be positive and non-empty (got {self.learning_rates})")
+        if not 0.0 <= self.far_fraction < 1.0:
+            errors.append(f"far_fraction must be in [0, 1) (got {self.far_fraction})")
         if self.steps is not None and self.steps < 1:
             errors.append(f"steps must be >= 1 (got {self.steps})")
         if self.omega0 <= 0:
@@ -111,14 +115,22 @@ class UDFConfig:
     # --- presets ---
     @classmethod
     def paper(cls, **overrides) -> "UDFConfig":
-        """The paper's recipe: |P| = 10 000, |B_s| = 5000, 16 000 steps, SIREN 3×256, ω0 = 25."""
+        """The paper's recipe exactly: |P| = 10 000, |B_s| = 5000, 16 000 steps, SIREN 3×256,
+        ω0 = 25, queries only near the surface (pass ``far_fraction=0.25`` to also teach free space)."""
         return cls(**overrides)
 
     @classmethod
     def quick(cls, **overrides) -> "UDFConfig":
-        """A CPU preset for demos and tests: the paper's network and loss, fewer points and
-        steps (|P| = 4000, |B_s| = 2000, 1200 steps), about a minute on two cores."""
-        base = dict(n_points=4000, surface_batch=2000, epochs_per_lr=150, steps_per_chunk=100)
+        """A CPU preset for demos: the paper's network and loss, fewer points and steps
+        (|P| = 4000, |B_s| = 2000, 1200 steps; about 1.5 minutes on two cores), and a quarter of
+        the queries uniform in the box (``far_fraction`` = 0.25).
+
+        The far queries are not in the paper. Without them the field is unconstrained farther
+        than σ_max from the points, and SIREN fills free space with spurious near-zero valleys
+        that a policy mistakes for obstacles (default cloud, 1200 steps: held-out |f − d|
+        uniform in the box 0.19 without, 0.015 with; near the surface 0.010 vs 0.009).
+        """
+        base = dict(n_points=4000, surface_batch=2000, epochs_per_lr=150, steps_per_chunk=100, far_fraction=0.25)
         base.update(overrides)
         return cls(**base)
 

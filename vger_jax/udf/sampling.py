@@ -6,6 +6,8 @@ resumed fit draws exactly the batches an uninterrupted one would have drawn.
 * Surface batch B_s: epoch e visits a permutation of P in ``steps_per_epoch`` slices of
   |B_s|. A cloud smaller than |B_s| is drawn with replacement (``fit_udf`` says so).
 * Queries: q = p + σ ε with ε ~ N(0, I) and log σ ~ U(log σ_min, log σ_max).
+* Optionally (``far_fraction`` > 0, not in the paper) a share of the queries is uniform in a
+  box around the scene, so the field is also taught far from every surface.
 """
 
 from __future__ import annotations
@@ -64,8 +66,13 @@ def sample_chunk(points: jax.Array, config: UDFConfig, first_step: jax.Array, n_
     def one(step):
         idx = surface_indices(k_surf, step, n, config.surface_batch, config.steps_per_epoch)
         surface = points[idx]
-        queries = noisy_queries(jax.random.fold_in(k_noise, step), surface, config.queries_per_point,
-                                config.sigma_min, config.sigma_max)
+        k_step = jax.random.fold_in(k_noise, step)
+        queries = noisy_queries(k_step, surface, config.queries_per_point, config.sigma_min, config.sigma_max)
+        n_far = int(round(config.far_fraction * queries.shape[0]))
+        if n_far:
+            far = jax.random.uniform(jax.random.fold_in(k_step, 1), (n_far, 3), queries.dtype,
+                                     -config.box_margin, config.box_margin)
+            queries = jnp.concatenate([queries[: queries.shape[0] - n_far], far])
         return Batches(surface, queries)
 
     steps = first_step + jnp.arange(n_steps)
