@@ -25,3 +25,17 @@ def test_user_xla_flag_choice_is_kept():
             "print(os.environ['XLA_FLAGS'])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "--xla_cpu_use_fusion_emitters=true"
+
+
+def test_flag_is_not_set_for_a_jaxlib_that_no_longer_knows_it(monkeypatch):
+    """jaxlib 0.11 dropped --xla_cpu_use_fusion_emitters and XLA aborts on unknown flags."""
+    import importlib.metadata
+
+    from vger_jax import _env
+
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+    monkeypatch.setattr(importlib.metadata, "version", lambda name: "0.11.2")
+    assert _env.configure_xla_flags() is False
+    assert "xla_cpu_use_fusion_emitters" not in __import__("os").environ.get("XLA_FLAGS", "")
+    monkeypatch.setattr(importlib.metadata, "version", lambda name: "0.10.2")
+    assert _env.configure_xla_flags() is True

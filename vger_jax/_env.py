@@ -21,10 +21,24 @@ import warnings
 CPU_XLA_FLAG = "--xla_cpu_use_fusion_emitters=false"
 
 
+def _jaxlib_knows_the_flag() -> bool:
+    # jaxlib 0.11 removed the flag, and XLA aborts the process on an unknown flag.
+    try:
+        from importlib.metadata import version
+
+        major, minor = (int(p) for p in version("jaxlib").split(".")[:2])
+    except Exception:
+        return False
+    return (major, minor) < (0, 11)
+
+
 def configure_xla_flags() -> bool:
-    """Adds the CPU XLA flag to ``XLA_FLAGS`` unless set; returns whether it is in effect."""
+    """Adds the CPU XLA flag to ``XLA_FLAGS`` unless set or unknown to the installed jaxlib;
+    returns whether it is in effect."""
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_cpu_use_fusion_emitters" not in flags:
+        if not _jaxlib_knows_the_flag():
+            return False
         os.environ["XLA_FLAGS"] = (flags + " " + CPU_XLA_FLAG).strip()
         if "jax" in sys.modules and _jax_backends_initialised():
             warnings.warn(

@@ -45,7 +45,7 @@ class UDFConfig:
     # --- execution (does not change the maths, except 'brute' vs 'kdtree' rounding) ---
     nn_backend: NNBackend = "auto"  # exact NN targets: host KD-tree (CPU) or brute force in jit (GPU)
     steps_per_chunk: int = 200  # steps per jitted lax.scan dispatch
-    checkpoint_every: int = 10  # chunks between checkpoints when a checkpoint folder is given
+    checkpoint_every: int = 10  # chunks between checkpoints (and at least every 30 s) when a folder is given
 
     def __post_init__(self):
         errors = []

@@ -35,6 +35,7 @@ from vger_jax.udf.targets import KDTreeTargets, brute_targets
 
 LOSS_NAMES = ("loss", "fit", "surf", "eik")
 CHECKPOINT_FORMAT = 1
+CHECKPOINT_SECONDS = 30.0  # also checkpoint after any chunk that ends this long after the last save
 
 
 class RunMismatchError(ValueError):
@@ -253,6 +254,7 @@ def fit_udf(cloud: PointCloud, config: UDFConfig | None = None, *, checkpoint_di
         bar = tqdm(total=total, initial=step, desc="fit UDF", unit="step", dynamic_ncols=True)
     train_s = 0.0
     chunks_done = 0
+    last_save = time.perf_counter()
     try:
         if step < total:
             size = min(chunk, total - step)
@@ -276,8 +278,10 @@ def fit_udf(cloud: PointCloud, config: UDFConfig | None = None, *, checkpoint_di
             if not np.all(np.isfinite(losses)):
                 bad = int(np.argmax(~np.all(np.isfinite(losses), axis=1))) + step - len(losses)
                 raise FloatingPointError(f"UDF fit diverged: non-finite loss at step {bad}")
-            if ckpt is not None and (chunks_done % config.checkpoint_every == 0 or step >= total):
+            if ckpt is not None and (chunks_done % config.checkpoint_every == 0 or step >= total
+                                     or time.perf_counter() - last_save > CHECKPOINT_SECONDS):
                 ckpt.save(state, history)
+                last_save = time.perf_counter()
             if bar is not None:
                 bar.update(len(losses))
                 bar.set_postfix(loss=f"{losses[-1, 0]:.2e}", fit=f"{losses[-1, 1]:.1e}")
