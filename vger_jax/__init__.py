@@ -31,6 +31,34 @@ from vger_jax.udf import (  # noqa: E402
     load_training_points,
     udf_accuracy,
 )
+from vger_jax.policy import (  # noqa: E402
+    MetricPolicy,
+    PolicyConfig,
+    Rollout,
+    box,
+    capsule,
+    check_problem,
+    cylinder,
+    fit_base_ds,
+    goal_attractor,
+    learned_base_ds,
+    make_policy,
+    make_step_function,
+    metric_tensor,
+    plane,
+    point_cloud_distance,
+    rollout,
+    sphere,
+    union,
+)
+from vger_jax.metrics.trajectory import (  # noqa: E402
+    clearance,
+    collision,
+    discrete_frechet,
+    mean_squared_jerk,
+    normalized_frechet,
+    success,
+)
 
 __version__ = "0.1.0"
 
@@ -42,4 +70,10 @@ __all__ = [
     # udf
     "UDF", "FitResult", "RunMismatchError", "UDFConfig", "UDFFormatError", "fit_udf", "load_training_points",
     "udf_accuracy",
+    # policy
+    "MetricPolicy", "PolicyConfig", "Rollout", "box", "capsule", "check_problem", "cylinder", "fit_base_ds",
+    "goal_attractor", "learned_base_ds", "make_policy", "make_step_function", "metric_tensor", "plane",
+    "point_cloud_distance", "rollout", "sphere", "union",
+    # metrics
+    "clearance", "collision", "discrete_frechet", "mean_squared_jerk", "normalized_frechet", "success",
 ]

@@ -72,7 +72,44 @@ def fit(
     print(summarize_fit(metrics, out))
 
 
-COMMANDS = {"demo": demo, "fit": fit}
+def rollout(
+    udf_dir: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="UDF_DIR")],
+    goal: tuple[float, float, float],
+    out: Path,
+    start: Optional[tuple[float, float, float]] = None,
+    random_starts: Optional[int] = None,
+    steps: int = 1000,
+    dt: float = 0.01,
+    integrator: Literal["euler", "rk4"] = "rk4",
+    goal_tolerance: float = 0.02,
+    seed: int = 0,
+) -> None:
+    """Rolls the metric-modulated policy out on a trained UDF towards GOAL.
+
+    Writes into OUT: trajectories.npz, rollout_metrics.json (success, path length, clearance,
+    smoothness per trajectory), rollout.png (trajectories over the cloud and a field slice)
+    and vector_field.png (base vs modulated flow on that slice, like the paper's Fig. 5).
+
+    Args:
+        udf_dir: Folder written by `vger fit`.
+        goal: Goal position X Y Z, in the cloud's units.
+        out: Output folder.
+        start: One start X Y Z (or use --random-starts).
+        random_starts: Number of random starts in the scene's box, clear of obstacles.
+        steps: Integration steps T.
+        dt: Step size.
+        integrator: euler or rk4.
+        goal_tolerance: Distance at which a trajectory counts as arrived and holds still.
+        seed: Seed for the random starts.
+    """
+    from vger_jax.policy.command import rollout_command, summarize_rollout
+
+    metrics = rollout_command(udf_dir, goal, out=out, start=start, random_starts=random_starts, steps=steps,
+                              dt=dt, integrator=integrator, goal_tolerance=goal_tolerance, seed=seed)
+    print(summarize_rollout(metrics, out))
+
+
+COMMANDS = {"demo": demo, "fit": fit, "rollout": rollout}
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:

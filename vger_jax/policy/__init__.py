@@ -46,7 +46,7 @@ from vger_jax.policy.metric import (
     qp_objective,
     qp_velocity,
 )
-from vger_jax.policy.rollout import INTEGRATORS, Rollout, check_problem, rollout
+from vger_jax.policy.rollout import INTEGRATORS, Rollout, check_problem, integrate_step, make_step_function, rollout
 
 __all__ = [
     "Box",
@@ -75,8 +75,10 @@ __all__ = [
     "fit_base_ds",
     "goal_attractor",
     "init_mlp",
+    "integrate_step",
     "learned_base_ds",
     "make_policy",
+    "make_step_function",
     "metric_tensor",
     "modulate",
     "modulation_weight",

@@ -1,0 +1,200 @@
+"""Metric-modulated motion (paper §3.3): x' = G(x)^-1 g_base(x), G = I + f_blow u u^T.
+
+With f the unsigned distance field, u = grad f / |grad f| and
+f_blow = k / (f + eps)^4 * exp(-beta f), Sherman–Morrison gives
+
+    x' = [I - w u u^T] g_base(x),   w = f_blow / (1 + f_blow),
+
+which is also the minimiser of the local QP  1/2 v^T G v - v^T g_base  (``qp_velocity``).
+
+Numerics (PAPER_NOTES §5): f_blow itself overflows float32 near the surface, and a SIREN can
+predict f < 0. The policy therefore never forms f_blow: w is computed as
+sigmoid(log k - 4 log(max(f, 0) + eps) - beta max(f, 0)), which is finite for every finite f
+(w -> 1 on and inside the surface); a zero gradient gives u = 0 (no modulation) instead of
+0/0. ``metric_tensor`` forms G explicitly for inspection and the QP, with f_blow evaluated
+from the same log-domain value and capped so that G and G v stay finite.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from vger_jax.numerics import safe_normalize
+from vger_jax.policy.base import goal_attractor
+
+
+@dataclasses.dataclass(frozen=True)
+class PolicyConfig:
+    """The metric and the default base DS; paper values (§3.3) as defaults."""
+
+    k: float = 20.0  # blow-up strength k (paper: 20)
+    beta: float = 100.0  # exponential decay rate of the blow-up, 1 / world unit (paper: 100)
+    eps: float = 1e-8  # keeps 1 / (f + eps)^4 finite on the surface, world units (paper: 1e-8)
+    gain: float = 1.0  # goal attractor rate K near the goal, 1 / time
+    max_speed: float = 1.0  # goal attractor speed bound, world units / time
+
+
+def distance_and_gradient(field: Any, x: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """f(x) (...) and grad f(x) (..., 3) for x (..., 3), from one reverse pass per point.
+
+    One ``jax.value_and_grad`` per state (vmapped over the leading axes) evaluates the
+    field once for both; for a SIREN the batch becomes matrix-matrix products.
+    """
+    value_and_grad = jax.value_and_grad(lambda p: field(p))
+    if x.ndim == 1:
+        return value_and_grad(x)
+    flat = x.reshape(-1, 3)
+    f, df = jax.vmap(value_and_grad)(flat)
+    return f.reshape(x.shape[:-1]), df.reshape(x.shape)
+
+
+def blow_up_logit(f: jax.Array, k: jax.Array, beta: jax.Array, eps: jax.Array) -> jax.Array:
+    """log f_blow = log k - 4 log(max(f, 0) + eps) - beta max(f, 0); finite for finite f.
+
+    Negative predicted distances are treated as on the surface (f = 0): the strongest
+    blocking, and no exp(-beta f) growth inside the surface.
+    """
+    f_pos = jnp.maximum(f, 0.0)
+    return jnp.log(k) - 4.0 * jnp.log(f_pos + eps) - beta * f_pos
+
+
+def modulation_weight(f: jax.Array, k: jax.Array, beta: jax.Array, eps: jax.Array) -> jax.Array:
+    """w = f_blow / (1 + f_blow) = sigmoid(log f_blow), in [0, 1]; never overflows."""
+    return jax.nn.sigmoid(blow_up_logit(f, k, beta, eps))
+
+
+def blow_up(f: jax.Array, k: jax.Array, beta: jax.Array, eps: jax.Array) -> jax.Array:
+    """f_blow, capped at sqrt(largest float) so that G = I + f_blow u u^T and G v stay finite."""
+    logit = blow_up_logit(f, k, beta, eps)
+    cap = 0.5 * np.log(np.finfo(jnp.result_type(logit)).max)
+    return jnp.exp(jnp.minimum(logit, cap))
+
+
+def modulate(v: jax.Array, u: jax.Array, w: jax.Array) -> jax.Array:
+    """[I - w u u^T] v for v, u (..., 3) and w (...): removes the fraction w of v along u."""
+    return v - (w * jnp.sum(u * v, -1))[..., None] * u
+
+
+@struct.dataclass
+class MetricPolicy:
+    """x' = [I - w(f) u u^T] base(x): the paper's collision-avoiding policy.
+
+    field: distance-field pytree, field(x) (..., 3) -> (...), world units;
+    base: base-DS pytree, base(x) (..., 3) -> (..., 3) world units / time, with ``.goal``
+    and ``.with_goal``; k (), beta () 1 / world unit, eps () world units: arrays, so
+    ``jax.grad`` reaches them (and the field's and base's parameters) unchanged.
+    """
+
+    field: Any
+    base: Any
+    k: jax.Array
+    beta: jax.Array
+    eps: jax.Array
+
+    @property
+    def goal(self) -> jax.Array:
+        """(3,) world units."""
+        return self.base.goal
+
+    def with_goal(self, goal: jax.Array) -> "MetricPolicy":
+        """The same policy aimed at another goal (works with a traced goal under vmap)."""
+        return self.replace(base=self.base.with_goal(goal))
+
+    def velocity_and_distance(self, x: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """(x' (..., 3), f(x) (...)) for x (..., 3); f comes free with the velocity."""
+        f, df = distance_and_gradient(self.field, x)
+        u, _ = safe_normalize(df)
+        w = modulation_weight(f, self.k, self.beta, self.eps)
+        return modulate(self.base(x), u, w), f
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        """x (..., 3) world units -> x' (..., 3) world units / time."""
+        return self.velocity_and_distance(x)[0]
+
+
+def make_policy(field: Any, goal, *, config: PolicyConfig | None = None, base: Any | None = None) -> MetricPolicy:
+    """A ``MetricPolicy`` around ``field`` towards ``goal`` (3,).
+
+    base: a base-DS pytree (e.g. a fitted ``LearnedBaseDS``); it is re-aimed at ``goal``.
+    Default: ``GoalAttractor(goal, config.gain, config.max_speed)``.
+    """
+    config = config or PolicyConfig()
+    if not callable(field):
+        raise TypeError(f"field must be callable as field(x) with x (..., 3), got {type(field).__name__}")
+    goal = jnp.asarray(goal)
+    if goal.shape != (3,):
+        raise ValueError(f"goal must have shape (3,), got {goal.shape}")
+    concrete = _concrete(goal)
+    if concrete is not None and not np.all(np.isfinite(concrete)):
+        raise ValueError(f"goal must be finite, got {concrete}")
+    for name in ("k", "beta", "eps"):
+        value = getattr(config, name)
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"PolicyConfig.{name} must be finite and > 0, got {value}")
+    dtype = goal.dtype if jnp.issubdtype(goal.dtype, jnp.floating) else jnp.result_type(float)
+    goal = goal.astype(dtype)
+    if base is None:
+        base = goal_attractor(goal, config.gain, config.max_speed)
+    else:
+        base = base.with_goal(goal)
+    return MetricPolicy(
+        field=field,
+        base=base,
+        k=jnp.asarray(config.k, dtype),
+        beta=jnp.asarray(config.beta, dtype),
+        eps=jnp.asarray(config.eps, dtype),
+    )
+
+
+def metric_tensor(policy: MetricPolicy, x: jax.Array) -> jax.Array:
+    """G(x) = I + f_blow u u^T, (..., 3, 3) for x (..., 3); symmetric positive definite."""
+    f, df = distance_and_gradient(policy.field, x)
+    u, _ = safe_normalize(df)
+    fb = blow_up(f, policy.k, policy.beta, policy.eps)
+    eye = jnp.eye(3, dtype=u.dtype)
+    return eye + fb[..., None, None] * u[..., :, None] * u[..., None, :]
+
+
+def qp_objective(metric: jax.Array, base_velocity: jax.Array, v: jax.Array) -> jax.Array:
+    """1/2 v^T G v - v^T g_base, (...) for G (..., 3, 3) and g_base, v (..., 3)."""
+    gv = jnp.einsum("...ij,...j->...i", metric, v)
+    return 0.5 * jnp.sum(v * gv, -1) - jnp.sum(v * base_velocity, -1)
+
+
+def qp_velocity(policy: MetricPolicy, x: jax.Array) -> jax.Array:
+    """The QP's minimiser, by a dense solve of G v = g_base: (..., 3) for x (..., 3).
+
+    The reference for the Sherman–Morrison form that ``MetricPolicy`` uses; agreement is
+    limited by the conditioning of G (1 + f_blow), so compare where f_blow is moderate.
+    """
+    g = policy.base(x)
+    return jnp.linalg.solve(metric_tensor(policy, x), g[..., None])[..., 0]
+
+
+def _concrete(x) -> np.ndarray | None:
+    """``x`` as a NumPy array, or None when it is a tracer (its values are not known yet)."""
+    try:
+        return np.asarray(x)
+    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+        return None
+
+
+__all__ = [
+    "MetricPolicy",
+    "PolicyConfig",
+    "blow_up",
+    "blow_up_logit",
+    "distance_and_gradient",
+    "make_policy",
+    "metric_tensor",
+    "modulate",
+    "modulation_weight",
+    "qp_objective",
+    "qp_velocity",
+]
