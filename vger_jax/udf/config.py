@@ -34,6 +34,7 @@ class UDFConfig:
     width: int = 256  # SIREN width
     omega0: float = 25.0  # SIREN ω0
     output: Literal["abs", "linear"] = "abs"  # f = |readout| (non-negative; see siren.py) or the raw readout
+    matmul_precision: Literal["highest", "high", "default"] = "highest"  # SIREN matmuls; GPU "default" is TF32
     # --- the loss ---
     alpha_surf: float = 0.5  # weight of L_surf = mean |f(p)|
     alpha_eik: float = 0.1  # weight of L_eik = mean (|∇f(q)| − 1)²

@@ -37,6 +37,9 @@ class Siren(nn.Module):
     width: int = 256  # units per sine layer (paper: 256)
     omega0: float = 25.0  # frequency scale ω0 (paper: 25)
     output: str = "abs"  # "abs": f = |readout| (non-negative, as a UDF is); "linear": raw readout
+    # GPUs run float32 matmuls as TF32 by default: a 1e-3 relative error in ω0·(Wx + b), with
+    # ω0 = 25 and arguments of tens of radians, is a phase error of hundredths of a radian.
+    precision: str = "highest"  # jax.lax.Precision name for the Dense layers
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -48,6 +51,7 @@ class Siren(nn.Module):
                 self.width,
                 kernel_init=_uniform(w_bound),
                 bias_init=_uniform(1.0 / math.sqrt(n_in)),
+                precision=self.precision,
                 name=f"sine_{layer}",
             )
             h = fast_sin(self.omega0 * dense(h))  # jnp.sin is ~8x slower on XLA:CPU
@@ -55,6 +59,7 @@ class Siren(nn.Module):
             1,
             kernel_init=_uniform(math.sqrt(6.0 / self.width) / self.omega0),
             bias_init=_uniform(1.0 / math.sqrt(self.width)),
+            precision=self.precision,
             name="readout",
         )(h)[..., 0]
         # A linear read-out lets the fit settle into a *signed* field on closed surfaces: it
@@ -77,4 +82,4 @@ def init_siren(key: jax.Array, hidden_layers: int = 3, width: int = 256, omega0:
 def siren_for(config) -> Siren:
     """The SIREN a ``UDFConfig`` describes."""
     return Siren(hidden_layers=config.hidden_layers, width=config.width, omega0=config.omega0,
-                 output=config.output)
+                 output=config.output, precision=config.matmul_precision)
