@@ -14,10 +14,10 @@ def test_every_public_name_resolves():
 
 def test_import_needs_neither_torch_nor_open3d_and_sets_the_xla_flag():
     code = ("import os, sys; os.environ.pop('XLA_FLAGS', None); import vger_jax; "
-            "print('torch' in sys.modules, 'open3d' in sys.modules, 'matplotlib' in sys.modules, "
+            "print('torch' in sys.modules, 'open3d' in sys.modules, 'matplotlib' in sys.modules, 'mujoco' in sys.modules, "
             "'xla_cpu_use_fusion_emitters=false' in os.environ['XLA_FLAGS'])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
-    assert out == ["False", "False", "False", "True"]
+    assert out == ["False", "False", "False", "False", "True"]
 
 
 def test_user_xla_flag_choice_is_kept():

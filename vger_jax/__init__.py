@@ -62,6 +62,18 @@ from vger_jax.metrics.trajectory import (  # noqa: E402
 
 __version__ = "0.1.0"
 
+# The arm stage imports mujoco (about 1.5 s); its names resolve on first use.
+_ARM_NAMES = ("Arm", "ArmConfig", "ArmModelError", "ArmRollout", "JointLimitError", "MODELS", "arm_rollout",
+              "forward_kinematics", "load_arm", "make_controller", "arm_command")
+
+
+def __getattr__(name: str):
+    if name in _ARM_NAMES:
+        import vger_jax.arm as arm
+
+        return getattr(arm, name)
+    raise AttributeError(f"module 'vger_jax' has no attribute {name!r}")
+
 __all__ = [
     "__version__",
     # cloud
@@ -74,6 +86,8 @@ __all__ = [
     "MetricPolicy", "PolicyConfig", "Rollout", "box", "capsule", "check_problem", "cylinder", "fit_base_ds",
     "goal_attractor", "learned_base_ds", "make_policy", "make_step_function", "metric_tensor", "plane",
     "point_cloud_distance", "rollout", "sphere", "union",
+    # arm (resolved lazily)
+    *_ARM_NAMES,
     # metrics
     "clearance", "collision", "discrete_frechet", "mean_squared_jerk", "normalized_frechet", "success",
 ]

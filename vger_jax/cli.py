@@ -109,14 +109,61 @@ def rollout(
     print(summarize_rollout(metrics, out))
 
 
-COMMANDS = {"demo": demo, "fit": fit, "rollout": rollout}
+def arm(
+    udf_dir: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="UDF_DIR")],
+    goal: tuple[float, float, float],
+    out: Path = Path("runs/arm"),
+    q0: Optional[tuple[float, ...]] = None,
+    batch: int = 1,
+    model: str = "panda",
+    base_position: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    base_yaw: float = 0.0,
+    steps: int = 600,
+    dt: float = 0.01,
+    avoidance: Literal["whole_arm", "ee"] = "whole_arm",
+    compare: bool = True,
+    dynamics: bool = False,
+    seed: int = 0,
+) -> None:
+    """Drives a robot arm (MJX kinematics, damped pseudoinverse) with the UDF's policy.
+
+    Writes into OUT: arm_trajectories.npz (joint and sphere trajectories), arm_metrics.json
+    (end-effector path vs the task-space trajectory, link clearance, joint-limit violations)
+    and arm.png (the arm along its path in the scene).
+
+    Args:
+        udf_dir: Folder written by `vger fit`.
+        goal: End-effector goal X Y Z, in the cloud's units.
+        out: Output folder.
+        q0: Start configuration (default: the model's home pose).
+        batch: Number of rollouts (random perturbations of q0 beyond the first).
+        model: Arm model: panda (7-DoF) or planar3.
+        base_position: Arm base position in the scene.
+        base_yaw: Arm base rotation about z, radians.
+        steps: Control steps.
+        dt: Control period, seconds.
+        avoidance: whole_arm (metric on every link sphere) or ee (end effector only, as the paper).
+        compare: Also run the other avoidance mode and report both.
+        dynamics: Step MJX dynamics with servos tracking the commanded joint velocity.
+        seed: Seed for the perturbed starts.
+    """
+    from vger_jax.arm.command import arm_command, summarize_arm
+
+    metrics = arm_command(udf_dir, goal, out=out, q0=q0, batch=batch, model=model, base_position=base_position,
+                          base_yaw=base_yaw, steps=steps, dt=dt, avoidance=avoidance, compare=compare,
+                          dynamics=dynamics, seed=seed)
+    print(summarize_arm(metrics, out))
+
+
+COMMANDS = {"demo": demo, "fit": fit, "rollout": rollout, "arm": arm}
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:
+    from vger_jax.arm import ArmModelError, JointLimitError
     from vger_jax.cloud import CloudError
     from vger_jax.udf import RunMismatchError, UDFFormatError
 
-    return (CloudError, RunMismatchError, UDFFormatError, FileNotFoundError, FileExistsError, ValueError,
+    return (ArmModelError, JointLimitError, CloudError, RunMismatchError, UDFFormatError, FileNotFoundError, FileExistsError, ValueError,
             FloatingPointError)
 
 

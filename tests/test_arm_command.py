@@ -1,0 +1,91 @@
+"""The body of ``vger arm``: files, metrics, figure, and the bad-input messages."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from vger_jax.arm import ArmModelError, JointLimitError, arm_command, summarize_arm
+from vger_jax.arm.command import FIGURE_FILE, METRICS_FILE, TRAJECTORIES_FILE
+from vger_jax.udf import UDF, UDFConfig
+from vger_jax.udf.siren import init_siren
+
+
+@pytest.fixture(scope="module")
+def udf_dir(tmp_path_factory):
+    """A small random SIREN saved as a UDF folder, with a post of training points beside
+    the planar arm (the clearance reference). The field is untrained: these tests check
+    the command's plumbing, not avoidance quality."""
+    config = UDFConfig(hidden_layers=2, width=32)
+    _, params = init_siren(jax.random.key(0), config.hidden_layers, config.width, config.omega0)
+    rng = np.random.default_rng(0)
+    points = np.stack([0.5 + 0.02 * rng.uniform(-1, 1, 500), 0.5 + 0.02 * rng.uniform(-1, 1, 500),
+                       rng.uniform(-0.2, 0.2, 500)], -1)
+    directory = tmp_path_factory.mktemp("udf")
+    UDF(params=params, center=jnp.zeros(3), scale=jnp.ones(()), config=config).save(directory, training_points=points)
+    return directory
+
+
+def test_arm_command_writes_trajectories_metrics_and_figure(udf_dir, tmp_path):
+    out = tmp_path / "arm"
+    metrics = arm_command(udf_dir, [0.5, -0.3, 0.0], out=out, model="planar3", batch=2, steps=40, dt=0.02, compare=False)
+    assert json.loads((out / METRICS_FILE).read_text())["summary"] == metrics["summary"]
+    assert (out / FIGURE_FILE).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    with np.load(out / TRAJECTORIES_FILE) as data:
+        assert data["joints"].shape == (2, 41, 3)
+        assert data["sphere_paths"].shape == (2, 41, 6, 3)
+        assert data["clearance"].shape == (2, 41, 6)
+        assert data["task_path"].shape == (2, 41, 3)
+        np.testing.assert_allclose(data["starts"][0], [0.3, 0.9, 0.9])  # the model's home keyframe
+    summary = metrics["summary"]
+    assert summary["position_limit_violations"] == 0 and summary["velocity_limit_violations"] == 0
+    assert set(metrics["modes"]) == {"whole_arm"}
+    assert "planar3" in summarize_arm(metrics, out)
+
+
+def test_arm_command_reports_an_unreachable_goal(udf_dir, tmp_path):
+    metrics = arm_command(udf_dir, [2.0, 0.0, 0.0], out=tmp_path / "far", model="planar3", batch=2, steps=40, dt=0.02,
+                          compare=False)
+    assert any("out of reach" in w for w in metrics["warnings"])
+    np.testing.assert_allclose(metrics["closest_reachable_point"], [0.9, 0.0, 0.0], atol=1e-3)
+
+
+def test_arm_command_bad_input_leaves_no_output(udf_dir, tmp_path):
+    out = tmp_path / "bad"
+    with pytest.raises(ArmModelError, match="valid models: panda, planar3"):
+        arm_command(udf_dir, [0.5, 0.0, 0.0], out=out, model="kuka")
+    with pytest.raises(JointLimitError, match="joint1 = 3.0000"):
+        arm_command(udf_dir, [0.5, 0.0, 0.0], out=out, model="planar3", q0=[3.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="goal"):
+        arm_command(udf_dir, [0.5, np.inf, 0.0], out=out, model="planar3")
+    assert not out.exists()
+
+
+@pytest.mark.slow
+def test_arm_command_panda_compares_both_controllers(udf_dir, tmp_path):
+    metrics = arm_command(udf_dir, [0.4, 0.3, 0.4], out=tmp_path / "panda", model="panda", steps=40, dt=0.02,
+                          base_position=(0.0, 0.0, -0.3), base_yaw=0.3)
+    assert set(metrics["modes"]) == {"whole_arm", "ee"}
+    with np.load(tmp_path / "panda" / TRAJECTORIES_FILE) as data:
+        assert data["joints"].shape == (1, 41, 7) and data["compare_joints"].shape == (1, 41, 7)
+
+
+def test_arm_path_figure_draws_from_arrays():
+    from vger_jax.policy import box
+    from vger_jax.viz.arm_figures import arm_path_figure, surface_samples
+    from vger_jax.viz.policy_figures import figure_png
+
+    post = box([0.35, 0.25, 0.5], [0.03, 0.03, 0.3])
+    samples = surface_samples(post, [0.2, 0.1, 0.1], [0.5, 0.4, 0.9], resolution=24, band=0.02)
+    assert len(samples) > 50 and np.all(np.abs(np.asarray(post.signed(jnp.asarray(samples)))) <= 0.02)
+    steps, links, spheres = 20, 4, 3
+    t = np.linspace(0, 1, steps + 1)[:, None, None]
+    link_paths = np.concatenate([np.zeros((steps + 1, 1, 3)), t * np.ones((1, links - 1, 3)) * [[0.1], [0.2], [0.3]]], 1)
+    fig = arm_path_figure(link_paths, link_paths[:, 1:], np.full(spheres, 0.05), link_paths[:, -1], goal=np.ones(3) * 0.3,
+                          joints=np.zeros((steps + 1, 2)), q_lower=-np.ones(2), q_upper=np.ones(2), dt=0.1,
+                          clearance=np.ones((steps + 1, spheres)), task_path=link_paths[:, -1], obstacle_points=samples,
+                          comparison={"label": "ee control", "clearance": np.zeros((steps + 1, spheres)),
+                                      "ee_path": link_paths[:, -1]})
+    assert figure_png(fig)[:4] == b"\x89PNG"

@@ -1,0 +1,308 @@
+"""Arm models shipped with the package, and the ``Arm`` value the controller works on.
+
+The MJCF files in ``models/`` are written for this package (PyPI's menagerie and
+robot_descriptions download robots at run time and do not work offline): ``panda`` is a
+7-DoF Franka Emika Panda from its published DH table and joint limits, ``planar3`` a 3-link
+planar arm for fast tests. Links are primitive capsules (meshes make MJX compile slowly).
+Conventions every model here follows, and ``load_arm`` checks:
+
+* hinge joints only (nq = nv = n), each with a position range;
+* a site named ``ee`` (the end effector) and sites named ``sphere_*`` (the collision spheres
+  whose clearance the controller keeps and the metrics report; a site's size is its radius);
+* a custom numeric ``velocity_limit`` with one joint speed limit per joint, rad/s;
+* a keyframe ``home`` (the default start configuration);
+* actuators: n position servos then n velocity servos, for the MJX dynamics rollout.
+
+``Arm`` is a pytree: its base pose (where the arm stands in the scene, world frame = the
+distance field's frame), joint limits and sphere radii are arrays, so ``jax.grad`` reaches
+the base pose; the MuJoCo model sits in a static ``ArmSpec`` that compares by identity.
+``load_arm`` caches one spec per model name, so arms built by separate calls share the
+compiled programs.
+"""
+
+from __future__ import annotations
+
+import functools
+from pathlib import Path
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+MODELS_DIR = Path(__file__).resolve().parent / "models"
+MODELS = {
+    "panda": "panda.xml",  # Franka Emika Panda, 7 DoF, DH kinematics, 16 link spheres
+    "planar3": "planar3.xml",  # planar 3-link arm (0.40, 0.30, 0.20 m), 6 link spheres
+}
+EE_SITE = "ee"
+SPHERE_PREFIX = "sphere_"
+VELOCITY_LIMIT = "velocity_limit"
+HOME_KEY = "home"
+WORKSPACE_SAMPLES = 8192  # random configurations behind the reach estimate
+
+
+class ArmModelError(ValueError):
+    """An unknown model name, a model file that breaks the conventions, or a bad base pose."""
+
+
+class JointLimitError(ValueError):
+    """A start configuration outside the joint position limits (or of the wrong shape)."""
+
+
+class ArmSpec:
+    """The static part of an arm: MuJoCo model, site indices and names. Compares by identity.
+
+    Attributes: name; path (the MJCF file); mj_model (C MuJoCo, never modified);
+    n_joints; joint_names; sphere_names (S,); sphere_site_ids (S,) int; ee_site_id;
+    sphere_radius (S,) m; q_lower, q_upper (n,) rad; velocity_limit (n,) rad/s;
+    home (n,) rad; link_body_ids: bodies from the base to the last link (for drawing).
+    """
+
+    def __init__(self, name: str, path: Path):
+        import mujoco
+
+        self.name = name
+        self.path = path
+        m = mujoco.MjModel.from_xml_path(str(path))
+        self.mj_model = m
+        if m.nq != m.nv or np.any(m.jnt_type != mujoco.mjtJoint.mjJNT_HINGE):
+            raise ArmModelError(f"{path}: vger_jax arms have hinge joints only (nq = nv)")
+        if not np.all(m.jnt_limited):
+            raise ArmModelError(f"{path}: every joint needs a range")
+        self.n_joints = int(m.nq)
+        self.joint_names = tuple(m.joint(i).name for i in range(m.njnt))
+        sites = [(i, m.site(i).name) for i in range(m.nsite)]
+        self.sphere_site_ids = np.array([i for i, s in sites if s.startswith(SPHERE_PREFIX)], np.int32)
+        self.sphere_names = tuple(s for _, s in sites if s.startswith(SPHERE_PREFIX))
+        if EE_SITE not in {s for _, s in sites}:
+            raise ArmModelError(f"{path}: no site named {EE_SITE!r} (the end effector)")
+        if len(self.sphere_site_ids) == 0:
+            raise ArmModelError(f"{path}: no collision spheres (sites named {SPHERE_PREFIX}*)")
+        self.ee_site_id = int(m.site(EE_SITE).id)
+        self.sphere_radius = np.asarray(m.site_size[self.sphere_site_ids, 0], np.float64)
+        self.q_lower = np.asarray(m.jnt_range[:, 0], np.float64)
+        self.q_upper = np.asarray(m.jnt_range[:, 1], np.float64)
+        try:
+            self.velocity_limit = np.asarray(m.numeric(VELOCITY_LIMIT).data, np.float64)
+        except KeyError as err:
+            raise ArmModelError(f"{path}: no custom numeric {VELOCITY_LIMIT!r}") from err
+        if self.velocity_limit.shape != (self.n_joints,) or np.any(self.velocity_limit <= 0):
+            raise ArmModelError(f"{path}: {VELOCITY_LIMIT} needs {self.n_joints} positive values")
+        try:
+            self.home = np.asarray(m.key(HOME_KEY).qpos, np.float64)
+        except KeyError as err:
+            raise ArmModelError(f"{path}: no keyframe {HOME_KEY!r}") from err
+        if m.nu != 2 * self.n_joints:
+            raise ArmModelError(f"{path}: needs {self.n_joints} position then {self.n_joints} velocity actuators")
+        # Bodies along the chain (world excluded), drawn as the arm's skeleton.
+        self.link_body_ids = np.arange(1, m.nbody, dtype=np.int32)
+        self._mjx_models: dict = {}
+        self._workspace: tuple[np.ndarray, np.ndarray] | None = None
+
+    @property
+    def n_spheres(self) -> int:
+        return len(self.sphere_site_ids)
+
+    def mjx_model(self, dtype) -> "object":
+        """The ``mjx.Model`` with float arrays of ``dtype`` (float32, or float64 under x64).
+
+        Called at trace time: the model enters the compiled program as constants, which on
+        this CPU made the batched kinematics ~30% faster than passing it as an argument.
+        """
+        key = jnp.dtype(dtype).name
+        if key not in self._mjx_models:
+            from mujoco import mjx
+
+            # Concrete arrays even when first asked for inside a trace (a cached tracer
+            # would leak into the next program).
+            with jax.ensure_compile_time_eval(), jax.enable_x64(key == "float64"):
+                self._mjx_models[key] = mjx.put_model(self.mj_model)
+        return self._mjx_models[key]
+
+    def workspace(self) -> tuple[np.ndarray, np.ndarray]:
+        """(configurations (W, n) rad, end-effector positions (W, 3) m, base frame) for
+        W = WORKSPACE_SAMPLES configurations uniform within the limits (C MuJoCo, once)."""
+        if self._workspace is None:
+            import mujoco
+
+            m = self.mj_model
+            d = mujoco.MjData(m)
+            rng = np.random.default_rng(0)
+            qs = rng.uniform(self.q_lower, self.q_upper, (WORKSPACE_SAMPLES, self.n_joints))
+            out = np.empty((WORKSPACE_SAMPLES, 3))
+            for i, q in enumerate(qs):
+                d.qpos[:] = q
+                mujoco.mj_kinematics(m, d)
+                out[i] = d.site_xpos[self.ee_site_id]
+            self._workspace = (qs, out)
+        return self._workspace
+
+    def __repr__(self) -> str:
+        return f"ArmSpec({self.name!r}, {self.n_joints} joints, {self.n_spheres} spheres)"
+
+
+@functools.lru_cache(maxsize=None)
+def arm_spec(name: str) -> ArmSpec:
+    """The (cached) ``ArmSpec`` of a shipped model; ArmModelError lists the valid names."""
+    if name not in MODELS:
+        raise ArmModelError(f"unknown arm model {name!r}; valid models: {', '.join(sorted(MODELS))}")
+    return ArmSpec(name, MODELS_DIR / MODELS[name])
+
+
+@struct.dataclass
+class Arm:
+    """An arm placed in the scene. Leaves are arrays (traced); ``spec`` is static.
+
+    base_position: (3,) m, the base frame's origin in the world (the field's frame);
+    base_rotation: (3, 3), base frame -> world rotation;
+    q_lower, q_upper: (n,) rad joint position limits; velocity_limit: (n,) rad/s;
+    sphere_radius: (S,) m, the collision spheres' radii.
+    """
+
+    base_position: jax.Array
+    base_rotation: jax.Array
+    q_lower: jax.Array
+    q_upper: jax.Array
+    velocity_limit: jax.Array
+    sphere_radius: jax.Array
+    spec: ArmSpec = struct.field(pytree_node=False)
+
+    @property
+    def n_joints(self) -> int:
+        return self.spec.n_joints
+
+    @property
+    def n_spheres(self) -> int:
+        return self.spec.n_spheres
+
+    @property
+    def home(self) -> np.ndarray:
+        """(n,) rad, the model's ``home`` keyframe."""
+        return self.spec.home
+
+    def with_base(self, position, quat=None) -> "Arm":
+        """The same arm at another base pose: position (3,) m, quat (4,) (w, x, y, z)."""
+        rotation = self.base_rotation if quat is None else quat_to_matrix(quat, self.base_rotation.dtype)
+        return self.replace(base_position=jnp.asarray(position, self.base_position.dtype), base_rotation=rotation)
+
+    def to_world(self, points: jax.Array) -> jax.Array:
+        """Base-frame points (..., 3) -> world (..., 3)."""
+        return points @ self.base_rotation.T + self.base_position
+
+
+def quat_to_matrix(quat, dtype=None) -> jax.Array:
+    """Unit quaternion (w, x, y, z) (4,) -> rotation matrix (3, 3); normalises first."""
+    q = jnp.asarray(quat, dtype or jnp.result_type(float))
+    w, x, y, z = q / jnp.sqrt(jnp.sum(q * q))
+    return jnp.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def yaw_quat(yaw: float) -> np.ndarray:
+    """(w, x, y, z) of a rotation by ``yaw`` rad about the world z axis."""
+    return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+
+
+def load_arm(name: str = "panda", base_position=(0.0, 0.0, 0.0), base_quat=(1.0, 0.0, 0.0, 0.0), dtype=None) -> Arm:
+    """The shipped model ``name`` (see ``MODELS``) with its base at ``base_position`` (3,) m,
+    oriented by ``base_quat`` (4,) (w, x, y, z). dtype: float type of the leaves (default:
+    jax's default float, float64 under x64). Raises ArmModelError for an unknown name
+    (the message lists the valid ones) or a non-finite / zero base pose.
+    """
+    spec = arm_spec(name)
+    dtype = dtype or jnp.result_type(float)
+    position = np.asarray(base_position, np.float64)
+    quat = np.asarray(base_quat, np.float64)
+    if position.shape != (3,) or not np.all(np.isfinite(position)):
+        raise ArmModelError(f"base_position must be 3 finite numbers, got {position.tolist()}")
+    if quat.shape != (4,) or not np.all(np.isfinite(quat)) or np.linalg.norm(quat) < 1e-9:
+        raise ArmModelError(f"base_quat must be 4 finite numbers (w, x, y, z), not all zero, got {quat.tolist()}")
+    as_array = lambda v: jnp.asarray(v, dtype)
+    return Arm(
+        base_position=as_array(position),
+        base_rotation=quat_to_matrix(quat, dtype),
+        q_lower=as_array(spec.q_lower),
+        q_upper=as_array(spec.q_upper),
+        velocity_limit=as_array(spec.velocity_limit),
+        sphere_radius=as_array(spec.sphere_radius),
+        spec=spec,
+    )
+
+
+def check_configuration(arm: Arm, q, *, name: str = "q0") -> np.ndarray:
+    """``q`` as a float64 array (n,) or (B, n), checked on the host: right width, finite and
+    within the joint limits. Raises JointLimitError naming the joints and their limits."""
+    q = np.asarray(q, np.float64)
+    n = arm.n_joints
+    if q.ndim not in (1, 2) or q.shape[-1] != n or (q.ndim == 2 and q.shape[0] == 0):
+        raise JointLimitError(f"{name} must have shape ({n},) or (B, {n}) for {arm.spec.name}, got {q.shape}")
+    if not np.all(np.isfinite(q)):
+        raise JointLimitError(f"{name} must be finite")
+    lo, hi = np.asarray(arm.q_lower, np.float64), np.asarray(arm.q_upper, np.float64)
+    bad = np.argwhere((q < lo) | (q > hi))
+    if len(bad):
+        rows = []
+        for index in bad[:6]:
+            j = int(index[-1])
+            value = q[tuple(index)]
+            where = f"[{int(index[0])}]" if q.ndim == 2 else ""
+            rows.append(f"{arm.spec.joint_names[j]}{where} = {value:.4f} not in [{lo[j]:.4f}, {hi[j]:.4f}]")
+        more = f" (and {len(bad) - 6} more)" if len(bad) > 6 else ""
+        raise JointLimitError(f"{name} is outside the joint limits of {arm.spec.name}: " + "; ".join(rows) + more)
+    return q
+
+
+def closest_reachable(arm: Arm, goal, *, seeds: int = 8) -> tuple[np.ndarray, float]:
+    """(point (3,), distance) of the end-effector position nearest to ``goal`` (3,), world
+    frame, m, found on the host with C MuJoCo: from the ``seeds`` sampled workspace
+    configurations nearest to the goal, bounded L-BFGS-B on |x_ee(q) - goal|^2 within the
+    joint limits (gradient 2 J^T (x_ee - goal) from ``mj_jacSite``). A local search, so an
+    upper bound of the true distance; well above the goal tolerance, the goal is out of reach.
+    """
+    import mujoco
+    from scipy.optimize import minimize
+
+    goal = np.asarray(goal, np.float64)
+    spec = arm.spec
+    rotation, position = np.asarray(arm.base_rotation, np.float64), np.asarray(arm.base_position, np.float64)
+    goal_base = rotation.T @ (goal - position)
+    samples_q, samples_x = spec.workspace()
+    starts = samples_q[np.argsort(np.linalg.norm(samples_x - goal_base, axis=-1))[:seeds]]
+    m = spec.mj_model
+    d = mujoco.MjData(m)
+    jac = np.zeros((3, spec.n_joints))
+
+    def objective(q):
+        d.qpos[:] = q
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_jacSite(m, d, jac, None, spec.ee_site_id)
+        error = d.site_xpos[spec.ee_site_id] - goal_base
+        return float(error @ error), 2.0 * jac.T @ error
+
+    bounds = list(zip(spec.q_lower, spec.q_upper))
+    best = min((minimize(objective, q, jac=True, method="L-BFGS-B", bounds=bounds, options={"maxiter": 200})
+                for q in starts), key=lambda r: r.fun)
+    d.qpos[:] = best.x
+    mujoco.mj_kinematics(m, d)
+    point = d.site_xpos[spec.ee_site_id].copy()
+    return rotation @ point + position, float(np.linalg.norm(point - goal_base))
+
+
+__all__ = [
+    "MODELS",
+    "Arm",
+    "ArmModelError",
+    "ArmSpec",
+    "JointLimitError",
+    "arm_spec",
+    "check_configuration",
+    "closest_reachable",
+    "load_arm",
+    "quat_to_matrix",
+    "yaw_quat",
+]

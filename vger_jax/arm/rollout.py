@@ -1,0 +1,227 @@
+"""Batched, differentiable joint-space rollouts: vmap over start configurations x lax.scan.
+
+``arm_rollout(arm, controller, q0, steps=T, dt=dt)`` runs T control steps from each start:
+
+* kinematic (default): q_{t+1} = q_t + dt q'_t with q'_t from ``joint_velocity``; the limits
+  there make every q_t lie within the joint limits exactly;
+* ``dynamics=True``: MJX steps the arm's dynamics. Each control period the controller reads
+  the measured q, and the model's servos get ctrl = [q_ref, q'_cmd] with
+  q_ref = clip(q + dt q'_cmd) (position servos) and q'_cmd (velocity servos), for
+  dt / timestep physics steps (the model's gravity is compensated, gravcomp). The tracking
+  error q_{t+1} - q_ref,t and q'_{t+1} - q'_cmd,t is recorded.
+
+Jitted once per (arm model, avoidance mode, steps, dynamics, substeps, recording, shapes,
+dtypes, field/clearance pytree structure); new starts, goals, gains, base poses, dt or field
+parameters reuse the compiled program. ``jax.grad`` of any loss of the result w.r.t. q0,
+the goal, the controller's gains, the base pose or the field parameters works unchanged.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from flax import struct
+
+from vger_jax.arm.control import ArmController, joint_velocity
+from vger_jax.arm.kinematics import forward_kinematics
+from vger_jax.arm.model import Arm, check_configuration
+from vger_jax.numerics import safe_norm
+from vger_jax.policy.metric import _concrete
+
+
+@struct.dataclass
+class ArmRollout:
+    """Result of ``arm_rollout`` for B starts (no B axis for a single (n,) start).
+
+    joints: (B, T+1, n) rad, measured configurations, the start included;
+    joint_velocities: (B, T, n) rad/s, the commanded (limited) joint velocities;
+    ee_path: (B, T+1, 3) m, end-effector positions; ee_velocity: (B, T, 3) m/s, the policy's
+    modulated end-effector velocity at each step (the task-space command);
+    sphere_paths: (B, T+1, S, 3) m sphere centres, or None when not recorded;
+    min_sphere_distance: (B, S) m, min over the path of the controller's field at each sphere
+        centre minus its radius; min_ee_distance: (B,) m, the same at the end effector;
+    min_sphere_clearance: (B, S) m, the same against ``clearance_field`` (signed where it has
+        ``.signed``: negative = penetration), or None when no clearance field was given;
+    reached_step: (B,) int32, first t with |ee_t - goal| <= tolerance, -1 if never;
+    final_ee_error: (B,) m, |ee_T - goal|;
+    tracking_error: (B, T, n) rad, q_{t+1} - q_ref,t (dynamics only, else None);
+    velocity_tracking_error: (B, T, n) rad/s, q'_{t+1} - q'_cmd,t (dynamics only, else None).
+    """
+
+    joints: jax.Array
+    joint_velocities: jax.Array
+    ee_path: jax.Array
+    ee_velocity: jax.Array
+    sphere_paths: Any
+    min_sphere_distance: jax.Array
+    min_ee_distance: jax.Array
+    min_sphere_clearance: Any
+    reached_step: jax.Array
+    final_ee_error: jax.Array
+    tracking_error: Any
+    velocity_tracking_error: Any
+
+    @property
+    def reached(self) -> jax.Array:
+        return self.reached_step >= 0
+
+
+def _signed_or_unsigned(field: Any, x: jax.Array) -> jax.Array:
+    return field.signed(x) if hasattr(field, "signed") else field(x)
+
+
+def _rollout_one(arm: Arm, controller: ArmController, q0, dt, goal_tolerance, clearance_field, *,
+                 steps: int, dynamics: bool, substeps: int, record_spheres: bool) -> dict:
+    goal = controller.policy.goal.astype(q0.dtype)
+    lower, upper = arm.q_lower.astype(q0.dtype), arm.q_upper.astype(q0.dtype)
+    n_spheres = arm.n_spheres
+    radius = arm.sphere_radius.astype(q0.dtype)
+
+    if dynamics:
+        from mujoco import mjx
+
+        model = arm.spec.mjx_model(q0.dtype)
+        zeros = jnp.zeros_like(q0)
+        state0 = mjx.make_data(model).replace(qpos=q0, qvel=zeros, ctrl=jnp.concatenate([q0, zeros]))
+    else:
+        state0 = q0
+
+    def measured(state):
+        return state.qpos if dynamics else state
+
+    def advance(state, qdot):
+        if not dynamics:
+            # The clip only absorbs rounding: enforce_limits already kept q + dt q' inside.
+            return jnp.clip(state + dt * qdot, lower, upper), None
+        q = state.qpos
+        q_ref = jnp.clip(q + dt * qdot, lower, upper)
+        state = state.replace(ctrl=jnp.concatenate([q_ref, qdot]))
+        state = jax.lax.fori_loop(0, substeps, lambda _, d: mjx.step(model, d), state)
+        return state, (state.qpos - q_ref, state.qvel - qdot)
+
+    def clearance(points):
+        return _signed_or_unsigned(clearance_field, points).astype(q0.dtype) - radius
+
+    def step(carry, t):
+        state, reached, min_sphere, min_ee, min_clear = carry
+        q = measured(state)
+        control = joint_velocity(arm, controller, q, dt)
+        kin = control.kinematics
+        near = safe_norm(kin.ee_position - goal) <= goal_tolerance
+        reached = jnp.where((reached < 0) & near, t, reached)
+        min_sphere = jnp.minimum(min_sphere, control.sphere_distance)
+        min_ee = jnp.minimum(min_ee, control.ee_distance)
+        if clearance_field is not None:
+            min_clear = jnp.minimum(min_clear, clearance(kin.sphere_positions))
+        new_state, errors = advance(state, control.qdot)
+        out = {"joints": q, "qdot": control.qdot, "ee": kin.ee_position, "ee_velocity": control.ee_velocity}
+        if record_spheres:
+            out["spheres"] = kin.sphere_positions
+        if dynamics:
+            out["tracking"], out["velocity_tracking"] = errors
+        return (new_state, reached, min_sphere, min_ee, min_clear), out
+
+    inf = jnp.asarray(jnp.inf, q0.dtype)
+    carry0 = (state0, jnp.asarray(-1, jnp.int32), jnp.full((n_spheres,), inf), inf, jnp.full((n_spheres,), inf))
+    carry, outs = jax.lax.scan(step, carry0, jnp.arange(steps, dtype=jnp.int32))
+    state, reached, min_sphere, min_ee, min_clear = carry
+    q_final = measured(state)
+    # The final configuration's kinematics and field values close the path.
+    kin = forward_kinematics(arm, q_final)
+    final_points = jnp.concatenate([kin.sphere_positions, kin.ee_position[None]], 0)
+    final_distance = controller.policy.field(final_points).astype(q0.dtype)
+    min_sphere = jnp.minimum(min_sphere, final_distance[:-1] - radius)
+    min_ee = jnp.minimum(min_ee, final_distance[-1])
+    final_error = safe_norm(kin.ee_position - goal)
+    reached = jnp.where((reached < 0) & (final_error <= goal_tolerance), steps, reached)
+    result = {
+        "joints": jnp.concatenate([outs["joints"], q_final[None]], 0),
+        "joint_velocities": outs["qdot"],
+        "ee_path": jnp.concatenate([outs["ee"], kin.ee_position[None]], 0),
+        "ee_velocity": outs["ee_velocity"],
+        "sphere_paths": jnp.concatenate([outs["spheres"], kin.sphere_positions[None]], 0) if record_spheres else None,
+        "min_sphere_distance": min_sphere,
+        "min_ee_distance": min_ee,
+        "min_sphere_clearance": (jnp.minimum(min_clear, clearance(kin.sphere_positions))
+                                 if clearance_field is not None else None),
+        "reached_step": reached,
+        "final_ee_error": final_error,
+        "tracking_error": outs["tracking"] if dynamics else None,
+        "velocity_tracking_error": outs["velocity_tracking"] if dynamics else None,
+    }
+    return result
+
+
+def _rollout_impl(arm, controller, q0, dt, goal_tolerance, clearance_field, *, steps, dynamics, substeps, record_spheres):
+    _TRACE_COUNT[0] += 1  # trace-time side effect: lets tests assert there is no recompilation
+    one = lambda q: _rollout_one(arm, controller, q, dt, goal_tolerance, clearance_field, steps=steps,
+                                 dynamics=dynamics, substeps=substeps, record_spheres=record_spheres)
+    per_start = one(q0) if q0.ndim == 1 else jax.vmap(one)(q0)
+    return ArmRollout(**per_start)
+
+
+_TRACE_COUNT = [0]
+_rollout_jit = jax.jit(_rollout_impl, static_argnames=("steps", "dynamics", "substeps", "record_spheres"))
+
+
+def arm_rollout(
+    arm: Arm,
+    controller: ArmController,
+    q0,
+    *,
+    steps: int = 500,
+    dt: float = 0.01,
+    dynamics: bool = False,
+    goal_tolerance: float = 0.01,
+    clearance_field: Any = None,
+    record_spheres: bool = True,
+) -> ArmRollout:
+    """Runs ``steps`` control steps of period ``dt`` (s) from each start configuration.
+
+    arm: an ``Arm`` (``load_arm``); controller: an ``ArmController`` (``make_controller``);
+    q0: (n,) or (B, n) rad, within the joint limits (a concrete q0 outside them raises
+    ``JointLimitError`` naming the joints). steps: T > 0 (static).
+    dynamics: step MJX dynamics with the model's servos instead of integrating q'
+        kinematically; dt must then be a whole number of the model's timesteps.
+    goal_tolerance: m, for ``reached_step``.
+    clearance_field: the exact scene geometry (a field with ``.signed`` for penetration
+        depths), evaluated at every sphere every step for ``min_sphere_clearance``; None:
+        not evaluated.
+    record_spheres: keep the sphere centres along the path (B, T+1, S, 3); turn off for
+        large batches (the minima are kept either way).
+    """
+    if not isinstance(steps, (int, np.integer)) or isinstance(steps, bool) or steps <= 0:
+        raise ValueError(f"steps must be a positive int, got {steps!r}")
+    q0 = jnp.asarray(q0)
+    if not jnp.issubdtype(q0.dtype, jnp.floating):
+        q0 = q0.astype(jnp.result_type(float))
+    concrete = _concrete(q0)
+    if concrete is not None:
+        check_configuration(arm, concrete)
+    elif q0.ndim not in (1, 2) or q0.shape[-1] != arm.n_joints:
+        raise ValueError(f"q0 must have shape ({arm.n_joints},) or (B, {arm.n_joints}), got {q0.shape}")
+    for name, value, lower_ok in (("dt", dt, False), ("goal_tolerance", goal_tolerance, True)):
+        if np.ndim(value) != 0:
+            raise ValueError(f"{name} must be a scalar, got shape {np.shape(value)}")
+        c = _concrete(value)
+        if c is not None and not (np.isfinite(c) and (c >= 0 if lower_ok else c > 0)):
+            raise ValueError(f"{name} must be finite and {'>= 0' if lower_ok else '> 0'}, got {c}")
+    substeps = 0
+    if dynamics:
+        c = _concrete(dt)
+        if c is None:
+            raise ValueError("dynamics=True needs a concrete dt (it sets the number of physics steps)")
+        timestep = float(arm.spec.mj_model.opt.timestep)
+        substeps = int(round(float(c) / timestep))
+        if substeps < 1 or abs(substeps * timestep - float(c)) > 1e-9:
+            raise ValueError(f"with dynamics=True, dt must be a multiple of the model timestep {timestep}, got {c}")
+    dt = jnp.asarray(dt, q0.dtype)
+    goal_tolerance = jnp.asarray(goal_tolerance, q0.dtype)
+    return _rollout_jit(arm, controller, q0, dt, goal_tolerance, clearance_field, steps=int(steps),
+                        dynamics=bool(dynamics), substeps=substeps, record_spheres=bool(record_spheres))
+
+
+__all__ = ["ArmRollout", "arm_rollout"]
