@@ -38,4 +38,6 @@ def test_flag_is_not_set_for_a_jaxlib_that_no_longer_knows_it(monkeypatch):
     assert _env.configure_xla_flags() is False
     assert "xla_cpu_use_fusion_emitters" not in __import__("os").environ.get("XLA_FLAGS", "")
     monkeypatch.setattr(importlib.metadata, "version", lambda name: "0.10.2")
+    monkeypatch.setattr(_env, "_jax_backends_initialised", lambda: False)
     assert _env.configure_xla_flags() is True
+    assert "xla_cpu_use_fusion_emitters=false" in __import__("os").environ["XLA_FLAGS"]
