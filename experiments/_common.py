@@ -1,0 +1,76 @@
+"""What the experiment scripts share: provenance, Markdown tables, atomic result files."""
+
+from __future__ import annotations
+
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Sequence
+
+SYNTHETIC_BANNER = (
+    "All numbers are SYNTHETIC: the video is rendered from a known scene and the reconstructors "
+    "use its exact depth (with an error model for the monocular baseline). They are not results "
+    "of Seva, DUSt3R, VGGT or DepthAnything-V2."
+)
+
+
+def git_commit(repo: Path | None = None) -> str:
+    """The checkout's commit (short hash, "+dirty" when the tree differs), or why not."""
+    repo = repo or Path(__file__).resolve().parent.parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=repo, capture_output=True, text=True, timeout=10)
+        if head.returncode != 0:
+            return "no commit yet"
+        dirty = subprocess.run(["git", "status", "--porcelain"], cwd=repo, capture_output=True, text=True, timeout=10)
+        return head.stdout.strip() + ("+dirty" if dirty.stdout.strip() else "")
+    except (OSError, subprocess.TimeoutExpired):
+        return "unknown (git unavailable)"
+
+
+def environment() -> dict:
+    """Where the numbers were measured."""
+    import jax
+
+    return {
+        "python": platform.python_version(),
+        "jax": jax.__version__,
+        "jax_backend": jax.default_backend(),
+        "device": str(jax.devices()[0]),
+        "platform": platform.platform(),
+        "cpu_count": os.cpu_count(),
+        "argv": sys.argv,
+    }
+
+
+def markdown_table(headers: Sequence[str], rows: Sequence[Sequence[object]]) -> str:
+    """A GitHub Markdown table; floats with 4 significant decimals."""
+
+    def cell(v) -> str:
+        if isinstance(v, float):
+            return f"{v:.4f}"
+        return str(v)
+
+    lines = ["| " + " | ".join(headers) + " |", "|" + "|".join("---" for _ in headers) + "|"]
+    lines += ["| " + " | ".join(cell(v) for v in row) + " |" for row in rows]
+    return "\n".join(lines) + "\n"
+
+
+def write_results(out: Path, stem: str, payload: dict, markdown: str) -> tuple[Path, Path]:
+    """Writes ``stem.json`` and ``stem.md`` into ``out`` atomically."""
+    from vger_jax.storage import atomic_write_json, atomic_write_text
+
+    out.mkdir(parents=True, exist_ok=True)
+    return atomic_write_json(out / f"{stem}.json", payload), atomic_write_text(out / f"{stem}.md", markdown)
+
+
+class Stopwatch:
+    """Wall time since construction, seconds."""
+
+    def __init__(self):
+        self.start = time.perf_counter()
+
+    def __call__(self) -> float:
+        return time.perf_counter() - self.start

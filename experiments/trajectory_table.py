@@ -1,0 +1,194 @@
+"""Trajectory table (the paper's normalised-DFD table, on the synthetic scenes).
+
+    python experiments/trajectory_table.py --out results/trajectories                    # full (CPU: UDF preset "quick")
+    python experiments/trajectory_table.py --out results/trajectories --udf-preset paper # the paper's 16 000 steps
+    python experiments/trajectory_table.py --out /tmp/traj --quick --scenes table        # tests
+
+For each scene and each structure — the single-view baseline (smeared depth), single-view
+exact depth, multi-view fusion of K = 10 frames, and the ground-truth points themselves — two
+distance fields are built: the SIREN UDF fitted by ``vger_jax.udf.fit_udf`` ("udf"), and
+the exact distance to the same |P| points ("cloud", what a perfect fit would give). The metric
+policy is rolled out on each from jittered copies of the scene's starts and compared with
+the rollouts on the exact geometry: discrete Fréchet distance / |start - goal|, success
+(goal reached without entering the true solid) and collision rates.
+Writes trajectories.json, trajectories.md, trajectories_<scene>.npz and PNG figures. SYNTHETIC.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+import vger_jax  # noqa: E402,F401  (sets XLA flags before jax starts)
+
+import numpy as np  # noqa: E402
+
+from _common import SYNTHETIC_BANNER, Stopwatch, environment, git_commit, markdown_table, write_results  # noqa: E402
+
+FIELD_KINDS = {"udf": "SIREN UDF fit", "cloud": "exact distance to |P| points of the cloud"}
+
+
+def main(argv=None) -> dict:
+    from vger_jax.scenes import SCENE_NAMES
+    from vger_jax.scenes import benchmark as bench
+    from vger_jax.udf import UDFConfig
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, required=True, help="results folder")
+    parser.add_argument("--quick", action="store_true", help="tiny images, a tiny UDF, short rollouts (the tests' setting)")
+    parser.add_argument("--scenes", nargs="+", default=list(SCENE_NAMES), choices=SCENE_NAMES)
+    parser.add_argument("--fields", nargs="+", default=list(FIELD_KINDS), choices=list(FIELD_KINDS))
+    parser.add_argument("--udf-preset", default="quick", choices=["quick", "paper"],
+                        help="UDFConfig preset for the full run (quick: |P| = 4000, 1200 steps; paper: 10 000, 16 000)")
+    parser.add_argument("--udf-steps", type=int, default=None, help="override the UDF's total steps")
+    parser.add_argument("--udf-points", type=int, default=None, help="override the UDF's |P| (paper: 10 000)")
+    parser.add_argument("--cloud-points", type=int, default=None,
+                        help="points of the 'cloud' field (default: the UDF's |P|)")
+    parser.add_argument("--no-figures", action="store_true")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args(argv)
+    watch = Stopwatch()
+    commit = git_commit()  # now, not at the end: others may commit while this runs
+
+    if args.quick:
+        settings = bench.BenchmarkSettings.quick(seed=args.seed)
+        traj_settings = bench.TrajectorySettings.quick(seed=args.seed)
+        udf_config = UDFConfig.quick(n_points=1000, surface_batch=500, width=64, epochs_per_lr=10, steps_per_chunk=20, seed=args.seed)
+    else:
+        settings = bench.BenchmarkSettings(seed=args.seed)
+        traj_settings = bench.TrajectorySettings(seed=args.seed)
+        udf_config = UDFConfig.preset(args.udf_preset, seed=args.seed)
+    if args.udf_steps is not None:
+        udf_config = udf_config.replace(steps=args.udf_steps)
+    if args.udf_points is not None:
+        udf_config = udf_config.replace(n_points=args.udf_points)
+    structures = list(bench.METHODS) + [bench.GROUND_TRUTH]
+    cloud_points = args.cloud_points or udf_config.n_points
+
+    results: dict = {}
+    for name in args.scenes:
+        scene_watch = Stopwatch()
+        case = bench.prepare_case(name, settings)
+        clouds = {m: bench.reconstruct(case, m, settings).points for m in bench.METHODS}
+        clouds[bench.GROUND_TRUTH] = case.reference
+        fields, fits = {}, {}
+        for structure in structures:
+            if "udf" in args.fields:
+                fields[f"{structure}/udf"], fits[structure] = bench.udf_field(
+                    case, clouds[structure], udf_config, source=f"{name}: {structure}")
+            if "cloud" in args.fields:
+                fields[f"{structure}/cloud"] = bench.cloud_field(case, clouds[structure], cloud_points, seed=args.seed)
+        evaluation = bench.evaluate_trajectories(case, fields, traj_settings)
+        row = {"tasks": list(case.scene.task_names), "task_of_start": evaluation["task"].tolist(),
+               "starts_world": case.similarity.to_world(evaluation["starts"]).tolist(),
+               "goals_world": case.similarity.to_world(evaluation["goals"]).tolist(), "fields": {}}
+        for label in ["exact"] + list(fields):
+            e = evaluation[label]
+            row["fields"][label] = {
+                "normalized_dfd_mean": float(np.mean(e["normalized_dfd"])),
+                "normalized_dfd_per_task": [float(np.mean(e["normalized_dfd"][evaluation["task"] == t]))
+                                            for t in range(len(case.scene.task_names))],
+                "success_rate": float(np.mean(e["success"])),
+                "collision_rate": float(np.mean(e["collided"])),
+                "reached_rate": float(np.mean(e["reached"])),
+                "min_clearance": float(np.min(e["clearance"])),
+                "normalized_dfd": e["normalized_dfd"].tolist(),
+            }
+        row["udf_fits"] = {s: {"wall_s": f["wall_s"], "final_loss": f["final_loss"], "n_points": f["n_points"],
+                               "timings": f["timings"]} for s, f in fits.items()}
+        row["wall_s"] = scene_watch()
+        results[name] = row
+        _save_trajectories(args.out, case, evaluation)
+        if not args.no_figures:
+            _figures(args.out, case, clouds, evaluation, args.fields)
+        summary = ", ".join(f"{k} {v['normalized_dfd_mean']:.3f}/{v['success_rate']:.2f}" for k, v in row["fields"].items())
+        print(f"{name} ({row['wall_s']:.0f} s): DFD/success {summary}", flush=True)
+
+    payload = {
+        "experiment": "trajectory_table",
+        "synthetic": True,
+        "note": SYNTHETIC_BANNER,
+        "commit": commit,
+        "mode": "quick" if args.quick else "full",
+        "settings": settings.to_dict(),
+        "trajectory_settings": traj_settings.to_dict(),
+        "udf_config": udf_config.to_dict(),
+        "udf_steps": udf_config.total_steps,
+        "cloud_points": cloud_points,
+        "policy": "vger_jax.policy.make_policy defaults (k = 20, beta = 100, eps = 1e-8, goal attractor gain 1, speed 1), "
+                  "ground truth's [-1, 1] frame, Euler",
+        "structures": {**bench.METHODS, bench.GROUND_TRUTH: "the ground-truth points themselves"},
+        "field_kinds": {k: FIELD_KINDS[k] for k in args.fields},
+        "results": results,
+        "environment": environment(),
+        "wall_s": watch(),
+    }
+    write_results(args.out, "trajectories", payload, _markdown(payload))
+    print(f"wrote {args.out}/trajectories.json and .md in {payload['wall_s']:.1f} s")
+    return payload
+
+
+def _markdown(payload: dict) -> str:
+    results = payload["results"]
+    scenes = list(results)
+    labels = [k for k in next(iter(results.values()))["fields"] if k != "exact"]
+    t, u = payload["trajectory_settings"], payload["udf_config"]
+    text = [
+        f"# Trajectories: normalised discrete Fréchet distance to the exact-geometry rollout ({payload['mode']} mode)\n",
+        f"{payload['note']}\n",
+        f"Commit {payload['commit']}. Policy: {payload['policy']}; {t['steps']} steps of dt = {t['dt']}, "
+        f"goal tolerance {t['goal_tolerance']}, {t['starts_per_task']} starts per task (jitter {t['start_jitter']}). "
+        f"UDF: |P| = {u['n_points']}, |B_s| = {u['surface_batch']}, width {u['width']}, {payload['udf_steps']} steps; "
+        f"cloud field: {payload['cloud_points']} points. "
+        f"Fields: " + "; ".join(f"'{k}' = {v}" for k, v in payload["field_kinds"].items()) + ". "
+        f"Wall time {payload['wall_s']:.0f} s.\n",
+        "## Normalised DFD (mean over starts; lower is better)\n",
+    ]
+
+    def name(label):
+        structure, kind = label.split("/")
+        return f"{payload['structures'][structure]} — {kind}"
+
+    rows = [[name(k)] + [results[s]["fields"][k]["normalized_dfd_mean"] for s in scenes] for k in labels]
+    text.append(markdown_table(["structure — field"] + scenes, rows))
+    text.append("\n## Success / collision rate (exact geometry: " +
+                ", ".join(f"{s} {results[s]['fields']['exact']['success_rate']:.2f}" for s in scenes) + " success)\n")
+    rows = [[name(k)] + [f"{results[s]['fields'][k]['success_rate']:.2f} / {results[s]['fields'][k]['collision_rate']:.2f}"
+                         for s in scenes] for k in labels]
+    text.append(markdown_table(["structure — field"] + scenes, rows))
+    return "\n".join(text)
+
+
+def _save_trajectories(out: Path, case, evaluation: dict) -> None:
+    from vger_jax.storage import atomic_save_npz
+
+    sim = case.similarity
+    arrays = {"starts": sim.to_world(evaluation["starts"]), "goals": sim.to_world(evaluation["goals"]), "task": evaluation["task"]}
+    for label, e in evaluation.items():
+        if isinstance(e, dict):
+            arrays[label.replace("/", "__")] = sim.to_world(e["trajectories"])
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_save_npz(out / f"trajectories_{case.scene.name}.npz", **arrays)
+
+
+def _figures(out: Path, case, clouds: dict, evaluation: dict, kinds) -> None:
+    from vger_jax.viz.scene_figures import save_figure, trajectories_figure
+
+    sim = case.similarity
+    exact = sim.to_world(evaluation["exact"]["trajectories"])
+    starts, goals = sim.to_world(evaluation["starts"]), sim.to_world(evaluation["goals"])
+    bounds = (case.scene.bounds_min, case.scene.bounds_max)
+    titles = {"single_smeared": "single view, smeared depth", "single_exact": "single view, exact depth",
+              "fusion": "multi-view fusion", "ground_truth": "ground-truth points"}
+    for kind in kinds:
+        panels = {f"{titles[s]} ({kind})": (clouds[s], sim.to_world(evaluation[f"{s}/{kind}"]["trajectories"]))
+                  for s in titles}
+        fig = trajectories_figure(panels, exact, starts, goals, bounds, f"{case.scene.name}: policy rollouts on each structure")
+        save_figure(fig, out / f"{case.scene.name}_trajectories_{kind}.png")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,64 @@
+"""The experiment scripts run in --quick mode and write their tables and figures."""
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+EXPERIMENTS = Path(__file__).resolve().parent.parent / "experiments"
+
+
+def _load(name):
+    spec = importlib.util.spec_from_file_location(f"experiment_{name}", EXPERIMENTS / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.path.insert(0, str(EXPERIMENTS))
+    try:
+        spec.loader.exec_module(module)
+    finally:
+        sys.path.remove(str(EXPERIMENTS))
+    return module
+
+
+def _check_outputs(out: Path, stem: str) -> dict:
+    payload = json.loads((out / f"{stem}.json").read_text())
+    assert payload["synthetic"] is True and payload["mode"] == "quick"
+    markdown = (out / f"{stem}.md").read_text()
+    assert "SYNTHETIC" in markdown and "|---|" in markdown
+    return payload
+
+
+def test_reconstruction_table_quick(tmp_path):
+    payload = _load("reconstruction_table").main(["--quick", "--out", str(tmp_path), "--scenes", "table", "cabinet"])
+    _check_outputs(tmp_path, "reconstruction")
+    for scene in ("table", "cabinet"):
+        row = payload["results"][scene]
+        for method in ("single_smeared", "single_exact", "fusion"):
+            assert row[method]["chamfer"] == pytest.approx(row[method]["accuracy"] + row[method]["completeness"])
+            assert row[method]["chamfer"] > row["sampling_floor"]["chamfer"] * 0.9
+        # The fused multi-view cloud covers what one view cannot.
+        assert row["fusion"]["completeness"] < row["single_exact"]["completeness"]
+        for suffix in ("input", "frames", "clouds"):
+            assert (tmp_path / f"{scene}_{suffix}.png").stat().st_size > 1000
+
+
+def test_ablation_frames_quick(tmp_path):
+    payload = _load("ablation_frames").main(["--quick", "--out", str(tmp_path), "--ks", "3", "10", "--noise", "0"])
+    _check_outputs(tmp_path, "ablation_frames")
+    rows = payload["series_by_depth_noise_m"]["0"]
+    assert rows["3"]["frames"] == [0, 10, 20]
+    assert (tmp_path / "ablation_frames.png").exists() and (tmp_path / "ablation_frames_clouds.png").exists()
+
+
+@pytest.mark.slow
+def test_trajectory_table_quick(tmp_path):
+    payload = _load("trajectory_table").main(["--quick", "--out", str(tmp_path), "--scenes", "table"])
+    _check_outputs(tmp_path, "trajectories")
+    fields = payload["results"]["table"]["fields"]
+    assert fields["exact"]["normalized_dfd_mean"] == 0.0
+    for structure in ("single_smeared", "single_exact", "fusion", "ground_truth"):
+        for kind in ("udf", "cloud"):
+            assert 0.0 <= fields[f"{structure}/{kind}"]["success_rate"] <= 1.0
+    assert (tmp_path / "trajectories_table.npz").exists()
+    assert (tmp_path / "table_trajectories_udf.png").exists()

@@ -1,0 +1,54 @@
+"""The host side: the interface between image/video models and JAX, cameras and camera paths,
+and the offline (synthetic) backends."""
+
+from vger_jax.host.cameras import (
+    CAMERA_PRESETS,
+    DEFAULT_FOV_DEG,
+    camera_path,
+    fov_from_intrinsics,
+    intrinsics_from_fov,
+    look_at_c2w,
+    look_at_camera,
+)
+from vger_jax.host.interface import (
+    CONFIDENCE_KIND_DUST3R,
+    CONFIDENCE_KIND_NONE,
+    CONFIDENCE_KIND_SYNTHETIC,
+    CONFIDENCE_KIND_VGGT,
+    DEFAULT_CONFIDENCE_FILTERS,
+    Cameras,
+    Reconstruction,
+    Reconstructor,
+    Video,
+    VideoGenerator,
+    filter_by_confidence,
+    subsample_frames,
+    uniform_frame_indices,
+)
+from vger_jax.host.offline import DepthFusion, RenderedVideo, SingleViewDepth
+
+__all__ = [
+    "CAMERA_PRESETS",
+    "CONFIDENCE_KIND_DUST3R",
+    "CONFIDENCE_KIND_NONE",
+    "CONFIDENCE_KIND_SYNTHETIC",
+    "CONFIDENCE_KIND_VGGT",
+    "Cameras",
+    "DEFAULT_CONFIDENCE_FILTERS",
+    "DEFAULT_FOV_DEG",
+    "DepthFusion",
+    "Reconstruction",
+    "Reconstructor",
+    "RenderedVideo",
+    "SingleViewDepth",
+    "Video",
+    "VideoGenerator",
+    "camera_path",
+    "filter_by_confidence",
+    "fov_from_intrinsics",
+    "intrinsics_from_fov",
+    "look_at_c2w",
+    "look_at_camera",
+    "subsample_frames",
+    "uniform_frame_indices",
+]
