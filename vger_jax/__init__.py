@@ -59,6 +59,21 @@ from vger_jax.metrics.trajectory import (  # noqa: E402
     normalized_frechet,
     success,
 )
+from vger_jax.host import (  # noqa: E402
+    Cameras,
+    DepthFusion,
+    Reconstruction,
+    Reconstructor,
+    RenderedVideo,
+    SingleViewDepth,
+    Video,
+    VideoGenerator,
+    camera_path,
+    filter_by_confidence,
+    subsample_frames,
+)
+from vger_jax.metrics.reconstruction import chamfer_distance, icp_align, reconstruction_error  # noqa: E402
+from vger_jax.scenes import SCENE_NAMES, Scene, get_scene, render_views  # noqa: E402
 
 __version__ = "0.1.0"
 
@@ -86,8 +101,14 @@ __all__ = [
     "MetricPolicy", "PolicyConfig", "Rollout", "box", "capsule", "check_problem", "cylinder", "fit_base_ds",
     "goal_attractor", "learned_base_ds", "make_policy", "make_step_function", "metric_tensor", "plane",
     "point_cloud_distance", "rollout", "sphere", "union",
+    # host interface and offline (synthetic) backends
+    "Cameras", "DepthFusion", "Reconstruction", "Reconstructor", "RenderedVideo", "SingleViewDepth", "Video",
+    "VideoGenerator", "camera_path", "filter_by_confidence", "subsample_frames",
+    # scenes (synthetic, exact geometry)
+    "SCENE_NAMES", "Scene", "get_scene", "render_views",
     # arm (resolved lazily)
     *_ARM_NAMES,
     # metrics
     "clearance", "collision", "discrete_frechet", "mean_squared_jerk", "normalized_frechet", "success",
+    "chamfer_distance", "icp_align", "reconstruction_error",
 ]
