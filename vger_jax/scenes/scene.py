@@ -101,8 +101,10 @@ class Scene:
         out = np.empty(len(points), np.float32)
         for i in range(0, len(points), _FIELD_CHUNK):
             chunk = points[i : i + _FIELD_CHUNK]
-            padded = np.zeros((_FIELD_CHUNK, 3), np.float32)
-            padded[: len(chunk)] = chunk  # one shape, one compile
+            # Padded to a power of two (>= 256): a handful of shapes, so a handful of compiles.
+            size = min(_FIELD_CHUNK, max(256, 1 << (len(chunk) - 1).bit_length()))
+            padded = np.zeros((size, 3), np.float32)
+            padded[: len(chunk)] = chunk
             out[i : i + len(chunk)] = np.asarray(_signed(self._field, padded))[: len(chunk)]
         return out
 
