@@ -32,18 +32,6 @@ def _starts(arm, q0, batch: int, spread: float, seed: int) -> np.ndarray:
     return np.concatenate([q0[None], others], 0)
 
 
-def load_udf_and_points(udf_dir: Path):
-    """(UDF field, training points (N, 3) or None) of a ``vger fit`` folder."""
-    from vger_jax.udf import UDF, UDFFormatError, load_training_points
-
-    field = UDF.load(udf_dir)
-    try:
-        points = load_training_points(udf_dir)
-    except (UDFFormatError, FileNotFoundError):
-        points = None
-    return field, points
-
-
 def _per_trajectory(result, arm, clearance, reference, goal) -> dict:
     from vger_jax.arm.metrics import limit_violations, path_deviation, tracking_summary
 
@@ -142,6 +130,8 @@ def arm_command(
     starts = _starts(arm, q0, int(batch), float(q0_spread), seed)
     policy_config = policy_config or PolicyConfig(gain=2.0, max_speed=0.5)
     arm_config = arm_config or ArmConfig(avoidance=avoidance)
+
+    from vger_jax.udf.model import load_udf_and_points
 
     t0 = time.perf_counter()
     field, points = load_udf_and_points(udf_dir)

@@ -52,14 +52,9 @@ def sample_starts(field: Any, n: int, lo, hi, *, goal, min_clearance: float, min
 
 def _load_udf(udf_dir: Path):
     """(field, training points or None); imports the UDF stage only when the command runs."""
-    from vger_jax.udf import UDF, UDFFormatError, load_training_points
+    from vger_jax.udf.model import load_udf_and_points
 
-    field = UDF.load(udf_dir)
-    try:
-        points = load_training_points(udf_dir)
-    except (UDFFormatError, FileNotFoundError):
-        points = None
-    return field, points
+    return load_udf_and_points(udf_dir)
 
 
 def rollout_command(

@@ -113,3 +113,13 @@ def load_training_points(directory: str | Path) -> np.ndarray:
         raise UDFFormatError(f"{directory}: {POINTS_FILE} is missing")
     with np.load(path) as data:
         return np.asarray(data["points"])
+
+
+def load_udf_and_points(directory: str | Path) -> tuple["UDF", np.ndarray | None]:
+    """(UDF, training points (N, 3) or None when the folder has none) of a ``vger fit`` folder."""
+    udf = UDF.load(directory)
+    try:
+        points = load_training_points(directory)
+    except (UDFFormatError, FileNotFoundError):
+        points = None
+    return udf, points
