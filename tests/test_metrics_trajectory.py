@@ -102,7 +102,7 @@ def test_path_length_and_jerk_closed_forms(x64):
     dt = 0.01
     t = jnp.arange(200) * dt
     line = jnp.stack([t, 2 * t, 0 * t], -1)
-    assert float(path_length(line)) == pytest.approx(np.sqrt(5.0) * t[-1], rel=1e-12)
+    assert float(path_length(line)) == pytest.approx(np.sqrt(5.0) * float(t[-1]), rel=1e-12)
     assert float(mean_squared_jerk(line, dt)) == pytest.approx(0.0, abs=1e-12)
     cubic = jnp.stack([t**3, 0 * t, 0 * t], -1)  # x''' = 6 exactly (third differences are exact for cubics)
     assert float(mean_squared_jerk(cubic, dt)) == pytest.approx(36.0, rel=1e-6)
