@@ -33,15 +33,13 @@ import numpy as np
 from vger_jax.arm import ArmConfig, arm_rollout, forward_kinematics, joint_velocity, load_arm, make_controller
 from vger_jax.policy import PolicyConfig, distance_and_gradient, make_policy
 from vger_jax.storage import atomic_write_json
-from vger_jax.udf import UDF, UDFConfig
-from vger_jax.udf.siren import init_siren
+from vger_jax.udf import UDF, init_udf
 
 
 def paper_siren(seed: int = 0) -> tuple[UDF, str]:
     """The paper's SIREN (Table A1) with random reference initialisation, as a UDF field."""
-    config = UDFConfig()
-    _, params = init_siren(jax.random.key(seed), config.hidden_layers, config.width, config.omega0)
-    field = UDF(params=params, center=jnp.zeros(3), scale=jnp.ones(()), config=config)
+    field = init_udf(jax.random.key(seed))
+    config = field.config
     return field, f"vger_jax.udf.UDF (SIREN {config.hidden_layers}x{config.width}, omega0 {config.omega0}, random init)"
 
 

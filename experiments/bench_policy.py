@@ -17,7 +17,6 @@ Python and waited for (policy passed as an argument, or closed over), and one st
 from __future__ import annotations
 
 import argparse
-import math
 import os
 import platform
 import sys
@@ -43,46 +42,17 @@ import vger_jax  # noqa: E402,F401  (sets the project's XLA flags before jax sta
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
-from flax import struct  # noqa: E402
 
 from vger_jax.policy import PolicyConfig, integrate_step, make_policy, make_step_function, rollout  # noqa: E402
 from vger_jax.storage import atomic_write_json  # noqa: E402
-
-
-@struct.dataclass
-class _Siren:
-    """Fallback SIREN field (only used when vger_jax.udf does not import)."""
-
-    layers: list
-    omega0: float = struct.field(pytree_node=False, default=25.0)
-
-    def __call__(self, x):
-        h = x
-        for w, b in self.layers[:-1]:
-            h = jnp.sin(self.omega0 * (h @ w + b))
-        w, b = self.layers[-1]
-        return (h @ w + b)[..., 0]
+from vger_jax.udf import init_udf  # noqa: E402
 
 
 def paper_siren(seed: int = 0):
     """(field, description) for the paper's SIREN with random reference initialisation."""
-    try:
-        from vger_jax.udf import UDF, UDFConfig, init_siren
-
-        config = UDFConfig()  # paper defaults: 3 sine layers, width 256, omega0 25
-        _, params = init_siren(jax.random.key(seed), config.hidden_layers, config.width, config.omega0)
-        field = UDF(params=params, center=jnp.zeros(3), scale=jnp.ones(()), config=config)
-        return field, f"vger_jax.udf.UDF (SIREN {config.hidden_layers}x{config.width}, omega0 {config.omega0}, random init)"
-    except ImportError as err:
-        sizes, omega0 = [3, 256, 256, 256, 1], 25.0
-        keys = jax.random.split(jax.random.key(seed), 2 * len(sizes))
-        layers = []
-        for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:])):
-            wb = 1.0 / n_in if i == 0 else math.sqrt(6.0 / n_in) / omega0
-            bb = 1.0 / math.sqrt(n_in)
-            layers.append((jax.random.uniform(keys[2 * i], (n_in, n_out), minval=-wb, maxval=wb),
-                           jax.random.uniform(keys[2 * i + 1], (n_out,), minval=-bb, maxval=bb)))
-        return _Siren(layers, omega0), f"fallback SIREN 3x256 omega0 25 (vger_jax.udf unavailable: {err})"
+    field = init_udf(jax.random.key(seed))  # paper defaults: 3 sine layers, width 256, omega0 25
+    c = field.config
+    return field, f"vger_jax.udf.UDF (SIREN {c.hidden_layers}x{c.width}, omega0 {c.omega0}, random init)"
 
 
 def _time(fn, repeats: int, with_cpu: bool = False):

@@ -3,10 +3,10 @@ the fit loop with checkpoints, the trained-field value, and its accuracy report.
 
 from vger_jax.udf.accuracy import udf_accuracy
 from vger_jax.udf.config import UDFConfig
-from vger_jax.udf.model import UDF, UDFFormatError, load_training_points
+from vger_jax.udf.model import UDF, UDFFormatError, init_udf, load_training_points
 from vger_jax.udf.siren import Siren, init_siren
 from vger_jax.udf.targets import KDTreeTargets, nearest_distance_brute
 from vger_jax.udf.train import FitResult, RunMismatchError, fit_udf
 
 __all__ = ["UDF", "UDFConfig", "UDFFormatError", "FitResult", "RunMismatchError", "Siren", "KDTreeTargets",
-           "fit_udf", "init_siren", "load_training_points", "nearest_distance_brute", "udf_accuracy"]
+           "fit_udf", "init_siren", "init_udf", "load_training_points", "nearest_distance_brute", "udf_accuracy"]

@@ -106,6 +106,14 @@ class UDF:
                    scale=jnp.asarray(meta["scale"], jnp.float32), config=config)
 
 
+def init_udf(key: jax.Array, config: UDFConfig | None = None) -> UDF:
+    """An untrained UDF (reference SIREN initialisation) in the identity frame: for benchmarks
+    and tests that need the network's cost, not a fitted field."""
+    config = config or UDFConfig()
+    _, params = init_siren(key, config.hidden_layers, config.width, config.omega0, config.output)
+    return UDF(params=params, center=jnp.zeros(3, jnp.float32), scale=jnp.ones((), jnp.float32), config=config)
+
+
 def load_training_points(directory: str | Path) -> np.ndarray:
     """The training points (N, 3), user units, saved beside a UDF."""
     path = Path(directory) / POINTS_FILE
