@@ -27,19 +27,21 @@ def save_figure(fig: Figure, path: str | Path, dpi: int = 100) -> Path:
     return atomic_write_bytes(path, buf.getvalue())
 
 
-def input_view_figure(image: np.ndarray, title: str) -> Figure:
-    """The single input photo (H, W, 3) uint8."""
+def input_view_figure(image: np.ndarray, title: str, note: str = SYNTHETIC_NOTE) -> Figure:
+    """The single input photo (H, W, 3) uint8; ``note`` says where it came from."""
     h, w = image.shape[:2]
     fig = Figure(figsize=(4.0, 4.0 * h / w + 0.4))
     ax = fig.add_subplot()
     ax.imshow(image)
-    ax.set_title(f"{title}\n(input view, {SYNTHETIC_NOTE})", fontsize=9)
+    ax.set_title(f"{title}\n(input view, {note})", fontsize=9)
     ax.axis("off")
     return fig
 
 
-def frames_figure(frames: np.ndarray, frame_numbers: Sequence[int], title: str, columns: int = 5) -> Figure:
-    """A grid of video frames (K, H, W, 3) uint8, each labelled with its frame number."""
+def frames_figure(frames: np.ndarray, frame_numbers: Sequence[int], title: str, columns: int = 5,
+                  note: str = f"{SYNTHETIC_NOTE}: rendered frames", highlight: Sequence[int] = ()) -> Figure:
+    """A grid of video frames (K, H, W, 3) uint8, each labelled with its frame number; frames
+    whose number is in ``highlight`` get a red border (e.g. the K given to the reconstructor)."""
     k = len(frames)
     columns = min(columns, k)
     rows = int(np.ceil(k / columns))
@@ -50,8 +52,17 @@ def frames_figure(frames: np.ndarray, frame_numbers: Sequence[int], title: str, 
         ax.axis("off")
         if i < k:
             ax.imshow(frames[i])
-            ax.set_title(f"frame {int(frame_numbers[i])}", fontsize=8)
-    fig.suptitle(f"{title} ({SYNTHETIC_NOTE}: rendered frames)", fontsize=10)
+            picked = int(frame_numbers[i]) in set(map(int, highlight))
+            ax.set_title(f"frame {int(frame_numbers[i])}" + (" *" if picked else ""), fontsize=8,
+                         color="tab:red" if picked else "black")
+            if picked:
+                ax.axis("on")
+                ax.set_xticks([])
+                ax.set_yticks([])
+                for spine in ax.spines.values():
+                    spine.set_edgecolor("tab:red")
+                    spine.set_linewidth(2.0)
+    fig.suptitle(f"{title} ({note})", fontsize=10)
     return fig
 
 
@@ -86,6 +97,7 @@ def clouds_figure(
     azimuth: float = -60.0,
     max_points: int = 12_000,
     seed: int = 0,
+    note: str = SYNTHETIC_NOTE,
 ) -> Figure:
     """Point clouds side by side: label -> (points (M, 3), colors (M, 3) uint8 or None),
     all drawn in the same box ``bounds`` = (lo (3,), hi (3,)) and from the same viewpoint."""
@@ -101,7 +113,7 @@ def clouds_figure(
         ax.view_init(elev=elevation, azim=azimuth)
         _set_box(ax, lo, hi)
         ax.set_title(f"{label}\n{len(points)} points", fontsize=8)
-    fig.suptitle(f"{title} ({SYNTHETIC_NOTE})", fontsize=10)
+    fig.suptitle(f"{title} ({note})", fontsize=10)
     return fig
 
 

@@ -1,0 +1,227 @@
+"""The single-image-to-policy pipeline with the offline (synthetic) backends: layout, manifest,
+stage caching, settings changes, resume after an interrupted stage, and bad input."""
+
+from __future__ import annotations
+
+import json
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from vger_jax.pipeline import PipelineError, RunSettings, load_image, resize_image, run_pipeline
+
+SCENE = "table"
+
+
+def _settings(**overrides) -> RunSettings:
+    return RunSettings.smoke(scene=SCENE, **overrides)
+
+
+class _Log(list):
+    def __call__(self, line: str) -> None:
+        self.append(line)
+
+    def status(self, stage: str) -> str:
+        for line in self:
+            if f"] {stage}:" in line:
+                return line.split(f"] {stage}: ", 1)[1].split(" ")[0]
+        raise AssertionError(f"no log line for {stage}: {list(self)}")
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run") / "run"
+    log = _Log()
+    manifest = run_pipeline(None, out, _settings(arm=True), progress=False, log=log)
+    return out, manifest, log
+
+
+def test_every_stage_writes_its_output(finished_run):
+    out, manifest, log = finished_run
+    assert all(log.status(s) == "running" for s in ("input", "video", "reconstruction", "cloud", "udf", "rollout", "arm"))
+    frames = sorted((out / "video" / "frames").glob("*.png"))
+    assert len(frames) == 6 and np.asarray(Image.open(frames[0])).shape == (64, 64, 3)
+    assert json.loads((out / "reconstruction" / "selected.json").read_text())["indices"] == [0, 3, 5]
+    from vger_jax.cloud import load_cloud
+
+    cloud = load_cloud(out / "cloud" / "cloud.ply")
+    assert cloud.confidence is not None and cloud.colors is not None
+    assert len(cloud) == manifest["stages"]["cloud"]["n_points_kept"] < manifest["stages"]["cloud"]["n_points_raw"]
+    for path in ("single_view/cloud.ply", "udf/udf.json", "udf/fit.png", "rollout/trajectories.npz",
+                 "rollout/summary.json", "arm/arm_trajectories.npz", "report.md", "figures/input.png",
+                 "figures/frames.png", "figures/clouds.png"):
+        assert (out / path).is_file(), path
+
+
+def test_manifest_records_settings_versions_backends_and_synthetic(finished_run):
+    out, manifest, _ = finished_run
+    on_disk = json.loads((out / "manifest.json").read_text())
+    assert on_disk["synthetic"] is True and "synthetic" in on_disk["synthetic_note"]
+    assert on_disk["backends"] == {"video": "rendered", "fusion": "depth-fusion", "single_view": "single-view-depth"}
+    assert on_disk["settings"]["scene"] == SCENE and on_disk["settings"]["k_frames"] == 3
+    assert {"jax", "numpy", "vger_jax"} <= set(on_disk["versions"])
+    keys = [st["key"] for name, st in on_disk["stages"].items() if st["status"] != "skipped"]
+    assert len(set(keys)) == len(keys) and all(len(k) == 64 for k in keys)
+    assert "synthetic" in on_disk["stages"]["video"]["source"]
+
+
+def test_report_is_labelled_synthetic_and_links_existing_figures(finished_run):
+    out, _, _ = finished_run
+    report = (out / "report.md").read_text()
+    assert "**Synthetic run.**" in report
+    for section in ("## Video", "## Point clouds", "## Unsigned distance field", "## Policy rollouts", "## Arm"):
+        assert section in report
+    import re
+
+    links = re.findall(r"!\[[^\]]*\]\(([^)]+)\)", report)
+    assert len(links) >= 7 and all((out / link).is_file() for link in links), links
+
+
+def test_rerun_reuses_every_stage(finished_run):
+    out, manifest, _ = finished_run
+    before = {p: p.stat().st_mtime_ns for p in (out / "udf").glob("*") if p.is_file()}
+    log = _Log()
+    again = run_pipeline(None, out, _settings(arm=True), progress=False, log=log)
+    assert all(log.status(s) == "cached" for s in ("input", "video", "reconstruction", "cloud", "udf", "rollout", "arm"))
+    assert {p: p.stat().st_mtime_ns for p in before} == before
+    assert {k: v["key"] for k, v in again["stages"].items()} == {k: v["key"] for k, v in manifest["stages"].items()}
+
+
+def test_changed_setting_reruns_only_its_stage_and_keeps_the_old_output(finished_run, tmp_path):
+    import shutil
+
+    out = tmp_path / "copy"
+    shutil.copytree(finished_run[0], out)
+    log = _Log()
+    run_pipeline(None, out, _settings(arm=True, rollout_steps=120), progress=False, log=log)
+    assert log.status("udf") == "cached" and log.status("arm") == "cached" and log.status("rollout") == "running"
+    with np.load(out / "rollout" / "trajectories.npz") as z:
+        assert z["trajectories"].shape[1] == 121
+    previous = list((out / "previous").glob("rollout-*"))
+    assert len(previous) == 1 and (previous[0] / "trajectories.npz").is_file()
+    log = _Log()  # back to the first settings: restored, not recomputed
+    run_pipeline(None, out, _settings(arm=True), progress=False, log=log)
+    assert log.status("rollout") == "restored"
+    with np.load(out / "rollout" / "trajectories.npz") as z:
+        assert z["trajectories"].shape[1] == 151
+
+
+def test_interrupted_udf_fit_resumes_to_the_same_field(finished_run, tmp_path, monkeypatch):
+    """A crash inside the UDF stage: the re-run skips the finished stages, resumes the fit
+    from its checkpoint, and ends with parameters identical to the uninterrupted run's."""
+    import vger_jax.udf.train as train
+
+    out = tmp_path / "run"
+    original = train.Checkpointer.save
+    calls = {"n": 0}
+
+    def crash_after_first(self, *args, **kwargs):
+        original(self, *args, **kwargs)
+        calls["n"] += 1
+        if calls["n"] == 1:
+            raise KeyboardInterrupt("simulated crash")
+
+    monkeypatch.setattr(train.Checkpointer, "save", crash_after_first)
+    with pytest.raises(KeyboardInterrupt):
+        run_pipeline(None, out, _settings(arm=True), progress=False, log=_Log())
+    assert not (out / "udf" / "udf.json").exists()
+    assert json.loads((out / "manifest.json").read_text())["stages"]["cloud"]["status"] == "ran"
+    monkeypatch.setattr(train.Checkpointer, "save", original)
+    log = _Log()
+    run_pipeline(None, out, _settings(arm=False), progress=False, log=log)
+    assert log.status("cloud") == "cached"
+    assert any("udf: running (resuming)" in line for line in log)
+    reference = (finished_run[0] / "udf" / "udf_params.msgpack").read_bytes()
+    assert (out / "udf" / "udf_params.msgpack").read_bytes() == reference
+    assert not (out / "previous").exists()
+
+
+def test_given_image_replaces_frame_zero_and_conversions_are_recorded(tmp_path):
+    rgba = np.zeros((80, 120, 4), np.uint8)
+    rgba[..., 0] = 200
+    rgba[..., 3] = 255
+    rgba[:10, :10, 3] = 0
+    Image.fromarray(rgba, "RGBA").save(tmp_path / "photo.png")
+    out = tmp_path / "run"
+    settings = _settings(udf_steps=50, rollout_steps=20, n_starts=1, single_view="none")
+    with pytest.warns(UserWarning, match="RGBA"):
+        manifest = run_pipeline(tmp_path / "photo.png", out, settings, progress=False, log=_Log())
+    notes = manifest["stages"]["input"]["notes"]
+    assert any("RGBA" in n for n in notes) and any("resized 120x80 to 64x64" in n for n in notes)
+    frame0 = np.asarray(Image.open(out / "video" / "frames" / "000.png"))
+    assert frame0.shape == (64, 64, 3) and frame0[32, 32, 0] == 200
+    assert manifest["stages"]["single_view"]["status"] == "skipped"
+
+
+def test_load_image_converts_grayscale_and_16_bit(tmp_path):
+    Image.fromarray(np.full((40, 50), 77, np.uint8), "L").save(tmp_path / "gray.png")
+    with pytest.warns(UserWarning, match="converted L to RGB"):
+        image = load_image(tmp_path / "gray.png")
+    assert image.rgb.shape == (40, 50, 3) and np.all(image.rgb == 77)
+    Image.fromarray(np.full((40, 50), 4000, np.uint16)).save(tmp_path / "deep.png")
+    with pytest.warns(UserWarning, match="grayscale"):
+        deep = load_image(tmp_path / "deep.png")
+    assert deep.rgb.dtype == np.uint8 and deep.rgb.max() == 255
+
+
+@pytest.mark.parametrize("content, message", [(b"not an image at all", "not an image"), (None, "no such image")])
+def test_bad_image_files_are_named(tmp_path, content, message):
+    path = tmp_path / "photo.jpg"
+    if content is not None:
+        path.write_bytes(content)
+    with pytest.raises(PipelineError, match=message) as err:
+        load_image(path)
+    assert "photo.jpg" in str(err.value)
+
+
+def test_tiny_image_refused_and_huge_image_resized(tmp_path):
+    Image.fromarray(np.zeros((8, 8, 3), np.uint8)).save(tmp_path / "tiny.png")
+    with pytest.raises(PipelineError, match="8x8 pixels"):
+        load_image(tmp_path / "tiny.png")
+    huge = np.random.default_rng(0).integers(0, 255, (3000, 4000, 3), dtype=np.uint8)
+    small, note = resize_image(huge, 576, 576)
+    assert small.shape == (576, 576, 3) and "4000x3000" in note
+
+
+def test_bad_settings_name_the_problem():
+    with pytest.raises(PipelineError, match="unknown video backend 'sora'"):
+        RunSettings(video="sora", scene=SCENE)
+    with pytest.raises(PipelineError, match="unknown fusion backend"):
+        RunSettings(fusion="colmap", scene=SCENE)
+    with pytest.raises(PipelineError, match="pass --scene"):
+        RunSettings()
+    with pytest.raises(PipelineError, match="unknown scene"):
+        RunSettings(scene="kitchen")
+    with pytest.raises(PipelineError, match="arm needs geometry in metres"):
+        RunSettings(video="seva", fusion="dust3r", arm=True)
+    with pytest.raises(PipelineError, match="unknown UDF option"):
+        _settings(udf_options=(("widht", 3),))
+
+
+def test_no_point_above_the_confidence_threshold_suggests_one(tmp_path):
+    with pytest.raises(PipelineError, match=r"try threshold=.* or percentile=50"):
+        run_pipeline(None, tmp_path / "run", _settings(confidence_threshold=2.0), progress=False, log=_Log())
+    manifest = json.loads((tmp_path / "run" / "manifest.json").read_text())
+    assert manifest["stages"]["reconstruction"]["status"] == "ran" and "cloud" not in manifest["stages"]
+
+
+def test_folder_of_other_files_is_refused(tmp_path):
+    (tmp_path / "notes.txt").write_text("mine")
+    with pytest.raises(PipelineError, match="not a vger run"):
+        run_pipeline(None, tmp_path, _settings(), progress=False, log=_Log())
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes.txt"]
+
+
+def test_cli_run_exits_2_on_a_bad_image(tmp_path, capsys):
+    from vger_jax.cli import main
+
+    (tmp_path / "x.png").write_text("hello")
+    assert main(["run", str(tmp_path / "x.png"), "--scene", SCENE, "--out", str(tmp_path / "run")]) == 2
+    assert "not an image" in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(["run", "--fusion", "colmap", "--scene", SCENE]) == 2

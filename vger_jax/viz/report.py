@@ -1,0 +1,165 @@
+"""``report.md`` of a pipeline run: tables of every stage's numbers and the figures.
+
+Figures made here go into ``RUN_DIR/figures/`` (input view, frames with the K selected ones
+marked, the fused cloud beside the single-view baseline); the stages' own figures (``udf/fit.png``,
+``rollout/rollout.png``, ``rollout/vector_field.png``, ``arm/arm.png``) are linked where they are.
+A synthetic run says so at the top and in every figure title.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from vger_jax.storage import atomic_write_text
+
+REPORT_FILE = "report.md"
+FIGURES = "figures"
+
+
+def _json(path: Path) -> dict | None:
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def _fmt(value, digits: int = 4) -> str:
+    if value is None:
+        return "–"
+    if isinstance(value, float):
+        return f"{value:.{digits}g}"
+    return str(value)
+
+
+def _table(rows: list[tuple], header: tuple) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(_fmt(v) for v in row) + " |" for row in rows]
+    return lines + [""]
+
+
+def _figures(root: Path, manifest: dict) -> dict[str, str]:
+    """Makes the run-level figures; returns name -> path relative to ``root``."""
+    from vger_jax.cloud import load_cloud
+    from vger_jax.pipeline import read_png
+    from vger_jax.viz.scene_figures import clouds_figure, frames_figure, input_view_figure, save_figure
+
+    synthetic = manifest["synthetic"]
+    note = "synthetic scene" if synthetic else "real image"
+    out: dict[str, str] = {}
+    figures = root / FIGURES
+    if (root / "input" / "image.png").is_file():
+        image = read_png(root / "input" / "image.png")
+        save_figure(input_view_figure(image, "Input image", note=note), figures / "input.png")
+        out["input"] = f"{FIGURES}/input.png"
+    video = _json(root / "video" / "video.json")
+    selected = _json(root / "reconstruction" / "selected.json")
+    if video is not None:
+        names = video["frames"]
+        show = np.unique(np.linspace(0, len(names) - 1, min(len(names), 10)).round().astype(int))
+        if selected is not None:  # always show the frames the reconstructor saw
+            show = np.unique(np.concatenate([show, selected["indices"]]))[:15]
+        frames = np.stack([read_png(root / "video" / "frames" / names[i]) for i in show])
+        label = f"{'rendered' if video['synthetic'] else 'generated'} frames ({video['source']}); * = given to the reconstructor"
+        save_figure(frames_figure(frames, show, "Video", note=label,
+                                  highlight=() if selected is None else selected["indices"]), figures / "frames.png")
+        out["frames"] = f"{FIGURES}/frames.png"
+    clouds = {}
+    if (root / "cloud" / "cloud.ply").is_file():
+        c = load_cloud(root / "cloud" / "cloud.ply")
+        clouds["fused (filtered)"] = (c.points, c.colors)
+    if (root / "single_view" / "cloud.ply").is_file():
+        c = load_cloud(root / "single_view" / "cloud.ply")
+        clouds["single view"] = (c.points, c.colors)
+    if clouds:
+        every = np.concatenate([p for p, _ in clouds.values()])
+        lo, hi = np.percentile(every, 0.5, axis=0), np.percentile(every, 99.5, axis=0)
+        save_figure(clouds_figure(clouds, (lo, hi), "Point clouds", note=note), figures / "clouds.png")
+        out["clouds"] = f"{FIGURES}/clouds.png"
+    return out
+
+
+def write_report(root: str | Path, manifest: dict) -> Path:
+    """Writes ``root/report.md`` (and ``root/figures/``) from what the run folder holds."""
+    root = Path(root)
+    figs = _figures(root, manifest)
+    s = manifest["settings"]
+    lines = ["# VGER run report", ""]
+    if manifest["synthetic"]:
+        lines += [f"> **Synthetic run.** {manifest['synthetic_note']}.", ""]
+    lines += [f"- input: {manifest.get('image') or 'rendered input view of scene ' + str(s['scene'])}",
+              f"- backends: video `{s['video']}`, fusion `{s['fusion']}`, single view `{s['single_view']}`",
+              f"- device: {manifest['device']}; vger_jax {manifest['versions'].get('vger_jax', '?')}, "
+              f"jax {manifest['versions'].get('jax', '?')}; updated {manifest.get('updated') or manifest['created']}",
+              ""]
+    stage_rows = [(name, st["status"], round(st["seconds"], 1)) for name, st in manifest["stages"].items()]
+    lines += ["## Stages", ""] + _table(stage_rows, ("stage", "status", "seconds"))
+
+    info = _json(root / "input" / "input.json")
+    if info is not None:
+        lines += ["## Input", "", f"Source: {info['source']}; {info['shape'][1]}×{info['shape'][0]} pixels."]
+        lines += [f"- note: {n}" for n in info.get("notes", [])] + [""]
+        if "input" in figs:
+            lines += [f"![input view]({figs['input']})", ""]
+    video = _json(root / "video" / "video.json")
+    if video is not None:
+        lines += ["## Video", "", f"{len(video['frames'])} frames of {video['size'][0]}×{video['size'][1]} from "
+                  f"{video['source']} (camera path `{s['camera_preset'] or 'default'}`); K = {s['k_frames']} given "
+                  "to the reconstructor (frame 0, the input view, always).", ""]
+        if "frames" in figs:
+            lines += [f"![frames]({figs['frames']})", ""]
+    recon = _json(root / "reconstruction" / "reconstruction.json")
+    cloud = _json(root / "cloud" / "cloud.json")
+    single = _json(root / "single_view" / "single_view.json")
+    if recon is not None:
+        rows = [("fused", recon["source"], recon["n_points"], cloud["n_points_kept"] if cloud else None)]
+        if single is not None:
+            rows.append(("single view", single["source"], single["n_points"], single["n_points"]))
+        lines += ["## Point clouds", ""] + _table(rows, ("cloud", "from", "points", "kept after filter"))
+        if cloud is not None:
+            rule = (f"threshold {cloud['threshold']}" if cloud["threshold"] is not None else
+                    f"percentile {cloud['percentile']}" if cloud["percentile"] is not None else "the kind's default")
+            lines += [f"Confidence filter: {rule} (kind `{cloud['confidence_kind']}`).", ""]
+        if "clouds" in figs:
+            lines += [f"![clouds]({figs['clouds']})", ""]
+    fit = _json(root / "udf" / "metrics.json")
+    if fit is not None:
+        acc = fit["accuracy"]
+        td, box = acc["training_distribution"]["all"], acc.get("uniform_box", {}).get("all", {})
+        lines += ["## Unsigned distance field", "",
+                  f"SIREN, preset `{fit['preset']}`, {fit['steps']} steps, {fit['report']['n_points']} points, "
+                  f"{fit['wall_s']:.1f} s. Held-out |f − d| in normalised units (d by an exact KD-tree):", ""]
+        lines += _table([("training distribution", td.get("mean"), td.get("median"), td.get("p90")),
+                         ("uniform in the box", box.get("mean"), box.get("median"), box.get("p90"))],
+                        ("queries", "mean", "median", "p90"))
+        lines += ["![UDF slices and loss](udf/fit.png)", ""]
+    roll = _json(root / "rollout" / "rollout_metrics.json")
+    summary = _json(root / "rollout" / "summary.json")
+    if roll is not None:
+        sm = summary or roll["summary"]
+        rows = [("reached goal", sm["reached_fraction"]), ("collided (UDF < robot radius)", sm["collision_fraction"]),
+                ("min UDF value", sm["min_distance"]), ("mean path / straight line", sm["mean_path_ratio"]),
+                ("mean time to goal (s)", sm["mean_time_to_goal"])]
+        if "true_collision_fraction" in sm:
+            rows += [("collided with the true geometry", sm["true_collision_fraction"]),
+                     ("min clearance to the true geometry (m)", sm["true_min_clearance"])]
+        lines += ["## Policy rollouts", "",
+                  f"{roll['num_starts']} starts to goal {np.round(roll['goal'], 3).tolist()}, {roll['steps']} "
+                  f"{roll['integrator']} steps of {roll['dt']:g}.", ""] + _table(rows, ("metric", "value"))
+        lines += ["![trajectories](rollout/rollout.png)", "", "![vector field](rollout/vector_field.png)", ""]
+    arm = _json(root / "arm" / "arm_metrics.json")
+    if arm is not None:
+        rows = []
+        for mode, m in arm["modes"].items():
+            sm = m["summary"]
+            rows.append((mode, sm["reached_fraction"], sm["collision_fraction"], sm["min_clearance"],
+                         sm["mean_final_ee_error"], sm["position_limit_violations"] + sm["velocity_limit_violations"]))
+        lines += ["## Arm", "", f"{arm['model']} at base {np.round(arm['base_position'], 3).tolist()} "
+                  f"(yaw {arm['base_yaw']:.2f} rad), {arm['steps']} steps of {arm['dt']:g} s, {arm['integration']}.", ""]
+        lines += _table(rows, ("avoidance", "reached", "colliding", "min clearance (m)", "final EE error (m)",
+                               "limit violations"))
+        lines += [f"- warning: {w}" for w in arm["warnings"]]
+        lines += ["", "![arm](arm/arm.png)", ""]
+    lines += ["## Settings", "", "```json", json.dumps(s, indent=2), "```", ""]
+    path = root / REPORT_FILE
+    atomic_write_text(path, "\n".join(lines))
+    return path
