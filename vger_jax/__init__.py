@@ -74,6 +74,8 @@ from vger_jax.host import (  # noqa: E402
 )
 from vger_jax.metrics.reconstruction import chamfer_distance, icp_align, reconstruction_error  # noqa: E402
 from vger_jax.scenes import SCENE_NAMES, Scene, get_scene, render_views  # noqa: E402
+from vger_jax.parallel import batch_map, make_mesh, pad_batch, replicate, shard_batch, to_host  # noqa: E402
+from vger_jax.pipeline import PipelineError, RunSettings, load_image, run_pipeline  # noqa: E402
 
 __version__ = "0.1.0"
 
@@ -108,6 +110,10 @@ __all__ = [
     "SCENE_NAMES", "Scene", "get_scene", "render_views",
     # arm (resolved lazily)
     *_ARM_NAMES,
+    # scale-out over devices (jax.sharding)
+    "batch_map", "make_mesh", "pad_batch", "replicate", "shard_batch", "to_host",
+    # the pipeline: one image to a policy, cached stages
+    "PipelineError", "RunSettings", "load_image", "run_pipeline",
     # metrics
     "clearance", "collision", "discrete_frechet", "mean_squared_jerk", "normalized_frechet", "success",
     "chamfer_distance", "icp_align", "reconstruction_error",

@@ -14,6 +14,8 @@ Jitted once per (arm model, avoidance mode, steps, dynamics, substeps, recording
 dtypes, field/clearance pytree structure); new starts, goals, gains, base poses, dt or field
 parameters reuse the compiled program. ``jax.grad`` of any loss of the result w.r.t. q0,
 the goal, the controller's gains, the base pose or the field parameters works unchanged.
+``arm_rollout(..., mesh=make_mesh())`` splits the batch of starts over the mesh's devices
+(``vger_jax.parallel``).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ from vger_jax.arm.control import ArmController, joint_velocity
 from vger_jax.arm.kinematics import forward_kinematics
 from vger_jax.arm.model import Arm, check_configuration
 from vger_jax.numerics import safe_norm
+from vger_jax.parallel import batch_map
 from vger_jax.policy.metric import _concrete
 
 
@@ -178,6 +181,7 @@ def arm_rollout(
     goal_tolerance: float = 0.01,
     clearance_field: Any = None,
     record_spheres: bool = True,
+    mesh=None,
 ) -> ArmRollout:
     """Runs ``steps`` control steps of period ``dt`` (s) from each start configuration.
 
@@ -192,6 +196,10 @@ def arm_rollout(
         not evaluated.
     record_spheres: keep the sphere centres along the path (B, T+1, S, 3); turn off for
         large batches (the minima are kept either way).
+    mesh: a ``jax.sharding.Mesh`` (``vger_jax.parallel.make_mesh()``) to split the starts
+        (B, n) over its devices, everything else replicated; a batch that the device count
+        does not divide is padded and cut back (``vger_jax.parallel.batch_map``). None: one
+        device.
     """
     if not isinstance(steps, (int, np.integer)) or isinstance(steps, bool) or steps <= 0:
         raise ValueError(f"steps must be a positive int, got {steps!r}")
@@ -220,6 +228,13 @@ def arm_rollout(
             raise ValueError(f"with dynamics=True, dt must be a multiple of the model timestep {timestep}, got {c}")
     dt = jnp.asarray(dt, q0.dtype)
     goal_tolerance = jnp.asarray(goal_tolerance, q0.dtype)
+    if mesh is not None:
+        if q0.ndim != 2:
+            raise ValueError(f"arm_rollout with a mesh needs a batch of starts (B, {arm.n_joints}), got shape {q0.shape}")
+        return batch_map(_rollout_impl, arm, controller, q0, dt, goal_tolerance, clearance_field, mesh=mesh,
+                         in_axes=(None, None, 0, None, None, None),
+                         static={"steps": int(steps), "dynamics": bool(dynamics), "substeps": substeps,
+                                 "record_spheres": bool(record_spheres)})
     return _rollout_jit(arm, controller, q0, dt, goal_tolerance, clearance_field, steps=int(steps),
                         dynamics=bool(dynamics), substeps=substeps, record_spheres=bool(record_spheres))
 

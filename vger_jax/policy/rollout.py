@@ -15,6 +15,8 @@ A trajectory that comes within ``goal_tolerance`` of the goal holds still from t
 Long horizons with ``remat_chunk=C`` run as a scan over chunks of C steps, each under
 ``jax.checkpoint``: reverse mode then stores one carry per chunk plus one chunk's
 intermediates, instead of every step's SIREN activations.
+``rollout(..., mesh=make_mesh())`` splits the batch of starts over the mesh's devices
+(``vger_jax.parallel``); each device integrates its own starts, with no communication.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ import numpy as np
 from flax import struct
 
 from vger_jax.numerics import safe_norm
+from vger_jax.parallel import batch_map
 from vger_jax.policy.metric import _concrete
 
 INTEGRATORS = ("euler", "rk4")
@@ -154,8 +157,16 @@ def _rollout_impl(policy, start, dt, goal_tolerance, *, steps, integrator, remat
     return Rollout(goal_distance=_clearance(policy.field, policy.goal), **per_start)
 
 
+def _rollout_rows(policy, start, dt, goal_tolerance, *, steps, integrator, remat_chunk) -> dict:
+    """The per-start fields for a batch of starts (B, 3): what ``batch_map`` shards."""
+    _TRACE_COUNT[0] += 1
+    one = lambda s: _rollout_one(policy, s, dt, goal_tolerance, steps=steps, integrator=integrator, remat_chunk=remat_chunk)
+    return jax.vmap(one)(start)
+
+
 _TRACE_COUNT = [0]
 _rollout_jit = jax.jit(_rollout_impl, static_argnames=("steps", "integrator", "remat_chunk"))
+_goal_distance_jit = jax.jit(lambda field, goal: _clearance(field, goal))
 
 
 def rollout(
@@ -167,6 +178,7 @@ def rollout(
     integrator: str = "euler",
     goal_tolerance: float = 1e-2,
     remat_chunk: int | None = None,
+    mesh=None,
 ) -> Rollout:
     """Integrates x' = policy(x) from ``start`` for ``steps`` fixed steps of ``dt``.
 
@@ -177,6 +189,9 @@ def rollout(
     goal_tolerance: world units (>= 0); within it a trajectory holds still.
     remat_chunk: if set, checkpoint every chunk of this many steps (bounded memory for
         reverse-mode gradients over long horizons); None: plain scan.
+    mesh: a ``jax.sharding.Mesh`` (``vger_jax.parallel.make_mesh()``) to split the starts
+        (B, 3) over its devices, the policy replicated; a batch that the device count does
+        not divide is padded and cut back (``vger_jax.parallel.batch_map``). None: one device.
 
     Validation happens here, before tracing, with ValueErrors that name the argument; values
     that are tracers (inside the caller's jit/vmap/grad) are checked for shape only.
@@ -209,6 +224,13 @@ def rollout(
             raise ValueError(f"{name} must be finite and {'>= 0' if lower_ok else '> 0'}, got {concrete}")
     dt = jnp.asarray(dt, start.dtype)
     goal_tolerance = jnp.asarray(goal_tolerance, start.dtype)
+    if mesh is not None:
+        if start.ndim != 2:
+            raise ValueError(f"rollout with a mesh needs a batch of starts (B, 3), got shape {start.shape}")
+        rows = batch_map(_rollout_rows, policy, start, dt, goal_tolerance, mesh=mesh, in_axes=(None, 0, None, None),
+                         static={"steps": int(steps), "integrator": integrator,
+                                 "remat_chunk": None if remat_chunk is None else int(remat_chunk)})
+        return Rollout(goal_distance=_goal_distance_jit(policy.field, policy.goal), **rows)
     return _rollout_jit(
         policy, start, dt, goal_tolerance, steps=int(steps), integrator=integrator,
         remat_chunk=None if remat_chunk is None else int(remat_chunk),
