@@ -35,6 +35,7 @@ from vger_jax.policy import (  # noqa: E402
     MetricPolicy,
     PolicyConfig,
     Rollout,
+    RolloutLossConfig,
     box,
     capsule,
     check_problem,
@@ -48,6 +49,7 @@ from vger_jax.policy import (  # noqa: E402
     plane,
     point_cloud_distance,
     rollout,
+    rollout_loss,
     sphere,
     union,
 )
@@ -102,7 +104,7 @@ __all__ = [
     # policy
     "MetricPolicy", "PolicyConfig", "Rollout", "box", "capsule", "check_problem", "cylinder", "fit_base_ds",
     "goal_attractor", "learned_base_ds", "make_policy", "make_step_function", "metric_tensor", "plane",
-    "point_cloud_distance", "rollout", "sphere", "union",
+    "point_cloud_distance", "rollout", "rollout_loss", "RolloutLossConfig", "sphere", "union",
     # host interface and offline (synthetic) backends
     "Cameras", "DepthFusion", "Reconstruction", "Reconstructor", "RenderedVideo", "SingleViewDepth", "Video",
     "VideoGenerator", "camera_path", "filter_by_confidence", "subsample_frames",

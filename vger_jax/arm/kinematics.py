@@ -40,7 +40,9 @@ class ArmKinematics:
 def _site_kinematics(arm: Arm, q: jax.Array) -> tuple[jax.Array, jax.Array]:
     """One configuration q (n,) -> positions (P, 3) and Jacobians (P, 3, n) in the base frame
     for the P = S + 1 sites (the spheres, then the end effector)."""
-    from mujoco import mjx
+    from vger_jax.arm.model import import_mjx
+
+    mjx = import_mjx()
 
     spec = arm.spec
     model = spec.mjx_model(q.dtype)

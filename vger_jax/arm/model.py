@@ -42,6 +42,22 @@ HOME_KEY = "home"
 WORKSPACE_SAMPLES = 8192  # random configurations behind the reach estimate
 
 
+def import_mjx():
+    """``mujoco.mjx``, imported with its stdout silenced: without the optional ``warp``
+    package, mjx prints "Failed to import warp" lines on import, which are noise here (the
+    project uses MJX's JAX backend only)."""
+    import contextlib
+    import io
+    import sys
+
+    if "mujoco.mjx" not in sys.modules:
+        with contextlib.redirect_stdout(io.StringIO()):
+            from mujoco import mjx  # noqa: F401
+    from mujoco import mjx
+
+    return mjx
+
+
 class ArmModelError(ValueError):
     """An unknown model name, a model file that breaks the conventions, or a bad base pose."""
 
@@ -112,7 +128,7 @@ class ArmSpec:
         """
         key = jnp.dtype(dtype).name
         if key not in self._mjx_models:
-            from mujoco import mjx
+            mjx = import_mjx()
 
             # Concrete arrays even when first asked for inside a trace (a cached tracer
             # would leak into the next program).

@@ -84,7 +84,9 @@ def _rollout_one(arm: Arm, controller: ArmController, q0, dt, goal_tolerance, cl
     radius = arm.sphere_radius.astype(q0.dtype)
 
     if dynamics:
-        from mujoco import mjx
+        from vger_jax.arm.model import import_mjx
+
+        mjx = import_mjx()
 
         model = arm.spec.mjx_model(q0.dtype)
         zeros = jnp.zeros_like(q0)

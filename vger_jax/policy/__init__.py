@@ -46,9 +46,16 @@ from vger_jax.policy.metric import (
     qp_objective,
     qp_velocity,
 )
+from vger_jax.policy.losses import TERMS as LOSS_TERMS
+from vger_jax.policy.losses import RolloutLossConfig, combine_terms, rollout_loss, rollout_loss_terms
 from vger_jax.policy.rollout import INTEGRATORS, Rollout, check_problem, integrate_step, make_step_function, rollout
 
 __all__ = [
+    "LOSS_TERMS",
+    "RolloutLossConfig",
+    "combine_terms",
+    "rollout_loss",
+    "rollout_loss_terms",
     "Box",
     "Capsule",
     "Cylinder",
