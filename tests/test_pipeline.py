@@ -72,7 +72,8 @@ def test_report_is_labelled_synthetic_and_links_existing_figures(finished_run):
     out, _, _ = finished_run
     report = (out / "report.md").read_text()
     assert "**Synthetic run.**" in report
-    for section in ("## Video", "## Point clouds", "## Unsigned distance field", "## Policy rollouts", "## Arm"):
+    for section in ("## Video", "## Point clouds", "## Uncertainty", "## Unsigned distance field", "## Policy rollouts",
+                    "## Arm"):
         assert section in report
     import re
 
@@ -225,3 +226,25 @@ def test_cli_run_exits_2_on_a_bad_image(tmp_path, capsys):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         assert main(["run", "--fusion", "colmap", "--scene", SCENE]) == 2
+
+
+def test_uncertainty_radius_reruns_only_the_rollout_and_zero_is_the_paper(finished_run, tmp_path):
+    import shutil
+
+    from vger_jax.uncertainty import load_point_uncertainty
+
+    out = tmp_path / "copy"
+    shutil.copytree(finished_run[0], out)
+    points, u, meta = load_point_uncertainty(out / "cloud")
+    assert len(points) == finished_run[1]["stages"]["cloud"]["n_points_kept"] and 0 <= u.min() <= u.max() <= 1
+    assert meta["synthetic"] is True
+    log = _Log()
+    run_pipeline(None, out, _settings(arm=True, uncertainty_radius=0.05), progress=False, log=log)
+    assert log.status("udf") == "cached" and log.status("rollout") == "running"
+    metrics = json.loads((out / "rollout" / "rollout_metrics.json").read_text())
+    assert metrics["uncertainty_radius"] == 0.05
+    paper = json.loads((finished_run[0] / "rollout" / "rollout_metrics.json").read_text())
+    assert paper["uncertainty_radius"] == 0.0
+    assert metrics["per_trajectory"]["start"] == paper["per_trajectory"]["start"]
+    with np.load(out / "rollout" / "trajectories.npz") as a, np.load(finished_run[0] / "rollout" / "trajectories.npz") as b:
+        assert not np.array_equal(a["trajectories"], b["trajectories"])  # the policy saw f - r u(x), not f

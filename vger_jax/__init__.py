@@ -78,6 +78,15 @@ from vger_jax.metrics.reconstruction import chamfer_distance, icp_align, reconst
 from vger_jax.scenes import SCENE_NAMES, Scene, get_scene, render_views  # noqa: E402
 from vger_jax.parallel import batch_map, make_mesh, pad_batch, replicate, shard_batch, to_host  # noqa: E402
 from vger_jax.pipeline import PipelineError, RunSettings, load_image, run_pipeline  # noqa: E402
+from vger_jax.sweep import SweepResult, policy_sweep, scene_problem, udf_problem, udf_sweep  # noqa: E402
+from vger_jax.uncertainty import (  # noqa: E402
+    HallucinatingFusion,
+    UncertaintyConfig,
+    inflate,
+    point_uncertainty,
+    uncertainty_aware_field,
+    uncertainty_field,
+)
 
 __version__ = "0.1.0"
 
@@ -116,6 +125,11 @@ __all__ = [
     "batch_map", "make_mesh", "pad_batch", "replicate", "shard_batch", "to_host",
     # the pipeline: one image to a policy, cached stages
     "PipelineError", "RunSettings", "load_image", "run_pipeline",
+    # sweeps: jit(vmap(...)) over configurations
+    "SweepResult", "policy_sweep", "scene_problem", "udf_problem", "udf_sweep",
+    # beyond the paper: uncertainty-aware fields (synthetic hallucination model to measure them)
+    "HallucinatingFusion", "UncertaintyConfig", "inflate", "point_uncertainty", "uncertainty_aware_field",
+    "uncertainty_field",
     # metrics
     "clearance", "collision", "discrete_frechet", "mean_squared_jerk", "normalized_frechet", "success",
     "chamfer_distance", "icp_align", "reconstruction_error",

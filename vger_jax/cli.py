@@ -10,12 +10,14 @@ from typing import Annotated, Literal, Optional
 import tyro
 
 Preset = Literal["quick", "paper"]
+DEMO_SCENE = "cabinet"
 
 
 def demo(out: Path = Path("runs/demo"), preset: Optional[Preset] = None, seed: int = 0, smoke: bool = False) -> None:
-    """Runs the main job end to end on the embedded default, the synthetic "table" scene: its
-    input view, a rendered orbit video, depth fusion of K = 10 frames (and a single-view
-    baseline), the UDF, policy rollouts from several starts, and the Panda arm. Writes a run
+    """Runs the main job end to end on the embedded default, the synthetic "cabinet" scene
+    (the paper's example: reach the front of a cabinet from behind it, which the input view
+    does not see): its input view, a rendered orbit video, depth fusion of K = 10 frames (and a
+    single-view baseline), the UDF, policy rollouts from several starts, and the Panda arm. Writes a run
     folder (see `vger run`) with report.md and prints where everything is. Everything in it is
     synthetic and labelled so. About 3-5 minutes on a 2-core CPU; re-running resumes or reuses.
 
@@ -31,8 +33,8 @@ def demo(out: Path = Path("runs/demo"), preset: Optional[Preset] = None, seed: i
 
     preset = preset or ("quick" if jax.default_backend() == "cpu" else "paper")
     make = RunSettings.smoke if smoke else RunSettings
-    settings = make(scene="table", arm=True, udf_preset=preset, seed=seed)
-    print(f"vger demo: synthetic scene 'table' -> rendered video -> depth fusion -> UDF ({preset}) -> policy -> arm"
+    settings = make(scene=DEMO_SCENE, arm=True, udf_preset=preset, seed=seed)
+    print(f"vger demo: synthetic scene '{DEMO_SCENE}' -> rendered video -> depth fusion -> UDF ({preset}) -> policy -> arm"
           + ("  [smoke settings]" if smoke else ""))
     manifest = run_pipeline(None, out, settings)
     print(summarize_run(manifest, out))
@@ -59,6 +61,7 @@ def run(
     n_starts: int = 16,
     rollout_steps: int = 1000,
     dt: float = 0.01,
+    uncertainty_radius: float = 0.0,
     arm: bool = False,
     arm_steps: int = 600,
     seed: int = 0,
@@ -99,6 +102,8 @@ def run(
         n_starts: Random rollout starts (plus the scene task's start).
         rollout_steps: Rollout steps.
         dt: Rollout step size.
+        uncertainty_radius: Beyond the paper: the policy avoids f - r*u(x), u the uncertainty of the
+            geometry (low confidence, far from the input view); r in normalised units, 0 = the paper.
         arm: Also drive the Panda arm (synthetic scenes only: needs metres).
         arm_steps: Arm control steps.
         seed: Seed of every random choice.
@@ -120,7 +125,8 @@ def run(
         camera_preset=camera_preset, k_frames=k_frames, confidence_threshold=confidence_threshold,
         confidence_percentile=confidence_percentile, n_points=n_points,
         udf_preset=preset or ("quick" if jax.default_backend() == "cpu" else "paper"), udf_steps=steps,
-        far_fraction=far_fraction, goal=goal, n_starts=n_starts, rollout_steps=rollout_steps, dt=dt, arm=arm,
+        far_fraction=far_fraction, goal=goal, n_starts=n_starts, rollout_steps=rollout_steps, dt=dt,
+        uncertainty_radius=uncertainty_radius, arm=arm,
         arm_steps=arm_steps, seed=seed, weights=tuple(pairs), torch_device=torch_device)
     manifest = run_pipeline(image, out, settings)
     print(summarize_run(manifest, out))
@@ -177,6 +183,8 @@ def rollout(
     integrator: Literal["euler", "rk4"] = "rk4",
     goal_tolerance: float = 0.02,
     seed: int = 0,
+    uncertainty_radius: float = 0.0,
+    uncertainty_dir: Optional[Path] = None,
 ) -> None:
     """Rolls the metric-modulated policy out on a trained UDF towards GOAL.
 
@@ -195,11 +203,15 @@ def rollout(
         integrator: euler or rk4.
         goal_tolerance: Distance at which a trajectory counts as arrived and holds still.
         seed: Seed for the random starts.
+        uncertainty_radius: Beyond the paper: run the policy on f - r*u(x), r in normalised units
+            (0 = the paper's policy); u(x) from point_uncertainty.npz (written by `vger run` in its cloud/).
+        uncertainty_dir: Folder holding point_uncertainty.npz (default: UDF_DIR).
     """
     from vger_jax.policy.command import rollout_command, summarize_rollout
 
     metrics = rollout_command(udf_dir, goal, out=out, start=start, random_starts=random_starts, steps=steps,
-                              dt=dt, integrator=integrator, goal_tolerance=goal_tolerance, seed=seed)
+                              dt=dt, integrator=integrator, goal_tolerance=goal_tolerance, seed=seed,
+                              uncertainty_radius=uncertainty_radius, uncertainty_dir=uncertainty_dir)
     print(summarize_rollout(metrics, out))
 
 
@@ -249,7 +261,64 @@ def arm(
     print(summarize_arm(metrics, out))
 
 
-COMMANDS = {"demo": demo, "run": run, "fit": fit, "rollout": rollout, "arm": arm}
+def sweep(
+    kind: Annotated[Literal["udf", "policy"], tyro.conf.Positional, tyro.conf.arg(metavar="KIND")],
+    out: Path,
+    grid: Annotated[tuple[tuple[str, ...], ...], tyro.conf.UseAppendAction, tyro.conf.arg(metavar="NAME=V1,V2")] = (),
+    seeds: int = 1,
+    seed: int = 0,
+    steps: Optional[int] = None,
+    cloud: Optional[Path] = None,
+    preset: Preset = "quick",
+    udf_dir: Optional[Path] = None,
+    scene: Optional[str] = None,
+    goal: Optional[tuple[float, float, float]] = None,
+    starts: int = 32,
+    retry_failed: bool = False,
+    shard: bool = False,
+) -> None:
+    """Hyperparameter sweep: every grid point x seed; the configurations that share shapes run
+    in one vmapped compile (shape-changing settings in separate compiles). Writes into OUT:
+    sweep.csv, sweep.json, sweep.png (heatmap for a 2-D grid), sweep_spec.json and groups/
+    (finished groups, so an interrupted sweep resumes; a different grid is refused). A failed
+    configuration (NaN, error) is recorded as failed, not fatal.
+
+    udf: fits to CLOUD (default: the embedded synthetic default cloud) from the PRESET; grid
+    names are UDFConfig fields (sigma_max, omega0, learning_rate, alpha_eik, width, ...).
+    policy: rollouts on a `vger fit` folder (--udf-dir, --goal) or on a synthetic --scene's
+    exact geometry (its tasks' goals); grid names are PolicyConfig fields (k, beta, eps, gain,
+    max_speed) and rollout settings (steps, dt, integrator, goal_tolerance, robot_radius).
+
+    Args:
+        kind: udf or policy.
+        out: Sweep folder.
+        grid: NAME=V1,V2,... entries (repeat --grid, or several after one --grid).
+        seeds: Seeds per grid point (seed, seed+1, ...).
+        seed: First seed.
+        steps: Training steps (udf) or rollout steps (policy) for every configuration.
+        cloud: Point cloud of a udf sweep.
+        preset: Base UDF recipe of a udf sweep.
+        udf_dir: `vger fit` folder of a policy sweep.
+        scene: Synthetic scene of a policy sweep (exact geometry).
+        goal: Goal X Y Z of a policy sweep on --udf-dir (cloud units).
+        starts: Random starts per seed (policy).
+        retry_failed: Re-run groups that failed with an error last time.
+        shard: Shard each group's configurations over all local devices (jax.sharding mesh).
+    """
+    from vger_jax.sweep.command import summarize_sweep, sweep_command
+
+    mesh = None
+    if shard:
+        from vger_jax.parallel import make_mesh
+
+        mesh = make_mesh()
+    report = sweep_command(kind, [g for gs in grid for g in gs], seeds, out, seed=seed, steps=steps, cloud=cloud,
+                           preset=preset, udf_dir=udf_dir, scene=scene, goal=goal, starts=starts,
+                           retry_failed=retry_failed, mesh=mesh)
+    print(summarize_sweep(report, out))
+
+
+COMMANDS = {"demo": demo, "run": run, "fit": fit, "rollout": rollout, "arm": arm, "sweep": sweep}
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:

@@ -90,6 +90,8 @@ class RunSettings:
         real image the free-space point farthest from the cloud in its box).
       n_starts: random starts of the rollouts (plus the scene's task start, when there is one).
       rollout_steps, dt, integrator: the rollout.
+      uncertainty_radius: beyond the paper, the policy avoids f − r·u(x) with u(x) from the
+        per-point uncertainty (``vger_jax.uncertainty``); r in normalised units, 0 = the paper.
       arm: also drive the Panda arm (needs metric geometry: synthetic scenes only).
       arm_steps: control steps of the arm.
       seed: seed of every random choice.
@@ -117,6 +119,7 @@ class RunSettings:
     rollout_steps: int = 1000
     dt: float = 0.01
     integrator: str = "rk4"
+    uncertainty_radius: float = 0.0
     arm: bool = False
     arm_steps: int = 600
     seed: int = 0
@@ -159,6 +162,8 @@ class RunSettings:
         if self.arm and self.scene is None:
             raise PipelineError("the arm needs geometry in metres; real reconstructions have arbitrary scale. "
                                 "Use --arm with a synthetic --scene only")
+        if not (np.isfinite(self.uncertainty_radius) and self.uncertainty_radius >= 0):
+            raise PipelineError(f"uncertainty_radius must be finite and >= 0, got {self.uncertainty_radius}")
         if self.confidence_threshold is not None and self.confidence_percentile is not None:
             raise PipelineError("give confidence_threshold or confidence_percentile, not both")
         object.__setattr__(self, "weights", tuple(sorted((str(k), str(v)) for k, v in dict(self.weights).items())))
@@ -661,11 +666,16 @@ class Pipeline:
             raise PipelineError(f"{self.run.root / 'reconstruction' / 'raw.npz'}: {err} "
                                 "(pass --confidence-threshold or --confidence-percentile)") from err
         cloud = kept.to_point_cloud()
+        from vger_jax.uncertainty import point_uncertainty, save_point_uncertainty
+
+        u = point_uncertainty(kept)
+        save_point_uncertainty(folder, kept.points, u, synthetic=kept.synthetic, source=kept.source)
         comment = "synthetic (offline backend)" if recon.synthetic else f"reconstructed by {recon.source}"
         save_cloud(folder / "cloud.ply", cloud, comments=(f"vger_jax cloud: {comment}",))
         info = {"n_points_raw": len(recon), "n_points_kept": len(kept), "confidence_kind": recon.confidence_kind,
                 "threshold": s.confidence_threshold, "percentile": s.confidence_percentile,
-                "bounds": [cloud.points.min(0).tolist(), cloud.points.max(0).tolist()], "synthetic": bool(recon.synthetic)}
+                "bounds": [cloud.points.min(0).tolist(), cloud.points.max(0).tolist()], "synthetic": bool(recon.synthetic),
+                "uncertainty": {"mean": float(u.mean()), "p90": float(np.percentile(u, 90)), "max": float(u.max())}}
         atomic_write_json(folder / "cloud.json", info)
         self.log(f"    kept {len(kept)} of {len(recon)} points ({recon.confidence_kind} confidence)")
         return {**info, "manifest": {"n_points_kept": len(kept), "n_points_raw": len(recon)}}
@@ -729,7 +739,8 @@ class Pipeline:
         if not starts:
             raise PipelineError("no rollout starts: set n_starts > 0 or give a goal of a scene task")
         metrics = rollout_command(self.run.root / "udf", goal, out=folder, start=np.stack(starts), steps=s.rollout_steps,
-                                  dt=s.dt, integrator=s.integrator, seed=s.seed)
+                                  dt=s.dt, integrator=s.integrator, seed=s.seed, uncertainty_radius=s.uncertainty_radius,
+                                  uncertainty_dir=self.run.root / "cloud")
         summary = dict(metrics["summary"])
         if scene is not None:
             summary.update(self._true_geometry(folder, scene))
@@ -797,7 +808,8 @@ class Pipeline:
         self._stage("udf", {"preset": s.udf_preset, "steps": s.udf_steps, "n_points": s.n_points,
                             "far_fraction": s.far_fraction, "options": dict(s.udf_options), "seed": s.seed}, ("cloud",), self._udf, resumable=True)
         self._stage("rollout", {"goal": s.goal, "n_starts": s.n_starts, "steps": s.rollout_steps, "dt": s.dt,
-                                "integrator": s.integrator, "seed": s.seed, "scene": s.scene}, ("udf",), self._rollout)
+                                "integrator": s.integrator, "seed": s.seed, "scene": s.scene,
+                                "uncertainty_radius": s.uncertainty_radius}, ("udf",), self._rollout)
         if s.arm:
             self._stage("arm", {"goal": s.goal, "steps": s.arm_steps, "seed": s.seed, "scene": s.scene}, ("udf",),
                         self._arm)

@@ -72,6 +72,8 @@ def rollout_command(
     min_start_clearance: float = 0.05,
     config=None,
     robot_radius: float = 0.02,
+    uncertainty_radius: float = 0.0,
+    uncertainty_dir=None,
 ) -> dict:
     """Rolls the metric-modulated policy of the UDF in ``udf_dir`` out towards ``goal`` (3,).
 
@@ -83,7 +85,12 @@ def rollout_command(
     reached_step, path_length, min_distance, dt), rollout_metrics.json, rollout.png
     (trajectories over the cloud + a field slice through the goal) and vector_field.png
     (base vs modulated flow on that slice). A trajectory counts as colliding when its
-    minimum field value falls below ``robot_radius``. Returns the metrics dictionary.
+    minimum field value falls below ``robot_radius``.
+
+    ``uncertainty_radius`` r > 0 (normalised units; beyond the paper) runs the policy on
+    f − r·u(x) instead of f, with u(x) from the per-point uncertainty in ``uncertainty_dir``
+    (``point_uncertainty.npz``; default ``udf_dir``); r = 0 is the paper's policy, unchanged.
+    Returns the metrics dictionary.
     """
     import jax
     import jax.numpy as jnp
@@ -103,6 +110,12 @@ def rollout_command(
 
     t0 = time.perf_counter()
     field, points = _load_udf(udf_dir)
+    if uncertainty_radius:
+        from vger_jax.uncertainty import UncertaintyConfig, load_point_uncertainty, uncertainty_aware_field
+
+        u_points, u, _ = load_point_uncertainty(uncertainty_dir or udf_dir)
+        field = uncertainty_aware_field(field, u_points, u, UncertaintyConfig(radius=float(uncertainty_radius)),
+                                        scale=float(field.scale))
     if points is not None and len(points):
         lo, hi = np.minimum(points.min(0), goal), np.maximum(points.max(0), goal)
         pad = 0.1 * float(np.max(hi - lo))
@@ -141,6 +154,7 @@ def rollout_command(
         "integrator": integrator,
         "goal_tolerance": float(goal_tolerance),
         "robot_radius": float(robot_radius),
+        "uncertainty_radius": float(uncertainty_radius),
         "policy_config": {k: getattr(config, k) for k in config.__dataclass_fields__},
         "warnings": warnings,
         "summary": {

@@ -47,33 +47,53 @@ def surface_indices(key: jax.Array, step: jax.Array, n: int, batch: int, steps_p
     return jax.lax.dynamic_slice(perm, (within * batch,), (batch,))
 
 
-def noisy_queries(key: jax.Array, surface: jax.Array, per_point: int, sigma_min: float,
-                  sigma_max: float) -> jax.Array:
-    """Queries (B_s·per_point, 3) around surface points (B_s, 3), log-uniform σ per query."""
+def _log(v):
+    # Python numbers keep the float64 log of the original code; arrays (a sweep's traced σ) take jnp.
+    return math.log(v) if isinstance(v, (int, float)) else jnp.log(v)
+
+
+def noisy_queries(key: jax.Array, surface: jax.Array, per_point: int, sigma_min: float | jax.Array,
+                  sigma_max: float | jax.Array) -> jax.Array:
+    """Queries (B_s·per_point, 3) around surface points (B_s, 3), log-uniform σ per query.
+    σ_min, σ_max: floats, or () arrays (traced in a hyperparameter sweep)."""
     centres = jnp.repeat(surface, per_point, axis=0)
     k_sigma, k_eps = jax.random.split(key)
     log_sigma = jax.random.uniform(k_sigma, (centres.shape[0], 1), centres.dtype,
-                                   math.log(sigma_min), math.log(sigma_max))
+                                   _log(sigma_min), _log(sigma_max))
     eps = jax.random.normal(k_eps, centres.shape, centres.dtype)
     return centres + jnp.exp(log_sigma) * eps
+
+
+def sample_step(points: jax.Array, step: jax.Array, surface_key: jax.Array, noise_key: jax.Array, *,
+                surface_batch: int, steps_per_epoch: int, queries_per_point: int, far_fraction: float,
+                sigma_min: float | jax.Array, sigma_max: float | jax.Array,
+                box_margin: float | jax.Array) -> Batches:
+    """The batch of one step: surface (B_s, 3), queries (B_q, 3). points (N, 3), normalised.
+
+    The shape settings (batch sizes, ``far_fraction``) are static; the keys and σ_min, σ_max,
+    box_margin may be traced arrays, so a sweep can ``vmap`` this over seeds and noise scales.
+    """
+    idx = surface_indices(surface_key, step, points.shape[0], surface_batch, steps_per_epoch)
+    surface = points[idx]
+    k_step = jax.random.fold_in(noise_key, step)
+    queries = noisy_queries(k_step, surface, queries_per_point, sigma_min, sigma_max)
+    n_far = int(round(far_fraction * queries.shape[0]))
+    if n_far:
+        far = jax.random.uniform(jax.random.fold_in(k_step, 1), (n_far, 3), queries.dtype,
+                                 -box_margin, box_margin)
+        queries = jnp.concatenate([queries[: queries.shape[0] - n_far], far])
+    return Batches(surface, queries)
 
 
 def sample_chunk(points: jax.Array, config: UDFConfig, first_step: jax.Array, n_steps: int) -> Batches:
     """Batches for steps first_step … first_step + n_steps − 1. points (N, 3), normalised."""
     _, k_surf, k_noise = stream_keys(config.seed)
-    n = points.shape[0]
 
     def one(step):
-        idx = surface_indices(k_surf, step, n, config.surface_batch, config.steps_per_epoch)
-        surface = points[idx]
-        k_step = jax.random.fold_in(k_noise, step)
-        queries = noisy_queries(k_step, surface, config.queries_per_point, config.sigma_min, config.sigma_max)
-        n_far = int(round(config.far_fraction * queries.shape[0]))
-        if n_far:
-            far = jax.random.uniform(jax.random.fold_in(k_step, 1), (n_far, 3), queries.dtype,
-                                     -config.box_margin, config.box_margin)
-            queries = jnp.concatenate([queries[: queries.shape[0] - n_far], far])
-        return Batches(surface, queries)
+        return sample_step(points, step, k_surf, k_noise, surface_batch=config.surface_batch,
+                           steps_per_epoch=config.steps_per_epoch, queries_per_point=config.queries_per_point,
+                           far_fraction=config.far_fraction, sigma_min=config.sigma_min,
+                           sigma_max=config.sigma_max, box_margin=config.box_margin)
 
     steps = first_step + jnp.arange(n_steps)
     return jax.vmap(one)(steps)

@@ -61,7 +61,11 @@ def make_optimizer(config: UDFConfig) -> optax.GradientTransformation:
 
 def udf_loss(params, module: Siren, config: UDFConfig, surface: jax.Array, queries: jax.Array,
              targets: jax.Array):
-    """Returns (L, (L, L_fit, L_surf, L_eik)). surface (B_s,3), queries (B_q,3), targets (B_q,)."""
+    """Returns (L, (L, L_fit, L_surf, L_eik)). surface (B_s,3), queries (B_q,3), targets (B_q,).
+
+    Only ``config.alpha_surf`` and ``config.alpha_eik`` are read: any object with those two
+    attributes will do, floats or () arrays (a sweep passes traced loss weights).
+    """
     f = lambda x: module.apply({"params": params}, x)
     f_surface = f(surface)
     f_q, grad_q = jax.vmap(jax.value_and_grad(f))(queries)
@@ -80,11 +84,13 @@ def init_state(config: UDFConfig) -> TrainState:
                       opt_state=make_optimizer(config).init(params))
 
 
-def make_train_chunk(config: UDFConfig) -> Callable:
-    """Returns jitted ``train_chunk(state, batches, targets) -> (state, losses (S, 4))``."""
-    module = siren_for(config)
-    optimizer = make_optimizer(config)
-    grad_fn = jax.grad(functools.partial(udf_loss, module=module, config=config), has_aux=True)
+def make_train_step(module: Siren, optimizer: optax.GradientTransformation, weights) -> Callable:
+    """The pure optimiser step ``step(state, (surface, queries, targets)) -> (state, losses (4,))``.
+
+    ``weights``: anything with ``alpha_surf`` and ``alpha_eik`` (a ``UDFConfig``, or a sweep's
+    traced hyperparameters); the step has no Python state, so it scans, jits and vmaps.
+    """
+    grad_fn = jax.grad(functools.partial(udf_loss, module=module, config=weights), has_aux=True)
 
     def step(state: TrainState, batch):
         surface, queries, targets = batch
@@ -92,6 +98,13 @@ def make_train_chunk(config: UDFConfig) -> Callable:
         updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
         params = optax.apply_updates(state.params, updates)
         return TrainState(step=state.step + 1, params=params, opt_state=opt_state), losses
+
+    return step
+
+
+def make_train_chunk(config: UDFConfig) -> Callable:
+    """Returns jitted ``train_chunk(state, batches, targets) -> (state, losses (S, 4))``."""
+    step = make_train_step(siren_for(config), make_optimizer(config), config)
 
     def train_chunk(state, batches: Batches, targets):
         return jax.lax.scan(step, state, (batches.surface, batches.queries, targets))

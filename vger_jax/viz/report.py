@@ -37,6 +37,28 @@ def _table(rows: list[tuple], header: tuple) -> list[str]:
     return lines + [""]
 
 
+def uncertainty_figure(points: np.ndarray, u: np.ndarray, note: str, max_points: int = 12_000):
+    """The filtered cloud coloured by per-point uncertainty u in [0, 1], and its histogram."""
+    from matplotlib.figure import Figure
+
+    rng = np.random.default_rng(0)
+    if len(points) > max_points:
+        pick = rng.choice(len(points), max_points, replace=False)
+        points, u = points[pick], u[pick]
+    fig = Figure(figsize=(9.0, 4.2))
+    ax = fig.add_subplot(1, 2, 1, projection="3d")
+    sc = ax.scatter(*points.T, c=u, s=0.5, cmap="viridis", vmin=0.0, vmax=1.0, depthshade=False, linewidths=0)
+    fig.colorbar(sc, ax=ax, shrink=0.7, label="u")
+    ax.set_title("cloud coloured by uncertainty u", fontsize=9)
+    ax.tick_params(labelsize=6)
+    hist = fig.add_subplot(1, 2, 2)
+    hist.hist(u, bins=40, range=(0.0, 1.0), color="tab:blue")
+    hist.set_xlabel("u (0: confident and near the input view)")
+    hist.set_ylabel("points")
+    fig.suptitle(f"Per-point uncertainty ({note})", fontsize=10)
+    return fig
+
+
 def _figures(root: Path, manifest: dict) -> dict[str, str]:
     """Makes the run-level figures; returns name -> path relative to ``root``."""
     from vger_jax.cloud import load_cloud
@@ -70,6 +92,12 @@ def _figures(root: Path, manifest: dict) -> dict[str, str]:
     if (root / "single_view" / "cloud.ply").is_file():
         c = load_cloud(root / "single_view" / "cloud.ply")
         clouds["single view"] = (c.points, c.colors)
+    if (root / "cloud" / "point_uncertainty.npz").is_file():
+        from vger_jax.uncertainty import load_point_uncertainty
+
+        points, u, _ = load_point_uncertainty(root / "cloud")
+        save_figure(uncertainty_figure(points, u, note), figures / "uncertainty.png")
+        out["uncertainty"] = f"{FIGURES}/uncertainty.png"
     if clouds:
         every = np.concatenate([p for p, _ in clouds.values()])
         lo, hi = np.percentile(every, 0.5, axis=0), np.percentile(every, 99.5, axis=0)
@@ -121,6 +149,18 @@ def write_report(root: str | Path, manifest: dict) -> Path:
             lines += [f"Confidence filter: {rule} (kind `{cloud['confidence_kind']}`).", ""]
         if "clouds" in figs:
             lines += [f"![clouds]({figs['clouds']})", ""]
+    if cloud is not None and "uncertainty" in cloud:
+        un = cloud["uncertainty"]
+        radius = s.get("uncertainty_radius", 0.0)
+        lines += ["## Uncertainty (beyond the paper)", "",
+                  f"Per-point uncertainty u from the model's confidence and the distance of each point's frame "
+                  f"from the input view (`vger_jax.uncertainty`): mean {un['mean']:.3f}, p90 {un['p90']:.3f}, "
+                  f"max {un['max']:.3f}. "
+                  + (f"The policy avoided f − r·u(x) with r = {radius:g} (normalised units)." if radius else
+                     "The policy used f itself (r = 0, the paper's policy); `--uncertainty-radius` turns the "
+                     "inflation on."), ""]
+        if "uncertainty" in figs:
+            lines += [f"![uncertainty]({figs['uncertainty']})", ""]
     fit = _json(root / "udf" / "metrics.json")
     if fit is not None:
         acc = fit["accuracy"]
