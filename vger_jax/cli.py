@@ -318,7 +318,34 @@ def sweep(
     print(summarize_sweep(report, out))
 
 
-COMMANDS = {"demo": demo, "run": run, "fit": fit, "rollout": rollout, "arm": arm, "sweep": sweep}
+def view(
+    run_dir: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN_DIR")],
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    open_browser: bool = False,
+    resolution: int = 64,
+) -> None:
+    """Serves an interactive 3D page (viser) of a run folder until Ctrl-C.
+
+    Shows what RUN_DIR holds: the fused and single-view clouds, the UDF as an iso-surface
+    and a slice coloured by distance (level, axis and position on sliders), the rollouts
+    (green: reached the goal clear of the surface, red: not) with start and goal markers,
+    and the arm's link spheres and end-effector path on a time slider. RUN_DIR may also be a
+    bare `vger fit`, `vger rollout` or `vger arm` folder. Synthetic runs are labelled on the page.
+
+    Args:
+        run_dir: Run folder, or a fit/rollout/arm folder.
+        host: Address to serve on (0.0.0.0 to reach it from other machines).
+        port: Port (viser takes the next free one when it is busy).
+        open_browser: Also open the page in the default browser.
+        resolution: UDF samples along the box's longest side, for the iso-surface.
+    """
+    from vger_jax.viz.viewer import view_command
+
+    view_command(run_dir, host=host, port=port, open_browser=open_browser, resolution=resolution)
+
+
+COMMANDS = {"demo": demo, "run": run, "fit": fit, "rollout": rollout, "arm": arm, "sweep": sweep, "view": view}
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:
