@@ -248,3 +248,27 @@ def test_uncertainty_radius_reruns_only_the_rollout_and_zero_is_the_paper(finish
     assert metrics["per_trajectory"]["start"] == paper["per_trajectory"]["start"]
     with np.load(out / "rollout" / "trajectories.npz") as a, np.load(finished_run[0] / "rollout" / "trajectories.npz") as b:
         assert not np.array_equal(a["trajectories"], b["trajectories"])  # the policy saw f - r u(x), not f
+
+
+@pytest.mark.parametrize("backend, variable", [("vggt", "VGER_VGGT_WEIGHTS"), ("dust3r", "VGER_DUST3R_WEIGHTS")])
+def test_missing_weights_fail_before_anything_is_written(tmp_path, monkeypatch, capsys, backend, variable):
+    from vger_jax.cli import main
+    from vger_jax.host.adapters import MissingWeightsError
+
+    monkeypatch.delenv(variable, raising=False)
+    with pytest.raises(MissingWeightsError, match=variable):
+        run_pipeline(None, tmp_path / "run", _settings(fusion=backend), progress=False, log=_Log())
+    assert not (tmp_path / "run").exists()
+    missing = tmp_path / "nowhere.pth"
+    assert main(["run", "--scene", SCENE, "--fusion", backend, "--weights", f"{backend}={missing}",
+                 "--out", str(tmp_path / "run")]) == 2
+    assert "nowhere.pth" in capsys.readouterr().err and not (tmp_path / "run").exists()
+
+
+def test_backend_options_come_from_dotted_weights_entries():
+    from vger_jax.pipeline import backend_settings
+
+    s = RunSettings(video="seva", fusion="dust3r", weights=(("seva", "/m/seva"), ("seva.vae", "/m/vae"),
+                                                            ("dust3r.repo", "/src/dust3r")), torch_device="cuda:1")
+    assert backend_settings(s, "seva") == {"weights": "/m/seva", "vae": "/m/vae", "device": "cuda:1"}
+    assert backend_settings(s, "dust3r") == {"weights": None, "repo": "/src/dust3r", "device": "cuda:1"}

@@ -107,7 +107,9 @@ def run(
         arm: Also drive the Panda arm (synthetic scenes only: needs metres).
         arm_steps: Arm control steps.
         seed: Seed of every random choice.
-        weights: Local model weights, NAME=PATH (e.g. dust3r=/models/DUSt3R_ViTLarge_BaseDecoder_512_dpt.pth).
+        weights: Local model files, NAME=PATH (e.g. dust3r=/models/DUSt3R_ViTLarge_BaseDecoder_512_dpt.pth),
+            and NAME.OPTION=PATH for a backend's other files (seva.vae=DIR, seva.clip=FILE, dust3r.repo=DIR);
+            unset ones come from the environment (VGER_SEVA_WEIGHTS, VGER_DUST3R_WEIGHTS, ...).
         torch_device: PyTorch device for the real backends.
     """
     import jax
@@ -351,10 +353,11 @@ COMMANDS = {"demo": demo, "run": run, "fit": fit, "rollout": rollout, "arm": arm
 def _user_errors() -> tuple[type[BaseException], ...]:
     from vger_jax.arm import ArmModelError, JointLimitError
     from vger_jax.cloud import CloudError
+    from vger_jax.host.adapters import MissingPackageError
     from vger_jax.pipeline import PipelineError
     from vger_jax.udf import RunMismatchError, UDFFormatError
 
-    return (ArmModelError, JointLimitError, CloudError, PipelineError, RunMismatchError, UDFFormatError, FileNotFoundError, FileExistsError, ValueError,
+    return (ArmModelError, JointLimitError, CloudError, MissingPackageError, PipelineError, RunMismatchError, UDFFormatError, FileNotFoundError, FileExistsError, ValueError,
             FloatingPointError)
 
 

@@ -375,6 +375,16 @@ def _weights(settings: RunSettings, backend: str) -> str | None:
     return dict(settings.weights).get(backend)
 
 
+def backend_settings(settings: RunSettings, backend: str) -> dict:
+    """Keyword settings of a real backend: ``weights`` from ``--weights NAME=PATH``, further
+    paths from ``NAME.OPTION=PATH`` entries (e.g. ``seva.vae=DIR``, ``seva.clip=FILE``,
+    ``dust3r.repo=DIR``), and the torch device."""
+    out = {"weights": _weights(settings, backend), "device": settings.torch_device}
+    prefix = backend + "."
+    out.update({key[len(prefix):]: value for key, value in settings.weights if key.startswith(prefix)})
+    return out
+
+
 def make_video_generator(settings: RunSettings):
     """The ``VideoGenerator`` named by ``settings.video``."""
     if settings.video == "rendered":
@@ -383,8 +393,7 @@ def make_video_generator(settings: RunSettings):
         return RenderedVideo(_scene(settings))
     from vger_jax.host import adapters
 
-    return adapters.make_video_generator(settings.video, weights=_weights(settings, settings.video),
-                                         device=settings.torch_device)
+    return adapters.make_video_generator(settings.video, **backend_settings(settings, settings.video))
 
 
 def make_reconstructor(name: str, settings: RunSettings):
@@ -399,7 +408,7 @@ def make_reconstructor(name: str, settings: RunSettings):
         return SingleViewDepth(_scene(settings), seed=settings.seed)
     from vger_jax.host import adapters
 
-    return adapters.make_reconstructor(name, weights=_weights(settings, name), device=settings.torch_device)
+    return adapters.make_reconstructor(name, **backend_settings(settings, name))
 
 
 def input_camera(settings: RunSettings, width: int, height: int):
@@ -783,6 +792,18 @@ class Pipeline:
 
         return write_report(self.run.root, self.manifest)
 
+    def _check_real_backends(self) -> None:
+        s = self.settings
+        names = [s.video] if VIDEO_BACKENDS[s.video] == "real" else []
+        names += [n for n in (s.fusion, s.single_view) if {**FUSION_BACKENDS, **SINGLE_VIEW_BACKENDS}.get(n) == "real"]
+        if not names:
+            return
+        from vger_jax.host import adapters
+
+        for name in names:
+            maker = adapters.make_video_generator if name in VIDEO_BACKENDS else adapters.make_reconstructor
+            maker(name, **backend_settings(s, name))  # checks the weight paths; imports no torch
+
     # ---- driver
 
     def run_all(self) -> dict:
@@ -791,6 +812,7 @@ class Pipeline:
         if self.image_path is not None:
             image = load_image(self.image_path)  # fails early on a bad file, before anything is written
             input_spec["image_sha256"] = hashlib.sha256(image.rgb.tobytes() + str(image.rgb.shape).encode()).hexdigest()
+        self._check_real_backends()  # missing weights fail here, before anything is written
         self.run.root.mkdir(parents=True, exist_ok=True)
         self._write_manifest()
         self._stage("input", input_spec, (), self._input)

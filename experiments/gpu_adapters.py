@@ -1,0 +1,387 @@
+"""GPU proof of the real-model adapters, end to end, with RANDOMLY INITIALISED weights.
+
+    python experiments/gpu_adapters.py --out OUT --upstream UPSTREAM [--extra-site DIR]
+
+UPSTREAM holds source checkouts: stable-virtual-camera/ (package seva), dust3r/ (with its
+croco/ submodule), vggt/, Depth-Anything-V2/. Needs a CUDA GPU, torch, and the upstream
+packages' pip dependencies — for Seva these include gradio, which ``seva/sampling.py`` imports
+(``--extra-site`` is appended to sys.path for wheels installed with ``pip install --target``).
+
+For each model the script builds the upstream network with random weights, writes it in
+the file layout of the released checkpoint (Seva: modelv1.1.safetensors + a diffusers VAE
+folder + an open_clip ViT-H-14 file; DUSt3R: a .pth with its pickled args; VGGT: model.pt;
+Depth Anything V2: depth_anything_v2_vitl.pth and a metric vits one), builds the adapter
+from those paths, and runs it: Seva on a 21-camera orbit, DUSt3R and VGGT on 10 frames of
+Seva's video and on one frame, Depth Anything on the input frame. It records load and run
+time, peak GPU memory, output shapes and dtypes, and checks that the adapters' cameras
+reproject their own points onto the pixel centres (the +0.5 px convention on real
+upstream output) and that VGGT's points equal upstream's unproject_depth_map_to_point_map.
+
+Random weights: the frames, points and cameras are meaningless; what is proven is that the
+calls run, with the shapes, dtypes, memory and time of the real architectures. One change
+to the random VGGT: the camera head's last layer has its two field-of-view rows scaled by 0.1
+and their biases raised by 0.3 (summed over 4 refinement iterations, FOV ~1.2 rad), because an
+untrained head's FOV passes a ReLU and is often exactly 0 (infinite focal length), which the
+adapter rightly rejects.
+
+Writes OUT/gpu_adapters.json (after every stage) and prints a table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+import tempfile
+import time
+import traceback
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def main(argv=None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--upstream", type=Path, required=True)
+    parser.add_argument("--extra-site", type=Path, default=None)
+    parser.add_argument("--work", type=Path, default=Path(tempfile.gettempdir()) / "vger-random-weights",
+                        help="where the random checkpoints are written (~16 GB)")
+    parser.add_argument("--seva-frames", type=int, default=21)
+    parser.add_argument("--seva-steps", type=int, default=50)
+    parser.add_argument("--fusion-frames", type=int, default=10)
+    parser.add_argument("--dust3r-niter", type=int, default=300)
+    parser.add_argument("--only", default="seva,dust3r,vggt,depth-anything",
+                        help="stages, run in this order; the reconstructors take Seva's video when Seva ran first")
+    parser.add_argument("--deadline-s", type=float, default=None, help="start no stage after this many seconds")
+    args = parser.parse_args(argv)
+    if args.extra_site is not None:
+        sys.path.append(str(args.extra_site))  # after the machine's own packages
+    sys.path.insert(0, str(ROOT))
+    for name in ("stable-virtual-camera", "dust3r", "vggt"):  # Depth-Anything-V2: the adapter's repo=
+        sys.path.insert(0, str(args.upstream / name))
+
+    import numpy as np
+    import torch
+
+    import vger_jax.host.adapters as adapters
+    from vger_jax.host import camera_path, filter_by_confidence, look_at_camera, subsample_frames, Video
+    from vger_jax.storage import atomic_write_json
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    args.work.mkdir(parents=True, exist_ok=True)
+    report = {
+        "what": "adapters end to end with RANDOMLY INITIALISED weights (outputs meaningless; calls, shapes, memory, time proven)",
+        "device": torch.cuda.get_device_name(0),
+        "torch": torch.__version__,
+        "cuda": torch.version.cuda,
+        "stages": {},
+    }
+
+    def save():
+        atomic_write_json(args.out / "gpu_adapters.json", report)
+
+    t_start = time.perf_counter()
+
+    def stage(name, fn):
+        if args.deadline_s is not None and time.perf_counter() - t_start > args.deadline_s:
+            report["stages"][name] = {"ok": False, "error": f"not started: past the {args.deadline_s:g} s deadline"}
+            save()
+            return report["stages"][name]
+        torch.cuda.synchronize()
+        torch.cuda.empty_cache()
+        torch.cuda.reset_peak_memory_stats()
+        t0 = time.perf_counter()
+        try:
+            result = fn()
+            result["ok"] = True
+        except Exception as err:  # recorded, and the next stage still runs
+            result = {"ok": False, "error": f"{type(err).__name__}: {err}", "traceback": traceback.format_exc()[-3000:]}
+        torch.cuda.synchronize()
+        result["stage_s"] = round(time.perf_counter() - t0, 2)
+        result["peak_gpu_gib"] = round(torch.cuda.max_memory_allocated() / 2**30, 2)
+        report["stages"][name] = result
+        save()
+        print(f"[{name}] {'ok' if result['ok'] else 'FAILED: ' + result['error']} ({result['stage_s']} s)", flush=True)
+        return result
+
+    def attempt(fn):
+        """fn() or the error it raised, so one failing call does not hide the others."""
+        try:
+            return fn()
+        except Exception as err:
+            return {"error": f"{type(err).__name__}: {err}", "traceback": traceback.format_exc()[-2000:]}
+
+    def timed(fn):
+        torch.cuda.synchronize()
+        t0 = time.perf_counter()
+        out = fn()
+        torch.cuda.synchronize()
+        return out, round(time.perf_counter() - t0, 3)
+
+    def reprojection_error(recon, n_views=None):
+        """Max |projection of each point - its pixel centre| over the views (pixels); the
+        points of a depth-unprojecting model must land on (u + 0.5, v + 0.5)."""
+        cams = recon.cameras
+        worst = 0.0
+        for i in range(len(cams) if n_views is None else n_views):
+            sel = recon.frame_index == i
+            uv, z = cams.project(recon.points[sel].astype(np.float64), i)
+            ok = z > 1e-6
+            frac = uv[ok] - np.floor(uv[ok])
+            worst = max(worst, float(np.abs(frac - 0.5).max()) if ok.any() else 0.0)
+        return worst
+
+    def run_one(rec, video):
+        torch.cuda.reset_peak_memory_stats()
+        recon, run_s = timed(lambda: rec.reconstruct(video))
+        return {"frames": len(video), "reconstruct_s": run_s,
+                "peak_gpu_gib": round(torch.cuda.max_memory_allocated() / 2**30, 2),
+                "reprojection_px": reprojection_error(recon), **describe(recon)}
+
+    def describe(recon):
+        conf = recon.confidence
+        info = {
+            "points": len(recon),
+            "points_dtype": str(recon.points.dtype),
+            "confidence_kind": recon.confidence_kind,
+            "confidence_range": [float(conf.min()), float(np.median(conf)), float(conf.max())],
+            "cameras": None if recon.cameras is None else [len(recon.cameras), recon.cameras.width, recon.cameras.height],
+            "source": recon.source,
+        }
+        try:
+            info["default_filter_keeps"] = len(filter_by_confidence(recon))
+        except ValueError as err:
+            info["default_filter_error"] = str(err)
+            info["percentile_50_keeps"] = len(filter_by_confidence(recon, percentile=50.0))
+        return info
+
+    # ---------------------------------------------------------------- input
+    H0, W0 = 480, 640
+    yy, xx = np.mgrid[:H0, :W0]
+    image = np.stack([xx * 255 // W0, yy * 255 // H0, ((xx // 40 + yy // 40) % 2) * 255], -1).astype(np.uint8)
+    image[(xx - 320) ** 2 + (yy - 240) ** 2 < 90**2] = (220, 40, 40)
+    input_cam = look_at_camera([0.0, -2.0, 0.6], [0.0, 0.0, 0.2], W0, H0)
+    trajectory = camera_path("orbit", args.seva_frames, input_cam, [0.0, 0.0, 0.2], orbit_degrees=60.0)
+    state = {"video": None}
+
+    # ---------------------------------------------------------------- Seva
+    def run_seva():
+        import open_clip
+        import safetensors.torch
+        from diffusers.models import AutoencoderKL
+        from seva.model import Seva, SevaParams
+
+        from vger_jax.host.adapters.seva import cover_resize_and_crop
+
+        d = args.work / "seva"
+        (d / "vae").mkdir(parents=True, exist_ok=True)
+        t0 = time.perf_counter()
+        with torch.device("cuda"):
+            model = Seva(SevaParams()).to(torch.bfloat16)
+        safetensors.torch.save_file({k: v.contiguous() for k, v in model.state_dict().items()}, str(d / "modelv1.1.safetensors"))
+        n_params = sum(p.numel() for p in model.parameters())
+        del model
+        # The SD 2.1 VAE's architecture (stabilityai/stable-diffusion-2-1-base, vae/config.json).
+        vae = AutoencoderKL(
+            in_channels=3, out_channels=3, down_block_types=["DownEncoderBlock2D"] * 4,
+            up_block_types=["UpDecoderBlock2D"] * 4, block_out_channels=[128, 256, 512, 512],
+            layers_per_block=2, act_fn="silu", latent_channels=4, norm_num_groups=32, sample_size=768,
+            scaling_factor=0.18215,
+        )
+        vae.save_pretrained(str(d / "vae"))
+        del vae
+        with torch.device("cuda"):
+            clip = open_clip.create_model("ViT-H-14", pretrained=None)
+        torch.save(clip.state_dict(), str(d / "open_clip_pytorch_model.bin"))
+        del clip
+        torch.cuda.empty_cache()
+        build_s = round(time.perf_counter() - t0, 2)
+        gen = adapters.make_video_generator(
+            "seva", weights=str(d / "modelv1.1.safetensors"), vae=str(d / "vae"),
+            clip=str(d / "open_clip_pytorch_model.bin"), device="cuda", num_steps=args.seva_steps,
+        )
+        _, load_s = timed(gen.load)
+        torch.cuda.reset_peak_memory_stats()
+        video, run_s = timed(lambda: gen.generate(image, trajectory, seed=0))
+        preset = gen.preset_trajectory("orbit", 5)
+        prepared, _ = cover_resize_and_crop(image, trajectory.K[0], 576, 576)
+        state["video"] = video
+        return {
+            "seva_params": n_params,
+            "random_checkpoints_s": build_s,
+            "load_s": load_s,
+            "generate_s": run_s,
+            "num_steps": args.seva_steps,
+            "frames": list(video.frames.shape),
+            "frames_dtype": str(video.frames.dtype),
+            "cameras": [len(video.cameras), video.cameras.width, video.cameras.height],
+            "K0": np.round(video.cameras.K[0], 3).tolist(),
+            "frame0_is_the_prepared_input": bool(np.array_equal(video.frames[0], prepared)),
+            "frame_std": float(video.frames[1:].std()),
+            "source": video.source,
+            "preset_orbit_5_centres": np.round(preset.centers, 3).tolist(),
+            "generate_peak_gpu_gib": round(torch.cuda.max_memory_allocated() / 2**30, 2),
+        }
+
+    order = [name for name in args.only.split(",") if name]
+    if order and order[0] == "seva":
+        stage("seva", run_seva)
+    if state["video"] is None:  # Seva skipped or failed: shifted crops of the input stand in
+        frames = np.stack([np.roll(image[:, :480], 8 * i, axis=1)[:, :480] for i in range(args.seva_frames)])
+        state["video"] = Video(frames=frames, cameras=None, synthetic=True, source="shifted crops (stand-in)")
+    fusion_video = subsample_frames(state["video"], min(args.fusion_frames, len(state["video"])))
+    single = subsample_frames(state["video"], 1)
+
+    # ---------------------------------------------------------------- DUSt3R
+    def run_dust3r():
+        import argparse as _argparse
+
+        from dust3r.model import AsymmetricCroCo3DStereo
+
+        d = args.work / "dust3r"
+        d.mkdir(parents=True, exist_ok=True)
+        # The released DUSt3R_ViTLarge_BaseDecoder_512_dpt architecture (README checkpoint table).
+        spec = (
+            "AsymmetricCroCo3DStereo(pos_embed='RoPE100', patch_embed_cls='ManyAR_PatchEmbed', img_size=(512, 512), "
+            "head_type='dpt', output_mode='pts3d', depth_mode=('exp', -inf, inf), conf_mode=('exp', 1, inf), "
+            "enc_embed_dim=1024, enc_depth=24, enc_num_heads=16, dec_embed_dim=768, dec_depth=12, dec_num_heads=12)"
+        )
+        t0 = time.perf_counter()
+        with torch.device("cuda"):
+            net = AsymmetricCroCo3DStereo(
+                pos_embed="RoPE100", patch_embed_cls="ManyAR_PatchEmbed", img_size=(512, 512), head_type="dpt",
+                output_mode="pts3d", depth_mode=("exp", -math.inf, math.inf), conf_mode=("exp", 1, math.inf),
+                enc_embed_dim=1024, enc_depth=24, enc_num_heads=16, dec_embed_dim=768, dec_depth=12, dec_num_heads=12,
+            )
+        path = d / "DUSt3R_ViTLarge_BaseDecoder_512_dpt.pth"
+        torch.save({"args": _argparse.Namespace(model=spec), "model": net.state_dict()}, str(path))
+        n_params = sum(p.numel() for p in net.parameters())
+        del net
+        build_s = round(time.perf_counter() - t0, 2)
+        rec = adapters.make_reconstructor("dust3r", weights=str(path), device="cuda", niter=args.dust3r_niter)
+        _, load_s = timed(rec.load)
+        return {
+            "dust3r_params": n_params,
+            "random_checkpoint_s": build_s,
+            "load_s": load_s,
+            "multi_view": attempt(lambda: run_one(rec, fusion_video)),
+            "single_image": attempt(lambda: run_one(rec, single)),
+        }
+
+
+    # ---------------------------------------------------------------- VGGT
+    def run_vggt():
+        from vggt.models.vggt import VGGT
+        from vggt.utils.geometry import unproject_depth_map_to_point_map
+        from vggt.utils.load_fn import load_and_preprocess_images
+        from vggt.utils.pose_enc import pose_encoding_to_extri_intri
+
+        from vger_jax.host.adapters._common import float_images_to_uint8, write_png_frames
+        from vger_jax.host.adapters.vggt import vggt_to_reconstruction
+
+        d = args.work / "vggt"
+        d.mkdir(parents=True, exist_ok=True)
+        t0 = time.perf_counter()
+        with torch.device("cuda"):
+            net = VGGT()
+        with torch.no_grad():  # see the module docstring
+            net.camera_head.pose_branch.fc2.weight[7:9] *= 0.1
+            net.camera_head.pose_branch.fc2.bias[7:9] += 0.3
+        torch.save(net.state_dict(), str(d / "model.pt"))
+        n_params = sum(p.numel() for p in net.parameters())
+        del net
+        torch.cuda.empty_cache()
+        build_s = round(time.perf_counter() - t0, 2)
+        rec = adapters.make_reconstructor("vggt", weights=str(d / "model.pt"), device="cuda")
+        loaded, load_s = timed(rec.load)
+        multi = attempt(lambda: run_one(rec, fusion_video))
+        one = attempt(lambda: run_one(rec, single))
+        # Upstream's own unprojection and the adapter's conversion of the same outputs.
+        paths = write_png_frames(np.asarray(fusion_video.frames), d / "frames")
+        images = load_and_preprocess_images(paths).to("cuda")
+        with torch.no_grad(), torch.autocast("cuda", dtype=loaded.dtype):
+            preds = loaded.model(images)
+        extr, intr = pose_encoding_to_extri_intri(preds["pose_enc"], images.shape[-2:])
+        host = {k: v.float().cpu().numpy().squeeze(0) for k, v in
+                {"extr": extr, "intr": intr, "depth": preds["depth"], "conf": preds["depth_conf"]}.items()}
+        upstream = unproject_depth_map_to_point_map(host["depth"], host["extr"], host["intr"])
+        ours = vggt_to_reconstruction(host["extr"], host["intr"], host["depth"], host["conf"],
+                                      float_images_to_uint8(images.float().cpu().numpy(), (0.0, 1.0)), source="check")
+        keep = host["depth"][..., 0] > 1e-8
+        diff = float(np.abs(upstream[keep].astype(np.float64) - ours.points.astype(np.float64)).max())
+        scale = float(np.abs(upstream[keep]).max())
+        return {
+            "vggt_params": n_params,
+            "random_checkpoint_s": build_s,
+            "load_s": load_s,
+            "autocast_dtype": str(loaded.dtype),
+            "multi_view": multi,
+            "single_image": one,
+            "max_abs_diff_vs_upstream_unproject": diff,
+            "upstream_points_max_abs": scale,
+        }
+
+
+    # ---------------------------------------------------------------- Depth Anything V2
+    def run_depth_anything():
+        repo = args.upstream / "Depth-Anything-V2"
+        sys.path.insert(0, str(repo))
+        from depth_anything_v2.dpt import DepthAnythingV2 as Relative
+
+        from vger_jax.host.adapters.depth_anything import DEPTH_ANYTHING_CONFIGS
+
+        d = args.work / "depth_anything"
+        d.mkdir(parents=True, exist_ok=True)
+        t0 = time.perf_counter()
+        with torch.device("cuda"):
+            torch.save(Relative(**DEPTH_ANYTHING_CONFIGS["vitl"]).state_dict(), str(d / "depth_anything_v2_vitl.pth"))
+        sys.path.remove(str(repo))
+        for name in [n for n in sys.modules if n.startswith("depth_anything_v2")]:
+            del sys.modules[name]
+        sys.path.insert(0, str(repo / "metric_depth"))
+        from depth_anything_v2.dpt import DepthAnythingV2 as Metric
+
+        torch.save(Metric(**DEPTH_ANYTHING_CONFIGS["vits"], max_depth=20.0).state_dict(),
+                   str(d / "depth_anything_v2_metric_hypersim_vits.pth"))
+        sys.path.remove(str(repo / "metric_depth"))
+        build_s = round(time.perf_counter() - t0, 2)
+        out = {"random_checkpoints_s": build_s}
+        for label, file in (("relative_vitl", "depth_anything_v2_vitl.pth"),
+                            ("metric_hypersim_vits", "depth_anything_v2_metric_hypersim_vits.pth")):
+            rec = adapters.make_reconstructor("depth-anything", weights=str(d / file), device="cuda", repo=str(repo))
+            _, load_s = timed(rec.load)
+            out[label] = {"load_s": load_s, **attempt(lambda r=rec: run_one(r, single))}
+        return out
+
+    runners = {"seva": run_seva, "dust3r": run_dust3r, "vggt": run_vggt, "depth-anything": run_depth_anything}
+    for name in order:
+        if name not in runners:
+            raise SystemExit(f"unknown stage {name!r}; stages: {', '.join(runners)}")
+        if name == "seva" and order[0] == "seva":
+            continue
+        stage(name, runners[name])
+
+    # ---------------------------------------------------------------- table
+    print(f"\n{report['device']}, torch {report['torch']} — random weights")
+    print(f"{'stage':<34}{'ok':<5}{'load s':>9}{'run s':>9}{'peak GiB':>10}  output")
+    for name, r in report["stages"].items():
+        if not r["ok"]:
+            print(f"{name:<34}{'NO':<5}  {r['error'][:90]}")
+            continue
+        rows = [(name, r)] if name == "seva" else [
+            (f"{name}/{k}", {**r, **v}) for k, v in r.items() if isinstance(v, dict) and ("points" in v or "error" in v)
+        ]
+        for label, v in rows:
+            if "error" in v:
+                print(f"{label:<34}{'NO':<5}  {v['error'][:90]}")
+                continue
+            run = v.get("generate_s", v.get("reconstruct_s"))
+            peak = v.get("generate_peak_gpu_gib", v.get("peak_gpu_gib"))
+            what = f"frames {v['frames']}" if name == "seva" else f"{v['points']} pts, reproj {v['reprojection_px']:.1e} px"
+            print(f"{label:<34}{'yes':<5}{v.get('load_s', float('nan')):>9.2f}{run:>9.2f}{peak:>10.2f}  {what}")
+    return report
+
+
+if __name__ == "__main__":
+    main()
