@@ -50,6 +50,17 @@ def sample_starts(field: Any, n: int, lo, hi, *, goal, min_clearance: float, min
     return np.concatenate(found)[:n]
 
 
+def start_box(points, goal) -> tuple[np.ndarray, np.ndarray]:
+    """The box random starts are drawn in: the points' and the goal's bounding box, 10% larger
+    on each side; [-1, 1]^3 without points."""
+    goal = np.asarray(goal, np.float64)
+    if points is None or not len(points):
+        return -np.ones(3), np.ones(3)
+    lo, hi = np.minimum(points.min(0), goal), np.maximum(points.max(0), goal)
+    pad = 0.1 * float(np.max(hi - lo))
+    return lo - pad, hi + pad
+
+
 def _load_udf(udf_dir: Path):
     """(field, training points or None); imports the UDF stage only when the command runs."""
     from vger_jax.udf.model import load_udf_and_points
@@ -116,12 +127,7 @@ def rollout_command(
         u_points, u, _ = load_point_uncertainty(uncertainty_dir or udf_dir)
         field = uncertainty_aware_field(field, u_points, u, UncertaintyConfig(radius=float(uncertainty_radius)),
                                         scale=float(field.scale))
-    if points is not None and len(points):
-        lo, hi = np.minimum(points.min(0), goal), np.maximum(points.max(0), goal)
-        pad = 0.1 * float(np.max(hi - lo))
-        lo, hi = lo - pad, hi + pad
-    else:
-        lo, hi = -np.ones(3), np.ones(3)
+    lo, hi = start_box(points, goal)
     if start is not None:
         starts = np.atleast_2d(np.asarray(start, np.float64))
     else:

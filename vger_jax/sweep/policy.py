@@ -191,13 +191,10 @@ def udf_problem(udf_dir, *, goal, n_starts: int = 32, min_start_clearance: float
     goal = np.asarray(goal, np.float64).reshape(-1)
     if goal.shape != (3,) or not np.all(np.isfinite(goal)):
         raise ValueError(f"goal must be 3 finite numbers, got {goal.tolist()}")
+    from vger_jax.policy.command import start_box
+
     field, points = load_udf_and_points(udf_dir)
-    if points is not None and len(points):
-        lo, hi = np.minimum(points.min(0), goal), np.maximum(points.max(0), goal)
-        pad = 0.1 * float(np.max(hi - lo))
-        lo, hi = lo - pad, hi + pad
-    else:
-        lo, hi = -np.ones(3), np.ones(3)
+    lo, hi = start_box(points, goal)  # the box `vger rollout` draws its random starts in
     synthetic = _fit_is_synthetic(Path(udf_dir))
     return PolicyProblem(field=field, goals=goal[None], lo=lo, hi=hi, n_starts=n_starts,
                          min_start_clearance=min_start_clearance, min_goal_distance=min_goal_distance,
