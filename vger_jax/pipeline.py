@@ -730,7 +730,7 @@ class Pipeline:
         return auto_goal(load_cloud(self.run.root / "cloud" / "cloud.ply").points, seed=s.seed)
 
     def _rollout(self, folder: Path) -> dict:
-        from vger_jax.policy.command import rollout_command, sample_starts, start_box
+        from vger_jax.policy.command import rollout_command, sample_starts
 
         s = self.settings
         goal = self.goal()
@@ -742,7 +742,9 @@ class Pipeline:
             from vger_jax.udf.model import load_udf_and_points
 
             field, points = load_udf_and_points(self.run.root / "udf")
-            lo, hi = start_box(points, goal)
+            # The points' own box, not padded: a pad would put starts below a floor, where an
+            # unsigned field cannot tell the inside of the solid from free space.
+            lo, hi = np.minimum(points.min(0), goal), np.maximum(points.max(0), goal)
             starts.extend(sample_starts(field, s.n_starts, lo, hi, goal=goal, min_clearance=0.05 * float(np.max(hi - lo)),
                                         min_goal_distance=0.2 * float(np.max(hi - lo)), seed=s.seed))
         if not starts:
