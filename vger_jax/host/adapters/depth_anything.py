@@ -236,7 +236,7 @@ class DepthAnythingV2Reconstructor:
     ):
         self.weights = resolve_weights(
             weights, ENV_DEPTH_ANYTHING_WEIGHTS, what="Depth Anything V2 weights",
-            option="--fusion-weights PATH or weights=PATH", how_to_get=DEPTH_ANYTHING_HOW_TO_GET, kind="file",
+            option="--weights depth-anything=PATH (vger run) or weights=PATH", how_to_get=DEPTH_ANYTHING_HOW_TO_GET, kind="file",
         )
         named = parse_checkpoint_name(self.weights)
         kind = kind or named["kind"]

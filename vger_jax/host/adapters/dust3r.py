@@ -156,7 +156,7 @@ class Dust3rReconstructor:
         repo: str | os.PathLike | None = None,
     ):
         self.weights = resolve_weights(
-            weights, ENV_DUST3R_WEIGHTS, what="DUSt3R weights", option="--fusion-weights PATH or weights=PATH",
+            weights, ENV_DUST3R_WEIGHTS, what="DUSt3R weights", option="--weights dust3r=PATH (vger run) or weights=PATH",
             how_to_get=DUST3R_HOW_TO_GET, kind="file-or-dir", required=("config.json", "model.safetensors|pytorch_model.bin"),
         )
         if int(niter) < 0 or int(batch_size) < 1:

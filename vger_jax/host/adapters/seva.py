@@ -206,7 +206,7 @@ class SevaGenerator:
         repo: str | os.PathLike | None = None,
     ):
         path = resolve_weights(
-            weights, ENV_SEVA_WEIGHTS, what="Seva weights", option="--video-weights PATH or weights=PATH",
+            weights, ENV_SEVA_WEIGHTS, what="Seva weights", option="--weights seva=PATH (vger run) or weights=PATH",
             how_to_get=SEVA_HOW_TO_GET, kind="file-or-dir", required=(SEVA_WEIGHT_NAME,),
         )
         if path.is_dir():
@@ -214,13 +214,13 @@ class SevaGenerator:
         else:
             self.weights_dir, self.weight_name = path.parent, path.name
         self.vae = resolve_weights(
-            vae, ENV_SEVA_VAE, what="Seva's VAE (SD 2.1)", option="--seva-vae DIR or vae=DIR",
+            vae, ENV_SEVA_VAE, what="Seva's VAE (SD 2.1)", option="--weights seva.vae=DIR (vger run) or vae=DIR",
             how_to_get=VAE_HOW_TO_GET, kind="dir",
             required=("config.json", "diffusion_pytorch_model.safetensors|diffusion_pytorch_model.bin"),
         )
         self.clip = resolve_weights(
             clip, ENV_SEVA_CLIP, what="Seva's CLIP image encoder (open_clip ViT-H-14)",
-            option="--seva-clip FILE or clip=FILE", how_to_get=CLIP_HOW_TO_GET, kind="file",
+            option="--weights seva.clip=FILE (vger run) or clip=FILE", how_to_get=CLIP_HOW_TO_GET, kind="file",
         )
         width, height = (int(s) for s in image_size)
         if width % SEVA_SIZE_MULTIPLE or height % SEVA_SIZE_MULTIPLE or width < 64 or height < 64:

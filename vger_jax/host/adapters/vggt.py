@@ -168,7 +168,7 @@ class VGGTReconstructor:
         repo: str | os.PathLike | None = None,
     ):
         self.weights = resolve_weights(
-            weights, ENV_VGGT_WEIGHTS, what="VGGT weights", option="--fusion-weights PATH or weights=PATH",
+            weights, ENV_VGGT_WEIGHTS, what="VGGT weights", option="--weights vggt=PATH (vger run) or weights=PATH",
             how_to_get=VGGT_HOW_TO_GET, kind="file-or-dir", required=("config.json", "model.safetensors|pytorch_model.bin"),
         )
         if dtype not in (None, "bfloat16", "float16", "float32"):
