@@ -272,3 +272,15 @@ def test_backend_options_come_from_dotted_weights_entries():
                                                             ("dust3r.repo", "/src/dust3r")), torch_device="cuda:1")
     assert backend_settings(s, "seva") == {"weights": "/m/seva", "vae": "/m/vae", "device": "cuda:1"}
     assert backend_settings(s, "dust3r") == {"weights": None, "repo": "/src/dust3r", "device": "cuda:1"}
+
+
+def test_a_stage_folder_deleted_by_hand_is_recomputed(finished_run, tmp_path):
+    import shutil
+
+    out = tmp_path / "copy"
+    shutil.copytree(finished_run[0], out)
+    shutil.rmtree(out / "rollout")
+    log = _Log()
+    run_pipeline(None, out, _settings(arm=True), progress=False, log=log)
+    assert log.status("rollout") == "running" and log.status("udf") == "cached"
+    assert (out / "rollout" / "trajectories.npz").is_file() and not (out / "previous").exists()

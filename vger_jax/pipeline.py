@@ -329,13 +329,13 @@ class RunDirectory:
                 target.parent.mkdir(parents=True, exist_ok=True)
                 folder.rename(target)
             return
-        target = self.root / "previous" / f"{stage}-{record['key'][:16]}"
-        target.parent.mkdir(parents=True, exist_ok=True)
-        if target.exists():
-            shutil.rmtree(target)
-        if folder.exists():
+        if folder.exists():  # a record whose folder was deleted by hand has nothing to keep
+            target = self.root / "previous" / f"{stage}-{record['key'][:16]}"
+            target.parent.mkdir(parents=True, exist_ok=True)
+            if target.exists():
+                shutil.rmtree(target)
             folder.rename(target)
-        atomic_write_json(target / ".record.json", record)
+            atomic_write_json(target / ".record.json", record)
         (self.records / f"{stage}.json").unlink(missing_ok=True)
 
     def restore(self, stage: str, key: str) -> dict | None:
