@@ -101,7 +101,14 @@ def _figures(root: Path, manifest: dict) -> dict[str, str]:
     if clouds:
         every = np.concatenate([p for p, _ in clouds.values()])
         lo, hi = np.percentile(every, 0.5, axis=0), np.percentile(every, 99.5, axis=0)
-        save_figure(clouds_figure(clouds, (lo, hi), "Point clouds", note=note), figures / "clouds.png")
+        title, azimuth = "Point clouds", -60.0
+        if (root / "video" / "cameras.npz").is_file():
+            # Seen from opposite the input camera: what a single view cannot see shows there.
+            with np.load(root / "video" / "cameras.npz") as z:
+                away = 0.5 * (lo + hi) - z["c2w"][0][:3, 3]
+            azimuth = float(np.degrees(np.arctan2(away[1], away[0])))
+            title = "Point clouds, seen from opposite the input view"
+        save_figure(clouds_figure(clouds, (lo, hi), title, note=note, azimuth=azimuth), figures / "clouds.png")
         out["clouds"] = f"{FIGURES}/clouds.png"
     return out
 
