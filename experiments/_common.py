@@ -74,3 +74,35 @@ class Stopwatch:
 
     def __call__(self) -> float:
         return time.perf_counter() - self.start
+
+
+def time_calls(fn, repeats: int) -> tuple[float, float, float]:
+    """(first call s, best s, median s) of ``fn()``, each call blocked until ready: the first
+    call compiles, the next ``repeats`` are timed."""
+    import jax
+    import numpy as np
+
+    t0 = time.perf_counter()
+    jax.block_until_ready(fn())
+    first = time.perf_counter() - t0
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn())
+        times.append(time.perf_counter() - t0)
+    return first, min(times), float(np.median(times))
+
+
+def save_world_trajectories(path: Path, case, evaluation: dict) -> Path:
+    """Writes the starts, goals, task index and every field's trajectories of an
+    ``evaluate_trajectories``-style ``evaluation`` (normalised units) in the scene's world
+    frame to ``path`` (NPZ, atomic); "/" in a label becomes "__"."""
+    from vger_jax.storage import atomic_save_npz
+
+    sim = case.similarity
+    arrays = {"starts": sim.to_world(evaluation["starts"]), "goals": sim.to_world(evaluation["goals"]), "task": evaluation["task"]}
+    for label, e in evaluation.items():
+        if isinstance(e, dict):
+            arrays[label.replace("/", "__")] = sim.to_world(e["trajectories"])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return atomic_save_npz(path, **arrays)

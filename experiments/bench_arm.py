@@ -25,11 +25,14 @@ import os
 import platform
 import sys
 import time
+from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import time_calls  # noqa: E402
 from vger_jax.arm import ArmConfig, arm_rollout, forward_kinematics, joint_velocity, load_arm, make_controller
 from vger_jax.policy import PolicyConfig, distance_and_gradient, make_policy
 from vger_jax.storage import atomic_write_json
@@ -50,19 +53,6 @@ def _starts(arm, batch: int, seed: int = 0) -> jax.Array:
                        jnp.float32)
 
 
-def _time(fn, repeats: int) -> tuple[float, float, float]:
-    """(first call s, best s, median s): the first call compiles, the others are timed."""
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn())
-    first = time.perf_counter() - t0
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        times.append(time.perf_counter() - t0)
-    return first, min(times), float(np.median(times))
-
-
 def throughput(arm, policy, batches, modes, *, work: float, max_steps: int, repeats: int, dt: float) -> list[dict]:
     rows = []
     for mode in modes:
@@ -71,7 +61,7 @@ def throughput(arm, policy, batches, modes, *, work: float, max_steps: int, repe
             steps = int(min(max_steps, max(4, work // batch)))
             q0 = _starts(arm, batch)
             run = lambda: arm_rollout(arm, controller, q0, steps=steps, dt=dt, record_spheres=False).joints
-            first, best, median = _time(run, repeats)
+            first, best, median = time_calls(run, repeats)
             row = {
                 "avoidance": mode,
                 "batch": batch,
@@ -105,7 +95,7 @@ def breakdown(arm, policy, batch: int, repeats: int) -> dict:
         parts[f"full_control_step_{mode}"] = (step, (controller, q))
     out = {"batch": batch}
     for name, (fn, args) in parts.items():
-        first, best, median = _time(lambda: fn(*args), repeats)
+        first, best, median = time_calls(lambda: fn(*args), repeats)
         out[name] = {"us_per_config_best": 1e6 * best / batch, "us_per_config_median": 1e6 * median / batch,
                      "first_call_s": first}
         print(f"  {name}: {1e6 * best / batch:.2f} us/config (first call {first:.1f} s)", flush=True)

@@ -28,6 +28,7 @@ import os
 import platform
 import sys
 import time
+from pathlib import Path
 
 
 def _flag_value(argv: list[str], name: str) -> str | None:
@@ -53,6 +54,8 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import time_calls  # noqa: E402
 from vger_jax.parallel import make_mesh, pad_batch, shard_batch, to_host  # noqa: E402
 from vger_jax.policy import PolicyConfig, make_policy, rollout  # noqa: E402
 from vger_jax.storage import atomic_write_json  # noqa: E402
@@ -66,19 +69,6 @@ def paper_siren(seed: int = 0):
     field = init_udf(jax.random.key(seed))  # paper defaults: 3 sine layers, width 256, omega0 25
     c = field.config
     return field, f"vger_jax.udf.UDF (SIREN {c.hidden_layers}x{c.width}, omega0 {c.omega0}, random init)"
-
-
-def _time(fn, repeats: int) -> tuple[float, float, float]:
-    """(first call s, best s, median s): the first call compiles, the others are timed."""
-    t0 = time.perf_counter()
-    jax.block_until_ready(fn())
-    first = time.perf_counter() - t0
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        jax.block_until_ready(fn())
-        times.append(time.perf_counter() - t0)
-    return first, min(times), float(np.median(times))
 
 
 def _placed(tree, mesh):
@@ -110,14 +100,14 @@ def bench_rollouts(policy, counts, batches, *, steps, repeats, dt) -> list[dict]
             mesh = make_mesh(jax.devices()[:k])
             starts = _placed(starts_host, mesh)
             run = lambda: rollout(policy, starts, steps=steps, dt=dt, goal_tolerance=0.0, mesh=mesh).trajectories
-            first, best, median = _time(run, repeats)
+            first, best, median = time_calls(run, repeats)
             rows.append({"devices": k, "path": "mesh", "batch": batch, "steps": steps, "first_call_s": first,
                          "best_s": best, "median_s": median, "rollouts_per_s": batch / best,
                          "rollouts_per_s_median": batch / median, "state_steps_per_s": batch * steps / best})
         if jax.process_count() == 1:  # the unsharded baseline (one device, mesh=None)
             starts = jax.device_put(starts_host, jax.devices()[0])
             run = lambda: rollout(policy, starts, steps=steps, dt=dt, goal_tolerance=0.0).trajectories
-            first, best, median = _time(run, repeats)
+            first, best, median = time_calls(run, repeats)
             rows.append({"devices": 1, "path": "mesh=None", "batch": batch, "steps": steps, "first_call_s": first,
                          "best_s": best, "median_s": median, "rollouts_per_s": batch / best,
                          "rollouts_per_s_median": batch / median, "state_steps_per_s": batch * steps / best})
@@ -142,7 +132,7 @@ def bench_arm(model: str, field, counts, batches, *, steps, repeats, dt) -> list
             mesh = make_mesh(jax.devices()[:k])
             q0 = _placed(q_host, mesh)
             run = lambda: arm_rollout(arm, controller, q0, steps=steps, dt=dt, record_spheres=False, mesh=mesh).joints
-            first, best, median = _time(run, repeats)
+            first, best, median = time_calls(run, repeats)
             rows.append({"devices": k, "path": "mesh", "model": model, "batch": batch, "steps": steps, "first_call_s": first,
                          "best_s": best, "median_s": median, "rollouts_per_s": batch / best,
                          "arm_steps_per_s": batch * steps / best})
@@ -178,7 +168,7 @@ def bench_sweep(field, counts, *, configurations, starts_per_config, steps, repe
         mesh = make_mesh(jax.devices()[:k])
         placed = _placed(inputs, mesh)
         run = lambda: batch_map(evaluate, field, placed, mesh=mesh, in_axes=(None, 0))
-        first, best, median = _time(run, repeats)
+        first, best, median = time_calls(run, repeats)
         metrics[k] = {m: v[:c] for m, v in to_host(run()).items()}
         rows.append({"devices": k, "configurations": c, "starts_per_configuration": s, "steps": steps,
                      "first_call_s": first, "best_s": best, "median_s": median, "configurations_per_s": c / best,

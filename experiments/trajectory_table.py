@@ -26,7 +26,15 @@ import vger_jax  # noqa: E402,F401  (sets XLA flags before jax starts)
 
 import numpy as np  # noqa: E402
 
-from _common import SYNTHETIC_BANNER, Stopwatch, environment, git_commit, markdown_table, write_results  # noqa: E402
+from _common import (  # noqa: E402
+    SYNTHETIC_BANNER,
+    Stopwatch,
+    environment,
+    git_commit,
+    markdown_table,
+    save_world_trajectories,
+    write_results,
+)
 
 FIELD_KINDS = {"udf": "SIREN UDF fit", "cloud": "exact distance to |P| points of the cloud"}
 
@@ -101,7 +109,7 @@ def main(argv=None) -> dict:
                                "timings": f["timings"]} for s, f in fits.items()}
         row["wall_s"] = scene_watch()
         results[name] = row
-        _save_trajectories(args.out, case, evaluation)
+        save_world_trajectories(args.out / f"trajectories_{case.scene.name}.npz", case, evaluation)
         if not args.no_figures:
             _figures(args.out, case, clouds, evaluation, args.fields)
         summary = ", ".join(f"{k} {v['normalized_dfd_mean']:.3f}/{v['success_rate']:.2f}" for k, v in row["fields"].items())
@@ -160,18 +168,6 @@ def _markdown(payload: dict) -> str:
                          for s in scenes] for k in labels]
     text.append(markdown_table(["structure — field"] + scenes, rows))
     return "\n".join(text)
-
-
-def _save_trajectories(out: Path, case, evaluation: dict) -> None:
-    from vger_jax.storage import atomic_save_npz
-
-    sim = case.similarity
-    arrays = {"starts": sim.to_world(evaluation["starts"]), "goals": sim.to_world(evaluation["goals"]), "task": evaluation["task"]}
-    for label, e in evaluation.items():
-        if isinstance(e, dict):
-            arrays[label.replace("/", "__")] = sim.to_world(e["trajectories"])
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_save_npz(out / f"trajectories_{case.scene.name}.npz", **arrays)
 
 
 def _figures(out: Path, case, clouds: dict, evaluation: dict, kinds) -> None:

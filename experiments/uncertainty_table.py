@@ -30,7 +30,15 @@ import vger_jax  # noqa: E402,F401  (sets XLA flags before jax starts)
 
 import numpy as np  # noqa: E402
 
-from _common import SYNTHETIC_BANNER, Stopwatch, environment, git_commit, markdown_table, write_results  # noqa: E402
+from _common import (  # noqa: E402
+    SYNTHETIC_BANNER,
+    Stopwatch,
+    environment,
+    git_commit,
+    markdown_table,
+    save_world_trajectories,
+    write_results,
+)
 
 MODES = ("missing", "displaced", "phantom")
 FIELD_KINDS = {"cloud": "exact distance to the |P| points", "udf": "SIREN UDF fitted to the |P| points"}
@@ -170,7 +178,7 @@ def main(argv=None) -> dict:
         for key, source in aliases.items():
             for label in labels:
                 evaluation[f"{key}/{label}"] = evaluation[f"{source}/{label}"]
-        _save_trajectories(args.out, case, evaluation)
+        save_world_trajectories(args.out / f"uncertainty_{case.scene.name}.npz", case, evaluation)
         if not args.no_figures:
             _scene_figure(args.out, case, clouds, evaluation, conditions, [PLAIN] + [f"u r={r:g}" for r in radii]
                           + [f"uniform r={radii[-1]:g}"])
@@ -299,18 +307,6 @@ def _markdown(payload: dict) -> str:
                    f"{results[s]['conditions'][c]['u_mean']:.2f}" for s in scenes] for c in agg]
     text.append(markdown_table(["hallucination"] + scenes, rows))
     return "\n".join(text)
-
-
-def _save_trajectories(out: Path, case, evaluation: dict) -> None:
-    from vger_jax.storage import atomic_save_npz
-
-    sim = case.similarity
-    arrays = {"starts": sim.to_world(evaluation["starts"]), "goals": sim.to_world(evaluation["goals"]), "task": evaluation["task"]}
-    for label, e in evaluation.items():
-        if isinstance(e, dict):
-            arrays[label.replace("/", "__")] = sim.to_world(e["trajectories"])
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_save_npz(out / f"uncertainty_{case.scene.name}.npz", **arrays)
 
 
 def _scene_figure(out: Path, case, clouds: dict, evaluation: dict, conditions, labels) -> None:
