@@ -514,6 +514,7 @@ class Pipeline:
         self.run = RunDirectory(out)
         self.settings = settings
         self.image_path = None if image is None else Path(image)
+        self.image: InputImage | None = None  # read once by run_all, used by the input stage
         if self.image_path is None and settings.scene is None:
             raise PipelineError("give an IMAGE (or a synthetic --scene whose input view is rendered)")
         if self.image_path is None and settings.video != "rendered":
@@ -611,7 +612,7 @@ class Pipeline:
             rgb = np.asarray(render_views(_scene(s), camera).rgb[0])
             source = f"render of scene {s.scene}'s input view (synthetic)"
         else:
-            image = load_image(self.image_path)
+            image = self.image or load_image(self.image_path)
             rgb, source, notes = image.rgb, image.source, list(image.notes)
             if s.video == "rendered":
                 rgb, note = resize_image(rgb, s.image_size, s.image_size)
@@ -812,7 +813,7 @@ class Pipeline:
         s = self.settings
         input_spec = {"image_sha256": None, "size": s.image_size, "scene": s.scene, "video": s.video}
         if self.image_path is not None:
-            image = load_image(self.image_path)  # fails early on a bad file, before anything is written
+            self.image = image = load_image(self.image_path)  # a bad file fails here, before anything is written
             input_spec["image_sha256"] = hashlib.sha256(image.rgb.tobytes() + str(image.rgb.shape).encode()).hexdigest()
         self._check_real_backends()  # missing weights fail here, before anything is written
         self.run.root.mkdir(parents=True, exist_ok=True)
