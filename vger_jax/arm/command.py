@@ -14,9 +14,11 @@ import numpy as np
 
 from vger_jax.storage import atomic_save_npz, atomic_write_bytes, atomic_write_json
 
-TRAJECTORIES_FILE = "arm_trajectories.npz"
-METRICS_FILE = "arm_metrics.json"
-FIGURE_FILE = "arm.png"
+from vger_jax import layout
+
+TRAJECTORIES_FILE = layout.ARM_TRAJECTORIES_FILE
+METRICS_FILE = layout.ARM_METRICS_FILE
+FIGURE_FILE = layout.ARM_FIGURE_FILE
 
 
 def _starts(arm, q0, batch: int, spread: float, seed: int) -> np.ndarray:

@@ -15,10 +15,12 @@ import numpy as np
 
 from vger_jax.storage import atomic_save_npz, atomic_write_bytes, atomic_write_json
 
-TRAJECTORIES_FILE = "trajectories.npz"
-METRICS_FILE = "rollout_metrics.json"
-ROLLOUT_FIGURE = "rollout.png"
-VECTOR_FIELD_FIGURE = "vector_field.png"
+from vger_jax import layout
+
+TRAJECTORIES_FILE = layout.TRAJECTORIES_FILE
+METRICS_FILE = layout.ROLLOUT_METRICS_FILE
+ROLLOUT_FIGURE = layout.ROLLOUT_FIGURE_FILE
+VECTOR_FIELD_FIGURE = layout.VECTOR_FIELD_FIGURE_FILE
 
 
 def sample_starts(field: Any, n: int, lo, hi, *, goal, min_clearance: float, min_goal_distance: float, seed: int = 0) -> np.ndarray:

@@ -25,16 +25,17 @@ import time
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+from vger_jax import layout
 from vger_jax.storage import atomic_write_bytes, atomic_write_json, atomic_write_text
 from vger_jax.sweep.engine import Group, GroupResult, plan_groups, run_groups
 from vger_jax.sweep.grid import SweepGridError, SweepSpace, expand_runs, parse_grid, seed_list, validate_grid
 from vger_jax.sweep.table import SweepResult, figure_png, sweep_figure
 
-SPEC_FILE = "sweep_spec.json"
-GROUPS_DIR = "groups"
-CSV_FILE = "sweep.csv"
-JSON_FILE = "sweep.json"
-FIGURE_FILE = "sweep.png"
+SPEC_FILE = layout.SWEEP_SPEC_FILE
+GROUPS_DIR = layout.SWEEP_GROUPS_DIR
+CSV_FILE = layout.SWEEP_CSV_FILE
+JSON_FILE = layout.SWEEP_JSON_FILE
+FIGURE_FILE = layout.SWEEP_FIGURE_FILE
 FORMAT_VERSION = 1
 KINDS = ("udf", "policy")
 
@@ -174,7 +175,7 @@ class SweepStore:
         return self.out / SPEC_FILE
 
     def group_path(self, group: Group) -> Path:
-        return self.out / GROUPS_DIR / f"group_{group.index:03d}.json"
+        return layout.SweepFolder(self.out).group(group.index)
 
     def open(self) -> None:
         out = self.out
@@ -312,7 +313,7 @@ def sweep_command(kind: str, grid: Mapping[str, Sequence[Any]] | Sequence[str], 
                              "(a synthetic scene name)")
         if udf_dir is not None:
             problem = udf_problem(udf_dir, goal=goal, n_starts=starts, min_start_clearance=min_start_clearance)
-            meta_path = Path(udf_dir) / "udf.json"
+            meta_path = layout.FitFolder(udf_dir).udf_meta
             identity = {"udf_dir": str(udf_dir), "udf_json_sha256": _file_sha256(meta_path)}
         else:
             problem = scene_problem(scene, goal=goal, n_starts=starts, min_start_clearance=min_start_clearance)
@@ -337,7 +338,7 @@ def sweep_command(kind: str, grid: Mapping[str, Sequence[Any]] | Sequence[str], 
     report.update({"synthetic": synthetic, **({"note": SYNTHETIC_NOTE} if synthetic else {}),
                    "resumed_groups": store.resumed_groups, "wall_s": time.perf_counter() - t0,
                    "device": str(jax.devices()[0]), "host": platform.node(),
-                   "files": [SPEC_FILE, f"{GROUPS_DIR}/", CSV_FILE, FIGURE_FILE, JSON_FILE]})
+                   "files": list(layout.SweepFolder.FILES)})
     atomic_write_text(out / CSV_FILE, result.to_csv())
     atomic_write_bytes(out / FIGURE_FILE, png)
     atomic_write_json(out / JSON_FILE, report)  # last: its presence marks a finished sweep

@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from vger_jax import layout
 from vger_jax.metrics.trajectory import clearance, goal_reached, path_length
 from vger_jax.numerics import safe_norm
 from vger_jax.policy.base import GoalAttractor
@@ -206,7 +207,7 @@ def _fit_is_synthetic(udf_dir: Path) -> bool:
     import json
 
     try:
-        return bool(json.loads((udf_dir / "metrics.json").read_text()).get("synthetic", False))
+        return bool(json.loads((udf_dir / layout.FIT_METRICS_FILE).read_text()).get("synthetic", False))
     except (OSError, ValueError):
         return False
 

@@ -7,6 +7,7 @@ from pathlib import Path
 
 
 from vger_jax.cloud import default_cloud_path
+from vger_jax.layout import FitFolder
 from vger_jax.storage import atomic_write_json
 
 SYNTHETIC_NOTE = ("synthetic: the embedded default cloud is sampled from analytic primitives, "
@@ -18,7 +19,7 @@ def _check_out_dir(out: Path) -> None:
         return
     if not out.is_dir():
         raise FileExistsError(f"{out} exists and is not a folder")
-    ours = (out / "checkpoint" / "meta.json").is_file()
+    ours = FitFolder(out).checkpoint.meta.is_file()
     if not ours and any(out.iterdir()):
         raise FileExistsError(
             f"{out} already holds files that are not a `vger fit` run; choose an empty or new --out folder")
@@ -47,12 +48,12 @@ def fit_command(cloud: Path, out: Path, *, preset: str = "quick", steps: int | N
     synthetic = cloud_path.resolve() == default_cloud_path().resolve()
 
     t0 = time.perf_counter()
-    result = fit_udf(pc, config, checkpoint_dir=out / "checkpoint", progress=progress)
+    result = fit_udf(pc, config, checkpoint_dir=FitFolder(out).checkpoint.root, progress=progress)
     fit_s = time.perf_counter() - t0
     accuracy = udf_accuracy(result.udf, result.training_points)
     result.udf.save(out, training_points=result.training_points)
     title = f"UDF of {cloud_path.name}" + (" (synthetic default cloud)" if synthetic else "")
-    plot_fit(result.udf, result.training_points, result.history, out / "fit.png", title=title)
+    plot_fit(result.udf, result.training_points, result.history, FitFolder(out).figure, title=title)
     history = result.history
     metrics = {
         "cloud": str(cloud_path),
@@ -68,7 +69,7 @@ def fit_command(cloud: Path, out: Path, *, preset: str = "quick", steps: int | N
         "final_loss": dict(zip(("loss", "fit", "surf", "eik"), map(float, history[-1]))),
         "loss_curve": {name: history[:, i].tolist() for i, name in enumerate(("loss", "fit", "surf", "eik"))},
     }
-    atomic_write_json(out / "metrics.json", metrics)
+    atomic_write_json(FitFolder(out).metrics, metrics)
     return metrics
 
 
@@ -82,7 +83,7 @@ def summarize_fit(metrics: dict, out: Path) -> str:
         f"median {acc['median']:.4f}  p90 {acc['p90']:.4f}",
         f"  compile {t['compile_s']:.1f} s, train {t['train_s']:.1f} s"
         + (f" ({t['steps_per_s']:.1f} steps/s)" if t["steps_per_s"] else ""),
-        f"  files: udf.json udf_params.msgpack training_points.npz metrics.json fit.png checkpoint/",
+        f"  files: {' '.join(FitFolder.FILES)}",
     ]
     if metrics.get("synthetic"):
         lines.append("  (" + SYNTHETIC_NOTE + ")")

@@ -18,14 +18,15 @@ import jax.numpy as jnp
 import numpy as np
 from flax import serialization, struct
 
+from vger_jax import layout
 from vger_jax.storage import atomic_save_npz, atomic_write_bytes, atomic_write_json
 from vger_jax.udf.config import UDFConfig
 from vger_jax.udf.siren import Siren, init_siren, siren_for
 
 FORMAT_VERSION = 1
-PARAMS_FILE = "udf_params.msgpack"
-META_FILE = "udf.json"
-POINTS_FILE = "training_points.npz"
+PARAMS_FILE = layout.UDF_PARAMS_FILE
+META_FILE = layout.UDF_META_FILE
+POINTS_FILE = layout.TRAINING_POINTS_FILE
 
 
 class UDFFormatError(ValueError):

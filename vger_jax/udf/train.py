@@ -24,6 +24,7 @@ import numpy as np
 import optax
 from flax import serialization, struct
 
+from vger_jax import layout
 from vger_jax.cloud import PointCloud, Similarity, prepare_cloud
 from vger_jax.numerics import safe_norm
 from vger_jax.storage import atomic_save_npz, atomic_write_bytes, atomic_write_json
@@ -153,7 +154,7 @@ class Checkpointer:
 
     @property
     def meta_path(self) -> Path:
-        return self.directory / "meta.json"
+        return self.directory / layout.CHECKPOINT_META_FILE
 
     def check_compatible(self) -> None:
         if not self.meta_path.is_file():
@@ -166,9 +167,9 @@ class Checkpointer:
 
     def save(self, state: TrainState, history: np.ndarray) -> None:
         blob = serialization.to_bytes(jax.device_get(state))
-        atomic_write_bytes(self.directory / "state.msgpack", blob)
-        atomic_save_npz(self.directory / "history.npz", history=history)
-        hist_blob = (self.directory / "history.npz").read_bytes()
+        atomic_write_bytes(self.directory / layout.CHECKPOINT_STATE_FILE, blob)
+        atomic_save_npz(self.directory / layout.CHECKPOINT_HISTORY_FILE, history=history)
+        hist_blob = (self.directory / layout.CHECKPOINT_HISTORY_FILE).read_bytes()
         atomic_write_json(self.meta_path, {
             "format_version": CHECKPOINT_FORMAT, "fingerprint": self.fingerprint,
             "step": int(state.step), "state_sha256": hashlib.sha256(blob).hexdigest(),
@@ -179,13 +180,13 @@ class Checkpointer:
             return None
         self.check_compatible()
         meta = json.loads(self.meta_path.read_text())
-        blob = (self.directory / "state.msgpack").read_bytes()
-        hist_blob = (self.directory / "history.npz").read_bytes()
+        blob = (self.directory / layout.CHECKPOINT_STATE_FILE).read_bytes()
+        hist_blob = (self.directory / layout.CHECKPOINT_HISTORY_FILE).read_bytes()
         if (hashlib.sha256(blob).hexdigest() != meta["state_sha256"]
                 or hashlib.sha256(hist_blob).hexdigest() != meta["history_sha256"]):
             raise RunMismatchError(f"{self.directory}: checkpoint files do not match meta.json (corrupt)")
         state = serialization.from_bytes(jax.device_get(template), blob)
-        with np.load(self.directory / "history.npz") as data:
+        with np.load(self.directory / layout.CHECKPOINT_HISTORY_FILE) as data:
             history = np.asarray(data["history"])
         return jax.tree.map(jnp.asarray, state), history
 

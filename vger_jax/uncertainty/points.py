@@ -38,6 +38,7 @@ from typing import Literal
 
 import numpy as np
 
+from vger_jax import layout
 from vger_jax.cloud import PointCloud, Similarity, prepare_cloud
 from vger_jax.host.interface import (
     CONFIDENCE_KIND_DUST3R,
@@ -48,7 +49,7 @@ from vger_jax.host.interface import (
     Reconstruction,
 )
 
-POINT_UNCERTAINTY_FILE = "point_uncertainty.npz"
+POINT_UNCERTAINTY_FILE = layout.POINT_UNCERTAINTY_FILE
 # Agreement (world units) between a FitResult's training points and the subsample this module
 # draws: both are the same float32 points through the same float64 similarity.
 TRAINING_POINTS_TOLERANCE = 1e-5
