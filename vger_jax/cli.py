@@ -355,9 +355,10 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     from vger_jax.cloud import CloudError
     from vger_jax.host.adapters import MissingPackageError
     from vger_jax.pipeline import PipelineError
+    from vger_jax.storage import RunFolderBusy
     from vger_jax.udf import RunMismatchError, UDFFormatError
 
-    return (ArmModelError, JointLimitError, CloudError, MissingPackageError, PipelineError, RunMismatchError, UDFFormatError, FileNotFoundError, FileExistsError, ValueError,
+    return (ArmModelError, JointLimitError, CloudError, MissingPackageError, PipelineError, RunFolderBusy, RunMismatchError, UDFFormatError, FileNotFoundError, FileExistsError, ValueError,
             FloatingPointError)
 
 

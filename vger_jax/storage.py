@@ -1,16 +1,22 @@
-"""Atomic file and directory writes: a reader sees the old file or the new one, never half."""
+"""Atomic file and directory writes (a reader sees the old file or the new one, never half), and
+the run-folder lock (one process writes a run folder at a time)."""
 
 from __future__ import annotations
 
 import contextlib
+import errno
+import fcntl
 import json
 import os
 import shutil
+import sys
 import tempfile
 from pathlib import Path
 from typing import Any, Iterator
 
 import numpy as np
+
+from vger_jax.layout import LOCK_FILE
 
 
 def _umask() -> int:
@@ -97,3 +103,91 @@ def atomic_directory(path: str | os.PathLike) -> Iterator[Path]:
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+# ---------------------------------------------------------------------------- one process per run folder
+
+
+class RunFolderBusy(FileExistsError):
+    """Another live process holds the run folder's lock (the CLI exits 2 on it)."""
+
+    def __init__(self, folder: Path, holder: str):
+        self.folder, self.holder = Path(folder), holder
+        super().__init__(f"{folder} is in use by {holder}; wait for it to finish (or stop it) and run again, "
+                         "or choose another output folder")
+
+
+def _holder(path: Path) -> str:
+    """Who holds the lock at ``path``, as written into it (the write may not have happened yet)."""
+    try:
+        text = path.read_text().strip()
+    except OSError:
+        text = ""
+    lines = dict(line.split("=", 1) for line in text.splitlines() if "=" in line)
+    if "pid" not in lines:
+        return "another process (it has not written its pid yet)"
+    command = f" ({lines['command']})" if lines.get("command") else ""
+    return f"process {lines['pid']}{command}"
+
+
+def _command_line() -> str:
+    return " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]) if sys.argv and sys.argv[0] else "python"
+
+
+def holds_files(folder: str | os.PathLike) -> bool:
+    """Whether ``folder`` holds anything besides the run-folder lock file."""
+    folder = Path(folder)
+    return folder.is_dir() and any(entry.name != LOCK_FILE for entry in folder.iterdir())
+
+
+@contextlib.contextmanager
+def run_folder_lock(folder: str | os.PathLike, command: str | None = None) -> Iterator[Path]:
+    """Holds an exclusive lock on the run folder ``folder`` for the ``with`` block.
+
+    The lock is ``fcntl.flock`` on ``folder / LOCK_FILE`` (the folder is created when needed);
+    the holder's pid and ``command`` (default: this process's command line) are written into
+    it. A second process, or a second lock in this one, fails at once with ``RunFolderBusy``
+    naming the folder and the holder's pid. The kernel releases the lock when its process
+    dies, so a lock file left by a killed process does not block the next run. The lock file
+    is removed when the block ends, and so is the folder when this call created it and
+    nothing was written into it.
+    """
+    folder = Path(folder)
+    if folder.exists() and not folder.is_dir():
+        raise FileExistsError(f"{folder} exists and is not a folder")
+    created = not folder.exists()
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / LOCK_FILE
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, _FILE_MODE)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as err:
+            os.close(fd)
+            if err.errno in (errno.EAGAIN, errno.EACCES, errno.EWOULDBLOCK):
+                raise RunFolderBusy(folder, _holder(path)) from None
+            raise
+        # The holder removes the file when it lets go: if that happened between our open and our
+        # lock, we hold a lock on a file nobody else sees, and start again.
+        try:
+            same = os.fstat(fd).st_ino == os.stat(path).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:
+            break
+        os.close(fd)
+        created = created or not folder.exists()
+        folder.mkdir(parents=True, exist_ok=True)
+    try:
+        os.ftruncate(fd, 0)
+        os.write(fd, f"pid={os.getpid()}\ncommand={command or _command_line()}\n".encode())
+        yield folder
+    finally:
+        # Removed while still locked; a process that opened it meanwhile finds, once it gets the
+        # lock, that the path is no longer its file (the check above), and starts again.
+        with contextlib.suppress(OSError):
+            path.unlink()
+        if created:
+            with contextlib.suppress(OSError):
+                folder.rmdir()  # only when empty
+        os.close(fd)  # closing the last descriptor releases the flock

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from vger_jax.cloud import default_cloud_path
 from vger_jax.layout import FitFolder
-from vger_jax.storage import atomic_write_json
+from vger_jax.storage import atomic_write_json, holds_files, run_folder_lock
 
 SYNTHETIC_NOTE = ("synthetic: the embedded default cloud is sampled from analytic primitives, "
                   "not reconstructed by a real model")
@@ -20,7 +20,7 @@ def _check_out_dir(out: Path) -> None:
     if not out.is_dir():
         raise FileExistsError(f"{out} exists and is not a folder")
     ours = FitFolder(out).checkpoint.meta.is_file()
-    if not ours and any(out.iterdir()):
+    if not ours and holds_files(out):
         raise FileExistsError(
             f"{out} already holds files that are not a `vger fit` run; choose an empty or new --out folder")
 
@@ -31,9 +31,16 @@ def fit_command(cloud: Path, out: Path, *, preset: str = "quick", steps: int | N
     training_points.npz), checkpoint/ (resume state), metrics.json and fit.png.
 
     Re-running with the same cloud and settings resumes an interrupted fit (or, when finished,
-    rewrites the report); a folder holding a different run is refused.
+    rewrites the report); a folder holding a different run is refused, and so is a folder
+    another process is writing (``RunFolderBusy``, at once).
     Returns the metrics dictionary.
     """
+    with run_folder_lock(out):
+        return _fit(cloud, Path(out), preset=preset, steps=steps, seed=seed, progress=progress, **config_overrides)
+
+
+def _fit(cloud: Path, out: Path, *, preset: str, steps: int | None, seed: int, progress: bool,
+         **config_overrides) -> dict:
     from vger_jax.cloud import load_cloud
     from vger_jax.udf import UDFConfig, fit_udf, udf_accuracy
     from vger_jax.viz.udf_figures import plot_fit
