@@ -10,128 +10,14 @@ from typing import Annotated, Literal, Optional
 import tyro
 
 Preset = Literal["quick", "paper"]
-DEMO_SCENE = "cabinet"
 
 
-def demo(out: Path = Path("runs/demo"), preset: Optional[Preset] = None, seed: int = 0, smoke: bool = False) -> None:
-    """Runs the main job end to end on the embedded default, the synthetic "cabinet" scene
-    (the paper's example: reach the front of a cabinet from behind it, which the input view
-    does not see): its input view, a rendered orbit video, depth fusion of K = 10 frames (and a
-    single-view baseline), the UDF, policy rollouts from several starts, and the Panda arm. Writes a run
-    folder (see `vger run`) with report.md and prints where everything is. Everything in it is
-    synthetic and labelled so. About 3-5 minutes on a 2-core CPU; re-running resumes or reuses.
+def _run_and_demo_commands() -> dict:
+    """``vger run`` and ``vger demo`` are parsed by ``vger_jax.pipeline.command`` (generated from
+    ``RunSettings``); here they are only listed, with their help, in ``vger --help``."""
+    from vger_jax.pipeline.command import DemoCommand, RunCommand
 
-    Args:
-        out: Run folder (created; a re-run with the same settings reuses finished stages).
-        preset: UDF recipe; default: quick on a CPU, paper on a GPU.
-        seed: Seed of every random choice.
-        smoke: A seconds-scale version (tiny frames, few steps) to check an install; its numbers mean nothing.
-    """
-    import jax
-
-    from vger_jax.pipeline import RunSettings, run_pipeline, summarize_run
-
-    preset = preset or ("quick" if jax.default_backend() == "cpu" else "paper")
-    make = RunSettings.smoke if smoke else RunSettings
-    settings = make(scene=DEMO_SCENE, arm=True, udf_preset=preset, seed=seed)
-    print(f"vger demo: synthetic scene '{DEMO_SCENE}' -> rendered video -> depth fusion -> UDF ({preset}) -> policy -> arm"
-          + ("  [smoke settings]" if smoke else ""))
-    manifest = run_pipeline(None, out, settings)
-    print(summarize_run(manifest, out))
-
-
-def run(
-    image: Annotated[Optional[Path], tyro.conf.Positional, tyro.conf.arg(metavar="IMAGE")] = None,
-    out: Path = Path("runs/run"),
-    video: Literal["rendered", "seva"] = "rendered",
-    fusion: Literal["depth-fusion", "dust3r", "vggt", "depth-anything"] = "depth-fusion",
-    single_view: Optional[Literal["single-view-depth", "depth-anything", "none"]] = None,
-    scene: Optional[str] = None,
-    image_size: int = 256,
-    n_frames: int = 21,
-    camera_preset: Optional[str] = None,
-    k_frames: int = 10,
-    confidence_threshold: Optional[float] = None,
-    confidence_percentile: Optional[float] = None,
-    n_points: Optional[int] = None,
-    preset: Optional[Preset] = None,
-    steps: Optional[int] = None,
-    far_fraction: Optional[float] = None,
-    goal: Optional[tuple[float, float, float]] = None,
-    n_starts: int = 16,
-    rollout_steps: int = 1000,
-    dt: float = 0.01,
-    uncertainty_radius: float = 0.0,
-    arm: bool = False,
-    arm_steps: int = 600,
-    seed: int = 0,
-    weights: tuple[str, ...] = (),
-    torch_device: str = "cuda",
-) -> None:
-    """Single image to policy: IMAGE -> video -> K frames -> point cloud -> UDF -> policy
-    rollouts (-> arm), every stage cached in OUT (a re-run skips finished stages and resumes an
-    interrupted one; changed settings re-run only what depends on them, and the old output
-    moves to OUT/previous/). Writes input/, video/, reconstruction/, cloud/, single_view/,
-    udf/, rollout/, arm/, report.md, figures/ and manifest.json (every setting, version,
-    backend, and whether the run is synthetic).
-
-    The real backends (seva, dust3r, vggt, depth-anything) need PyTorch, the upstream package
-    and local weights (--weights NAME=PATH or the backend's environment variable; see
-    docs/ADAPTERS.md). The offline ones (rendered, depth-fusion, single-view-depth) render a
-    synthetic --scene and are labelled synthetic everywhere; without IMAGE they render the
-    scene's input view.
-
-    Args:
-        image: Input photo (PNG/JPEG/...; grayscale and RGBA are converted). Optional with --video rendered.
-        out: Run folder.
-        video: Video backend: seva (Stable Virtual Camera) or rendered (synthetic).
-        fusion: Reconstructor: dust3r, vggt, depth-anything (single view) or depth-fusion (synthetic).
-        single_view: Single-view baseline cloud for the report (default: single-view-depth when synthetic, else none).
-        scene: Synthetic scene the offline backends render (bench, garden, table, office, stone, cabinet).
-        image_size: Frame side of the offline renderer, pixels.
-        n_frames: Frames of the generated video (Seva: 21).
-        camera_preset: Camera path (orbit, spiral, lemniscate, ...; default: the scene's, or orbit).
-        k_frames: Frames given to the reconstructor (paper: 10).
-        confidence_threshold: Keep points with at least this confidence (the model's units).
-        confidence_percentile: Keep points above this percentile of confidence.
-        n_points: Points the UDF is fitted to, |P| (default: the preset's; paper 10 000).
-        preset: UDF recipe; default: quick on a CPU, paper on a GPU.
-        steps: UDF optimiser steps (default: the preset's).
-        far_fraction: Share of UDF queries uniform in the box (default: the preset's).
-        goal: Policy goal X Y Z in the cloud's units (default: the scene's first task, else the freest point).
-        n_starts: Random rollout starts (plus the scene task's start).
-        rollout_steps: Rollout steps.
-        dt: Rollout step size.
-        uncertainty_radius: Beyond the paper: the policy avoids f - r*u(x), u the uncertainty of the
-            geometry (low confidence, far from the input view); r in normalised units, 0 = the paper.
-        arm: Also drive the Panda arm (synthetic scenes only: needs metres).
-        arm_steps: Arm control steps.
-        seed: Seed of every random choice.
-        weights: Local model files, NAME=PATH (e.g. dust3r=/models/DUSt3R_ViTLarge_BaseDecoder_512_dpt.pth),
-            and NAME.OPTION=PATH for a backend's other files (seva.vae=DIR, seva.clip=FILE, dust3r.repo=DIR);
-            unset ones come from the environment (VGER_SEVA_WEIGHTS, VGER_DUST3R_WEIGHTS, ...).
-        torch_device: PyTorch device for the real backends.
-    """
-    import jax
-
-    from vger_jax.pipeline import PipelineError, RunSettings, run_pipeline, summarize_run
-
-    pairs = []
-    for item in weights:
-        name, sep, path = item.partition("=")
-        if not sep or not name or not path:
-            raise PipelineError(f"--weights takes NAME=PATH, got {item!r}")
-        pairs.append((name, path))
-    settings = RunSettings(
-        video=video, fusion=fusion, single_view=single_view, scene=scene, image_size=image_size, n_frames=n_frames,
-        camera_preset=camera_preset, k_frames=k_frames, confidence_threshold=confidence_threshold,
-        confidence_percentile=confidence_percentile, n_points=n_points,
-        udf_preset=preset or ("quick" if jax.default_backend() == "cpu" else "paper"), udf_steps=steps,
-        far_fraction=far_fraction, goal=goal, n_starts=n_starts, rollout_steps=rollout_steps, dt=dt,
-        uncertainty_radius=uncertainty_radius, arm=arm,
-        arm_steps=arm_steps, seed=seed, weights=tuple(pairs), torch_device=torch_device)
-    manifest = run_pipeline(image, out, settings)
-    print(summarize_run(manifest, out))
+    return {"demo": DemoCommand, "run": RunCommand}
 
 
 def fit(
@@ -347,7 +233,7 @@ def view(
     view_command(run_dir, host=host, port=port, open_browser=open_browser, resolution=resolution)
 
 
-COMMANDS = {"demo": demo, "run": run, "fit": fit, "rollout": rollout, "arm": arm, "sweep": sweep, "view": view}
+COMMANDS = {"fit": fit, "rollout": rollout, "arm": arm, "sweep": sweep, "view": view}
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:
@@ -366,9 +252,15 @@ def main(argv: list[str] | None = None) -> int:
     """Entry point of the ``vger`` console script. Returns the exit status."""
     import vger_jax  # noqa: F401  (sets the XLA flags before jax starts)
 
+    argv = sys.argv[1:] if argv is None else list(argv)
     try:
-        tyro.extras.subcommand_cli_from_dict(COMMANDS, prog="vger", args=argv,
-                                             description="VGER in JAX: one image to a collision-avoiding policy.")
+        if argv and argv[0] in ("run", "demo"):
+            from vger_jax.pipeline.command import main as run_main
+
+            run_main(argv[1:], demo=argv[0] == "demo")
+        else:
+            tyro.extras.subcommand_cli_from_dict({**_run_and_demo_commands(), **COMMANDS}, prog="vger", args=argv,
+                                                 description="VGER in JAX: one image to a collision-avoiding policy.")
     except SystemExit as exc:
         return int(exc.code or 0)
     except KeyboardInterrupt:

@@ -191,3 +191,22 @@ def run_folder_lock(folder: str | os.PathLike, command: str | None = None) -> It
             with contextlib.suppress(OSError):
                 folder.rmdir()  # only when empty
         os.close(fd)  # closing the last descriptor releases the flock
+
+
+def png_bytes(rgb: np.ndarray) -> bytes:
+    """``rgb`` (H, W, 3) uint8 encoded as PNG."""
+    import io
+
+    from PIL import Image
+
+    buf = io.BytesIO()
+    Image.fromarray(np.asarray(rgb, np.uint8)).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def read_png(path: str | os.PathLike) -> np.ndarray:
+    """The image file at ``path`` as RGB uint8 (H, W, 3)."""
+    from PIL import Image
+
+    with Image.open(path) as img:
+        return np.array(img.convert("RGB"), np.uint8)

@@ -13,10 +13,10 @@ from pathlib import Path
 
 import numpy as np
 
-from vger_jax.storage import atomic_write_text
+from vger_jax.layout import FIGURES_DIR, REPORT_FILE, RunFolder
+from vger_jax.storage import atomic_write_text, read_png
 
-REPORT_FILE = "report.md"
-FIGURES = "figures"
+FIGURES = FIGURES_DIR
 
 
 def _json(path: Path) -> dict | None:
@@ -62,61 +62,75 @@ def uncertainty_figure(points: np.ndarray, u: np.ndarray, note: str, max_points:
 def _figures(root: Path, manifest: dict) -> dict[str, str]:
     """Makes the run-level figures; returns name -> path relative to ``root``."""
     from vger_jax.cloud import load_cloud
-    from vger_jax.pipeline import read_png
     from vger_jax.viz.scene_figures import clouds_figure, frames_figure, input_view_figure, save_figure
 
     synthetic = manifest["synthetic"]
     note = "synthetic scene" if synthetic else "real image"
     out: dict[str, str] = {}
-    figures = root / FIGURES
-    if (root / "input" / "image.png").is_file():
-        image = read_png(root / "input" / "image.png")
-        save_figure(input_view_figure(image, "Input image", note=note), figures / "input.png")
-        out["input"] = f"{FIGURES}/input.png"
-    video = _json(root / "video" / "video.json")
-    selected = _json(root / "reconstruction" / "selected.json")
+    run = RunFolder(root)
+    figures = run.figures
+
+    def relative(path: Path) -> str:
+        return path.relative_to(root).as_posix()
+
+    if run.input.image.is_file():
+        image = read_png(run.input.image)
+        save_figure(input_view_figure(image, "Input image", note=note), figures.input)
+        out["input"] = relative(figures.input)
+    video = _json(run.video.info)
+    selected = _json(run.reconstruction.selected)
     if video is not None:
         names = video["frames"]
         show = np.unique(np.linspace(0, len(names) - 1, min(len(names), 10)).round().astype(int))
         if selected is not None:  # always show the frames the reconstructor saw
             show = np.unique(np.concatenate([show, selected["indices"]]))[:15]
-        frames = np.stack([read_png(root / "video" / "frames" / names[i]) for i in show])
+        frames = np.stack([read_png(run.video.frame(names[i])) for i in show])
         label = f"{'rendered' if video['synthetic'] else 'generated'} frames ({video['source']}); * = given to the reconstructor"
         save_figure(frames_figure(frames, show, "Video", note=label,
-                                  highlight=() if selected is None else selected["indices"]), figures / "frames.png")
-        out["frames"] = f"{FIGURES}/frames.png"
+                                  highlight=() if selected is None else selected["indices"]), figures.frames)
+        out["frames"] = relative(figures.frames)
     clouds = {}
-    if (root / "cloud" / "cloud.ply").is_file():
-        c = load_cloud(root / "cloud" / "cloud.ply")
+    if run.cloud.cloud.is_file():
+        c = load_cloud(run.cloud.cloud)
         clouds["fused (filtered)"] = (c.points, c.colors)
-    if (root / "single_view" / "cloud.ply").is_file():
-        c = load_cloud(root / "single_view" / "cloud.ply")
+    if run.single_view.cloud.is_file():
+        c = load_cloud(run.single_view.cloud)
         clouds["single view"] = (c.points, c.colors)
-    if (root / "cloud" / "point_uncertainty.npz").is_file():
+    if run.cloud.point_uncertainty.is_file():
         from vger_jax.uncertainty import load_point_uncertainty
 
-        points, u, _ = load_point_uncertainty(root / "cloud")
-        save_figure(uncertainty_figure(points, u, note), figures / "uncertainty.png")
-        out["uncertainty"] = f"{FIGURES}/uncertainty.png"
+        points, u, _ = load_point_uncertainty(run.cloud.root)
+        save_figure(uncertainty_figure(points, u, note), figures.uncertainty)
+        out["uncertainty"] = relative(figures.uncertainty)
     if clouds:
         every = np.concatenate([p for p, _ in clouds.values()])
         lo, hi = np.percentile(every, 0.5, axis=0), np.percentile(every, 99.5, axis=0)
         title, azimuth = "Point clouds", -60.0
-        if (root / "video" / "cameras.npz").is_file():
+        if run.video.cameras.is_file():
             # Seen from opposite the input camera: what a single view cannot see shows there.
-            with np.load(root / "video" / "cameras.npz") as z:
+            with np.load(run.video.cameras) as z:
                 away = 0.5 * (lo + hi) - z["c2w"][0][:3, 3]
             azimuth = float(np.degrees(np.arctan2(away[1], away[0])))
             title = "Point clouds, seen from opposite the input view"
-        save_figure(clouds_figure(clouds, (lo, hi), title, note=note, azimuth=azimuth), figures / "clouds.png")
-        out["clouds"] = f"{FIGURES}/clouds.png"
+        save_figure(clouds_figure(clouds, (lo, hi), title, note=note, azimuth=azimuth), figures.clouds)
+        out["clouds"] = relative(figures.clouds)
     return out
 
 
 def write_report(root: str | Path, manifest: dict) -> Path:
     """Writes ``root/report.md`` (and ``root/figures/``) from what the run folder holds."""
     root = Path(root)
+    run = RunFolder(root)
     figs = _figures(root, manifest)
+    lines = _header(manifest)
+    for section in (_input_section, _cloud_sections, _udf_section, _rollout_section, _arm_section):
+        lines += section(run, manifest["settings"], figs)
+    lines += ["## Settings", "", "```json", json.dumps(manifest["settings"], indent=2), "```", ""]
+    atomic_write_text(run.report, "\n".join(lines))
+    return run.report
+
+
+def _header(manifest: dict) -> list[str]:
     s = manifest["settings"]
     lines = ["# VGER run report", ""]
     if manifest["synthetic"]:
@@ -127,24 +141,32 @@ def write_report(root: str | Path, manifest: dict) -> Path:
               f"jax {manifest['versions'].get('jax', '?')}; updated {manifest.get('updated') or manifest['created']}",
               ""]
     stage_rows = [(name, st["status"], round(st["seconds"], 1)) for name, st in manifest["stages"].items()]
-    lines += ["## Stages", ""] + _table(stage_rows, ("stage", "status", "seconds"))
+    return lines + ["## Stages", ""] + _table(stage_rows, ("stage", "status", "seconds"))
 
-    info = _json(root / "input" / "input.json")
+
+def _input_section(run: RunFolder, s: dict, figs: dict) -> list[str]:
+    lines: list[str] = []
+    info = _json(run.input.info)
     if info is not None:
         lines += ["## Input", "", f"Source: {info['source']}; {info['shape'][1]}×{info['shape'][0]} pixels."]
         lines += [f"- note: {n}" for n in info.get("notes", [])] + [""]
         if "input" in figs:
             lines += [f"![input view]({figs['input']})", ""]
-    video = _json(root / "video" / "video.json")
+    video = _json(run.video.info)
     if video is not None:
         lines += ["## Video", "", f"{len(video['frames'])} frames of {video['size'][0]}×{video['size'][1]} from "
                   f"{video['source']} (camera path `{s['camera_preset'] or 'default'}`); K = {s['k_frames']} given "
                   "to the reconstructor (frame 0, the input view, always).", ""]
         if "frames" in figs:
             lines += [f"![frames]({figs['frames']})", ""]
-    recon = _json(root / "reconstruction" / "reconstruction.json")
-    cloud = _json(root / "cloud" / "cloud.json")
-    single = _json(root / "single_view" / "single_view.json")
+    return lines
+
+
+def _cloud_sections(run: RunFolder, s: dict, figs: dict) -> list[str]:
+    lines: list[str] = []
+    recon = _json(run.reconstruction.info)
+    cloud = _json(run.cloud.info)
+    single = _json(run.single_view.single_view_info)
     if recon is not None:
         rows = [("fused", recon["source"], recon["n_points"], cloud["n_points_kept"] if cloud else None)]
         if single is not None:
@@ -158,7 +180,7 @@ def write_report(root: str | Path, manifest: dict) -> Path:
             lines += [f"![clouds]({figs['clouds']})", ""]
     if cloud is not None and "uncertainty" in cloud:
         un = cloud["uncertainty"]
-        radius = s.get("uncertainty_radius", 0.0)
+        radius = s.get("rollout", {}).get("uncertainty_radius", s.get("uncertainty_radius", 0.0))
         lines += ["## Uncertainty (beyond the paper)", "",
                   f"Per-point uncertainty u from the model's confidence and the distance of each point's frame "
                   f"from the input view (`vger_jax.uncertainty`): mean {un['mean']:.3f}, p90 {un['p90']:.3f}, "
@@ -168,7 +190,16 @@ def write_report(root: str | Path, manifest: dict) -> Path:
                      "inflation on."), ""]
         if "uncertainty" in figs:
             lines += [f"![uncertainty]({figs['uncertainty']})", ""]
-    fit = _json(root / "udf" / "metrics.json")
+    return lines
+
+
+def _link(run: RunFolder, path: Path) -> str:
+    return path.relative_to(run.root).as_posix()
+
+
+def _udf_section(run: RunFolder, s: dict, figs: dict) -> list[str]:
+    lines: list[str] = []
+    fit = _json(run.udf.metrics)
     if fit is not None:
         acc = fit["accuracy"]
         td, box = acc["training_distribution"]["all"], acc.get("uniform_box", {}).get("all", {})
@@ -178,9 +209,14 @@ def write_report(root: str | Path, manifest: dict) -> Path:
         lines += _table([("training distribution", td.get("mean"), td.get("median"), td.get("p90")),
                          ("uniform in the box", box.get("mean"), box.get("median"), box.get("p90"))],
                         ("queries", "mean", "median", "p90"))
-        lines += ["![UDF slices and loss](udf/fit.png)", ""]
-    roll = _json(root / "rollout" / "rollout_metrics.json")
-    summary = _json(root / "rollout" / "summary.json")
+        lines += [f"![UDF slices and loss]({_link(run, run.udf.figure)})", ""]
+    return lines
+
+
+def _rollout_section(run: RunFolder, s: dict, figs: dict) -> list[str]:
+    lines: list[str] = []
+    roll = _json(run.rollout.metrics)
+    summary = _json(run.rollout.summary)
     if roll is not None:
         sm = summary or roll["summary"]
         rows = [("reached goal", sm["reached_fraction"]), ("collided (UDF < robot radius)", sm["collision_fraction"]),
@@ -192,8 +228,14 @@ def write_report(root: str | Path, manifest: dict) -> Path:
         lines += ["## Policy rollouts", "",
                   f"{roll['num_starts']} starts to goal {np.round(roll['goal'], 3).tolist()}, {roll['steps']} "
                   f"{roll['integrator']} steps of {roll['dt']:g}.", ""] + _table(rows, ("metric", "value"))
-        lines += ["![trajectories](rollout/rollout.png)", "", "![vector field](rollout/vector_field.png)", ""]
-    arm = _json(root / "arm" / "arm_metrics.json")
+        lines += [f"![trajectories]({_link(run, run.rollout.figure)})", "",
+                  f"![vector field]({_link(run, run.rollout.vector_field_figure)})", ""]
+    return lines
+
+
+def _arm_section(run: RunFolder, s: dict, figs: dict) -> list[str]:
+    lines: list[str] = []
+    arm = _json(run.arm.metrics)
     if arm is not None:
         rows = []
         for mode, m in arm["modes"].items():
@@ -205,8 +247,5 @@ def write_report(root: str | Path, manifest: dict) -> Path:
         lines += _table(rows, ("avoidance", "reached", "colliding", "min clearance (m)", "final EE error (m)",
                                "limit violations"))
         lines += [f"- warning: {w}" for w in arm["warnings"]]
-        lines += ["", "![arm](arm/arm.png)", ""]
-    lines += ["## Settings", "", "```json", json.dumps(s, indent=2), "```", ""]
-    path = root / REPORT_FILE
-    atomic_write_text(path, "\n".join(lines))
-    return path
+        lines += ["", f"![arm]({_link(run, run.arm.figure)})", ""]
+    return lines

@@ -1,0 +1,462 @@
+"""The stages of a run: each computes from the values of the stages before it and writes its folder.
+
+Every stage is a pair: ``<stage>_stage(settings, *parent values, folder)`` computes (calling
+the stage packages' functions), writes its folder and returns ``(value, info)``; and, for a
+stage whose output a later stage needs, ``load_<stage>(folder)`` reads that value back when the
+stage was cached. Values pass in memory from stage to stage: the rollout gets the fitted field,
+not the UDF folder, and nothing a stage writes is read back by the run that wrote it.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import platform
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from vger_jax.layout import (
+    ArmFolder,
+    CloudFolder,
+    FitFolder,
+    InputFolder,
+    ReconstructionFolder,
+    RolloutFolder,
+    VideoFolder,
+    frame_name,
+)
+from vger_jax.pipeline.backends import input_camera, make_reconstructor, make_video_generator, scene_of, video_trajectory
+from vger_jax.pipeline.images import InputImage, resize_image
+from vger_jax.pipeline.settings import PipelineError, RunSettings
+from vger_jax.storage import atomic_directory, atomic_save_npz, atomic_write_bytes, atomic_write_json, png_bytes, read_png
+
+# Random rollout starts keep these fractions of the box's longest side from the surfaces and
+# from the goal.
+START_CLEARANCE_FRACTION = 0.05
+START_GOAL_FRACTION = 0.2
+
+
+# --------------------------------------------------------------------------- input, video
+
+
+def input_stage(settings: RunSettings, image: InputImage | None, folder: InputFolder) -> tuple[np.ndarray, dict]:
+    """The input view (H, W, 3) uint8: the given image (resized for the offline renderer) or
+    the scene's rendered input view. Writes image.png and input.json."""
+    s = settings
+    notes: list[str] = []
+    if image is None:
+        from vger_jax.scenes import render_views
+
+        camera = input_camera(s, s.image_size, s.image_size)
+        rgb = np.asarray(render_views(scene_of(s), camera).rgb[0])
+        source = f"render of scene {s.scene}'s input view (synthetic)"
+    else:
+        rgb, source, notes = image.rgb, image.source, list(image.notes)
+        if s.video == "rendered":
+            rgb, note = resize_image(rgb, s.image_size, s.image_size)
+            if note:
+                notes.append(note + " (the synthetic renderer's frame size)")
+            notes.append(f"the rendered (synthetic) video renders scene {s.scene}; this image only replaces frame 0")
+    atomic_write_bytes(folder.image, png_bytes(rgb))
+    info = {"source": source, "shape": list(rgb.shape), "notes": notes}
+    atomic_write_json(folder.info, info)
+    return rgb, {**info, "manifest": {"notes": notes}}
+
+
+def load_input(folder: InputFolder) -> np.ndarray:
+    return read_png(folder.image)
+
+
+def video_stage(settings: RunSettings, image: np.ndarray, folder: VideoFolder, *, progress: bool = False):
+    """The generated ``Video`` along the requested camera path (frame 0: the input view).
+    Writes frames/NNN.png, cameras.npz and video.json."""
+    s = settings
+    height, width = image.shape[:2]
+    video = make_video_generator(s).generate(image, video_trajectory(s, width, height), seed=s.seed)
+    names = write_video(folder, video, progress=progress)
+    info = {"source": video.source, "synthetic": bool(video.synthetic), "frames": names,
+            "size": [video.width, video.height]}
+    atomic_write_json(folder.info, info)
+    return video, {**info, "manifest": {"source": video.source, "synthetic": bool(video.synthetic),
+                                        "frames": len(names)}}
+
+
+def write_video(folder: VideoFolder, video, *, progress: bool = False) -> list[str]:
+    from tqdm.auto import tqdm
+
+    names = [frame_name(i) for i in range(len(video))]
+    with atomic_directory(folder.frames) as tmp:
+        for name, frame in tqdm(list(zip(names, video.frames)), desc="    writing frames", disable=not progress,
+                                leave=False):
+            (Path(tmp) / name).write_bytes(png_bytes(frame))
+    if video.cameras is not None:
+        save_cameras(folder.cameras, video.cameras)
+    return names
+
+
+def load_video(folder: VideoFolder):
+    """The ``Video`` a video stage wrote (frames from PNG, the requested cameras)."""
+    from vger_jax.host.interface import Video
+
+    meta = json.loads(folder.info.read_text())
+    frames = np.stack([read_png(folder.frame(name)) for name in meta["frames"]])
+    cameras = load_cameras(folder.cameras) if folder.cameras.is_file() else None
+    return Video(frames=frames, cameras=cameras, synthetic=meta["synthetic"], source=meta["source"])
+
+
+def save_cameras(path: Path, cameras) -> None:
+    atomic_save_npz(path, K=np.asarray(cameras.K), c2w=np.asarray(cameras.c2w), width=np.asarray(cameras.width),
+                    height=np.asarray(cameras.height))
+
+
+def load_cameras(path: Path):
+    from vger_jax.host.interface import Cameras
+
+    with np.load(path) as z:
+        return Cameras(K=z["K"], c2w=z["c2w"], width=int(z["width"]), height=int(z["height"]))
+
+
+# --------------------------------------------------------------------------- reconstruction, clouds
+
+
+def reconstruction_stage(settings: RunSettings, video, folder: ReconstructionFolder):
+    """The reconstructor's ``Reconstruction`` of K frames of ``video`` (uniform, frame 0 kept).
+    Writes selected.json, cameras.npz, raw.npz and reconstruction.json."""
+    from vger_jax.host.interface import subsample_frames, uniform_frame_indices
+
+    s = settings
+    indices = uniform_frame_indices(len(video), s.k_frames)
+    recon = make_reconstructor(s.fusion, s).reconstruct(subsample_frames(video, s.k_frames))
+    atomic_write_json(folder.selected, {"indices": indices.tolist()})
+    if recon.cameras is not None:
+        save_cameras(folder.cameras, recon.cameras)
+    atomic_save_npz(folder.raw, **_reconstruction_arrays(recon))
+    info = {"source": recon.source, "synthetic": bool(recon.synthetic), "n_points": len(recon),
+            "confidence_kind": recon.confidence_kind, "frames": indices.tolist()}
+    atomic_write_json(folder.info, info)
+    return recon, {**info, "manifest": {"source": recon.source, "synthetic": bool(recon.synthetic),
+                                        "n_points": len(recon)}}
+
+
+def _reconstruction_arrays(recon) -> dict:
+    arrays = {"points": np.asarray(recon.points, np.float32), "confidence": np.asarray(recon.confidence, np.float32),
+              "frame_index": np.asarray(recon.frame_index), "confidence_kind": np.asarray(recon.confidence_kind)}
+    if recon.colors is not None:
+        arrays["colors"] = np.asarray(recon.colors, np.uint8)
+    return arrays
+
+
+def load_reconstruction(folder: ReconstructionFolder):
+    """The ``Reconstruction`` a reconstruction stage wrote (raw.npz + reconstruction.json)."""
+    from vger_jax.host.interface import Reconstruction
+
+    meta = json.loads(folder.info.read_text())
+    with np.load(folder.raw) as z:
+        arrays = {k: z[k] for k in z.files}
+    cameras = load_cameras(folder.cameras) if folder.cameras.is_file() else None
+    return Reconstruction(points=arrays["points"], colors=arrays.get("colors"), confidence=arrays["confidence"],
+                          confidence_kind=str(arrays["confidence_kind"]), frame_index=arrays["frame_index"],
+                          cameras=cameras, synthetic=meta["synthetic"], source=meta["source"])
+
+
+@dataclasses.dataclass(frozen=True)
+class FilteredCloud:
+    """The cloud stage's value: the confidence-filtered cloud and its per-point uncertainty."""
+
+    cloud: Any  # PointCloud
+    uncertainty: np.ndarray  # (N,) in [0, 1], one per point of ``cloud``
+    synthetic: bool
+
+
+def filter_cloud(settings: RunSettings, recon) -> tuple[FilteredCloud, dict]:
+    """Compute only: the confidence filter and the per-point uncertainty."""
+    from vger_jax.host.interface import filter_by_confidence
+    from vger_jax.uncertainty import point_uncertainty
+
+    s = settings
+    kept = filter_by_confidence(recon, threshold=s.confidence_threshold, percentile=s.confidence_percentile)
+    cloud = kept.to_point_cloud()
+    u = point_uncertainty(kept)
+    info = {"n_points_raw": len(recon), "n_points_kept": len(kept), "confidence_kind": recon.confidence_kind,
+            "threshold": s.confidence_threshold, "percentile": s.confidence_percentile,
+            "bounds": [cloud.points.min(0).tolist(), cloud.points.max(0).tolist()], "synthetic": bool(recon.synthetic),
+            "uncertainty": {"mean": float(u.mean()), "p90": float(np.percentile(u, 90)), "max": float(u.max())}}
+    return FilteredCloud(cloud=cloud, uncertainty=u, synthetic=bool(recon.synthetic)), info
+
+
+def cloud_stage(settings: RunSettings, recon, folder: CloudFolder, source: Path):
+    """The confidence-filtered cloud; writes cloud.ply, point_uncertainty.npz and cloud.json.
+    ``source`` is the raw file named in an error."""
+    from vger_jax.cloud import save_cloud
+    from vger_jax.uncertainty import save_point_uncertainty
+
+    try:
+        value, info = filter_cloud(settings, recon)
+    except ValueError as err:
+        raise PipelineError(f"{source}: {err} (pass --confidence-threshold or --confidence-percentile)") from err
+    save_point_uncertainty(folder.root, value.cloud.points, value.uncertainty, synthetic=value.synthetic,
+                           source=recon.source)
+    comment = "synthetic (offline backend)" if recon.synthetic else f"reconstructed by {recon.source}"
+    save_cloud(folder.cloud, value.cloud, comments=(f"vger_jax cloud: {comment}",))
+    atomic_write_json(folder.info, info)
+    return value, {**info, "manifest": {"n_points_kept": info["n_points_kept"], "n_points_raw": info["n_points_raw"]}}
+
+
+def load_filtered_cloud(folder: CloudFolder) -> FilteredCloud:
+    from vger_jax.cloud import load_cloud
+    from vger_jax.uncertainty import load_point_uncertainty
+
+    _, u, meta = load_point_uncertainty(folder.root)
+    return FilteredCloud(cloud=load_cloud(folder.cloud), uncertainty=u, synthetic=bool(meta.get("synthetic")))
+
+
+def single_view_stage(settings: RunSettings, video, folder: CloudFolder):
+    """The single-view baseline: the backend's cloud of frame 0 alone. Writes cloud.ply and single_view.json."""
+    from vger_jax.cloud import save_cloud
+
+    first = dataclasses.replace(video, frames=video.frames[:1],
+                                cameras=None if video.cameras is None else video.cameras[:1], frame_numbers=None)
+    recon = make_reconstructor(settings.single_view, settings).reconstruct(first)
+    save_cloud(folder.cloud, recon.to_point_cloud(), comments=(f"vger_jax single-view baseline: {recon.source}",))
+    info = {"source": recon.source, "synthetic": bool(recon.synthetic), "n_points": len(recon)}
+    atomic_write_json(folder.single_view_info, info)
+    return None, {**info, "manifest": {"source": recon.source, "n_points": len(recon)}}
+
+
+# --------------------------------------------------------------------------- UDF
+
+
+@dataclasses.dataclass(frozen=True)
+class FittedField:
+    """The UDF stage's value: the field (user units) and the points it was fitted to."""
+
+    udf: Any  # vger_jax.udf.UDF
+    points: np.ndarray  # (N, 3)
+
+
+def udf_stage(settings: RunSettings, cloud: FilteredCloud, folder: FitFolder, *, progress: bool = False):
+    """Fits the SIREN UDF to the filtered cloud (resuming from folder's checkpoint/); writes the
+    field, fit.png and metrics.json (the same files as ``vger fit``)."""
+    from vger_jax.udf import fit_udf, udf_accuracy
+
+    config = settings.udf
+    t0 = time.perf_counter()
+    result = fit_udf(cloud.cloud, config, checkpoint_dir=folder.checkpoint.root, progress=progress)
+    wall_s = time.perf_counter() - t0
+    accuracy = udf_accuracy(result.udf, result.training_points)
+    history = result.history
+    metrics = {
+        "cloud": str(folder.root.parent / "cloud"), "synthetic": cloud.synthetic, "preset": settings.udf_preset,
+        "config": config.to_dict(), "steps": config.total_steps, "epochs": result.report["epochs"],
+        "report": result.report, "wall_s": wall_s, "accuracy": accuracy,
+        "final_loss": dict(zip(("loss", "fit", "surf", "eik"), map(float, history[-1]))),
+        "loss_curve": {name: history[:, i].tolist() for i, name in enumerate(("loss", "fit", "surf", "eik"))},
+    }
+    write_fit(folder, result, metrics)
+    acc = accuracy["training_distribution"]["all"]
+    value = FittedField(udf=result.udf, points=np.asarray(result.training_points))
+    return value, {"manifest": {"steps": metrics["steps"], "heldout_mae": acc["mean"], "wall_s": wall_s}}
+
+
+def write_fit(folder: FitFolder, result, metrics: dict) -> None:
+    from vger_jax.viz.udf_figures import plot_fit
+
+    result.udf.save(folder.root, training_points=result.training_points)
+    plot_fit(result.udf, result.training_points, result.history, folder.figure, title="UDF of the run's cloud")
+    atomic_write_json(folder.metrics, metrics)  # last: its presence marks a finished fit
+
+
+def load_fitted_field(folder: FitFolder) -> FittedField:
+    from vger_jax.udf.model import load_udf_and_points
+
+    udf, points = load_udf_and_points(folder.root)
+    return FittedField(udf=udf, points=points)
+
+
+# --------------------------------------------------------------------------- goal, rollout
+
+
+def auto_goal(points: np.ndarray, seed: int = 0, n_candidates: int = 4096) -> np.ndarray:
+    """A goal for a cloud with no task: of ``n_candidates`` random points in the cloud's box
+    (shrunk by 10% on each side), the one farthest from every point (by a KD-tree)."""
+    from scipy.spatial import cKDTree
+
+    lo, hi = points.min(0), points.max(0)
+    pad = 0.1 * (hi - lo)
+    candidates = np.random.default_rng(seed).uniform(lo + pad, hi - pad, (n_candidates, 3))
+    distance, _ = cKDTree(points.astype(np.float64)).query(candidates)
+    return candidates[int(np.argmax(distance))]
+
+
+def run_goal(settings: RunSettings, cloud_points: Callable[[], np.ndarray]) -> np.ndarray:
+    """The goal (3,): the settings', else the scene's first task's, else ``auto_goal`` of the cloud."""
+    if settings.goal is not None:
+        return np.asarray(settings.goal, np.float64)
+    scene = scene_of(settings)
+    if scene is not None:
+        return np.asarray(scene.goals[0], np.float64)
+    return auto_goal(cloud_points(), seed=settings.seed)
+
+
+def rollout_starts(settings: RunSettings, field, points: np.ndarray, goal: np.ndarray) -> np.ndarray:
+    """(B, 3) starts: the scene task's start (when its goal is used), then ``rollout.n_starts``
+    random ones clear of the surfaces in the points' box."""
+    from vger_jax.policy.command import sample_starts
+
+    scene = scene_of(settings)
+    starts = []
+    if scene is not None and settings.goal is None:
+        starts.append(np.asarray(scene.starts[0], np.float64))
+    n = settings.rollout.n_starts
+    if n:
+        # The points' own box, not padded: a pad would put starts below a floor, where an
+        # unsigned field cannot tell the inside of the solid from free space.
+        lo, hi = np.minimum(points.min(0), goal), np.maximum(points.max(0), goal)
+        size = float(np.max(hi - lo))
+        starts.extend(sample_starts(field, n, lo, hi, goal=goal, min_clearance=START_CLEARANCE_FRACTION * size,
+                                    min_goal_distance=START_GOAL_FRACTION * size, seed=settings.seed))
+    if not starts:
+        raise PipelineError("no rollout starts: set --rollout.n-starts > 0 or give a goal of a scene task")
+    return np.stack(starts)
+
+
+@dataclasses.dataclass(frozen=True)
+class Rollouts:
+    """The rollout stage's value: the trajectories and their metrics (world units)."""
+
+    trajectories: np.ndarray  # (B, T+1, 3)
+    arrays: dict  # what trajectories.npz holds
+    metrics: dict  # what rollout_metrics.json holds
+    policy: Any  # the MetricPolicy that was rolled out
+    field: Any  # the field it avoided (f, or f - r u with the uncertainty radius)
+
+
+def compute_rollouts(settings: RunSettings, fitted: FittedField, cloud: FilteredCloud | None, goal: np.ndarray,
+                     starts: np.ndarray) -> Rollouts:
+    """Compute only: rolls the metric policy of ``fitted`` out from ``starts`` (B, 3) to ``goal`` (3,)."""
+    import jax
+    import jax.numpy as jnp
+
+    from vger_jax.metrics.trajectory import mean_squared_jerk
+    from vger_jax.policy.metric import make_policy
+    from vger_jax.policy.rollout import check_problem, rollout
+
+    r = settings.rollout
+    field = fitted.udf
+    if r.uncertainty_radius:
+        from vger_jax.uncertainty import UncertaintyConfig, uncertainty_aware_field
+
+        field = uncertainty_aware_field(field, cloud.cloud.points, cloud.uncertainty,
+                                        UncertaintyConfig(radius=float(r.uncertainty_radius)), scale=float(field.scale))
+    policy = make_policy(field, jnp.asarray(goal, jnp.float32), config=settings.policy)
+    warnings = check_problem(policy, starts, goal_tolerance=r.goal_tolerance)
+    t0 = time.perf_counter()
+    result = jax.block_until_ready(rollout(policy, jnp.asarray(starts, jnp.float32), steps=r.steps, dt=r.dt,
+                                           integrator=r.integrator, goal_tolerance=r.goal_tolerance))
+    seconds = time.perf_counter() - t0
+    traj = np.asarray(result.trajectories)
+    if not np.all(np.isfinite(traj)):
+        raise FloatingPointError("the rollout produced non-finite states; the UDF may be corrupt")
+    reached, path = np.asarray(result.reached_step), np.asarray(result.path_length)
+    min_dist = np.asarray(result.min_distance)
+    jerk = np.asarray(mean_squared_jerk(result.trajectories, r.dt)) if r.steps >= 3 else np.full(len(starts), np.nan)
+    collided = min_dist < r.robot_radius
+    straight = np.linalg.norm(starts - goal, axis=-1)
+    metrics = {
+        "goal": goal.tolist(), "num_starts": int(len(starts)), "start_source": "the run's starts",
+        "steps": int(r.steps), "dt": float(r.dt), "integrator": r.integrator, "goal_tolerance": float(r.goal_tolerance),
+        "robot_radius": float(r.robot_radius), "uncertainty_radius": float(r.uncertainty_radius),
+        "policy_config": dataclasses.asdict(settings.policy), "warnings": warnings,
+        "summary": {
+            "reached_fraction": float(np.mean(reached >= 0)), "collision_fraction": float(np.mean(collided)),
+            "success_fraction": float(np.mean((reached >= 0) & ~collided)), "min_distance": float(min_dist.min()),
+            "mean_path_length": float(path.mean()),
+            "mean_path_ratio": float(np.mean(path / np.maximum(straight, 1e-12))),
+            "mean_time_to_goal": float(np.mean(reached[reached >= 0]) * r.dt) if np.any(reached >= 0) else None,
+            "mean_squared_jerk": float(np.nanmean(jerk)),
+        },
+        "per_trajectory": {
+            "start": starts.tolist(), "reached_step": reached.tolist(), "path_length": path.tolist(),
+            "min_distance": min_dist.tolist(), "final_goal_error": np.asarray(result.final_goal_error).tolist(),
+            "mean_squared_jerk": jerk.tolist(),
+        },
+        "timings_s": {"rollout_incl_compile": seconds}, "device": str(jax.devices()[0]), "host": platform.node(),
+    }
+    arrays = {"trajectories": traj, "starts": starts, "goal": goal, "reached_step": reached, "path_length": path,
+              "min_distance": min_dist, "dt": np.asarray(r.dt)}
+    return Rollouts(trajectories=traj, arrays=arrays, metrics=metrics, policy=policy, field=field)
+
+
+def true_clearance(trajectories: np.ndarray, scene) -> dict:
+    """Clearance of the rollouts (B, T+1, 3) against the scene's exact geometry (synthetic runs only)."""
+    signed = scene.signed_distance(trajectories.reshape(-1, 3)).reshape(trajectories.shape[:2])
+    clearance = signed.min(axis=1)
+    return {"true_min_clearance": float(clearance.min()), "true_collision_fraction": float(np.mean(clearance < 0.0)),
+            "true_clearance_per_trajectory": clearance.tolist()}
+
+
+def render_rollouts(rollouts: Rollouts, points: np.ndarray | None, title: str) -> dict[str, bytes]:
+    """Render only: rollout.png (trajectories over the cloud) and vector_field.png, as PNG bytes."""
+    from vger_jax.policy.command import start_box
+    from vger_jax.viz.policy_figures import figure_png, rollout_figure, vector_field_figure
+
+    goal = np.asarray(rollouts.metrics["goal"])
+    lo, hi = start_box(points, goal)
+    flat = rollouts.trajectories.reshape(-1, 3)
+    figure_lo, figure_hi = np.minimum(lo, flat.min(0)), np.maximum(hi, flat.max(0))
+    pad = 0.1 * float(np.max(figure_hi - figure_lo))
+    return {"rollout": figure_png(rollout_figure(rollouts.trajectories, rollouts.field, goal=goal, points=points,
+                                                 title=title)),
+            "vector_field": figure_png(vector_field_figure(rollouts.policy, lo=figure_lo - pad, hi=figure_hi + pad))}
+
+
+def rollout_stage(settings: RunSettings, fitted: FittedField, cloud: FilteredCloud | None, goal: np.ndarray,
+                  folder: RolloutFolder) -> tuple[Rollouts, dict]:
+    """Starts, rollouts, their clearance to the true scene (synthetic runs); writes the
+    ``vger rollout`` files and summary.json."""
+    starts = rollout_starts(settings, fitted.udf, fitted.points, goal)
+    rollouts = compute_rollouts(settings, fitted, cloud, goal, starts)
+    summary = dict(rollouts.metrics["summary"])
+    scene = scene_of(settings)
+    if scene is not None:
+        summary.update(true_clearance(rollouts.trajectories, scene))
+    figures = render_rollouts(rollouts, fitted.points, title="Rollouts on the run's UDF")
+    atomic_save_npz(folder.trajectories, **rollouts.arrays)
+    atomic_write_bytes(folder.figure, figures["rollout"])
+    atomic_write_bytes(folder.vector_field_figure, figures["vector_field"])
+    atomic_write_json(folder.metrics, rollouts.metrics)  # its presence marks a complete rollout
+    atomic_write_json(folder.summary, summary)
+    return rollouts, {"summary": summary, "manifest": {"reached_fraction": summary["reached_fraction"],
+                                                       "collision_fraction": summary["collision_fraction"]}}
+
+
+# --------------------------------------------------------------------------- arm
+
+
+def arm_placement(settings: RunSettings, goal: np.ndarray) -> tuple[np.ndarray, float]:
+    """The arm's base position (3,) m and yaw (rad): ``place_base`` on the scene's exact geometry."""
+    from vger_jax.arm.evaluate import place_base
+    from vger_jax.arm.model import load_arm
+
+    placed = place_base(load_arm(settings.arm.model), scene_of(settings).field, goal)
+    rotation = np.asarray(placed.base_rotation)
+    return np.asarray(placed.base_position, np.float64), float(np.arctan2(rotation[1, 0], rotation[0, 0]))
+
+
+def arm_stage(settings: RunSettings, udf_folder: FitFolder, goal: np.ndarray, folder: ArmFolder):
+    """Drives the arm towards the rollouts' goal; writes the ``vger arm`` files and placement.json."""
+    from vger_jax.arm.command import arm_command
+
+    a = settings.arm
+    base, yaw = arm_placement(settings, goal)
+    arm_command(udf_folder.root, goal, out=folder.root, base_position=tuple(base.tolist()), base_yaw=yaw,
+                model=a.model, steps=a.steps, dt=a.dt, avoidance=a.control.avoidance, compare=a.compare,
+                dynamics=a.dynamics, goal_tolerance=a.goal_tolerance, batch=a.batch, q0_spread=a.q0_spread,
+                seed=settings.seed, policy_config=a.policy, arm_config=a.control)
+    atomic_write_json(folder.placement, {"base_position": base.tolist(), "base_yaw": yaw,
+                                         "rule": "vger_jax.arm.evaluate.place_base on the scene's exact geometry"})
+    return None, {"base_position": base.tolist(), "base_yaw": yaw,
+                  "manifest": {"base_position": base.tolist(), "base_yaw": yaw}}

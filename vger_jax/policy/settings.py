@@ -1,0 +1,46 @@
+"""Settings of a batch of policy rollouts (``vger run``'s rollout stage); paper values as defaults.
+
+The policy itself (metric and base DS) is ``PolicyConfig``; these are the integration and
+the judging of its trajectories. Frozen, validated at construction (every error at once).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Literal
+
+Integrator = Literal["euler", "rk4"]
+
+
+@dataclasses.dataclass(frozen=True)
+class RolloutSettings:
+    """How a policy is rolled out and judged. Lengths in the field's (world) units, times in time units."""
+
+    n_starts: int = 16  # random starts, clear of the surfaces (a scene task's own start is added)
+    steps: int = 1000  # integration steps T
+    dt: float = 0.01  # step size
+    integrator: Integrator = "rk4"  # euler or rk4
+    goal_tolerance: float = 0.02  # distance at which a trajectory counts as arrived and holds still
+    robot_radius: float = 0.02  # a trajectory collides when its minimum field value falls below this
+    uncertainty_radius: float = 0.0  # beyond the paper: avoid f - r*u(x), r in normalised units; 0 = the paper
+
+    def __post_init__(self):
+        errors = []
+        if self.n_starts < 0:
+            errors.append(f"n_starts must be >= 0 (got {self.n_starts})")
+        if self.steps < 1:
+            errors.append(f"steps must be >= 1 (got {self.steps})")
+        if not (math.isfinite(self.dt) and self.dt > 0):
+            errors.append(f"dt must be finite and > 0 (got {self.dt})")
+        if self.integrator not in ("euler", "rk4"):
+            errors.append(f"integrator must be euler or rk4 (got {self.integrator!r})")
+        for name in ("goal_tolerance", "robot_radius", "uncertainty_radius"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                errors.append(f"{name} must be finite and >= 0 (got {value})")
+        if errors:
+            raise ValueError("invalid RolloutSettings: " + "; ".join(errors))
+
+    def replace(self, **changes) -> "RolloutSettings":
+        return dataclasses.replace(self, **changes)
