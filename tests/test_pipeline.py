@@ -16,8 +16,18 @@ from vger_jax.pipeline import PipelineError, RunSettings, load_image, resize_ima
 SCENE = "table"
 
 
-def _settings(**overrides) -> RunSettings:
-    return RunSettings.smoke(scene=SCENE, **overrides)
+def _settings(*, arm: bool = False, rollout_steps: int | None = None, uncertainty_radius: float | None = None,
+              udf_steps: int | None = None, n_starts: int | None = None, **overrides) -> RunSettings:
+    base = RunSettings.smoke(scene=SCENE)
+    rollout = base.rollout
+    if rollout_steps is not None:
+        rollout = rollout.replace(steps=rollout_steps)
+    if uncertainty_radius is not None:
+        rollout = rollout.replace(uncertainty_radius=uncertainty_radius)
+    if n_starts is not None:
+        rollout = rollout.replace(n_starts=n_starts)
+    udf = base.udf if udf_steps is None else base.udf.replace(steps=udf_steps)
+    return base.replace(run_arm=arm, rollout=rollout, udf=udf, **overrides)
 
 
 class _Log(list):
@@ -197,9 +207,37 @@ def test_bad_settings_name_the_problem():
     with pytest.raises(PipelineError, match="unknown scene"):
         RunSettings(scene="kitchen")
     with pytest.raises(PipelineError, match="arm needs geometry in metres"):
-        RunSettings(video="seva", fusion="dust3r", arm=True)
-    with pytest.raises(PipelineError, match="unknown UDF option"):
-        _settings(udf_options=(("widht", 3),))
+        RunSettings(video="seva", fusion="dust3r", run_arm=True)
+    with pytest.raises(PipelineError, match=r"unknown scene.*; k_frames = 30 exceeds n_frames"):  # every error at once
+        RunSettings(scene="kitchen", k_frames=30)
+    with pytest.raises(PipelineError, match="udf.seed = 3 differs from seed = 1"):
+        RunSettings(scene=SCENE, seed=1, udf=_udf(seed=3))
+
+
+def _udf(**changes):
+    from vger_jax.udf import UDFConfig
+
+    return UDFConfig.quick(**changes)
+
+
+def test_settings_round_trip_through_the_manifest_form_and_unknown_keys_are_refused():
+    s = _settings(arm=True, uncertainty_radius=0.05, goal=(0.1, 0.2, 0.3),
+                  weights=(("dust3r", "/m/d.pth"), ("seva.vae", "/m/vae")))
+    d = json.loads(json.dumps(s.to_dict()))  # through JSON, as in manifest.json
+    assert d["udf"]["steps"] == 150 and d["rollout"]["uncertainty_radius"] == 0.05 and d["arm"]["policy"]["gain"] == 2.0
+    assert d["weights"] == {"dust3r": "/m/d.pth", "seva.vae": "/m/vae"}
+    assert RunSettings.from_dict(d) == s
+    for bad, where in (({**d, "udf_steps": 3}, "udf_steps"), ({**d, "udf": {**d["udf"], "widht": 3}}, "widht"),
+                       ({**d, "arm": {**d["arm"], "control": {**d["arm"]["control"], "dampign": 1}}}, "dampign")):
+        with pytest.raises(PipelineError, match=where):
+            RunSettings.from_dict(bad)
+
+
+def test_run_seed_seeds_the_udf_and_presets_name_their_recipe():
+    s = RunSettings.paper(scene=SCENE, seed=4)
+    assert s.udf.seed == 4 and s.udf_preset == "paper" and RunSettings.quick(scene=SCENE).udf_preset == "quick"
+    assert RunSettings.smoke(scene=SCENE).udf_preset == "custom"
+    assert RunSettings.preset("smoke", scene=SCENE) == RunSettings.smoke(scene=SCENE)
 
 
 def test_no_point_above_the_confidence_threshold_suggests_one(tmp_path):
@@ -284,3 +322,39 @@ def test_a_stage_folder_deleted_by_hand_is_recomputed(finished_run, tmp_path):
     run_pipeline(None, out, _settings(arm=True), progress=False, log=log)
     assert log.status("rollout") == "running" and log.status("udf") == "cached"
     assert (out / "rollout" / "trajectories.npz").is_file() and not (out / "previous").exists()
+
+
+def test_the_rollout_stage_takes_values_and_reads_no_file_of_its_own(finished_run, tmp_path, monkeypatch):
+    """Stages pass values: the rollout gets the fitted field in memory, and a re-run of the
+    rollout (its setting changed) opens neither the trajectories it writes nor anything of rollout/."""
+    import inspect
+    import shutil
+
+    from vger_jax.pipeline import stages
+
+    params = inspect.signature(stages.rollout_stage).parameters
+    assert params["fitted"].annotation in ("FittedField", stages.FittedField)
+    out = tmp_path / "copy"
+    shutil.copytree(finished_run[0], out)
+    opened = []
+    real_load = np.load
+
+    def recording_load(file, *args, **kwargs):
+        opened.append(str(file))
+        return real_load(file, *args, **kwargs)
+
+    monkeypatch.setattr(np, "load", recording_load)
+    log = _Log()
+    run_pipeline(None, out, _settings(arm=True, rollout_steps=110), progress=False, log=log)
+    assert log.status("rollout") == "running"
+    assert not [p for p in opened if "trajectories.npz" in p and "/rollout/" in p and "previous" not in p], opened
+
+
+def test_a_second_process_on_the_run_folder_fails_at_once(tmp_path):
+    from vger_jax.storage import RunFolderBusy, run_folder_lock
+
+    out = tmp_path / "run"
+    with run_folder_lock(out, command="another vger run"):
+        with pytest.raises(RunFolderBusy, match="in use by"):
+            run_pipeline(None, out, _settings(), progress=False, log=_Log())
+    assert not (out / "manifest.json").exists()

@@ -9,15 +9,9 @@ from typing import Annotated, Literal, Optional
 
 import tyro
 
+from vger_jax.pipeline.command import DemoCommand, RunCommand
+
 Preset = Literal["quick", "paper"]
-
-
-def _run_and_demo_commands() -> dict:
-    """``vger run`` and ``vger demo`` are parsed by ``vger_jax.pipeline.command`` (generated from
-    ``RunSettings``); here they are only listed, with their help, in ``vger --help``."""
-    from vger_jax.pipeline.command import DemoCommand, RunCommand
-
-    return {"demo": DemoCommand, "run": RunCommand}
 
 
 def fit(
@@ -233,7 +227,8 @@ def view(
     view_command(run_dir, host=host, port=port, open_browser=open_browser, resolution=resolution)
 
 
-COMMANDS = {"fit": fit, "rollout": rollout, "arm": arm, "sweep": sweep, "view": view}
+# run and demo are dataclasses built from RunSettings, parsed by vger_jax.pipeline.command.
+COMMANDS = {"demo": DemoCommand, "run": RunCommand, "fit": fit, "rollout": rollout, "arm": arm, "sweep": sweep, "view": view}
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:
@@ -259,7 +254,7 @@ def main(argv: list[str] | None = None) -> int:
 
             run_main(argv[1:], demo=argv[0] == "demo")
         else:
-            tyro.extras.subcommand_cli_from_dict({**_run_and_demo_commands(), **COMMANDS}, prog="vger", args=argv,
+            tyro.extras.subcommand_cli_from_dict(COMMANDS, prog="vger", args=argv,
                                                  description="VGER in JAX: one image to a collision-avoiding policy.")
     except SystemExit as exc:
         return int(exc.code or 0)

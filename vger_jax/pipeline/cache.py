@@ -24,8 +24,8 @@ from vger_jax.layout import LOCK_FILE, MANIFEST_FILE, PREVIOUS_DIR, RECORD_FILE,
 from vger_jax.pipeline.settings import PipelineError
 from vger_jax.storage import atomic_write_json, to_json
 
-# Bumped when a stage's files change meaning: every key changes with it.
-FORMAT_VERSION = 1
+# Bumped when a stage's files or the settings change meaning: every key changes with it.
+FORMAT_VERSION = 2  # 2: settings nested (RunSettings.to_dict), every stage key changed with them
 
 
 def stage_key(material: Any) -> str:

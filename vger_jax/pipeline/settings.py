@@ -97,6 +97,13 @@ class RunSettings:
     def _errors(self) -> list[str]:
         """Every problem of the settings (and fills the derived defaults); empty when valid."""
         errors: list[str] = []
+        if isinstance(self.arm, bool):  # the earlier form: arm=True switched the arm stage on
+            import warnings
+
+            warnings.warn("RunSettings(arm=True/False) is now run_arm=...; arm holds the ArmSettings",
+                          DeprecationWarning, stacklevel=4)
+            object.__setattr__(self, "run_arm", self.run_arm or self.arm)
+            object.__setattr__(self, "arm", ArmSettings())
         if self.video not in VIDEO_BACKENDS:
             errors.append(f"unknown video backend {self.video!r}; choose one of {sorted(VIDEO_BACKENDS)}")
         if self.fusion not in FUSION_BACKENDS:

@@ -28,6 +28,7 @@ from vger_jax.layout import (
     VideoFolder,
     frame_name,
 )
+from vger_jax.layout import CLOUD_DIR, CLOUD_FILE, UDF_DIR
 from vger_jax.pipeline.backends import input_camera, make_reconstructor, make_video_generator, scene_of, video_trajectory
 from vger_jax.pipeline.images import InputImage, resize_image
 from vger_jax.pipeline.settings import PipelineError, RunSettings
@@ -249,7 +250,7 @@ def udf_stage(settings: RunSettings, cloud: FilteredCloud, folder: FitFolder, *,
     accuracy = udf_accuracy(result.udf, result.training_points)
     history = result.history
     metrics = {
-        "cloud": str(folder.root.parent / "cloud"), "synthetic": cloud.synthetic, "preset": settings.udf_preset,
+        "cloud": str(folder.root.parent / CLOUD_DIR / CLOUD_FILE), "synthetic": cloud.synthetic, "preset": settings.udf_preset,
         "config": config.to_dict(), "steps": config.total_steps, "epochs": result.report["epochs"],
         "report": result.report, "wall_s": wall_s, "accuracy": accuracy,
         "final_loss": dict(zip(("loss", "fit", "surf", "eik"), map(float, history[-1]))),
@@ -427,7 +428,8 @@ def rollout_stage(settings: RunSettings, fitted: FittedField, cloud: FilteredClo
     atomic_save_npz(folder.trajectories, **rollouts.arrays)
     atomic_write_bytes(folder.figure, figures["rollout"])
     atomic_write_bytes(folder.vector_field_figure, figures["vector_field"])
-    atomic_write_json(folder.metrics, rollouts.metrics)  # its presence marks a complete rollout
+    # udf_dir: where the field lives, for a viewer opening rollout/ on its own.
+    atomic_write_json(folder.metrics, {"udf_dir": str(folder.root.parent / UDF_DIR), **rollouts.metrics})
     atomic_write_json(folder.summary, summary)
     return rollouts, {"summary": summary, "manifest": {"reached_fraction": summary["reached_fraction"],
                                                        "collision_fraction": summary["collision_fraction"]}}

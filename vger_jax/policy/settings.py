@@ -11,6 +11,9 @@ import math
 from typing import Literal
 
 Integrator = Literal["euler", "rk4"]
+# A trajectory collides when its minimum field value falls below this (world units); the
+# default of every rollout, and the viewer's threshold for runs that did not record theirs.
+ROBOT_RADIUS = 0.02
 
 
 @dataclasses.dataclass(frozen=True)
@@ -22,7 +25,7 @@ class RolloutSettings:
     dt: float = 0.01  # step size
     integrator: Integrator = "rk4"  # euler or rk4
     goal_tolerance: float = 0.02  # distance at which a trajectory counts as arrived and holds still
-    robot_radius: float = 0.02  # a trajectory collides when its minimum field value falls below this
+    robot_radius: float = ROBOT_RADIUS  # a trajectory collides when its minimum field value falls below this
     uncertainty_radius: float = 0.0  # beyond the paper: avoid f - r*u(x), r in normalised units; 0 = the paper
 
     def __post_init__(self):

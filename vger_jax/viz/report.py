@@ -186,7 +186,7 @@ def _cloud_sections(run: RunFolder, s: dict, figs: dict) -> list[str]:
                   f"from the input view (`vger_jax.uncertainty`): mean {un['mean']:.3f}, p90 {un['p90']:.3f}, "
                   f"max {un['max']:.3f}. "
                   + (f"The policy avoided f − r·u(x) with r = {radius:g} (normalised units)." if radius else
-                     "The policy used f itself (r = 0, the paper's policy); `--uncertainty-radius` turns the "
+                     "The policy used f itself (r = 0, the paper's policy); `--rollout.uncertainty-radius` turns the "
                      "inflation on."), ""]
         if "uncertainty" in figs:
             lines += [f"![uncertainty]({figs['uncertainty']})", ""]

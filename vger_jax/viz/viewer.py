@@ -24,6 +24,9 @@ from typing import Any
 
 import numpy as np
 
+from vger_jax import layout
+from vger_jax.policy.settings import ROBOT_RADIUS
+
 # Display settings (not numerics): the page stays responsive with these many primitives.
 MAX_CLOUD_POINTS = 300_000  # points sent to the browser per cloud (uniform random subsample above)
 MAX_SEGMENTS = 150_000  # rollout line segments sent to the browser (trajectories strided in time above)
@@ -42,11 +45,11 @@ COMPARE_COLOR = (240, 140, 20)
 SPHERE_COLOR = (200, 200, 210)
 
 # Where each part lives: in a run folder (first) or in a bare stage folder passed on its own.
-CLOUD_FILES = ("cloud/cloud.ply", "cloud.ply")
-SINGLE_VIEW_FILES = ("single_view/cloud.ply",)
-UDF_DIRS = ("udf", ".")
-ROLLOUT_DIRS = ("rollout", ".")
-ARM_DIRS = ("arm", ".")
+CLOUD_FILES = (f"{layout.CLOUD_DIR}/{layout.CLOUD_FILE}", layout.CLOUD_FILE)
+SINGLE_VIEW_FILES = (f"{layout.SINGLE_VIEW_DIR}/{layout.CLOUD_FILE}",)
+UDF_DIRS = (layout.UDF_DIR, ".")
+ROLLOUT_DIRS = (layout.ROLLOUT_DIR, ".")
+ARM_DIRS = (layout.ARM_DIR, ".")
 
 
 class NothingToViewError(ValueError):
@@ -177,7 +180,7 @@ def _udf_dir_from_metrics(metrics_path: Path) -> Path | None:
     if not recorded:
         return None
     for candidate in (Path(recorded), metrics_path.parent.parent / Path(recorded).name):
-        if (candidate / "udf.json").is_file():
+        if layout.FitFolder(candidate).udf_meta.is_file():
             return candidate
     return None
 
@@ -192,16 +195,15 @@ def _load_cloud(path: Path) -> CloudView:
 
 
 def _load_rollout(directory: Path) -> RolloutView:
-    from vger_jax.policy.command import METRICS_FILE, TRAJECTORIES_FILE
-
-    path = directory / TRAJECTORIES_FILE
+    folder = layout.RolloutFolder(directory)
+    path = folder.trajectories
     a = _read_npz(path, ("trajectories", "starts", "goal", "reached_step", "min_distance"))
     traj = np.asarray(a["trajectories"], np.float64)
     if traj.ndim != 3 or traj.shape[-1] != 3:
         raise ValueError(f"{path}: trajectories must have shape (B, T+1, 3), got {traj.shape}")
-    robot_radius = _default_of("vger_jax.policy.command", "rollout_command", "robot_radius")
-    if (directory / METRICS_FILE).is_file():
-        robot_radius = float(_read_json(directory / METRICS_FILE).get("robot_radius", robot_radius))
+    robot_radius = ROBOT_RADIUS  # the threshold every rollout uses unless it recorded its own
+    if folder.metrics.is_file():
+        robot_radius = float(_read_json(folder.metrics).get("robot_radius", robot_radius))
     reached = np.asarray(a["reached_step"]).astype(np.int64).reshape(-1)
     min_distance = np.asarray(a["min_distance"], np.float64).reshape(-1)
     if reached.shape != (len(traj),) or min_distance.shape != (len(traj),):
@@ -212,24 +214,14 @@ def _load_rollout(directory: Path) -> RolloutView:
                        robot_radius=robot_radius, source=path)
 
 
-def _default_of(module: str, function: str, parameter: str):
-    """A keyword's default in a command's signature: the viewer judges a run by the same
-    threshold the command used when the run did not record it."""
-    import importlib
-    import inspect
-
-    return inspect.signature(getattr(importlib.import_module(module), function)).parameters[parameter].default
-
-
 def _load_arm(directory: Path, notes: list[str]) -> ArmView:
-    from vger_jax.arm.command import METRICS_FILE, TRAJECTORIES_FILE
-
-    path = directory / TRAJECTORIES_FILE
+    folder = layout.ArmFolder(directory)
+    path = folder.trajectories
     a = _read_npz(path, ("sphere_paths", "ee_path", "goal", "dt"))
     spheres = np.asarray(a["sphere_paths"], np.float64)
     if spheres.ndim != 4 or spheres.shape[-1] != 3:
         raise ValueError(f"{path}: sphere_paths must have shape (B, T+1, S, 3), got {spheres.shape}")
-    metrics = _read_json(directory / METRICS_FILE) if (directory / METRICS_FILE).is_file() else {}
+    metrics = _read_json(folder.metrics) if folder.metrics.is_file() else {}
     model, radius = metrics.get("model"), None
     if model is not None:
         from vger_jax.arm.model import ArmModelError, load_arm
@@ -242,7 +234,7 @@ def _load_arm(directory: Path, notes: list[str]) -> ArmView:
             notes.append(f"arm model {model!r} has {radius.size} spheres, the file {spheres.shape[2]}; nominal size used")
             radius = None
     else:
-        notes.append(f"no {METRICS_FILE} beside {path.name}: link spheres drawn at a nominal size")
+        notes.append(f"no {layout.ARM_METRICS_FILE} beside {path.name}: link spheres drawn at a nominal size")
     compare = a.get("compare_ee_path")
     return ArmView(sphere_paths=spheres, sphere_radius=radius, ee_path=np.asarray(a["ee_path"], np.float64),
                    goal=np.asarray(a["goal"], np.float64).reshape(3), dt=float(a["dt"]),
@@ -267,7 +259,8 @@ def load_view_data(path) -> ViewData:
     if not root.is_dir():
         raise NothingToViewError(f"{root}: not a folder; give a run folder or a `vger fit`/`rollout`/`arm` folder")
     notes: list[str] = []
-    manifest = _read_json(root / "manifest.json") if (root / "manifest.json").is_file() else None
+    run = layout.RunFolder(root)
+    manifest = _read_json(run.manifest) if run.manifest.is_file() else None
 
     clouds: dict[str, CloudView] = {}
     for name, candidates in (("fused cloud", CLOUD_FILES), ("single-view cloud", SINGLE_VIEW_FILES)):
@@ -275,11 +268,11 @@ def load_view_data(path) -> ViewData:
         if file is not None:
             clouds[name] = _load_cloud(file)
 
-    rollout_dir = next((root / d for d in ROLLOUT_DIRS if (root / d / "trajectories.npz").is_file()), None)
-    arm_dir = next((root / d for d in ARM_DIRS if (root / d / "arm_trajectories.npz").is_file()), None)
-    udf_dir = next((root / d for d in UDF_DIRS if (root / d / "udf.json").is_file()), None)
+    rollout_dir = next((root / d for d in ROLLOUT_DIRS if layout.RolloutFolder(root / d).trajectories.is_file()), None)
+    arm_dir = next((root / d for d in ARM_DIRS if layout.ArmFolder(root / d).trajectories.is_file()), None)
+    udf_dir = next((root / d for d in UDF_DIRS if layout.FitFolder(root / d).udf_meta.is_file()), None)
     if udf_dir is None:
-        for stage_dir, metrics_name in ((rollout_dir, "rollout_metrics.json"), (arm_dir, "arm_metrics.json")):
+        for stage_dir, metrics_name in ((rollout_dir, layout.ROLLOUT_METRICS_FILE), (arm_dir, layout.ARM_METRICS_FILE)):
             if stage_dir is not None and udf_dir is None:
                 udf_dir = _udf_dir_from_metrics(stage_dir / metrics_name)
                 if udf_dir is not None:
@@ -293,8 +286,8 @@ def load_view_data(path) -> ViewData:
         udf, points = load_udf_and_points(udf_dir)
         if points is not None and len(points):
             clouds["UDF training points"] = CloudView(points=np.asarray(points, np.float32), colors=None,
-                                                      source=udf_dir / "training_points.npz")
-        fit_metrics = udf_dir / "metrics.json"
+                                                      source=layout.FitFolder(udf_dir).points)
+        fit_metrics = layout.FitFolder(udf_dir).metrics
         if synthetic is None and fit_metrics.is_file():
             recorded = _read_json(fit_metrics)
             synthetic, synthetic_note = recorded.get("synthetic"), recorded.get("note")
