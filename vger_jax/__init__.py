@@ -78,6 +78,8 @@ from vger_jax.metrics.reconstruction import chamfer_distance, icp_align, reconst
 from vger_jax.scenes import SCENE_NAMES, Scene, get_scene, render_views  # noqa: E402
 from vger_jax.parallel import batch_map, make_mesh, pad_batch, replicate, shard_batch, to_host  # noqa: E402
 from vger_jax.pipeline import PipelineError, RunSettings, load_image, run_pipeline  # noqa: E402
+from vger_jax.policy.settings import RolloutSettings  # noqa: E402
+from vger_jax.arm.settings import ArmSettings  # noqa: E402  (no mujoco: the arm model loads on first use)
 from vger_jax.sweep import SweepResult, policy_sweep, scene_problem, udf_problem, udf_sweep  # noqa: E402
 from vger_jax.uncertainty import (  # noqa: E402
     HallucinatingFusion,
@@ -124,7 +126,7 @@ __all__ = [
     # scale-out over devices (jax.sharding)
     "batch_map", "make_mesh", "pad_batch", "replicate", "shard_batch", "to_host",
     # the pipeline: one image to a policy, cached stages
-    "PipelineError", "RunSettings", "load_image", "run_pipeline",
+    "PipelineError", "RunSettings", "RolloutSettings", "ArmSettings", "load_image", "run_pipeline",
     # sweeps: jit(vmap(...)) over configurations
     "SweepResult", "policy_sweep", "scene_problem", "udf_problem", "udf_sweep",
     # beyond the paper: uncertainty-aware fields (synthetic hallucination model to measure them)

@@ -90,11 +90,11 @@ class RunSettings:
     torch_device: str = "cuda"  # PyTorch device of the real backends
 
     def __post_init__(self):
-        errors = self._errors()
+        errors = self._check()
         if errors:
             raise PipelineError("invalid run settings: " + "; ".join(errors) if len(errors) > 1 else errors[0])
 
-    def _errors(self) -> list[str]:
+    def _check(self) -> list[str]:
         """Every problem of the settings (and fills the derived defaults); empty when valid."""
         errors: list[str] = []
         if isinstance(self.arm, bool):  # the earlier form: arm=True switched the arm stage on
