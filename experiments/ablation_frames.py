@@ -28,7 +28,7 @@ PAPER_TABLE_CHAMFER = {3: 0.042, 5: 0.031, 7: 0.033, 10: 0.030, 15: 0.029}  # th
 def main(argv=None) -> dict:
     from vger_jax.host import uniform_frame_indices
     from vger_jax.scenes import SCENE_NAMES
-    from vger_jax.scenes import benchmark as bench
+    from vger_jax.evaluation import scene_suite as bench
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True, help="results folder")

@@ -26,7 +26,7 @@ from _common import SYNTHETIC_BANNER, Stopwatch, environment, git_commit, markdo
 
 def main(argv=None) -> dict:
     from vger_jax.scenes import SCENE_NAMES
-    from vger_jax.scenes import benchmark as bench
+    from vger_jax.evaluation import scene_suite as bench
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True, help="results folder")

@@ -41,7 +41,7 @@ FIELD_KINDS = {"udf": "SIREN UDF fit", "cloud": "exact distance to |P| points of
 
 def main(argv=None) -> dict:
     from vger_jax.scenes import SCENE_NAMES
-    from vger_jax.scenes import benchmark as bench
+    from vger_jax.evaluation import scene_suite as bench
     from vger_jax.udf import UDFConfig
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])

@@ -57,10 +57,9 @@ def main(argv=None) -> dict:
     from vger_jax.metrics.trajectory import path_length
     from vger_jax.policy import point_cloud_distance
     from vger_jax.scenes import SCENE_NAMES
-    from vger_jax.scenes import benchmark as bench
+    from vger_jax.evaluation import scene_suite as bench
+    from vger_jax.host.hallucination import SEVERITIES, HallucinatingFusion
     from vger_jax.uncertainty import (
-        SEVERITIES,
-        HallucinatingFusion,
         UncertaintyConfig,
         constant_uncertainty,
         inflate,

@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from vger_jax.arm import ArmModelError, JointLimitError, arm_command, summarize_arm
-from vger_jax.arm.command import FIGURE_FILE, METRICS_FILE, TRAJECTORIES_FILE
+from vger_jax.arm import ArmModelError, JointLimitError
+from vger_jax.commands.arm import FIGURE_FILE, METRICS_FILE, TRAJECTORIES_FILE, arm_command, summarize_arm
 from vger_jax.udf import UDF, UDFConfig
 from vger_jax.udf.siren import init_siren
 
@@ -75,7 +75,7 @@ def test_arm_command_panda_compares_both_controllers(udf_dir, tmp_path):
 def test_arm_path_figure_draws_from_arrays():
     from vger_jax.policy import box
     from vger_jax.viz.arm_figures import arm_path_figure, surface_samples
-    from vger_jax.viz.policy_figures import figure_png
+    from vger_jax.viz.figures import figure_png
 
     post = box([0.35, 0.25, 0.5], [0.03, 0.03, 0.3])
     samples = surface_samples(post, [0.2, 0.1, 0.1], [0.5, 0.4, 0.9], resolution=24, band=0.02)

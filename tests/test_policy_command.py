@@ -1,4 +1,4 @@
-"""``rollout_command``: files written, metrics consistent, figures rendered, nothing
+"""``vger_jax.commands.rollout``: files written, metrics consistent, figures rendered, nothing
 written when anything fails; the real UDF loader path on a small saved UDF."""
 
 import json
@@ -8,8 +8,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from vger_jax.policy import command, sphere
-from vger_jax.policy.command import METRICS_FILE, ROLLOUT_FIGURE, TRAJECTORIES_FILE, VECTOR_FIELD_FIGURE, rollout_command, summarize_rollout
+from vger_jax.commands import rollout as command
+from vger_jax.commands.rollout import METRICS_FILE, ROLLOUT_FIGURE, TRAJECTORIES_FILE, VECTOR_FIELD_FIGURE, rollout_command, summarize_rollout
+from vger_jax.policy import sphere
 
 OUTPUTS = (TRAJECTORIES_FILE, METRICS_FILE, ROLLOUT_FIGURE, VECTOR_FIELD_FIGURE)
 
@@ -19,7 +20,7 @@ def no_figures(monkeypatch):
     """Skips PNG rendering (covered by test_command_writes_everything) to keep tests fast."""
     import vger_jax.viz.policy_figures as figures
 
-    monkeypatch.setattr(figures, "figure_png", lambda fig, dpi=120: b"\x89PNG\r\n\x1a\n")
+    monkeypatch.setattr(command, "figure_png", lambda fig, dpi=120: b"\x89PNG\r\n\x1a\n")
     monkeypatch.setattr(figures, "rollout_figure", lambda *a, **k: None)
     monkeypatch.setattr(figures, "vector_field_figure", lambda *a, **k: None)
 

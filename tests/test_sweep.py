@@ -17,16 +17,14 @@ from vger_jax.sweep import (
     PolicyProblem,
     RolloutSettings,
     SweepGridError,
-    SweepMismatchError,
     parse_grid,
     policy_sweep,
     scene_problem,
-    summarize_sweep,
-    sweep_command,
     udf_sweep,
     validate_grid,
 )
-from vger_jax.sweep import command as sweep_cmd
+from vger_jax.commands import sweep as sweep_cmd
+from vger_jax.commands.sweep import SweepMismatchError, summarize_sweep, sweep_command
 from vger_jax.sweep import policy as policy_sweeps
 from vger_jax.sweep import udf as udf_sweeps
 from vger_jax.sweep.engine import FAILED, OK, plan_groups, run_groups
@@ -301,7 +299,7 @@ def test_an_invalid_policy_gain_is_recorded_failed(policy_result):
 
 
 def test_policy_sweep_heatmap_and_lines():
-    from vger_jax.sweep import sweep_figure
+    from vger_jax.viz.sweep_figures import sweep_figure
     from vger_jax.sweep.engine import GroupResult, RunResult
     from vger_jax.sweep.table import SweepResult
 
@@ -363,7 +361,7 @@ def test_a_sweep_sharded_over_a_mesh_equals_the_plain_vmapped_sweep(policy_resul
     """The configuration axis through vger_jax.parallel.batch_map (a mesh of the local
     devices; the multi-device case is tests/test_parallel.py's) gives the same table."""
     from vger_jax.parallel import make_mesh
-    from vger_jax.sweep.command import mesh_sweep_fn
+    from vger_jax.sweep import mesh_sweep_fn
 
     plain, _ = policy_result
     problem = PolicyProblem(field=sphere((0.0, 0.0, 0.0), SPHERE_RADIUS), goals=GOAL[None], lo=-np.ones(3),

@@ -20,10 +20,10 @@ from vger_jax.host.interface import (
     subsample_frames,
 )
 from vger_jax.host.cameras import look_at_camera
+from vger_jax.host.hallucination import HallucinatingFusion
 from vger_jax.host.offline import DepthFusion
 from vger_jax.policy import make_policy, point_cloud_distance, rollout, sphere, union, box
 from vger_jax.uncertainty import (
-    HallucinatingFusion,
     InflatedField,
     UncertaintyConfig,
     combine_uncertainty,
@@ -274,7 +274,7 @@ def test_save_and_load_point_uncertainty(tmp_path, rng):
 
 @pytest.fixture(scope="module")
 def cabinet_video():
-    from vger_jax.scenes import benchmark as bench
+    from vger_jax.evaluation import scene_suite as bench
 
     case = bench.prepare_case("cabinet", bench.BenchmarkSettings.quick(reference_points=500))
     return case.scene, subsample_frames(case.video, 10)

@@ -8,6 +8,10 @@ from vger_jax._env import configure_xla_flags as _configure_xla_flags
 
 _configure_xla_flags()  # before anything imports jax
 
+from vger_jax import _deprecated  # noqa: E402
+
+_deprecated.install()  # old module paths (vger_jax.udf.command, ...) keep working, with a warning
+
 from vger_jax.cloud import (  # noqa: E402
     CloudError,
     PointCloud,
@@ -64,6 +68,7 @@ from vger_jax.metrics.trajectory import (  # noqa: E402
 from vger_jax.host import (  # noqa: E402
     Cameras,
     DepthFusion,
+    HallucinatingFusion,
     Reconstruction,
     Reconstructor,
     RenderedVideo,
@@ -80,7 +85,6 @@ from vger_jax.parallel import batch_map, make_mesh, pad_batch, replicate, shard_
 from vger_jax.pipeline import PipelineError, RunSettings, load_image, run_pipeline  # noqa: E402
 from vger_jax.sweep import SweepResult, policy_sweep, scene_problem, udf_problem, udf_sweep  # noqa: E402
 from vger_jax.uncertainty import (  # noqa: E402
-    HallucinatingFusion,
     UncertaintyConfig,
     inflate,
     point_uncertainty,
@@ -92,7 +96,8 @@ __version__ = "0.1.0"
 
 # The arm stage imports mujoco (about 1.5 s); its names resolve on first use.
 _ARM_NAMES = ("Arm", "ArmConfig", "ArmModelError", "ArmRollout", "JointLimitError", "MODELS", "arm_rollout",
-              "forward_kinematics", "load_arm", "make_controller", "arm_command")
+              "forward_kinematics", "load_arm", "make_controller")
+_deprecated_names = _deprecated.forward(__name__, {"vger_jax.commands.arm": ("arm_command",)})
 
 
 def __getattr__(name: str):
@@ -100,7 +105,7 @@ def __getattr__(name: str):
         import vger_jax.arm as arm
 
         return getattr(arm, name)
-    raise AttributeError(f"module 'vger_jax' has no attribute {name!r}")
+    return _deprecated_names(name)  # vger_jax.arm_command: moved to vger_jax.commands.arm, with a warning
 
 __all__ = [
     "__version__",

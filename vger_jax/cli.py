@@ -165,7 +165,7 @@ def fit(
         far_fraction: Share of queries drawn uniformly in the box, teaching the field far from
             the points (not in the paper; quick preset: 0.25, paper preset: 0).
     """
-    from vger_jax.udf.command import fit_command, summarize_fit
+    from vger_jax.commands.fit import fit_command, summarize_fit
 
     overrides = {k: v for k, v in dict(n_points=n_points, confidence_percentile=confidence_percentile,
                                        confidence_threshold=confidence_threshold,
@@ -209,7 +209,7 @@ def rollout(
             (0 = the paper's policy); u(x) from point_uncertainty.npz (written by `vger run` in its cloud/).
         uncertainty_dir: Folder holding point_uncertainty.npz (default: UDF_DIR).
     """
-    from vger_jax.policy.command import rollout_command, summarize_rollout
+    from vger_jax.commands.rollout import rollout_command, summarize_rollout
 
     metrics = rollout_command(udf_dir, goal, out=out, start=start, random_starts=random_starts, steps=steps,
                               dt=dt, integrator=integrator, goal_tolerance=goal_tolerance, seed=seed,
@@ -255,7 +255,7 @@ def arm(
         dynamics: Step MJX dynamics with servos tracking the commanded joint velocity.
         seed: Seed for the perturbed starts.
     """
-    from vger_jax.arm.command import arm_command, summarize_arm
+    from vger_jax.commands.arm import arm_command, summarize_arm
 
     metrics = arm_command(udf_dir, goal, out=out, q0=q0, batch=batch, model=model, base_position=base_position,
                           base_yaw=base_yaw, steps=steps, dt=dt, avoidance=avoidance, compare=compare,
@@ -307,7 +307,7 @@ def sweep(
         retry_failed: Re-run groups that failed with an error last time.
         shard: Shard each group's configurations over all local devices (jax.sharding mesh).
     """
-    from vger_jax.sweep.command import summarize_sweep, sweep_command
+    from vger_jax.commands.sweep import summarize_sweep, sweep_command
 
     mesh = None
     if shard:
@@ -342,7 +342,7 @@ def view(
         open_browser: Also open the page in the default browser.
         resolution: UDF samples along the box's longest side, for the iso-surface.
     """
-    from vger_jax.viz.viewer import view_command
+    from vger_jax.commands.view import view_command
 
     view_command(run_dir, host=host, port=port, open_browser=open_browser, resolution=resolution)
 

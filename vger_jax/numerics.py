@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 
 def safe_norm(x: jax.Array, axis: int = -1, keepdims: bool = False, eps: float = 1e-12) -> jax.Array:
@@ -92,3 +93,13 @@ def _fast_sin_jvp(primals, tangents):
 def _fast_cos_jvp(primals, tangents):
     (x,), (t,) = primals, tangents
     return fast_cos(x), -fast_sin(x) * t
+
+
+def concrete(x) -> np.ndarray | None:
+    """``x`` as a NumPy array, or None when it is a tracer (its values are not known yet):
+    lets an entry point validate concrete arguments and skip the check under ``jit``/``grad``."""
+    try:
+        return np.asarray(x)
+    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+        return None
+

@@ -41,7 +41,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from vger_jax.storage import atomic_directory, atomic_save_npz, atomic_write_bytes, atomic_write_json, to_json
+from vger_jax.storage import (atomic_directory, atomic_save_npz, atomic_write_bytes, atomic_write_json, png_bytes,
+                              read_png, to_json)
 
 VIDEO_BACKENDS = {"rendered": "synthetic", "seva": "real"}
 FUSION_BACKENDS = {"depth-fusion": "synthetic", "single-view-depth": "synthetic", "dust3r": "real", "vggt": "real",
@@ -269,23 +270,6 @@ def resize_image(rgb: np.ndarray, width: int, height: int) -> tuple[np.ndarray, 
             rgb = rgb[y0:y0 + new_h]
     out = np.array(Image.fromarray(rgb).resize((width, height), Image.Resampling.LANCZOS), np.uint8)
     return out, f"centre-cropped and resized {w}x{h} to {width}x{height}"
-
-
-def png_bytes(rgb: np.ndarray) -> bytes:
-    import io
-
-    from PIL import Image
-
-    buf = io.BytesIO()
-    Image.fromarray(np.asarray(rgb, np.uint8)).save(buf, format="PNG")
-    return buf.getvalue()
-
-
-def read_png(path: Path) -> np.ndarray:
-    from PIL import Image
-
-    with Image.open(path) as img:
-        return np.array(img.convert("RGB"), np.uint8)
 
 
 # --------------------------------------------------------------------------- stage records
@@ -706,7 +690,7 @@ class Pipeline:
         return {**info, "manifest": {"source": recon.source, "n_points": len(recon)}}
 
     def _udf(self, folder: Path) -> dict:
-        from vger_jax.udf.command import fit_command
+        from vger_jax.commands.fit import fit_command
 
         s = self.settings
         overrides = dict(s.udf_options)
@@ -731,7 +715,8 @@ class Pipeline:
         return auto_goal(load_cloud(self.run.root / "cloud" / "cloud.ply").points, seed=s.seed)
 
     def _rollout(self, folder: Path) -> dict:
-        from vger_jax.policy.command import rollout_command, sample_starts
+        from vger_jax.commands.rollout import rollout_command
+        from vger_jax.policy.starts import sample_starts
 
         s = self.settings
         goal = self.goal()
@@ -772,7 +757,7 @@ class Pipeline:
                 "true_clearance_per_trajectory": clearance.tolist()}
 
     def _arm(self, folder: Path) -> dict:
-        from vger_jax.arm.command import arm_command
+        from vger_jax.commands.arm import arm_command
         from vger_jax.arm.evaluate import place_base
         from vger_jax.arm.model import load_arm
 

@@ -105,6 +105,26 @@ def atomic_directory(path: str | os.PathLike) -> Iterator[Path]:
         raise
 
 
+
+def png_bytes(rgb: np.ndarray) -> bytes:
+    """PNG bytes of an (H, W, 3) uint8 RGB image."""
+    import io
+
+    from PIL import Image  # Pillow: only where images are written
+
+    buf = io.BytesIO()
+    Image.fromarray(np.asarray(rgb, np.uint8)).save(buf, format="PNG")
+    return buf.getvalue()
+
+
+def read_png(path: str | os.PathLike) -> np.ndarray:
+    """(H, W, 3) uint8 RGB of an image file (converted to RGB when it is not)."""
+    from PIL import Image
+
+    with Image.open(path) as img:
+        return np.array(img.convert("RGB"), np.uint8)
+
+
 # ---------------------------------------------------------------------------- one process per run folder
 
 

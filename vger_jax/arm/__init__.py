@@ -6,10 +6,11 @@ ArmConfig())`` the damped least-squares controller with joint-limit avoidance an
 paper, whole-arm avoidance; ``arm_rollout`` batched, differentiable joint-space rollouts
 (kinematic, or MJX dynamics with servos); ``arm.metrics`` the path, clearance and limit
 metrics; ``compare_avoidance`` / ``place_base`` whole-arm vs end-effector-only control on
-exact geometry; ``arm_command`` the body of ``vger arm``.
+exact geometry; ``compute_arm_rollouts`` a batch driven by a UDF's policy and measured, as one
+value (``vger arm`` is ``vger_jax.commands.arm``).
 """
 
-from vger_jax.arm.command import arm_command, summarize_arm
+from vger_jax._deprecated import forward
 from vger_jax.arm.control import (
     AVOIDANCE,
     ArmConfig,
@@ -23,6 +24,7 @@ from vger_jax.arm.control import (
     solve_saturated,
     solve_spd,
 )
+from vger_jax.arm.drive import ArmOutcome, ArmRun, arm_starts, compute_arm_rollouts
 from vger_jax.arm.evaluate import compare_avoidance, place_base
 from vger_jax.arm.kinematics import ArmKinematics, ee_position, forward_kinematics, link_positions
 from vger_jax.arm.metrics import (
@@ -60,8 +62,11 @@ __all__ = [
     "ControlStep",
     "JointLimitError",
     "MODELS",
-    "arm_command",
+    "ArmOutcome",
+    "ArmRun",
     "arm_rollout",
+    "arm_starts",
+    "compute_arm_rollouts",
     "arm_spec",
     "check_configuration",
     "clearance_values",
@@ -83,8 +88,10 @@ __all__ = [
     "solve_saturated",
     "solve_spd",
     "sphere_clearance_series",
-    "summarize_arm",
     "task_space_reference",
     "tracking_summary",
     "yaw_quat",
 ]
+
+# ``vger arm``'s command left the stage package; its old names resolve, with a DeprecationWarning.
+__getattr__ = forward(__name__, {"vger_jax.commands.arm": ("arm_command", "summarize_arm")})

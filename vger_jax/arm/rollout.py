@@ -30,9 +30,9 @@ from flax import struct
 from vger_jax.arm.control import ArmController, joint_velocity
 from vger_jax.arm.kinematics import forward_kinematics
 from vger_jax.arm.model import Arm, check_configuration
+from vger_jax.numerics import concrete as _concrete
 from vger_jax.numerics import safe_norm
 from vger_jax.parallel import batch_map
-from vger_jax.policy.metric import _concrete
 
 
 @struct.dataclass

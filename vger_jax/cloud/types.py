@@ -12,6 +12,13 @@ from typing import Any
 
 import numpy as np
 
+# What a reconstructor's per-point confidence means (``vger_jax.host.interface`` filters by
+# it; ``vger_jax.uncertainty`` turns it into an uncertainty).
+CONFIDENCE_KIND_NONE = "none"  # no confidence (monocular depth); all ones
+CONFIDENCE_KIND_DUST3R = "dust3r"  # DUSt3R/MASt3R: 1 + exp(x) >= 1
+CONFIDENCE_KIND_VGGT = "vggt"  # VGGT depth_conf / world_points_conf: 1 + exp(x) >= 1
+CONFIDENCE_KIND_SYNTHETIC = "synthetic-geometric"  # offline fusion: in [0, 1], see vger_jax.host.offline
+
 
 class CloudError(ValueError):
     """A point cloud, or the file it came from, cannot be used; the message says why and where."""

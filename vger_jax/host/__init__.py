@@ -1,5 +1,5 @@
 """The host side: the interface between image/video models and JAX, cameras and camera paths,
-and the offline (synthetic) backends."""
+and the offline (synthetic) backends, the seeded hallucination model among them."""
 
 from vger_jax.host.cameras import (
     CAMERA_PRESETS,
@@ -25,6 +25,7 @@ from vger_jax.host.interface import (
     subsample_frames,
     uniform_frame_indices,
 )
+from vger_jax.host.hallucination import HALLUCINATION_MODES, SEVERITIES, HallucinatingFusion
 from vger_jax.host.offline import DepthFusion, RenderedVideo, SingleViewDepth
 
 __all__ = [
@@ -37,8 +38,11 @@ __all__ = [
     "DEFAULT_CONFIDENCE_FILTERS",
     "DEFAULT_FOV_DEG",
     "DepthFusion",
+    "HALLUCINATION_MODES",
+    "HallucinatingFusion",
     "Reconstruction",
     "Reconstructor",
+    "SEVERITIES",
     "RenderedVideo",
     "SingleViewDepth",
     "Video",

@@ -25,6 +25,14 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from vger_jax.cloud.types import (  # what a reconstructor's confidence means (named beside the cloud it travels with)
+    CONFIDENCE_KIND_DUST3R,
+    CONFIDENCE_KIND_NONE,
+    CONFIDENCE_KIND_SYNTHETIC,
+    CONFIDENCE_KIND_VGGT,
+    PointCloud,
+)
+
 # Tolerance on c2w rotation blocks: |R^T R - I| and |det R - 1|. float32 poses written by
 # other programs (Seva, DUSt3R) are orthonormal to ~1e-6; anything far off is a real bug.
 ROTATION_TOLERANCE = 1e-4
@@ -32,10 +40,6 @@ ROTATION_TOLERANCE = 1e-4
 # Confidence kinds and how each is filtered when the caller gives no threshold/percentile.
 # ("threshold", t): keep confidence >= t; ("percentile", p): keep confidence >= the p-th
 # percentile of the reconstruction's own confidences; None: the kind carries no information.
-CONFIDENCE_KIND_NONE = "none"  # no confidence (monocular depth); all ones
-CONFIDENCE_KIND_DUST3R = "dust3r"  # DUSt3R/MASt3R: 1 + exp(x) >= 1
-CONFIDENCE_KIND_VGGT = "vggt"  # VGGT depth_conf / world_points_conf: 1 + exp(x) >= 1
-CONFIDENCE_KIND_SYNTHETIC = "synthetic-geometric"  # offline fusion: in [0, 1], see offline.py
 DEFAULT_CONFIDENCE_FILTERS: dict[str, tuple[str, float] | None] = {
     CONFIDENCE_KIND_NONE: None,
     # DUSt3R's get_masks() keeps conf > min_conf_thr, default 3.
@@ -302,8 +306,6 @@ class Reconstruction:
 
     def to_point_cloud(self):
         """The points as a ``vger_jax.cloud.PointCloud`` (the JAX side's input type)."""
-        from vger_jax.cloud import PointCloud
-
         return PointCloud(
             points=np.array(self.points, np.float32),
             colors=None if self.colors is None else np.array(self.colors),

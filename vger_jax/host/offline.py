@@ -31,11 +31,10 @@ from vger_jax.host.interface import (
 
 
 def render_views(scene, cameras: Cameras):
-    # Imported here: vger_jax.scenes imports the host interface, so a module-level import
-    # would be circular.
-    from vger_jax.scenes.render import render_views as _render
-
-    return _render(scene, cameras)
+    """Depth, normals and RGB of ``scene`` (a ``vger_jax.scenes.Scene``: anything with
+    ``render(cameras)``) from every camera. The scene renders itself, so the host side needs
+    no import of the scenes (which build on the host's cameras)."""
+    return scene.render(cameras)
 
 
 def _check_image(image: np.ndarray, cameras: Cameras) -> np.ndarray:
@@ -50,7 +49,8 @@ def _check_image(image: np.ndarray, cameras: Cameras) -> np.ndarray:
     return image
 
 
-def _require_cameras(video: Video, who: str) -> Cameras:
+def require_cameras(video: Video, who: str) -> Cameras:
+    """The video's cameras; ValueError naming reconstructor ``who`` when it has none."""
     if video.cameras is None:
         raise ValueError(
             f"{who} is a synthetic reconstructor that renders the known scene at the video's cameras; "
@@ -59,7 +59,8 @@ def _require_cameras(video: Video, who: str) -> Cameras:
     return video.cameras
 
 
-def _empty_view_error(scene, cameras: Cameras, views: str) -> ValueError:
+def empty_view_error(scene, cameras: Cameras, views: str) -> ValueError:
+    """The error for ``views`` (e.g. "the input view") of ``cameras`` that see none of ``scene``."""
     eyes = np.round(cameras.centers, 3).tolist()
     return ValueError(
         f"the camera{'s' if len(cameras) > 1 else ''} at {eyes} see{'' if len(cameras) > 1 else 's'} nothing "
@@ -141,10 +142,10 @@ class DepthFusion:
     edge_confidence: float = 0.1
 
     def reconstruct(self, video: Video) -> Reconstruction:
-        cameras = _require_cameras(video, "DepthFusion")
+        cameras = require_cameras(video, "DepthFusion")
         views = render_views(self.scene, cameras)
         if not views.valid.any():
-            raise _empty_view_error(self.scene, cameras, f"all {len(cameras)} views")
+            raise empty_view_error(self.scene, cameras, f"all {len(cameras)} views")
         rng = np.random.default_rng(self.seed)
         points, colors, confidence, frame_index = [], [], [], []
         for i in range(len(cameras)):
@@ -230,7 +231,7 @@ class SingleViewDepth:
         views = render_views(self.scene, cameras[0])
         valid = views.valid[0]
         if not valid.any():
-            raise _empty_view_error(self.scene, cameras[0], "the input view")
+            raise empty_view_error(self.scene, cameras[0], "the input view")
         depth = views.depth[0].astype(np.float64)
         if self.blur_sigma > 0:
             sigma_px = self.blur_sigma * cameras.width
@@ -247,7 +248,7 @@ class SingleViewDepth:
         return depth, valid, views
 
     def reconstruct(self, video: Video) -> Reconstruction:
-        cameras = _require_cameras(video, "SingleViewDepth")
+        cameras = require_cameras(video, "SingleViewDepth")
         depth, valid, views = self.estimate_depth(cameras)
         points = _unproject(views, 0, depth, valid)
         model = (

@@ -25,6 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from vger_jax import numerics
 from vger_jax.numerics import safe_normalize
 from vger_jax.policy.base import goal_attractor
 
@@ -130,7 +131,7 @@ def make_policy(field: Any, goal, *, config: PolicyConfig | None = None, base: A
     goal = jnp.asarray(goal)
     if goal.shape != (3,):
         raise ValueError(f"goal must have shape (3,), got {goal.shape}")
-    concrete = _concrete(goal)
+    concrete = numerics.concrete(goal)
     if concrete is not None and not np.all(np.isfinite(concrete)):
         raise ValueError(f"goal must be finite, got {concrete}")
     for name in ("k", "beta", "eps"):
@@ -175,14 +176,6 @@ def qp_velocity(policy: MetricPolicy, x: jax.Array) -> jax.Array:
     """
     g = policy.base(x)
     return jnp.linalg.solve(metric_tensor(policy, x), g[..., None])[..., 0]
-
-
-def _concrete(x) -> np.ndarray | None:
-    """``x`` as a NumPy array, or None when it is a tracer (its values are not known yet)."""
-    try:
-        return np.asarray(x)
-    except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
-        return None
 
 
 __all__ = [

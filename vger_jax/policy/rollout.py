@@ -29,9 +29,9 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from vger_jax.numerics import concrete as _concrete
 from vger_jax.numerics import safe_norm
 from vger_jax.parallel import batch_map
-from vger_jax.policy.metric import _concrete
 
 INTEGRATORS = ("euler", "rk4")
 

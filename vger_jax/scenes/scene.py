@@ -24,6 +24,7 @@ from vger_jax.host.cameras import DEFAULT_FOV_DEG, camera_path, look_at_camera
 from vger_jax.host.interface import Cameras
 from vger_jax.policy import fields
 from vger_jax.scenes.primitives import MESH_TOLERANCE, Part
+from vger_jax.scenes.render import render_views
 
 # Offset along the outward normal used to decide whether a surface point is exposed (not a
 # contact face or a face buried inside another primitive); well above MESH_TOLERANCE.
@@ -163,6 +164,10 @@ class Scene:
         if len(pts) < n_points:
             raise RuntimeError(f"scene {self.name}: found only {len(pts)} exposed surface points")
         return pts[:n_points].astype(np.float32)
+
+    def render(self, cameras: Cameras):
+        """Depth, normals and RGB from every camera of ``cameras`` (``render_views``)."""
+        return render_views(self, cameras)
 
     # ----- cameras -----
     def input_camera(self, width: int, height: int) -> Cameras:

@@ -5,13 +5,14 @@
 * ``policy_sweep(problem, grid, seeds)``: metric-policy rollouts (k, β, ε, attractor, dt …),
   scored by success, collision, clearance and path length, on a ``scene_problem`` or a
   ``udf_problem``;
-* ``sweep_command`` / ``summarize_sweep``: ``vger sweep`` (CSV, JSON, figure, resumable).
+* ``vger sweep`` (CSV, JSON, figure, resumable) is ``vger_jax.commands.sweep``; the figures are
+  ``vger_jax.viz.sweep_figures``.
 
 Settings that change shapes (network size, batch sizes, steps, integrator) are static: the
 runs are grouped by them, one compile per group. See ``grid.py`` for the grid syntax.
 """
 
-from vger_jax.sweep.command import SweepMismatchError, SweepStore, policy_sweep, summarize_sweep, sweep_command, udf_sweep
+from vger_jax._deprecated import forward
 from vger_jax.sweep.grid import SweepGridError, SweepSpace, parse_grid, validate_grid
 from vger_jax.sweep.policy import (
     POLICY_SPACE,
@@ -21,7 +22,8 @@ from vger_jax.sweep.policy import (
     scene_problem,
     udf_problem,
 )
-from vger_jax.sweep.table import SweepResult, plot_heatmap, plot_lines, sweep_figure
+from vger_jax.sweep.runner import as_grid, mesh_sweep_fn, policy_sweep, udf_sweep
+from vger_jax.sweep.table import SweepResult
 from vger_jax.sweep.udf import UDF_SPACE, HeldOut, udf_sweep_function
 
 __all__ = [
@@ -30,22 +32,24 @@ __all__ = [
     "PolicyProblem",
     "RolloutSettings",
     "SweepGridError",
-    "SweepMismatchError",
     "SweepResult",
     "SweepSpace",
-    "SweepStore",
     "UDF_SPACE",
+    "as_grid",
+    "mesh_sweep_fn",
     "parse_grid",
-    "plot_heatmap",
-    "plot_lines",
     "policy_sweep",
     "policy_sweep_function",
     "scene_problem",
-    "summarize_sweep",
-    "sweep_command",
-    "sweep_figure",
     "udf_problem",
     "udf_sweep",
     "udf_sweep_function",
     "validate_grid",
 ]
+
+# Moved out of the stage package (the command writes files, the figures draw): old names still
+# resolve, with a DeprecationWarning naming the new place.
+__getattr__ = forward(__name__, {
+    "vger_jax.commands.sweep": ("SweepMismatchError", "SweepStore", "summarize_sweep", "sweep_command"),
+    "vger_jax.viz.sweep_figures": ("plot_heatmap", "plot_lines", "sweep_figure"),
+})

@@ -137,7 +137,7 @@ class PolicyProblem:
             if goals.shape != starts.shape:
                 raise ValueError(f"fixed starts {starts.shape} need one goal or one goal per start, got goals {goals.shape}")
             return starts.astype(np.float32), goals.astype(np.float32)
-        from vger_jax.policy.command import sample_starts
+        from vger_jax.policy.starts import sample_starts
 
         counts = [self.n_starts // len(goals) + (i < self.n_starts % len(goals)) for i in range(len(goals))]
         starts, paired = [], []
@@ -192,7 +192,7 @@ def udf_problem(udf_dir, *, goal, n_starts: int = 32, min_start_clearance: float
     goal = np.asarray(goal, np.float64).reshape(-1)
     if goal.shape != (3,) or not np.all(np.isfinite(goal)):
         raise ValueError(f"goal must be 3 finite numbers, got {goal.tolist()}")
-    from vger_jax.policy.command import start_box
+    from vger_jax.policy.starts import start_box
 
     field, points = load_udf_and_points(udf_dir)
     lo, hi = start_box(points, goal)  # the box `vger rollout` draws its random starts in

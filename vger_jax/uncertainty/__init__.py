@@ -4,8 +4,8 @@ Per-point uncertainty u_i in [0, 1] from the reconstructor's confidence and the 
 each point's frame from the input view (``points``); a field u(x) by kernel regression of the
 u_i (``field``); the policy's distance inflated where geometry is uncertain,
 f_eff = f - r u(x) (``inflate``), which is the paper's policy for r = 0 or u = 0; and a
-seeded hallucination model of the offline fusion to measure it against (``hallucination``,
-SYNTHETIC).
+seeded hallucination model of the offline fusion to measure it against
+(``vger_jax.host.hallucination``, SYNTHETIC; beside the other offline reconstructors).
 
     u_i = point_uncertainty(filter_by_confidence(recon))
     pts_n, u_n, similarity, _ = prepare_uncertain_cloud(recon.points, u_i, n_points=4000)
@@ -21,7 +21,7 @@ from vger_jax.uncertainty.field import (
     uncertainty_aware_field,
     uncertainty_field,
 )
-from vger_jax.uncertainty.hallucination import HALLUCINATION_MODES, SEVERITIES, HallucinatingFusion
+from vger_jax._deprecated import forward
 from vger_jax.uncertainty.points import (
     POINT_UNCERTAINTY_FILE,
     UncertaintyConfig,
@@ -38,12 +38,9 @@ from vger_jax.uncertainty.points import (
 
 __all__ = [
     "ConstantUncertainty",
-    "HALLUCINATION_MODES",
-    "HallucinatingFusion",
     "InflatedField",
     "KernelUncertainty",
     "POINT_UNCERTAINTY_FILE",
-    "SEVERITIES",
     "UncertaintyConfig",
     "combine_uncertainty",
     "constant_uncertainty",
@@ -59,3 +56,8 @@ __all__ = [
     "uncertainty_field",
     "view_angles",
 ]
+
+# The hallucination model is a reconstructor and moved to the host side; its names still
+# resolve here, with a DeprecationWarning.
+__getattr__ = forward(__name__, {"vger_jax.host.hallucination": ("HALLUCINATION_MODES", "SEVERITIES",
+                                                                 "HallucinatingFusion")})

@@ -34,20 +34,24 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 
 from vger_jax import layout
 from vger_jax.cloud import PointCloud, Similarity, prepare_cloud
-from vger_jax.host.interface import (
+from vger_jax.cloud.types import (
     CONFIDENCE_KIND_DUST3R,
     CONFIDENCE_KIND_NONE,
     CONFIDENCE_KIND_SYNTHETIC,
     CONFIDENCE_KIND_VGGT,
-    Cameras,
-    Reconstruction,
 )
+
+# The reconstruction types are the host side's (``vger_jax.host.interface``); this stage reads
+# only their arrays: ``Cameras`` for its ``forward`` (N, 3) axes, ``Reconstruction`` for
+# ``confidence``, ``confidence_kind``, ``frame_index`` and ``cameras``.
+Cameras = Any
+Reconstruction = Any
 
 POINT_UNCERTAINTY_FILE = layout.POINT_UNCERTAINTY_FILE
 # Agreement (world units) between a FitResult's training points and the subsample this module

@@ -2,7 +2,7 @@
 joint positions against their limits.
 
 Drawn with ``matplotlib.figure.Figure`` and the Agg canvas (no pyplot state, no display);
-``vger_jax.viz.policy_figures.figure_png`` turns a figure into PNG bytes. The arm is drawn
+``vger_jax.viz.figures.figure_png`` turns a figure into PNG bytes. The arm is drawn
 from arrays only: its skeleton (body origins, ``vger_jax.arm.kinematics.link_positions``)
 and its collision spheres (centres and radii), so no renderer or display is needed.
 """

@@ -2,28 +2,19 @@
 next to the metric-modulated flow on a slice (the paper's Fig. 5).
 
 Figures are built with ``matplotlib.figure.Figure`` and the Agg canvas directly (no pyplot
-state, no display needed); ``figure_png`` turns one into PNG bytes, so a command can
-render everything before it writes anything.
+state, no display needed); ``vger_jax.viz.figures.figure_png`` turns one into PNG bytes, so a
+command can render everything before it writes anything.
 """
 
 from __future__ import annotations
 
-import io
 from typing import Any
 
 import numpy as np
 
+from vger_jax.viz.figures import figure_png  # noqa: F401  (re-exported: its old home)
+
 _PLANES = {"xy": (0, 1, 2), "xz": (0, 2, 1), "yz": (1, 2, 0)}
-
-
-def figure_png(fig, dpi: int = 120) -> bytes:
-    """PNG bytes of a matplotlib Figure (rendered with the Agg canvas)."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-
-    FigureCanvasAgg(fig)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi)
-    return buf.getvalue()
 
 
 def _bounds(*arrays: np.ndarray | None, margin: float = 0.1) -> tuple[np.ndarray, np.ndarray]:

@@ -62,7 +62,7 @@ def uncertainty_figure(points: np.ndarray, u: np.ndarray, note: str, max_points:
 def _figures(root: Path, manifest: dict) -> dict[str, str]:
     """Makes the run-level figures; returns name -> path relative to ``root``."""
     from vger_jax.cloud import load_cloud
-    from vger_jax.pipeline import read_png
+    from vger_jax.storage import read_png
     from vger_jax.viz.scene_figures import clouds_figure, frames_figure, input_view_figure, save_figure
 
     synthetic = manifest["synthetic"]

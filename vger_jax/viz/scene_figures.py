@@ -7,7 +7,6 @@ so a figure cut out of a report still says what it is.
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 from typing import Mapping, Sequence
 
@@ -15,6 +14,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from vger_jax.storage import atomic_write_bytes
+from vger_jax.viz.figures import figure_png
 
 SYNTHETIC_NOTE = "synthetic scene"
 _TRAJECTORY_COLORS = ("tab:red", "tab:blue", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan")
@@ -22,9 +22,7 @@ _TRAJECTORY_COLORS = ("tab:red", "tab:blue", "tab:orange", "tab:purple", "tab:br
 
 def save_figure(fig: Figure, path: str | Path, dpi: int = 100) -> Path:
     """Writes ``fig`` as a PNG at ``path`` (atomic: temporary file, then rename)."""
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
-    return atomic_write_bytes(path, buf.getvalue())
+    return atomic_write_bytes(path, figure_png(fig, dpi=dpi, tight=True))
 
 
 def input_view_figure(image: np.ndarray, title: str, note: str = SYNTHETIC_NOTE) -> Figure:

@@ -2,23 +2,15 @@
 
 from __future__ import annotations
 
-import io
 from pathlib import Path
 
 import numpy as np
 
 from vger_jax.storage import atomic_write_bytes
+from vger_jax.viz.figures import figure_png
 
 _AXES = {"xy": (0, 1, 2), "xz": (0, 2, 1), "yz": (1, 2, 0)}
-
-
-def _pyplot():
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
-    import matplotlib.pyplot as plt
-
-    return plt
+FIT_FIGURE_DPI = 110
 
 
 def field_slice(field, points: np.ndarray, plane: str = "xy", resolution: int = 128,
@@ -44,15 +36,18 @@ def field_slice(field, points: np.ndarray, plane: str = "xy", resolution: int = 
     return values, (u[0], u[-1], v[0], v[-1]), (iu, iv, iw), offset
 
 
-def plot_fit(field, points: np.ndarray, history: np.ndarray | None, path: str | Path,
-             title: str = "UDF fit", slab: float | None = None) -> Path:
-    """Three field slices (xy, xz, yz) with nearby points, plus the loss curve; PNG at ``path``."""
-    plt = _pyplot()
+def fit_figure(field, points: np.ndarray, history: np.ndarray | None, title: str = "UDF fit",
+               slab: float | None = None):
+    """Three field slices (xy, xz, yz) with the points within ``slab`` of each, plus the loss
+    curve (``history`` (steps, 4): total, L_fit, L_surf, L_eik); a matplotlib Figure."""
+    from matplotlib.figure import Figure
+
     points = np.asarray(points)
     extent_size = float(np.max(points.max(0) - points.min(0)))
     slab = 0.02 * extent_size if slab is None else slab
     ncols = 4 if history is not None else 3
-    fig, axes = plt.subplots(1, ncols, figsize=(4.2 * ncols, 4.0), constrained_layout=True)
+    fig = Figure(figsize=(4.2 * ncols, 4.0), layout="constrained")
+    axes = fig.subplots(1, ncols)
     names = "xyz"
     for ax, plane in zip(axes, ("xy", "xz", "yz")):
         values, ext, (iu, iv, iw), offset = field_slice(field, points, plane)
@@ -75,7 +70,10 @@ def plot_fit(field, points: np.ndarray, history: np.ndarray | None, path: str | 
         ax.set_title("loss")
         ax.legend(fontsize=8)
     fig.suptitle(title)
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=110)
-    plt.close(fig)
-    return atomic_write_bytes(path, buf.getvalue())
+    return fig
+
+
+def plot_fit(field, points: np.ndarray, history: np.ndarray | None, path: str | Path,
+             title: str = "UDF fit", slab: float | None = None) -> Path:
+    """``fit_figure`` written as a PNG at ``path`` (atomically)."""
+    return atomic_write_bytes(path, figure_png(fit_figure(field, points, history, title, slab), dpi=FIT_FIGURE_DPI))

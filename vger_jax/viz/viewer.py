@@ -192,14 +192,16 @@ def _load_cloud(path: Path) -> CloudView:
 
 
 def _load_rollout(directory: Path) -> RolloutView:
-    from vger_jax.policy.command import METRICS_FILE, TRAJECTORIES_FILE
+    from vger_jax.layout import ROLLOUT_METRICS_FILE as METRICS_FILE, TRAJECTORIES_FILE
 
     path = directory / TRAJECTORIES_FILE
     a = _read_npz(path, ("trajectories", "starts", "goal", "reached_step", "min_distance"))
     traj = np.asarray(a["trajectories"], np.float64)
     if traj.ndim != 3 or traj.shape[-1] != 3:
         raise ValueError(f"{path}: trajectories must have shape (B, T+1, 3), got {traj.shape}")
-    robot_radius = _default_of("vger_jax.policy.command", "rollout_command", "robot_radius")
+    from vger_jax.policy.evaluation import DEFAULT_ROBOT_RADIUS
+
+    robot_radius = DEFAULT_ROBOT_RADIUS  # what `vger rollout` judges by, when the run did not record it
     if (directory / METRICS_FILE).is_file():
         robot_radius = float(_read_json(directory / METRICS_FILE).get("robot_radius", robot_radius))
     reached = np.asarray(a["reached_step"]).astype(np.int64).reshape(-1)
@@ -222,7 +224,7 @@ def _default_of(module: str, function: str, parameter: str):
 
 
 def _load_arm(directory: Path, notes: list[str]) -> ArmView:
-    from vger_jax.arm.command import METRICS_FILE, TRAJECTORIES_FILE
+    from vger_jax.layout import ARM_METRICS_FILE as METRICS_FILE, ARM_TRAJECTORIES_FILE as TRAJECTORIES_FILE
 
     path = directory / TRAJECTORIES_FILE
     a = _read_npz(path, ("sphere_paths", "ee_path", "goal", "dt"))

@@ -43,7 +43,7 @@ import numpy as np
 from scipy.special import ndtr
 
 from vger_jax.host.interface import CONFIDENCE_KIND_SYNTHETIC, Reconstruction, Video
-from vger_jax.host.offline import _empty_view_error, _require_cameras, depth_edges, render_views
+from vger_jax.host.offline import depth_edges, empty_view_error, render_views, require_cameras
 from vger_jax.uncertainty.points import view_angles
 
 HALLUCINATION_MODES = ("missing", "displaced", "phantom", "all")
@@ -191,10 +191,10 @@ class HallucinatingFusion:
     def reconstruct_with_report(self, video: Video) -> tuple[Reconstruction, dict]:
         """(the Reconstruction, what was corrupted: points "dropped", "displaced", phantom
         pixels added ("phantom"), "phantom_centers" (P, 3) metres, per-frame "strength" s_i)."""
-        cameras = _require_cameras(video, "HallucinatingFusion")
+        cameras = require_cameras(video, "HallucinatingFusion")
         views = render_views(self.scene, cameras)
         if not views.valid.any():
-            raise _empty_view_error(self.scene, cameras, f"all {len(cameras)} views")
+            raise empty_view_error(self.scene, cameras, f"all {len(cameras)} views")
         strength = self.frame_strength(cameras)
         _, missing_field, shift_fields = self._draw()
         centers = self.phantom_centers(cameras, np.asarray(views.depth[0], np.float64), np.asarray(views.valid[0]))

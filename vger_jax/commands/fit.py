@@ -1,0 +1,119 @@
+"""``vger fit``: a point cloud file in, a trained UDF folder out.
+
+compute ``fit_udf`` (``vger_jax.udf``, a ``FitResult``) and ``fit_metrics`` -> render
+``render_fit_figure`` -> write ``write_fit_folder``; ``fit_command`` chains them under the
+run-folder lock.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from vger_jax.cloud import default_cloud_path
+from vger_jax.layout import FitFolder
+from vger_jax.storage import atomic_write_bytes, atomic_write_json, holds_files, run_folder_lock
+from vger_jax.udf import FitResult, UDFConfig, fit_udf, udf_accuracy
+from vger_jax.udf.train import LOSS_NAMES
+from vger_jax.viz.figures import figure_png
+from vger_jax.viz.udf_figures import FIT_FIGURE_DPI, fit_figure
+
+SYNTHETIC_NOTE = ("synthetic: the embedded default cloud is sampled from analytic primitives, "
+                  "not reconstructed by a real model")
+
+
+def _check_out_dir(out: Path) -> None:
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise FileExistsError(f"{out} exists and is not a folder")
+    ours = FitFolder(out).checkpoint.meta.is_file()
+    if not ours and holds_files(out):
+        raise FileExistsError(
+            f"{out} already holds files that are not a `vger fit` run; choose an empty or new --out folder")
+
+
+def fit_metrics(result: FitResult, config: UDFConfig, *, cloud: str, preset: str, synthetic: bool,
+                wall_s: float) -> dict:
+    """The ``metrics.json`` record of a fit: settings, loss curve, held-out accuracy, timings."""
+    history = result.history
+    return {
+        "cloud": cloud,
+        "synthetic": synthetic,
+        **({"note": SYNTHETIC_NOTE} if synthetic else {}),
+        "preset": preset,
+        "config": config.to_dict(),
+        "steps": config.total_steps,
+        "epochs": result.report["epochs"],
+        "report": result.report,
+        "wall_s": wall_s,
+        "accuracy": udf_accuracy(result.udf, result.training_points),
+        "final_loss": dict(zip(LOSS_NAMES, map(float, history[-1]))),
+        "loss_curve": {name: history[:, i].tolist() for i, name in enumerate(LOSS_NAMES)},
+    }
+
+
+def render_fit_figure(result: FitResult, title: str):
+    """Field slices with the training points, and the loss curve (``fit.png``)."""
+    return fit_figure(result.udf, result.training_points, result.history, title=title)
+
+
+def write_fit_folder(out, result: FitResult, figure, metrics: dict) -> Path:
+    """Writes the UDF (udf.json, udf_params.msgpack, training_points.npz), ``fit.png`` and
+    ``metrics.json`` (last: it marks a finished fit) into ``out``; each file atomically."""
+    folder = FitFolder(out)
+    png = figure_png(figure, dpi=FIT_FIGURE_DPI)
+    result.udf.save(folder.root, training_points=result.training_points)
+    atomic_write_bytes(folder.figure, png)
+    atomic_write_json(folder.metrics, metrics)
+    return folder.root
+
+
+def fit_command(cloud: Path, out: Path, *, preset: str = "quick", steps: int | None = None, seed: int = 0,
+                progress: bool = True, **config_overrides) -> dict:
+    """Fits a UDF to ``cloud`` and writes into ``out``: the UDF (udf.json, udf_params.msgpack,
+    training_points.npz), checkpoint/ (resume state), metrics.json and fit.png.
+
+    Re-running with the same cloud and settings resumes an interrupted fit (or, when finished,
+    rewrites the report); a folder holding a different run is refused, and so is a folder
+    another process is writing (``RunFolderBusy``, at once).
+    Returns the metrics dictionary.
+    """
+    from vger_jax.cloud import load_cloud
+
+    cloud_path, out = Path(cloud), Path(out)
+    overrides = dict(config_overrides, seed=seed)
+    if steps is not None:
+        overrides["steps"] = steps
+    config = UDFConfig.preset(preset, **overrides)
+    with run_folder_lock(out):
+        pc = load_cloud(cloud_path)
+        _check_out_dir(out)
+        synthetic = cloud_path.resolve() == default_cloud_path().resolve()
+        t0 = time.perf_counter()
+        result = fit_udf(pc, config, checkpoint_dir=FitFolder(out).checkpoint.root, progress=progress)
+        metrics = fit_metrics(result, config, cloud=str(cloud_path), preset=preset, synthetic=synthetic,
+                              wall_s=time.perf_counter() - t0)
+        title = f"UDF of {cloud_path.name}" + (" (synthetic default cloud)" if synthetic else "")
+        write_fit_folder(out, result, render_fit_figure(result, title), metrics)
+    return metrics
+
+
+def summarize_fit(metrics: dict, out: Path) -> str:
+    acc = metrics["accuracy"]["training_distribution"]["all"]
+    t = metrics["report"]["timings"]
+    lines = [
+        f"fitted UDF: {out}",
+        f"  steps {metrics['steps']}  ({metrics['report']['n_points']} points, backend {metrics['report']['nn_backend']})",
+        f"  held-out |f - d| (training distribution, normalised units): mean {acc['mean']:.4f}  "
+        f"median {acc['median']:.4f}  p90 {acc['p90']:.4f}",
+        f"  compile {t['compile_s']:.1f} s, train {t['train_s']:.1f} s"
+        + (f" ({t['steps_per_s']:.1f} steps/s)" if t["steps_per_s"] else ""),
+        f"  files: {' '.join(FitFolder.FILES)}",
+    ]
+    if metrics.get("synthetic"):
+        lines.append("  (" + SYNTHETIC_NOTE + ")")
+    return "\n".join(lines)
+
+
+__all__ = ["SYNTHETIC_NOTE", "fit_command", "fit_metrics", "render_fit_figure", "summarize_fit", "write_fit_folder"]

@@ -1,0 +1,200 @@
+"""``vger rollout``: a trained UDF folder and a goal in, trajectories + metrics + figures out.
+
+read ``load_rollout_field`` -> compute ``choose_starts`` and ``compute_rollouts``
+(``vger_jax.policy``, a ``RolloutOutcome``) -> render ``render_rollout_figures`` -> write
+``write_rollout_folder``; ``rollout_command`` chains them under the run-folder lock.
+Everything is computed and rendered in memory first; only then are the files written, each
+atomically (``vger_jax.storage``). An error anywhere before that leaves ``out`` untouched.
+"""
+
+from __future__ import annotations
+
+import platform
+import time
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from vger_jax import layout
+from vger_jax.policy.evaluation import (
+    DEFAULT_GOAL_TOLERANCE,
+    DEFAULT_MIN_START_CLEARANCE,
+    DEFAULT_ROBOT_RADIUS,
+    START_GOAL_DISTANCE_TOLERANCES,
+    RolloutOutcome,
+    compute_rollouts,
+)
+from vger_jax.policy.starts import sample_starts, start_box
+from vger_jax.storage import atomic_save_npz, atomic_write_bytes, atomic_write_json, run_folder_lock
+from vger_jax.viz import policy_figures
+from vger_jax.viz.figures import figure_png
+
+TRAJECTORIES_FILE = layout.TRAJECTORIES_FILE
+METRICS_FILE = layout.ROLLOUT_METRICS_FILE
+ROLLOUT_FIGURE = layout.ROLLOUT_FIGURE_FILE
+VECTOR_FIELD_FIGURE = layout.VECTOR_FIELD_FIGURE_FILE
+# The figures' box: the start box and the trajectories, grown by this share of its largest side.
+FIGURE_PAD = 0.1
+
+
+def _load_udf(udf_dir: Path):
+    """(field, training points or None) of a ``vger fit`` folder."""
+    from vger_jax.udf.model import load_udf_and_points
+
+    return load_udf_and_points(udf_dir)
+
+
+def load_rollout_field(udf_dir, *, uncertainty_radius: float = 0.0, uncertainty_dir=None) -> tuple[Any, np.ndarray | None]:
+    """The field the policy avoids and the UDF's training points (or None), from a ``vger fit``
+    folder. ``uncertainty_radius`` r > 0 gives f − r·u(x), u from ``point_uncertainty.npz`` in
+    ``uncertainty_dir`` (default ``udf_dir``)."""
+    field, points = _load_udf(Path(udf_dir))
+    if uncertainty_radius:
+        from vger_jax.uncertainty import UncertaintyConfig, load_point_uncertainty, uncertainty_aware_field
+
+        u_points, u, _ = load_point_uncertainty(uncertainty_dir or udf_dir)
+        field = uncertainty_aware_field(field, u_points, u, UncertaintyConfig(radius=float(uncertainty_radius)),
+                                        scale=float(field.scale))
+    return field, points
+
+
+def choose_starts(field, points, goal, *, start=None, random_starts: int | None = None, seed: int = 0,
+                  goal_tolerance: float = DEFAULT_GOAL_TOLERANCE,
+                  min_start_clearance: float = DEFAULT_MIN_START_CLEARANCE) -> tuple[np.ndarray, str]:
+    """(starts (B, 3), how they were chosen): ``start`` ((3,) or (B, 3)) as given, or
+    ``random_starts`` N in ``start_box(points, goal)`` clear of the surface and the goal."""
+    if (start is None) == (random_starts is None):
+        raise ValueError("give exactly one of start or random_starts")
+    if start is not None:
+        return np.atleast_2d(np.asarray(start, np.float64)), "given"
+    lo, hi = start_box(points, goal)
+    starts = sample_starts(field, int(random_starts), lo, hi, goal=goal, min_clearance=min_start_clearance,
+                           min_goal_distance=START_GOAL_DISTANCE_TOLERANCES * goal_tolerance, seed=seed)
+    return starts, f"random ({random_starts}, seed {seed})"
+
+
+def rollout_metrics(outcome: RolloutOutcome, *, udf_dir, start_source: str, uncertainty_radius: float = 0.0,
+                    load_s: float | None = None) -> dict:
+    """The ``rollout_metrics.json`` record: settings, warnings, summary, per trajectory, where it ran."""
+    import jax
+
+    settings = outcome.settings()
+    return {
+        "udf_dir": str(udf_dir),
+        "goal": outcome.goal.tolist(),
+        "num_starts": int(len(outcome.starts)),
+        "start_source": start_source,
+        **{k: settings[k] for k in ("steps", "dt", "integrator", "goal_tolerance", "robot_radius")},
+        "uncertainty_radius": float(uncertainty_radius),
+        "policy_config": settings["policy_config"],
+        "warnings": list(outcome.warnings),
+        "summary": outcome.summary(),
+        "per_trajectory": outcome.per_trajectory(),
+        "timings_s": {"load_and_check": load_s, "rollout_incl_compile": outcome.seconds},
+        "device": str(jax.devices()[0]),
+        "host": platform.node(),
+    }
+
+
+def render_rollout_figures(outcome: RolloutOutcome, *, points=None, title: str = "Rollouts") -> dict[str, Any]:
+    """{file name: Figure}: the trajectories over the cloud with a field slice through the goal
+    (``rollout.png``), and the base vs modulated flow on that slice (``vector_field.png``)."""
+    lo, hi = start_box(points, outcome.goal)
+    traj = outcome.trajectories.reshape(-1, 3)
+    figure_lo, figure_hi = np.minimum(lo, traj.min(0)), np.maximum(hi, traj.max(0))
+    pad = FIGURE_PAD * float(np.max(figure_hi - figure_lo))
+    field = outcome.policy.field
+    return {
+        ROLLOUT_FIGURE: policy_figures.rollout_figure(outcome.trajectories, field, goal=outcome.goal, points=points,
+                                                      title=title),
+        VECTOR_FIELD_FIGURE: policy_figures.vector_field_figure(outcome.policy, lo=figure_lo - pad, hi=figure_hi + pad),
+    }
+
+
+def write_rollout_folder(out, outcome: RolloutOutcome, figures: Mapping[str, Any], metrics: Mapping) -> Path:
+    """Writes ``trajectories.npz``, the figures (rendered to PNG first) and
+    ``rollout_metrics.json`` (last: it marks a complete run) into ``out``."""
+    folder = layout.RolloutFolder(out)
+    pngs = {name: figure_png(fig) for name, fig in figures.items()}
+    folder.root.mkdir(parents=True, exist_ok=True)
+    atomic_save_npz(folder.trajectories, **outcome.arrays())
+    for name, png in pngs.items():
+        atomic_write_bytes(folder.root / name, png)
+    atomic_write_json(folder.metrics, metrics)
+    return folder.root
+
+
+def rollout_command(
+    udf_dir,
+    goal,
+    *,
+    out,
+    start=None,
+    random_starts: int | None = None,
+    steps: int = 1000,
+    dt: float = 0.01,
+    seed: int = 0,
+    integrator: str = "rk4",
+    goal_tolerance: float = DEFAULT_GOAL_TOLERANCE,
+    min_start_clearance: float = DEFAULT_MIN_START_CLEARANCE,
+    config=None,
+    robot_radius: float = DEFAULT_ROBOT_RADIUS,
+    uncertainty_radius: float = 0.0,
+    uncertainty_dir=None,
+) -> dict:
+    """Rolls the metric-modulated policy of the UDF in ``udf_dir`` out towards ``goal`` (3,).
+
+    Starts: ``start`` ((3,) or (B, 3)) or ``random_starts`` N, sampled uniformly in the
+    bounding box of the training points and the goal, 10% larger (or [-1, 1]^3 without
+    points), at least
+    ``min_start_clearance`` from the surface. All lengths in the UDF's units, dt in time
+    units. Writes into ``out``: trajectories.npz (trajectories (B, T+1, 3), starts, goal,
+    reached_step, path_length, min_distance, dt), rollout_metrics.json, rollout.png
+    (trajectories over the cloud + a field slice through the goal) and vector_field.png
+    (base vs modulated flow on that slice). A trajectory counts as colliding when its
+    minimum field value falls below ``robot_radius``.
+
+    ``uncertainty_radius`` r > 0 (normalised units; beyond the paper) runs the policy on
+    f − r·u(x) instead of f, with u(x) from the per-point uncertainty in ``uncertainty_dir``
+    (``point_uncertainty.npz``; default ``udf_dir``); r = 0 is the paper's policy, unchanged.
+    A folder another process is writing is refused at once (``RunFolderBusy``).
+    Returns the metrics dictionary.
+    """
+    udf_dir = Path(udf_dir)
+    if (start is None) == (random_starts is None):
+        raise ValueError("give exactly one of start or random_starts")
+    goal = np.asarray(goal, np.float64)
+    if goal.shape != (3,) or not np.all(np.isfinite(goal)):
+        raise ValueError(f"goal must be 3 finite numbers, got {goal.tolist()}")
+    with run_folder_lock(out):
+        t0 = time.perf_counter()
+        field, points = load_rollout_field(udf_dir, uncertainty_radius=uncertainty_radius,
+                                           uncertainty_dir=uncertainty_dir)
+        starts, start_source = choose_starts(field, points, goal, start=start, random_starts=random_starts, seed=seed,
+                                             goal_tolerance=goal_tolerance, min_start_clearance=min_start_clearance)
+        load_s = time.perf_counter() - t0
+        outcome = compute_rollouts(field, goal, starts, config=config, steps=steps, dt=dt, integrator=integrator,
+                                   goal_tolerance=goal_tolerance, robot_radius=robot_radius)
+        metrics = rollout_metrics(outcome, udf_dir=udf_dir, start_source=start_source,
+                                  uncertainty_radius=uncertainty_radius, load_s=load_s)
+        figures = render_rollout_figures(outcome, points=points, title=f"Rollouts on {udf_dir.name}")
+        write_rollout_folder(out, outcome, figures, metrics)
+    return metrics
+
+
+def summarize_rollout(metrics: dict, out) -> str:
+    """A few lines for the terminal."""
+    s = metrics["summary"]
+    lines = [
+        f"rollouts: {out}  ({metrics['num_starts']} starts, {metrics['steps']} steps of {metrics['dt']:g}, {metrics['integrator']})",
+        f"  reached {100 * s['reached_fraction']:.1f}%  collided {100 * s['collision_fraction']:.1f}%  "
+        f"min distance {s['min_distance']:.4g}  mean path ratio {s['mean_path_ratio']:.3f}",
+    ]
+    lines += [f"  warning: {w}" for w in metrics["warnings"]]
+    return "\n".join(lines)
+
+
+__all__ = ["METRICS_FILE", "ROLLOUT_FIGURE", "TRAJECTORIES_FILE", "VECTOR_FIELD_FIGURE", "choose_starts",
+           "load_rollout_field", "render_rollout_figures", "rollout_command", "rollout_metrics", "sample_starts",
+           "start_box", "summarize_rollout", "write_rollout_folder"]

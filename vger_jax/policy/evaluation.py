@@ -1,0 +1,134 @@
+"""A batch of policy rollouts evaluated: trajectories and their metrics, as one value.
+
+``compute_rollouts(field, goal, starts)`` builds the metric policy around ``field``, checks the
+problem, rolls every start out in one jitted call and returns a ``RolloutOutcome``: the
+arrays ``vger rollout`` saves (``arrays()``) and the numbers it reports (``summary()``,
+``per_trajectory()``). No files, no figures: ``vger_jax.commands.rollout`` writes and draws.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from vger_jax.metrics.trajectory import mean_squared_jerk
+from vger_jax.policy.metric import MetricPolicy, PolicyConfig, make_policy
+from vger_jax.policy.rollout import check_problem, rollout
+
+# A trajectory whose minimum field value falls below this (world units) counts as colliding.
+DEFAULT_ROBOT_RADIUS = 0.02
+# Distance to the goal (world units) at which a trajectory counts as arrived and holds still.
+DEFAULT_GOAL_TOLERANCE = 0.02
+# Random starts keep at least this distance (world units) from the surfaces.
+DEFAULT_MIN_START_CLEARANCE = 0.05
+# ... and at least this many goal tolerances from the goal.
+START_GOAL_DISTANCE_TOLERANCES = 4
+
+
+@dataclasses.dataclass(frozen=True)
+class RolloutOutcome:
+    """What ``compute_rollouts`` returns. World units; B starts, T steps.
+
+    trajectories (B, T+1, 3); starts (B, 3); goal (3,); reached_step (B,) (-1: never);
+    path_length, min_distance, final_goal_error, mean_squared_jerk (B,) (NaN jerk for T < 3);
+    warnings: ``check_problem``'s; policy: the ``MetricPolicy`` rolled out (for figures);
+    seconds: wall time of the rollout, compile included.
+    """
+
+    trajectories: np.ndarray
+    starts: np.ndarray
+    goal: np.ndarray
+    reached_step: np.ndarray
+    path_length: np.ndarray
+    min_distance: np.ndarray
+    final_goal_error: np.ndarray
+    mean_squared_jerk: np.ndarray
+    steps: int
+    dt: float
+    integrator: str
+    goal_tolerance: float
+    robot_radius: float
+    config: PolicyConfig
+    warnings: tuple[str, ...]
+    policy: MetricPolicy
+    seconds: float
+
+    @property
+    def collided(self) -> np.ndarray:
+        return self.min_distance < self.robot_radius
+
+    def summary(self) -> dict:
+        reached, dt = self.reached_step, self.dt
+        straight = np.linalg.norm(self.starts - self.goal, axis=-1)
+        return {
+            "reached_fraction": float(np.mean(reached >= 0)),
+            "collision_fraction": float(np.mean(self.collided)),
+            "success_fraction": float(np.mean((reached >= 0) & ~self.collided)),
+            "min_distance": float(self.min_distance.min()),
+            "mean_path_length": float(self.path_length.mean()),
+            "mean_path_ratio": float(np.mean(self.path_length / np.maximum(straight, 1e-12))),
+            "mean_time_to_goal": float(np.mean(reached[reached >= 0]) * dt) if np.any(reached >= 0) else None,
+            "mean_squared_jerk": float(np.nanmean(self.mean_squared_jerk)),
+        }
+
+    def per_trajectory(self) -> dict:
+        return {
+            "start": self.starts.tolist(),
+            "reached_step": self.reached_step.tolist(),
+            "path_length": self.path_length.tolist(),
+            "min_distance": self.min_distance.tolist(),
+            "final_goal_error": self.final_goal_error.tolist(),
+            "mean_squared_jerk": self.mean_squared_jerk.tolist(),
+        }
+
+    def settings(self) -> dict:
+        """The settings the rollouts ran with (JSON-ready)."""
+        return {"steps": int(self.steps), "dt": float(self.dt), "integrator": self.integrator,
+                "goal_tolerance": float(self.goal_tolerance), "robot_radius": float(self.robot_radius),
+                "policy_config": {k: getattr(self.config, k) for k in self.config.__dataclass_fields__}}
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The arrays of ``trajectories.npz``."""
+        return {"trajectories": self.trajectories, "starts": self.starts, "goal": self.goal,
+                "reached_step": self.reached_step, "path_length": self.path_length,
+                "min_distance": self.min_distance, "dt": np.asarray(self.dt)}
+
+
+def compute_rollouts(field: Any, goal, starts, *, config: PolicyConfig | None = None, steps: int = 1000,
+                     dt: float = 0.01, integrator: str = "rk4", goal_tolerance: float = DEFAULT_GOAL_TOLERANCE,
+                     robot_radius: float = DEFAULT_ROBOT_RADIUS) -> RolloutOutcome:
+    """Rolls the metric-modulated policy of ``field`` out from ``starts`` ((3,) or (B, 3))
+    towards ``goal`` (3,) and evaluates the trajectories (see ``RolloutOutcome``).
+
+    Raises ValueError for a goal that is not 3 finite numbers and FloatingPointError when the
+    rollout produces non-finite states (a corrupt field)."""
+    goal = np.asarray(goal, np.float64)
+    if goal.shape != (3,) or not np.all(np.isfinite(goal)):
+        raise ValueError(f"goal must be 3 finite numbers, got {goal.tolist()}")
+    starts = np.atleast_2d(np.asarray(starts, np.float64))
+    config = config or PolicyConfig()
+    policy = make_policy(field, jnp.asarray(goal, jnp.float32), config=config)
+    warnings = check_problem(policy, starts, goal_tolerance=goal_tolerance)
+    t0 = time.perf_counter()
+    result = jax.block_until_ready(rollout(policy, jnp.asarray(starts, jnp.float32), steps=steps, dt=dt,
+                                           integrator=integrator, goal_tolerance=goal_tolerance))
+    seconds = time.perf_counter() - t0
+    traj = np.asarray(result.trajectories)
+    if not np.all(np.isfinite(traj)):
+        raise FloatingPointError("the rollout produced non-finite states; the UDF may be corrupt")
+    jerk = np.asarray(mean_squared_jerk(result.trajectories, dt)) if steps >= 3 else np.full(len(starts), np.nan)
+    return RolloutOutcome(
+        trajectories=traj, starts=starts, goal=goal, reached_step=np.asarray(result.reached_step),
+        path_length=np.asarray(result.path_length), min_distance=np.asarray(result.min_distance),
+        final_goal_error=np.asarray(result.final_goal_error), mean_squared_jerk=jerk, steps=int(steps), dt=float(dt),
+        integrator=integrator, goal_tolerance=float(goal_tolerance), robot_radius=float(robot_radius), config=config,
+        warnings=tuple(warnings), policy=policy, seconds=seconds)
+
+
+__all__ = ["DEFAULT_GOAL_TOLERANCE", "DEFAULT_MIN_START_CLEARANCE", "DEFAULT_ROBOT_RADIUS", "RolloutOutcome",
+           "START_GOAL_DISTANCE_TOLERANCES", "compute_rollouts"]
