@@ -18,16 +18,13 @@ import numpy as np
 
 from vger_jax.layout import LOCK_FILE
 
-
 def _umask() -> int:
     mask = os.umask(0)
     os.umask(mask)
     return mask
 
-
 # mkstemp creates files readable by the owner only; a result file gets the usual mode instead.
 _FILE_MODE = 0o666 & ~_umask()
-
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     """Writes ``data`` to ``path`` through a temporary file in the same folder and a rename."""
@@ -47,10 +44,8 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
         raise
     return path
 
-
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     return atomic_write_bytes(path, text.encode("utf-8"))
-
 
 def _json_default(obj: Any):
     if isinstance(obj, np.ndarray):
@@ -63,14 +58,11 @@ def _json_default(obj: Any):
         return np.asarray(obj).tolist()
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
-
 def to_json(obj: Any) -> str:
     return json.dumps(obj, indent=2, default=_json_default, allow_nan=True) + "\n"
 
-
 def atomic_write_json(path: str | os.PathLike, obj: Any) -> Path:
     return atomic_write_text(path, to_json(obj))
-
 
 def atomic_save_npz(path: str | os.PathLike, **arrays: np.ndarray) -> Path:
     """``np.savez_compressed`` through a temporary file and a rename."""
@@ -79,7 +71,6 @@ def atomic_save_npz(path: str | os.PathLike, **arrays: np.ndarray) -> Path:
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)
     return atomic_write_bytes(path, buf.getvalue())
-
 
 @contextlib.contextmanager
 def atomic_directory(path: str | os.PathLike) -> Iterator[Path]:
@@ -104,9 +95,24 @@ def atomic_directory(path: str | os.PathLike) -> Iterator[Path]:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
 
+def png_bytes(rgb: np.ndarray) -> bytes:
+    """PNG bytes of an (H, W, 3) uint8 RGB image."""
+    import io
+
+    from PIL import Image  # Pillow: only where images are written
+
+    buf = io.BytesIO()
+    Image.fromarray(np.asarray(rgb, np.uint8)).save(buf, format="PNG")
+    return buf.getvalue()
+
+def read_png(path: str | os.PathLike) -> np.ndarray:
+    """(H, W, 3) uint8 RGB of an image file (converted to RGB when it is not)."""
+    from PIL import Image
+
+    with Image.open(path) as img:
+        return np.array(img.convert("RGB"), np.uint8)
 
 # ---------------------------------------------------------------------------- one process per run folder
-
 
 class RunFolderBusy(FileExistsError):
     """Another live process holds the run folder's lock (the CLI exits 2 on it)."""
@@ -115,7 +121,6 @@ class RunFolderBusy(FileExistsError):
         self.folder, self.holder = Path(folder), holder
         super().__init__(f"{folder} is in use by {holder}; wait for it to finish (or stop it) and run again, "
                          "or choose another output folder")
-
 
 def _holder(path: Path) -> str:
     """Who holds the lock at ``path``, as written into it (the write may not have happened yet)."""
@@ -129,16 +134,13 @@ def _holder(path: Path) -> str:
     command = f" ({lines['command']})" if lines.get("command") else ""
     return f"process {lines['pid']}{command}"
 
-
 def _command_line() -> str:
     return " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]) if sys.argv and sys.argv[0] else "python"
-
 
 def holds_files(folder: str | os.PathLike) -> bool:
     """Whether ``folder`` holds anything besides the run-folder lock file."""
     folder = Path(folder)
     return folder.is_dir() and any(entry.name != LOCK_FILE for entry in folder.iterdir())
-
 
 @contextlib.contextmanager
 def run_folder_lock(folder: str | os.PathLike, command: str | None = None) -> Iterator[Path]:
@@ -191,22 +193,3 @@ def run_folder_lock(folder: str | os.PathLike, command: str | None = None) -> It
             with contextlib.suppress(OSError):
                 folder.rmdir()  # only when empty
         os.close(fd)  # closing the last descriptor releases the flock
-
-
-def png_bytes(rgb: np.ndarray) -> bytes:
-    """``rgb`` (H, W, 3) uint8 encoded as PNG."""
-    import io
-
-    from PIL import Image
-
-    buf = io.BytesIO()
-    Image.fromarray(np.asarray(rgb, np.uint8)).save(buf, format="PNG")
-    return buf.getvalue()
-
-
-def read_png(path: str | os.PathLike) -> np.ndarray:
-    """The image file at ``path`` as RGB uint8 (H, W, 3)."""
-    from PIL import Image
-
-    with Image.open(path) as img:
-        return np.array(img.convert("RGB"), np.uint8)

@@ -211,7 +211,7 @@ class Pipeline:
                    lambda: stages.rollout_stage(s, v("udf"), v("cloud") if s.rollout.uncertainty_radius else None,
                                                 self.goal(), f.rollout))
         if s.run_arm:
-            self.stage("arm", specs["arm"], lambda: stages.arm_stage(s, f.udf, self.goal(), f.arm))
+            self.stage("arm", specs["arm"], lambda: stages.arm_stage(s, v("udf"), self.goal(), f.arm))
         else:
             self.skip("arm", "not asked for (--arm)")
         self._report()

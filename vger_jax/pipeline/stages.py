@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import platform
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -239,35 +238,20 @@ class FittedField:
 
 
 def udf_stage(settings: RunSettings, cloud: FilteredCloud, folder: FitFolder, *, progress: bool = False):
-    """Fits the SIREN UDF to the filtered cloud (resuming from folder's checkpoint/); writes the
-    field, fit.png and metrics.json (the same files as ``vger fit``)."""
-    from vger_jax.udf import fit_udf, udf_accuracy
+    """Fits the SIREN UDF to the filtered cloud (resuming from the folder's checkpoint/); writes
+    the ``vger fit`` files with the fit command's writer."""
+    from vger_jax.commands.fit import fit_metrics, render_fit_figure, write_fit_folder
+    from vger_jax.udf import fit_udf
 
     config = settings.udf
     t0 = time.perf_counter()
     result = fit_udf(cloud.cloud, config, checkpoint_dir=folder.checkpoint.root, progress=progress)
-    wall_s = time.perf_counter() - t0
-    accuracy = udf_accuracy(result.udf, result.training_points)
-    history = result.history
-    metrics = {
-        "cloud": str(folder.root.parent / CLOUD_DIR / CLOUD_FILE), "synthetic": cloud.synthetic, "preset": settings.udf_preset,
-        "config": config.to_dict(), "steps": config.total_steps, "epochs": result.report["epochs"],
-        "report": result.report, "wall_s": wall_s, "accuracy": accuracy,
-        "final_loss": dict(zip(("loss", "fit", "surf", "eik"), map(float, history[-1]))),
-        "loss_curve": {name: history[:, i].tolist() for i, name in enumerate(("loss", "fit", "surf", "eik"))},
-    }
-    write_fit(folder, result, metrics)
-    acc = accuracy["training_distribution"]["all"]
+    metrics = fit_metrics(result, config, cloud=str(folder.root.parent / CLOUD_DIR / CLOUD_FILE),
+                          preset=settings.udf_preset, synthetic=cloud.synthetic, wall_s=time.perf_counter() - t0)
+    write_fit_folder(folder.root, result, render_fit_figure(result, "UDF of the run's cloud"), metrics)
+    acc = metrics["accuracy"]["training_distribution"]["all"]
     value = FittedField(udf=result.udf, points=np.asarray(result.training_points))
-    return value, {"manifest": {"steps": metrics["steps"], "heldout_mae": acc["mean"], "wall_s": wall_s}}
-
-
-def write_fit(folder: FitFolder, result, metrics: dict) -> None:
-    from vger_jax.viz.udf_figures import plot_fit
-
-    result.udf.save(folder.root, training_points=result.training_points)
-    plot_fit(result.udf, result.training_points, result.history, folder.figure, title="UDF of the run's cloud")
-    atomic_write_json(folder.metrics, metrics)  # last: its presence marks a finished fit
+    return value, {"manifest": {"steps": metrics["steps"], "heldout_mae": acc["mean"], "wall_s": metrics["wall_s"]}}
 
 
 def load_fitted_field(folder: FitFolder) -> FittedField:
@@ -305,7 +289,7 @@ def run_goal(settings: RunSettings, cloud_points: Callable[[], np.ndarray]) -> n
 def rollout_starts(settings: RunSettings, field, points: np.ndarray, goal: np.ndarray) -> np.ndarray:
     """(B, 3) starts: the scene task's start (when its goal is used), then ``rollout.n_starts``
     random ones clear of the surfaces in the points' box."""
-    from vger_jax.policy.command import sample_starts
+    from vger_jax.policy.starts import sample_starts
 
     scene = scene_of(settings)
     starts = []
@@ -324,71 +308,26 @@ def rollout_starts(settings: RunSettings, field, points: np.ndarray, goal: np.nd
     return np.stack(starts)
 
 
-@dataclasses.dataclass(frozen=True)
-class Rollouts:
-    """The rollout stage's value: the trajectories and their metrics (world units)."""
+def policy_field(settings: RunSettings, fitted: FittedField, cloud: FilteredCloud | None):
+    """The field the policy avoids: the UDF, or f - r*u(x) with ``rollout.uncertainty_radius`` r > 0."""
+    radius = settings.rollout.uncertainty_radius
+    if not radius:
+        return fitted.udf
+    from vger_jax.uncertainty import UncertaintyConfig, uncertainty_aware_field
 
-    trajectories: np.ndarray  # (B, T+1, 3)
-    arrays: dict  # what trajectories.npz holds
-    metrics: dict  # what rollout_metrics.json holds
-    policy: Any  # the MetricPolicy that was rolled out
-    field: Any  # the field it avoided (f, or f - r u with the uncertainty radius)
+    return uncertainty_aware_field(fitted.udf, cloud.cloud.points, cloud.uncertainty,
+                                   UncertaintyConfig(radius=float(radius)), scale=float(fitted.udf.scale))
 
 
-def compute_rollouts(settings: RunSettings, fitted: FittedField, cloud: FilteredCloud | None, goal: np.ndarray,
-                     starts: np.ndarray) -> Rollouts:
-    """Compute only: rolls the metric policy of ``fitted`` out from ``starts`` (B, 3) to ``goal`` (3,)."""
-    import jax
-    import jax.numpy as jnp
-
-    from vger_jax.metrics.trajectory import mean_squared_jerk
-    from vger_jax.policy.metric import make_policy
-    from vger_jax.policy.rollout import check_problem, rollout
+def compute_run_rollouts(settings: RunSettings, fitted: FittedField, cloud: FilteredCloud | None, goal: np.ndarray):
+    """Compute only: the ``RolloutOutcome`` of the run's starts towards ``goal`` (3,)."""
+    from vger_jax.policy.evaluation import compute_rollouts
 
     r = settings.rollout
-    field = fitted.udf
-    if r.uncertainty_radius:
-        from vger_jax.uncertainty import UncertaintyConfig, uncertainty_aware_field
-
-        field = uncertainty_aware_field(field, cloud.cloud.points, cloud.uncertainty,
-                                        UncertaintyConfig(radius=float(r.uncertainty_radius)), scale=float(field.scale))
-    policy = make_policy(field, jnp.asarray(goal, jnp.float32), config=settings.policy)
-    warnings = check_problem(policy, starts, goal_tolerance=r.goal_tolerance)
-    t0 = time.perf_counter()
-    result = jax.block_until_ready(rollout(policy, jnp.asarray(starts, jnp.float32), steps=r.steps, dt=r.dt,
-                                           integrator=r.integrator, goal_tolerance=r.goal_tolerance))
-    seconds = time.perf_counter() - t0
-    traj = np.asarray(result.trajectories)
-    if not np.all(np.isfinite(traj)):
-        raise FloatingPointError("the rollout produced non-finite states; the UDF may be corrupt")
-    reached, path = np.asarray(result.reached_step), np.asarray(result.path_length)
-    min_dist = np.asarray(result.min_distance)
-    jerk = np.asarray(mean_squared_jerk(result.trajectories, r.dt)) if r.steps >= 3 else np.full(len(starts), np.nan)
-    collided = min_dist < r.robot_radius
-    straight = np.linalg.norm(starts - goal, axis=-1)
-    metrics = {
-        "goal": goal.tolist(), "num_starts": int(len(starts)), "start_source": "the run's starts",
-        "steps": int(r.steps), "dt": float(r.dt), "integrator": r.integrator, "goal_tolerance": float(r.goal_tolerance),
-        "robot_radius": float(r.robot_radius), "uncertainty_radius": float(r.uncertainty_radius),
-        "policy_config": dataclasses.asdict(settings.policy), "warnings": warnings,
-        "summary": {
-            "reached_fraction": float(np.mean(reached >= 0)), "collision_fraction": float(np.mean(collided)),
-            "success_fraction": float(np.mean((reached >= 0) & ~collided)), "min_distance": float(min_dist.min()),
-            "mean_path_length": float(path.mean()),
-            "mean_path_ratio": float(np.mean(path / np.maximum(straight, 1e-12))),
-            "mean_time_to_goal": float(np.mean(reached[reached >= 0]) * r.dt) if np.any(reached >= 0) else None,
-            "mean_squared_jerk": float(np.nanmean(jerk)),
-        },
-        "per_trajectory": {
-            "start": starts.tolist(), "reached_step": reached.tolist(), "path_length": path.tolist(),
-            "min_distance": min_dist.tolist(), "final_goal_error": np.asarray(result.final_goal_error).tolist(),
-            "mean_squared_jerk": jerk.tolist(),
-        },
-        "timings_s": {"rollout_incl_compile": seconds}, "device": str(jax.devices()[0]), "host": platform.node(),
-    }
-    arrays = {"trajectories": traj, "starts": starts, "goal": goal, "reached_step": reached, "path_length": path,
-              "min_distance": min_dist, "dt": np.asarray(r.dt)}
-    return Rollouts(trajectories=traj, arrays=arrays, metrics=metrics, policy=policy, field=field)
+    starts = rollout_starts(settings, fitted.udf, fitted.points, goal)
+    return compute_rollouts(policy_field(settings, fitted, cloud), goal, starts, config=settings.policy, steps=r.steps,
+                            dt=r.dt, integrator=r.integrator, goal_tolerance=r.goal_tolerance,
+                            robot_radius=r.robot_radius)
 
 
 def true_clearance(trajectories: np.ndarray, scene) -> dict:
@@ -399,40 +338,27 @@ def true_clearance(trajectories: np.ndarray, scene) -> dict:
             "true_clearance_per_trajectory": clearance.tolist()}
 
 
-def render_rollouts(rollouts: Rollouts, points: np.ndarray | None, title: str) -> dict[str, bytes]:
-    """Render only: rollout.png (trajectories over the cloud) and vector_field.png, as PNG bytes."""
-    from vger_jax.policy.command import start_box
-    from vger_jax.viz.policy_figures import figure_png, rollout_figure, vector_field_figure
-
-    goal = np.asarray(rollouts.metrics["goal"])
-    lo, hi = start_box(points, goal)
-    flat = rollouts.trajectories.reshape(-1, 3)
-    figure_lo, figure_hi = np.minimum(lo, flat.min(0)), np.maximum(hi, flat.max(0))
-    pad = 0.1 * float(np.max(figure_hi - figure_lo))
-    return {"rollout": figure_png(rollout_figure(rollouts.trajectories, rollouts.field, goal=goal, points=points,
-                                                 title=title)),
-            "vector_field": figure_png(vector_field_figure(rollouts.policy, lo=figure_lo - pad, hi=figure_hi + pad))}
-
-
 def rollout_stage(settings: RunSettings, fitted: FittedField, cloud: FilteredCloud | None, goal: np.ndarray,
-                  folder: RolloutFolder) -> tuple[Rollouts, dict]:
-    """Starts, rollouts, their clearance to the true scene (synthetic runs); writes the
-    ``vger rollout`` files and summary.json."""
-    starts = rollout_starts(settings, fitted.udf, fitted.points, goal)
-    rollouts = compute_rollouts(settings, fitted, cloud, goal, starts)
-    summary = dict(rollouts.metrics["summary"])
+                  folder: RolloutFolder):
+    """Starts, rollouts and their clearance to the true scene (synthetic runs); writes the
+    ``vger rollout`` files with the rollout command's writer, and summary.json. Returns the
+    ``RolloutOutcome`` (the arm and the report take the values from it, not from the files)."""
+    from vger_jax.commands.rollout import render_rollout_figures, rollout_metrics, write_rollout_folder
+
+    outcome = compute_run_rollouts(settings, fitted, cloud, goal)
+    start_source = ("the scene task's start and " if settings.goal is None and settings.scene else "") + (
+        f"random ({settings.rollout.n_starts}, seed {settings.seed})")
+    metrics = rollout_metrics(outcome, udf_dir=folder.root.parent / UDF_DIR, start_source=start_source,
+                              uncertainty_radius=settings.rollout.uncertainty_radius)
+    summary = dict(metrics["summary"])
     scene = scene_of(settings)
     if scene is not None:
-        summary.update(true_clearance(rollouts.trajectories, scene))
-    figures = render_rollouts(rollouts, fitted.points, title="Rollouts on the run's UDF")
-    atomic_save_npz(folder.trajectories, **rollouts.arrays)
-    atomic_write_bytes(folder.figure, figures["rollout"])
-    atomic_write_bytes(folder.vector_field_figure, figures["vector_field"])
-    # udf_dir: where the field lives, for a viewer opening rollout/ on its own.
-    atomic_write_json(folder.metrics, {"udf_dir": str(folder.root.parent / UDF_DIR), **rollouts.metrics})
+        summary.update(true_clearance(outcome.trajectories, scene))
+    figures = render_rollout_figures(outcome, points=fitted.points, title="Rollouts on the run's UDF")
+    write_rollout_folder(folder.root, outcome, figures, metrics)
     atomic_write_json(folder.summary, summary)
-    return rollouts, {"summary": summary, "manifest": {"reached_fraction": summary["reached_fraction"],
-                                                       "collision_fraction": summary["collision_fraction"]}}
+    return outcome, {"summary": summary, "manifest": {"reached_fraction": summary["reached_fraction"],
+                                                      "collision_fraction": summary["collision_fraction"]}}
 
 
 # --------------------------------------------------------------------------- arm
@@ -448,16 +374,25 @@ def arm_placement(settings: RunSettings, goal: np.ndarray) -> tuple[np.ndarray, 
     return np.asarray(placed.base_position, np.float64), float(np.arctan2(rotation[1, 0], rotation[0, 0]))
 
 
-def arm_stage(settings: RunSettings, udf_folder: FitFolder, goal: np.ndarray, folder: ArmFolder):
-    """Drives the arm towards the rollouts' goal; writes the ``vger arm`` files and placement.json."""
-    from vger_jax.arm.command import arm_command
+def arm_stage(settings: RunSettings, fitted: FittedField, goal: np.ndarray, folder: ArmFolder):
+    """Drives the arm towards the rollouts' goal on the fitted field (in memory); writes the
+    ``vger arm`` files with the arm command's writer, and placement.json."""
+    from vger_jax.arm.drive import arm_starts, compute_arm_rollouts
+    from vger_jax.arm.model import check_configuration, load_arm, yaw_quat
+    from vger_jax.commands.arm import arm_metrics, render_arm_figure, write_arm_folder
 
     a = settings.arm
     base, yaw = arm_placement(settings, goal)
-    arm_command(udf_folder.root, goal, out=folder.root, base_position=tuple(base.tolist()), base_yaw=yaw,
-                model=a.model, steps=a.steps, dt=a.dt, avoidance=a.control.avoidance, compare=a.compare,
-                dynamics=a.dynamics, goal_tolerance=a.goal_tolerance, batch=a.batch, q0_spread=a.q0_spread,
-                seed=settings.seed, policy_config=a.policy, arm_config=a.control)
+    arm = load_arm(a.model, base_position=tuple(base.tolist()), base_quat=yaw_quat(yaw))
+    starts = arm_starts(arm, check_configuration(arm, arm.home), a.batch, a.q0_spread, settings.seed)
+    outcome = compute_arm_rollouts(arm, fitted.udf, goal, starts, points=fitted.points,
+                                   avoidance=a.control.avoidance, compare=a.compare, steps=a.steps, dt=a.dt,
+                                   dynamics=a.dynamics, goal_tolerance=a.goal_tolerance, policy_config=a.policy,
+                                   arm_config=a.control, name=a.model)
+    metrics = arm_metrics(outcome, udf_dir=folder.root.parent / UDF_DIR, model=a.model, base_position=base.tolist(),
+                          base_yaw=yaw)
+    title = f"{a.model} on the run's UDF: {a.control.avoidance.replace('_', '-')} control, start 0 of {len(starts)}"
+    write_arm_folder(folder.root, outcome, render_arm_figure(outcome, title=title), metrics)
     atomic_write_json(folder.placement, {"base_position": base.tolist(), "base_yaw": yaw,
                                          "rule": "vger_jax.arm.evaluate.place_base on the scene's exact geometry"})
     return None, {"base_position": base.tolist(), "base_yaw": yaw,

@@ -10,10 +10,9 @@ import dataclasses
 import math
 from typing import Literal
 
+from vger_jax.policy.evaluation import DEFAULT_GOAL_TOLERANCE, DEFAULT_ROBOT_RADIUS
+
 Integrator = Literal["euler", "rk4"]
-# A trajectory collides when its minimum field value falls below this (world units); the
-# default of every rollout, and the viewer's threshold for runs that did not record theirs.
-ROBOT_RADIUS = 0.02
 
 
 @dataclasses.dataclass(frozen=True)
@@ -24,8 +23,8 @@ class RolloutSettings:
     steps: int = 1000  # integration steps T
     dt: float = 0.01  # step size
     integrator: Integrator = "rk4"  # euler or rk4
-    goal_tolerance: float = 0.02  # distance at which a trajectory counts as arrived and holds still
-    robot_radius: float = ROBOT_RADIUS  # a trajectory collides when its minimum field value falls below this
+    goal_tolerance: float = DEFAULT_GOAL_TOLERANCE  # distance at which a trajectory counts as arrived and holds still
+    robot_radius: float = DEFAULT_ROBOT_RADIUS  # a trajectory collides when its minimum field value falls below this
     uncertainty_radius: float = 0.0  # beyond the paper: avoid f - r*u(x), r in normalised units; 0 = the paper
 
     def __post_init__(self):

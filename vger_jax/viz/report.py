@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from vger_jax.layout import FIGURES_DIR, REPORT_FILE, RunFolder
+from vger_jax.layout import FIGURES_DIR, REPORT_FILE, RunFolder  # noqa: F401  (REPORT_FILE: re-exported)
 from vger_jax.storage import atomic_write_text, read_png
 
 FIGURES = FIGURES_DIR

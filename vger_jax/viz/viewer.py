@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from vger_jax import layout
-from vger_jax.policy.settings import ROBOT_RADIUS
+from vger_jax.policy.evaluation import DEFAULT_ROBOT_RADIUS
 
 # Display settings (not numerics): the page stays responsive with these many primitives.
 MAX_CLOUD_POINTS = 300_000  # points sent to the browser per cloud (uniform random subsample above)
@@ -201,7 +201,7 @@ def _load_rollout(directory: Path) -> RolloutView:
     traj = np.asarray(a["trajectories"], np.float64)
     if traj.ndim != 3 or traj.shape[-1] != 3:
         raise ValueError(f"{path}: trajectories must have shape (B, T+1, 3), got {traj.shape}")
-    robot_radius = ROBOT_RADIUS  # the threshold every rollout uses unless it recorded its own
+    robot_radius = DEFAULT_ROBOT_RADIUS  # what every rollout judges by, when the run did not record its own
     if folder.metrics.is_file():
         robot_radius = float(_read_json(folder.metrics).get("robot_radius", robot_radius))
     reached = np.asarray(a["reached_step"]).astype(np.int64).reshape(-1)
