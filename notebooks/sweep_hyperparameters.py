@@ -44,7 +44,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from vger_jax.cloud import default_cloud_path, load_cloud
-from vger_jax.sweep import HeldOut, RolloutSettings, plot_heatmap, policy_sweep, scene_problem, udf_sweep
+from vger_jax.sweep import HeldOut, RolloutSettings, policy_sweep, scene_problem, udf_sweep
+from vger_jax.viz.sweep_figures import plot_heatmap
 from vger_jax.sweep import policy as policy_sweeps
 from vger_jax.sweep import udf as udf_sweeps
 from vger_jax.udf import UDFConfig

@@ -1,7 +1,11 @@
 """vger_jax: VGER in JAX — from one RGB image to a collision-avoiding motion policy.
 
-The public API is re-exported here explicitly; ``__all__`` lists it. Stages live in their own
-sub-packages (``cloud``, ``udf``, ``policy``, ``metrics``, ``viz``).
+The public API is re-exported here explicitly; ``__all__`` lists it. The stages live in their
+own sub-packages (``cloud``, ``udf``, ``policy``, ``arm``, ``uncertainty``, ``metrics``,
+``sweep``), pure functions that return values; ``commands`` (the ``vger`` subcommands),
+``pipeline`` and ``viz`` are the only code that writes run folders and draws; ``host`` and
+``scenes`` are the model side; ``layout`` names every file of a run folder and ``storage``
+writes them (see ARCHITECTURE.md, "Layers").
 """
 
 from vger_jax._env import configure_xla_flags as _configure_xla_flags

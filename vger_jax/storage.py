@@ -6,6 +6,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import fcntl
+import io
 import json
 import os
 import shutil
@@ -74,8 +75,6 @@ def atomic_write_json(path: str | os.PathLike, obj: Any) -> Path:
 
 def atomic_save_npz(path: str | os.PathLike, **arrays: np.ndarray) -> Path:
     """``np.savez_compressed`` through a temporary file and a rename."""
-    import io
-
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)
     return atomic_write_bytes(path, buf.getvalue())
@@ -108,8 +107,6 @@ def atomic_directory(path: str | os.PathLike) -> Iterator[Path]:
 
 def png_bytes(rgb: np.ndarray) -> bytes:
     """PNG bytes of an (H, W, 3) uint8 RGB image."""
-    import io
-
     from PIL import Image  # Pillow: only where images are written
 
     buf = io.BytesIO()

@@ -13,10 +13,12 @@ import platform
 from pathlib import Path
 from typing import Mapping
 
+import jax
 import numpy as np
 
 from vger_jax import layout
 from vger_jax.storage import atomic_save_npz, atomic_write_bytes, atomic_write_json, run_folder_lock
+from vger_jax.udf.model import load_udf_and_points
 from vger_jax.viz.figures import figure_png
 
 TRAJECTORIES_FILE = layout.ARM_TRAJECTORIES_FILE
@@ -27,8 +29,6 @@ FIGURE_FILE = layout.ARM_FIGURE_FILE
 def arm_metrics(outcome, *, udf_dir, model: str, base_position, base_yaw: float) -> dict:
     """The ``arm_metrics.json`` record of an ``ArmOutcome``: settings, warnings, per mode
     summary and per trajectory, timings, where it ran; ``summary`` is the asked-for mode's."""
-    import jax
-
     metrics = {
         "udf_dir": str(udf_dir),
         "model": model,
@@ -59,6 +59,8 @@ def arm_metrics(outcome, *, udf_dir, model: str, base_position, base_yaw: float)
 def render_arm_figure(outcome, *, title: str):
     """Start 0 of the asked-for mode: the arm along its path in the scene, link clearance over
     time, joints against their limits; the other mode's path and clearance beside it."""
+    # The arm stage imports MuJoCo (about 1.5 s): imported when an arm command runs, so that
+    # importing the commands (and `vger --help`) stays light.
     from vger_jax.arm.kinematics import link_positions
     from vger_jax.viz.arm_figures import arm_path_figure
 
@@ -130,10 +132,9 @@ def arm_command(
     for an unknown model (listing the valid ones), JointLimitError for q0 outside the limits,
     RunFolderBusy (at once) for a folder another process is writing.
     """
-    from vger_jax.arm.control import AVOIDANCE
+    from vger_jax.arm.control import AVOIDANCE  # MuJoCo: see render_arm_figure
     from vger_jax.arm.drive import arm_starts, compute_arm_rollouts
     from vger_jax.arm.model import check_configuration, load_arm, yaw_quat
-    from vger_jax.udf.model import load_udf_and_points
 
     udf_dir = Path(udf_dir)
     goal = np.asarray(goal, np.float64)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
-from vger_jax.cloud import default_cloud_path
+from vger_jax.cloud import default_cloud_path, load_cloud
 from vger_jax.layout import FitFolder
 from vger_jax.storage import atomic_write_bytes, atomic_write_json, holds_files, run_folder_lock
 from vger_jax.udf import FitResult, UDFConfig, fit_udf, udf_accuracy
@@ -79,8 +79,6 @@ def fit_command(cloud: Path, out: Path, *, preset: str = "quick", steps: int | N
     another process is writing (``RunFolderBusy``, at once).
     Returns the metrics dictionary.
     """
-    from vger_jax.cloud import load_cloud
-
     cloud_path, out = Path(cloud), Path(out)
     overrides = dict(config_overrides, seed=seed)
     if steps is not None:

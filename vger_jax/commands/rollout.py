@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 from typing import Any, Mapping
 
+import jax
 import numpy as np
 
 from vger_jax import layout
@@ -26,6 +27,8 @@ from vger_jax.policy.evaluation import (
     compute_rollouts,
 )
 from vger_jax.policy.starts import sample_starts, start_box
+from vger_jax.udf.model import load_udf_and_points
+from vger_jax.uncertainty import UncertaintyConfig, load_point_uncertainty, uncertainty_aware_field
 from vger_jax.storage import atomic_save_npz, atomic_write_bytes, atomic_write_json, run_folder_lock
 from vger_jax.viz import policy_figures
 from vger_jax.viz.figures import figure_png
@@ -40,8 +43,6 @@ FIGURE_PAD = 0.1
 
 def _load_udf(udf_dir: Path):
     """(field, training points or None) of a ``vger fit`` folder."""
-    from vger_jax.udf.model import load_udf_and_points
-
     return load_udf_and_points(udf_dir)
 
 
@@ -51,8 +52,6 @@ def load_rollout_field(udf_dir, *, uncertainty_radius: float = 0.0, uncertainty_
     ``uncertainty_dir`` (default ``udf_dir``)."""
     field, points = _load_udf(Path(udf_dir))
     if uncertainty_radius:
-        from vger_jax.uncertainty import UncertaintyConfig, load_point_uncertainty, uncertainty_aware_field
-
         u_points, u, _ = load_point_uncertainty(uncertainty_dir or udf_dir)
         field = uncertainty_aware_field(field, u_points, u, UncertaintyConfig(radius=float(uncertainty_radius)),
                                         scale=float(field.scale))
@@ -77,8 +76,6 @@ def choose_starts(field, points, goal, *, start=None, random_starts: int | None 
 def rollout_metrics(outcome: RolloutOutcome, *, udf_dir, start_source: str, uncertainty_radius: float = 0.0,
                     load_s: float | None = None) -> dict:
     """The ``rollout_metrics.json`` record: settings, warnings, summary, per trajectory, where it ran."""
-    import jax
-
     settings = outcome.settings()
     return {
         "udf_dir": str(udf_dir),

@@ -25,12 +25,18 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
+import jax
+
 from vger_jax import layout
+from vger_jax.cloud import default_cloud_path, load_cloud
 from vger_jax.storage import atomic_write_bytes, atomic_write_json, atomic_write_text, holds_files, run_folder_lock, to_json
 from vger_jax.sweep.engine import Group, GroupResult
 from vger_jax.sweep.grid import SweepGridError, seed_list
+from vger_jax.sweep.policy import scene_problem, udf_problem
 from vger_jax.sweep.runner import KINDS, as_grid, mesh_sweep_fn, policy_sweep, udf_sweep
 from vger_jax.sweep.table import SweepResult
+from vger_jax.sweep.udf import HeldOut
+from vger_jax.udf.config import UDFConfig
 from vger_jax.viz.figures import figure_png
 from vger_jax.viz.sweep_figures import sweep_figure
 
@@ -160,10 +166,6 @@ class SweepPlan:
 def plan_udf_sweep(grid: dict, seeds: int, *, seed: int = 0, cloud=None, preset: str = "quick",
                    held_out_queries: int = 20_000, progress: bool = True, sweep_fn=None) -> SweepPlan:
     """A udf sweep of ``cloud`` (a file; default the embedded default cloud) from ``preset``."""
-    from vger_jax.cloud import default_cloud_path, load_cloud
-    from vger_jax.sweep.udf import HeldOut
-    from vger_jax.udf.config import UDFConfig
-
     cloud_path = Path(cloud) if cloud is not None else default_cloud_path()
     base = UDFConfig.preset(preset)
     pc = load_cloud(cloud_path)
@@ -188,8 +190,6 @@ def plan_policy_sweep(grid: dict, seeds: int, *, seed: int = 0, udf_dir=None, sc
                       starts: int = 32, min_start_clearance: float = 0.05, progress: bool = True,
                       sweep_fn=None) -> SweepPlan:
     """A policy sweep on a ``vger fit`` folder ``udf_dir`` or a synthetic ``scene``'s exact geometry."""
-    from vger_jax.sweep.policy import scene_problem, udf_problem
-
     if (udf_dir is None) == (scene is None):
         raise ValueError("a policy sweep needs exactly one of udf_dir (a `vger fit` folder) or scene "
                          "(a synthetic scene name)")
@@ -217,8 +217,6 @@ def render_sweep_figure(result: SweepResult, title: str, synthetic: bool):
 
 def sweep_report(result: SweepResult, *, synthetic: bool, resumed_groups: int, wall_s: float) -> dict:
     """The ``sweep.json`` record: the result's table and summary, and where and how it ran."""
-    import jax
-
     report = result.to_json()
     report.update({"synthetic": synthetic, **({"note": SYNTHETIC_NOTE} if synthetic else {}),
                    "resumed_groups": resumed_groups, "wall_s": wall_s,

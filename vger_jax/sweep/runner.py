@@ -11,9 +11,16 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, Mapping, Protocol, Sequence
 
+import jax
+
+from vger_jax.parallel import batch_map
+from vger_jax.policy.metric import PolicyConfig
+from vger_jax.sweep import policy as policy_sweeps
+from vger_jax.sweep import udf as udf_sweeps
 from vger_jax.sweep.engine import Group, GroupResult, plan_groups, run_groups
 from vger_jax.sweep.grid import SweepGridError, SweepSpace, expand_runs, parse_grid, seed_list, validate_grid
 from vger_jax.sweep.table import SweepResult
+from vger_jax.udf.config import UDFConfig
 
 KINDS = ("udf", "policy")
 
@@ -28,13 +35,9 @@ class GroupStore(Protocol):
 
 def _space(kind: str) -> SweepSpace:
     if kind == "udf":
-        from vger_jax.sweep.udf import UDF_SPACE
-
-        return UDF_SPACE
+        return udf_sweeps.UDF_SPACE
     if kind == "policy":
-        from vger_jax.sweep.policy import POLICY_SPACE
-
-        return POLICY_SPACE
+        return policy_sweeps.POLICY_SPACE
     raise SweepGridError(f"unknown sweep kind {kind!r}; choose one of {', '.join(KINDS)}")
 
 
@@ -60,9 +63,6 @@ def udf_sweep(cloud, grid, seeds: int = 1, *, base=None, base_seed: int = 0, hel
     ``base_seed`` .. ``base_seed + seeds - 1``; held_out: a ``HeldOut`` (default: 20 000 of
     each kind, the base's σ range). One ``jit(vmap(train))`` per shape-sharing group.
     """
-    from vger_jax.sweep import udf as udf_sweeps
-    from vger_jax.udf.config import UDFConfig
-
     base = base or UDFConfig.quick()
     grid = as_grid("udf", grid)
     held_out = held_out or udf_sweeps.HeldOut.for_config(base)
@@ -85,9 +85,6 @@ def policy_sweep(problem, grid, seeds: int = 1, *, base_policy=None, base_rollou
     base_policy: ``PolicyConfig`` (paper values by default); base_rollout: ``RolloutSettings``.
     One ``jit(vmap(...))`` per (steps, integrator).
     """
-    from vger_jax.policy.metric import PolicyConfig
-    from vger_jax.sweep import policy as policy_sweeps
-
     base_policy = base_policy or PolicyConfig()
     base_rollout = base_rollout or policy_sweeps.RolloutSettings()
     grid = as_grid("policy", grid)
@@ -112,23 +109,15 @@ def mesh_sweep_fn(kind: str, mesh):
     """The ``sweep_fn`` that shards a group's configuration axis over ``mesh``'s devices
     (``vger_jax.parallel.batch_map``; a batch the device count does not divide is padded).
     A mesh of one gives the same numbers as the default vmapped call."""
-    import jax
-
-    from vger_jax.parallel import batch_map
-
     if kind == "udf":
-        from vger_jax.sweep.udf import make_udf_train
-
         def sharded_udf(template, *, eval_batch):
-            fn = jax.vmap(make_udf_train(template, eval_batch=eval_batch))
+            fn = jax.vmap(udf_sweeps.make_udf_train(template, eval_batch=eval_batch))
             return lambda inputs: batch_map(fn, inputs, mesh=mesh)
 
         return sharded_udf
     if kind == "policy":
-        from vger_jax.sweep.policy import make_policy_evaluation
-
         def sharded_policy(steps, integrator):
-            fn = jax.vmap(make_policy_evaluation(steps, integrator), in_axes=(None, 0))
+            fn = jax.vmap(policy_sweeps.make_policy_evaluation(steps, integrator), in_axes=(None, 0))
             return lambda field, inputs: batch_map(fn, field, inputs, mesh=mesh, in_axes=(None, 0))
 
         return sharded_policy

@@ -42,6 +42,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from vger_jax.uncertainty.points import UncertaintyConfig
+
 # Queries per lax.map batch of the kernel (bounds the (batch, N) intermediate).
 _QUERY_BATCH = 256
 
@@ -174,8 +176,6 @@ def uncertainty_aware_field(field: Any, points, u, config=None, *, scale: float 
 
     radius 0 returns ``field`` itself: the paper's policy, untouched.
     """
-    from vger_jax.uncertainty.points import UncertaintyConfig
-
     config = config or UncertaintyConfig()
     if config.radius == 0.0:
         return field

@@ -33,6 +33,7 @@ the seed, so the subsample is exactly the one ``fit_udf`` trains on
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 from typing import Any, Literal
 
@@ -46,6 +47,7 @@ from vger_jax.cloud.types import (
     CONFIDENCE_KIND_SYNTHETIC,
     CONFIDENCE_KIND_VGGT,
 )
+from vger_jax.storage import atomic_save_npz
 
 # The reconstruction types are the host side's (``vger_jax.host.interface``); this stage reads
 # only their arrays: ``Cameras`` for its ``forward`` (N, 3) axes, ``Reconstruction`` for
@@ -238,10 +240,6 @@ def save_point_uncertainty(directory: str | Path, points: np.ndarray, u: np.ndar
                            *, synthetic: bool, source: str = "") -> Path:
     """Writes ``point_uncertainty.npz`` (points (N, 3) user units, u (N,), the config and
     provenance) into ``directory`` atomically; a fit folder is the intended place."""
-    import json
-
-    from vger_jax.storage import atomic_save_npz
-
     points, u = _check_u(points, u, str(directory))
     meta = {"config": (config or UncertaintyConfig()).to_dict(), "synthetic": bool(synthetic), "source": str(source)}
     path = Path(directory) / POINT_UNCERTAINTY_FILE
@@ -251,8 +249,6 @@ def save_point_uncertainty(directory: str | Path, points: np.ndarray, u: np.ndar
 def load_point_uncertainty(directory: str | Path) -> tuple[np.ndarray, np.ndarray, dict]:
     """Reads ``point_uncertainty.npz`` from ``directory``: (points (N, 3), u (N,), meta).
     Raises FileNotFoundError / ValueError naming the file."""
-    import json
-
     path = Path(directory) / POINT_UNCERTAINTY_FILE
     if not path.is_file():
         raise FileNotFoundError(f"{path}: no per-point uncertainty here (write it with save_point_uncertainty)")

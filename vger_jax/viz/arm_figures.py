@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from typing import Any, Mapping, Sequence
 
+import jax.numpy as jnp
 import numpy as np
 
 
@@ -18,9 +19,7 @@ def surface_samples(field: Any, lo, hi, *, resolution: int = 48, band: float | N
     """Points (N, 3) within ``band`` of an analytic field's surface inside the box [lo, hi],
     for drawing exact obstacles the way a point cloud is drawn. Uses ``field.signed`` when
     present (only the outer surface), else the unsigned field. band: default one grid cell."""
-    import jax.numpy as jnp
-
-    from vger_jax.arm.metrics import clearance_values
+    from vger_jax.arm.metrics import clearance_values  # the arm stage imports MuJoCo: only when drawn
 
     lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
     axes = [np.linspace(lo[i], hi[i], resolution) for i in range(3)]

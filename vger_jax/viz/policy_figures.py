@@ -10,6 +10,8 @@ from __future__ import annotations
 
 from typing import Any
 
+import jax
+import jax.numpy as jnp
 import numpy as np
 
 from vger_jax.viz.figures import figure_png  # noqa: F401  (re-exported: its old home)
@@ -38,8 +40,6 @@ def slice_grid(lo, hi, plane: str, offset: float, resolution: int) -> tuple[np.n
 
 def _evaluate(obj: Any, grid: np.ndarray, signed: bool = False) -> np.ndarray:
     """obj(grid) (or obj.signed(grid)) for a pytree callable, jitted with obj as an argument."""
-    import jax.numpy as jnp
-
     return np.asarray(_call_jit(obj, jnp.asarray(grid), signed))
 
 
@@ -48,8 +48,6 @@ def _call(obj, x, signed):
 
 
 def _call_jit(obj, x, signed):
-    import jax
-
     return jax.jit(_call, static_argnums=2)(obj, x, signed)
 
 

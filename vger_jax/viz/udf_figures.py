@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import jax.numpy as jnp
 import numpy as np
 
 from vger_jax.storage import atomic_write_bytes
@@ -20,8 +21,6 @@ def field_slice(field, points: np.ndarray, plane: str = "xy", resolution: int = 
     Returns (values (R, R), extent (u0, u1, v0, v1), (u-axis, v-axis, normal axis), offset).
     ``offset`` is the plane's coordinate along its normal (default: the cloud's median).
     """
-    import jax.numpy as jnp
-
     iu, iv, iw = _AXES[plane]
     lo, hi = points.min(0), points.max(0)
     pad = margin * float(np.max(hi - lo))
