@@ -29,8 +29,19 @@ from vger_jax.pipeline.backends import (
     make_video_generator,
     video_trajectory,
 )
-from vger_jax.pipeline.cache import FORMAT_VERSION, RunDirectory, StageOutcome, stage_key
-from vger_jax.pipeline.images import InputImage, load_image, png_bytes, read_png, resize_image
+from vger_jax.pipeline.cache import (
+    FORMAT_VERSION,
+    RunDirectory,
+    StageOutcome,
+    stage_key,
+)
+from vger_jax.pipeline.images import (
+    InputImage,
+    load_image,
+    png_bytes,
+    read_png,
+    resize_image,
+)
 from vger_jax.pipeline.run import STAGES, Pipeline, run_pipeline, summarize_run
 from vger_jax.pipeline.settings import (
     FUSION_BACKENDS,

@@ -10,7 +10,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from vger_jax.pipeline.settings import FUSION_BACKENDS, SINGLE_VIEW_BACKENDS, VIDEO_BACKENDS, RunSettings
+from vger_jax.host import adapters
+from vger_jax.host.cameras import camera_path, look_at_camera
+from vger_jax.host.offline import DepthFusion, RenderedVideo, SingleViewDepth
+from vger_jax.pipeline.settings import (
+    FUSION_BACKENDS,
+    SINGLE_VIEW_BACKENDS,
+    VIDEO_BACKENDS,
+    RunSettings,
+)
+from vger_jax.scenes import get_scene
 
 # Seva's field of view when the input image comes with no intrinsics (UPSTREAM.md).
 DEFAULT_REAL_FOV_DEG = 54.0
@@ -21,8 +30,6 @@ DEFAULT_REAL_LOOK_AT_DEPTH = 2.0
 
 def scene_of(settings: RunSettings):
     """The synthetic ``Scene`` the run renders, or None for a real image."""
-    from vger_jax.scenes import get_scene
-
     return None if settings.scene is None else get_scene(settings.scene)
 
 
@@ -44,26 +51,16 @@ def backend_settings(settings: RunSettings, backend: str) -> dict:
 def make_video_generator(settings: RunSettings):
     """The ``VideoGenerator`` named by ``settings.video``."""
     if settings.video == "rendered":
-        from vger_jax.host.offline import RenderedVideo
-
         return RenderedVideo(scene_of(settings))
-    from vger_jax.host import adapters
-
     return adapters.make_video_generator(settings.video, **backend_settings(settings, settings.video))
 
 
 def make_reconstructor(name: str, settings: RunSettings):
     """The ``Reconstructor`` named ``name`` (a fusion or single-view backend)."""
     if name == "depth-fusion":
-        from vger_jax.host.offline import DepthFusion
-
         return DepthFusion(scene_of(settings), seed=settings.seed)
     if name == "single-view-depth":
-        from vger_jax.host.offline import SingleViewDepth
-
         return SingleViewDepth(scene_of(settings), seed=settings.seed)
-    from vger_jax.host import adapters
-
     return adapters.make_reconstructor(name, **backend_settings(settings, name))
 
 
@@ -79,8 +76,6 @@ def check_real_backends(settings: RunSettings) -> None:
     names = real_backends(settings)
     if not names:
         return
-    from vger_jax.host import adapters
-
     for name in names:
         maker = adapters.make_video_generator if name in VIDEO_BACKENDS else adapters.make_reconstructor
         maker(name, **backend_settings(settings, name))
@@ -88,8 +83,6 @@ def check_real_backends(settings: RunSettings) -> None:
 
 def input_camera(settings: RunSettings, width: int, height: int):
     """The camera of the input view: the scene's, or (real image) identity pose with Seva's FOV."""
-    from vger_jax.host.cameras import look_at_camera
-
     scene = scene_of(settings)
     if scene is not None:
         return scene.input_camera(width, height)
@@ -100,8 +93,6 @@ def input_camera(settings: RunSettings, width: int, height: int):
 
 def video_trajectory(settings: RunSettings, width: int, height: int):
     """The requested camera path: ``n_frames`` cameras along the preset; frame 0 is the input view."""
-    from vger_jax.host.cameras import camera_path
-
     scene = scene_of(settings)
     first = input_camera(settings, width, height)
     if scene is not None:

@@ -20,7 +20,13 @@ import time
 from pathlib import Path
 from typing import Any
 
-from vger_jax.layout import LOCK_FILE, MANIFEST_FILE, PREVIOUS_DIR, RECORD_FILE, RunFolder
+from vger_jax.layout import (
+    LOCK_FILE,
+    MANIFEST_FILE,
+    PREVIOUS_DIR,
+    RECORD_FILE,
+    RunFolder,
+)
 from vger_jax.pipeline.settings import PipelineError
 from vger_jax.storage import atomic_write_json, to_json
 

@@ -13,10 +13,16 @@ from typing import Any, Callable
 from vger_jax.layout import RunFolder
 from vger_jax.pipeline import stages
 from vger_jax.pipeline.backends import check_real_backends, weights_of
-from vger_jax.pipeline.cache import FORMAT_VERSION, RunDirectory, StageOutcome, stage_key
+from vger_jax.pipeline.cache import (
+    FORMAT_VERSION,
+    RunDirectory,
+    StageOutcome,
+    stage_key,
+)
 from vger_jax.pipeline.images import InputImage, load_image
 from vger_jax.pipeline.settings import PipelineError, RunSettings
-from vger_jax.storage import atomic_write_json
+from vger_jax.storage import atomic_write_json, run_folder_lock
+from vger_jax.viz.report import write_report
 
 STAGES = ("input", "video", "reconstruction", "cloud", "single_view", "udf", "rollout", "arm", "report")
 SYNTHETIC_NOTE = ("synthetic: the offline backends render and fuse a known scene; no number here is a result of "
@@ -185,8 +191,6 @@ class Pipeline:
         return hashlib.sha256(image.rgb.tobytes() + str(image.rgb.shape).encode()).hexdigest()
 
     def run_all(self) -> dict:
-        from vger_jax.storage import run_folder_lock
-
         image_sha256 = self._read_image()
         check_real_backends(self.settings)  # missing weights fail here, before anything is written
         with run_folder_lock(self.run.root, command="vger run"):
@@ -219,8 +223,6 @@ class Pipeline:
 
     def _report(self) -> None:
         """The report is cheap and reflects the whole run: written anew every time."""
-        from vger_jax.viz.report import write_report
-
         t0 = time.perf_counter()
         self.log(f"{self._header('report')}: writing")
         write_report(self.run.root, self.manifest)

@@ -17,7 +17,29 @@ from typing import Any, Callable
 
 import numpy as np
 
+from vger_jax.arm.drive import arm_starts, compute_arm_rollouts
+from vger_jax.arm.evaluate import place_base
+from vger_jax.arm.model import check_configuration, load_arm, yaw_quat
+from vger_jax.cloud import load_cloud, save_cloud
+from vger_jax.commands.arm import arm_metrics, render_arm_figure, write_arm_folder
+from vger_jax.commands.fit import fit_metrics, render_fit_figure, write_fit_folder
+from vger_jax.commands.rollout import (
+    render_rollout_figures,
+    rollout_metrics,
+    write_rollout_folder,
+)
+from vger_jax.host.interface import (
+    Cameras,
+    Reconstruction,
+    Video,
+    filter_by_confidence,
+    subsample_frames,
+    uniform_frame_indices,
+)
 from vger_jax.layout import (
+    CLOUD_DIR,
+    CLOUD_FILE,
+    UDF_DIR,
     ArmFolder,
     CloudFolder,
     FitFolder,
@@ -27,11 +49,35 @@ from vger_jax.layout import (
     VideoFolder,
     frame_name,
 )
-from vger_jax.layout import CLOUD_DIR, CLOUD_FILE, UDF_DIR
-from vger_jax.pipeline.backends import input_camera, make_reconstructor, make_video_generator, scene_of, video_trajectory
+from vger_jax.pipeline.backends import (
+    input_camera,
+    make_reconstructor,
+    make_video_generator,
+    scene_of,
+    video_trajectory,
+)
 from vger_jax.pipeline.images import InputImage, resize_image
 from vger_jax.pipeline.settings import PipelineError, RunSettings
-from vger_jax.storage import atomic_directory, atomic_save_npz, atomic_write_bytes, atomic_write_json, png_bytes, read_png
+from vger_jax.policy.evaluation import RolloutOutcome, compute_rollouts
+from vger_jax.policy.starts import sample_starts
+from vger_jax.scenes import render_views
+from vger_jax.storage import (
+    atomic_directory,
+    atomic_save_npz,
+    atomic_write_bytes,
+    atomic_write_json,
+    png_bytes,
+    read_png,
+)
+from vger_jax.udf import fit_udf
+from vger_jax.udf.model import load_udf_and_points
+from vger_jax.uncertainty import (
+    UncertaintyConfig,
+    load_point_uncertainty,
+    point_uncertainty,
+    save_point_uncertainty,
+    uncertainty_aware_field,
+)
 
 # Random rollout starts keep these fractions of the box's longest side from the surfaces and
 # from the goal.
@@ -48,8 +94,6 @@ def input_stage(settings: RunSettings, image: InputImage | None, folder: InputFo
     s = settings
     notes: list[str] = []
     if image is None:
-        from vger_jax.scenes import render_views
-
         camera = input_camera(s, s.image_size, s.image_size)
         rgb = np.asarray(render_views(scene_of(s), camera).rgb[0])
         source = f"render of scene {s.scene}'s input view (synthetic)"
@@ -99,8 +143,6 @@ def write_video(folder: VideoFolder, video, *, progress: bool = False) -> list[s
 
 def load_video(folder: VideoFolder):
     """The ``Video`` a video stage wrote (frames from PNG, the requested cameras)."""
-    from vger_jax.host.interface import Video
-
     meta = json.loads(folder.info.read_text())
     frames = np.stack([read_png(folder.frame(name)) for name in meta["frames"]])
     cameras = load_cameras(folder.cameras) if folder.cameras.is_file() else None
@@ -113,8 +155,6 @@ def save_cameras(path: Path, cameras) -> None:
 
 
 def load_cameras(path: Path):
-    from vger_jax.host.interface import Cameras
-
     with np.load(path) as z:
         return Cameras(K=z["K"], c2w=z["c2w"], width=int(z["width"]), height=int(z["height"]))
 
@@ -125,8 +165,6 @@ def load_cameras(path: Path):
 def reconstruction_stage(settings: RunSettings, video, folder: ReconstructionFolder):
     """The reconstructor's ``Reconstruction`` of K frames of ``video`` (uniform, frame 0 kept).
     Writes selected.json, cameras.npz, raw.npz and reconstruction.json."""
-    from vger_jax.host.interface import subsample_frames, uniform_frame_indices
-
     s = settings
     indices = uniform_frame_indices(len(video), s.k_frames)
     recon = make_reconstructor(s.fusion, s).reconstruct(subsample_frames(video, s.k_frames))
@@ -151,8 +189,6 @@ def _reconstruction_arrays(recon) -> dict:
 
 def load_reconstruction(folder: ReconstructionFolder):
     """The ``Reconstruction`` a reconstruction stage wrote (raw.npz + reconstruction.json)."""
-    from vger_jax.host.interface import Reconstruction
-
     meta = json.loads(folder.info.read_text())
     with np.load(folder.raw) as z:
         arrays = {k: z[k] for k in z.files}
@@ -173,9 +209,6 @@ class FilteredCloud:
 
 def filter_cloud(settings: RunSettings, recon) -> tuple[FilteredCloud, dict]:
     """Compute only: the confidence filter and the per-point uncertainty."""
-    from vger_jax.host.interface import filter_by_confidence
-    from vger_jax.uncertainty import point_uncertainty
-
     s = settings
     kept = filter_by_confidence(recon, threshold=s.confidence_threshold, percentile=s.confidence_percentile)
     cloud = kept.to_point_cloud()
@@ -190,9 +223,6 @@ def filter_cloud(settings: RunSettings, recon) -> tuple[FilteredCloud, dict]:
 def cloud_stage(settings: RunSettings, recon, folder: CloudFolder, source: Path):
     """The confidence-filtered cloud; writes cloud.ply, point_uncertainty.npz and cloud.json.
     ``source`` is the raw file named in an error."""
-    from vger_jax.cloud import save_cloud
-    from vger_jax.uncertainty import save_point_uncertainty
-
     try:
         value, info = filter_cloud(settings, recon)
     except ValueError as err:
@@ -206,17 +236,12 @@ def cloud_stage(settings: RunSettings, recon, folder: CloudFolder, source: Path)
 
 
 def load_filtered_cloud(folder: CloudFolder) -> FilteredCloud:
-    from vger_jax.cloud import load_cloud
-    from vger_jax.uncertainty import load_point_uncertainty
-
     _, u, meta = load_point_uncertainty(folder.root)
     return FilteredCloud(cloud=load_cloud(folder.cloud), uncertainty=u, synthetic=bool(meta.get("synthetic")))
 
 
 def single_view_stage(settings: RunSettings, video, folder: CloudFolder):
     """The single-view baseline: the backend's cloud of frame 0 alone. Writes cloud.ply and single_view.json."""
-    from vger_jax.cloud import save_cloud
-
     first = dataclasses.replace(video, frames=video.frames[:1],
                                 cameras=None if video.cameras is None else video.cameras[:1], frame_numbers=None)
     recon = make_reconstructor(settings.single_view, settings).reconstruct(first)
@@ -240,9 +265,6 @@ class FittedField:
 def udf_stage(settings: RunSettings, cloud: FilteredCloud, folder: FitFolder, *, progress: bool = False):
     """Fits the SIREN UDF to the filtered cloud (resuming from the folder's checkpoint/); writes
     the ``vger fit`` files with the fit command's writer."""
-    from vger_jax.commands.fit import fit_metrics, render_fit_figure, write_fit_folder
-    from vger_jax.udf import fit_udf
-
     config = settings.udf
     t0 = time.perf_counter()
     result = fit_udf(cloud.cloud, config, checkpoint_dir=folder.checkpoint.root, progress=progress)
@@ -255,8 +277,6 @@ def udf_stage(settings: RunSettings, cloud: FilteredCloud, folder: FitFolder, *,
 
 
 def load_fitted_field(folder: FitFolder) -> FittedField:
-    from vger_jax.udf.model import load_udf_and_points
-
     udf, points = load_udf_and_points(folder.root)
     return FittedField(udf=udf, points=points)
 
@@ -289,8 +309,6 @@ def run_goal(settings: RunSettings, cloud_points: Callable[[], np.ndarray]) -> n
 def rollout_starts(settings: RunSettings, field, points: np.ndarray, goal: np.ndarray) -> np.ndarray:
     """(B, 3) starts: the scene task's start (when its goal is used), then ``rollout.n_starts``
     random ones clear of the surfaces in the points' box."""
-    from vger_jax.policy.starts import sample_starts
-
     scene = scene_of(settings)
     starts = []
     if scene is not None and settings.goal is None:
@@ -313,16 +331,14 @@ def policy_field(settings: RunSettings, fitted: FittedField, cloud: FilteredClou
     radius = settings.rollout.uncertainty_radius
     if not radius:
         return fitted.udf
-    from vger_jax.uncertainty import UncertaintyConfig, uncertainty_aware_field
 
     return uncertainty_aware_field(fitted.udf, cloud.cloud.points, cloud.uncertainty,
                                    UncertaintyConfig(radius=float(radius)), scale=float(fitted.udf.scale))
 
 
-def compute_run_rollouts(settings: RunSettings, fitted: FittedField, cloud: FilteredCloud | None, goal: np.ndarray):
+def compute_run_rollouts(settings: RunSettings, fitted: FittedField, cloud: FilteredCloud | None,
+                         goal: np.ndarray) -> RolloutOutcome:
     """Compute only: the ``RolloutOutcome`` of the run's starts towards ``goal`` (3,)."""
-    from vger_jax.policy.evaluation import compute_rollouts
-
     r = settings.rollout
     starts = rollout_starts(settings, fitted.udf, fitted.points, goal)
     return compute_rollouts(policy_field(settings, fitted, cloud), goal, starts, config=settings.policy, steps=r.steps,
@@ -343,8 +359,6 @@ def rollout_stage(settings: RunSettings, fitted: FittedField, cloud: FilteredClo
     """Starts, rollouts and their clearance to the true scene (synthetic runs); writes the
     ``vger rollout`` files with the rollout command's writer, and summary.json. Returns the
     ``RolloutOutcome`` (the arm and the report take the values from it, not from the files)."""
-    from vger_jax.commands.rollout import render_rollout_figures, rollout_metrics, write_rollout_folder
-
     outcome = compute_run_rollouts(settings, fitted, cloud, goal)
     start_source = ("the scene task's start and " if settings.goal is None and settings.scene else "") + (
         f"random ({settings.rollout.n_starts}, seed {settings.seed})")
@@ -366,9 +380,6 @@ def rollout_stage(settings: RunSettings, fitted: FittedField, cloud: FilteredClo
 
 def arm_placement(settings: RunSettings, goal: np.ndarray) -> tuple[np.ndarray, float]:
     """The arm's base position (3,) m and yaw (rad): ``place_base`` on the scene's exact geometry."""
-    from vger_jax.arm.evaluate import place_base
-    from vger_jax.arm.model import load_arm
-
     placed = place_base(load_arm(settings.arm.model), scene_of(settings).field, goal)
     rotation = np.asarray(placed.base_rotation)
     return np.asarray(placed.base_position, np.float64), float(np.arctan2(rotation[1, 0], rotation[0, 0]))
@@ -377,10 +388,6 @@ def arm_placement(settings: RunSettings, goal: np.ndarray) -> tuple[np.ndarray, 
 def arm_stage(settings: RunSettings, fitted: FittedField, goal: np.ndarray, folder: ArmFolder):
     """Drives the arm towards the rollouts' goal on the fitted field (in memory); writes the
     ``vger arm`` files with the arm command's writer, and placement.json."""
-    from vger_jax.arm.drive import arm_starts, compute_arm_rollouts
-    from vger_jax.arm.model import check_configuration, load_arm, yaw_quat
-    from vger_jax.commands.arm import arm_metrics, render_arm_figure, write_arm_folder
-
     a = settings.arm
     base, yaw = arm_placement(settings, goal)
     arm = load_arm(a.model, base_position=tuple(base.tolist()), base_quat=yaw_quat(yaw))
