@@ -1,0 +1,167 @@
+"""The PyTorch reference (benchmarks/reference_torch) computes what vger_jax computes.
+
+Skipped where torch is not installed (CI). Tolerances, float32 both sides:
+* FORWARD_ATOL 2e-5: f of the same SIREN weights (ω0 = 25 amplifies rounding per layer);
+* LOSS_RTOL 1e-4: the four loss terms on the same batch;
+* GRAD_RTOL 2e-3 (relative to the largest entry of each tensor): parameter gradients;
+* ROLLOUT_ATOL 1e-5: states of a 60-step rollout, step by step.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from benchmarks.reference_torch import policy as tpolicy  # noqa: E402
+from benchmarks.reference_torch import udf as tudf  # noqa: E402
+
+from vger_jax.policy import make_policy, rollout, sphere  # noqa: E402
+from vger_jax.udf import UDFConfig, init_udf  # noqa: E402
+from vger_jax.udf.targets import KDTreeTargets  # noqa: E402
+from vger_jax.udf.train import udf_loss  # noqa: E402
+from vger_jax.udf.siren import siren_for  # noqa: E402
+
+FORWARD_ATOL = 2e-5
+LOSS_RTOL = 1e-4
+GRAD_RTOL = 2e-3
+ROLLOUT_ATOL = 1e-5
+
+
+def _small(width=32, output="abs"):
+    config = UDFConfig(width=width, output=output)
+    udf = init_udf(jax.random.key(3), config)
+    model = tudf.Siren(config.hidden_layers, config.width, config.omega0, config.output).load_flax(udf.params)
+    return config, udf, model
+
+
+def _batch(n=64, seed=0):
+    rng = np.random.default_rng(seed)
+    points = rng.uniform(-0.8, 0.8, (200, 3)).astype(np.float32)
+    surface = points[rng.choice(200, n, replace=False)]
+    queries = (surface + 0.05 * rng.standard_normal(surface.shape)).astype(np.float32)
+    return points, surface, queries
+
+
+@pytest.mark.parametrize("output", ["abs", "linear"])
+def test_siren_forward_matches(output):
+    _, udf, model = _small(output=output)
+    x = np.random.default_rng(1).uniform(-1, 1, (100, 3)).astype(np.float32)
+    ours = np.asarray(udf.normalized(jnp.asarray(x)))
+    theirs = model(torch.as_tensor(x)).detach().numpy()
+    np.testing.assert_allclose(theirs, ours, atol=FORWARD_ATOL)
+    # and back: the torch parameters read into flax give the same network
+    back = model.to_flax()
+    for name in back:
+        for leaf in ("kernel", "bias"):
+            np.testing.assert_array_equal(back[name][leaf], np.asarray(udf.params[name][leaf]))
+
+
+def test_reference_init_follows_the_bounds():
+    model = tudf.Siren(3, 256, 25.0, generator=torch.Generator().manual_seed(0))
+    w0 = model.sines[0].weight.detach().numpy()
+    w1 = model.sines[1].weight.detach().numpy()
+    assert np.abs(w0).max() <= 1 / 3 and np.abs(w0).max() > 0.9 / 3
+    assert np.abs(w1).max() <= np.sqrt(6 / 256) / 25 and np.abs(w1).max() > 0.9 * np.sqrt(6 / 256) / 25
+    assert np.abs(model.sines[1].bias.detach().numpy()).max() > 0.5 / 16  # biases drawn, not zero
+
+
+def test_targets_match_kdtree():
+    points, _, queries = _batch()
+    ours = KDTreeTargets(points)(queries)
+    theirs = tudf.nearest_distance(torch.as_tensor(queries), torch.as_tensor(points), block=17).numpy()
+    np.testing.assert_allclose(theirs, ours, rtol=1e-5, atol=1e-7)
+
+
+@pytest.mark.parametrize("mode", ["autograd", "func"])
+def test_loss_and_gradients_match(mode):
+    config, udf, model = _small()
+    points, surface, queries = _batch()
+    targets = KDTreeTargets(points)(queries)
+    (loss, ours), grads = jax.value_and_grad(udf_loss, has_aux=True)(
+        udf.params, siren_for(config), config, jnp.asarray(surface), jnp.asarray(queries), jnp.asarray(targets))
+    s, q, t = (torch.as_tensor(a) for a in (surface, queries, targets))
+    if mode == "autograd":
+        terms = tudf.loss_terms(model, s, q, t, config.alpha_surf, config.alpha_eik)
+        terms[0].backward()
+        tgrads = {n: p.grad.numpy() for n, p in model.named_parameters()}
+        theirs = terms.detach().numpy()
+    else:
+        from torch.func import grad
+
+        params = {n: p.detach() for n, p in model.named_parameters()}
+        g, theirs = grad(tudf.functional_loss(model, config.alpha_surf, config.alpha_eik), has_aux=True)(params, s, q, t)
+        tgrads = {n: v.numpy() for n, v in g.items()}
+        theirs = theirs.numpy()
+    np.testing.assert_allclose(theirs, np.asarray(ours), rtol=LOSS_RTOL)
+    for i in range(config.hidden_layers):
+        ref = np.asarray(grads[f"sine_{i}"]["kernel"]).T
+        np.testing.assert_allclose(tgrads[f"sines.{i}.weight"], ref, atol=GRAD_RTOL * np.abs(ref).max())
+    ref = np.asarray(grads["readout"]["bias"])
+    np.testing.assert_allclose(tgrads["readout.bias"], ref, atol=GRAD_RTOL * np.abs(ref).max())
+
+
+def test_train_step_modes_run_and_agree_on_cpu():
+    points, _, _ = _batch()
+    pts = torch.as_tensor(points)
+    out = {m: tudf.train(pts, mode=m, steps=6, surface_batch=50, width=16, warmup_steps=2) for m in ("eager", "func")}
+    for m, r in out.items():
+        assert r["steps_run"] == 6 and np.all(np.isfinite(r["history"])), m
+        assert r["steps_per_s"] > 0
+    # same seed, same batches, same maths: the two gradient routes give the same run
+    np.testing.assert_allclose(out["func"]["history"], out["eager"]["history"], rtol=1e-4)
+
+
+def test_lr_schedule_matches():
+    config = UDFConfig()
+    from vger_jax.udf.config import lr_at
+
+    for step in (0, 3999, 4000, 7999, 8000, 12000, 15999):
+        assert tudf.lr_at(step, config.total_steps) == lr_at(config, step)
+
+
+def test_sampler_distribution():
+    points = torch.as_tensor(_batch()[0])
+    sampler = tudf.Sampler(points, surface_batch=100, seed=0)
+    s0, q0 = sampler(0)
+    s1, _ = sampler(1)
+    assert len(set(map(tuple, torch.cat([s0, s1]).numpy().tolist()))) == 200  # one epoch = a permutation
+    sigma = (q0 - s0).norm(dim=1).numpy() / np.sqrt(3)
+    assert sigma.max() < 0.1 * 5 and sigma.min() > 0.0
+
+
+@pytest.mark.parametrize("grad_mode", ["autograd", "func"])
+def test_rollout_matches_step_by_step_on_a_sphere(grad_mode):
+    centre, radius = np.array([0.0, 0.0, 0.0]), 0.3
+    goal = np.array([0.8, 0.1, -0.05], np.float32)
+    starts = np.array([[-0.8, 0.0, 0.0], [-0.7, 0.3, 0.1], [-0.6, -0.4, 0.2]], np.float32)
+    policy = make_policy(sphere(jnp.asarray(centre, jnp.float32), jnp.float32(radius)), jnp.asarray(goal))
+    ours = np.asarray(rollout(policy, jnp.asarray(starts), steps=60, dt=0.02, goal_tolerance=0.0).trajectories)
+
+    def field(x):
+        return ((x - torch.as_tensor(centre, dtype=x.dtype)).norm(dim=-1) - radius).abs()
+
+    g = torch.as_tensor(goal)
+    step = tpolicy.make_step(field, g, dt=0.02, grad_mode=grad_mode)
+    theirs = tpolicy.rollout(step, torch.as_tensor(starts), 60, g)["trajectories"].numpy()
+    np.testing.assert_allclose(theirs, ours, atol=ROLLOUT_ATOL)
+    assert np.abs(ours[:, -1] - ours[:, 0]).max() > 0.3  # it moved: the comparison is not trivial
+
+
+def test_rollout_matches_on_a_siren():
+    config, udf, model = _small(width=32)
+    goal = np.array([0.5, 0.5, 0.5], np.float32)
+    starts = np.random.default_rng(2).uniform(-1, 1, (16, 3)).astype(np.float32)
+    policy = make_policy(udf, jnp.asarray(goal))
+    ours = np.asarray(rollout(policy, jnp.asarray(starts), steps=30, dt=0.01, goal_tolerance=0.0).trajectories)
+    step = tpolicy.make_step(lambda x: model(x), torch.as_tensor(goal), dt=0.01)
+    theirs = tpolicy.rollout(step, torch.as_tensor(starts), 30, torch.as_tensor(goal))["trajectories"].numpy()
+    np.testing.assert_allclose(theirs, ours, atol=ROLLOUT_ATOL)
