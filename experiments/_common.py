@@ -106,3 +106,30 @@ def save_world_trajectories(path: Path, case, evaluation: dict) -> Path:
             arrays[label.replace("/", "__")] = sim.to_world(e["trajectories"])
     path.parent.mkdir(parents=True, exist_ok=True)
     return atomic_save_npz(path, **arrays)
+
+
+def bucket_size(batch: int, minimum: int = 1) -> int:
+    """The power of two >= max(batch, minimum): the batch a bucketed call compiles for."""
+    if batch < 1:
+        raise ValueError(f"batch must be >= 1, got {batch}")
+    return 1 << (max(batch, minimum) - 1).bit_length()
+
+
+def bucketed_arm_rollout(arm, controller, q0, *, minimum: int = 1, **kwargs):
+    """``vger_jax.arm.arm_rollout`` on q0 (B, n) padded to ``bucket_size(B)`` rows (copies of
+    the first start), cut back to B: every batch size of a bucket shares one compile. The
+    padded rows are independent rollouts (vmap), so the first B rows are those of an unpadded
+    call."""
+    import jax
+    import jax.numpy as jnp
+
+    from vger_jax.arm import arm_rollout
+
+    q0 = jnp.asarray(q0)
+    if q0.ndim != 2:
+        raise ValueError(f"bucketed_arm_rollout needs starts (B, n), got shape {q0.shape}")
+    batch = q0.shape[0]
+    size = bucket_size(batch, minimum)
+    padded = jnp.concatenate([q0, jnp.broadcast_to(q0[:1], (size - batch, q0.shape[1]))]) if size > batch else q0
+    result = arm_rollout(arm, controller, padded, **kwargs)
+    return jax.tree.map(lambda a: a[:batch], result)

@@ -1,0 +1,1039 @@
+"""Every GPU measurement of the benchmark issue in one script: one JSON per part, a table last.
+
+    PYTHONUNBUFFERED=1 python experiments/gpu_all.py --out /tmp/gpu_all --bundle $OUT/gpu_all.tar.gz --part call1
+    python experiments/gpu_all.py --list                       # parts, groups, estimated seconds
+    python experiments/gpu_all.py --quick --out /tmp/smoke     # CPU smoke test, tiny configs
+
+Parts (``--part NAME ...``; a group name expands to its parts; default: every part):
+
+* ``env``: card, versions, the card's float32 / TF32 peaks (datasheet by name: H100 SXM, H100
+  PCIe, H100 NVL, H200; and SMs x 128 lanes x 2 x max clock where NVML answers), the SIREN's
+  FLOPs per state-step (counted, ``vger_jax.udf.siren_grad``) and the float32 FLOP limit of
+  the policy they give.
+* ``udf_ours``: ``fit_udf`` at the paper recipe (16 000 steps, |P| 10 000, |B_s| 5000, brute
+  targets): steps/s, train s after compile, compile s, held-out MAE.
+* ``udf_fused``: the same batches and targets as ``fit_udf`` (its loop, ``_chunk_loop``) through
+  the explicit value-and-gradient pass (``make_fused_train_chunk``) in two layouts (concat,
+  separate), and concat with 3-pass TF32 matmuls (labelled: not float32 highest).
+* ``udf_torch``: the PyTorch reference (benchmarks/reference_torch/udf.py), modes eager,
+  compile, func (torch.func grad of grad), func_compile; each failure recorded with its error.
+* ``policy_ours``: rollouts at B = 1024, 4096, 16384, 65536 (state-steps/s) and the in-scan
+  single-state step, library field vs fused field, float32 highest; TF32 rows labelled.
+* ``policy_torch``: the PyTorch batched rollout (benchmarks/reference_torch/policy.py), eager,
+  same B, same in-scan step; TF32 rows labelled. ``policy_torch_compile``: the torch.func step
+  under torch.compile, per B.
+* ``arm``: Panda, 16 link spheres, whole-arm avoidance, arm-steps/s at B = 16384 and 65536,
+  compile s; batch sizes padded to a power of two (``_common.bucketed_arm_rollout``), so one
+  compile serves 12 000 and 16 384; library field vs fused field.
+* ``guidance``: experiments/bench_guidance.py if it exists (``gpu_part(ctx)`` or ``main``).
+* parts of experiments/gpu_paper.py if it exists: its ``PARTS = {name: fn(ctx) -> dict}``.
+* ``NAME.FLAGSET``: part NAME with extra XLA flags (``FLAG_SETS``: triton_any, autotune0),
+  e.g. ``policy_ours.triton_any``.
+
+Each part runs in its own subprocess (``--inline`` runs them in this one) with a timeout, and
+writes ``<out>/<part>.json`` with status ok / error / skipped, the error and traceback when it
+failed, its results and a summary; a failed part never stops the next. ``--budget-s`` bounds
+the whole run (parts that would start too late are skipped, recorded). The table of every
+part's summary is printed last and written to ``<out>/gpu_all_table.md``; ``--bundle`` packs
+the JSON files and the table into one .tar.gz (the device returns at most 8 files).
+
+JAX does not preallocate GPU memory here (XLA_PYTHON_CLIENT_PREALLOCATE=false), so torch and
+jax can share the card; the subprocess per part also frees it between parts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import subprocess
+import sys
+import tarfile
+import time
+import traceback
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+REPO = HERE.parent
+FLAG_SETS = {
+    "triton_any": "--xla_gpu_triton_gemm_any=true",  # every dot through XLA's Triton GEMM (fusible epilogues)
+    "autotune0": "--xla_gpu_autotune_level=0",  # no GEMM autotuning: shorter compiles
+}
+
+
+def _pre_jax_setup(argv: list[str]) -> None:
+    """Environment that must be set before jax starts: no preallocation, --xla-flags."""
+    os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
+    for i, arg in enumerate(argv):
+        extra = argv[i + 1] if arg == "--xla-flags" and i + 1 < len(argv) else (
+            arg.split("=", 1)[1] if arg.startswith("--xla-flags=") else None)
+        if extra:
+            os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + extra).strip()
+
+
+if __name__ == "__main__":
+    _pre_jax_setup(sys.argv[1:])
+sys.path.insert(0, str(HERE))
+sys.path.insert(0, str(REPO))
+
+# --- card peaks --------------------------------------------------------------------------
+# Vendor datasheet numbers at boost clock, dense (no sparsity), TFLOP/s: float32 on the CUDA
+# cores, TF32 on the tensor cores.
+CARD_PEAKS = {
+    "H100 SXM": {"fp32_tflops": 66.9, "tf32_tflops": 494.7},
+    "H100 PCIe": {"fp32_tflops": 51.2, "tf32_tflops": 378.0},
+    "H100 NVL": {"fp32_tflops": 60.0, "tf32_tflops": 417.5},
+    "H200": {"fp32_tflops": 66.9, "tf32_tflops": 494.7},
+}
+FP32_LANES_PER_SM = {"hopper": 128}
+TRIG_FLOPS = 16  # FLOPs of one float32 sine or cosine by range reduction + polynomial (numerics.fast_sin)
+
+
+def detect_card(name: str) -> str | None:
+    """'H100 SXM', 'H100 PCIe', 'H100 NVL', 'H200' from a device name, or None."""
+    n = name.upper()
+    if "H200" in n:
+        return "H200"
+    if "H100" in n:
+        if "PCIE" in n:
+            return "H100 PCIe"
+        if "NVL" in n:
+            return "H100 NVL"
+        return "H100 SXM"  # 'NVIDIA H100 80GB HBM3' is the SXM part (PCIe has HBM2e)
+    return None
+
+
+def flop_limit(peak_tflops: float | None) -> dict:
+    """The policy's float32 state-steps/s limit at ``peak_tflops`` from the counted FLOPs."""
+    from vger_jax.udf.siren_grad import policy_flops_per_state_step
+
+    count = policy_flops_per_state_step()
+    no_trig = count["flops_per_state_step_excluding_trig"]
+    with_trig = no_trig + TRIG_FLOPS * count["trig_evaluations_per_state_step"]
+    out = {"flops_per_state_step_excluding_trig": no_trig, "flops_per_state_step_with_trig": with_trig,
+           "trig_flops_each": TRIG_FLOPS, "count": count}
+    if peak_tflops:
+        out["state_steps_per_s_limit_excluding_trig"] = peak_tflops * 1e12 / no_trig
+        out["state_steps_per_s_limit_with_trig"] = peak_tflops * 1e12 / with_trig
+    return out
+
+
+# --- the part registry ---------------------------------------------------------------------
+PARTS: dict[str, dict] = {}
+GROUPS = {
+    "call1": ["env", "policy_ours", "policy_torch", "udf_ours", "udf_fused"],
+    "call2": ["udf_torch", "arm", "policy_torch_compile"],
+    "call3": ["policy_ours.triton_any", "udf_fused.autotune0", "arm.autotune0", "guidance"],
+}
+
+
+def part(name: str, estimate_s: float, description: str):
+    def register(fn):
+        PARTS[name] = {"fn": fn, "estimate_s": estimate_s, "description": description}
+        return fn
+    return register
+
+
+class Context:
+    """What a part gets: quick flag, output folder, the tag of its flag set, a time budget."""
+
+    def __init__(self, quick: bool, out: Path, tag: str | None, budget_s: float, seed: int = 0):
+        self.quick, self.out, self.tag, self.budget_s, self.seed = quick, out, tag, budget_s, seed
+        self.started = time.perf_counter()
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.started
+
+    def left(self) -> float:
+        return self.budget_s - self.elapsed()
+
+    def log(self, msg: str) -> None:
+        print(f"[{self.elapsed():7.1f} s] {msg}", flush=True)
+
+
+def _jax_env() -> dict:
+    import jax
+
+    dev = jax.devices()[0]
+    env = {"python": platform.python_version(), "jax": jax.__version__, "backend": jax.default_backend(),
+           "device": str(dev), "device_kind": getattr(dev, "device_kind", None),
+           "xla_flags": os.environ.get("XLA_FLAGS", ""), "date_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime())}
+    for mod in ("jaxlib", "flax", "optax", "numpy"):
+        try:
+            env[mod] = __import__(mod).__version__
+        except Exception as err:  # noqa: BLE001
+            env[mod] = f"unavailable ({err})"
+    try:
+        from _common import git_commit
+
+        env["commit"] = git_commit(REPO)
+    except Exception:  # noqa: BLE001
+        env["commit"] = "unknown"
+    return env
+
+
+def _backend() -> str:
+    import jax
+
+    return jax.default_backend()
+
+
+def _torch_device():
+    import torch
+
+    if not torch.cuda.is_available():
+        torch.set_num_threads(1)  # a CPU smoke test: torch's thread pool spins against XLA's
+        return torch.device("cpu")
+    return torch.device("cuda")
+
+
+def _set_torch_precision(tf32: bool) -> None:
+    import torch
+
+    torch.backends.cuda.matmul.allow_tf32 = tf32
+    torch.backends.cudnn.allow_tf32 = tf32
+    torch.set_float32_matmul_precision("high" if tf32 else "highest")
+
+
+def _sync_torch():
+    import torch
+
+    if torch.cuda.is_available():
+        torch.cuda.synchronize()
+
+
+# Matmul settings: lax.Precision names, and multi-pass tensor-core algorithms whose error is
+# near float32's (3 TF32 passes; 6 bf16 passes). Rows that use the latter say so: they are not
+# "float32 highest".
+PRESETS = {"tf32x3": "TF32_TF32_F32_X3", "bf16x6": "BF16_BF16_F32_X6"}
+
+
+def matmul_precision(name: str):
+    import jax
+
+    if name in PRESETS:
+        return getattr(jax.lax.DotAlgorithmPreset, PRESETS[name])
+    return name
+
+
+def _paper_udf(ctx: Context, precision: str = "highest"):
+    import jax
+
+    from vger_jax.udf import UDFConfig, init_udf
+
+    config = UDFConfig(width=32 if ctx.quick else 256, matmul_precision=matmul_precision(precision))
+    return init_udf(jax.random.key(ctx.seed), config)
+
+
+def _precision_error(field, reference, n: int = 4096) -> dict:
+    """max |f − f_ref| and max |∇f − ∇f_ref| / max |∇f_ref| at n points uniform in [-1, 1]³."""
+    import jax
+    import jax.numpy as jnp
+
+    from vger_jax.policy import distance_and_gradient
+
+    x = jax.random.uniform(jax.random.key(7), (n, 3), minval=-1.0, maxval=1.0)
+    f, g = jax.jit(distance_and_gradient)(field, x)
+    f0, g0 = jax.jit(distance_and_gradient)(reference, x)
+    return {"max_abs_f_error": float(jnp.max(jnp.abs(f - f0))), "max_f": float(jnp.max(jnp.abs(f0))),
+            "max_rel_grad_error": float(jnp.max(jnp.abs(g - g0)) / jnp.max(jnp.abs(g0)))}
+
+
+def _paper_config(ctx: Context, **overrides):
+    import jax
+
+    from vger_jax.udf import UDFConfig
+
+    backend = "brute" if jax.default_backend() != "cpu" else "kdtree"
+    if ctx.quick:
+        base = dict(n_points=600, surface_batch=300, width=32, steps=40, steps_per_chunk=20)
+    else:
+        base = {}
+    base.update(nn_backend=backend, **overrides)
+    return UDFConfig.paper(**base)
+
+
+def _prepared_points(config):
+    import numpy as np
+
+    from vger_jax.cloud import default_cloud_path, load_cloud, prepare_cloud
+
+    cloud = load_cloud(default_cloud_path())
+    prepared, _, _ = prepare_cloud(cloud, n_points=config.n_points, confidence_threshold=config.confidence_threshold,
+                                   confidence_percentile=config.confidence_percentile, method=config.subsample,
+                                   seed=config.seed)
+    return np.asarray(prepared.points, np.float32)
+
+
+def _accuracy(params, config, points_np) -> dict:
+    import jax.numpy as jnp
+
+    from vger_jax.udf import UDF, udf_accuracy
+
+    udf = UDF(params=params, center=jnp.zeros(3, jnp.float32), scale=jnp.ones((), jnp.float32), config=config)
+    acc = udf_accuracy(udf, points_np)
+    return {"heldout_mae_training_distribution": acc["training_distribution"]["all"]["mean"],
+            "heldout_mae_uniform_box": acc["uniform_box"]["all"]["mean"], "accuracy": acc}
+
+
+# --- parts ---------------------------------------------------------------------------------
+
+@part("env", 15, "card, versions, peaks, FLOPs per state-step and the policy's float32 limit")
+def part_env(ctx: Context) -> dict:
+    import jax
+
+    env = _jax_env()
+    info: dict = {"env": env}
+    try:
+        info["nvidia_smi"] = subprocess.run(["nvidia-smi", "--query-gpu=name,memory.total,clocks.max.sm,driver_version",
+                                             "--format=csv"], capture_output=True, text=True, timeout=20).stdout
+    except Exception as err:  # noqa: BLE001
+        info["nvidia_smi"] = f"unavailable ({err})"
+    name = env.get("device_kind") or ""
+    card = detect_card(name)
+    info["card"] = card
+    info["datasheet_peaks"] = CARD_PEAKS.get(card)
+    computed = None
+    try:
+        import pynvml
+
+        pynvml.nvmlInit()
+        handle = pynvml.nvmlDeviceGetHandleByIndex(0)
+        clock_mhz = pynvml.nvmlDeviceGetMaxClockInfo(handle, pynvml.NVML_CLOCK_SM)
+        sms = getattr(jax.devices()[0], "core_count", None)
+        if sms is None:
+            import torch
+
+            sms = torch.cuda.get_device_properties(0).multi_processor_count
+        computed = {"sms": sms, "max_sm_clock_mhz": clock_mhz,
+                    "fp32_tflops": sms * FP32_LANES_PER_SM["hopper"] * 2 * clock_mhz * 1e6 / 1e12}
+    except Exception as err:  # noqa: BLE001
+        computed = {"unavailable": repr(err)}
+    info["computed_fp32_peak"] = computed
+    peak = (CARD_PEAKS.get(card) or {}).get("fp32_tflops") or (computed or {}).get("fp32_tflops")
+    info["policy_flop_limit"] = flop_limit(peak)
+    try:
+        import torch
+
+        info["torch"] = {"version": torch.__version__, "cuda": torch.version.cuda, "available": torch.cuda.is_available()}
+    except ImportError as err:
+        info["torch"] = f"unavailable ({err})"
+    lim = info["policy_flop_limit"]
+    ctx.log(f"card {card} ({name}); fp32 peak {peak} TFLOP/s (datasheet), computed {computed}")
+    ctx.log(f"policy FLOPs per state-step: {lim['flops_per_state_step_excluding_trig']} (+ trig: "
+            f"{lim['flops_per_state_step_with_trig']}); float32 limit "
+            f"{lim.get('state_steps_per_s_limit_excluding_trig', float('nan')) / 1e6:.1f} M state-steps/s "
+            f"({lim.get('state_steps_per_s_limit_with_trig', float('nan')) / 1e6:.1f} M with trig)")
+    info["summary"] = [["env", "card", card, ""], ["env", "fp32 peak (datasheet)", peak, "TFLOP/s"],
+                       ["env", "FLOPs/state-step (no trig)", lim["flops_per_state_step_excluding_trig"], "FLOP"],
+                       ["env", "fp32 limit (no trig)", lim.get("state_steps_per_s_limit_excluding_trig"), "state-steps/s"],
+                       ["env", "fp32 limit (trig 16 FLOP)", lim.get("state_steps_per_s_limit_with_trig"), "state-steps/s"]]
+    return info
+
+
+def _chunk_loop(points_np, config, chunk_fn, ctx: Context, label: str) -> dict:
+    """fit_udf's loop (sample and targets of the next chunk while this one trains) around any
+    jitted chunk; returns timings, the final parameters and the accuracy."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from vger_jax.udf.sampling import sample_chunk
+    from vger_jax.udf.targets import KDTreeTargets, brute_targets
+    from vger_jax.udf.train import init_state, resolve_backend
+
+    points = jnp.asarray(points_np)
+    backend = resolve_backend(config)
+    tree = KDTreeTargets(points_np) if backend == "kdtree" else None
+    targets_for = (lambda b: jnp.asarray(tree(np.asarray(b.queries)))) if tree else (lambda b: brute_targets(b.queries, points))
+    sample = jax.jit(sample_chunk, static_argnums=(1, 3))
+    total, size = config.total_steps, config.steps_per_chunk
+    state = init_state(config)
+    t0 = time.perf_counter()
+    batches = sample(points, config, jnp.asarray(0, jnp.int32), min(size, total))
+    targets = jax.block_until_ready(targets_for(batches))
+    prep_s = time.perf_counter() - t0
+    compiled, compile_s = {}, 0.0
+    step, train_s, history = 0, 0.0, []
+    cur = min(size, total)
+    while step < total:
+        if cur not in compiled:
+            t0 = time.perf_counter()
+            compiled[cur] = chunk_fn.lower(state, batches, targets).compile()
+            compile_s += time.perf_counter() - t0
+        fn = compiled[cur]
+        nxt = step + cur
+        t0 = time.perf_counter()
+        if nxt < total:
+            nsize = min(size, total - nxt)
+            nb = sample(points, config, jnp.asarray(nxt, jnp.int32), nsize)
+        state, losses = fn(state, batches, targets)
+        if nxt < total:
+            nt = targets_for(nb)
+        losses = np.asarray(losses)
+        train_s += time.perf_counter() - t0
+        history.append(losses)
+        step = nxt
+        if nxt < total:
+            batches, targets, cur = nb, nt, nsize
+    hist = np.concatenate(history)
+    if not np.all(np.isfinite(hist)):
+        raise FloatingPointError(f"{label}: non-finite loss")
+    row = {"variant": label, "steps": total, "compile_s": compile_s, "first_chunk_sample_and_targets_s": prep_s,
+           "train_s": train_s, "steps_per_s": total / train_s, "final_losses": hist[-1].tolist(),
+           "nn_backend": backend}
+    row.update(_accuracy(state.params, config, points_np))
+    ctx.log(f"  {label}: {row['steps_per_s']:.0f} steps/s, train {train_s:.2f} s, compile {compile_s:.2f} s, "
+            f"MAE {row['heldout_mae_training_distribution']:.4f}")
+    return row
+
+
+@part("udf_ours", 60, "fit_udf at the paper recipe: steps/s, train s, compile s, held-out MAE")
+def part_udf_ours(ctx: Context) -> dict:
+    import jax
+
+    from vger_jax.cloud import default_cloud_path, load_cloud
+    from vger_jax.udf import fit_udf, udf_accuracy
+
+    config = _paper_config(ctx)
+    t0 = time.perf_counter()
+    result = fit_udf(load_cloud(default_cloud_path()), config, progress=False)
+    wall = time.perf_counter() - t0
+    acc = udf_accuracy(result.udf, result.training_points)
+    t = result.report["timings"]
+    dev = jax.devices()[0]
+    mem = dev.memory_stats() if hasattr(dev, "memory_stats") else None
+    row = {"recipe": "paper (UDFConfig.paper)", "config": config.to_dict(), "steps": config.total_steps,
+           "compile_s": t["compile_s"], "train_s": t["train_s"], "steps_per_s": t["steps_per_s"], "wall_s": wall,
+           "nn_backend": result.report["nn_backend"], "peak_device_bytes": (mem or {}).get("peak_bytes_in_use"),
+           "heldout_mae_training_distribution": acc["training_distribution"]["all"]["mean"],
+           "heldout_mae_uniform_box": acc["uniform_box"]["all"]["mean"], "accuracy": acc}
+    ctx.log(f"fit_udf: {row['steps_per_s']:.0f} steps/s, train {row['train_s']:.2f} s, compile {row['compile_s']:.2f} s, "
+            f"wall {wall:.1f} s, MAE {row['heldout_mae_training_distribution']:.4f}")
+    return {"env": _jax_env(), "fit_udf": row,
+            "summary": [["udf ours fit_udf", "steps/s", row["steps_per_s"], ""],
+                        ["udf ours fit_udf", "train s", row["train_s"], "s"],
+                        ["udf ours fit_udf", "compile s", row["compile_s"], "s"],
+                        ["udf ours fit_udf", "held-out MAE", row["heldout_mae_training_distribution"], ""]]}
+
+
+@part("udf_fused", 100, "explicit value-and-gradient chunks (concat, separate, concat tf32x3) in fit_udf's loop")
+def part_udf_fused(ctx: Context) -> dict:
+    from vger_jax.udf.siren_grad import make_fused_train_chunk
+    from vger_jax.udf.train import make_train_chunk
+
+    config = _paper_config(ctx)
+    points = _prepared_points(config)
+    x3 = config.replace(matmul_precision=matmul_precision("tf32x3"))
+    variants = {"fused_concat": (config, lambda: make_fused_train_chunk(config, "concat")),
+                "fused_separate": (config, lambda: make_fused_train_chunk(config, "separate")),
+                "fused_concat tf32x3 (not highest)": (x3, lambda: make_fused_train_chunk(x3, "concat"))}
+    rows, errors, summary = [], {}, []
+    for label, (cfg, make) in variants.items():
+        if ctx.left() < 20:
+            errors[label] = "skipped: part time budget spent"
+            continue
+        if "tf32x3" in label and _backend() == "cpu":
+            errors[label] = "skipped: TF32 algorithms are not supported by XLA:CPU"
+            continue
+        try:
+            row = _chunk_loop(points, cfg, make(), ctx, label)
+            rows.append(row)
+            for metric in ("steps_per_s", "train_s", "compile_s", "heldout_mae_training_distribution"):
+                summary.append([f"udf {label}", metric, row[metric], ""])
+        except Exception as err:  # noqa: BLE001
+            errors[label] = f"{type(err).__name__}: {err}"[:2000]
+            ctx.log(f"  {label} failed: {errors[label][:300]}")
+    return {"env": _jax_env(), "config": config.to_dict(), "rows": rows, "errors": errors, "summary": summary}
+
+
+@part("udf_torch", 300, "PyTorch reference of the recipe: eager, compile, func (grad of grad), func_compile")
+def part_udf_torch(ctx: Context) -> dict:
+    import jax.numpy as jnp
+    import numpy as np
+    import torch
+
+    from benchmarks.reference_torch import udf as tudf
+
+    _set_torch_precision(tf32=False)
+    config = _paper_config(ctx)
+    points_np = _prepared_points(config)
+    device = _torch_device()
+    points = torch.as_tensor(np.array(points_np), device=device)
+    budgets = {"eager": 30.0, "compile": 30.0, "func": 30.0, "func_compile": 40.0}
+    if ctx.quick:
+        budgets = {k: 20.0 for k in budgets}
+    rows, summary = [], []
+    for mode, budget in budgets.items():
+        row = {"mode": mode, "time_budget_s": budget, "precision": "float32 highest (TF32 off)"}
+        if ctx.left() < 25:
+            row["status"] = "skipped: part time budget spent"
+            rows.append(row)
+            continue
+        t0 = time.perf_counter()
+        try:
+            r = tudf.train(points, mode=mode, steps=config.total_steps, surface_batch=config.surface_batch,
+                           hidden_layers=config.hidden_layers, width=config.width, omega0=config.omega0,
+                           output=config.output, seed=ctx.seed, time_budget_s=min(budget, max(ctx.left() - 20, 5)))
+            row.update({k: r[k] for k in ("steps_run", "first_steps_s", "warmup_steps", "train_s", "steps_per_s")})
+            row["status"] = "ok"
+            row["train_s_full_recipe_estimate"] = config.total_steps / r["steps_per_s"] if r["steps_per_s"] else None
+            if r["steps_run"] == config.total_steps:
+                params = {k: {kk: jnp.asarray(vv) for kk, vv in v.items()} for k, v in r["model"].to_flax().items()}
+                row.update(_accuracy(params, config, points_np))
+            ctx.log(f"  torch {mode}: {row['steps_per_s']:.0f} steps/s ({row['steps_run']} steps, first "
+                    f"{row['warmup_steps']} in {row['first_steps_s']:.1f} s)")
+            summary.append([f"udf torch {mode}", "steps/s", row["steps_per_s"], ""])
+        except Exception as err:  # noqa: BLE001
+            row["status"] = "error"
+            row["error"] = f"{type(err).__name__}: {err}"[:3000]
+            row["traceback_tail"] = traceback.format_exc()[-3000:]
+            ctx.log(f"  torch {mode} failed: {row['error'][:300]}")
+            summary.append([f"udf torch {mode}", "error", row["error"][:80], ""])
+        row["wall_s"] = time.perf_counter() - t0
+        rows.append(row)
+        if device.type == "cuda":
+            torch.cuda.empty_cache()
+    return {"env": _jax_env(), "torch": torch.__version__, "device": str(device), "config": config.to_dict(),
+            "rows": rows, "summary": summary,
+            "note": "targets by torch.cdist with direct differences; batches from torch's RNG (same distribution)"}
+
+
+def _policy_sizes(ctx: Context) -> list[int]:
+    return [16, 64] if ctx.quick else [1024, 4096, 16384, 65536]
+
+
+def _steps_for(ctx: Context, batch: int) -> int:
+    if ctx.quick:
+        return 10
+    return int(min(2000, max(100, 2e7 // batch)))
+
+
+def _policy_rows_jax(policy, ctx: Context, label: str, sizes) -> list[dict]:
+    import jax
+
+    from _common import time_calls
+    from vger_jax.policy import rollout
+
+    rows = []
+    for batch in sizes:
+        steps = _steps_for(ctx, batch)
+        starts = jax.random.uniform(jax.random.key(1), (batch, 3), minval=-1.0, maxval=1.0)
+        run = lambda: rollout(policy, starts, steps=steps, dt=0.01, goal_tolerance=0.0).trajectories
+        first, best, median = time_calls(run, 2 if ctx.quick else 3)
+        row = {"variant": label, "batch": batch, "steps": steps, "first_call_s": first, "best_s": best,
+               "median_s": median, "state_steps_per_s": batch * steps / best,
+               "state_steps_per_s_median": batch * steps / median}
+        rows.append(row)
+        ctx.log(f"  {label} B={batch:6d} x {steps}: {row['state_steps_per_s'] / 1e6:8.2f} M state-steps/s "
+                f"(first call {first:.2f} s)")
+    return rows
+
+
+def _in_scan_jax(policy, ctx: Context, label: str) -> dict:
+    import jax.numpy as jnp
+
+    from _common import time_calls
+    from vger_jax.policy import rollout
+
+    steps = 200 if ctx.quick else 20000
+    x = jnp.array([0.1, -0.2, 0.3], jnp.float32)
+    first, best, median = time_calls(lambda: rollout(policy, x, steps=steps, dt=0.01, goal_tolerance=0.0).trajectories,
+                                     2 if ctx.quick else 5)
+    row = {"variant": label, "steps": steps, "best_us": 1e6 * best / steps, "median_us": 1e6 * median / steps}
+    ctx.log(f"  {label} in-scan single step: {row['best_us']:.2f} us (median {row['median_us']:.2f})")
+    return row
+
+
+@part("policy_ours", 120, "rollouts at B = 1024..65536 and the in-scan step: library vs fused field; TF32 rows")
+def part_policy_ours(ctx: Context) -> dict:
+    import jax.numpy as jnp
+
+    from vger_jax.policy import PolicyConfig, make_policy
+    from vger_jax.udf.siren_grad import fused_udf
+
+    goal = jnp.array([0.5, 0.5, 0.5])
+    sizes = _policy_sizes(ctx)
+    rows, in_scan, errors, summary = [], [], {}, []
+    variants = [("library highest", lambda: _paper_udf(ctx), sizes),
+                ("fused highest", lambda: fused_udf(_paper_udf(ctx)), sizes),
+                ("library TF32 (precision=default)", lambda: _paper_udf(ctx, "default"), sizes[-1:]),
+                ("fused TF32 (precision=default)", lambda: fused_udf(_paper_udf(ctx, "default")), sizes[-1:]),
+                ("fused tf32x3 (3-pass TF32, not highest)", lambda: fused_udf(_paper_udf(ctx, "tf32x3")), sizes[-1:]),
+                ("fused bf16x6 (6-pass bf16, not highest)", lambda: fused_udf(_paper_udf(ctx, "bf16x6")), sizes[-1:])]
+    precision_errors = {}
+    reference = _paper_udf(ctx)
+    for label, make_field, bs in variants:
+        if ctx.left() < 15:
+            errors[label] = "skipped: part time budget spent"
+            continue
+        if ("tf32x3" in label or "bf16x6" in label) and _backend() == "cpu":
+            errors[label] = "skipped: multi-pass dot algorithms are not supported by XLA:CPU"
+            continue
+        if ctx.quick and label.startswith("fused TF32"):
+            errors[label] = "skipped: --quick"
+            continue
+        try:
+            field = make_field()
+            if "highest" not in label:
+                precision_errors[label] = _precision_error(field, reference)
+            policy = make_policy(field, goal, config=PolicyConfig())
+            got = _policy_rows_jax(policy, ctx, label, bs)
+            rows += got
+            summary += [[f"policy ours {label}", f"B={r['batch']}", r["state_steps_per_s"], "state-steps/s"] for r in got]
+            if "highest" in label:
+                s = _in_scan_jax(policy, ctx, label)
+                in_scan.append(s)
+                summary.append([f"policy ours {label}", "in-scan step", s["best_us"], "us"])
+        except Exception as err:  # noqa: BLE001
+            errors[label] = f"{type(err).__name__}: {err}"[:2000]
+            ctx.log(f"  {label} failed: {errors[label][:300]}")
+    return {"env": _jax_env(), "policy": "MetricPolicy(k=20, beta=100, eps=1e-8) over GoalAttractor(1, 1), Euler, dt 0.01, "
+            "float32, SIREN 3x256 omega0 25 random reference init", "rows": rows, "in_scan": in_scan,
+            "precision_errors_vs_highest": precision_errors, "errors": errors, "summary": summary}
+
+
+def _torch_siren(ctx: Context, device):
+    from benchmarks.reference_torch import udf as tudf
+
+    udf = _paper_udf(ctx)
+    c = udf.config
+    model = tudf.Siren(c.hidden_layers, c.width, c.omega0, c.output).load_flax(udf.params).to(device)
+    for p in model.parameters():
+        p.requires_grad_(False)
+    return model
+
+
+def _policy_rows_torch(step, ctx, label, sizes, device, goal) -> list[dict]:
+    import numpy as np
+    import torch
+
+    from benchmarks.reference_torch import policy as tpolicy
+
+    rows = []
+    for batch in sizes:
+        steps = _steps_for(ctx, batch)
+        gen = torch.Generator(device="cpu").manual_seed(1)
+        starts = (torch.rand((batch, 3), generator=gen) * 2 - 1).to(device)
+        _sync_torch()
+        t0 = time.perf_counter()
+        tpolicy.rollout(step, starts, steps, goal)
+        _sync_torch()
+        first = time.perf_counter() - t0
+        times = []
+        for _ in range(2 if ctx.quick else 3):
+            _sync_torch()
+            t0 = time.perf_counter()
+            tpolicy.rollout(step, starts, steps, goal)
+            _sync_torch()
+            times.append(time.perf_counter() - t0)
+        best, median = min(times), float(np.median(times))
+        row = {"variant": label, "batch": batch, "steps": steps, "first_call_s": first, "best_s": best, "median_s": median,
+               "state_steps_per_s": batch * steps / best, "state_steps_per_s_median": batch * steps / median}
+        rows.append(row)
+        ctx.log(f"  torch {label} B={batch:6d} x {steps}: {row['state_steps_per_s'] / 1e6:8.2f} M state-steps/s "
+                f"(first call {first:.2f} s)")
+    return rows
+
+
+def _torch_in_scan(step, ctx, label, device, goal) -> dict:
+    import torch
+
+    from benchmarks.reference_torch import policy as tpolicy
+
+    steps = 50 if ctx.quick else 2000
+    x = torch.tensor([[0.1, -0.2, 0.3]], device=device)
+    tpolicy.rollout(step, x, 20, goal)
+    _sync_torch()
+    t0 = time.perf_counter()
+    tpolicy.rollout(step, x, steps, goal)
+    _sync_torch()
+    us = 1e6 * (time.perf_counter() - t0) / steps
+    ctx.log(f"  torch {label} single-state step in a Python loop: {us:.1f} us")
+    return {"variant": label, "steps": steps, "us_per_step": us}
+
+
+@part("policy_torch", 120, "PyTorch batched rollout, eager autograd, same B; in-loop step; TF32 rows")
+def part_policy_torch(ctx: Context) -> dict:
+    import torch
+
+    from benchmarks.reference_torch import policy as tpolicy
+
+    device = _torch_device()
+    model = _torch_siren(ctx, device)
+    goal = torch.tensor([0.5, 0.5, 0.5], device=device)
+    sizes = _policy_sizes(ctx)
+    rows, in_scan, errors, summary = [], [], {}, []
+    for label, tf32, bs in (("eager highest", False, sizes), ("eager TF32", True, sizes[-1:])):
+        if ctx.left() < 15:
+            errors[label] = "skipped: part time budget spent"
+            continue
+        try:
+            _set_torch_precision(tf32)
+            step = tpolicy.make_step(model, goal, dt=0.01, grad_mode="autograd")
+            got = _policy_rows_torch(step, ctx, label, bs, device, goal)
+            rows += got
+            summary += [[f"policy torch {label}", f"B={r['batch']}", r["state_steps_per_s"], "state-steps/s"] for r in got]
+            if not tf32:
+                s = _torch_in_scan(step, ctx, label, device, goal)
+                in_scan.append(s)
+                summary.append([f"policy torch {label}", "loop step", s["us_per_step"], "us"])
+        except Exception as err:  # noqa: BLE001
+            errors[label] = f"{type(err).__name__}: {err}"[:2000]
+            ctx.log(f"  torch {label} failed: {errors[label][:300]}")
+    _set_torch_precision(False)
+    return {"env": _jax_env(), "torch": torch.__version__, "device": str(device), "rows": rows, "in_scan": in_scan,
+            "errors": errors, "summary": summary}
+
+
+@part("policy_torch_compile", 200, "PyTorch rollout with the torch.func step under torch.compile, per B")
+def part_policy_torch_compile(ctx: Context) -> dict:
+    import torch
+
+    from benchmarks.reference_torch import policy as tpolicy
+
+    _set_torch_precision(False)
+    device = _torch_device()
+    model = _torch_siren(ctx, device)
+    goal = torch.tensor([0.5, 0.5, 0.5], device=device)
+    rows, errors, summary = [], {}, []
+    for batch in _policy_sizes(ctx):
+        label = "compile(func) highest"
+        if ctx.left() < 30:
+            errors[f"B={batch}"] = "skipped: part time budget spent"
+            continue
+        try:
+            torch._dynamo.reset()
+            step = tpolicy.make_step(model, goal, dt=0.01, grad_mode="func", compile=True)
+            got = _policy_rows_torch(step, ctx, label, [batch], device, goal)
+            rows += got
+            summary += [[f"policy torch {label}", f"B={r['batch']}", r["state_steps_per_s"], "state-steps/s"] for r in got]
+        except Exception as err:  # noqa: BLE001
+            errors[f"B={batch}"] = f"{type(err).__name__}: {err}"[:2000]
+            ctx.log(f"  torch compile B={batch} failed: {errors[f'B={batch}'][:300]}")
+            summary.append([f"policy torch {label}", f"B={batch}", "error", ""])
+    return {"env": _jax_env(), "torch": torch.__version__, "device": str(device), "rows": rows, "errors": errors,
+            "summary": summary}
+
+
+@part("arm", 200, "Panda whole-arm arm-steps/s at B >= 16384, compile s, one compile per power-of-two bucket")
+def part_arm(ctx: Context) -> dict:
+    import jax.numpy as jnp
+
+    from _common import bucketed_arm_rollout, time_calls
+    from vger_jax.arm import ArmConfig, load_arm, make_controller
+    from vger_jax.arm import rollout as arm_rollout_module
+    from vger_jax.policy import PolicyConfig, make_policy
+    from vger_jax.udf.siren_grad import fused_udf
+
+    import numpy as np
+
+    arm = load_arm("panda")
+    sizes = [8, 6, 32] if ctx.quick else [16384, 12000, 65536]  # 12000 shares 16384's compile
+    steps = 3 if ctx.quick else 100
+    rows, errors, summary = [], {}, []
+    for label, make_field in (("library field", lambda: _paper_udf(ctx)), ("fused field", lambda: fused_udf(_paper_udf(ctx)))):
+        policy = make_policy(make_field(), jnp.array([0.4, 0.2, 0.4]), config=PolicyConfig(gain=2.0, max_speed=0.5))
+        controller = make_controller(policy, ArmConfig(avoidance="whole_arm"))
+        for batch in sizes:
+            if ctx.left() < 40:
+                errors[f"{label} B={batch}"] = "skipped: part time budget spent"
+                continue
+            try:
+                rng = np.random.default_rng(0)
+                lo, hi = np.asarray(arm.q_lower), np.asarray(arm.q_upper)
+                q0 = jnp.asarray(rng.uniform(lo + 0.05 * (hi - lo), hi - 0.05 * (hi - lo), (batch, arm.n_joints)), jnp.float32)
+                traces = arm_rollout_module._TRACE_COUNT[0]
+                run = lambda: bucketed_arm_rollout(arm, controller, q0, steps=steps, dt=0.01, record_spheres=False).joints
+                first, best, median = time_calls(run, 2 if ctx.quick else 3)
+                row = {"variant": label, "avoidance": "whole_arm", "batch": batch, "bucket": int(2 ** math.ceil(math.log2(batch))),
+                       "steps": steps, "first_call_s": first, "compile_s": max(first - median, 0.0),
+                       "new_traces": arm_rollout_module._TRACE_COUNT[0] - traces, "best_s": best, "median_s": median,
+                       "arm_steps_per_s": batch * steps / best, "arm_steps_per_s_median": batch * steps / median}
+                rows.append(row)
+                ctx.log(f"  arm {label} B={batch} (bucket {row['bucket']}): {row['arm_steps_per_s'] / 1e6:.2f} M arm-steps/s, "
+                        f"first call {first:.1f} s, compile {row['compile_s']:.1f} s, new traces {row['new_traces']}")
+                summary += [[f"arm {label}", f"B={batch} arm-steps/s", row["arm_steps_per_s"], ""],
+                            [f"arm {label}", f"B={batch} compile s", row["compile_s"], "s"]]
+            except Exception as err:  # noqa: BLE001
+                errors[f"{label} B={batch}"] = f"{type(err).__name__}: {err}"[:2000]
+                ctx.log(f"  arm {label} B={batch} failed: {errors[f'{label} B={batch}'][:300]}")
+    return {"env": _jax_env(), "arm": {"model": "panda", "joints": arm.n_joints, "spheres": arm.n_spheres},
+            "field_points_per_arm_step": arm.n_spheres + 1, "rows": rows, "errors": errors, "summary": summary}
+
+
+@part("guidance", 90, "experiments/bench_guidance.py (guidance build on a 64^3 grid), if present")
+def part_guidance(ctx: Context) -> dict:
+    path = HERE / "bench_guidance.py"
+    if not path.is_file():
+        return {"status": "skipped", "reason": "experiments/bench_guidance.py is not in this checkout"}
+    import bench_guidance
+
+    if hasattr(bench_guidance, "gpu_part"):
+        return bench_guidance.gpu_part(ctx)
+    out = ctx.out / f"guidance_raw{'.' + ctx.tag if ctx.tag else ''}.json"
+    args = ["--out", str(out)] + (["--quick"] if ctx.quick else [])
+    result = bench_guidance.main(args)
+    return {"env": _jax_env(), "result": result if isinstance(result, dict) else None, "raw_json": str(out)}
+
+
+def _paper_parts() -> dict:
+    """gpu_paper.PARTS (name -> fn(ctx) -> dict) if experiments/gpu_paper.py exists, else {}."""
+    if not (HERE / "gpu_paper.py").is_file():
+        return {}
+    import gpu_paper
+
+    parts = getattr(gpu_paper, "PARTS", None)
+    if isinstance(parts, dict):
+        return dict(parts)
+    if hasattr(gpu_paper, "main"):
+        return {"paper": lambda ctx: gpu_paper.main(["--out", str(ctx.out)] + (["--quick"] if ctx.quick else []))}
+    return {}
+
+
+@part("paper", 400, "the parts of experiments/gpu_paper.py (paper-recipe experiments), if present")
+def part_paper(ctx: Context) -> dict:
+    if not (HERE / "gpu_paper.py").is_file():
+        return {"status": "skipped", "reason": "experiments/gpu_paper.py is not in this checkout"}
+    parts = _paper_parts()
+    if not parts:
+        return {"status": "skipped", "reason": "experiments/gpu_paper.py has neither PARTS nor main"}
+    results = {}
+    for name, fn in parts.items():
+        try:
+            results[name] = {"status": "ok", "result": fn(ctx)}
+        except Exception as err:  # noqa: BLE001
+            results[name] = {"status": "error", "error": f"{type(err).__name__}: {err}"[:3000],
+                             "traceback_tail": traceback.format_exc()[-3000:]}
+    return {"env": _jax_env(), "parts": results,
+            "summary": [["paper", name, r["status"], ""] for name, r in results.items()]}
+
+
+@part("selftest_error", 5, "always fails (checks that a failing part is recorded and the others still run)")
+def part_selftest_error(ctx: Context) -> dict:
+    raise RuntimeError("selftest_error: this part fails on purpose")
+
+
+# --- running parts ---------------------------------------------------------------------------
+
+def _json_default(o):
+    import numpy as np
+
+    if isinstance(o, (np.floating, np.integer)):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    return repr(o)
+
+
+def _write_json(path: Path, payload: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(payload, indent=1, default=_json_default, allow_nan=True))
+    os.replace(tmp, path)
+
+
+def split_name(name: str) -> tuple[str, str | None]:
+    base, _, tag = name.partition(".")
+    return base, (tag or None)
+
+
+def _status_of(result: dict) -> str:
+    """ok; partial when some measurements failed; skipped / error when none ran."""
+    errors = result.get("errors") or {}
+    rows = result.get("rows")
+    failed = {k: v for k, v in errors.items() if not str(v).startswith("skipped")}
+    if rows is not None and not rows and errors:
+        return "error" if failed else "skipped"
+    return "partial" if failed else "ok"
+
+
+def run_one(name: str, out: Path, quick: bool, budget_s: float) -> dict:
+    """Runs part ``name`` here and writes ``out/<name>.json``; never raises."""
+    base, tag = split_name(name)
+    record = {"part": name, "quick": quick, "xla_flags": os.environ.get("XLA_FLAGS", ""), "tag": tag,
+              "started_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime())}
+    ctx = Context(quick, out, tag, budget_s)
+    ctx.log(f"part {name} ({PARTS.get(base, {}).get('description', '?')})")
+    try:
+        if base not in PARTS:
+            raise KeyError(f"unknown part {base!r}; --list shows the parts")
+        if tag is not None and tag not in FLAG_SETS:
+            raise KeyError(f"unknown flag set {tag!r}; known: {sorted(FLAG_SETS)}")
+        result = PARTS[base]["fn"](ctx) or {}
+        if not isinstance(result, dict):
+            result = {"result": result}
+        record["status"] = result.pop("status", None) or _status_of(result)
+        record.update(result)
+    except Exception as err:  # noqa: BLE001
+        record["status"] = "error"
+        record["error"] = f"{type(err).__name__}: {err}"[:4000]
+        record["traceback"] = traceback.format_exc()[-6000:]
+        ctx.log(f"part {name} FAILED: {record['error'][:500]}")
+    record["wall_s"] = ctx.elapsed()
+    record["open3d_imported"] = "open3d" in sys.modules
+    _write_json(out / f"{name}.json", record)
+    return record
+
+
+def run_subprocess(name: str, out: Path, quick: bool, timeout_s: float) -> dict:
+    base, tag = split_name(name)
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--run-one", name, "--out", str(out),
+           "--part-budget-s", str(max(timeout_s - 10, 5))]
+    if quick:
+        cmd.append("--quick")
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    if tag in FLAG_SETS:
+        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + FLAG_SETS[tag]).strip()
+    path = out / f"{name}.json"
+    if path.exists():
+        path.unlink()
+    t0 = time.perf_counter()
+    tail = ""
+    try:
+        proc = subprocess.run(cmd, env=env, timeout=timeout_s, stdout=None, stderr=subprocess.PIPE, text=True)
+        tail = (proc.stderr or "")[-4000:]
+        if proc.stderr:
+            sys.stderr.write(proc.stderr[-4000:])
+        rc = proc.returncode
+    except subprocess.TimeoutExpired as err:
+        rc = "timeout"
+        tail = (err.stderr or b"")[-4000:].decode(errors="replace") if isinstance(err.stderr, bytes) else str(err.stderr or "")[-4000:]
+    if path.exists():
+        try:
+            return json.loads(path.read_text())
+        except json.JSONDecodeError:
+            pass
+    record = {"part": name, "status": "error", "error": f"subprocess ended (rc {rc}) without writing its JSON",
+              "stderr_tail": tail, "wall_s": time.perf_counter() - t0, "quick": quick}
+    _write_json(path, record)
+    return record
+
+
+def expand(names: list[str]) -> list[str]:
+    out = []
+    for n in names:
+        out += GROUPS.get(n, [n])
+    return out
+
+
+def _fmt(v) -> str:
+    if isinstance(v, float):
+        if math.isnan(v):
+            return "nan"
+        a = abs(v)
+        if a >= 1e6:
+            return f"{v / 1e6:.2f} M"
+        if a >= 100:
+            return f"{v:.0f}"
+        return f"{v:.4g}"
+    return str(v)
+
+
+def table(records: list[dict]) -> str:
+    lines = ["| part | status | what | metric | value | unit |", "|---|---|---|---|---|---|"]
+    for r in records:
+        status = r.get("status", "?")
+        rows = r.get("summary") or []
+        if not rows:
+            why = r.get("error") or r.get("reason") or ""
+            lines.append(f"| {r.get('part')} | {status} | {str(why)[:100].replace('|', '/')} | | | |")
+        for row in rows:
+            what, metric, value, unit = (list(row) + ["", "", "", ""])[:4]
+            lines.append(f"| {r.get('part')} | {status} | {what} | {metric} | {_fmt(value)} | {unit} |")
+    return "\n".join(lines) + "\n"
+
+
+def ratios(records: list[dict]) -> list[str]:
+    """Ours / torch at each B and UDF steps/s ratios, from the records of this run."""
+    by = {r.get("part"): r for r in records}
+    lines = []
+    ours = [x for x in by.get("policy_ours", {}).get("rows", []) if "highest" in x["variant"]]
+    torch_rows = by.get("policy_torch", {}).get("rows", []) + by.get("policy_torch_compile", {}).get("rows", [])
+    for batch in sorted({x["batch"] for x in ours}):
+        best_ours = max((x for x in ours if x["batch"] == batch), key=lambda x: x["state_steps_per_s"])
+        ref = [x for x in torch_rows if x["batch"] == batch and "TF32" not in x["variant"]]
+        if ref:
+            best_ref = max(ref, key=lambda x: x["state_steps_per_s"])
+            lines.append(f"policy B={batch}: ours {best_ours['variant']} {best_ours['state_steps_per_s'] / 1e6:.2f} M / torch "
+                         f"{best_ref['variant']} {best_ref['state_steps_per_s'] / 1e6:.2f} M = "
+                         f"{best_ours['state_steps_per_s'] / best_ref['state_steps_per_s']:.2f}x")
+    eager = [x for x in by.get("udf_torch", {}).get("rows", []) if x.get("mode") == "eager" and x.get("steps_per_s")]
+    if eager:
+        ref = eager[0]["steps_per_s"]
+        cands = []
+        if by.get("udf_ours", {}).get("fit_udf"):
+            cands.append(("fit_udf", by["udf_ours"]["fit_udf"]["steps_per_s"]))
+        cands += [(x["variant"], x["steps_per_s"]) for x in by.get("udf_fused", {}).get("rows", [])]
+        for label, v in cands:
+            lines.append(f"udf {label}: {v:.0f} steps/s / torch eager {ref:.0f} = {v / ref:.2f}x")
+    return lines
+
+
+def main(argv=None) -> list[dict]:
+    argv = sys.argv[1:] if argv is None else argv
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path(os.environ.get("OUT", "results")) / "gpu_all",
+                        help="folder of the per-part JSON files (default $OUT/gpu_all)")
+    parser.add_argument("--part", nargs="+", default=None, help="parts or groups to run (default: all)")
+    parser.add_argument("--quick", action="store_true", help="tiny configs (a CPU smoke test)")
+    parser.add_argument("--inline", action="store_true", help="run the parts in this process (no subprocesses)")
+    parser.add_argument("--budget-s", type=float, default=530.0, help="wall-clock budget of the whole run")
+    parser.add_argument("--bundle", type=Path, default=None, help="also pack the JSON files and the table into this .tar.gz")
+    parser.add_argument("--xla-flags", default=None, help="extra XLA_FLAGS for this process (read before jax starts)")
+    parser.add_argument("--list", action="store_true", help="list the parts and groups and exit")
+    parser.add_argument("--run-one", default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--part-budget-s", type=float, default=None, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.xla_flags and "jax" in sys.modules and args.xla_flags not in os.environ.get("XLA_FLAGS", ""):
+        print("warning: --xla-flags given after jax was imported; they may not apply", file=sys.stderr)
+    import vger_jax  # noqa: F401  (the project's XLA flags before jax starts)
+
+    if args.list:
+        for name, p in PARTS.items():
+            print(f"{name:22s} ~{p['estimate_s']:4.0f} s  {p['description']}")
+        for g, names in GROUPS.items():
+            print(f"group {g}: {' '.join(names)} (~{sum(PARTS[split_name(n)[0]]['estimate_s'] for n in names):.0f} s)")
+        print(f"flag sets (NAME.SET): {FLAG_SETS}")
+        return []
+    if args.run_one:
+        return [run_one(args.run_one, args.out, args.quick, args.part_budget_s or args.budget_s)]
+
+    names = expand(args.part or [n for n in PARTS if n != "selftest_error"])
+    start = time.perf_counter()
+    records = []
+    for name in names:
+        left = args.budget_s - (time.perf_counter() - start)
+        estimate = PARTS.get(split_name(name)[0], {}).get("estimate_s", 60)
+        if left < min(estimate * 0.5, 60) and not args.quick:
+            rec = {"part": name, "status": "skipped", "reason": f"run budget: {left:.0f} s left, part needs ~{estimate:.0f} s"}
+            _write_json(args.out / f"{name}.json", rec)
+            records.append(rec)
+            print(f"skipping {name}: {rec['reason']}", flush=True)
+            continue
+        timeout = max(left, 10)
+        if args.inline:
+            records.append(run_one(name, args.out, args.quick, timeout))
+        else:
+            records.append(run_subprocess(name, args.out, args.quick, timeout))
+    md = table(records)
+    extra = ratios(records)
+    text = md + ("\n" + "\n".join(extra) + "\n" if extra else "")
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "gpu_all_table.md").write_text(text)
+    if args.bundle:
+        args.bundle.parent.mkdir(parents=True, exist_ok=True)
+        with tarfile.open(args.bundle, "w:gz") as tar:
+            for name in names:
+                p = args.out / f"{name}.json"
+                if p.exists():
+                    tar.add(p, arcname=p.name)
+            tar.add(args.out / "gpu_all_table.md", arcname="gpu_all_table.md")
+    print("\n" + text, flush=True)
+    return records
+
+
+if __name__ == "__main__":
+    main()

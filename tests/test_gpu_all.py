@@ -1,0 +1,82 @@
+"""experiments/gpu_all.py: parts write their JSON, a failing part is recorded and the others
+still run, the table and the ratios come from the records; the JAX parts run on the CPU with
+tiny configs (--quick). The torch parts are covered by test_benchmarks_reference.py."""
+
+from __future__ import annotations
+
+import json
+import sys
+import tarfile
+from pathlib import Path
+
+import pytest
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "experiments"))
+import gpu_all  # noqa: E402
+
+
+def test_card_detection_and_limit():
+    assert gpu_all.detect_card("NVIDIA H100 80GB HBM3") == "H100 SXM"
+    assert gpu_all.detect_card("NVIDIA H100 PCIe") == "H100 PCIe"
+    assert gpu_all.detect_card("NVIDIA H100 NVL") == "H100 NVL"
+    assert gpu_all.detect_card("NVIDIA H200") == "H200"
+    assert gpu_all.detect_card("cpu") is None
+    lim = gpu_all.flop_limit(66.9)
+    # 66.9 TFLOP/s over ~531 kFLOP per state-step
+    assert lim["state_steps_per_s_limit_excluding_trig"] == pytest.approx(66.9e12 / lim["flops_per_state_step_excluding_trig"])
+    assert 1.2e8 < lim["state_steps_per_s_limit_excluding_trig"] < 1.3e8
+    assert lim["state_steps_per_s_limit_with_trig"] < lim["state_steps_per_s_limit_excluding_trig"]
+
+
+def test_failures_are_recorded_and_the_run_goes_on(tmp_path):
+    records = gpu_all.main(["--quick", "--inline", "--out", str(tmp_path), "--part", "selftest_error", "env",
+                            "guidance", "no_such_part", "env.no_such_flags", "--bundle", str(tmp_path / "b.tar.gz")])
+    status = {r["part"]: r["status"] for r in records}
+    assert status["selftest_error"] == "error" and status["env"] == "ok"
+    assert status["no_such_part"] == "error" and status["env.no_such_flags"] == "error"
+    assert status["guidance"] in ("ok", "skipped")
+    saved = json.loads((tmp_path / "selftest_error.json").read_text())
+    assert "fails on purpose" in saved["error"] and "Traceback" in saved["traceback"]
+    env = json.loads((tmp_path / "env.json").read_text())
+    assert env["policy_flop_limit"]["flops_per_state_step_excluding_trig"] > 5e5
+    assert env["open3d_imported"] is False
+    with tarfile.open(tmp_path / "b.tar.gz") as tar:
+        assert {"env.json", "selftest_error.json", "gpu_all_table.md"} <= set(tar.getnames())
+    assert "| selftest_error | error |" in (tmp_path / "gpu_all_table.md").read_text()
+
+
+def test_a_part_in_its_own_process(tmp_path):
+    rec = gpu_all.run_subprocess("env", tmp_path, quick=True, timeout_s=120)
+    assert rec["status"] == "ok" and (tmp_path / "env.json").is_file()
+
+
+def test_ratios_from_records():
+    records = [
+        {"part": "policy_ours", "rows": [{"variant": "library highest", "batch": 1024, "state_steps_per_s": 3e6},
+                                         {"variant": "fused highest", "batch": 1024, "state_steps_per_s": 4e6}]},
+        {"part": "policy_torch", "rows": [{"variant": "eager highest", "batch": 1024, "state_steps_per_s": 2e6},
+                                          {"variant": "eager TF32", "batch": 1024, "state_steps_per_s": 9e6}]},
+        {"part": "udf_torch", "rows": [{"mode": "eager", "steps_per_s": 200.0}]},
+        {"part": "udf_ours", "fit_udf": {"steps_per_s": 1000.0}},
+    ]
+    lines = gpu_all.ratios(records)
+    assert any("B=1024" in l and "2.00x" in l and "fused highest" in l for l in lines)  # TF32 is not the reference
+    assert any("fit_udf" in l and "5.00x" in l for l in lines)
+
+
+@pytest.mark.slow
+def test_jax_parts_run_on_the_cpu(tmp_path):
+    records = gpu_all.main(["--quick", "--inline", "--out", str(tmp_path), "--part", "policy_ours", "udf_fused"])
+    for r in records:
+        assert r["status"] == "ok", r.get("error")
+    policy = json.loads((tmp_path / "policy_ours.json").read_text())
+    assert {row["variant"] for row in policy["rows"]} >= {"library highest", "fused highest"}
+    assert all(row["state_steps_per_s"] > 0 for row in policy["rows"])
+    assert "skipped" in policy["errors"]["fused tf32x3 (3-pass TF32, not highest)"]
+    # XLA:CPU runs precision "default" as float32: no error against "highest" there
+    err = policy["precision_errors_vs_highest"]["library TF32 (precision=default)"]
+    assert err["max_abs_f_error"] < 1e-6
+    udf = json.loads((tmp_path / "udf_fused.json").read_text())
+    assert {row["variant"] for row in udf["rows"]} == {"fused_concat", "fused_separate"}
+    for row in udf["rows"]:
+        assert row["steps"] == 40 and row["heldout_mae_training_distribution"] > 0
