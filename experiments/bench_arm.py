@@ -110,6 +110,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--modes", nargs="+", default=["whole_arm", "ee"], choices=["whole_arm", "ee"])
     parser.add_argument("--max-batch", type=int, default=None,
                         help="largest batch (default 16384; 1024 with --quick on a CPU)")
+    parser.add_argument("--field", default="library", choices=["library", "fused"],
+                        help="fused: the SIREN behind vger_jax.udf.siren_grad's explicit value-and-gradient pass")
     parser.add_argument("--breakdown-batch", type=int, default=None, help="batch of the per-part timing (default 256)")
     parser.add_argument("--matmul-precision", default=None, choices=["default", "high", "highest"],
                         help="jax_default_matmul_precision (GPUs run float32 matmuls as TF32 under 'default')")
@@ -120,6 +122,10 @@ def main(argv=None) -> dict:
     on_cpu = jax.default_backend() == "cpu"
     arm = load_arm(args.model)
     field, field_description = paper_siren()
+    if args.field == "fused":
+        from vger_jax.udf.siren_grad import fused_udf
+
+        field, field_description = fused_udf(field), field_description + ", fused value-and-gradient pass"
     policy = make_policy(field, jnp.array([0.4, 0.2, 0.4]), config=PolicyConfig(gain=2.0, max_speed=0.5))
     max_batch = args.max_batch or (1024 if (args.quick and on_cpu) else 16384)
     batches = [4**i for i in range(0, 8) if 4**i <= max_batch]

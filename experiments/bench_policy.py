@@ -126,6 +126,8 @@ def main(argv=None) -> dict:
     parser.add_argument("--quick", action="store_true", help="small run: batches 1..4096, fewer steps and repeats")
     parser.add_argument("--integrators", nargs="+", default=["euler", "rk4"], choices=["euler", "rk4"])
     parser.add_argument("--max-batch", type=int, default=None, help="largest batch (default 4096 quick, 65536 full)")
+    parser.add_argument("--field", default="library", choices=["library", "fused"],
+                        help="fused: the SIREN behind vger_jax.udf.siren_grad's explicit value-and-gradient pass")
     parser.add_argument("--skip-latency", action="store_true")
     parser.add_argument("--xla-flags", default=None,
                         help="extra XLA_FLAGS appended before jax starts, e.g. --xla_cpu_prefer_vector_width=512")
@@ -136,6 +138,10 @@ def main(argv=None) -> dict:
         jax.config.update("jax_default_matmul_precision", args.matmul_precision)
 
     field, field_description = paper_siren()
+    if args.field == "fused":
+        from vger_jax.udf.siren_grad import fused_udf
+
+        field, field_description = fused_udf(field), field_description + ", fused value-and-gradient pass"
     policy = make_policy(field, jnp.array([0.5, 0.5, 0.5]), config=PolicyConfig())
     max_batch = args.max_batch or (4096 if args.quick else 65536)
     batches = [4**i for i in range(0, 9) if 4**i <= max_batch]

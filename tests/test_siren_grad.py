@@ -85,8 +85,8 @@ def test_fused_field_parameter_gradients_match():
     udf = _udf()
     x = _points(20)
     loss = lambda p, wrap: jnp.sum(wrap(udf.replace(params=p))(x) ** 2)
-    g_ref = jax.grad(loss)(udf.params, lambda u: u)
-    g_new = jax.grad(loss)(udf.params, fused_udf)
+    g_ref = jax.jit(jax.grad(lambda p: loss(p, lambda u: u)))(udf.params)
+    g_new = jax.jit(jax.grad(lambda p: loss(p, fused_udf)))(udf.params)
     for a, b in zip(jax.tree.leaves(g_new), jax.tree.leaves(g_ref)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=F32_ATOL * float(jnp.abs(b).max()) + 1e-7)
 
@@ -106,8 +106,10 @@ def test_fused_loss_and_its_parameter_gradient_match(layout):
     udf = _udf()
     s, q = _points(40, 5), _points(40, 6)
     t = jnp.abs(q[:, 0]) * 0.1
-    (l0, a0), g0 = jax.value_and_grad(udf_loss, has_aux=True)(udf.params, siren_for(config), config, s, q, t)
-    (l1, a1), g1 = jax.value_and_grad(fused_udf_loss, has_aux=True)(udf.params, config, s, q, t, layout)
+    ref = jax.jit(jax.value_and_grad(lambda p, *a: udf_loss(p, siren_for(config), config, *a), has_aux=True))
+    new = jax.jit(jax.value_and_grad(lambda p, *a: fused_udf_loss(p, config, *a, layout), has_aux=True))
+    (l0, a0), g0 = ref(udf.params, s, q, t)
+    (l1, a1), g1 = new(udf.params, s, q, t)
     np.testing.assert_allclose(np.asarray(a1), np.asarray(a0), rtol=1e-5)
     for a, b in zip(jax.tree.leaves(g1), jax.tree.leaves(g0)):
         np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-4 * float(jnp.abs(b).max()))
