@@ -142,6 +142,7 @@ class Context:
     def __init__(self, quick: bool, out: Path, tag: str | None, budget_s: float, seed: int = 0):
         self.quick, self.out, self.tag, self.budget_s, self.seed = quick, out, tag, budget_s, seed
         self.started = time.perf_counter()
+        self.name = None
 
     def elapsed(self) -> float:
         return time.perf_counter() - self.started
@@ -152,6 +153,13 @@ class Context:
     def log(self, msg: str) -> None:
         print(f"[{self.elapsed():7.1f} s] {msg}", flush=True)
 
+    def save_partial(self, payload: dict) -> None:
+        """Writes what the part has so far (status "incomplete"): a part killed at its timeout
+        keeps its finished measurements."""
+        if self.name:
+            _write_json(self.out / f"{self.name}.json", dict(payload, part=self.name, status="incomplete",
+                                                              wall_s=self.elapsed()))
+
 
 def _jax_env() -> dict:
     import jax
@@ -159,7 +167,7 @@ def _jax_env() -> dict:
     dev = jax.devices()[0]
     env = {"python": platform.python_version(), "jax": jax.__version__, "backend": jax.default_backend(),
            "device": str(dev), "device_kind": getattr(dev, "device_kind", None),
-           "xla_flags": os.environ.get("XLA_FLAGS", ""), "date_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime())}
+           "xla_flags": os.environ.get("XLA_FLAGS", ""), "label": os.environ.get("GPU_ALL_LABEL", ""), "date_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime())}
     for mod in ("jaxlib", "flax", "optax", "numpy"):
         try:
             env[mod] = __import__(mod).__version__
@@ -443,6 +451,7 @@ def part_udf_fused(ctx: Context) -> dict:
             rows.append(row)
             for metric in ("steps_per_s", "train_s", "compile_s", "heldout_mae_training_distribution"):
                 summary.append([f"udf {label}", metric, row[metric], ""])
+            ctx.save_partial({"rows": rows, "errors": errors, "summary": summary})
         except Exception as err:  # noqa: BLE001
             errors[label] = f"{type(err).__name__}: {err}"[:2000]
             ctx.log(f"  {label} failed: {errors[label][:300]}")
@@ -494,6 +503,7 @@ def part_udf_torch(ctx: Context) -> dict:
             summary.append([f"udf torch {mode}", "error", row["error"][:80], ""])
         row["wall_s"] = time.perf_counter() - t0
         rows.append(row)
+        ctx.save_partial({"rows": rows, "summary": summary})
         if device.type == "cuda":
             torch.cuda.empty_cache()
     return {"env": _jax_env(), "torch": torch.__version__, "device": str(device), "config": config.to_dict(),
@@ -587,6 +597,7 @@ def part_policy_ours(ctx: Context) -> dict:
                 s = _in_scan_jax(policy, ctx, label)
                 in_scan.append(s)
                 summary.append([f"policy ours {label}", "in-scan step", s["best_us"], "us"])
+            ctx.save_partial({"rows": rows, "in_scan": in_scan, "errors": errors, "summary": summary})
         except Exception as err:  # noqa: BLE001
             errors[label] = f"{type(err).__name__}: {err}"[:2000]
             ctx.log(f"  {label} failed: {errors[label][:300]}")
@@ -710,6 +721,7 @@ def part_policy_torch_compile(ctx: Context) -> dict:
             got = _policy_rows_torch(step, ctx, label, [batch], device, goal)
             rows += got
             summary += [[f"policy torch {label}", f"B={r['batch']}", r["state_steps_per_s"], "state-steps/s"] for r in got]
+            ctx.save_partial({"rows": rows, "errors": errors, "summary": summary})
         except Exception as err:  # noqa: BLE001
             errors[f"B={batch}"] = f"{type(err).__name__}: {err}"[:2000]
             ctx.log(f"  torch compile B={batch} failed: {errors[f'B={batch}'][:300]}")
@@ -757,6 +769,7 @@ def part_arm(ctx: Context) -> dict:
                         f"first call {first:.1f} s, compile {row['compile_s']:.1f} s, new traces {row['new_traces']}")
                 summary += [[f"arm {label}", f"B={batch} arm-steps/s", row["arm_steps_per_s"], ""],
                             [f"arm {label}", f"B={batch} compile s", row["compile_s"], "s"]]
+                ctx.save_partial({"rows": rows, "errors": errors, "summary": summary})
             except Exception as err:  # noqa: BLE001
                 errors[f"{label} B={batch}"] = f"{type(err).__name__}: {err}"[:2000]
                 ctx.log(f"  arm {label} B={batch} failed: {errors[f'{label} B={batch}'][:300]}")
@@ -816,6 +829,14 @@ def part_selftest_error(ctx: Context) -> dict:
     raise RuntimeError("selftest_error: this part fails on purpose")
 
 
+@part("selftest_timeout", 5, "saves one row, then outlives its timeout (checks that finished rows are kept)")
+def part_selftest_timeout(ctx: Context) -> dict:
+    rows = [{"variant": "kept", "value": 1.0}]
+    ctx.save_partial({"rows": rows, "summary": [["selftest", "kept", 1.0, ""]]})
+    time.sleep(600)
+    return {"rows": rows}
+
+
 # --- running parts ---------------------------------------------------------------------------
 
 def _json_default(o):
@@ -856,6 +877,7 @@ def run_one(name: str, out: Path, quick: bool, budget_s: float) -> dict:
     record = {"part": name, "quick": quick, "xla_flags": os.environ.get("XLA_FLAGS", ""), "tag": tag,
               "started_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime())}
     ctx = Context(quick, out, tag, budget_s)
+    ctx.name = name
     ctx.log(f"part {name} ({PARTS.get(base, {}).get('description', '?')})")
     try:
         if base not in PARTS:
@@ -903,7 +925,13 @@ def run_subprocess(name: str, out: Path, quick: bool, timeout_s: float) -> dict:
         tail = (err.stderr or b"")[-4000:].decode(errors="replace") if isinstance(err.stderr, bytes) else str(err.stderr or "")[-4000:]
     if path.exists():
         try:
-            return json.loads(path.read_text())
+            rec = json.loads(path.read_text())
+            if rec.get("status") == "incomplete":
+                rec["status"] = "partial"
+                rec["error"] = f"the part ended (rc {rc}) before finishing; the rows it finished are kept"
+                rec["stderr_tail"] = tail
+                _write_json(path, rec)
+            return rec
         except json.JSONDecodeError:
             pass
     record = {"part": name, "status": "error", "error": f"subprocess ended (rc {rc}) without writing its JSON",
@@ -983,10 +1011,13 @@ def main(argv=None) -> list[dict]:
     parser.add_argument("--budget-s", type=float, default=530.0, help="wall-clock budget of the whole run")
     parser.add_argument("--bundle", type=Path, default=None, help="also pack the JSON files and the table into this .tar.gz")
     parser.add_argument("--xla-flags", default=None, help="extra XLA_FLAGS for this process (read before jax starts)")
+    parser.add_argument("--label", default=None, help="provenance recorded in every JSON, e.g. the commit (no git on the device)")
     parser.add_argument("--list", action="store_true", help="list the parts and groups and exit")
     parser.add_argument("--run-one", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--part-budget-s", type=float, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.label:
+        os.environ["GPU_ALL_LABEL"] = args.label
     if args.xla_flags and "jax" in sys.modules and args.xla_flags not in os.environ.get("XLA_FLAGS", ""):
         print("warning: --xla-flags given after jax was imported; they may not apply", file=sys.stderr)
     import vger_jax  # noqa: F401  (the project's XLA flags before jax starts)
@@ -1001,7 +1032,7 @@ def main(argv=None) -> list[dict]:
     if args.run_one:
         return [run_one(args.run_one, args.out, args.quick, args.part_budget_s or args.budget_s)]
 
-    names = expand(args.part or [n for n in PARTS if n != "selftest_error"])
+    names = expand(args.part or [n for n in PARTS if not n.startswith("selftest")])
     start = time.perf_counter()
     records = []
     for name in names:

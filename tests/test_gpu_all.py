@@ -50,6 +50,13 @@ def test_a_part_in_its_own_process(tmp_path):
     assert rec["status"] == "ok" and (tmp_path / "env.json").is_file()
 
 
+@pytest.mark.slow
+def test_a_part_past_its_timeout_keeps_its_finished_rows(tmp_path):
+    rec = gpu_all.run_subprocess("selftest_timeout", tmp_path, quick=True, timeout_s=30)
+    assert rec["status"] == "partial" and rec["rows"] == [{"variant": "kept", "value": 1.0}]
+    assert "before finishing" in rec["error"]
+
+
 def test_ratios_from_records():
     records = [
         {"part": "policy_ours", "rows": [{"variant": "library highest", "batch": 1024, "state_steps_per_s": 3e6},
