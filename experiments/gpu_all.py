@@ -746,10 +746,15 @@ def part_arm(ctx: Context) -> dict:
     sizes = [8, 6, 32] if ctx.quick else [16384, 12000, 65536]  # 12000 shares 16384's compile
     steps = 3 if ctx.quick else 100
     rows, errors, summary = [], {}, []
-    for label, make_field in (("library field", lambda: _paper_udf(ctx)), ("fused field", lambda: fused_udf(_paper_udf(ctx)))):
+    variants = (("library field", lambda: _paper_udf(ctx), sizes), ("fused field", lambda: fused_udf(_paper_udf(ctx)), sizes),
+                ("fused field tf32x3 (not highest)", lambda: fused_udf(_paper_udf(ctx, "tf32x3")), sizes[:1]))
+    for label, make_field, batches in variants:
+        if "tf32x3" in label and _backend() == "cpu":
+            errors[label] = "skipped: multi-pass dot algorithms are not supported by XLA:CPU"
+            continue
         policy = make_policy(make_field(), jnp.array([0.4, 0.2, 0.4]), config=PolicyConfig(gain=2.0, max_speed=0.5))
         controller = make_controller(policy, ArmConfig(avoidance="whole_arm"))
-        for batch in sizes:
+        for batch in batches:
             if ctx.left() < 40:
                 errors[f"{label} B={batch}"] = "skipped: part time budget spent"
                 continue

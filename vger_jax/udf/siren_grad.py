@@ -178,6 +178,13 @@ def _fused_normalized_jvp(omega0, output, precision, primals, tangents):
 _fused_normalized.defjvp(_fused_normalized_jvp, symbolic_zeros=True)
 
 
+def fused_siren_apply(config, params: dict, xn: jax.Array) -> jax.Array:
+    """The SIREN that ``config`` (a ``UDFConfig``) describes at normalised points xn (..., 3),
+    with the explicit pass behind its JVP: a drop-in for ``siren_for(config).apply({"params":
+    params}, xn)`` (the hook for ``UDF.normalized``)."""
+    return _fused_normalized(float(config.omega0), config.output, config.matmul_precision, params, xn)
+
+
 @struct.dataclass
 class FusedUDF:
     """A ``UDF`` (same parameters, frame and config) whose value and gradient come from
@@ -190,8 +197,7 @@ class FusedUDF:
         return self.udf.config
 
     def normalized(self, xn: jax.Array) -> jax.Array:
-        c = self.udf.config
-        return _fused_normalized(float(c.omega0), c.output, c.matmul_precision, self.udf.params, xn)
+        return fused_siren_apply(self.udf.config, self.udf.params, xn)
 
     def __call__(self, x: jax.Array) -> jax.Array:
         x = jnp.asarray(x)
@@ -266,5 +272,5 @@ def policy_flops_per_state_step(width: int = 256, hidden_layers: int = 3) -> dic
             "flops_per_state_step_excluding_trig": total, "trig_evaluations_per_state_step": siren["trig_evaluations"]}
 
 
-__all__ = ["FusedUDF", "fused_udf", "fused_udf_loss", "make_fused_train_chunk", "policy_flops_per_state_step",
+__all__ = ["FusedUDF", "fused_siren_apply", "fused_udf", "fused_udf_loss", "make_fused_train_chunk", "policy_flops_per_state_step",
            "sincos", "siren_flops", "siren_forward", "siren_layers", "siren_value_and_grad"]
