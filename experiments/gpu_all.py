@@ -392,9 +392,13 @@ def _chunk_loop(points_np, config, chunk_fn, ctx: Context, label: str) -> dict:
     row = {"variant": label, "steps": total, "compile_s": compile_s, "first_chunk_sample_and_targets_s": prep_s,
            "train_s": train_s, "steps_per_s": total / train_s, "final_losses": hist[-1].tolist(),
            "nn_backend": backend}
-    row.update(_accuracy(state.params, config, points_np))
+    try:
+        row.update(_accuracy(state.params, config, points_np))
+    except Exception as err:  # noqa: BLE001  (keep the timings when only the accuracy fails)
+        row.update({"heldout_mae_training_distribution": None, "accuracy_error": f"{type(err).__name__}: {err}"[:2000]})
+    mae = row["heldout_mae_training_distribution"]
     ctx.log(f"  {label}: {row['steps_per_s']:.0f} steps/s, train {train_s:.2f} s, compile {compile_s:.2f} s, "
-            f"MAE {row['heldout_mae_training_distribution']:.4f}")
+            f"MAE {mae if mae is None else round(mae, 4)}")
     return row
 
 
