@@ -15,6 +15,7 @@ trace). ``make_rollout(..., compile=True)`` compiles the step.
 
 from __future__ import annotations
 
+import math
 from typing import Callable
 
 import torch
@@ -43,8 +44,7 @@ def modulated_velocity(x: torch.Tensor, f: torch.Tensor, df: torch.Tensor, goal:
     ok = n > 1e-12
     u = torch.where(ok, df / torch.where(ok, n, torch.ones_like(n)), torch.zeros_like(df))
     f_pos = torch.clamp(f, min=0.0)
-    w = torch.sigmoid(torch.log(torch.tensor(k, dtype=x.dtype, device=x.device)) - 4.0 * torch.log(f_pos + eps)
-                      - beta * f_pos)
+    w = torch.sigmoid(math.log(k) - 4.0 * torch.log(f_pos + eps) - beta * f_pos)  # a Python float: no copy per step
     g = base_velocity(x, goal, gain, max_speed)
     return g - (w * (u * g).sum(-1))[..., None] * u
 
