@@ -4,8 +4,10 @@
 
 UPSTREAM holds source checkouts: stable-virtual-camera/ (package seva), dust3r/ (with its
 croco/ submodule), vggt/, Depth-Anything-V2/. Needs a CUDA GPU, torch, and the upstream
-packages' pip dependencies — for Seva these include gradio, which ``seva/sampling.py`` imports
-(``--extra-site`` is appended to sys.path for wheels installed with ``pip install --target``).
+packages' pip dependencies (``--extra-site`` is appended to sys.path for wheels installed with
+``pip install --target``) — except gradio, which ``seva/sampling.py`` imports only for its GUI's
+progress-bar annotations: the Seva adapter stands in for it (docs/ADAPTERS.md). A small Seva
+config: ``--only seva --seva-steps 4``.
 
 For each model the script builds the upstream network with random weights, writes it in
 the file layout of the released checkpoint (Seva: modelv1.1.safetensors + a diffusers VAE

@@ -21,9 +21,12 @@ and ``generate`` import torch and ``seva`` and need a CUDA GPU (``seva.eval.do_s
 
 from __future__ import annotations
 
+import contextlib
+import importlib.util
 import logging
 import math
 import os
+import sys
 import tempfile
 import types
 import warnings
@@ -61,8 +64,8 @@ CLIP_MODEL = "ViT-H-14"  # seva.modules.conditioner.CLIPConditioner, tag laion2b
 
 SEVA_INSTALL = (
     "git clone https://github.com/Stability-AI/stable-virtual-camera && pip install -e stable-virtual-camera "
-    "(torch >= 2.6; this is NOT the unrelated PyPI package named 'seva'; its dependencies include gradio, which "
-    "seva.sampling imports at module level); or pass repo=<clone> with those dependencies installed"
+    "(torch >= 2.6; this is NOT the unrelated PyPI package named 'seva'; gradio, which seva.sampling imports for "
+    "its GUI, may be left out: the adapter stands in for it); or pass repo=<clone> with those dependencies installed"
 )
 SEVA_HOW_TO_GET = (
     "accept the licence at https://huggingface.co/stabilityai/stable-virtual-camera, then "
@@ -163,6 +166,58 @@ def seva_frames_to_video(frames: np.ndarray, input_image: np.ndarray, cameras: C
     return Video(frames=frames, cameras=cameras, synthetic=False, source=source)
 
 
+# --------------------------------------------------------------------------- gradio
+
+
+class _GradioProgressStandIn:
+    """``gradio.Progress`` as Seva's sampler sees it without gradio: a type for its
+    annotations (``global_pbar: gr.Progress | None``). The adapter passes no progress bar, so
+    nothing constructs one; if anything does, it says why it cannot."""
+
+    def __init__(self, *args, **kwargs):
+        raise RuntimeError(
+            "gradio is not installed: vger_jax's Seva adapter put a stand-in for it in sys.modules "
+            "while importing seva (seva.sampling only names gr.Progress in annotations); a gradio "
+            "progress bar cannot be made. Install gradio to use Seva's GUI."
+        )
+
+
+def make_gradio_stand_in() -> types.ModuleType:
+    """A module named ``gradio`` holding only ``Progress`` (``_GradioProgressStandIn``),
+    marked ``__vger_stand_in__ = True``."""
+    module = types.ModuleType("gradio", "vger_jax stand-in for gradio while seva imports (no GUI)")
+    module.Progress = _GradioProgressStandIn
+    module.__vger_stand_in__ = True
+    return module
+
+
+@contextlib.contextmanager
+def gradio_stand_in():
+    """While seva's modules import: if gradio cannot be imported, a stand-in module is put in
+    ``sys.modules["gradio"]`` and taken out again afterwards (seva.sampling keeps its
+    reference as ``gr``; nothing else in the process sees a fake gradio). ``seva/sampling.py``
+    imports gradio at module level only for ``gr.Progress`` in two annotations (the GUI's
+    progress bar, ``global_pbar``, None unless the GUI runs); upstream code is not edited.
+    A real gradio, when installed, is used as is."""
+    present = "gradio" in sys.modules and sys.modules["gradio"] is not None
+    if present or importlib.util.find_spec("gradio") is not None:
+        yield False
+        return
+    previous = sys.modules.get("gradio", _MISSING)
+    sys.modules["gradio"] = make_gradio_stand_in()
+    log.info("gradio is not installed; a stand-in serves seva.sampling's annotations")
+    try:
+        yield True
+    finally:
+        if previous is _MISSING:
+            sys.modules.pop("gradio", None)
+        else:
+            sys.modules["gradio"] = previous
+
+
+_MISSING = object()
+
+
 # --------------------------------------------------------------------------- model
 
 
@@ -260,7 +315,8 @@ class SevaGenerator:
             "conditioner": "seva.modules.conditioner",
             "sampling": "seva.sampling",
         }
-        mods = {k: import_module(v, install=SEVA_INSTALL, repo=self.repo) for k, v in names.items()}
+        with gradio_stand_in():
+            mods = {k: import_module(v, install=SEVA_INSTALL, repo=self.repo) for k, v in names.items()}
         return types.SimpleNamespace(torch=torch, **mods)
 
     def load(self) -> types.SimpleNamespace:
