@@ -1,6 +1,10 @@
-"""Shared fixtures. Importing vger_jax first sets the CPU XLA flag before jax initialises."""
+"""Shared fixtures. The test process runs the arm too, so MJX's CPU XLA flag is set first,
+before jax initialises (``vger_jax._env``; a policy-only process goes without it)."""
 
 import vger_jax  # noqa: F401  (must precede any jax import in the tests)
+from vger_jax._env import configure_xla_flags
+
+configure_xla_flags(arm=True)
 
 import jax
 import numpy as np

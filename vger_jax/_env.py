@@ -1,11 +1,15 @@
 """Process-level set-up that must happen before jax or open3d is first imported.
 
-Two facts measured on the project's CPU machines (PAPER_NOTES §6):
+Two facts measured on the project's CPU machines (PAPER_NOTES §6, BENCHMARKS.md "CPU policy"):
 
-* XLA's CPU fusion emitters make MJX kinematics ~300x slower and its compiles minutes long
-  with jax >= 0.7; ``--xla_cpu_use_fusion_emitters=false`` restores the expected speed. The
-  flag is read once, when jax initialises its CPU backend, so it is set here, on import of
-  ``vger_jax``, unless the user already chose a value.
+* XLA's CPU fusion emitters make MJX kinematics pathologically slow with jax >= 0.7 (still at
+  jax/jaxlib 0.10.2: Panda whole-arm rollouts at 7-57 arm-steps/s with first calls of 40-130 s,
+  against thousands with the flag); ``--xla_cpu_use_fusion_emitters=false`` restores the
+  expected speed. The same flag makes the SIREN policy ~1.5x slower. So it is set only in
+  processes that run the arm: ``configure_xla_flags(arm=True)`` is called when
+  ``vger_jax.arm`` is imported (and by ``run_pipeline`` with ``arm=True``), which is in time
+  whenever that happens before jax initialises its CPU backend (the flag is read once, then);
+  otherwise a warning says how to get it. ``import vger_jax`` alone no longer sets it.
 * open3d's Linux wheels link ``libusb-1.0.so.0``, which a fresh machine lacks. The
   ``libusb-package`` wheel ships that library; loading it with ``RTLD_GLOBAL`` before open3d
   lets open3d import without any system package.
@@ -32,23 +36,30 @@ def _jaxlib_knows_the_flag() -> bool:
     return (major, minor) < (0, 11)
 
 
-def configure_xla_flags() -> bool:
-    """Adds the CPU XLA flag to ``XLA_FLAGS`` unless set or unknown to the installed jaxlib;
-    returns whether it is in effect."""
+def configure_xla_flags(arm: bool = False) -> bool:
+    """Returns whether the MJX flag (``CPU_XLA_FLAG``) is in effect for this process.
+
+    ``arm=False`` (``import vger_jax``): changes nothing. ``arm=True`` (the arm stage): adds the
+    flag to ``XLA_FLAGS`` unless the user chose a value for it or the installed jaxlib does not
+    know it (jaxlib >= 0.11 aborts on it); if jax's backend is already initialised the flag
+    comes too late for this process, and a RuntimeWarning says so.
+    """
     flags = os.environ.get("XLA_FLAGS", "")
-    if "xla_cpu_use_fusion_emitters" not in flags:
-        if not _jaxlib_knows_the_flag():
-            return False
-        os.environ["XLA_FLAGS"] = (flags + " " + CPU_XLA_FLAG).strip()
-        if "jax" in sys.modules and _jax_backends_initialised():
-            warnings.warn(
-                "jax was initialised before vger_jax was imported, so XLA_FLAGS="
-                f"{CPU_XLA_FLAG} came too late for this process; MJX on the CPU will be slow. "
-                "Import vger_jax first, or export the flag before starting Python.",
-                RuntimeWarning,
-                stacklevel=3,
-            )
-            return False
+    if "xla_cpu_use_fusion_emitters" in flags:
+        return CPU_XLA_FLAG in flags.split()
+    if not arm or not _jaxlib_knows_the_flag():
+        return False
+    if "jax" in sys.modules and _jax_backends_initialised():
+        warnings.warn(
+            "jax initialised its backend before the arm stage was imported, so XLA_FLAGS="
+            f"{CPU_XLA_FLAG} comes too late for this process and MJX on the CPU will be very slow. "
+            "Import vger_jax.arm before any jax computation, run the arm in its own process "
+            "(`vger arm`), or export the flag before starting Python.",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+        return False
+    os.environ["XLA_FLAGS"] = (flags + " " + CPU_XLA_FLAG).strip()
     return True
 
 

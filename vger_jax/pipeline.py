@@ -853,7 +853,12 @@ class Pipeline:
 def run_pipeline(image: str | os.PathLike | None, out: str | os.PathLike, settings: RunSettings | None = None, *,
                  progress: bool = True, log: Callable[[str], None] = print) -> dict:
     """Runs (or resumes) the whole pipeline into ``out``; returns the manifest (see the module docstring)."""
-    return Pipeline(out, settings or RunSettings(), image=image, progress=progress, log=log).run_all()
+    settings = settings or RunSettings()
+    if settings.arm:  # MJX's CPU flag, before the UDF fit initialises jax (vger_jax._env)
+        from vger_jax._env import configure_xla_flags
+
+        configure_xla_flags(arm=True)
+    return Pipeline(out, settings, image=image, progress=progress, log=log).run_all()
 
 
 def summarize_run(manifest: dict, out: str | os.PathLike) -> str:

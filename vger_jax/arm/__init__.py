@@ -9,7 +9,11 @@ metrics; ``compare_avoidance`` / ``place_base`` whole-arm vs end-effector-only c
 exact geometry; ``arm_command`` the body of ``vger arm``.
 """
 
-from vger_jax.arm.command import arm_command, summarize_arm
+from vger_jax._env import configure_xla_flags as _configure_xla_flags
+
+_configure_xla_flags(arm=True)  # MJX needs it on the CPU; in time if jax has not computed yet
+
+from vger_jax.arm.command import arm_command, summarize_arm  # noqa: E402
 from vger_jax.arm.control import (
     AVOIDANCE,
     ArmConfig,

@@ -1,0 +1,54 @@
+"""MJX's CPU XLA flag is confined to processes that run the arm (vger_jax._env)."""
+
+import subprocess
+import sys
+
+import pytest
+
+
+def _run(code: str, env_flags: str | None = None) -> list[str]:
+    prefix = "import os; " + (f"os.environ['XLA_FLAGS'] = {env_flags!r}; " if env_flags is not None
+                              else "os.environ.pop('XLA_FLAGS', None); ")
+    done = subprocess.run([sys.executable, "-W", "always", "-c", prefix + code], capture_output=True, text=True, check=True)
+    return done.stdout.split() + (["WARNED"] if "comes too late" in done.stderr else [])
+
+
+def test_the_arm_stage_sets_the_flag_before_jax_computes():
+    out = _run("import vger_jax; a = os.environ.get('XLA_FLAGS', ''); import vger_jax.arm; "
+               "import jax; jax.numpy.zeros(1).block_until_ready(); "
+               "print(repr(a), os.environ['XLA_FLAGS'])")
+    assert out == ["''", "--xla_cpu_use_fusion_emitters=false"]
+
+
+def test_too_late_is_said_and_a_user_choice_kept():
+    out = _run("import vger_jax, jax; jax.numpy.zeros(1).block_until_ready(); import vger_jax.arm; "
+               "print('xla_cpu_use_fusion_emitters' in os.environ.get('XLA_FLAGS', ''))")
+    assert out == ["False", "WARNED"]
+    out = _run("import vger_jax.arm; print(os.environ['XLA_FLAGS'])", env_flags="--xla_cpu_use_fusion_emitters=true")
+    assert out == ["--xla_cpu_use_fusion_emitters=true"]
+
+
+def test_run_pipeline_with_the_arm_sets_it(monkeypatch):
+    import importlib.metadata
+
+    from vger_jax import _env, pipeline
+
+    monkeypatch.delenv("XLA_FLAGS", raising=False)
+    monkeypatch.setattr(importlib.metadata, "version", lambda name: "0.10.2")
+    monkeypatch.setattr(_env, "_jax_backends_initialised", lambda: False)
+
+    class Stub:
+        def __init__(self, *args, **kwargs):
+            pass
+
+        def run_all(self):
+            return {}
+
+    monkeypatch.setattr(pipeline, "Pipeline", Stub)
+    pipeline.run_pipeline(None, "unused", pipeline.RunSettings(scene="table"))
+    assert "xla_cpu_use_fusion_emitters" not in __import__("os").environ.get("XLA_FLAGS", "")
+    with pytest.raises(pipeline.PipelineError):  # the arm needs a synthetic scene; settings check first
+        pipeline.RunSettings(arm=True)
+    settings = pipeline.RunSettings(scene="table", arm=True)
+    pipeline.run_pipeline(None, "unused", settings)
+    assert "xla_cpu_use_fusion_emitters=false" in __import__("os").environ["XLA_FLAGS"]
