@@ -3,6 +3,7 @@
     python experiments/trajectory_table.py --out results/trajectories                    # full (CPU: UDF preset "quick")
     python experiments/trajectory_table.py --out results/trajectories --udf-preset paper # the paper's 16 000 steps
     python experiments/trajectory_table.py --out /tmp/traj --quick --scenes table        # tests
+    python experiments/trajectory_table.py --out results/traj_paper --preset paper       # paper protocol, 3 seeds
 
 For each scene and each structure — the single-view baseline (smeared depth), single-view
 exact depth, multi-view fusion of K = 10 frames, and the ground-truth points themselves — two
@@ -12,6 +13,15 @@ policy is rolled out on each from jittered copies of the scene's starts and comp
 the rollouts on the exact geometry: discrete Fréchet distance / |start - goal|, success
 (goal reached without entering the true solid) and collision rates.
 Writes trajectories.json, trajectories.md, trajectories_<scene>.npz and PNG figures. SYNTHETIC.
+
+``--preset paper``: the paper's protocol at its UDF recipe (``UDFConfig.paper`` with the
+project's far queries, ``far_fraction`` 0.25, unless ``--udf-far 0``), seeds 0 1 2 (``--seeds``),
+structures ground truth / fusion (VGER) / smeared single view (DA-V2 stand-in) (``--baselines``:
+also the VGGT and DUSt3R single-view stand-ins); DFD against the exact-geometry rollouts and
+against the rollouts on the ground-truth structure's UDF; bootstrap 95 % intervals; the paper's
+Table 2 beside. Same files and summary as ``gpu_paper.part_paper_experiments`` (which does this
+on a GPU without open3d, from ``make_paper_clouds.py``'s NPZ): ``paper/trajectories_<scene>_s<seed>.json``,
+``paper/trajectories_paper.json`` and ``.md``. At 16 000 steps a fit takes ~40 min on a 2-core CPU.
 """
 
 from __future__ import annotations
@@ -57,7 +67,13 @@ def main(argv=None) -> dict:
                         help="points of the 'cloud' field (default: the UDF's |P|)")
     parser.add_argument("--no-figures", action="store_true")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--preset", default="default", choices=["default", "paper"])
+    parser.add_argument("--seeds", type=int, nargs="+", default=None, help="--preset paper: seeds (default 0 1 2)")
+    parser.add_argument("--baselines", action="store_true", help="--preset paper: + VGGT/DUSt3R single-view stand-ins")
+    parser.add_argument("--udf-far", type=float, default=0.25, choices=[0.0, 0.25], help="--preset paper: far_fraction")
     args = parser.parse_args(argv)
+    if args.preset == "paper":
+        return paper_preset(args)
     watch = Stopwatch()
     commit = git_commit()  # now, not at the end: others may commit while this runs
 
@@ -137,6 +153,61 @@ def main(argv=None) -> dict:
     write_results(args.out, "trajectories", payload, _markdown(payload))
     print(f"wrote {args.out}/trajectories.json and .md in {payload['wall_s']:.1f} s")
     return payload
+
+
+def paper_preset(args) -> dict:
+    """The paper's protocol (see the module docstring); resumable per (scene, seed)."""
+    import gpu_paper
+    from make_paper_clouds import DEFAULT_STRUCTURES, STAND_INS, reconstruct_structure
+
+    from vger_jax.cloud import PointCloud
+    from vger_jax.scenes import benchmark as bench
+    from vger_jax.udf import fit_udf
+
+    watch = Stopwatch()
+    out = args.out / "paper"
+    out.mkdir(parents=True, exist_ok=True)
+    seeds = args.seeds or [0, 1, 2]
+    structures = list(DEFAULT_STRUCTURES) + (list(STAND_INS) if args.baselines else [])
+    template = gpu_paper.recipe(args.quick, nn_backend="auto")
+    if args.udf_steps is not None:
+        template = template.replace(steps=args.udf_steps)
+    if args.udf_points is not None:
+        template = template.replace(n_points=args.udf_points)
+    traj = bench.TrajectorySettings.quick() if args.quick else bench.TrajectorySettings()
+    for seed in seeds:
+        settings = (bench.BenchmarkSettings.quick if args.quick else bench.BenchmarkSettings)(seed=seed)
+        for name in args.scenes:
+            path = out / f"trajectories_{name}_s{seed}.json"
+            if path.exists():
+                continue
+            t0 = Stopwatch()
+            case = bench.prepare_case(name, settings)
+            rows = {}
+            for m in structures:
+                cfg = template.replace(seed=seed, far_fraction=args.udf_far)
+                fit = fit_udf(PointCloud(points=reconstruct_structure(case, m, settings), source=f"{name}: {m}"), cfg,
+                              progress=False)
+                points_n = fit.transform.to_normalized(fit.training_points.astype(np.float64)).astype(np.float32)
+                job = gpu_paper.FitJob(f"{name}/{m}/seed{seed}", points_n, fit.transform.center, fit.transform.scale, seed,
+                                       cfg.output, cfg.far_fraction)
+                info = {"finite": bool(np.all(np.isfinite(fit.history))), "losses": gpu_paper.loss_summary(fit.history),
+                        "timings": fit.report["timings"], "n_points": int(len(points_n))}
+                rows[m] = (fit.udf, info, job)
+            arrays = {f"s{seed}/gt_center": np.asarray(case.similarity.center), f"s{seed}/gt_scale": np.asarray(case.similarity.scale)}
+            payload = gpu_paper._scene_rollouts(name, seed, arrays, rows, traj, template.replace(far_fraction=args.udf_far))
+            payload["wall_s"] = t0()
+            gpu_paper._write(path, payload)
+            print(f"{name} seed {seed}: " + ", ".join(
+                f"{k} {np.mean(v.get('dfd_vs_ground_truth_udf', [np.nan])):.3f}" for k, v in payload["fields"].items())
+                  + f" ({payload['wall_s']:.0f} s)", flush=True)
+    summary = gpu_paper.summarize_paper(out, structures)
+    summary.update(recipe=template.replace(far_fraction=args.udf_far).to_dict(), wall_s=watch(), not_run=[], failed=[],
+                   mode="quick" if args.quick else "full")
+    gpu_paper._write(out / "trajectories_paper.json", summary)
+    (out / "trajectories_paper.md").write_text(gpu_paper.paper_markdown(summary))
+    print(f"wrote {out}/trajectories_paper.json and .md in {summary['wall_s']:.0f} s")
+    return summary
 
 
 def _markdown(payload: dict) -> str:
