@@ -354,6 +354,12 @@ def _write(path: Path, payload: dict) -> None:
     atomic_write_json(path, payload)
 
 
+def _write_text(path: Path, text: str) -> None:
+    from vger_jax.storage import atomic_write_text
+
+    atomic_write_text(path, text)
+
+
 def _provenance() -> dict:
     import jax
 
@@ -466,7 +472,7 @@ def part_udf_ablation(out_dir, quick: bool = False, *, seeds=SEEDS, precisions=P
     summary = summarize_ablation(groups)
     summary["wall_s"] = time.perf_counter() - t_start
     _write(out / "ablation_summary.json", summary)
-    (out / "ablation_summary.md").write_text(ablation_markdown(summary))
+    _write_text(out / "ablation_summary.md", ablation_markdown(summary))
     return {"part": "udf_ablation", "status": summary["status"], "winners": summary.get("winners"),
             "best_mae_training_distribution": summary.get("best_mae_training_distribution"),
             "json": str(out / "ablation_summary.json"), "wall_s": summary["wall_s"]}
@@ -642,7 +648,7 @@ def part_paper_experiments(out_dir, quick: bool = False, *, clouds_dir: str | Pa
                    failed=failed, wall_s=time.perf_counter() - t_start, recipe=template.replace(far_fraction=far_fraction,
                                                                                                 output=output).to_dict())
     _write(out / "trajectories_paper.json", summary)
-    (out / "trajectories_paper.md").write_text(paper_markdown(summary))
+    _write_text(out / "trajectories_paper.md", paper_markdown(summary))
     return {"part": "paper_experiments", "status": "ok" if not failed and not skipped else "partial",
             "units_done": len(done), "units_not_run": len(skipped), "units_failed": len(failed),
             "json": str(out / "trajectories_paper.json"), "wall_s": summary["wall_s"]}

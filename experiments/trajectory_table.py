@@ -205,7 +205,7 @@ def paper_preset(args) -> dict:
     summary.update(recipe=template.replace(far_fraction=args.udf_far).to_dict(), wall_s=watch(), not_run=[], failed=[],
                    mode="quick" if args.quick else "full")
     gpu_paper._write(out / "trajectories_paper.json", summary)
-    (out / "trajectories_paper.md").write_text(gpu_paper.paper_markdown(summary))
+    gpu_paper._write_text(out / "trajectories_paper.md", gpu_paper.paper_markdown(summary))
     print(f"wrote {out}/trajectories_paper.json and .md in {summary['wall_s']:.0f} s")
     return summary
 
