@@ -135,6 +135,9 @@ def arm(
         dynamics: Step MJX dynamics with servos tracking the commanded joint velocity.
         seed: Seed for the perturbed starts.
     """
+    from vger_jax._env import configure_xla_flags
+
+    configure_xla_flags(arm=True)  # MJX's CPU flag, before the UDF is loaded (vger_jax._env)
     from vger_jax.commands.arm import arm_command, summarize_arm
 
     metrics = arm_command(udf_dir, goal, out=out, q0=q0, batch=batch, model=model, base_position=base_position,

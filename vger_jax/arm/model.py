@@ -30,6 +30,8 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from vger_jax._env import configure_xla_flags
+
 MODELS_DIR = Path(__file__).resolve().parent / "models"
 MODELS = {
     "panda": "panda.xml",  # Franka Emika Panda, 7 DoF, DH kinematics, 16 link spheres
@@ -50,6 +52,7 @@ def import_mjx():
     import io
     import sys
 
+    configure_xla_flags(arm=True)  # MJX on the CPU needs it; in time if jax has not computed yet
     if "mujoco.mjx" not in sys.modules:
         with contextlib.redirect_stdout(io.StringIO()):
             from mujoco import mjx  # noqa: F401
@@ -229,6 +232,7 @@ def load_arm(name: str = "panda", base_position=(0.0, 0.0, 0.0), base_quat=(1.0,
     jax's default float, float64 under x64). Raises ArmModelError for an unknown name
     (the message lists the valid ones) or a non-finite / zero base pose.
     """
+    configure_xla_flags(arm=True)  # before this function's first jax computation (vger_jax._env)
     spec = arm_spec(name)
     dtype = dtype or jnp.result_type(float)
     position = np.asarray(base_position, np.float64)

@@ -238,7 +238,12 @@ def run_pipeline(image: str | os.PathLike | None, out: str | os.PathLike, settin
     ``settings`` default: ``RunSettings()`` (which needs a scene for the offline backends).
     One process at a time: a second run into the same folder fails at once (``RunFolderBusy``).
     """
-    return Pipeline(out, settings or RunSettings(), image=image, progress=progress, log=log).run_all()
+    settings = settings or RunSettings()
+    if settings.run_arm:  # MJX's CPU flag, before the UDF fit initialises jax (vger_jax._env)
+        from vger_jax._env import configure_xla_flags
+
+        configure_xla_flags(arm=True)
+    return Pipeline(out, settings, image=image, progress=progress, log=log).run_all()
 
 
 def summarize_run(manifest: dict, out: str | os.PathLike) -> str:
