@@ -12,6 +12,7 @@ import dataclasses
 import time
 from typing import Any, Callable, Mapping, Sequence
 
+from vger_jax.progress import ProgressFn
 from vger_jax.sweep.grid import Run, SweepSpace, group_runs
 
 OK = "ok"
@@ -109,51 +110,79 @@ def failed_group(group: Group, reason: str, metric_names: Sequence[str]) -> Grou
     return GroupResult(group.index, group.key, [r.index for r in group.runs], results, error=reason)
 
 
-def run_groups(groups: Sequence[Group], run_group: Callable[[Group], GroupResult], *, metric_names: Sequence[str],
+def run_groups(groups: Sequence[Group], run_group: Callable[..., GroupResult], *, metric_names: Sequence[str],
                finished: Callable[[Group], GroupResult | None] | None = None,
                on_done: Callable[[Group, GroupResult], None] | None = None, progress: bool = True,
-               desc: str = "sweep") -> list[GroupResult]:
+               desc: str = "sweep", progress_fn: ProgressFn | None = None, step_progress: bool = False,
+               step_progress_fn: Callable[[Group], ProgressFn | None] | None = None) -> list[GroupResult]:
     """Evaluates each group with ``run_group`` (skipping those ``finished`` returns a result for).
 
     An ``Exception`` from ``run_group`` fails that group's runs with the error as the reason;
     ``on_done(group, result)`` is called after each newly evaluated group (to store it).
-    """
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
 
-        bar = tqdm(total=len(groups), desc=desc, unit="group", dynamic_ncols=True)
+    Progress: ``progress_fn(groups done, groups)`` after each group and
+    ``progress_fn.set_description(text)`` where it has one; with ``progress`` and no
+    progress_fn, a ``vger_jax.progress.ProgressBar`` (quiet off a terminal). With
+    ``step_progress``, ``run_group(group, progress_fn=...)`` is called with the group's step
+    progress, reported from inside its compiled loop: ``step_progress_fn(group)``, or a second
+    bar (``progress`` only) that starts over for every group.
+    """
+    from vger_jax.progress import ProgressBar
+
+    owned = []
+    if progress_fn is None and progress:
+        progress_fn = ProgressBar(desc, unit="group")
+        owned.append(progress_fn)
+    if step_progress and step_progress_fn is None and progress:
+        steps_bar = ProgressBar(f"{desc}: steps", leave=False)
+        owned.append(steps_bar)
+
+        def step_progress_fn(group: Group) -> ProgressFn:
+            steps_bar.reset()
+            steps_bar.set_description(f"{desc}: group {group.index} steps")
+            return steps_bar
+
+    def describe(text: str) -> None:
+        if hasattr(progress_fn, "set_description"):
+            progress_fn.set_description(f"{desc} ({text})")
+
+    total = len(groups)
     out: list[GroupResult] = []
     try:
+        if progress_fn is not None:
+            progress_fn(0, total)
         for group in groups:
             previous = finished(group) if finished is not None else None
             if previous is not None:
                 out.append(previous)
-                if bar is not None:
-                    bar.set_postfix_str(f"group {group.index}: done earlier")
-                    bar.update(1)
+                describe(f"group {group.index}: done earlier")
+                if progress_fn is not None:
+                    progress_fn(len(out), total)
                 continue
-            if bar is not None:
-                bar.set_postfix_str(f"group {group.index}: {len(group.runs)} runs, compiling + running")
+            describe(f"group {group.index}: {len(group.runs)} runs, compiling + running")
             t0 = time.perf_counter()
             if not group.valid:
                 result = failed_group(group, "no valid configuration in this group", metric_names)
                 result.error = None
             else:
                 try:
-                    result = run_group(group)
+                    if step_progress:
+                        fn = step_progress_fn(group) if step_progress_fn is not None else None
+                        result = run_group(group, progress_fn=fn)
+                    else:
+                        result = run_group(group)
                 except Exception as err:  # recorded, not fatal: the other groups still run
                     result = failed_group(group, f"{type(err).__name__}: {err}", metric_names)
                     result.run_s = time.perf_counter() - t0
             if on_done is not None:
                 on_done(group, result)
             out.append(result)
-            if bar is not None:
-                n_ok = sum(r.status == OK for r in result.results)
-                bar.set_postfix_str(f"group {group.index}: {n_ok}/{len(result.results)} ok")
-                bar.update(1)
+            n_ok = sum(r.status == OK for r in result.results)
+            describe(f"group {group.index}: {n_ok}/{len(result.results)} ok")
+            if progress_fn is not None:
+                progress_fn(len(out), total)
     finally:
-        if bar is not None:
+        for bar in owned:
             bar.close()
     return out
 

@@ -24,6 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from vger_jax import progress
 from vger_jax.metrics.trajectory import clearance, goal_reached, path_length
 from vger_jax.numerics import safe_norm
 from vger_jax.policy.base import GoalAttractor
@@ -241,10 +242,50 @@ class PolicySweepInputs(NamedTuple):
     goals: Any
 
 
-def make_policy_evaluation(steps: int, integrator: str):
+def chunked_trajectories(policy, start, *, steps: int, dt, integrator: str, goal_tolerance,
+                         progress_fn: progress.ProgressFn | None = None, every: int | None = None):
+    """``rollout(policy, start, ...).trajectories`` (T+1, 3), reporting ``progress_fn(step,
+    steps)`` every ``every`` steps from inside the compiled loop.
+
+    The horizon runs as a ``vger_jax.progress.scan`` over chunks of ``every`` steps (after a
+    first shorter chunk where ``every`` does not divide ``steps``), each a ``rollout`` from
+    where the last one ended. That is the same trajectory: a rollout holds
+    still once within ``goal_tolerance`` of the goal, and a chunk that starts there holds
+    still from its step 0 — the same rule. progress_fn None: one ``rollout`` call.
+    """
+    if progress_fn is None:
+        return rollout(policy, start, steps=steps, dt=dt, integrator=integrator,
+                       goal_tolerance=goal_tolerance).trajectories
+    every = progress.default_every(steps) if every is None else int(every)
+    n_chunks, remainder = divmod(steps, every)
+    run = lambda x, n: rollout(policy, x, steps=n, dt=dt, integrator=integrator,
+                               goal_tolerance=goal_tolerance).trajectories[1:]
+    pieces, x = [start[None]], start
+    if remainder:  # first, so the last report comes from the last step of the loop (callbacks are unordered)
+        head = run(start, remainder)
+        pieces.append(head)
+        x = head[-1]
+        if not n_chunks:
+            progress.report(progress_fn, jnp.asarray(steps), steps, every=steps)
+    if n_chunks:
+        def chunk(x, _):
+            xs = run(x, every)
+            return xs[-1], xs
+
+        # The chunk scan counts chunks; the report is in steps.
+        per_chunk = lambda done, total: progress_fn(remainder + done * every, steps)
+        _, xs = progress.scan(chunk, x, None, n_chunks, progress_fn=per_chunk, every=1)
+        pieces.append(xs.reshape(n_chunks * every, 3))
+    return jnp.concatenate(pieces, 0)
+
+
+def make_policy_evaluation(steps: int, integrator: str, *, progress_fn: progress.ProgressFn | None = None,
+                           every: int | None = None):
     """``evaluate(field, inputs: PolicySweepInputs) -> metrics`` for one configuration: the
     metric policy around ``field`` with the configuration's gains, rolled out from every start
-    towards its goal for ``steps`` steps. Pure: ``jax.vmap`` it over ``inputs``."""
+    towards its goal for ``steps`` steps. Pure: ``jax.vmap`` it over ``inputs``.
+    progress_fn: ``progress_fn(step, steps)`` every ``every`` rollout steps, one call per step
+    for every start and configuration together (``chunked_trajectories``)."""
 
     def evaluate(field, inputs: PolicySweepInputs) -> dict:
         TRACE_COUNT[0] += 1  # trace-time side effect
@@ -255,8 +296,8 @@ def make_policy_evaluation(steps: int, integrator: str):
                               k=cast(h.k), beta=cast(h.beta), eps=cast(h.eps))
 
         def one(start, goal):
-            return rollout(policy.with_goal(goal), start, steps=steps, dt=h.dt, integrator=integrator,
-                           goal_tolerance=h.goal_tolerance).trajectories
+            return chunked_trajectories(policy.with_goal(goal), start, steps=steps, dt=h.dt, integrator=integrator,
+                                        goal_tolerance=h.goal_tolerance, progress_fn=progress_fn, every=every)
 
         traj = jax.vmap(one)(inputs.starts, inputs.goals)  # (B, T+1, 3)
         finite = jnp.all(jnp.isfinite(traj), axis=(1, 2))
@@ -280,12 +321,14 @@ def make_policy_evaluation(steps: int, integrator: str):
     return evaluate
 
 
-def policy_sweep_function(steps: int, integrator: str):
+def policy_sweep_function(steps: int, integrator: str, *, progress_fn: progress.ProgressFn | None = None,
+                          every: int | None = None):
     """The sweep core ``f(field, inputs) -> metrics``: ``jax.jit(jax.vmap(evaluate))`` over a
     leading configuration axis of ``inputs``, the field shared. Row i of the output depends
     only on row i of the inputs, so the axis can be sharded (``vger_jax.parallel.batch_map``,
-    the field replicated)."""
-    return jax.jit(jax.vmap(make_policy_evaluation(steps, integrator), in_axes=(None, 0)))
+    the field replicated). progress_fn, every: the rollout steps' progress."""
+    evaluate = make_policy_evaluation(steps, integrator, progress_fn=progress_fn, every=every)
+    return jax.jit(jax.vmap(evaluate, in_axes=(None, 0)))
 
 
 def policy_inputs(problem: PolicyProblem, configs: Sequence[PolicyConfiguration]) -> PolicySweepInputs:
@@ -308,14 +351,18 @@ def interpret_policy_metrics(raw: dict, i: int) -> RunResult:
     return RunResult(FAILED, f"{n} trajectories with non-finite states", {m: None for m in POLICY_METRICS})
 
 
-def run_policy_group(group: Group, problem: PolicyProblem, *, sweep_fn=None) -> GroupResult:
+def run_policy_group(group: Group, problem: PolicyProblem, *, sweep_fn=None,
+                     progress_fn: progress.ProgressFn | None = None) -> GroupResult:
     """Rolls out every valid configuration of ``group`` in one ``jit(vmap(...))`` call.
-    sweep_fn: a replacement for ``policy_sweep_function`` (same arguments)."""
+    sweep_fn: a replacement for ``policy_sweep_function`` (same arguments; passed
+    ``progress_fn`` only when one is given). progress_fn: ``progress_fn(step, steps)`` from
+    inside the group's rollouts, so a bar moves within the group."""
     valid = group.valid
     configs = [group.configs[i] for i in valid]
     inputs = policy_inputs(problem, configs)
     settings = configs[0].rollout
-    fn = (sweep_fn or policy_sweep_function)(settings.steps, settings.integrator)
+    extra = {} if progress_fn is None else {"progress_fn": progress_fn}
+    fn = (sweep_fn or policy_sweep_function)(settings.steps, settings.integrator, **extra)
     raw, compile_s, run_s = timed_call(fn, problem.field, inputs)
     results: list[RunResult | None] = [None] * len(group.runs)
     for j, i in enumerate(valid):

@@ -34,6 +34,7 @@ import optax
 from scipy.spatial import cKDTree
 
 from vger_jax.cloud import PointCloud, prepare_cloud
+from vger_jax import progress
 from vger_jax.numerics import safe_norm
 from vger_jax.sweep.engine import FAILED, OK, Group, GroupResult, RunResult, timed_call
 from vger_jax.sweep.grid import Run, SweepSpace, field_types
@@ -205,7 +206,8 @@ def piecewise_constant(learning_rates: jax.Array, boundaries: Sequence[int]):
     return lambda count: learning_rates[jnp.sum(count >= bounds)]
 
 
-def make_udf_train(template: UDFConfig, *, eval_batch: int = 4096):
+def make_udf_train(template: UDFConfig, *, eval_batch: int = 4096, progress_fn: progress.ProgressFn | None = None,
+                   every: int | None = None):
     """``train(inputs: UDFSweepInputs) -> metrics`` for one configuration whose static settings
     are ``template``'s (its array-valued settings are ignored: they come from ``inputs``).
 
@@ -214,6 +216,9 @@ def make_udf_train(template: UDFConfig, *, eval_batch: int = 4096):
     final_fit, final_surf, final_eik (the last step's losses), first_nonfinite_step (−1 if
     none) and finite (bool: losses and errors all finite). Pure: ``jax.vmap`` it.
     eval_batch: held-out queries evaluated per vectorised block (bounds memory).
+    progress_fn: ``progress_fn(step, total_steps)`` from inside the training scan after every
+    ``every`` steps (``vger_jax.progress.scan``): under ``jax.vmap(train)`` one call per step
+    for all configurations together, not one per configuration. None: nothing is traced.
     """
     total = template.total_steps
     boundaries = template.lr_boundaries
@@ -238,7 +243,8 @@ def make_udf_train(template: UDFConfig, *, eval_batch: int = 4096):
             targets = nearest_distance_brute(batch.queries, points)
             return step(state, (batch.surface, batch.queries, targets))
 
-        state, losses = jax.lax.scan(body, state, jnp.arange(total, dtype=jnp.int32))
+        state, losses = progress.scan(body, state, jnp.arange(total, dtype=jnp.int32), progress_fn=progress_fn,
+                                      every=every)
         f = lambda x: module.apply({"params": state.params}, x)
         f_near, g_near = jax.lax.map(jax.value_and_grad(f), inputs.near_queries, batch_size=min(eval_batch, inputs.near_queries.shape[0]))
         f_box = jax.lax.map(f, inputs.box_queries, batch_size=min(eval_batch, inputs.near_queries.shape[0]))
@@ -257,11 +263,13 @@ def make_udf_train(template: UDFConfig, *, eval_batch: int = 4096):
     return train
 
 
-def udf_sweep_function(template: UDFConfig, *, eval_batch: int = 4096):
+def udf_sweep_function(template: UDFConfig, *, eval_batch: int = 4096, progress_fn: progress.ProgressFn | None = None,
+                       every: int | None = None):
     """The sweep core: ``f(inputs) -> metrics`` over a leading configuration axis (C, ...),
     i.e. ``jax.jit(jax.vmap(train))``. Row i of the output depends only on row i of the
-    inputs, so the axis can be sharded over devices (``vger_jax.parallel.batch_map``)."""
-    return jax.jit(jax.vmap(make_udf_train(template, eval_batch=eval_batch)))
+    inputs, so the axis can be sharded over devices (``vger_jax.parallel.batch_map``).
+    progress_fn, every: the training steps' progress (``make_udf_train``)."""
+    return jax.jit(jax.vmap(make_udf_train(template, eval_batch=eval_batch, progress_fn=progress_fn, every=every)))
 
 
 # ---------------------------------------------------------------------------- one group
@@ -289,16 +297,20 @@ def _num(v) -> float | None:
     return v if math.isfinite(v) else None
 
 
-def run_udf_group(group: Group, cloud: PointCloud, held_out: HeldOut, *, sweep_fn=None) -> GroupResult:
+def run_udf_group(group: Group, cloud: PointCloud, held_out: HeldOut, *, sweep_fn=None,
+                  progress_fn: progress.ProgressFn | None = None) -> GroupResult:
     """Fits every valid configuration of ``group`` in one ``jit(vmap(train))`` call.
 
     sweep_fn: a replacement for ``udf_sweep_function`` (same arguments; returns the batched
-    function), e.g. one that shards the configuration axis over a mesh.
+    function), e.g. one that shards the configuration axis over a mesh; it is passed
+    ``progress_fn`` only when one is given. progress_fn: ``progress_fn(step, total_steps)``
+    from inside the group's training loop, so a bar moves within the group.
     """
     valid = group.valid
     configs = [group.configs[i] for i in valid]
     inputs, report = udf_inputs(cloud, configs, held_out)
-    fn = (sweep_fn or udf_sweep_function)(configs[0], eval_batch=held_out.batch)
+    extra = {} if progress_fn is None else {"progress_fn": progress_fn}
+    fn = (sweep_fn or udf_sweep_function)(configs[0], eval_batch=held_out.batch, **extra)
     raw, compile_s, run_s = timed_call(fn, inputs)
     results: list[RunResult | None] = [None] * len(group.runs)
     for j, i in enumerate(valid):

@@ -1,0 +1,245 @@
+"""Progress from inside compiled loops, and the terminal bar that shows it.
+
+A stage function takes ``progress_fn`` (None, or a callable ``progress_fn(done, total)``;
+``progress_fn(done, total, scalars)`` where scalars are reported too) and never draws
+anything itself. Inside a jitted ``lax.scan`` the call reaches the host through
+``jax.debug.callback``:
+
+* ``scan(f, init, xs, progress_fn=..., every=N)`` is ``lax.scan`` that reports after every N
+  steps (and after the last). It counts steps with its own ``jnp.arange`` — a constant, so
+  under ``vmap`` the counter is not batched and the host hears one call per step, not one
+  per batch element. With ``progress_fn=None`` it *is* ``lax.scan``: no callback is traced.
+* ``report(progress_fn, done, total, every=N)`` is the same call for a loop written by hand;
+  ``done`` must be unbatched (a scan index, not a value of the carry) for one call per step.
+
+Under ``grad`` the callback runs in the forward pass only. A step may be reported more than
+once: under ``jax.checkpoint`` the forward pass is recomputed, and a computation sharded over
+several devices calls back from each of them; ``ProgressBar`` shows the largest ``done`` it
+has seen, so repeats do not move it. Callbacks are unordered by default (ordered effects are
+refused by some multi-device programs); ``ordered=True`` makes them follow program order.
+
+``ProgressBar`` (the faces layer's adapter): a tqdm bar that is quiet when stderr is not a
+terminal (tqdm's ``disable=None``), and forwards scalars to a TensorBoard-style writer (any
+object with ``add_scalar(tag, value, step)``, e.g. ``vger_jax.tracking.tensorboard_writer``).
+tqdm is imported when a bar is made, so this module stays light.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+from typing import Any, Callable, Mapping
+
+ProgressFn = Callable[..., None]  # progress_fn(done: int, total: int[, scalars: dict[str, float]])
+
+DEFAULT_UPDATES = 100  # reports per loop when ``every`` is not given
+
+
+def default_every(total: int, updates: int = DEFAULT_UPDATES) -> int:
+    """Steps between reports so that a loop of ``total`` steps reports about ``updates`` times."""
+    return max(1, int(total) // max(1, int(updates)))
+
+
+def _check(total: int, every: int | None) -> int:
+    if not isinstance(total, int) or isinstance(total, bool) or total < 0:
+        raise ValueError(f"progress: total must be an int >= 0 (a static step count), got {total!r}")
+    every = default_every(total) if every is None else every
+    if not isinstance(every, int) or isinstance(every, bool) or every < 1:
+        raise ValueError(f"progress: every must be an int >= 1, got {every!r}")
+    return every
+
+
+def _host_call(progress_fn: ProgressFn, total: int, with_scalars: bool):
+    def call(done, scalars=None):
+        done = int(done)
+        if with_scalars:
+            progress_fn(done, total, {k: float(v) for k, v in scalars.items()})
+        else:
+            progress_fn(done, total)
+
+    return call
+
+
+def report(progress_fn: ProgressFn | None, done, total: int, *, every: int | None = None,
+           scalars: Mapping[str, Any] | None = None, ordered: bool = False) -> None:
+    """Inside traced code: calls ``progress_fn(done, total)`` on the host when ``done`` is a
+    multiple of ``every`` or equals ``total``.
+
+    done: () int, steps completed (1 .. total); keep it unbatched under vmap (see the module
+    docstring). total: the loop's static length. every: steps between calls (default: about
+    100 calls per loop). scalars: {name: () array} passed as a third argument
+    ``progress_fn(done, total, {name: float})``. progress_fn None: nothing is traced.
+    """
+    if progress_fn is None:
+        return
+    import jax
+    import jax.numpy as jnp
+
+    every = _check(total, every)
+    call = _host_call(progress_fn, total, scalars is not None)
+    done = jnp.asarray(done)
+    operands = (done,) if scalars is None else (done, dict(scalars))
+    due = (done % every == 0) | (done == total)
+    jax.lax.cond(due, lambda *ops: jax.debug.callback(call, *ops, ordered=ordered), lambda *ops: None, *operands)
+
+
+def scan(f: Callable, init, xs=None, length: int | None = None, *, progress_fn: ProgressFn | None = None,
+         every: int | None = None, ordered: bool = False, **scan_kwargs):
+    """``jax.lax.scan(f, init, xs, length, **scan_kwargs)`` that reports its progress.
+
+    After step i (1-based) with i a multiple of ``every``, and after the last step,
+    ``progress_fn(i, total)`` is called on the host. With ``progress_fn=None`` this is
+    ``lax.scan`` itself (the same jaxpr). Works under jit, vmap (one call per step) and grad
+    (forward pass). scan_kwargs: ``reverse``, ``unroll``, ``_split_transpose``.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    if progress_fn is None:
+        return jax.lax.scan(f, init, xs, length, **scan_kwargs)
+    if xs is not None:
+        leaves = jax.tree.leaves(xs)
+        n = int(leaves[0].shape[0]) if leaves else length
+    else:
+        n = length
+    if n is None:
+        raise ValueError("progress scan: give xs or length")
+    every = _check(int(n), every)
+    reverse = bool(scan_kwargs.get("reverse", False))
+
+    def body(carry, inputs):
+        i, x = inputs
+        carry, y = f(carry, x)
+        done = (n - i) if reverse else (i + 1)
+        report(progress_fn, done, int(n), every=every, ordered=ordered)
+        return carry, y
+
+    # The counter is created here, a constant: never batched, so vmap does not multiply the calls.
+    return jax.lax.scan(body, init, (jnp.arange(n, dtype=jnp.int32), xs), n, **scan_kwargs)
+
+
+def combine(*fns: ProgressFn | None) -> ProgressFn | None:
+    """One progress_fn calling each of ``fns`` (Nones dropped); None when none is left.
+    Scalars reach those that take three arguments; a two-argument callable gets (done, total)."""
+    fns = tuple(f for f in fns if f is not None)
+    if not fns:
+        return None
+    if len(fns) == 1:
+        return fns[0]
+
+    def both(done: int, total: int, scalars: Mapping[str, float] | None = None) -> None:
+        for fn in fns:
+            _call(fn, done, total, scalars)
+
+    return both
+
+
+def _call(fn: ProgressFn, done: int, total: int, scalars) -> None:
+    if scalars is None:
+        fn(done, total)
+        return
+    try:
+        import inspect
+
+        params = inspect.signature(fn).parameters.values()
+        takes_three = any(p.kind == p.VAR_POSITIONAL for p in params) or sum(
+            p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD) for p in params) >= 3
+    except (TypeError, ValueError):
+        takes_three = True
+    if takes_three:
+        fn(done, total, scalars)
+    else:
+        fn(done, total)
+
+
+class ProgressBar:
+    """A ``progress_fn`` drawing a tqdm bar: ``bar(done, total)`` or ``bar(done, total, scalars)``.
+
+    desc, unit: the bar's label and unit. disable: None (default) hides the bar when stderr
+    is not a terminal, as tqdm's ``disable=None``; True/False force it. writer: an object with
+    ``add_scalar(tag, value, step)`` (tensorboardX or torch ``SummaryWriter``, or
+    ``vger_jax.tracking.tensorboard_writer(logdir)``): each reported scalar goes there as
+    ``{tag_prefix}{name}`` at step ``done``. postfix: scalars shown on the bar (names; None: all).
+
+    ``done`` only moves the bar forward (a repeated or older report is ignored); the bar
+    closes when ``done`` reaches ``total`` or on ``close()``; ``reset()`` starts it over (a new
+    loop). Thread-safe: callbacks may arrive from XLA's threads. Usable as a context manager.
+    """
+
+    def __init__(self, desc: str = "", *, unit: str = "step", total: int | None = None, disable: bool | None = None,
+                 writer: Any = None, tag_prefix: str = "", postfix: tuple[str, ...] | None = None, leave: bool = True,
+                 file=None):
+        self.desc, self.unit, self.total = desc, unit, total
+        self.disable, self.leave, self.file = disable, leave, file
+        self.writer, self.tag_prefix, self.postfix = writer, tag_prefix, postfix
+        self.done = 0
+        self._bar = None
+        self._closed = False
+        self._lock = threading.Lock()
+
+    def _make(self, total: int):
+        from tqdm.auto import tqdm
+
+        return tqdm(total=total, desc=self.desc, unit=self.unit, disable=self.disable, leave=self.leave,
+                    dynamic_ncols=True, file=self.file)
+
+    def __call__(self, done: int, total: int, scalars: Mapping[str, float] | None = None) -> None:
+        with self._lock:
+            done, total = int(done), int(total)
+            if self._closed:
+                return
+            if self._bar is None:
+                self.total = total
+                self._bar = self._make(total)
+            elif total != self._bar.total:
+                self._bar.total = total
+                self.total = total
+            if scalars:
+                if self.writer is not None:
+                    for name, value in scalars.items():
+                        self.writer.add_scalar(f"{self.tag_prefix}{name}", float(value), done)
+                shown = {k: v for k, v in scalars.items() if self.postfix is None or k in self.postfix}
+                if shown:
+                    self._bar.set_postfix({k: _short(v) for k, v in shown.items()}, refresh=False)
+            if done > self.done:
+                self._bar.update(done - self.done)
+                self.done = done
+            if total and done >= total:
+                self._close()
+
+    def set_description(self, text: str) -> None:
+        """A new label (e.g. the group being run)."""
+        with self._lock:
+            self.desc = text
+            if self._bar is not None:
+                self._bar.set_description_str(text)
+
+    def reset(self, total: int | None = None) -> None:
+        """Start over for a new loop (the bar is redrawn at 0)."""
+        with self._lock:
+            self._close()
+            self._closed = False
+            self._bar, self.done = None, 0
+            self.total = total
+
+    def _close(self) -> None:
+        if self._bar is not None and not self._closed:
+            self._bar.close()
+        self._closed = True
+        if self.writer is not None and hasattr(self.writer, "flush"):
+            self.writer.flush()
+
+    def close(self) -> None:
+        with self._lock:
+            self._close()
+
+    def __enter__(self) -> "ProgressBar":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _short(v: float) -> str:
+    v = float(v)
+    return f"{v:.3g}" if math.isfinite(v) and (v == 0 or 1e-3 <= abs(v) < 1e4) else f"{v:.2e}"
