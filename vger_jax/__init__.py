@@ -87,6 +87,17 @@ from vger_jax.uncertainty import (  # noqa: E402
     uncertainty_aware_field,
     uncertainty_field,
 )
+from vger_jax.progress import ProgressBar  # noqa: E402
+from vger_jax.tracking import HistoryWriter, read_history, tensorboard_writer  # noqa: E402
+from vger_jax.exports import (  # noqa: E402
+    export_udf_mesh,
+    export_video_transforms,
+    export_viser_scene,
+    nerfstudio_transforms,
+    read_manifest,
+    settings_from_manifest,
+    udf_mesh,
+)
 
 __version__ = "0.1.0"
 
@@ -130,6 +141,11 @@ __all__ = [
     # beyond the paper: uncertainty-aware fields (synthetic hallucination model to measure them)
     "HallucinatingFusion", "UncertaintyConfig", "inflate", "point_uncertainty", "uncertainty_aware_field",
     "uncertainty_field",
+    # progress from inside compiled loops (vger_jax.progress.scan / report) and run histories
+    "ProgressBar", "HistoryWriter", "read_history", "tensorboard_writer",
+    # exports other tools open: meshes, nerfstudio cameras, viser scene files, manifests
+    "export_udf_mesh", "export_video_transforms", "export_viser_scene", "nerfstudio_transforms", "read_manifest",
+    "settings_from_manifest", "udf_mesh",
     # metrics
     "clearance", "collision", "discrete_frechet", "mean_squared_jerk", "normalized_frechet", "success",
     "chamfer_distance", "icp_align", "reconstruction_error",
