@@ -42,11 +42,11 @@ def test_no_progress_fn_traces_the_plain_scan():
     assert "debug_callback" in str(with_fn) and "debug_callback" not in str(ours)
 
 
-def test_jit_reports_every_n_steps_and_the_last_and_keeps_the_result():
+def test_jit_reports_every_n_steps_ending_at_the_last_and_keeps_the_result():
     rec = Recorder()
     c0 = jnp.ones(3)
     value = jax.block_until_ready(jax.jit(lambda c: loss(c, rec))(c0))
-    assert rec.calls == [(3, STEPS), (6, STEPS), (9, STEPS), (10, STEPS)]
+    assert rec.calls == [(4, STEPS), (7, STEPS), (10, STEPS)]
     assert float(value) == pytest.approx(float(jax.jit(loss)(c0)), rel=1e-6)
 
 
@@ -54,7 +54,7 @@ def test_vmap_calls_once_per_step_not_once_per_batch_element():
     rec = Recorder()
     batch = jnp.ones((7, 3)) * jnp.arange(1.0, 8.0)[:, None]
     values = jax.block_until_ready(jax.jit(jax.vmap(lambda c: loss(c, rec)))(batch))
-    assert rec.calls == [(3, STEPS), (6, STEPS), (9, STEPS), (10, STEPS)]
+    assert rec.calls == [(4, STEPS), (7, STEPS), (10, STEPS)]
     assert np.allclose(values, jax.vmap(loss)(batch), rtol=1e-6)
 
 
@@ -62,7 +62,7 @@ def test_grad_reports_from_the_forward_pass_and_the_gradient_is_unchanged():
     rec = Recorder()
     c0 = jnp.array([0.3, -0.2, 0.5])
     g = jax.block_until_ready(jax.jit(jax.grad(lambda c: loss(c, rec)))(c0))
-    assert rec.calls == [(3, STEPS), (6, STEPS), (9, STEPS), (10, STEPS)]
+    assert rec.calls == [(4, STEPS), (7, STEPS), (10, STEPS)]
     assert np.allclose(g, jax.grad(loss)(c0), rtol=1e-6)
     rec.calls.clear()
     jax.block_until_ready(jax.jit(jax.vmap(jax.grad(lambda c: loss(c, rec, every=5))))(jnp.ones((4, 3))))
@@ -97,7 +97,7 @@ def test_bad_every_is_refused():
         progress.scan(body, jnp.ones(2), jnp.ones(3), progress_fn=Recorder(), every=0)
     with pytest.raises(ValueError, match="give xs or length"):
         progress.scan(lambda c, _: (c, None), 0.0, None, progress_fn=Recorder())
-    assert progress.default_every(1000) == 10 and progress.default_every(5) == 1
+    assert progress.default_every(1000) == 50 and progress.default_every(5) == 1
 
 
 def test_bar_draws_on_a_stream_when_forced_and_is_quiet_off_a_terminal():
@@ -209,3 +209,28 @@ def test_run_groups_gives_each_group_a_step_progress_and_reports_groups():
     assert seen == [(0, 5, 5), (1, 5, 5), (2, 5, 5)]
     assert outer.calls == [(0, 3), (1, 3), (2, 3), (3, 3)]
     run_groups(groups, run_group, metric_names=[], progress=True, step_progress=True)  # default bars, quiet here
+
+
+def test_progress_benchmark_runs_tiny_and_checks_its_variants_agree(tmp_path):
+    import importlib.util
+    import json
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parent.parent / "experiments" / "bench_progress.py"
+    spec = importlib.util.spec_from_file_location("bench_progress", script)
+    module = importlib.util.module_from_spec(spec)
+    sys.path.insert(0, str(script.parent))
+    try:
+        spec.loader.exec_module(module)
+    finally:
+        sys.path.remove(str(script.parent))
+    out = tmp_path / "bench.json"
+    payload = module.main(["--batch", "3", "--steps", "12", "--repeats", "1", "--width", "8", "--layers", "1",
+                           "--machine", "test", "--out", str(out)])
+    assert json.loads(out.read_text())["steps"] == 12
+    assert payload["same_trajectories"] and set(payload["overhead"]) == {"progress", "progress_every_step", "sweep_chunks"}
+    # Calls seen: the default reporting (every step at 12 steps) and every step, each per call
+    # (compile + 1 repeat), and the sweep's 1-step chunks (12 // 20 -> 1): one call per reported
+    # step, not one per start.
+    assert payload["callbacks_seen"] == 2 * (12 + 12 + 12)

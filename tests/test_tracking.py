@@ -48,6 +48,23 @@ def test_a_resumed_run_appends_without_duplicating_steps(tmp_path):
     again.close()
 
 
+def test_fit_chunks_resume_from_the_checkpoint_step(tmp_path):
+    """fit_udf's on_chunk(step, losses): a second process resuming from step 4 (its first
+    chunk is steps 5..6) replaces the rows after 4 that the first process wrote."""
+    path = tmp_path / "history.csv"
+    first = HistoryWriter(path, ["loss", "fit"])
+    first.on_chunk(2, np.array([[1.0, 0.1], [0.9, 0.1]]))
+    first.on_chunk(4, np.array([[0.8, 0.1], [0.7, 0.1]]))
+    first.on_chunk(6, np.array([[0.6, 0.1], [0.5, 0.1]]))  # written, but the checkpoint holds step 4
+    resumed = HistoryWriter(path, ["loss", "fit"])
+    resumed.on_chunk(6, np.array([[0.61, 0.1], [0.51, 0.1]]))
+    resumed.on_chunk(8, np.array([[0.4, 0.1], [0.3, 0.1]]))
+    resumed.close()
+    h = read_history(path)
+    assert h["step"].tolist() == list(range(1, 9))
+    assert h["loss"].tolist() == [1.0, 0.9, 0.8, 0.7, 0.61, 0.51, 0.4, 0.3]
+
+
 def test_other_columns_and_bad_rows_are_refused_with_the_file_named(tmp_path):
     path = tmp_path / "history.csv"
     HistoryWriter(path, ["loss"]).close()

@@ -5,10 +5,12 @@ A stage function takes ``progress_fn`` (None, or a callable ``progress_fn(done, 
 anything itself. Inside a jitted ``lax.scan`` the call reaches the host through
 ``jax.debug.callback``:
 
-* ``scan(f, init, xs, progress_fn=..., every=N)`` is ``lax.scan`` that reports after every N
-  steps (and after the last). It counts steps with its own ``jnp.arange`` — a constant, so
-  under ``vmap`` the counter is not batched and the host hears one call per step, not one
-  per batch element. With ``progress_fn=None`` it *is* ``lax.scan``: no callback is traced.
+* ``scan(f, init, xs, progress_fn=..., every=N)`` is ``lax.scan`` that reports every N steps,
+  the last report after the last step (at steps total − k·N). It runs chunks of N steps (an
+  inner scan of the untouched step) in an outer scan that reports after each chunk, and
+  counts chunks with its own ``jnp.arange`` — a constant, so under ``vmap`` the counter is
+  not batched and the host hears one call per report, not one per batch element. With
+  ``progress_fn=None`` it *is* ``lax.scan``: no callback is traced.
 * ``report(progress_fn, done, total, every=N)`` is the same call for a loop written by hand;
   ``done`` must be unbatched (a scan index, not a value of the carry) for one call per step.
 
@@ -32,7 +34,9 @@ from typing import Any, Callable, Mapping
 
 ProgressFn = Callable[..., None]  # progress_fn(done: int, total: int[, scalars: dict[str, float]])
 
-DEFAULT_UPDATES = 100  # reports per loop when ``every`` is not given
+# Reports per loop when ``every`` is not given: enough for a bar to move smoothly; each report
+# is a host round trip (about 0.5 ms of CPU on a 2-core machine, experiments/bench_progress.py).
+DEFAULT_UPDATES = 20
 
 
 def default_every(total: int, updates: int = DEFAULT_UPDATES) -> int:
@@ -67,7 +71,7 @@ def report(progress_fn: ProgressFn | None, done, total: int, *, every: int | Non
 
     done: () int, steps completed (1 .. total); keep it unbatched under vmap (see the module
     docstring). total: the loop's static length. every: steps between calls (default: about
-    100 calls per loop). scalars: {name: () array} passed as a third argument
+    ``DEFAULT_UPDATES`` calls per loop). scalars: {name: () array} passed as a third argument
     ``progress_fn(done, total, {name: float})``. progress_fn None: nothing is traced.
     """
     if progress_fn is None:
@@ -84,38 +88,66 @@ def report(progress_fn: ProgressFn | None, done, total: int, *, every: int | Non
 
 
 def scan(f: Callable, init, xs=None, length: int | None = None, *, progress_fn: ProgressFn | None = None,
-         every: int | None = None, ordered: bool = False, **scan_kwargs):
-    """``jax.lax.scan(f, init, xs, length, **scan_kwargs)`` that reports its progress.
+         every: int | None = None, ordered: bool = False, reverse: bool = False, **scan_kwargs):
+    """``jax.lax.scan(f, init, xs, length, reverse=reverse, **scan_kwargs)`` that reports its
+    progress.
 
-    After step i (1-based) with i a multiple of ``every``, and after the last step,
-    ``progress_fn(i, total)`` is called on the host. With ``progress_fn=None`` this is
-    ``lax.scan`` itself (the same jaxpr). Works under jit, vmap (one call per step) and grad
-    (forward pass). scan_kwargs: ``reverse``, ``unroll``, ``_split_transpose``.
+    After steps i = total − k·every (k = ..., 1, 0; counted in the order the steps run),
+    ``progress_fn(i, total)`` is called on the host: every ``every`` steps, the last after
+    the last step. With
+    ``progress_fn=None`` this is ``lax.scan`` itself (the same jaxpr). Works under jit, vmap
+    (one call per report) and grad (forward pass). scan_kwargs: e.g. ``unroll``.
+
+    The loop runs as chunks of ``every`` steps (an inner ``lax.scan``, the step function
+    untouched) inside an outer scan that reports after each chunk, so the per-step program is
+    that of the plain scan; where ``every`` does not divide the length, the first chunk is
+    shorter (so the last report is the outer loop's last: callbacks are unordered).
     """
     import jax
     import jax.numpy as jnp
 
     if progress_fn is None:
-        return jax.lax.scan(f, init, xs, length, **scan_kwargs)
-    if xs is not None:
-        leaves = jax.tree.leaves(xs)
-        n = int(leaves[0].shape[0]) if leaves else length
-    else:
-        n = length
+        return jax.lax.scan(f, init, xs, length, reverse=reverse, **scan_kwargs)
+    leaves = jax.tree.leaves(xs)
+    n = int(leaves[0].shape[0]) if leaves else length
     if n is None:
         raise ValueError("progress scan: give xs or length")
-    every = _check(int(n), every)
-    reverse = bool(scan_kwargs.get("reverse", False))
+    n = int(n)
+    every = _check(n, every)
+    if reverse:  # the same steps in the order they run; outputs back in xs order
+        flip = lambda t: jax.tree.map(lambda a: jnp.flip(a, 0), t)
+        carry, ys = scan(f, init, flip(xs), n, progress_fn=progress_fn, every=every, ordered=ordered, **scan_kwargs)
+        return carry, flip(ys)
+    n_chunks, head = divmod(n, every)
+    take = lambda t, lo, hi: jax.tree.map(lambda a: a[lo:hi], t)
+    carry, pieces = init, []
+    if head:
+        carry, ys_head = jax.lax.scan(f, carry, take(xs, 0, head), head, **scan_kwargs)
+        pieces.append(ys_head)
+        if not n_chunks:
+            _emit(progress_fn, jnp.asarray(n, jnp.int32), n, ordered)
+    if n_chunks:
+        chunked = jax.tree.map(lambda a: a[head:].reshape((n_chunks, every) + a.shape[1:]), xs)
 
-    def body(carry, inputs):
-        i, x = inputs
-        carry, y = f(carry, x)
-        done = (n - i) if reverse else (i + 1)
-        report(progress_fn, done, int(n), every=every, ordered=ordered)
-        return carry, y
+        def outer(carry, inputs):
+            i, x = inputs
+            carry, ys = jax.lax.scan(f, carry, x, every, **scan_kwargs)
+            _emit(progress_fn, head + (i + 1) * every, n, ordered)
+            return carry, ys
 
-    # The counter is created here, a constant: never batched, so vmap does not multiply the calls.
-    return jax.lax.scan(body, init, (jnp.arange(n, dtype=jnp.int32), xs), n, **scan_kwargs)
+        # The chunk counter is created here, a constant: never batched, so vmap does not
+        # multiply the calls.
+        carry, ys = jax.lax.scan(outer, carry, (jnp.arange(n_chunks, dtype=jnp.int32), chunked), n_chunks)
+        pieces.append(jax.tree.map(lambda a: a.reshape((n_chunks * every,) + a.shape[2:]), ys))
+    if len(pieces) == 1:
+        return carry, pieces[0]
+    return carry, jax.tree.map(lambda *a: jnp.concatenate(a, 0), *pieces)
+
+
+def _emit(progress_fn: ProgressFn, done, total: int, ordered: bool) -> None:
+    import jax
+
+    jax.debug.callback(_host_call(progress_fn, total, False), done, ordered=ordered)
 
 
 def combine(*fns: ProgressFn | None) -> ProgressFn | None:

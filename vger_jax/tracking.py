@@ -103,6 +103,7 @@ class HistoryWriter:
         self._file = open(path, "a", newline="")
         self._writer = csv.writer(self._file)
         self.closed = False
+        self._chunks_seen = 0
 
     def _text(self, rows: Iterable[Sequence[str]]) -> str:
         buf = io.StringIO()
@@ -137,6 +138,29 @@ class HistoryWriter:
         values = np.asarray(values, np.float64).reshape(len(steps), len(self.scalars))
         wall = time.time() if wall_time is None else wall_time
         return sum(self.append(int(s), dict(zip(self.scalars, row)), wall_time=wall) for s, row in zip(steps, values))
+
+    def truncate_after(self, step: int) -> None:
+        """Drops the rows after ``step`` (steps that will be run again), atomically."""
+        self._file.close()
+        rows = [r for r in _parse_rows(self.path, self.path.read_text(), self.columns) if int(r[0]) <= step]
+        rows.sort(key=lambda r: int(r[0]))
+        atomic_write_text(self.path, self._text(rows))
+        self._steps = {int(r[0]) for r in rows}
+        self.last_step = max(self._steps, default=None)
+        self._file = open(self.path, "a", newline="")
+        self._writer = csv.writer(self._file)
+
+    def on_chunk(self, step: int, losses: np.ndarray) -> None:
+        """``fit_udf``'s ``on_chunk(step, losses (S, columns))``: the chunk's S rows, steps
+        step − S + 1 .. step. The first chunk of a process tells where the fit (re)started:
+        rows after its first step − 1 are dropped first, so a fit resumed from an older
+        checkpoint than the history's last row appends without duplicating or skipping."""
+        losses = np.asarray(losses)
+        first = int(step) - len(losses) + 1
+        if self._chunks_seen == 0:
+            self.truncate_after(first - 1)
+        self._chunks_seen += 1
+        self.extend(range(first, int(step) + 1), losses)
 
     def __call__(self, done: int, total: int, scalars: Mapping[str, float] | None = None) -> None:
         """A progress_fn: each report with scalars becomes the row of step ``done``."""

@@ -251,7 +251,9 @@ def chunked_trajectories(policy, start, *, steps: int, dt, integrator: str, goal
     first shorter chunk where ``every`` does not divide ``steps``), each a ``rollout`` from
     where the last one ended. That is the same trajectory: a rollout holds
     still once within ``goal_tolerance`` of the goal, and a chunk that starts there holds
-    still from its step 0 — the same rule. progress_fn None: one ``rollout`` call.
+    still from its step 0 — the same rule. progress_fn None: one ``rollout`` call. every:
+    default ``progress.default_every(steps)`` (20 chunks: a chunk's start and end add a few
+    field evaluations, about 1.5 % more with RK4 at 20 chunks).
     """
     if progress_fn is None:
         return rollout(policy, start, steps=steps, dt=dt, integrator=integrator,
