@@ -78,6 +78,14 @@ def build_scene(server: Any, data: Any, *, mesh_resolution: int = MESH_RESOLUTIO
     scene = server.scene
     lo, hi = data.bounds()
     span = float(np.max(hi - lo))
+    # As the viewer: a hemisphere light, no image-based lighting (its prefiltering stalls a
+    # software-rendered browser), the camera looking at the content from the front-right.
+    scene.set_up_direction("+z")
+    scene.configure_environment_map(None)
+    scene.add_light_hemisphere("/light", sky_color=(255, 255, 255), ground_color=(120, 120, 130), intensity=1.5)
+    center = 0.5 * (lo + hi)
+    server.initial_camera.look_at = tuple(map(float, center))
+    server.initial_camera.position = tuple(map(float, center + span * np.array([0.55, -0.85, 0.5])))
     for name, cloud in data.clouds.items():
         points, colors = _subsample(np.asarray(cloud.points, np.float32), cloud.colors, MAX_CLOUD_POINTS)
         color = colors if colors is not None else np.asarray(CLOUD_COLORS.get(name, (120, 120, 120)), np.uint8)
@@ -163,7 +171,6 @@ def export_viser_scene(run_dir: str | os.PathLike, path: str | os.PathLike | Non
     quiet.__enter__()
     server = viser.ViserServer(host="127.0.0.1", port=8080, label="vger scene export", verbose=False)
     try:
-        server.scene.set_up_direction("+z")
         updates = build_scene(server, data, mesh_resolution=mesh_resolution)
         recorders = [server.get_scene_serializer() for _ in range(2 if html_path else 1)]
         n = max(int(frames), 1) if updates else 0
