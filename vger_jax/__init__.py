@@ -60,7 +60,11 @@ from vger_jax.policy import (  # noqa: E402
     rollout_loss,
     sphere,
     union,
+    RolloutOutcome,
+    compute_rollouts,
+    sample_starts,
 )
+from vger_jax.storage import RunFolderBusy, run_folder_lock  # noqa: E402
 from vger_jax.metrics.trajectory import (  # noqa: E402
     clearance,
     collision,
@@ -100,7 +104,7 @@ __version__ = "0.1.0"
 
 # The arm stage imports mujoco (about 1.5 s); its names resolve on first use.
 _ARM_NAMES = ("Arm", "ArmConfig", "ArmModelError", "ArmRollout", "JointLimitError", "MODELS", "arm_rollout",
-              "forward_kinematics", "load_arm", "make_controller")
+              "forward_kinematics", "load_arm", "make_controller", "ArmOutcome", "compute_arm_rollouts")
 _deprecated_names = _deprecated.forward(__name__, {"vger_jax.commands.arm": ("arm_command",)})
 
 
@@ -123,6 +127,9 @@ __all__ = [
     "MetricPolicy", "PolicyConfig", "Rollout", "box", "capsule", "check_problem", "cylinder", "fit_base_ds",
     "goal_attractor", "learned_base_ds", "make_policy", "make_step_function", "metric_tensor", "plane",
     "point_cloud_distance", "rollout", "rollout_loss", "RolloutLossConfig", "sphere", "union",
+    "RolloutOutcome", "compute_rollouts", "sample_starts",
+    # one process per run folder
+    "RunFolderBusy", "run_folder_lock",
     # host interface and offline (synthetic) backends
     "Cameras", "DepthFusion", "Reconstruction", "Reconstructor", "RenderedVideo", "SingleViewDepth", "Video",
     "VideoGenerator", "camera_path", "filter_by_confidence", "subsample_frames",

@@ -2,7 +2,8 @@
 
 ``make_policy(field, goal)`` builds the paper's metric-modulated policy around any distance
 field pytree (the trained ``vger_jax.udf.UDF`` or the analytic fields here);
-``rollout(policy, starts, steps=T, dt=dt)`` integrates it in one jitted ``lax.scan``.
+``rollout(policy, starts, steps=T, dt=dt)`` integrates it in one jitted ``lax.scan``;
+``compute_rollouts(field, goal, starts)`` rolls out and evaluates a batch (``RolloutOutcome``).
 """
 
 from vger_jax.policy.base import (
@@ -49,6 +50,8 @@ from vger_jax.policy.metric import (
 from vger_jax.policy.losses import TERMS as LOSS_TERMS
 from vger_jax.policy.losses import RolloutLossConfig, combine_terms, rollout_loss, rollout_loss_terms
 from vger_jax.policy.rollout import INTEGRATORS, Rollout, check_problem, integrate_step, make_step_function, rollout
+from vger_jax.policy.evaluation import RolloutOutcome, compute_rollouts
+from vger_jax.policy.starts import sample_starts, start_box
 
 __all__ = [
     "LOSS_TERMS",
@@ -97,4 +100,9 @@ __all__ = [
     "saturate_speed",
     "sphere",
     "union",
+    # a batch of rollouts evaluated as one value; where they start
+    "RolloutOutcome",
+    "compute_rollouts",
+    "sample_starts",
+    "start_box",
 ]
