@@ -68,6 +68,7 @@ OLD_NAMES = [
     ("vger_jax.uncertainty", "HallucinatingFusion", "vger_jax.host.hallucination"),
     ("vger_jax.uncertainty.hallucination", "HallucinatingFusion", "vger_jax.host.hallucination"),
     ("vger_jax.scenes.benchmark", "prepare_case", "vger_jax.evaluation.scene_suite"),
+    ("vger_jax.viz.viewer", "view_command", "vger_jax.commands.view"),
 ]
 
 

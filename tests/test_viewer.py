@@ -25,8 +25,8 @@ from vger_jax.viz.viewer import (
     serve_viewer,
     slice_values,
     udf_volume,
-    view_command,
 )
+from vger_jax.commands.view import view_command
 
 CHROMIUM = Path("/usr/bin/chromium")
 CLOUD_RGB = (230, 30, 200)  # magenta: a colour nothing else on the page has
@@ -218,7 +218,7 @@ def test_view_command_serves_until_ctrl_c(run_dir):
     import threading
     import urllib.request
 
-    code = f"from vger_jax.viz.viewer import view_command; view_command({str(run_dir / 'rollout')!r}, port=0)"
+    code = f"from vger_jax.commands.view import view_command; view_command({str(run_dir / 'rollout')!r}, port=0)"
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     lines: queue.Queue = queue.Queue()
     reader = threading.Thread(target=lambda: [lines.put(line) for line in proc.stdout], daemon=True)

@@ -7,7 +7,7 @@ import time
 from vger_jax.viz.viewer import GRID_RESOLUTION, load_view_data, serve_viewer, viewer_url
 
 
-def view_command(run_dir, *, host: str = "127.0.0.1", port: int = 8080, open_browser: bool = False,
+def view_command(run_dir, host: str = "127.0.0.1", port: int = 8080, open_browser: bool = False, *,
                  resolution: int = GRID_RESOLUTION) -> None:
     """Reads ``run_dir`` (a run folder, or a bare fit/rollout/arm folder), prints what it shows,
     and serves the page until Ctrl-C. Reads only: takes no lock, writes nothing."""

@@ -8,7 +8,7 @@ did not) with start and goal markers, and the arm's link spheres and end-effecto
 time slider.
 
 ``load_view_data`` only reads files (no server), ``serve_viewer`` starts the page and returns
-at once, ``view_command`` blocks until Ctrl-C. viser, JAX and open3d are imported inside the
+at once; ``vger_jax.commands.view.view_command`` serves until Ctrl-C. viser, JAX and open3d are imported inside the
 functions that need them, so ``import vger_jax`` stays light.
 """
 
@@ -17,12 +17,13 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import time
 import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from vger_jax._deprecated import forward
 
 # Display settings (not numerics): the page stays responsive with these many primitives.
 MAX_CLOUD_POINTS = 300_000  # points sent to the browser per cloud (uniform random subsample above)
@@ -724,23 +725,9 @@ def viewer_url(server) -> str:
     return f"http://{'127.0.0.1' if host in ('0.0.0.0', '') else host}:{server.get_port()}"
 
 
-def view_command(path, host: str = "127.0.0.1", port: int = 8080, open_browser: bool = False, *,
-                 resolution: int = GRID_RESOLUTION) -> None:
-    """Serves the page for ``path`` until Ctrl-C; prints what it shows and the URL."""
-    data = load_view_data(path)
-    print(f"vger view: {data.root}: {', '.join(data.parts())}" + (" [SYNTHETIC]" if data.synthetic else ""))
-    for note in data.notes:
-        print(f"  {note}")
-    server = serve_viewer(path, host, port, open_browser, resolution=resolution, data=data)
-    try:
-        print(f"vger view: open {viewer_url(server)}  (Ctrl-C to stop)", flush=True)
-        while True:
-            time.sleep(3600)
-    except KeyboardInterrupt:
-        print("vger view: stopped")
-    finally:
-        server.stop()
-
-
 __all__ = ["ArmView", "CloudView", "NothingToViewError", "RolloutView", "ViewData", "grid_axes", "isosurface",
-           "load_view_data", "serve_viewer", "slice_rgb", "slice_values", "udf_volume", "view_command", "viewer_url"]
+           "load_view_data", "serve_viewer", "slice_rgb", "slice_values", "udf_volume", "viewer_url"]
+
+# ``view_command`` (serve until Ctrl-C) is the command's, in vger_jax.commands.view; the old name
+# still resolves here, with a DeprecationWarning.
+__getattr__ = forward(__name__, {"vger_jax.commands.view": ("view_command",)})
