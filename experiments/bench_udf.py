@@ -43,7 +43,7 @@ def main(argv=None) -> dict:
     config = UDFConfig.paper(steps=args.steps, nn_backend=args.nn_backend, seed=args.seed,
                              steps_per_chunk=args.steps_per_chunk, far_fraction=args.far_fraction)
     t0 = time.perf_counter()
-    result = fit_udf(cloud, config, progress=False)
+    result = fit_udf(cloud, config)
     wall = time.perf_counter() - t0
     acc = udf_accuracy(result.udf, result.training_points)
     dev = jax.devices()[0]

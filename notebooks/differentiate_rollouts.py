@@ -148,7 +148,7 @@ rng = np.random.default_rng(0)
 cloud_points = np.concatenate([sample_box_surface(c, h, UDF_FIT["n_points"] // 2, rng) for c, h in BOX_SPECS])
 assert np.abs(np.asarray(FIELD.signed(jnp.asarray(cloud_points, jnp.float32)))).max() < 1e-6  # on the surface
 udf_config = UDFConfig.quick(**UDF_FIT, steps_per_chunk=100)
-fit = fit_udf(PointCloud(cloud_points.astype(np.float32)), udf_config, progress=False)
+fit = fit_udf(PointCloud(cloud_points.astype(np.float32)), udf_config)
 UDF_FIELD = fit.udf
 
 xs, ys = np.meshgrid(np.linspace(-0.6, 0.6, 121), np.linspace(-0.45, 0.45, 91))

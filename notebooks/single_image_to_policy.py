@@ -101,7 +101,7 @@ plt.show()
 
 # %%
 config = vj.UDFConfig.quick(steps=UDF_STEPS, n_points=2000 if SMALL else 4000)
-fit = vj.fit_udf(kept.to_point_cloud(), config, progress=False)
+fit = vj.fit_udf(kept.to_point_cloud(), config)
 udf = fit.udf
 accuracy = vj.udf_accuracy(udf, fit.training_points, n_queries=4000)
 print("held-out |f - d| (normalised units): mean %.4f" % accuracy["training_distribution"]["all"]["mean"])
@@ -191,7 +191,8 @@ if ready:
     cameras = video_trajectory(RunSettings(video="seva", fusion="vggt"), 576, 576)
     real_video = generator.generate(image, cameras, seed=0)
     real_recon = vj.filter_by_confidence(reconstructor.reconstruct(vj.subsample_frames(real_video, 10)))
-    real_fit = vj.fit_udf(real_recon.to_point_cloud(), vj.UDFConfig.paper(), progress=True)
+    real_fit = vj.fit_udf(real_recon.to_point_cloud(), vj.UDFConfig.paper(),
+                           progress_fn=lambda step, total, s: print(f"step {step}/{total}  loss {s['loss']:.2e}"))
     print("real pipeline: UDF fitted to", len(real_recon), "points")
 else:
     print("skipped the real-model cells:", reason)

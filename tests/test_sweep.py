@@ -121,7 +121,7 @@ def test_vmapped_udf_sweep_equals_fitting_each_configuration_alone(udf_result):
     for omega0, seed in ((15.0, 0), (25.0, 1)):
         row = rows[(omega0, 1e-3, seed)]
         config = TINY.replace(omega0=omega0, seed=seed, nn_backend="brute")
-        alone = fit_udf(cloud, config, progress=False)
+        alone = fit_udf(cloud, config)
         acc = udf_accuracy(alone.udf, alone.training_points, n_queries=HELD_OUT.n_queries,
                            sigma_min=HELD_OUT.sigma_min, sigma_max=HELD_OUT.sigma_max)
         assert row["status"] == OK

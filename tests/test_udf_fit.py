@@ -45,7 +45,7 @@ def analytic_box_udf(x, half):
 def sphere_fit():
     # Scaled and shifted on purpose: the field must answer in the cloud's own units.
     pts = sphere_points(3000) * 2.0 + np.array([1.0, -2.0, 0.5], np.float32)
-    return pts, fit_udf(PointCloud(pts), TINY, progress=False)
+    return pts, fit_udf(PointCloud(pts), TINY)
 
 
 SPHERE_MAE_USER_UNITS = 0.03  # 1.25% of the 2.4 diameter: a 400-step, width-64 fit (measured 0.018)
@@ -65,7 +65,7 @@ def test_sphere_fit_approximates_the_analytic_udf_in_user_units(sphere_fit):
 
 def test_box_surface_fit_approximates_the_analytic_udf():
     pts, half = box_surface_points(3000)
-    res = fit_udf(PointCloud(pts), TINY, progress=False)
+    res = fit_udf(PointCloud(pts), TINY)
     rng = np.random.default_rng(1)
     q = pts[rng.integers(0, len(pts), 2000)] + rng.normal(0, 0.03, (2000, 3))
     err = np.abs(np.asarray(res.udf(jnp.asarray(q, jnp.float32))) - analytic_box_udf(q, half))
@@ -128,15 +128,15 @@ class _Interrupt(Exception):
 
 def test_interrupted_fit_resumes_to_the_uninterrupted_result(tmp_path):
     cloud = PointCloud(sphere_points(400))
-    full = fit_udf(cloud, RESUME, progress=False)
+    full = fit_udf(cloud, RESUME)
 
     def stop_after_30(step, losses):
         if step >= 30:
             raise _Interrupt
 
     with pytest.raises(_Interrupt):
-        fit_udf(cloud, RESUME, checkpoint_dir=tmp_path / "ck", progress=False, on_chunk=stop_after_30)
-    resumed = fit_udf(cloud, RESUME, checkpoint_dir=tmp_path / "ck", progress=False)
+        fit_udf(cloud, RESUME, checkpoint_dir=tmp_path / "ck", on_chunk=stop_after_30)
+    resumed = fit_udf(cloud, RESUME, checkpoint_dir=tmp_path / "ck")
     assert resumed.report["resumed_from_step"] == 30
     for a, b in zip(jax.tree.leaves(full.udf.params), jax.tree.leaves(resumed.udf.params)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
@@ -145,19 +145,19 @@ def test_interrupted_fit_resumes_to_the_uninterrupted_result(tmp_path):
 
 def test_checkpoint_of_a_different_run_is_refused(tmp_path):
     cloud = PointCloud(sphere_points(400))
-    fit_udf(cloud, RESUME.replace(steps=10), checkpoint_dir=tmp_path / "ck", progress=False)
+    fit_udf(cloud, RESUME.replace(steps=10), checkpoint_dir=tmp_path / "ck")
     with pytest.raises(RunMismatchError, match="different run.*seed"):
-        fit_udf(cloud, RESUME.replace(steps=10, seed=1), checkpoint_dir=tmp_path / "ck", progress=False)
+        fit_udf(cloud, RESUME.replace(steps=10, seed=1), checkpoint_dir=tmp_path / "ck")
     with pytest.raises(RunMismatchError, match="point cloud differs"):
         fit_udf(PointCloud(sphere_points(400, seed=2)), RESUME.replace(steps=10),
-                checkpoint_dir=tmp_path / "ck", progress=False)
+                checkpoint_dir=tmp_path / "ck")
 
 
 def test_same_seed_same_field_and_different_seed_different_field():
     cloud = PointCloud(sphere_points(400))
     cfg = RESUME.replace(steps=20)
-    a, b = fit_udf(cloud, cfg, progress=False), fit_udf(cloud, cfg, progress=False)
-    c = fit_udf(cloud, cfg.replace(seed=1), progress=False)
+    a, b = fit_udf(cloud, cfg), fit_udf(cloud, cfg)
+    c = fit_udf(cloud, cfg.replace(seed=1))
     la, lb, lc = (jax.tree.leaves(r.udf.params)[0] for r in (a, b, c))
     np.testing.assert_array_equal(np.asarray(la), np.asarray(lb))
     assert not np.array_equal(np.asarray(la), np.asarray(lc))
@@ -166,8 +166,8 @@ def test_same_seed_same_field_and_different_seed_different_field():
 def test_brute_and_kdtree_backends_agree():
     cloud = PointCloud(sphere_points(400))
     cfg = RESUME.replace(steps=20)
-    a = fit_udf(cloud, cfg.replace(nn_backend="kdtree"), progress=False)
-    b = fit_udf(cloud, cfg.replace(nn_backend="brute"), progress=False)
+    a = fit_udf(cloud, cfg.replace(nn_backend="kdtree"))
+    b = fit_udf(cloud, cfg.replace(nn_backend="brute"))
     np.testing.assert_allclose(a.history, b.history, rtol=1e-4, atol=1e-7)
 
 
@@ -175,7 +175,7 @@ def test_fewer_points_than_the_batch_samples_with_replacement_and_says_so():
     cloud = PointCloud(sphere_points(120), source="small.ply")
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        res = fit_udf(cloud, RESUME.replace(steps=10), progress=False)
+        res = fit_udf(cloud, RESUME.replace(steps=10))
     messages = " ".join(str(w.message) for w in caught)
     assert "small.ply" in messages and "120 points" in messages and "with replacement" in messages
     assert res.report["surface_batch_with_replacement"]
@@ -186,7 +186,7 @@ def test_flat_and_collinear_clouds_fit_without_dividing_by_zero(rng):
     flat = np.c_[rng.uniform(-1, 1, (400, 2)), np.zeros(400)].astype(np.float32)
     line = np.c_[np.linspace(0, 1, 400), np.zeros((400, 2))].astype(np.float32)
     for pts in (flat, line):
-        res = fit_udf(PointCloud(pts), RESUME.replace(steps=10), progress=False)
+        res = fit_udf(PointCloud(pts), RESUME.replace(steps=10))
         assert np.all(np.isfinite(res.history))
         assert np.isfinite(float(res.udf(jnp.zeros(3))))
 
@@ -194,7 +194,7 @@ def test_flat_and_collinear_clouds_fit_without_dividing_by_zero(rng):
 def test_far_queries_teach_the_field_free_space():
     """With far_fraction = 0 (the paper) the field is unconstrained far from the points."""
     cloud = PointCloud(sphere_points(1500))
-    near = fit_udf(cloud, TINY, progress=False)
-    far = fit_udf(cloud, TINY.replace(far_fraction=0.25), progress=False)
+    near = fit_udf(cloud, TINY)
+    far = fit_udf(cloud, TINY.replace(far_fraction=0.25))
     box = lambda r: udf_accuracy(r.udf, r.training_points, n_queries=3000)["uniform_box"]["all"]["mean"]
     assert box(far) < 0.5 * box(near)

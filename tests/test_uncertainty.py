@@ -245,7 +245,7 @@ def test_training_point_uncertainty_matches_a_fit(rng):
     points = rng.uniform(-1, 1, (600, 3)).astype(np.float32)
     u = rng.uniform(0, 1, 600).astype(np.float32)
     config = UDFConfig(n_points=300, surface_batch=100, hidden_layers=1, width=16, steps=2, steps_per_chunk=2, seed=5)
-    result = fit_udf(PointCloud(points), config, progress=False)
+    result = fit_udf(PointCloud(points), config)
     train, u_train = training_point_uncertainty(points, u, config, fit_result=result)
     np.testing.assert_allclose(train, result.training_points, atol=ROUNDTRIP_TOLERANCE)
     from scipy.spatial import cKDTree

@@ -222,7 +222,7 @@ def udf_field(case: SceneCase, points: np.ndarray, udf_config, *, source: str = 
     """A UDF fitted (``vger_jax.udf.fit_udf``) to ``points`` (M, 3) metres, as a field of the
     ground truth's normalised frame, and the fit's report (timings, preprocessing)."""
     t0 = time.perf_counter()
-    result = fit_udf(PointCloud(points=points, source=source), udf_config, progress=False)
+    result = fit_udf(PointCloud(points=points, source=source), udf_config)
     report = dict(result.report)
     report["wall_s"] = time.perf_counter() - t0
     report["final_loss"] = [float(v) for v in result.history[-1]]

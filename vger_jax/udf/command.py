@@ -24,6 +24,24 @@ def _check_out_dir(out: Path) -> None:
             f"{out} already holds files that are not a `vger fit` run; choose an empty or new --out folder")
 
 
+def _tqdm_progress():
+    """A ``fit_udf`` progress_fn drawing a tqdm bar (closed when the last step is reported)."""
+    from tqdm.auto import tqdm
+
+    bar = None
+
+    def progress_fn(step: int, total: int, scalars: dict) -> None:
+        nonlocal bar
+        if bar is None:
+            bar = tqdm(total=total, desc="fit UDF", unit="step", dynamic_ncols=True)
+        bar.update(step - bar.n)
+        bar.set_postfix(loss=f"{scalars['loss']:.2e}", fit=f"{scalars['fit']:.1e}")
+        if step >= total:
+            bar.close()
+
+    return progress_fn
+
+
 def fit_command(cloud: Path, out: Path, *, preset: str = "quick", steps: int | None = None, seed: int = 0,
                 progress: bool = True, **config_overrides) -> dict:
     """Fits a UDF to ``cloud`` and writes into ``out``: the UDF (udf.json, udf_params.msgpack,
@@ -47,7 +65,7 @@ def fit_command(cloud: Path, out: Path, *, preset: str = "quick", steps: int | N
     synthetic = cloud_path.resolve() == default_cloud_path().resolve()
 
     t0 = time.perf_counter()
-    result = fit_udf(pc, config, checkpoint_dir=out / "checkpoint", progress=progress)
+    result = fit_udf(pc, config, checkpoint_dir=out / "checkpoint", progress_fn=_tqdm_progress() if progress else None)
     fit_s = time.perf_counter() - t0
     accuracy = udf_accuracy(result.udf, result.training_points)
     result.udf.save(out, training_points=result.training_points)

@@ -190,22 +190,21 @@ class Checkpointer:
         return jax.tree.map(jnp.asarray, state), history
 
 
-def fit_udf(cloud: PointCloud, config: UDFConfig | None = None, *, checkpoint_dir: str | Path | None = None,
-            progress: bool = True, on_chunk: Callable[[int, np.ndarray], None] | None = None) -> FitResult:
-    """Fits a SIREN UDF to ``cloud`` (user units) and returns it with its loss history.
+ProgressFn = Callable[[int, int, dict], None]
 
-    Preprocessing (``vger_jax.cloud.prepare_cloud``): drop non-finite points, the
-    confidence filter in ``config``, normalisation to [-1, 1], subsampling to |P|.
-    With ``checkpoint_dir`` the train state is saved every ``config.checkpoint_every``
-    chunks and a later call with the same cloud and config resumes from it.
-    ``on_chunk(step, losses)`` is called after each chunk (losses (S, 4)).
+
+def prepare_points(cloud: PointCloud, config: UDFConfig) -> tuple[np.ndarray, Similarity, dict]:
+    """(points (N, 3) float32 normalised, transform, report) of the |P| points a fit trains on.
+
+    Preprocessing (``vger_jax.cloud.prepare_cloud``): drop non-finite points, the confidence
+    filter in ``config``, normalisation to [-1, 1], subsampling to |P|. The report holds the
+    preprocessing counts and the warnings (also issued with ``warnings.warn``).
     """
-    config = config or UDFConfig()
     report: dict = {"warnings": []}
 
     def warn(msg: str) -> None:
         report["warnings"].append(msg)
-        warnings.warn(msg, stacklevel=3)
+        warnings.warn(msg, stacklevel=4)
 
     prepared, transform, prep = prepare_cloud(
         cloud, n_points=config.n_points, confidence_threshold=config.confidence_threshold,
@@ -221,10 +220,19 @@ def fit_udf(cloud: PointCloud, config: UDFConfig | None = None, *, checkpoint_di
              "surface batches are drawn with replacement")
     report["n_points"] = n
     report["surface_batch_with_replacement"] = n < config.surface_batch
+    return points_np, transform, report
 
-    backend = resolve_backend(config)
-    report["nn_backend"] = backend
-    report["device"] = str(jax.devices()[0])
+
+def train_udf(state: TrainState, history: np.ndarray, points_np: np.ndarray, config: UDFConfig, *,
+              backend: str, after_chunk: Callable[[TrainState, np.ndarray, np.ndarray], None] | None = None,
+              ) -> tuple[TrainState, np.ndarray, dict]:
+    """The training core: runs ``state`` from its step to ``config.total_steps``.
+
+    points_np (N, 3) normalised; history (steps so far, 4). Chunks of ``steps_per_chunk``
+    steps run in one jitted scan; the next chunk's batches and exact targets are drawn while the
+    current one trains. ``after_chunk(state, history, losses)`` is called after every chunk
+    (the driver checkpoints and reports progress there). Returns (state, history, timings).
+    """
     points = jnp.asarray(points_np)
     kdtree = KDTreeTargets(points_np) if backend == "kdtree" else None
 
@@ -233,8 +241,63 @@ def fit_udf(cloud: PointCloud, config: UDFConfig | None = None, *, checkpoint_di
             return jnp.asarray(kdtree(np.asarray(batches.queries)))
         return brute_targets(batches.queries, points)
 
-    total = config.total_steps
-    chunk = config.steps_per_chunk
+    total, chunk = config.total_steps, config.steps_per_chunk
+    train_chunk = make_train_chunk(config)
+    sample = jax.jit(sample_chunk, static_argnums=(1, 3))
+    compiled: dict[int, Callable] = {}
+    compile_s = train_s = 0.0
+    step = start = int(state.step)
+    if step < total:
+        size = min(chunk, total - step)
+        batches = sample(points, config, jnp.asarray(step, jnp.int32), size)
+        targets = targets_for(batches)
+    while step < total:
+        if size not in compiled:
+            t0 = time.perf_counter()
+            compiled[size] = train_chunk.lower(state, batches, targets).compile()
+            compile_s += time.perf_counter() - t0
+        next_step = step + size
+        t0 = time.perf_counter()
+        if next_step < total:  # draw the next chunk while this one trains
+            next_size = min(chunk, total - next_step)
+            next_batches = sample(points, config, jnp.asarray(next_step, jnp.int32), next_size)
+        state, losses = compiled[size](state, batches, targets)
+        if next_step < total:
+            next_targets = targets_for(next_batches)
+        losses = np.asarray(losses)
+        train_s += time.perf_counter() - t0
+        history = np.concatenate([history, losses])
+        step = next_step
+        if not np.all(np.isfinite(losses)):
+            bad = int(np.argmax(~np.all(np.isfinite(losses), axis=1))) + step - len(losses)
+            raise FloatingPointError(f"UDF fit diverged: non-finite loss at step {bad}")
+        if after_chunk is not None:
+            after_chunk(state, history, losses)
+        if next_step < total:
+            batches, targets, size = next_batches, next_targets, next_size
+    timings = {"compile_s": compile_s, "train_s": train_s,
+               "steps_per_s": (total - start) / train_s if train_s > 0 else None}
+    return state, history, timings
+
+
+def fit_udf(cloud: PointCloud, config: UDFConfig | None = None, *, checkpoint_dir: str | Path | None = None,
+            progress_fn: ProgressFn | None = None,
+            on_chunk: Callable[[int, np.ndarray], None] | None = None) -> FitResult:
+    """Fits a SIREN UDF to ``cloud`` (user units) and returns it with its loss history.
+
+    Preprocessing: ``prepare_points``. With ``checkpoint_dir`` the train state is saved every
+    ``config.checkpoint_every`` chunks (and at least every 30 s) and a later call with the same
+    cloud and config resumes from it.
+    ``progress_fn(step, total_steps, scalars)`` is called after each chunk with the last step's
+    losses (``scalars``: a dict keyed by LOSS_NAMES); ``on_chunk(step, losses)`` with the
+    chunk's losses (S, 4).
+    """
+    config = config or UDFConfig()
+    points_np, transform, report = prepare_points(cloud, config)
+    backend = resolve_backend(config)
+    report["nn_backend"] = backend
+    report["device"] = str(jax.devices()[0])
+
     state = init_state(config)
     history = np.zeros((0, len(LOSS_NAMES)), np.float32)
     ckpt = None
@@ -245,70 +308,26 @@ def fit_udf(cloud: PointCloud, config: UDFConfig | None = None, *, checkpoint_di
             state, history = restored
             report["resumed_from_step"] = int(state.step)
 
-    train_chunk = make_train_chunk(config)
-    sample = jax.jit(sample_chunk, static_argnums=(1, 3))
-    compiled: dict[int, Callable] = {}
-    compile_s = 0.0
-
-    def get_compiled(batches, targets):
-        nonlocal compile_s
-        s = batches.queries.shape[0]
-        if s not in compiled:
-            t0 = time.perf_counter()
-            compiled[s] = train_chunk.lower(state, batches, targets).compile()
-            compile_s += time.perf_counter() - t0
-        return compiled[s]
-
-    step = int(state.step)
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=total, initial=step, desc="fit UDF", unit="step", dynamic_ncols=True)
-    train_s = 0.0
+    total = config.total_steps
     chunks_done = 0
     last_save = time.perf_counter()
-    try:
-        if step < total:
-            size = min(chunk, total - step)
-            batches = sample(points, config, jnp.asarray(step, jnp.int32), size)
-            targets = targets_for(batches)
-        while step < total:
-            fn = get_compiled(batches, targets)
-            next_step = step + size
-            t0 = time.perf_counter()
-            if next_step < total:  # draw the next chunk while this one trains
-                next_size = min(chunk, total - next_step)
-                next_batches = sample(points, config, jnp.asarray(next_step, jnp.int32), next_size)
-            state, losses = fn(state, batches, targets)
-            if next_step < total:
-                next_targets = targets_for(next_batches)
-            losses = np.asarray(losses)
-            train_s += time.perf_counter() - t0
-            history = np.concatenate([history, losses])
-            step = next_step
-            chunks_done += 1
-            if not np.all(np.isfinite(losses)):
-                bad = int(np.argmax(~np.all(np.isfinite(losses), axis=1))) + step - len(losses)
-                raise FloatingPointError(f"UDF fit diverged: non-finite loss at step {bad}")
-            if ckpt is not None and (chunks_done % config.checkpoint_every == 0 or step >= total
-                                     or time.perf_counter() - last_save > CHECKPOINT_SECONDS):
-                ckpt.save(state, history)
-                last_save = time.perf_counter()
-            if bar is not None:
-                bar.update(len(losses))
-                bar.set_postfix(loss=f"{losses[-1, 0]:.2e}", fit=f"{losses[-1, 1]:.1e}")
-            if on_chunk is not None:
-                on_chunk(step, losses)
-            if next_step < total:
-                batches, targets, size = next_batches, next_targets, next_size
-    finally:
-        if bar is not None:
-            bar.close()
 
-    steps_run = total - report.get("resumed_from_step", 0)
-    report["timings"] = {"compile_s": compile_s, "train_s": train_s,
-                         "steps_per_s": steps_run / train_s if train_s > 0 else None}
+    def after_chunk(state: TrainState, history: np.ndarray, losses: np.ndarray) -> None:
+        nonlocal chunks_done, last_save
+        chunks_done += 1
+        step = int(state.step)
+        if ckpt is not None and (chunks_done % config.checkpoint_every == 0 or step >= total
+                                 or time.perf_counter() - last_save > CHECKPOINT_SECONDS):
+            ckpt.save(state, history)
+            last_save = time.perf_counter()
+        if progress_fn is not None:
+            progress_fn(step, total, dict(zip(LOSS_NAMES, map(float, losses[-1]))))
+        if on_chunk is not None:
+            on_chunk(step, losses)
+
+    state, history, timings = train_udf(state, history, points_np, config, backend=backend,
+                                        after_chunk=after_chunk)
+    report["timings"] = timings
     report["steps"] = total
     report["epochs"] = total / config.steps_per_epoch
     udf = UDF(params=state.params, center=jnp.asarray(transform.center, jnp.float32),
