@@ -35,6 +35,14 @@ class UDFConfig:
     omega0: float = 25.0  # SIREN ω0
     output: Literal["abs", "linear"] = "abs"  # f = |readout| (non-negative; see siren.py) or the raw readout
     matmul_precision: Literal["highest", "high", "default"] = "highest"  # SIREN matmuls; GPU "default" is TF32
+    # --- the far field (not in the paper; see grid.py) ---
+    far_field: Literal["none", "grid"] = "none"  # "grid": exact distances to the full cloud on a grid, blended with the SIREN
+    grid_resolution: int = 128  # G: nodes per axis of the distance grid
+    grid_half_width: float = 1.1  # the grid spans [-this, this]³, normalised units
+    blend_inner: float = 0.04  # grid distance below which the SIREN alone answers
+    blend_outer: float = 0.08  # grid distance above which the grid alone answers
+    grid_guard: bool = True  # clip the SIREN to within h·√3/2 of the grid (bounds over- and under-reads)
+    targets: Literal["subsample", "cloud"] = "subsample"  # L_fit targets: distance to the |P| points or to the full cloud
     # --- the loss ---
     alpha_surf: float = 0.5  # weight of L_surf = mean |f(p)|
     alpha_eik: float = 0.1  # weight of L_eik = mean (|∇f(q)| − 1)²
@@ -68,6 +76,16 @@ class UDFConfig:
             errors.append("give confidence_threshold or confidence_percentile, not both")
         if self.output not in ("abs", "linear"):
             errors.append(f"output must be abs or linear (got {self.output!r})")
+        if self.far_field not in ("none", "grid"):
+            errors.append(f"far_field must be none or grid (got {self.far_field!r})")
+        if self.grid_resolution < 2:
+            errors.append(f"grid_resolution must be >= 2 (got {self.grid_resolution})")
+        if self.grid_half_width <= 0:
+            errors.append(f"grid_half_width must be > 0 (got {self.grid_half_width})")
+        if not 0 <= self.blend_inner < self.blend_outer:
+            errors.append(f"need 0 <= blend_inner < blend_outer (got {self.blend_inner}, {self.blend_outer})")
+        if self.targets not in ("subsample", "cloud"):
+            errors.append(f"targets must be subsample or cloud (got {self.targets!r})")
         if self.nn_backend not in ("auto", "kdtree", "brute"):
             errors.append(f"nn_backend must be auto, kdtree or brute (got {self.nn_backend!r})")
         if errors:

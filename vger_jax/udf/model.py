@@ -5,6 +5,10 @@ user's frame into the network's [-1, 1] frame.
 same units. ``UDF`` is a pytree (its parameters and transform are leaves; the config is
 static), so it can be passed through ``jit``, ``vmap`` and ``grad`` — including
 ``jax.grad(loss)(udf)`` for gradients with respect to the network weights.
+
+With a distance ``grid`` (``config.far_field == "grid"``, see ``grid.py``) the field is the
+SIREN near the surface blended into exact distances to the full cloud away from it; the grid
+is saved beside the parameters (``udf_grid.npz``). Folders without one load as before.
 """
 
 from __future__ import annotations
@@ -20,12 +24,14 @@ from flax import serialization, struct
 
 from vger_jax.storage import atomic_save_npz, atomic_write_bytes, atomic_write_json
 from vger_jax.udf.config import UDFConfig
+from vger_jax.udf.grid import blend_with_grid
 from vger_jax.udf.siren import Siren, init_siren, siren_for
 
 FORMAT_VERSION = 1
 PARAMS_FILE = "udf_params.msgpack"
 META_FILE = "udf.json"
 POINTS_FILE = "training_points.npz"
+GRID_FILE = "udf_grid.npz"
 
 
 class UDFFormatError(ValueError):
@@ -38,13 +44,24 @@ class UDF:
     center: jax.Array  # (3,) normalisation centre, user units
     scale: jax.Array  # () normalisation scale: x_n = (x − center) / scale
     config: UDFConfig = struct.field(pytree_node=False)
+    grid: jax.Array | None = None  # (G, G, G) exact distances to the full cloud, normalised frame (grid.py)
 
     @property
     def module(self) -> Siren:
         return siren_for(self.config)
 
     def normalized(self, xn: jax.Array) -> jax.Array:
-        """The network itself: distances in normalised units at normalised points (..., 3)."""
+        """The field in the normalised frame: distances (...) at normalised points (..., 3): the
+        SIREN, blended with the distance grid when there is one."""
+        f = self.module.apply({"params": self.params}, xn)
+        if self.grid is None:
+            return f
+        c = self.config
+        return blend_with_grid(f, xn, self.grid, half_width=c.grid_half_width, inner=c.blend_inner,
+                               outer=c.blend_outer, guard=c.grid_guard)
+
+    def network(self, xn: jax.Array) -> jax.Array:
+        """The SIREN alone (no grid), normalised units at normalised points (..., 3)."""
         return self.module.apply({"params": self.params}, xn)
 
     def __call__(self, x: jax.Array) -> jax.Array:
@@ -67,6 +84,10 @@ class UDF:
         atomic_write_bytes(directory / PARAMS_FILE, blob)
         if training_points is not None:
             atomic_save_npz(directory / POINTS_FILE, points=np.asarray(training_points, np.float32))
+        grid_sha = None
+        if self.grid is not None:
+            atomic_save_npz(directory / GRID_FILE, grid=np.asarray(self.grid, np.float32))
+            grid_sha = hashlib.sha256((directory / GRID_FILE).read_bytes()).hexdigest()
         meta = {
             "format": "vger_jax.udf",
             "format_version": FORMAT_VERSION,
@@ -74,6 +95,7 @@ class UDF:
             "center": np.asarray(self.center, np.float64).tolist(),
             "scale": float(self.scale),
             "params_sha256": hashlib.sha256(blob).hexdigest(),
+            **({"grid_sha256": grid_sha} if grid_sha else {}),
         }
         atomic_write_json(directory / META_FILE, meta)
         return directory
@@ -101,9 +123,18 @@ class UDF:
         config = UDFConfig.from_dict(meta["config"])
         _, template = init_siren(jax.random.key(0), config.hidden_layers, config.width, config.omega0, config.output)
         params = serialization.from_bytes(template, blob)
+        grid = None
+        if "grid_sha256" in meta:
+            grid_path = directory / GRID_FILE
+            if not grid_path.is_file():
+                raise UDFFormatError(f"{directory}: {GRID_FILE} is missing")
+            if hashlib.sha256(grid_path.read_bytes()).hexdigest() != meta["grid_sha256"]:
+                raise UDFFormatError(f"{grid_path}: contents do not match {META_FILE} (interrupted or altered save)")
+            with np.load(grid_path) as data:
+                grid = jnp.asarray(data["grid"], jnp.float32)
         return cls(params=jax.tree.map(jnp.asarray, params),
                    center=jnp.asarray(meta["center"], jnp.float32),
-                   scale=jnp.asarray(meta["scale"], jnp.float32), config=config)
+                   scale=jnp.asarray(meta["scale"], jnp.float32), config=config, grid=grid)
 
 
 def init_udf(key: jax.Array, config: UDFConfig | None = None) -> UDF:

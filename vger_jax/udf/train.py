@@ -24,11 +24,13 @@ import numpy as np
 import optax
 from flax import serialization, struct
 
-from vger_jax.cloud import PointCloud, Similarity, prepare_cloud
+from vger_jax.cloud import PointCloud, Similarity, prepare_cloud, subsample_cloud
 from vger_jax.numerics import safe_norm
 from vger_jax.storage import atomic_save_npz, atomic_write_bytes, atomic_write_json
 from vger_jax.udf.config import UDFConfig
+from vger_jax.udf.grid import distance_grid
 from vger_jax.udf.model import UDF
+from vger_jax.udf.safety import SafetyReport, SafetyThresholds, field_safety
 from vger_jax.udf.sampling import Batches, sample_chunk, stream_keys
 from vger_jax.udf.siren import Siren, init_siren, siren_for
 from vger_jax.udf.targets import KDTreeTargets, brute_targets
@@ -126,7 +128,8 @@ class FitResult:
     history: np.ndarray  # (steps, 4): loss, fit, surf, eik
     training_points: np.ndarray  # (N, 3) user units: the |P| points the field was fitted to
     transform: Similarity
-    report: dict  # preprocessing counts, backend, timings, warnings
+    report: dict  # preprocessing counts, backend, timings, warnings, "safety" (SafetyReport.to_dict())
+    safety: SafetyReport | None = None  # false/missed obstacles against the full input cloud
 
 
 def _fingerprint(config: UDFConfig, points: np.ndarray) -> dict:
@@ -193,12 +196,14 @@ class Checkpointer:
 ProgressFn = Callable[[int, int, dict], None]
 
 
-def prepare_points(cloud: PointCloud, config: UDFConfig) -> tuple[np.ndarray, Similarity, dict]:
-    """(points (N, 3) float32 normalised, transform, report) of the |P| points a fit trains on.
+def prepare_points(cloud: PointCloud, config: UDFConfig) -> tuple[np.ndarray, np.ndarray, Similarity, dict]:
+    """(points (N, 3) float32, full (M, 3) float64, transform, report): the |P| points a fit
+    trains on and the full cloud they are drawn from, both normalised.
 
     Preprocessing (``vger_jax.cloud.prepare_cloud``): drop non-finite points, the confidence
-    filter in ``config``, normalisation to [-1, 1], subsampling to |P|. The report holds the
-    preprocessing counts and the warnings (also issued with ``warnings.warn``).
+    filter in ``config``, normalisation to [-1, 1] (the full cloud stops here), subsampling to
+    |P|. The report holds the preprocessing counts and the warnings (also issued with
+    ``warnings.warn``).
     """
     report: dict = {"warnings": []}
 
@@ -206,11 +211,14 @@ def prepare_points(cloud: PointCloud, config: UDFConfig) -> tuple[np.ndarray, Si
         report["warnings"].append(msg)
         warnings.warn(msg, stacklevel=4)
 
-    prepared, transform, prep = prepare_cloud(
-        cloud, n_points=config.n_points, confidence_threshold=config.confidence_threshold,
-        confidence_percentile=config.confidence_percentile, method=config.subsample, seed=config.seed)
+    full, transform, prep = prepare_cloud(
+        cloud, n_points=max(len(cloud), 1), confidence_threshold=config.confidence_threshold,
+        confidence_percentile=config.confidence_percentile, method="uniform", seed=config.seed)
+    prepared = subsample_cloud(full, config.n_points, method=config.subsample, seed=config.seed)
+    prep.update(n_requested=int(config.n_points), subsample_method=config.subsample, n_output=len(prepared))
     report["preprocessing"] = prep
     points_np = np.asarray(prepared.points, np.float32)
+    full_np = np.asarray(full.points, np.float64)
     n = len(points_np)
     where = f" ({cloud.source})" if cloud.source else ""
     if n < config.n_points:
@@ -220,26 +228,32 @@ def prepare_points(cloud: PointCloud, config: UDFConfig) -> tuple[np.ndarray, Si
              "surface batches are drawn with replacement")
     report["n_points"] = n
     report["surface_batch_with_replacement"] = n < config.surface_batch
-    return points_np, transform, report
+    report["n_full_cloud"] = len(full_np)
+    return points_np, full_np, transform, report
 
 
 def train_udf(state: TrainState, history: np.ndarray, points_np: np.ndarray, config: UDFConfig, *,
-              backend: str, after_chunk: Callable[[TrainState, np.ndarray, np.ndarray], None] | None = None,
+              backend: str, target_points: np.ndarray | None = None,
+              after_chunk: Callable[[TrainState, np.ndarray, np.ndarray], None] | None = None,
               ) -> tuple[TrainState, np.ndarray, dict]:
     """The training core: runs ``state`` from its step to ``config.total_steps``.
 
-    points_np (N, 3) normalised; history (steps so far, 4). Chunks of ``steps_per_chunk``
+    points_np (N, 3) normalised: the surface points batches are drawn from; target_points
+    (M, 3) normalised: the points L_fit's exact distances are taken to (default points_np);
+    history (steps so far, 4). Chunks of ``steps_per_chunk``
     steps run in one jitted scan; the next chunk's batches and exact targets are drawn while the
     current one trains. ``after_chunk(state, history, losses)`` is called after every chunk
     (the driver checkpoints and reports progress there). Returns (state, history, timings).
     """
     points = jnp.asarray(points_np)
-    kdtree = KDTreeTargets(points_np) if backend == "kdtree" else None
+    target_np = points_np if target_points is None else np.asarray(target_points)
+    kdtree = KDTreeTargets(target_np) if backend == "kdtree" else None
+    target_dev = None if kdtree is not None else jnp.asarray(target_np, jnp.float32)
 
     def targets_for(batches: Batches):
         if kdtree is not None:
             return jnp.asarray(kdtree(np.asarray(batches.queries)))
-        return brute_targets(batches.queries, points)
+        return brute_targets(batches.queries, target_dev)
 
     total, chunk = config.total_steps, config.steps_per_chunk
     train_chunk = make_train_chunk(config)
@@ -282,7 +296,8 @@ def train_udf(state: TrainState, history: np.ndarray, points_np: np.ndarray, con
 
 def fit_udf(cloud: PointCloud, config: UDFConfig | None = None, *, checkpoint_dir: str | Path | None = None,
             progress_fn: ProgressFn | None = None,
-            on_chunk: Callable[[int, np.ndarray], None] | None = None) -> FitResult:
+            on_chunk: Callable[[int, np.ndarray], None] | None = None,
+            safety: SafetyThresholds | None = SafetyThresholds()) -> FitResult:
     """Fits a SIREN UDF to ``cloud`` (user units) and returns it with its loss history.
 
     Preprocessing: ``prepare_points``. With ``checkpoint_dir`` the train state is saved every
@@ -291,9 +306,15 @@ def fit_udf(cloud: PointCloud, config: UDFConfig | None = None, *, checkpoint_di
     ``progress_fn(step, total_steps, scalars)`` is called after each chunk with the last step's
     losses (``scalars``: a dict keyed by LOSS_NAMES); ``on_chunk(step, losses)`` with the
     chunk's losses (S, 4).
+
+    ``config.far_field == "grid"``: the exact distances from the full cloud to a grid's nodes
+    are computed first (``grid.distance_grid``) and stored in the UDF. ``config.targets ==
+    "cloud"``: L_fit's targets are distances to the full cloud instead of the |P| points.
+    ``safety``: the false/missed-obstacle report against the full cloud
+    (``safety.field_safety``) goes into ``FitResult.safety`` and ``report["safety"]``; None skips it.
     """
     config = config or UDFConfig()
-    points_np, transform, report = prepare_points(cloud, config)
+    points_np, full_np, transform, report = prepare_points(cloud, config)
     backend = resolve_backend(config)
     report["nn_backend"] = backend
     report["device"] = str(jax.devices()[0])
@@ -325,12 +346,25 @@ def fit_udf(cloud: PointCloud, config: UDFConfig | None = None, *, checkpoint_di
         if on_chunk is not None:
             on_chunk(step, losses)
 
+    grid, grid_s = None, 0.0
+    if config.far_field == "grid":
+        t0 = time.perf_counter()
+        grid = jnp.asarray(distance_grid(full_np, config.grid_resolution, config.grid_half_width))
+        grid_s = time.perf_counter() - t0
     state, history, timings = train_udf(state, history, points_np, config, backend=backend,
+                                        target_points=full_np if config.targets == "cloud" else None,
                                         after_chunk=after_chunk)
-    report["timings"] = timings
+    report["timings"] = {**timings, "grid_s": grid_s}
     report["steps"] = total
     report["epochs"] = total / config.steps_per_epoch
     udf = UDF(params=state.params, center=jnp.asarray(transform.center, jnp.float32),
-              scale=jnp.asarray(transform.scale, jnp.float32), config=config)
+              scale=jnp.asarray(transform.scale, jnp.float32), config=config, grid=grid)
+    safety_report = None
+    if safety is not None:
+        t0 = time.perf_counter()
+        safety_report = field_safety(udf.normalized, full_np, center=transform.center, scale=transform.scale,
+                                     thresholds=safety)
+        report["safety"] = safety_report.to_dict()
+        report["timings"]["safety_s"] = time.perf_counter() - t0
     return FitResult(udf=udf, history=history, training_points=transform.to_world(points_np).astype(np.float32),
-                     transform=transform, report=report)
+                     transform=transform, report=report, safety=safety_report)

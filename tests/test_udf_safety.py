@@ -1,0 +1,199 @@
+"""Safety metrics (false/missed obstacles) on constructed fields, and the distance-grid far field."""
+
+import json
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from vger_jax.cloud import PointCloud
+from vger_jax.udf import UDF, UDFConfig, UDFFormatError, fit_udf, init_udf
+from vger_jax.udf.grid import (blend_with_grid, distance_grid, grid_axis, grid_error_bound, grid_spacing,
+                               trilinear)
+from vger_jax.udf.safety import SafetyThresholds, field_safety, safety_markers, safety_summary, udf_safety
+
+SMALL = SafetyThresholds(n_box=20_000, n_near=20_000)
+TINY_Q = SafetyThresholds(n_box=2000, n_near=2000)
+RADIUS = 0.8  # sphere of the constructed fields, normalised units
+
+
+def sphere_cloud(n, radius=RADIUS, seed=0):
+    v = np.random.default_rng(seed).normal(size=(n, 3))
+    return radius * v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def sphere_distance(x):
+    return jnp.abs(jnp.linalg.norm(x, axis=-1) - RADIUS)
+
+
+def exact_sphere_np(x):
+    return np.abs(np.linalg.norm(x, axis=-1) - RADIUS)
+
+
+def _report(field, **kw):
+    return field_safety(field, sphere_cloud(20_000), center=np.zeros(3), scale=1.0, thresholds=SMALL, **kw)
+
+
+def test_exact_field_has_no_false_and_no_missed_obstacles():
+    for truth in (None, exact_sphere_np):
+        rep = _report(sphere_distance, true_distance=truth)
+        assert rep.n_false == 0 and rep.n_phantom == 0 and rep.n_missed == 0
+        assert rep.meets()
+        if truth is None:  # the cloud is on the sphere: its distance >= the sphere's, by at most a gap's radius
+            assert rep.worst_over_read < 1e-6 and rep.worst_under_read < 0.04  # 20 000 points: spacing ~0.02
+        else:
+            assert max(rep.worst_over_read, rep.worst_under_read) < 1e-5  # float32 field vs float64 truth
+
+
+def test_a_constructed_phantom_is_counted_and_located():
+    centre = jnp.asarray([0.0, 0.0, 0.0])  # the sphere's centre: d = 0.8 there
+
+    def phantom(x):
+        inside = jnp.linalg.norm(x - centre, axis=-1) < 0.3
+        return jnp.where(inside, 0.001, sphere_distance(x))
+
+    rep = _report(phantom, true_distance=exact_sphere_np)
+    volume_share = (4 / 3 * math.pi * 0.3 ** 3) / 8.0  # of the [-1, 1]³ box
+    n_expected = volume_share * SMALL.n_box
+    assert abs(rep.n_phantom - n_expected) < 5 * math.sqrt(n_expected)  # binomial, 5 sigma
+    assert rep.n_false == rep.n_phantom  # every false obstacle here is a phantom
+    assert rep.false_obstacle_rate > 0.01 and not rep.meets()
+    assert rep.n_missed == 0
+    assert np.linalg.norm(rep.worst_under_read_at) < 0.3
+    assert rep.worst_under_read == pytest.approx(rep.worst_under_read_d - 0.001, abs=1e-6)
+    marks = safety_markers(rep)
+    assert marks["false"].shape == (rep.n_false, 3) and np.all(np.linalg.norm(marks["false"], axis=1) < 0.3)
+
+
+def test_a_constructed_over_read_is_a_missed_obstacle():
+    def blind_top(x):  # reads 5 cm too much on the upper half
+        return sphere_distance(x) + jnp.where(x[..., 2] > 0, 0.05, 0.0)
+
+    rep = _report(blind_top)
+    assert rep.missed_obstacle_rate == pytest.approx(0.5, abs=0.03)
+    assert rep.n_false == 0 and rep.worst_over_read == pytest.approx(0.05, abs=0.01)
+    assert rep.worst_over_read_at[2] > 0 and not rep.meets()
+
+
+def test_report_serialises_and_summarises():
+    rep = _report(lambda x: sphere_distance(x) * 0.4)  # under-reads everywhere: all false
+    d = json.loads(json.dumps(rep.to_dict()))
+    assert d["false_obstacle_rate"] == 1.0 and d["meets_targets"] is False
+    assert d["thresholds"]["n_box"] == SMALL.n_box
+    text = safety_summary(rep)
+    assert "100.00 %" in text and "MISSES" in text
+
+
+def test_udf_safety_uses_world_units_and_drops_nan_rows():
+    cfg = UDFConfig(width=16, hidden_layers=1)
+    udf = init_udf(jax.random.key(0), cfg)
+    udf = UDF(params=udf.params, center=jnp.asarray([1.0, 2.0, 3.0]), scale=jnp.asarray(2.0), config=cfg)
+    pts = np.concatenate([np.asarray([1.0, 2.0, 3.0]) + 2.0 * sphere_cloud(3000), [[np.nan, 0.0, 0.0]]])
+    rep = udf_safety(udf, pts, thresholds=TINY_Q)
+    assert rep.n_reference_points == 3000 and rep.scale == 2.0
+    assert np.all(np.abs(np.asarray(rep.worst_under_read_at) - [1.0, 2.0, 3.0]) <= 2.0 + 1e-6)
+
+
+# ------------------------------------------------------------------ the distance grid
+
+def test_distance_grid_exact_near_and_an_upper_bound_far():
+    pts = sphere_cloud(3000, radius=0.5, seed=1)
+    g, hw = 24, 1.1
+    grid = distance_grid(pts, g, hw, exact_radius=0.15)
+    ax = grid_axis(g, hw)
+    nodes = np.stack(np.meshgrid(ax, ax, ax, indexing="ij"), -1).reshape(-1, 3)
+    ref = cKDTree(pts).query(nodes)[0]  # float64 reference
+    flat = grid.reshape(-1).astype(np.float64)
+    near = ref <= 0.15
+    np.testing.assert_allclose(flat[near], ref[near], atol=1e-6)  # float32 rounding
+    h = grid_spacing(g, hw)
+    assert np.all(flat >= ref - 1e-6) and np.all(flat <= ref + h * (1 + math.sqrt(3) / 2) + 1e-6)
+
+
+def test_trilinear_is_exact_for_affine_fields_and_continues_outside():
+    g, hw = 9, 1.0
+    ax = grid_axis(g, hw)
+    X, Y, Z = np.meshgrid(ax, ax, ax, indexing="ij")
+    grid = jnp.asarray(2 + 0.3 * X - 0.2 * Y + 0.1 * Z, jnp.float32)
+    q = np.random.default_rng(0).uniform(-1, 1, (500, 3))
+    expect = 2 + 0.3 * q[:, 0] - 0.2 * q[:, 1] + 0.1 * q[:, 2]
+    np.testing.assert_allclose(np.asarray(trilinear(grid, hw, jnp.asarray(q, jnp.float32))), expect, atol=1e-5)
+    out = jnp.asarray([[3.0, 0.0, 0.0]])  # 2 outside the box along +x
+    assert float(trilinear(grid, hw, out)[0]) == pytest.approx(2 + 0.3 + 2.0, abs=1e-5)
+
+
+def _grid_udf(pts, g=32, hw=1.1, **cfg):
+    config = UDFConfig(width=32, hidden_layers=2, far_field="grid", grid_resolution=g, grid_half_width=hw, **cfg)
+    base = init_udf(jax.random.key(3), config)  # an untrained network: the guard must hold anyway
+    grid = jnp.asarray(distance_grid(pts, g, hw, exact_radius=10.0))
+    return UDF(params=base.params, center=base.center, scale=base.scale, config=config, grid=grid)
+
+
+def test_guarded_blend_stays_within_two_deltas_of_the_truth_whatever_the_network():
+    pts = sphere_cloud(4000, radius=0.6, seed=2)
+    udf = _grid_udf(pts)
+    q = np.random.default_rng(1).uniform(-1.1, 1.1, (20_000, 3))
+    f = np.asarray(jax.jit(udf.normalized)(jnp.asarray(q, jnp.float32)), np.float64)
+    d = cKDTree(pts).query(q)[0]
+    delta = grid_error_bound(32, 1.1)
+    assert np.max(np.abs(f - d)) <= 2 * delta + 1e-5
+    far = d > udf.config.blend_outer + delta  # beyond the blend the grid alone answers
+    g = np.asarray(trilinear(udf.grid, 1.1, jnp.asarray(q[far], jnp.float32)))
+    np.testing.assert_allclose(f[far], g, atol=1e-6)
+    assert np.max(np.abs(g - d[far])) <= delta + 1e-5
+
+
+def test_blended_udf_has_finite_gradients_on_and_off_the_surface():
+    pts = sphere_cloud(2000, radius=0.6, seed=4)
+    udf = _grid_udf(pts, g=16)
+    x = jnp.asarray(np.concatenate([pts[:64], [[0.0, 0.0, 0.0], [1.5, 0.0, 0.0], [0.6, 0.0, 0.0]]]), jnp.float32)
+    gx = jax.vmap(jax.grad(udf))(x)
+    assert bool(jnp.all(jnp.isfinite(gx)))
+    gp = jax.grad(lambda u: u(x).sum())(udf)
+    assert all(bool(jnp.all(jnp.isfinite(leaf))) for leaf in jax.tree.leaves(gp.params))
+    assert float(jnp.abs(gp.grid).max()) == 0.0  # the grid is data: its gradient is stopped
+
+
+def test_blend_with_grid_reads_the_network_near_the_surface():
+    grid = jnp.zeros((4, 4, 4))  # g = 0: every point counts as on the surface
+    xn = jnp.zeros((5, 3))
+    f = jnp.linspace(-0.01, 0.01, 5)
+    out = blend_with_grid(f, xn, grid, half_width=1.0, inner=0.04, outer=0.08, guard=False)
+    np.testing.assert_allclose(np.asarray(out), np.asarray(f))
+
+
+def test_grid_udf_save_load_round_trip_and_refuses_an_altered_grid(tmp_path):
+    pts = sphere_cloud(1000, radius=0.6, seed=5)
+    udf = _grid_udf(pts, g=12)
+    d = udf.save(tmp_path / "u")
+    loaded = UDF.load(d)
+    np.testing.assert_array_equal(np.asarray(loaded.grid), np.asarray(udf.grid))
+    assert loaded.config == udf.config
+    x = jnp.asarray(np.random.default_rng(0).uniform(-1, 1, (64, 3)), jnp.float32)
+    np.testing.assert_array_equal(np.asarray(loaded(x)), np.asarray(udf(x)))
+    (d / "udf_grid.npz").write_bytes(b"altered")
+    with pytest.raises(UDFFormatError, match="udf_grid.npz"):
+        UDF.load(d)
+
+
+def test_folder_without_a_grid_loads_as_a_plain_siren(tmp_path):
+    udf = init_udf(jax.random.key(0), UDFConfig(width=16, hidden_layers=1))
+    loaded = UDF.load(udf.save(tmp_path / "plain"))
+    assert loaded.grid is None and not (tmp_path / "plain" / "udf_grid.npz").exists()
+
+
+# ------------------------------------------------------------------ a fit
+
+def test_grid_fit_reports_safety_against_the_full_cloud():
+    pts = (sphere_cloud(6000, radius=0.6, seed=6) + [0.2, -0.1, 0.3]).astype(np.float32)
+    cfg = UDFConfig(n_points=800, surface_batch=400, width=32, hidden_layers=2, steps=60, steps_per_chunk=30,
+                    far_field="grid", grid_resolution=48, targets="cloud")
+    res = fit_udf(PointCloud(pts), cfg, safety=SafetyThresholds(n_box=5000, n_near=5000))
+    assert res.safety.n_reference_points == 6000 and res.report["n_points"] == 800
+    assert res.report["safety"]["n_reference_points"] == 6000
+    assert res.udf.grid.shape == (48, 48, 48)
+    # Far from the surface the grid answers: no phantom whatever 60 steps taught the network.
+    assert res.safety.n_phantom == 0

@@ -1,0 +1,136 @@
+"""The far field: exact distances to the full cloud on a grid, blended with the SIREN near the surface.
+
+Why (issue 14, measured): a SIREN taught only near the points (the paper) or with a share of
+uniform queries (the quick preset) still fills free space with near-zero valleys — phantom
+surfaces 0.1–0.2 (normalised) from any point, where a policy stalls — and, fitted to a
+subsample, reads too much near thin structure it never saw. Neither more steps nor more
+points nor more far queries removed them. Away from the surface the true distance is known
+exactly at fit time (a KD-tree over every point), so the field stores it on a grid and lets
+the network answer only where it is good: near the points.
+
+With g(x) the trilinear interpolation of the grid distances and s(x) the SIREN,
+
+    w   = smoothstep((g − r_in) / (r_out − r_in))      (0 near the surface, 1 far from it)
+    s'  = clip(s, g − δ, g + δ)                         (``grid_guard``; δ = h·√3/2)
+    f   = (1 − w) · s' + w · g
+
+Trilinear interpolation of a 1-Lipschitz function d is a convex combination of corner values
+each within |c − x| of d(x), so |g − d| <= Σ w_c |c − x| <= h·√3/2 = δ for a cell of side h
+(the bound is reached at a cell's centre next to a kink). Hence the guard keeps the
+blended field within 2δ of the distance to the full cloud everywhere, whatever the network
+does, and exactly g (within δ) beyond r_out. Outside the grid's box the value continues as
+g(clamp(x)) + |x − clamp(x)| (1-Lipschitz, an upper bound of the truth).
+
+The grid is data computed from the cloud, not a learned parameter: gradients with respect
+to it are stopped (a rollout's gradient w.r.t. the UDF reaches the SIREN weights only).
+"""
+
+from __future__ import annotations
+
+import math
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from scipy.spatial import cKDTree
+
+from vger_jax.numerics import safe_norm
+
+
+def grid_axis(resolution: int, half_width: float) -> np.ndarray:
+    """The (G,) float64 node coordinates along each axis, from −half_width to +half_width."""
+    return np.linspace(-half_width, half_width, resolution)
+
+
+def grid_spacing(resolution: int, half_width: float) -> float:
+    return 2.0 * half_width / (resolution - 1)
+
+
+def grid_error_bound(resolution: int, half_width: float) -> float:
+    """δ = h·√3/2: the largest |g − d| of trilinear interpolation of a 1-Lipschitz d."""
+    return grid_spacing(resolution, half_width) * math.sqrt(3.0) / 2.0
+
+
+def distance_grid(points_n: np.ndarray, resolution: int, half_width: float, *, exact_radius: float = 0.12,
+                  workers: int = -1) -> np.ndarray:
+    """(G, G, G) float32 distances from each grid node to the nearest of ``points_n`` (N, 3),
+    normalised frame. Index [i, j, k] is node (x_i, y_j, z_k) of ``grid_axis``.
+
+    Exact (scipy cKDTree, float64) at every node within ``exact_radius`` of the points. A
+    KD-tree query far from a dense surface cloud is slow (measured: 0.25 ms a node against
+    304 000 points, minutes for a 128³ grid), so farther nodes take an upper bound instead:
+    the nearest point of the nearest *seed* node (a node within h of the cloud, found by a
+    Euclidean distance transform). It over-reads by at most h·(1 + √3/2) (the nearest seed of
+    the true nearest point is within h·√3/2 of it) and never under-reads; measured on the
+    cabinet's fused cloud at G = 128: max 0.014, mean 0.0006.
+    """
+    from scipy import ndimage
+
+    pts = np.asarray(points_n, np.float64).reshape(-1, 3)
+    if len(pts) == 0 or not np.all(np.isfinite(pts)):
+        raise ValueError(f"distance_grid: need N >= 1 finite points, got shape {pts.shape}")
+    g = int(resolution)
+    ax = grid_axis(g, half_width)
+    h = grid_spacing(g, half_width)
+    tree = cKDTree(pts)
+    nodes = np.stack(np.meshgrid(ax, ax, ax, indexing="ij"), -1).reshape(-1, 3)
+    d_seed, i_seed = tree.query(nodes, k=1, distance_upper_bound=h, workers=workers)
+    seed = np.isfinite(d_seed)
+    nearest_seed = ndimage.distance_transform_edt(~seed.reshape(g, g, g), return_distances=False,
+                                                  return_indices=True)
+    flat = np.ravel_multi_index(tuple(nearest_seed.reshape(3, -1)), (g, g, g))
+    out = np.linalg.norm(nodes - pts[i_seed[flat]], axis=1)  # upper bound everywhere
+    out[seed] = d_seed[seed]
+    # Exact where it matters; the known upper bound keeps each query's search ball small.
+    todo = ~seed & (out <= exact_radius + h * (1.0 + math.sqrt(3.0) / 2.0))
+    lo = 0.0
+    for hi in np.unique(np.minimum(np.array([2 * h, 3 * h, 4 * h, 0.06, 0.08, 0.1, np.inf]), out[todo].max(initial=0.0))):
+        sel = todo & (out > lo) & (out <= hi)
+        if sel.any():
+            out[sel] = tree.query(nodes[sel], k=1, distance_upper_bound=hi * (1 + 1e-9) + 1e-12, workers=workers)[0]
+        lo = hi
+    return out.astype(np.float32).reshape(g, g, g)
+
+
+def trilinear(grid: jax.Array, half_width: float, xn: jax.Array) -> jax.Array:
+    """Trilinear interpolation of ``grid`` (G, G, G) at normalised points xn (..., 3), continued
+    outside the box as g(clamp(x)) + |x − clamp(x)|. Returns (...)."""
+    g = grid.shape[0]
+    xc = jnp.clip(xn, -half_width, half_width)
+    u = (xc + half_width) * ((g - 1) / (2.0 * half_width))
+    i0 = jnp.clip(jnp.floor(u), 0, g - 2).astype(jnp.int32)
+    t = u - i0.astype(u.dtype)
+    i, j, k = i0[..., 0], i0[..., 1], i0[..., 2]
+    tx, ty, tz = t[..., 0], t[..., 1], t[..., 2]
+    grid = grid.astype(xn.dtype)
+
+    def at(a, b, c):
+        return grid[i + a, j + b, k + c]
+
+    c00 = at(0, 0, 0) * (1 - tx) + at(1, 0, 0) * tx
+    c10 = at(0, 1, 0) * (1 - tx) + at(1, 1, 0) * tx
+    c01 = at(0, 0, 1) * (1 - tx) + at(1, 0, 1) * tx
+    c11 = at(0, 1, 1) * (1 - tx) + at(1, 1, 1) * tx
+    c0 = c00 * (1 - ty) + c10 * ty
+    c1 = c01 * (1 - ty) + c11 * ty
+    inside = c0 * (1 - tz) + c1 * tz
+    return inside + safe_norm(xn - xc)
+
+
+def smoothstep(t: jax.Array) -> jax.Array:
+    """3t² − 2t³ on [0, 1], 0 below and 1 above (C¹)."""
+    t = jnp.clip(t, 0.0, 1.0)
+    return t * t * (3.0 - 2.0 * t)
+
+
+def blend_with_grid(f_network: jax.Array, xn: jax.Array, grid: jax.Array, *, half_width: float,
+                    inner: float, outer: float, guard: bool) -> jax.Array:
+    """The blended field (...) at normalised points xn (..., 3), from the network's value
+    f_network (...) there and the distance grid (see the module docstring)."""
+    grid = jax.lax.stop_gradient(grid)
+    gval = trilinear(grid, half_width, xn)
+    if guard:
+        delta = grid_error_bound(grid.shape[0], half_width)
+        f_network = jnp.clip(f_network, gval - delta, gval + delta)
+    w = smoothstep((gval - inner) / (outer - inner))
+    return (1.0 - w) * f_network + w * gval
