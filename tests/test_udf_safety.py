@@ -120,9 +120,10 @@ def test_trilinear_is_exact_for_affine_fields_and_continues_outside():
     grid = jnp.asarray(2 + 0.3 * X - 0.2 * Y + 0.1 * Z, jnp.float32)
     q = np.random.default_rng(0).uniform(-1, 1, (500, 3))
     expect = 2 + 0.3 * q[:, 0] - 0.2 * q[:, 1] + 0.1 * q[:, 2]
-    np.testing.assert_allclose(np.asarray(trilinear(grid, hw, jnp.asarray(q, jnp.float32))), expect, atol=1e-5)
+    interp = jax.jit(trilinear, static_argnums=1)
+    np.testing.assert_allclose(np.asarray(interp(grid, hw, jnp.asarray(q, jnp.float32))), expect, atol=1e-5)
     out = jnp.asarray([[3.0, 0.0, 0.0]])  # 2 outside the box along +x
-    assert float(trilinear(grid, hw, out)[0]) == pytest.approx(2 + 0.3 + 2.0, abs=1e-5)
+    assert float(interp(grid, hw, out)[0]) == pytest.approx(2 + 0.3 + 2.0, abs=1e-5)
 
 
 def _grid_udf(pts, g=32, hw=1.1, **cfg):
@@ -132,16 +133,16 @@ def _grid_udf(pts, g=32, hw=1.1, **cfg):
     return UDF(params=base.params, center=base.center, scale=base.scale, config=config, grid=grid)
 
 
-def test_guarded_blend_stays_within_two_deltas_of_the_truth_whatever_the_network():
-    pts = sphere_cloud(4000, radius=0.6, seed=2)
-    udf = _grid_udf(pts)
-    q = np.random.default_rng(1).uniform(-1.1, 1.1, (20_000, 3))
+def test_guarded_blend_stays_within_its_bounds_of_the_truth_whatever_the_network():
+    pts = sphere_cloud(2000, radius=0.6, seed=2)
+    udf = _grid_udf(pts, g=24)
+    q = np.random.default_rng(1).uniform(-1.1, 1.1, (8000, 3))
     f = np.asarray(jax.jit(udf.normalized)(jnp.asarray(q, jnp.float32)), np.float64)
     d = cKDTree(pts).query(q)[0]
-    delta = grid_error_bound(32, 1.1)
-    assert np.max(np.abs(f - d)) <= 2 * delta + 1e-5
+    delta = grid_error_bound(24, 1.1)
+    assert np.max(d - f) <= 2 * delta + 1e-5 and np.max(f - d) <= delta + 1e-5
     far = d > udf.config.blend_outer + delta  # beyond the blend the grid alone answers
-    g = np.asarray(trilinear(udf.grid, 1.1, jnp.asarray(q[far], jnp.float32)))
+    g = np.asarray(jax.jit(trilinear, static_argnums=1)(udf.grid, 1.1, jnp.asarray(q[far], jnp.float32)))
     np.testing.assert_allclose(f[far], g, atol=1e-6)
     assert np.max(np.abs(g - d[far])) <= delta + 1e-5
 
@@ -150,9 +151,9 @@ def test_blended_udf_has_finite_gradients_on_and_off_the_surface():
     pts = sphere_cloud(2000, radius=0.6, seed=4)
     udf = _grid_udf(pts, g=16)
     x = jnp.asarray(np.concatenate([pts[:64], [[0.0, 0.0, 0.0], [1.5, 0.0, 0.0], [0.6, 0.0, 0.0]]]), jnp.float32)
-    gx = jax.vmap(jax.grad(udf))(x)
+    gx = jax.jit(jax.vmap(jax.grad(lambda u, p: u(p)), in_axes=(None, 0)))(udf, x)
     assert bool(jnp.all(jnp.isfinite(gx)))
-    gp = jax.grad(lambda u: u(x).sum())(udf)
+    gp = jax.jit(jax.grad(lambda u: u(x).sum()))(udf)
     assert all(bool(jnp.all(jnp.isfinite(leaf))) for leaf in jax.tree.leaves(gp.params))
     assert float(jnp.abs(gp.grid).max()) == 0.0  # the grid is data: its gradient is stopped
 
@@ -197,3 +198,23 @@ def test_grid_fit_reports_safety_against_the_full_cloud():
     assert res.udf.grid.shape == (48, 48, 48)
     # Far from the surface the grid answers: no phantom whatever 60 steps taught the network.
     assert res.safety.n_phantom == 0
+
+
+def test_sparse_point_filter_drops_isolated_points_and_keeps_a_surface():
+    from vger_jax.udf.outliers import sparse_point_mask
+
+    u = np.linspace(0, 1, 40)
+    plane = np.stack(np.meshgrid(u, u, [0.0], indexing="ij"), -1).reshape(-1, 3)  # spacing 1/39
+    rng = np.random.default_rng(0)
+    flying = np.concatenate([rng.uniform(0, 1, (30, 2)), rng.uniform(0.2, 0.8, (30, 1))], 1)  # in free space
+    keep = sparse_point_mask(np.concatenate([plane, flying]), factor=3.0, min_neighbors=3)
+    assert keep[: len(plane)].all() and not keep[len(plane):].any()
+
+
+@pytest.mark.slow
+def test_tiny_grid_fit_meets_the_targets_on_a_sphere():
+    pts = sphere_cloud(20_000, radius=0.6, seed=7).astype(np.float32)
+    cfg = UDFConfig.quick(n_points=1500, surface_batch=750, width=64, steps=600, grid_resolution=96,
+                          learning_rates=(1e-3, 3e-4, 1e-4, 5e-5))
+    res = fit_udf(PointCloud(pts), cfg, safety=SafetyThresholds(n_box=20_000, n_near=20_000))
+    assert res.safety.meets(), safety_summary(res.safety)

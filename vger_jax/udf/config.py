@@ -22,6 +22,8 @@ class UDFConfig:
     subsample: Literal["uniform", "farthest"] = "uniform"  # how |P| is drawn from the cloud
     confidence_threshold: float | None = None  # drop points with confidence below this
     confidence_percentile: float | None = None  # or below this percentile of confidence
+    outlier_factor: float | None = None  # drop points with < outlier_min_neighbors others within this × median NN spacing (not in the paper)
+    outlier_min_neighbors: int = 3
     # --- queries (multi-scale noise) ---
     surface_batch: int = 5_000  # |B_s|: surface points per step
     queries_per_point: int = 1  # noisy queries drawn around each surface point, |B_q| = |B_s|·this
@@ -41,7 +43,7 @@ class UDFConfig:
     grid_half_width: float = 1.1  # the grid spans [-this, this]³, normalised units
     blend_inner: float = 0.04  # grid distance below which the SIREN alone answers
     blend_outer: float = 0.08  # grid distance above which the grid alone answers
-    grid_guard: bool = True  # clip the SIREN to within h·√3/2 of the grid (bounds over- and under-reads)
+    grid_guard: bool = True  # clip the SIREN to [g − h·√3/2, g] (bounds over- and under-reads; grid.py)
     targets: Literal["subsample", "cloud"] = "subsample"  # L_fit targets: distance to the |P| points or to the full cloud
     # --- the loss ---
     alpha_surf: float = 0.5  # weight of L_surf = mean |f(p)|
@@ -59,7 +61,7 @@ class UDFConfig:
     def __post_init__(self):
         errors = []
         for name in ("n_points", "surface_batch", "queries_per_point", "hidden_layers", "width",
-                     "epochs_per_lr", "steps_per_chunk", "checkpoint_every"):
+                     "epochs_per_lr", "steps_per_chunk", "checkpoint_every", "outlier_min_neighbors"):
             if getattr(self, name) < 1:
                 errors.append(f"{name} must be >= 1 (got {getattr(self, name)})")
         if not 0 < self.sigma_min <= self.sigma_max:
@@ -76,6 +78,8 @@ class UDFConfig:
             errors.append("give confidence_threshold or confidence_percentile, not both")
         if self.output not in ("abs", "linear"):
             errors.append(f"output must be abs or linear (got {self.output!r})")
+        if self.outlier_factor is not None and self.outlier_factor <= 0:
+            errors.append(f"outlier_factor must be > 0 (got {self.outlier_factor})")
         if self.far_field not in ("none", "grid"):
             errors.append(f"far_field must be none or grid (got {self.far_field!r})")
         if self.grid_resolution < 2:
@@ -140,22 +144,55 @@ class UDFConfig:
 
     @classmethod
     def quick(cls, **overrides) -> "UDFConfig":
-        """A CPU preset for demos: the paper's network and loss, fewer points and steps
-        (|P| = 4000, |B_s| = 2000, 1200 steps; about 1.5 minutes on two cores), and a quarter of
-        the queries uniform in the box (``far_fraction`` = 0.25).
+        """The CPU default (``vger fit``): the paper's network and loss, fewer points and steps
+        (|P| = 4000, |B_s| = 2000, 1200 steps), and two deviations from the paper for a field a
+        policy can trust (issue 14; measured in EXPERIMENTS.md, "Field trust"):
+
+        * ``far_field = "grid"``: exact distances to the FULL cloud on a 128³ grid, blended with
+          the SIREN beyond 0.04–0.08 (normalised) from the points and clipping it to
+          [g − 0.015, g] everywhere (``grid.py``). Cabinet fused cloud (304 000 points), 10⁵
+          box queries: false obstacles 7.5 % -> 0.00 %, phantoms 1283 -> 0 (EXPERIMENTS.md).
+        * ``targets = "cloud"``: L_fit's distances are to the full cloud, not to the |P| kept
+          points, so the network does not learn holes between them (missed obstacles).
+        * ``outlier_factor = 3``: points with fewer than 3 others within 3× the median spacing
+          are dropped (``outliers.py``): flying pixels at depth edges (sensor-like cabinet
+          scan, one view: 318 of 348 flying pixels dropped, 534 of 37 000 others).
+
+        With the grid answering far away, no queries are spent in free space (``far_fraction``
+        = 0). ``quick_siren`` is the former SIREN-only preset.
+        """
+        base = dict(n_points=4000, surface_batch=2000, epochs_per_lr=150, steps_per_chunk=100,
+                    far_fraction=0.0, far_field="grid", targets="cloud", outlier_factor=3.0)
+        base.update(overrides)
+        return cls(**base)
+
+    @classmethod
+    def quick_siren(cls, **overrides) -> "UDFConfig":
+        """The former quick preset: SIREN only, a quarter of the queries uniform in the box.
 
         The far queries are not in the paper. Without them the field is unconstrained farther
         than σ_max from the points, and SIREN fills free space with spurious near-zero valleys
         that a policy mistakes for obstacles (default cloud, 1200 steps: held-out |f − d|
-        uniform in the box 0.19 without, 0.015 with; near the surface 0.010 vs 0.009).
+        uniform in the box 0.19 without, 0.015 with; near the surface 0.010 vs 0.009). They
+        still leave phantoms: cabinet fused cloud, 10⁵ box queries: 7.5 % false obstacles,
+        1283 phantoms, 1.6 % missed obstacles (2-core machine, see EXPERIMENTS.md).
         """
         base = dict(n_points=4000, surface_batch=2000, epochs_per_lr=150, steps_per_chunk=100, far_fraction=0.25)
         base.update(overrides)
         return cls(**base)
 
     @classmethod
+    def paper_grid(cls, **overrides) -> "UDFConfig":
+        """The paper's recipe (16 000 steps, |P| = 10 000, |B_s| = 5000) with the quick preset's
+        two deviations (distance grid, full-cloud targets): the GPU choice."""
+        base = dict(far_field="grid", targets="cloud", outlier_factor=3.0)
+        base.update(overrides)
+        return cls(**base)
+
+    @classmethod
     def preset(cls, name: str, **overrides) -> "UDFConfig":
-        presets = {"paper": cls.paper, "quick": cls.quick}
+        presets = {"paper": cls.paper, "quick": cls.quick, "quick_siren": cls.quick_siren,
+                   "paper_grid": cls.paper_grid}
         if name not in presets:
             raise ValueError(f"unknown UDF preset {name!r}; choose one of {sorted(presets)}")
         return presets[name](**overrides)

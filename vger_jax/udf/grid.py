@@ -11,14 +11,16 @@ the network answer only where it is good: near the points.
 With g(x) the trilinear interpolation of the grid distances and s(x) the SIREN,
 
     w   = smoothstep((g − r_in) / (r_out − r_in))      (0 near the surface, 1 far from it)
-    s'  = clip(s, g − δ, g + δ)                         (``grid_guard``; δ = h·√3/2)
+    s'  = clip(s, g − δ, g)                             (``grid_guard``; δ = h·√3/2)
     f   = (1 − w) · s' + w · g
 
 Trilinear interpolation of a 1-Lipschitz function d is a convex combination of corner values
 each within |c − x| of d(x), so |g − d| <= Σ w_c |c − x| <= h·√3/2 = δ for a cell of side h
-(the bound is reached at a cell's centre next to a kink). Hence the guard keeps the
-blended field within 2δ of the distance to the full cloud everywhere, whatever the network
-does, and exactly g (within δ) beyond r_out. Outside the grid's box the value continues as
+(the bound is reached at a cell's centre next to a kink). Hence, whatever the network does,
+the guarded field reads d − 2δ <= f <= d + δ against the distance d to the full cloud
+(G = 128 over [−1.1, 1.1]: δ = 0.015, so no over-read reaches the 0.02 margin of a missed
+obstacle), and g (within δ) beyond r_out. Near the surface g >= d (interpolating across
+the surface's kink over-reads), so the upper clip binds only where the network over-reads. Outside the grid's box the value continues as
 g(clamp(x)) + |x − clamp(x)| (1-Lipschitz, an upper bound of the truth).
 
 The grid is data computed from the cloud, not a learned parameter: gradients with respect
@@ -72,7 +74,7 @@ def distance_grid(points_n: np.ndarray, resolution: int, half_width: float, *, e
     g = int(resolution)
     ax = grid_axis(g, half_width)
     h = grid_spacing(g, half_width)
-    tree = cKDTree(pts)
+    tree = cKDTree(pts, leafsize=256)  # big leaves: faster far queries on dense surface clouds
     nodes = np.stack(np.meshgrid(ax, ax, ax, indexing="ij"), -1).reshape(-1, 3)
     d_seed, i_seed = tree.query(nodes, k=1, distance_upper_bound=h, workers=workers)
     seed = np.isfinite(d_seed)
@@ -131,6 +133,6 @@ def blend_with_grid(f_network: jax.Array, xn: jax.Array, grid: jax.Array, *, hal
     gval = trilinear(grid, half_width, xn)
     if guard:
         delta = grid_error_bound(grid.shape[0], half_width)
-        f_network = jnp.clip(f_network, gval - delta, gval + delta)
+        f_network = jnp.clip(f_network, gval - delta, gval)
     w = smoothstep((gval - inner) / (outer - inner))
     return (1.0 - w) * f_network + w * gval

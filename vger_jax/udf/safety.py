@@ -129,18 +129,55 @@ def evaluate_field(field_n: FieldFn, xn: np.ndarray, chunk: int = 8192) -> np.nd
     return out
 
 
-def _queries(reference_n: np.ndarray, th: SafetyThresholds) -> tuple[np.ndarray, np.ndarray]:
+@dataclasses.dataclass(frozen=True, eq=False)
+class SafetyQueries:
+    """The queries of a safety report and their true distances (normalised frame), computed
+    once per (cloud, truth, thresholds) and reusable for any number of fields of that cloud."""
+
+    box: np.ndarray  # (n_box, 3)
+    near: np.ndarray  # (n_near, 3)
+    d_box: np.ndarray  # (n_box,) float64
+    d_near: np.ndarray  # (n_near,) float64
+    truth: str  # "cloud" or "exact"
+    n_reference_points: int
+    thresholds: SafetyThresholds
+
+
+# A KD-tree over a dense surface cloud answers far queries slowly; big leaves halve the time
+# (measured, 304 000 points, uniform box queries: leafsize 16: 1.5 ms a query, 256: 0.6 ms).
+TRUTH_LEAFSIZE = 256
+
+
+def safety_queries(reference_n: np.ndarray, *, center=None, scale: float = 1.0,
+                   true_distance: Callable[[np.ndarray], np.ndarray] | None = None,
+                   thresholds: SafetyThresholds | None = None) -> SafetyQueries:
+    """Draws the box and near queries around ``reference_n`` (N, 3, normalised) and takes their
+    true distances: to ``reference_n`` (cKDTree, float64) or ``true_distance`` (world points
+    (M, 3) -> world distances (M,); the frame is x = center + scale · x_n)."""
+    th = thresholds or SafetyThresholds()
+    reference_n = np.asarray(reference_n, np.float64)
+    if reference_n.ndim != 2 or reference_n.shape[1] != 3 or len(reference_n) == 0:
+        raise ValueError(f"safety_queries: reference cloud must be (N, 3) with N >= 1, got {reference_n.shape}")
+    center = np.zeros(3) if center is None else np.asarray(center, np.float64)
+    scale = float(scale)
     rng = np.random.default_rng(th.seed)
     box = rng.uniform(-1.0, 1.0, (th.n_box, 3))
     centres = reference_n[rng.integers(0, len(reference_n), th.n_near)]
     sigma = np.exp(rng.uniform(np.log(th.near_sigma_min), np.log(th.near_sigma_max), (th.n_near, 1)))
     near = centres + sigma * rng.standard_normal((th.n_near, 3))
-    return box, near
+    if true_distance is None:
+        tree = cKDTree(reference_n, leafsize=TRUTH_LEAFSIZE)
+        truth = lambda q: tree.query(q, k=1, workers=-1)[0]
+    else:
+        truth = lambda q: np.asarray(true_distance(center + scale * q), np.float64).reshape(-1) / scale
+    return SafetyQueries(box=box, near=near, d_box=truth(box), d_near=truth(near),
+                         truth="cloud" if true_distance is None else "exact",
+                         n_reference_points=len(reference_n), thresholds=th)
 
 
-def field_safety(field_n: FieldFn, reference_n: np.ndarray, *, center, scale: float,
+def field_safety(field_n: FieldFn, reference_n: np.ndarray | None = None, *, center, scale: float,
                  true_distance: Callable[[np.ndarray], np.ndarray] | None = None,
-                 thresholds: SafetyThresholds | None = None) -> SafetyReport:
+                 thresholds: SafetyThresholds | None = None, queries: SafetyQueries | None = None) -> SafetyReport:
     """The safety report of a field given in the normalised frame.
 
     Args:
@@ -150,20 +187,18 @@ def field_safety(field_n: FieldFn, reference_n: np.ndarray, *, center, scale: fl
       center, scale: the normalisation (user units).
       true_distance: optional exact distance, WORLD points (M, 3) -> distances (M,) in world
         units (a synthetic scene's |signed distance|); replaces the cloud as the truth.
+      queries: precomputed ``safety_queries`` (then reference_n, true_distance and thresholds
+        are not used).
     """
-    th = thresholds or SafetyThresholds()
-    reference_n = np.asarray(reference_n, np.float64)
     center = np.asarray(center, np.float64)
     scale = float(scale)
-    if reference_n.ndim != 2 or reference_n.shape[1] != 3 or len(reference_n) == 0:
-        raise ValueError(f"field_safety: reference cloud must be (N, 3) with N >= 1, got {reference_n.shape}")
-    box, near = _queries(reference_n, th)
-    if true_distance is None:
-        tree = cKDTree(reference_n)
-        truth = lambda q: tree.query(q, k=1, workers=-1)[0]
-    else:
-        truth = lambda q: np.asarray(true_distance(center + scale * q), np.float64).reshape(-1) / scale
-    d_box, d_near = truth(box), truth(near)
+    if queries is None:
+        if reference_n is None:
+            raise ValueError("field_safety: give reference_n or queries")
+        queries = safety_queries(reference_n, center=center, scale=scale, true_distance=true_distance,
+                                 thresholds=thresholds)
+    th = queries.thresholds
+    box, near, d_box, d_near = queries.box, queries.near, queries.d_box, queries.d_near
     f_box, f_near = evaluate_field(field_n, box), evaluate_field(field_n, near)
 
     false_cand = d_box >= th.false_min_distance
@@ -178,8 +213,7 @@ def field_safety(field_n: FieldFn, reference_n: np.ndarray, *, center, scale: fl
     under, over = int(np.argmax(d_all - f_all)), int(np.argmax(f_all - d_all))
     world = lambda q: center + scale * q
     return SafetyReport(
-        truth="cloud" if true_distance is None else "exact",
-        n_reference_points=len(reference_n), scale=scale, thresholds=th,
+        truth=queries.truth, n_reference_points=queries.n_reference_points, scale=scale, thresholds=th,
         n_false_candidates=int(false_cand.sum()), n_false=int(false_hit.sum()),
         n_phantom_candidates=int(phantom_cand.sum()), n_phantom=int(phantom_hit.sum()),
         n_missed_candidates=int(missed_cand.sum()), n_missed=int(missed_hit.sum()),

@@ -16,7 +16,7 @@ import json
 import time
 import warnings
 from pathlib import Path
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -29,6 +29,7 @@ from vger_jax.numerics import safe_norm
 from vger_jax.storage import atomic_save_npz, atomic_write_bytes, atomic_write_json
 from vger_jax.udf.config import UDFConfig
 from vger_jax.udf.grid import distance_grid
+from vger_jax.udf.outliers import sparse_point_mask
 from vger_jax.udf.model import UDF
 from vger_jax.udf.safety import SafetyReport, SafetyThresholds, field_safety
 from vger_jax.udf.sampling import Batches, sample_chunk, stream_keys
@@ -196,14 +197,26 @@ class Checkpointer:
 ProgressFn = Callable[[int, int, dict], None]
 
 
-def prepare_points(cloud: PointCloud, config: UDFConfig) -> tuple[np.ndarray, np.ndarray, Similarity, dict]:
-    """(points (N, 3) float32, full (M, 3) float64, transform, report): the |P| points a fit
-    trains on and the full cloud they are drawn from, both normalised.
+class PreparedPoints(NamedTuple):
+    """What a fit is given, normalised: ``points`` (N, 3) float32, the |P| it trains on;
+    ``full`` (M, 3) float64, the cloud they are drawn from (grid, full-cloud targets);
+    ``given`` (K, 3) float64, every finite, confident point before the sparse-point filter
+    (the truth of the safety report); ``transform`` world -> normalised; ``report``."""
+
+    points: np.ndarray
+    full: np.ndarray
+    given: np.ndarray
+    transform: Similarity
+    report: dict
+
+
+def prepare_points(cloud: PointCloud, config: UDFConfig) -> PreparedPoints:
+    """The points of a fit (``PreparedPoints``).
 
     Preprocessing (``vger_jax.cloud.prepare_cloud``): drop non-finite points, the confidence
-    filter in ``config``, normalisation to [-1, 1] (the full cloud stops here), subsampling to
-    |P|. The report holds the preprocessing counts and the warnings (also issued with
-    ``warnings.warn``).
+    filter in ``config``, normalisation to [-1, 1] (``given`` stops here), the sparse-point
+    filter when ``config.outlier_factor`` is set (``full``), subsampling to |P| (``points``).
+    The report holds the counts and the warnings (also issued with ``warnings.warn``).
     """
     report: dict = {"warnings": []}
 
@@ -214,11 +227,17 @@ def prepare_points(cloud: PointCloud, config: UDFConfig) -> tuple[np.ndarray, np
     full, transform, prep = prepare_cloud(
         cloud, n_points=max(len(cloud), 1), confidence_threshold=config.confidence_threshold,
         confidence_percentile=config.confidence_percentile, method="uniform", seed=config.seed)
+    given = full
+    if config.outlier_factor is not None:
+        keep = sparse_point_mask(np.asarray(full.points), config.outlier_factor, config.outlier_min_neighbors)
+        prep["n_sparse_dropped"] = int((~keep).sum())
+        full = PointCloud(points=np.asarray(full.points)[keep], source=full.source)
     prepared = subsample_cloud(full, config.n_points, method=config.subsample, seed=config.seed)
     prep.update(n_requested=int(config.n_points), subsample_method=config.subsample, n_output=len(prepared))
     report["preprocessing"] = prep
     points_np = np.asarray(prepared.points, np.float32)
     full_np = np.asarray(full.points, np.float64)
+    given_np = np.asarray(given.points, np.float64)
     n = len(points_np)
     where = f" ({cloud.source})" if cloud.source else ""
     if n < config.n_points:
@@ -229,7 +248,7 @@ def prepare_points(cloud: PointCloud, config: UDFConfig) -> tuple[np.ndarray, np
     report["n_points"] = n
     report["surface_batch_with_replacement"] = n < config.surface_batch
     report["n_full_cloud"] = len(full_np)
-    return points_np, full_np, transform, report
+    return PreparedPoints(points_np, full_np, given_np, transform, report)
 
 
 def train_udf(state: TrainState, history: np.ndarray, points_np: np.ndarray, config: UDFConfig, *,
@@ -314,7 +333,7 @@ def fit_udf(cloud: PointCloud, config: UDFConfig | None = None, *, checkpoint_di
     (``safety.field_safety``) goes into ``FitResult.safety`` and ``report["safety"]``; None skips it.
     """
     config = config or UDFConfig()
-    points_np, full_np, transform, report = prepare_points(cloud, config)
+    points_np, full_np, given_np, transform, report = prepare_points(cloud, config)
     backend = resolve_backend(config)
     report["nn_backend"] = backend
     report["device"] = str(jax.devices()[0])
@@ -362,7 +381,7 @@ def fit_udf(cloud: PointCloud, config: UDFConfig | None = None, *, checkpoint_di
     safety_report = None
     if safety is not None:
         t0 = time.perf_counter()
-        safety_report = field_safety(udf.normalized, full_np, center=transform.center, scale=transform.scale,
+        safety_report = field_safety(udf.normalized, given_np, center=transform.center, scale=transform.scale,
                                      thresholds=safety)
         report["safety"] = safety_report.to_dict()
         report["timings"]["safety_s"] = time.perf_counter() - t0
