@@ -151,7 +151,7 @@ def test_blended_udf_has_finite_gradients_on_and_off_the_surface():
     pts = sphere_cloud(2000, radius=0.6, seed=4)
     udf = _grid_udf(pts, g=16)
     x = jnp.asarray(np.concatenate([pts[:64], [[0.0, 0.0, 0.0], [1.5, 0.0, 0.0], [0.6, 0.0, 0.0]]]), jnp.float32)
-    gx = jax.jit(jax.vmap(jax.grad(lambda u, p: u(p)), in_axes=(None, 0)))(udf, x)
+    gx = jax.jit(jax.vmap(jax.grad(lambda u, p: u(p), argnums=1), in_axes=(None, 0)))(udf, x)
     assert bool(jnp.all(jnp.isfinite(gx)))
     gp = jax.jit(jax.grad(lambda u: u(x).sum()))(udf)
     assert all(bool(jnp.all(jnp.isfinite(leaf))) for leaf in jax.tree.leaves(gp.params))

@@ -27,9 +27,15 @@ from vger_jax.udf import (  # noqa: E402
     RunMismatchError,
     UDFConfig,
     UDFFormatError,
+    SafetyReport,
+    SafetyThresholds,
     fit_udf,
+    field_safety,
     load_training_points,
+    safety_markers,
+    safety_summary,
     udf_accuracy,
+    udf_safety,
 )
 from vger_jax.policy import (  # noqa: E402
     MetricPolicy,
@@ -76,6 +82,7 @@ from vger_jax.host import (  # noqa: E402
 )
 from vger_jax.metrics.reconstruction import chamfer_distance, icp_align, reconstruction_error  # noqa: E402
 from vger_jax.scenes import SCENE_NAMES, Scene, get_scene, render_views  # noqa: E402
+from vger_jax.scenes.sensor import SensorModel, SensorScan, sensor_cloud, sensor_scan  # noqa: E402
 from vger_jax.parallel import batch_map, make_mesh, pad_batch, replicate, shard_batch, to_host  # noqa: E402
 from vger_jax.pipeline import PipelineError, RunSettings, load_image, run_pipeline  # noqa: E402
 from vger_jax.sweep import SweepResult, policy_sweep, scene_problem, udf_problem, udf_sweep  # noqa: E402
@@ -109,7 +116,8 @@ __all__ = [
     "load_cloud", "normalize_cloud", "prepare_cloud", "save_cloud", "subsample_cloud",
     # udf
     "UDF", "FitResult", "RunMismatchError", "UDFConfig", "UDFFormatError", "fit_udf", "load_training_points",
-    "udf_accuracy",
+    "udf_accuracy", "SafetyReport", "SafetyThresholds", "field_safety", "safety_markers", "safety_summary",
+    "udf_safety",
     # policy
     "MetricPolicy", "PolicyConfig", "Rollout", "box", "capsule", "check_problem", "cylinder", "fit_base_ds",
     "goal_attractor", "learned_base_ds", "make_policy", "make_step_function", "metric_tensor", "plane",
@@ -118,7 +126,7 @@ __all__ = [
     "Cameras", "DepthFusion", "Reconstruction", "Reconstructor", "RenderedVideo", "SingleViewDepth", "Video",
     "VideoGenerator", "camera_path", "filter_by_confidence", "subsample_frames",
     # scenes (synthetic, exact geometry)
-    "SCENE_NAMES", "Scene", "get_scene", "render_views",
+    "SCENE_NAMES", "Scene", "get_scene", "render_views", "SensorModel", "SensorScan", "sensor_cloud", "sensor_scan",
     # arm (resolved lazily)
     *_ARM_NAMES,
     # scale-out over devices (jax.sharding)
