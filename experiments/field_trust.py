@@ -15,7 +15,7 @@ For each scene and cloud kind a point cloud is made (all synthetic):
 
 Each preset's fit (``vger_jax.udf.fit_udf``) is scored by ``vger_jax.udf.safety`` against two
 truths: the full input cloud (what ``vger fit`` reports) and the scene's exact geometry
-(|signed distance|; near queries around the cloud's points). Results are appended to the JSON
+(signed distance; queries inside solids are left out; near queries around the cloud's points). Results are appended to the JSON
 after every fit, and a rerun skips the (scene, cloud, preset) triples already there.
 """
 
@@ -60,7 +60,8 @@ def make_cloud(scene_name: str, kind: str, seed: int = 0) -> tuple[np.ndarray, o
 
 
 def exact_distance(scene):
-    return lambda x: np.abs(scene.signed_distance(np.asarray(x, np.float32))).astype(np.float64)
+    """The scene's signed distance (world points -> metres, < 0 inside: those queries are left out)."""
+    return lambda x: scene.signed_distance(np.asarray(x, np.float32)).astype(np.float64)
 
 
 def run_one(scene_name: str, kind: str, preset: str, args, cache: dict) -> dict:
@@ -78,9 +79,9 @@ def run_one(scene_name: str, kind: str, preset: str, args, cache: dict) -> dict:
     overrides = {"steps": args.steps} if args.steps else {}
     config = UDFConfig.preset(preset, seed=args.seed, **overrides)
     thresholds = SafetyThresholds(n_box=args.n_box, n_near=args.n_near)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     result = fit_udf(PointCloud(points=pts, source=f"{scene_name}/{kind}"), config, safety=None)
-    fit_s = time.perf_counter() - t0
+    fit_s, fit_cpu_s = time.perf_counter() - t0, time.process_time() - c0
     tr = result.transform
     full_n = (np.asarray(pts, np.float64)[np.all(np.isfinite(pts), axis=1)] - tr.center) / tr.scale
     reports = {}
@@ -94,6 +95,7 @@ def run_one(scene_name: str, kind: str, preset: str, args, cache: dict) -> dict:
                                       queries=entry[truth]).to_dict()
     return {"scene": scene_name, "cloud": kind, "preset": preset, "n_cloud_points": int(len(pts)),
             "n_points_fitted": result.report["n_points"], "steps": config.total_steps, "fit_s": fit_s,
+            "fit_cpu_s": fit_cpu_s,
             "timings": result.report["timings"], "config": config.to_dict(), "safety": reports,
             "cloud_s": entry["cloud_s"]}
 

@@ -218,3 +218,14 @@ def test_tiny_grid_fit_meets_the_targets_on_a_sphere():
                           learning_rates=(1e-3, 3e-4, 1e-4, 5e-5))
     res = fit_udf(PointCloud(pts), cfg, safety=SafetyThresholds(n_box=20_000, n_near=20_000))
     assert res.safety.meets(), safety_summary(res.safety)
+
+
+def test_a_signed_truth_leaves_out_queries_inside_solids():
+    def phantom_at_centre(x):  # inside the ball: no robot is there
+        return jnp.where(jnp.linalg.norm(x, axis=-1) < 0.3, 0.001, sphere_distance(x))
+
+    signed_ball = lambda x: np.linalg.norm(x, axis=-1) - RADIUS  # < 0 inside
+    rep = _report(phantom_at_centre, true_distance=signed_ball)
+    assert rep.n_phantom == 0 and rep.n_false == 0
+    inside_share = (4 / 3 * math.pi * RADIUS ** 3) / 8.0
+    assert rep.n_false_candidates < (1 - inside_share + 0.02) * SMALL.n_box

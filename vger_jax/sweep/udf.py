@@ -33,7 +33,7 @@ import numpy as np
 import optax
 from scipy.spatial import cKDTree
 
-from vger_jax.cloud import PointCloud, prepare_cloud
+from vger_jax.cloud import PointCloud
 from vger_jax.numerics import safe_norm
 from vger_jax.sweep.engine import FAILED, OK, Group, GroupResult, RunResult, timed_call
 from vger_jax.sweep.grid import Run, SweepSpace, field_types
@@ -159,10 +159,10 @@ def heldout_queries(points_n: np.ndarray, held_out: HeldOut) -> tuple[np.ndarray
 def prepare_points(cloud: PointCloud, config: UDFConfig) -> tuple[np.ndarray, Any, dict]:
     """(training points (N, 3) normalised float32, Similarity, preprocessing report) exactly
     as ``fit_udf`` prepares them for ``config``."""
-    prepared, transform, report = prepare_cloud(
-        cloud, n_points=config.n_points, confidence_threshold=config.confidence_threshold,
-        confidence_percentile=config.confidence_percentile, method=config.subsample, seed=config.seed)
-    return np.asarray(prepared.points, np.float32), transform, report
+    from vger_jax.udf.train import prepare_points as fit_prepare_points
+
+    prepared = fit_prepare_points(cloud, config)
+    return prepared.points, prepared.transform, prepared.report["preprocessing"]
 
 
 def udf_inputs(cloud: PointCloud, configs: Sequence[UDFConfig], held_out: HeldOut) -> tuple[UDFSweepInputs, dict]:

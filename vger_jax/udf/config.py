@@ -154,15 +154,17 @@ class UDFConfig:
           box queries: false obstacles 7.5 % -> 0.00 %, phantoms 1283 -> 0 (EXPERIMENTS.md).
         * ``targets = "cloud"``: L_fit's distances are to the full cloud, not to the |P| kept
           points, so the network does not learn holes between them (missed obstacles).
-        * ``outlier_factor = 3``: points with fewer than 3 others within 3× the median spacing
-          are dropped (``outliers.py``): flying pixels at depth edges (sensor-like cabinet
-          scan, one view: 318 of 348 flying pixels dropped, 534 of 37 000 others).
+
+        Sensor clouds with flying pixels: add ``outlier_factor=3`` (``outliers.py``; sensor-like
+        cabinet scan, one view: 318 of 348 flying pixels dropped, 534 of 37 000 others). It is
+        off by default: on the fused cloud it drops real, sparse grazing-angle points and the
+        field then misses them (0.39 % missed obstacles against the full cloud).
 
         With the grid answering far away, no queries are spent in free space (``far_fraction``
         = 0). ``quick_siren`` is the former SIREN-only preset.
         """
         base = dict(n_points=4000, surface_batch=2000, epochs_per_lr=150, steps_per_chunk=100,
-                    far_fraction=0.0, far_field="grid", targets="cloud", outlier_factor=3.0)
+                    far_fraction=0.0, far_field="grid", targets="cloud")
         base.update(overrides)
         return cls(**base)
 
@@ -185,7 +187,7 @@ class UDFConfig:
     def paper_grid(cls, **overrides) -> "UDFConfig":
         """The paper's recipe (16 000 steps, |P| = 10 000, |B_s| = 5000) with the quick preset's
         two deviations (distance grid, full-cloud targets): the GPU choice."""
-        base = dict(far_field="grid", targets="cloud", outlier_factor=3.0)
+        base = dict(far_field="grid", targets="cloud")
         base.update(overrides)
         return cls(**base)
 

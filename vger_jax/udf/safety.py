@@ -153,7 +153,8 @@ def safety_queries(reference_n: np.ndarray, *, center=None, scale: float = 1.0,
                    thresholds: SafetyThresholds | None = None) -> SafetyQueries:
     """Draws the box and near queries around ``reference_n`` (N, 3, normalised) and takes their
     true distances: to ``reference_n`` (cKDTree, float64) or ``true_distance`` (world points
-    (M, 3) -> world distances (M,); the frame is x = center + scale · x_n)."""
+    (M, 3) -> world distances (M,), optionally signed: negative ones, inside solids, are left
+    out; the frame is x = center + scale · x_n)."""
     th = thresholds or SafetyThresholds()
     reference_n = np.asarray(reference_n, np.float64)
     if reference_n.ndim != 2 or reference_n.shape[1] != 3 or len(reference_n) == 0:
@@ -170,7 +171,11 @@ def safety_queries(reference_n: np.ndarray, *, center=None, scale: float = 1.0,
         truth = lambda q: tree.query(q, k=1, workers=-1)[0]
     else:
         truth = lambda q: np.asarray(true_distance(center + scale * q), np.float64).reshape(-1) / scale
-    return SafetyQueries(box=box, near=near, d_box=truth(box), d_near=truth(near),
+    d_box, d_near = truth(box), truth(near)
+    # A signed truth marks the inside of solids (< 0): no robot is there, and no camera sees
+    # the faces it is near (a slab's underside), so those queries are left out.
+    free_box, free_near = d_box >= 0, d_near >= 0
+    return SafetyQueries(box=box[free_box], near=near[free_near], d_box=d_box[free_box], d_near=d_near[free_near],
                          truth="cloud" if true_distance is None else "exact",
                          n_reference_points=len(reference_n), thresholds=th)
 
@@ -186,7 +191,8 @@ def field_safety(field_n: FieldFn, reference_n: np.ndarray | None = None, *, cen
         near queries are drawn around it and, without ``true_distance``, it is the truth.
       center, scale: the normalisation (user units).
       true_distance: optional exact distance, WORLD points (M, 3) -> distances (M,) in world
-        units (a synthetic scene's |signed distance|); replaces the cloud as the truth.
+        units; replaces the cloud as the truth. It may be signed (a synthetic scene's
+        ``signed_distance``): queries inside solids (< 0) are left out.
       queries: precomputed ``safety_queries`` (then reference_n, true_distance and thresholds
         are not used).
     """
