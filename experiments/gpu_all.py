@@ -411,7 +411,7 @@ def part_udf_ours(ctx: Context) -> dict:
 
     config = _paper_config(ctx)
     t0 = time.perf_counter()
-    result = fit_udf(load_cloud(default_cloud_path()), config, progress=False)
+    result = fit_udf(load_cloud(default_cloud_path()), config)
     wall = time.perf_counter() - t0
     acc = udf_accuracy(result.udf, result.training_points)
     t = result.report["timings"]

@@ -73,6 +73,7 @@ LOCK_FILE = ".vger.lock"
 
 UDF_META_FILE = "udf.json"
 UDF_PARAMS_FILE = "udf_params.msgpack"
+UDF_GRID_FILE = "udf_grid.npz"  # the far-field distance grid of a trusted field (absent for a SIREN-only fit)
 TRAINING_POINTS_FILE = "training_points.npz"
 CHECKPOINT_DIR = "checkpoint"
 CHECKPOINT_META_FILE = "meta.json"
@@ -204,7 +205,7 @@ class FitFolder(_Folder):
     def point_uncertainty(self) -> Path:
         return self.root / POINT_UNCERTAINTY_FILE
 
-    FILES = (UDF_META_FILE, UDF_PARAMS_FILE, TRAINING_POINTS_FILE, FIT_METRICS_FILE, FIT_FIGURE_FILE,
+    FILES = (UDF_META_FILE, UDF_PARAMS_FILE, UDF_GRID_FILE, TRAINING_POINTS_FILE, FIT_METRICS_FILE, FIT_FIGURE_FILE,
              CHECKPOINT_DIR + "/")
 
 

@@ -12,6 +12,7 @@ from pathlib import Path
 
 from vger_jax.cloud import default_cloud_path, load_cloud
 from vger_jax.layout import FitFolder
+from vger_jax.progress import ProgressBar
 from vger_jax.storage import atomic_write_bytes, atomic_write_json, holds_files, run_folder_lock
 from vger_jax.udf import FitResult, UDFConfig, fit_udf, udf_accuracy
 from vger_jax.udf.train import LOSS_NAMES
@@ -20,6 +21,12 @@ from vger_jax.viz.udf_figures import FIT_FIGURE_DPI, fit_figure
 
 SYNTHETIC_NOTE = ("synthetic: the embedded default cloud is sampled from analytic primitives, "
                   "not reconstructed by a real model")
+
+
+def fit_progress() -> ProgressBar:
+    """The ``progress_fn`` the fit commands pass to ``fit_udf``: a bar with the loss terms,
+    quiet when stderr is not a terminal."""
+    return ProgressBar("fit UDF", postfix=("loss", "fit"))
 
 
 def _check_out_dir(out: Path) -> None:
@@ -89,7 +96,8 @@ def fit_command(cloud: Path, out: Path, *, preset: str = "quick", steps: int | N
         _check_out_dir(out)
         synthetic = cloud_path.resolve() == default_cloud_path().resolve()
         t0 = time.perf_counter()
-        result = fit_udf(pc, config, checkpoint_dir=FitFolder(out).checkpoint.root, progress=progress)
+        result = fit_udf(pc, config, checkpoint_dir=FitFolder(out).checkpoint.root,
+                         progress_fn=fit_progress() if progress else None)
         metrics = fit_metrics(result, config, cloud=str(cloud_path), preset=preset, synthetic=synthetic,
                               wall_s=time.perf_counter() - t0)
         title = f"UDF of {cloud_path.name}" + (" (synthetic default cloud)" if synthetic else "")

@@ -22,7 +22,7 @@ from vger_jax.arm.evaluate import place_base
 from vger_jax.arm.model import check_configuration, load_arm, yaw_quat
 from vger_jax.cloud import load_cloud, save_cloud
 from vger_jax.commands.arm import arm_metrics, render_arm_figure, write_arm_folder
-from vger_jax.commands.fit import fit_metrics, render_fit_figure, write_fit_folder
+from vger_jax.commands.fit import fit_metrics, fit_progress, render_fit_figure, write_fit_folder
 from vger_jax.commands.rollout import (
     render_rollout_figures,
     rollout_metrics,
@@ -267,7 +267,8 @@ def udf_stage(settings: RunSettings, cloud: FilteredCloud, folder: FitFolder, *,
     the ``vger fit`` files with the fit command's writer."""
     config = settings.udf
     t0 = time.perf_counter()
-    result = fit_udf(cloud.cloud, config, checkpoint_dir=folder.checkpoint.root, progress=progress)
+    result = fit_udf(cloud.cloud, config, checkpoint_dir=folder.checkpoint.root,
+                     progress_fn=fit_progress() if progress else None)
     metrics = fit_metrics(result, config, cloud=str(folder.root.parent / CLOUD_DIR / CLOUD_FILE),
                           preset=settings.udf_preset, synthetic=cloud.synthetic, wall_s=time.perf_counter() - t0)
     write_fit_folder(folder.root, result, render_fit_figure(result, "UDF of the run's cloud"), metrics)

@@ -16,7 +16,7 @@ import json
 import time
 import warnings
 from pathlib import Path
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -25,11 +25,14 @@ import optax
 from flax import serialization, struct
 
 from vger_jax import layout
-from vger_jax.cloud import PointCloud, Similarity, prepare_cloud
+from vger_jax.cloud import PointCloud, Similarity, prepare_cloud, subsample_cloud
 from vger_jax.numerics import safe_norm
 from vger_jax.storage import atomic_save_npz, atomic_write_bytes, atomic_write_json
 from vger_jax.udf.config import UDFConfig
+from vger_jax.udf.grid import distance_grid
+from vger_jax.udf.outliers import sparse_point_mask
 from vger_jax.udf.model import UDF
+from vger_jax.udf.safety import SafetyReport, SafetyThresholds, field_safety
 from vger_jax.udf.sampling import Batches, sample_chunk, stream_keys
 from vger_jax.udf.siren import Siren, init_siren, siren_for
 from vger_jax.udf.targets import KDTreeTargets, brute_targets
@@ -127,7 +130,8 @@ class FitResult:
     history: np.ndarray  # (steps, 4): loss, fit, surf, eik
     training_points: np.ndarray  # (N, 3) user units: the |P| points the field was fitted to
     transform: Similarity
-    report: dict  # preprocessing counts, backend, timings, warnings
+    report: dict  # preprocessing counts, backend, timings, warnings, "safety" (SafetyReport.to_dict())
+    safety: SafetyReport | None = None  # false/missed obstacles against the full input cloud
 
 
 def _fingerprint(config: UDFConfig, points: np.ndarray) -> dict:
@@ -191,28 +195,50 @@ class Checkpointer:
         return jax.tree.map(jnp.asarray, state), history
 
 
-def fit_udf(cloud: PointCloud, config: UDFConfig | None = None, *, checkpoint_dir: str | Path | None = None,
-            progress: bool = True, on_chunk: Callable[[int, np.ndarray], None] | None = None) -> FitResult:
-    """Fits a SIREN UDF to ``cloud`` (user units) and returns it with its loss history.
+ProgressFn = Callable[[int, int, dict], None]
 
-    Preprocessing (``vger_jax.cloud.prepare_cloud``): drop non-finite points, the
-    confidence filter in ``config``, normalisation to [-1, 1], subsampling to |P|.
-    With ``checkpoint_dir`` the train state is saved every ``config.checkpoint_every``
-    chunks and a later call with the same cloud and config resumes from it.
-    ``on_chunk(step, losses)`` is called after each chunk (losses (S, 4)).
+
+class PreparedPoints(NamedTuple):
+    """What a fit is given, normalised: ``points`` (N, 3) float32, the |P| it trains on;
+    ``full`` (M, 3) float64, the cloud they are drawn from (grid, full-cloud targets);
+    ``given`` (K, 3) float64, every finite, confident point before the sparse-point filter
+    (the truth of the safety report); ``transform`` world -> normalised; ``report``."""
+
+    points: np.ndarray
+    full: np.ndarray
+    given: np.ndarray
+    transform: Similarity
+    report: dict
+
+
+def prepare_points(cloud: PointCloud, config: UDFConfig) -> PreparedPoints:
+    """The points of a fit (``PreparedPoints``).
+
+    Preprocessing (``vger_jax.cloud.prepare_cloud``): drop non-finite points, the confidence
+    filter in ``config``, normalisation to [-1, 1] (``given`` stops here), the sparse-point
+    filter when ``config.outlier_factor`` is set (``full``), subsampling to |P| (``points``).
+    The report holds the counts and the warnings (also issued with ``warnings.warn``).
     """
-    config = config or UDFConfig()
     report: dict = {"warnings": []}
 
     def warn(msg: str) -> None:
         report["warnings"].append(msg)
-        warnings.warn(msg, stacklevel=3)
+        warnings.warn(msg, stacklevel=4)
 
-    prepared, transform, prep = prepare_cloud(
-        cloud, n_points=config.n_points, confidence_threshold=config.confidence_threshold,
-        confidence_percentile=config.confidence_percentile, method=config.subsample, seed=config.seed)
+    full, transform, prep = prepare_cloud(
+        cloud, n_points=max(len(cloud), 1), confidence_threshold=config.confidence_threshold,
+        confidence_percentile=config.confidence_percentile, method="uniform", seed=config.seed)
+    given = full
+    if config.outlier_factor is not None:
+        keep = sparse_point_mask(np.asarray(full.points), config.outlier_factor, config.outlier_min_neighbors)
+        prep["n_sparse_dropped"] = int((~keep).sum())
+        full = PointCloud(points=np.asarray(full.points)[keep], source=full.source)
+    prepared = subsample_cloud(full, config.n_points, method=config.subsample, seed=config.seed)
+    prep.update(n_requested=int(config.n_points), subsample_method=config.subsample, n_output=len(prepared))
     report["preprocessing"] = prep
     points_np = np.asarray(prepared.points, np.float32)
+    full_np = np.asarray(full.points, np.float64)
+    given_np = np.asarray(given.points, np.float64)
     n = len(points_np)
     where = f" ({cloud.source})" if cloud.source else ""
     if n < config.n_points:
@@ -222,20 +248,97 @@ def fit_udf(cloud: PointCloud, config: UDFConfig | None = None, *, checkpoint_di
              "surface batches are drawn with replacement")
     report["n_points"] = n
     report["surface_batch_with_replacement"] = n < config.surface_batch
+    report["n_full_cloud"] = len(full_np)
+    return PreparedPoints(points_np, full_np, given_np, transform, report)
 
-    backend = resolve_backend(config)
-    report["nn_backend"] = backend
-    report["device"] = str(jax.devices()[0])
+
+def train_udf(state: TrainState, history: np.ndarray, points_np: np.ndarray, config: UDFConfig, *,
+              backend: str, target_points: np.ndarray | None = None,
+              after_chunk: Callable[[TrainState, np.ndarray, np.ndarray], None] | None = None,
+              ) -> tuple[TrainState, np.ndarray, dict]:
+    """The training core: runs ``state`` from its step to ``config.total_steps``.
+
+    points_np (N, 3) normalised: the surface points batches are drawn from; target_points
+    (M, 3) normalised: the points L_fit's exact distances are taken to (default points_np);
+    history (steps so far, 4). Chunks of ``steps_per_chunk``
+    steps run in one jitted scan; the next chunk's batches and exact targets are drawn while the
+    current one trains. ``after_chunk(state, history, losses)`` is called after every chunk
+    (the driver checkpoints and reports progress there). Returns (state, history, timings).
+    """
     points = jnp.asarray(points_np)
-    kdtree = KDTreeTargets(points_np) if backend == "kdtree" else None
+    target_np = points_np if target_points is None else np.asarray(target_points)
+    kdtree = KDTreeTargets(target_np) if backend == "kdtree" else None
+    target_dev = None if kdtree is not None else jnp.asarray(target_np, jnp.float32)
 
     def targets_for(batches: Batches):
         if kdtree is not None:
             return jnp.asarray(kdtree(np.asarray(batches.queries)))
-        return brute_targets(batches.queries, points)
+        return brute_targets(batches.queries, target_dev)
 
-    total = config.total_steps
-    chunk = config.steps_per_chunk
+    total, chunk = config.total_steps, config.steps_per_chunk
+    train_chunk = make_train_chunk(config)
+    sample = jax.jit(sample_chunk, static_argnums=(1, 3))
+    compiled: dict[int, Callable] = {}
+    compile_s = train_s = 0.0
+    step = start = int(state.step)
+    if step < total:
+        size = min(chunk, total - step)
+        batches = sample(points, config, jnp.asarray(step, jnp.int32), size)
+        targets = targets_for(batches)
+    while step < total:
+        if size not in compiled:
+            t0 = time.perf_counter()
+            compiled[size] = train_chunk.lower(state, batches, targets).compile()
+            compile_s += time.perf_counter() - t0
+        next_step = step + size
+        t0 = time.perf_counter()
+        if next_step < total:  # draw the next chunk while this one trains
+            next_size = min(chunk, total - next_step)
+            next_batches = sample(points, config, jnp.asarray(next_step, jnp.int32), next_size)
+        state, losses = compiled[size](state, batches, targets)
+        if next_step < total:
+            next_targets = targets_for(next_batches)
+        losses = np.asarray(losses)
+        train_s += time.perf_counter() - t0
+        history = np.concatenate([history, losses])
+        step = next_step
+        if not np.all(np.isfinite(losses)):
+            bad = int(np.argmax(~np.all(np.isfinite(losses), axis=1))) + step - len(losses)
+            raise FloatingPointError(f"UDF fit diverged: non-finite loss at step {bad}")
+        if after_chunk is not None:
+            after_chunk(state, history, losses)
+        if next_step < total:
+            batches, targets, size = next_batches, next_targets, next_size
+    timings = {"compile_s": compile_s, "train_s": train_s,
+               "steps_per_s": (total - start) / train_s if train_s > 0 else None}
+    return state, history, timings
+
+
+def fit_udf(cloud: PointCloud, config: UDFConfig | None = None, *, checkpoint_dir: str | Path | None = None,
+            progress_fn: ProgressFn | None = None,
+            on_chunk: Callable[[int, np.ndarray], None] | None = None,
+            safety: SafetyThresholds | None = SafetyThresholds()) -> FitResult:
+    """Fits a SIREN UDF to ``cloud`` (user units) and returns it with its loss history.
+
+    Preprocessing: ``prepare_points``. With ``checkpoint_dir`` the train state is saved every
+    ``config.checkpoint_every`` chunks (and at least every 30 s) and a later call with the same
+    cloud and config resumes from it.
+    ``progress_fn(step, total_steps, scalars)`` is called after each chunk with the last step's
+    losses (``scalars``: a dict keyed by LOSS_NAMES); ``on_chunk(step, losses)`` with the
+    chunk's losses (S, 4).
+
+    ``config.far_field == "grid"``: the exact distances from the full cloud to a grid's nodes
+    are computed first (``grid.distance_grid``) and stored in the UDF. ``config.targets ==
+    "cloud"``: L_fit's targets are distances to the full cloud instead of the |P| points.
+    ``safety``: the false/missed-obstacle report against the full cloud
+    (``safety.field_safety``) goes into ``FitResult.safety`` and ``report["safety"]``; None skips it.
+    """
+    config = config or UDFConfig()
+    points_np, full_np, given_np, transform, report = prepare_points(cloud, config)
+    backend = resolve_backend(config)
+    report["nn_backend"] = backend
+    report["device"] = str(jax.devices()[0])
+
     state = init_state(config)
     history = np.zeros((0, len(LOSS_NAMES)), np.float32)
     ckpt = None
@@ -246,73 +349,42 @@ def fit_udf(cloud: PointCloud, config: UDFConfig | None = None, *, checkpoint_di
             state, history = restored
             report["resumed_from_step"] = int(state.step)
 
-    train_chunk = make_train_chunk(config)
-    sample = jax.jit(sample_chunk, static_argnums=(1, 3))
-    compiled: dict[int, Callable] = {}
-    compile_s = 0.0
-
-    def get_compiled(batches, targets):
-        nonlocal compile_s
-        s = batches.queries.shape[0]
-        if s not in compiled:
-            t0 = time.perf_counter()
-            compiled[s] = train_chunk.lower(state, batches, targets).compile()
-            compile_s += time.perf_counter() - t0
-        return compiled[s]
-
-    step = int(state.step)
-    bar = None
-    if progress:
-        from tqdm.auto import tqdm
-
-        bar = tqdm(total=total, initial=step, desc="fit UDF", unit="step", dynamic_ncols=True)
-    train_s = 0.0
+    total = config.total_steps
     chunks_done = 0
     last_save = time.perf_counter()
-    try:
-        if step < total:
-            size = min(chunk, total - step)
-            batches = sample(points, config, jnp.asarray(step, jnp.int32), size)
-            targets = targets_for(batches)
-        while step < total:
-            fn = get_compiled(batches, targets)
-            next_step = step + size
-            t0 = time.perf_counter()
-            if next_step < total:  # draw the next chunk while this one trains
-                next_size = min(chunk, total - next_step)
-                next_batches = sample(points, config, jnp.asarray(next_step, jnp.int32), next_size)
-            state, losses = fn(state, batches, targets)
-            if next_step < total:
-                next_targets = targets_for(next_batches)
-            losses = np.asarray(losses)
-            train_s += time.perf_counter() - t0
-            history = np.concatenate([history, losses])
-            step = next_step
-            chunks_done += 1
-            if not np.all(np.isfinite(losses)):
-                bad = int(np.argmax(~np.all(np.isfinite(losses), axis=1))) + step - len(losses)
-                raise FloatingPointError(f"UDF fit diverged: non-finite loss at step {bad}")
-            if ckpt is not None and (chunks_done % config.checkpoint_every == 0 or step >= total
-                                     or time.perf_counter() - last_save > CHECKPOINT_SECONDS):
-                ckpt.save(state, history)
-                last_save = time.perf_counter()
-            if bar is not None:
-                bar.update(len(losses))
-                bar.set_postfix(loss=f"{losses[-1, 0]:.2e}", fit=f"{losses[-1, 1]:.1e}")
-            if on_chunk is not None:
-                on_chunk(step, losses)
-            if next_step < total:
-                batches, targets, size = next_batches, next_targets, next_size
-    finally:
-        if bar is not None:
-            bar.close()
 
-    steps_run = total - report.get("resumed_from_step", 0)
-    report["timings"] = {"compile_s": compile_s, "train_s": train_s,
-                         "steps_per_s": steps_run / train_s if train_s > 0 else None}
+    def after_chunk(state: TrainState, history: np.ndarray, losses: np.ndarray) -> None:
+        nonlocal chunks_done, last_save
+        chunks_done += 1
+        step = int(state.step)
+        if ckpt is not None and (chunks_done % config.checkpoint_every == 0 or step >= total
+                                 or time.perf_counter() - last_save > CHECKPOINT_SECONDS):
+            ckpt.save(state, history)
+            last_save = time.perf_counter()
+        if progress_fn is not None:
+            progress_fn(step, total, dict(zip(LOSS_NAMES, map(float, losses[-1]))))
+        if on_chunk is not None:
+            on_chunk(step, losses)
+
+    grid, grid_s = None, 0.0
+    if config.far_field == "grid":
+        t0 = time.perf_counter()
+        grid = jnp.asarray(distance_grid(full_np, config.grid_resolution, config.grid_half_width))
+        grid_s = time.perf_counter() - t0
+    state, history, timings = train_udf(state, history, points_np, config, backend=backend,
+                                        target_points=full_np if config.targets == "cloud" else None,
+                                        after_chunk=after_chunk)
+    report["timings"] = {**timings, "grid_s": grid_s}
     report["steps"] = total
     report["epochs"] = total / config.steps_per_epoch
     udf = UDF(params=state.params, center=jnp.asarray(transform.center, jnp.float32),
-              scale=jnp.asarray(transform.scale, jnp.float32), config=config)
+              scale=jnp.asarray(transform.scale, jnp.float32), config=config, grid=grid)
+    safety_report = None
+    if safety is not None:
+        t0 = time.perf_counter()
+        safety_report = field_safety(udf.normalized, given_np, center=transform.center, scale=transform.scale,
+                                     thresholds=safety)
+        report["safety"] = safety_report.to_dict()
+        report["timings"]["safety_s"] = time.perf_counter() - t0
     return FitResult(udf=udf, history=history, training_points=transform.to_world(points_np).astype(np.float32),
-                     transform=transform, report=report)
+                     transform=transform, report=report, safety=safety_report)
