@@ -385,3 +385,150 @@ def main(argv=None) -> dict:
 
 if __name__ == "__main__":
     main()
+
+
+# ------------------------------------------------- Depth Anything V2 through transformers
+# Called on its own, not by main():
+#   python -c "import sys; sys.path.insert(0, 'experiments'); import gpu_adapters as g; g.run_depth_anything_transformers('OUT')"
+HUB_ARCHITECTURES = {
+    # Tiny: a few thousand parameters, seconds on a CPU (the CI-free test runs this one).
+    "tiny": {"backbone": {"hidden_size": 32, "num_hidden_layers": 4, "num_attention_heads": 2, "intermediate_size": 64,
+                          "out_indices": [1, 2, 3, 4]},
+             "reassemble_hidden_size": 32, "neck_hidden_sizes": [8, 16, 32, 64], "fusion_hidden_size": 16,
+             "head_hidden_size": 8},
+    # The architecture of depth-anything/Depth-Anything-V2-Small-hf (ViT-S/14 DINOv2, 24.8 M parameters).
+    "small": {"backbone": {"hidden_size": 384, "num_hidden_layers": 12, "num_attention_heads": 6, "intermediate_size": 1536,
+                           "out_indices": [3, 6, 9, 12]},
+              "reassemble_hidden_size": 384, "neck_hidden_sizes": [48, 96, 192, 384], "fusion_hidden_size": 64,
+              "head_hidden_size": 32},
+}
+
+
+def run_depth_anything_transformers(out_dir, sizes=("tiny", "small"), device=None, image_size=(60, 80)) -> dict:
+    """The transformers path of DepthAnythingV2Reconstructor with RANDOMLY INITIALISED weights:
+    for each architecture in ``sizes`` and each kind (relative; metric, max_depth 20), builds
+    ``DepthAnythingForDepthEstimation`` from a DepthAnythingConfig, saves it in hub format
+    (``save_pretrained``: config.json + model.safetensors, plus the DA-V2 preprocessor_config.json)
+    to a temporary folder, loads it back through the adapter (local files only) and runs
+    ``predict`` and ``reconstruct`` on a small image. Checks the adapter's numpy pre- and
+    post-processing against transformers' own (its DPT image processor, the model, and
+    ``post_process_depth_estimation``): max |pixel_values| difference and max relative
+    difference of the predicted map. The head's last layer is rescaled to unit output spread
+    on the test image (bias 1 for relative, 0 for metric) so an untrained map is not constant. Writes OUT/depth_anything_transformers.json.
+    device: None picks cuda when available, else cpu.
+    """
+    import json
+    import os
+
+    sys.path.insert(0, str(ROOT))
+    import numpy as np
+    import torch
+    import transformers
+
+    from vger_jax.host import Video
+    from vger_jax.host.adapters import DepthAnythingV2Reconstructor
+    from vger_jax.host.adapters.depth_anything import HUB_PREPROCESSING, hub_preprocess
+    from vger_jax.storage import atomic_write_json
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    device = device or ("cuda" if torch.cuda.is_available() else "cpu")
+    cuda = device.startswith("cuda")
+    report = {
+        "what": "Depth Anything V2 through transformers with RANDOMLY INITIALISED weights (outputs meaningless; "
+                "loading, shapes, pre/post-processing vs transformers' own, time proven)",
+        "device": torch.cuda.get_device_name(0) if cuda else "cpu",
+        "torch": torch.__version__, "transformers": transformers.__version__, "runs": {},
+    }
+    processor_cls = getattr(transformers, "DPTImageProcessorPil", None) or transformers.DPTImageProcessor
+    processor = processor_cls(
+        size={"height": HUB_PREPROCESSING["size"][0], "width": HUB_PREPROCESSING["size"][1]}, keep_aspect_ratio=True,
+        ensure_multiple_of=14, resample=3, do_rescale=True, rescale_factor=1 / 255, do_normalize=True,
+        image_mean=list(HUB_PREPROCESSING["image_mean"]), image_std=list(HUB_PREPROCESSING["image_std"]), do_pad=False)
+    report["reference_processor"] = processor_cls.__name__
+    rng = np.random.default_rng(0)
+    h, w = image_size
+    yy, xx = np.mgrid[0:h, 0:w]
+    image = np.stack([255 * xx / (w - 1), 255 * yy / (h - 1), rng.uniform(0, 255, (h, w))], -1).astype(np.uint8)
+
+    def sync():
+        if cuda:
+            torch.cuda.synchronize()
+
+    with tempfile.TemporaryDirectory() as tmp:
+        for size in sizes:
+            arch = HUB_ARCHITECTURES[size]
+            for kind in ("relative", "metric"):
+                label = f"{size}_{kind}"
+                try:
+                    torch.manual_seed(0)
+                    backbone = transformers.Dinov2Config(image_size=518, patch_size=14, reshape_hidden_states=False,
+                                                         **arch["backbone"])
+                    config = transformers.DepthAnythingConfig(
+                        backbone_config=backbone, reassemble_hidden_size=arch["reassemble_hidden_size"],
+                        neck_hidden_sizes=arch["neck_hidden_sizes"], fusion_hidden_size=arch["fusion_hidden_size"],
+                        head_hidden_size=arch["head_hidden_size"], depth_estimation_type=kind,
+                        max_depth=20 if kind == "metric" else 1)
+                    model = transformers.DepthAnythingForDepthEstimation(config).eval()
+                    # An untrained head's last layer varies by ~1e-5 over the image: rescale it so its
+                    # output has unit spread (bias 1 for the relative ReLU, 0 for the metric sigmoid).
+                    seen = []
+                    hook = model.head.conv3.register_forward_hook(lambda m, i, o: seen.append(o.detach()))
+                    with torch.no_grad():
+                        model(pixel_values=torch.from_numpy(hub_preprocess(image)))
+                        hook.remove()
+                        spread = float(seen[0].std()) or 1.0
+                        model.head.conv3.weight.div_(spread)
+                        model.head.conv3.bias.fill_(1.0 if kind == "relative" else 0.0)
+                    folder = Path(tmp) / label
+                    model.save_pretrained(folder)
+                    (folder / "preprocessor_config.json").write_text(json.dumps({
+                        "image_processor_type": "DPTImageProcessor", "do_resize": True, "do_rescale": True,
+                        "do_normalize": True, "do_pad": False, "keep_aspect_ratio": True, "ensure_multiple_of": 14,
+                        "resample": 3, "rescale_factor": 1 / 255,
+                        "size": {"height": HUB_PREPROCESSING["size"][0], "width": HUB_PREPROCESSING["size"][1]},
+                        "image_mean": list(HUB_PREPROCESSING["image_mean"]),
+                        "image_std": list(HUB_PREPROCESSING["image_std"])}))
+                    files = sorted(os.listdir(folder))
+                    rec = DepthAnythingV2Reconstructor(folder, device=device)
+                    sync()
+                    t0 = time.perf_counter()
+                    rec.load()
+                    sync()
+                    load_s = time.perf_counter() - t0
+                    t0 = time.perf_counter()
+                    prediction = rec.predict(image)
+                    sync()
+                    predict_s = time.perf_counter() - t0
+                    recon = rec.reconstruct(Video(frames=image[None], cameras=None, synthetic=True, source="test image"))
+                    # transformers' own pipeline on the same model.
+                    inputs = processor(images=image, return_tensors="pt")
+                    ref_pixels = inputs["pixel_values"].numpy()
+                    ours_pixels = hub_preprocess(image, rec.preprocessing)
+                    with torch.no_grad():
+                        outputs = rec.load().model(pixel_values=inputs["pixel_values"].to(device))
+                    reference = processor.post_process_depth_estimation(outputs, target_sizes=[(h, w)])[0]["predicted_depth"]
+                    reference = reference.float().cpu().numpy()
+                    scale = float(np.abs(reference).max())
+                    report["runs"][label] = {
+                        "ok": True, "files": files, "backend": rec.backend, "kind": rec.kind, "max_depth": rec.max_depth,
+                        "parameters": int(sum(p.numel() for p in model.parameters())),
+                        "input_shape": list(ours_pixels.shape), "reference_input_shape": list(ref_pixels.shape),
+                        "pixel_values_max_abs_diff": (float(np.abs(ref_pixels - ours_pixels).max())
+                                                      if ref_pixels.shape == ours_pixels.shape else None),
+                        "prediction_shape": list(prediction.shape),
+                        "prediction_range": [float(prediction.min()), float(prediction.max())],
+                        "prediction_max_rel_diff_vs_transformers": float(np.abs(prediction - reference).max() / max(scale, 1e-12)),
+                        "points": int(len(recon.points)), "source": recon.source,
+                        "load_s": round(load_s, 3), "predict_s": round(predict_s, 3),
+                    }
+                except Exception as err:  # recorded; the next run still goes
+                    import traceback
+
+                    report["runs"][label] = {"ok": False, "error": f"{type(err).__name__}: {err}",
+                                             "traceback": traceback.format_exc()[-2000:]}
+                atomic_write_json(out_dir / "depth_anything_transformers.json", report)
+                r = report["runs"][label]
+                print(f"[depth-anything-transformers {label}] "
+                      f"{'ok' if r['ok'] else 'FAILED: ' + r['error']}", flush=True)
+    return report

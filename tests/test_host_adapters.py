@@ -34,9 +34,15 @@ from vger_jax.host.adapters._common import (
     write_png_frames,
 )
 from vger_jax.host.adapters.depth_anything import (
+    HUB_PREPROCESSING,
     depth_anything_to_reconstruction,
+    hub_input_shape,
+    hub_preprocess,
     parse_checkpoint_name,
+    read_hub_config,
+    read_hub_preprocessing,
     relative_disparity_to_depth,
+    resize_prediction,
     resolve_intrinsics,
 )
 from vger_jax.host.adapters.dust3r import dust3r_to_reconstruction
@@ -58,6 +64,10 @@ FLOAT32_POINT_TOL = 1e-5
 REPROJECTION_TOL_PX = 1e-3
 # Resampling an image moves a one-pixel marker by at most the filter's support.
 MARKER_TOL_PX = 1.5
+# Bicubic (a = -0.75) reproduces constants exactly but an affine ramp only approximately:
+# resampling a plane's disparity 392x518 -> 60x80 px moves points off the plane by < 1e-3
+# of their depth (observed 2e-4 on the ramp itself).
+BICUBIC_PLANE_RTOL = 1e-3
 
 ENV_VARS = [
     "VGER_SEVA_WEIGHTS", "VGER_SEVA_VAE", "VGER_SEVA_CLIP", "VGER_DUST3R_WEIGHTS", "VGER_DUST3R_REPO",
@@ -93,10 +103,11 @@ def _on_plane_residual(points, n):
 
 
 def test_importing_the_adapters_imports_no_torch():
-    code = "import sys, vger_jax.host.adapters; print('torch' in sys.modules, 'PIL' in sys.modules)"
+    code = ("import sys, vger_jax.host.adapters; "
+            "print('torch' in sys.modules, 'PIL' in sys.modules, 'transformers' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["False", "False"]
+    assert out.stdout.split() == ["False", "False", "False"]
 
 
 def test_rigid_inverse_round_trips_w2c_and_c2w(rng):
@@ -548,3 +559,160 @@ def test_depth_anything_reconstruct_keeps_the_field_of_view_when_it_resizes(tmp_
     half_width = 3.0 * np.tan(np.deg2rad(30.0))
     assert np.abs(recon.points[:, 0]).max() == pytest.approx(half_width * (1 - 1 / 1024), rel=1e-3)
     np.testing.assert_allclose(recon.points[:, 2], 3.0)
+
+
+# ------------------------------------------------------------ Depth Anything V2 via transformers
+
+
+def _hub_folder(tmp_path, name="da_hub", **config):
+    """A hub-format folder as huggingface-cli writes it (config.json + model.safetensors);
+    the weights file is a stand-in, never read by these tests."""
+    import json
+
+    folder = tmp_path / name
+    folder.mkdir()
+    body = {"model_type": "depth_anything", "patch_size": 14, "backbone_config": {"model_type": "dinov2", "hidden_size": 384}}
+    body.update(config)
+    (folder / "config.json").write_text(json.dumps(body))
+    (folder / "model.safetensors").write_bytes(b"x")
+    return folder
+
+
+def test_hub_input_shape_follows_transformers_dpt_resize():
+    """transformers' get_resize_output_image_size with keep_aspect_ratio: the scale (to 518 on
+    that side) closer to 1 wins, then each side rounds to a multiple of 14. E.g. 640x480:
+    518/480 = 1.079 beats 518/640 = 0.809, so height 518 and width 640 * 1.079 = 690.7 -> 686."""
+    assert hub_input_shape(480, 640) == (518, 686)
+    assert hub_input_shape(300, 200) == (518, 350)  # 1.727 (height) beats 2.59 (width)
+    assert hub_input_shape(60, 80) == (392, 518)  # 6.475 (width) beats 8.633 (height)
+    assert hub_input_shape(518, 518) == (518, 518)
+    assert hub_input_shape(1024, 768) == (686, 518)  # 0.674 (width) beats 0.506 (height): 1024 * 0.674 -> 686
+    assert hub_input_shape(480, 640, keep_aspect_ratio=False) == (518, 518)
+    for h, w in [(37, 150), (517, 1033), (999, 1000)]:
+        out = hub_input_shape(h, w)
+        assert out[0] % 14 == 0 and out[1] % 14 == 0 and abs(out[1] / out[0] - w / h) < 14 / min(out) * w / h + 1e-9
+    with pytest.raises(ValueError, match="less than one 14 px patch"):
+        hub_input_shape(40, 4000)
+
+
+def test_hub_preprocess_resizes_rescales_and_normalises_rgb():
+    image = np.zeros((30, 40, 3), np.uint8)
+    image[..., 0] = 255  # pure red: channel 0 of the tensor (RGB, not upstream's BGR)
+    image[..., 2] = 51
+    x = hub_preprocess(image)
+    assert x.shape == (1, 3) + hub_input_shape(30, 40) and x.dtype == np.float32
+    mean, std = np.asarray(HUB_PREPROCESSING["image_mean"]), np.asarray(HUB_PREPROCESSING["image_std"])
+    expected = (np.array([255.0, 0.0, 51.0]) / 255.0 - mean) / std  # a constant stays constant under resampling
+    np.testing.assert_allclose(x[0].reshape(3, -1), np.repeat(expected[:, None], x[0, 0].size, 1), atol=1e-6)
+    # A bright left half stays on the left after the resize.
+    split = np.zeros((30, 40, 3), np.uint8)
+    split[:, :20] = 200
+    y = hub_preprocess(split)[0, 1]
+    assert y[:, : y.shape[1] // 2 - 8].min() > y[:, y.shape[1] // 2 + 8:].max()
+    with pytest.raises(ValueError, match="uint8 RGB"):
+        hub_preprocess(image.astype(np.float32))
+
+
+def _torch_bicubic_1d(values, n_out, a=-0.75):
+    """Scalar reference of torch's 1-D bicubic (align_corners=False): x = (i + 0.5) n / n_out
+    - 0.5, Keys kernel on the 4 nearest taps, taps clamped to the edge."""
+    n = len(values)
+    out = []
+    for i in range(n_out):
+        x = (i + 0.5) * n / n_out - 0.5
+        x0 = int(np.floor(x))
+        total = 0.0
+        for k in range(-1, 3):
+            d = abs(x - (x0 + k))
+            w = ((a + 2) * d - (a + 3)) * d * d + 1 if d <= 1 else ((a * d - 5 * a) * d + 8 * a) * d - 4 * a
+            total += w * values[min(max(x0 + k, 0), n - 1)]
+        out.append(total)
+    return np.array(out)
+
+
+def test_resize_prediction_is_torch_bicubic(rng):
+    small = rng.normal(size=(7, 9))
+    for H, W in [(20, 31), (5, 4), (7, 9)]:
+        got = resize_prediction(small, H, W)
+        ref = np.array([_torch_bicubic_1d(row, W) for row in small])
+        ref = np.array([_torch_bicubic_1d(col, H) for col in ref.T]).T
+        np.testing.assert_allclose(got, ref, atol=EXACT)
+    np.testing.assert_allclose(resize_prediction(small, 7, 9), small, atol=EXACT)  # same size: unchanged
+    np.testing.assert_allclose(resize_prediction(np.full((37, 49), 2.5), 60, 80), 2.5, atol=EXACT)
+    with pytest.raises(ValueError, match=r"\(h, w\)"):
+        resize_prediction(small[None], 4, 4)
+
+
+def test_hub_prediction_of_a_plane_back_to_the_frame(rng):
+    """A relative model's disparity of a plane at the model's working size (392 x 518 for a
+    60 x 80 frame), resized back and unprojected, lands on the plane up to scale: disparity
+    is affine in the pixel coordinates for a plane, which bicubic resampling nearly keeps."""
+    H, W = 60, 80
+    h, w = hub_input_shape(H, W)
+    K = intrinsics_from_fov(60.0, W, H)
+    n, offset = np.array([0.1, -0.2, 1.0]), 2.0  # plane n.x = offset, in the camera frame
+    # Inverse depth at pixel (u, v) (interface convention, centres at +0.5): n.K^-1 (u, v, 1) / offset.
+    coef = np.linalg.inv(K).T @ n / offset
+    u_model = (np.arange(w) + 0.5) * W / w  # the model pixels' centres in frame pixels
+    v_model = (np.arange(h) + 0.5) * H / h
+    disparity = coef[0] * u_model[None, :] + coef[1] * v_model[:, None] + coef[2]
+    prediction = resize_prediction(3.7 * disparity, H, W)  # unknown scale
+    recon = depth_anything_to_reconstruction(prediction, np.zeros((H, W, 3), np.uint8), K, kind="relative", source="hub")
+    points = recon.points.astype(np.float64)
+    scale = offset / np.median(points @ n)  # the relative depth's unknown scale
+    np.testing.assert_allclose((points * scale) @ n, offset, rtol=BICUBIC_PLANE_RTOL)
+    # Metric: the same map taken as metres is used as is (sigmoid x max_depth head).
+    metric = depth_anything_to_reconstruction(np.full((H, W), 4.0), np.zeros((H, W, 3), np.uint8), K, kind="metric",
+                                              source="hub")
+    np.testing.assert_allclose(metric.points[:, 2], 4.0, atol=FLOAT32_POINT_TOL)
+
+
+def test_hub_config_gives_kind_and_max_depth(tmp_path):
+    relative = read_hub_config(_hub_folder(tmp_path, "rel"))
+    assert relative == {"kind": "relative", "max_depth": None, "encoder": "vits", "patch_size": 14}
+    metric = read_hub_config(_hub_folder(tmp_path, "met", depth_estimation_type="metric", max_depth=20,
+                                         backbone_config={"hidden_size": 1024}))
+    assert (metric["kind"], metric["max_depth"], metric["encoder"]) == ("metric", 20.0, "vitl")
+    with pytest.raises(ValueError, match="config.json: model_type is 'dpt'"):
+        read_hub_config(_hub_folder(tmp_path, "dpt", model_type="dpt"))
+    with pytest.raises(ValueError, match="a metric model needs max_depth"):
+        read_hub_config(_hub_folder(tmp_path, "nomax", depth_estimation_type="metric", max_depth=None))
+    with pytest.raises(ValueError, match="depth_estimation_type is 'disparity'"):
+        read_hub_config(_hub_folder(tmp_path, "odd", depth_estimation_type="disparity"))
+    # Preprocessing: the folder's preprocessor_config.json, else the DA-V2 defaults.
+    folder = _hub_folder(tmp_path, "pre")
+    settings, origin = read_hub_preprocessing(folder)
+    assert settings == HUB_PREPROCESSING and "defaults" in origin
+    (folder / "preprocessor_config.json").write_text(
+        '{"size": {"height": 364, "width": 364}, "image_mean": [0.5, 0.5, 0.5], "image_std": [0.5, 0.5, 0.5]}')
+    settings, origin = read_hub_preprocessing(folder)
+    assert settings["size"] == (364, 364) and settings["image_mean"] == (0.5, 0.5, 0.5) and origin == "preprocessor_config.json"
+    (folder / "preprocessor_config.json").write_text('{"do_pad": true}')
+    with pytest.raises(ValueError, match="do_pad=True is not supported"):
+        read_hub_preprocessing(folder)
+
+
+def test_hub_folder_selects_the_transformers_path_without_importing_it(tmp_path, clean_env):
+    clean_env.setitem(sys.modules, "torch", None)
+    clean_env.setitem(sys.modules, "transformers", None)
+    rec = adapters.DepthAnythingV2Reconstructor(_hub_folder(tmp_path, "m", depth_estimation_type="metric", max_depth=80),
+                                                device="cpu")
+    assert (rec.backend, rec.kind, rec.max_depth, rec.encoder) == ("transformers", "metric", 80.0, "vits")
+    assert adapters.DepthAnythingV2Reconstructor(_hub_folder(tmp_path, "r")).kind == "relative"
+    with pytest.raises(ValueError, match="is a metric model .*but kind='relative'"):
+        adapters.DepthAnythingV2Reconstructor(tmp_path / "m", kind="relative")
+    with pytest.raises(ValueError, match="has max_depth 80 .*but max_depth=20"):
+        adapters.DepthAnythingV2Reconstructor(tmp_path / "m", max_depth=20)
+    with pytest.raises(ValueError, match="has a vits backbone, but encoder='vitl'"):
+        adapters.DepthAnythingV2Reconstructor(tmp_path / "m", encoder="vitl")
+    (tmp_path / "r" / "model.safetensors").unlink()
+    with pytest.raises(adapters.MissingWeightsError, match="has no model.safetensors or model.safetensors.index.json"):
+        adapters.DepthAnythingV2Reconstructor(tmp_path / "r")
+    with pytest.raises(adapters.MissingPackageError, match="torch could not be imported"):
+        rec.load()
+    clean_env.setitem(sys.modules, "torch", types.ModuleType("torch"))
+    with pytest.raises(adapters.MissingPackageError, match=r"transformers could not be imported.*vger_jax\[depth-anything\]"):
+        rec.load()
+    import os
+
+    assert os.environ["HF_HUB_OFFLINE"] == "1" and os.environ["TRANSFORMERS_OFFLINE"] == "1"

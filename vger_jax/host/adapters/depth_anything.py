@@ -31,11 +31,29 @@ The model-calling half uses the model's own ``image2tensor`` (Resize to ``input_
 ``keep_aspect_ratio`` / multiple of 14, ImageNet normalisation; the input is BGR as from
 cv2.imread) and the body of ``infer_image`` (forward, bilinear resize back to the frame size)
 with the device made explicit (``infer_image`` picks cuda/mps/cpu by itself).
+
+Through ``transformers`` (``pip install "vger_jax[depth-anything]"`` and torch; no clone):
+``weights`` may instead be a Hugging Face hub-format folder, as ``huggingface-cli download
+depth-anything/Depth-Anything-V2-Small-hf --local-dir DIR`` writes it (config.json +
+model.safetensors, and usually preprocessor_config.json), loaded with
+``DepthAnythingForDepthEstimation.from_pretrained(DIR, local_files_only=True)`` under
+HF_HUB_OFFLINE=1. config.json says the kind (``depth_estimation_type``, "relative" when
+absent) and ``max_depth``; the head is the same as upstream's (ReLU disparity, or sigmoid x
+max_depth metres), so the conversions above apply unchanged. The pre- and post-processing
+are numpy here, written after transformers' ``DPTImageProcessor`` and tested against it:
+``hub_input_shape`` / ``hub_preprocess`` (bicubic PIL resize to the size
+``get_resize_output_image_size`` picks, keeping the aspect ratio, "scale as little as
+possible", sides multiples of 14; rescale 1/255; ImageNet mean/std; settings from
+preprocessor_config.json when the folder has one) and ``resize_prediction`` (the predicted
+map back to the frame size, as ``post_process_depth_estimation``: PyTorch's bicubic,
+align_corners=False).
 """
 
 from __future__ import annotations
 
 import inspect
+import json
+import math
 import os
 import re
 import sys
@@ -55,6 +73,7 @@ from vger_jax.host.adapters._common import (
     resolve_weights,
     scale_intrinsics,
     unproject_depth,
+    use_local_files_only,
 )
 from vger_jax.host.cameras import DEFAULT_FOV_DEG, intrinsics_from_fov
 from vger_jax.host.interface import CONFIDENCE_KIND_NONE, Cameras, Reconstruction, Video
@@ -83,6 +102,173 @@ MIN_DISPARITY_FRACTION = 1e-6
 # The largest side the input frame is given to the model at (upstream returns depth at the
 # frame's own size, interpolated from ~518 px; more is only memory).
 DEPTH_ANYTHING_MAX_SIDE = 1024
+
+# ------------------------------------------------------------------ the transformers path
+TRANSFORMERS_INSTALL = 'pip install "vger_jax[depth-anything]" (transformers) plus torch'
+DEPTH_ANYTHING_HUB_HOW_TO_GET = (
+    "huggingface-cli download depth-anything/Depth-Anything-V2-Small-hf --local-dir DIR (relative; -Base-hf, "
+    "-Large-hf), or depth-anything/Depth-Anything-V2-Metric-Indoor-Small-hf (metric, max_depth 20; -Outdoor-: 80)"
+)
+HUB_MODEL_TYPE = "depth_anything"
+HUB_CONFIG = "config.json"
+HUB_PREPROCESSOR_CONFIG = "preprocessor_config.json"
+HUB_WEIGHT_FILES = "model.safetensors|model.safetensors.index.json"
+# The preprocessor_config.json of the Depth-Anything-V2-*-hf repositories (DPTImageProcessor),
+# used when a folder has none.
+HUB_PREPROCESSING = {
+    "size": (518, 518),  # (height, width)
+    "keep_aspect_ratio": True,
+    "ensure_multiple_of": 14,
+    "resample": 3,  # PIL bicubic
+    "rescale_factor": 1.0 / 255.0,
+    "image_mean": (0.485, 0.456, 0.406),
+    "image_std": (0.229, 0.224, 0.225),
+}
+# The DINOv2 backbones' widths, for naming the encoder in the source string.
+HUB_ENCODERS = {384: "vits", 768: "vitb", 1024: "vitl", 1536: "vitg"}
+CUBIC_A = -0.75  # PyTorch's bicubic coefficient (upsample_bicubic2d)
+
+
+def read_hub_config(folder: str | os.PathLike) -> dict:
+    """What a hub-format Depth Anything folder's config.json says, read as JSON (no
+    transformers import): {"kind": "relative" | "metric", "max_depth": float | None,
+    "encoder": "vits" | ... | None, "patch_size": int}. Raises ValueError naming the file
+    for a config that is not a Depth Anything one."""
+    path = Path(folder) / HUB_CONFIG
+    try:
+        config = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise ValueError(f"{path}: cannot read it as JSON ({err})") from err
+    if config.get("model_type") != HUB_MODEL_TYPE:
+        raise ValueError(f"{path}: model_type is {config.get('model_type')!r}, not {HUB_MODEL_TYPE!r} "
+                         "(a DepthAnythingForDepthEstimation checkpoint)")
+    kind = config.get("depth_estimation_type") or "relative"
+    if kind not in DEPTH_KINDS:
+        raise ValueError(f"{path}: depth_estimation_type is {kind!r}, expected one of {DEPTH_KINDS}")
+    max_depth = None
+    if kind == "metric":
+        max_depth = config.get("max_depth")
+        if not isinstance(max_depth, (int, float)) or not max_depth > 0:
+            raise ValueError(f"{path}: a metric model needs max_depth > 0 (20 indoor, 80 outdoor), got {max_depth!r}")
+        max_depth = float(max_depth)
+    backbone = config.get("backbone_config") or {}
+    return {"kind": kind, "max_depth": max_depth, "encoder": HUB_ENCODERS.get(backbone.get("hidden_size")),
+            "patch_size": int(config.get("patch_size", 14))}
+
+
+def read_hub_preprocessing(folder: str | os.PathLike) -> tuple[dict, str]:
+    """(settings like ``HUB_PREPROCESSING``, where they came from) of a hub-format folder:
+    its preprocessor_config.json, else the Depth-Anything-V2-*-hf defaults. Raises
+    ValueError for settings this numpy preprocessing does not implement (padding, no resize,
+    no rescale or normalisation)."""
+    path = Path(folder) / HUB_PREPROCESSOR_CONFIG
+    if not path.is_file():
+        return dict(HUB_PREPROCESSING), f"no {HUB_PREPROCESSOR_CONFIG}: the Depth-Anything-V2-hf defaults"
+    try:
+        raw = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise ValueError(f"{path}: cannot read it as JSON ({err})") from err
+    unsupported = [k for k, bad in (("do_resize", False), ("do_rescale", False), ("do_normalize", False), ("do_pad", True))
+                   if raw.get(k, not bad) == bad]
+    if unsupported:
+        raise ValueError(f"{path}: {', '.join(f'{k}={raw[k]}' for k in unsupported)} is not supported "
+                         "(vger_jax resizes, rescales and normalises as Depth-Anything-V2 does, without padding)")
+    size = raw.get("size", {})
+    settings = {
+        "size": (int(size.get("height", 518)), int(size.get("width", 518))),
+        "keep_aspect_ratio": bool(raw.get("keep_aspect_ratio", True)),
+        "ensure_multiple_of": int(raw.get("ensure_multiple_of", 14)),
+        "resample": int(raw.get("resample", 3)),
+        "rescale_factor": float(raw.get("rescale_factor", 1.0 / 255.0)),
+        "image_mean": tuple(float(v) for v in raw.get("image_mean", HUB_PREPROCESSING["image_mean"])),
+        "image_std": tuple(float(v) for v in raw.get("image_std", HUB_PREPROCESSING["image_std"])),
+    }
+    if len(settings["image_mean"]) != 3 or len(settings["image_std"]) != 3 or min(settings["image_std"]) <= 0:
+        raise ValueError(f"{path}: image_mean and image_std need 3 values each (std > 0)")
+    return settings, str(path.name)
+
+
+def hub_input_shape(height: int, width: int, size: tuple[int, int] = (518, 518), keep_aspect_ratio: bool = True,
+                    multiple: int = 14) -> tuple[int, int]:
+    """(height, width) transformers' DPT preprocessing resizes an image of ``height`` x
+    ``width`` to (``get_resize_output_image_size``): with ``keep_aspect_ratio``, the one scale
+    of the two (to size's height or width) closer to 1, then each side rounded to a multiple
+    of ``multiple`` (Python's round; down if that overshoots nothing, up if it reaches 0)."""
+
+    def constrain(value: float) -> int:
+        x = round(value / multiple) * multiple
+        if x < 0:
+            x = math.ceil(value / multiple) * multiple
+        return int(x)
+
+    scale_h, scale_w = size[0] / height, size[1] / width
+    if keep_aspect_ratio:
+        if abs(1 - scale_w) < abs(1 - scale_h):
+            scale_h = scale_w
+        else:
+            scale_w = scale_h
+    out = constrain(scale_h * height), constrain(scale_w * width)
+    if min(out) < multiple:
+        raise ValueError(f"a {width}x{height} px image resizes to {out[1]}x{out[0]} px, less than one "
+                         f"{multiple} px patch; crop it to a less elongated shape")
+    return out
+
+
+def hub_preprocess(image: np.ndarray, settings: dict | None = None) -> np.ndarray:
+    """The model input (1, 3, h, w) float32 for an (H, W, 3) uint8 RGB image, as transformers'
+    ``DPTImageProcessor`` makes it: PIL resize (``settings["resample"]``, bicubic) of the uint8
+    image to ``hub_input_shape``, times ``rescale_factor``, minus mean over std per channel."""
+    settings = {**HUB_PREPROCESSING, **(settings or {})}
+    from PIL import Image
+
+    image = np.asarray(image)
+    if image.ndim != 3 or image.shape[-1] != 3 or image.dtype != np.uint8:
+        raise ValueError(f"expected an (H, W, 3) uint8 RGB image, got {image.shape} {image.dtype}")
+    h, w = hub_input_shape(image.shape[0], image.shape[1], settings["size"], settings["keep_aspect_ratio"],
+                           settings["ensure_multiple_of"])
+    resized = np.asarray(Image.fromarray(image).resize((w, h), Image.Resampling(settings["resample"])), np.float64)
+    mean, std = np.asarray(settings["image_mean"]), np.asarray(settings["image_std"])
+    out = (resized * settings["rescale_factor"] - mean) / std
+    return np.ascontiguousarray(out.transpose(2, 0, 1)[None], np.float32)
+
+
+def _cubic_weights(t: np.ndarray, a: float = CUBIC_A) -> np.ndarray:
+    """(..., 4) Keys cubic convolution weights for the samples at offsets -1, 0, 1, 2 of a
+    point ``t`` in [0, 1) past the left neighbour (PyTorch's ``get_cubic_upsample_coefficients``)."""
+
+    def near(x):  # |x| <= 1
+        return ((a + 2) * x - (a + 3)) * x * x + 1
+
+    def far(x):  # 1 < |x| < 2
+        return ((a * x - 5 * a) * x + 8 * a) * x - 4 * a
+
+    return np.stack([far(t + 1), near(t), near(1 - t), far(2 - t)], -1)
+
+
+def _bicubic_matrix(n_in: int, n_out: int) -> np.ndarray:
+    """(n_out, n_in) float64: PyTorch's 1-D bicubic interpolation, align_corners=False
+    (source x = (i + 0.5) n_in / n_out - 0.5, not clamped; the taps are clamped to the edge)."""
+    scale = n_in / n_out
+    src = (np.arange(n_out) + 0.5) * scale - 0.5
+    left = np.floor(src)
+    weights = _cubic_weights(src - left)
+    taps = np.clip(left[:, None].astype(np.int64) + np.arange(-1, 3), 0, n_in - 1)
+    matrix = np.zeros((n_out, n_in))
+    np.add.at(matrix, (np.repeat(np.arange(n_out), 4), taps.ravel()), weights.ravel())
+    return matrix
+
+
+def resize_prediction(prediction: np.ndarray, height: int, width: int) -> np.ndarray:
+    """A predicted (h, w) map resized to (height, width) float64 as transformers'
+    ``post_process_depth_estimation`` does (``torch.nn.functional.interpolate``, bicubic,
+    align_corners=False); bicubic can overshoot, so a metric map may get values <= 0 near
+    sharp edges (dropped later as invalid)."""
+    prediction = np.asarray(prediction, np.float64)
+    if prediction.ndim != 2:
+        raise ValueError(f"the prediction must be (h, w), got {prediction.shape}")
+    rows = _bicubic_matrix(prediction.shape[0], int(height))
+    cols = _bicubic_matrix(prediction.shape[1], int(width))
+    return rows @ prediction @ cols.T
 
 
 def parse_checkpoint_name(path: str | os.PathLike) -> dict:
@@ -205,18 +391,24 @@ class DepthAnythingV2Reconstructor:
     """``Reconstructor`` of the input frame (frame 0) by Depth Anything V2.
 
     Args:
-      weights: the .pth checkpoint; None reads $VGER_DEPTH_ANYTHING_WEIGHTS.
+      weights: the upstream .pth checkpoint, or a hub-format folder (config.json +
+        model.safetensors) for the transformers path; None reads $VGER_DEPTH_ANYTHING_WEIGHTS.
       device: torch device.
       kind: "relative" or "metric"; None reads it from the file name (and refuses a name
-        that says neither).
-      encoder: "vits" / "vitb" / "vitl" / "vitg"; None reads it from the file name.
+        that says neither) or from the folder's config.json.
+      encoder: "vits" / "vitb" / "vitl" / "vitg"; None reads it from the file name (a
+        folder's config.json fixes the architecture; a given encoder must agree with it).
       max_depth: metric models' range in metres; None reads it from the name (20 Hypersim,
-        80 VKITTI).
-      input_size: the model's working size (518, as upstream).
+        80 VKITTI) or from config.json (which a given value must match).
+      input_size: the model's working size (518, as upstream; the upstream path only: a
+        folder's preprocessor_config.json sets it for the transformers path).
       K, fov_deg: intrinsics of the input frame (see ``resolve_intrinsics``).
       disparity_shift, median_depth: relative models only, see ``relative_disparity_to_depth``.
       repo: the Depth-Anything-V2 clone; None reads $VGER_DEPTH_ANYTHING_REPO, else
-        ``depth_anything_v2`` must be importable already (and be the right kind).
+        ``depth_anything_v2`` must be importable already (and be the right kind). Not used
+        by the transformers path.
+
+    ``backend`` is "depth_anything_v2" (the clone) or "transformers" (a hub-format folder).
     """
 
     def __init__(
@@ -236,8 +428,32 @@ class DepthAnythingV2Reconstructor:
     ):
         self.weights = resolve_weights(
             weights, ENV_DEPTH_ANYTHING_WEIGHTS, what="Depth Anything V2 weights",
-            option="--weights depth-anything=PATH (vger run) or weights=PATH", how_to_get=DEPTH_ANYTHING_HOW_TO_GET, kind="file",
+            option="--weights depth-anything=PATH (vger run) or weights=PATH",
+            how_to_get=f"{DEPTH_ANYTHING_HOW_TO_GET}; or a hub-format folder: {DEPTH_ANYTHING_HUB_HOW_TO_GET}",
+            kind="file-or-dir", required=(HUB_CONFIG, HUB_WEIGHT_FILES),
         )
+        self.backend = "transformers" if self.weights.is_dir() else "depth_anything_v2"
+        self.preprocessing, self.preprocessing_source = None, None
+        if self.backend == "transformers":
+            kind, encoder, max_depth = self._from_hub_config(kind, encoder, max_depth)
+            self.preprocessing, self.preprocessing_source = read_hub_preprocessing(self.weights)
+        else:
+            kind, encoder, max_depth = self._from_file_name(kind, encoder, max_depth)
+        if not median_depth > 0:
+            raise ValueError(f"median_depth must be positive, got {median_depth}")
+        self.device = str(device)
+        self.kind = kind
+        self.encoder = encoder
+        self.max_depth = None if max_depth is None else float(max_depth)
+        self.input_size = int(input_size)
+        self.K = None if K is None else np.asarray(K, np.float64)
+        self.fov_deg = fov_deg
+        self.disparity_shift = float(disparity_shift)
+        self.median_depth = float(median_depth)
+        self.repo = repo if repo is not None else (os.environ.get(ENV_DEPTH_ANYTHING_REPO) or None)
+        self._loaded = None
+
+    def _from_file_name(self, kind, encoder, max_depth):
         named = parse_checkpoint_name(self.weights)
         kind = kind or named["kind"]
         if kind not in DEPTH_KINDS:
@@ -261,27 +477,34 @@ class DepthAnythingV2Reconstructor:
                 )
         elif max_depth is not None:
             raise ValueError("max_depth applies to metric models only")
-        if not median_depth > 0:
-            raise ValueError(f"median_depth must be positive, got {median_depth}")
-        self.device = str(device)
-        self.kind = kind
-        self.encoder = encoder
-        self.max_depth = None if max_depth is None else float(max_depth)
-        self.input_size = int(input_size)
-        self.K = None if K is None else np.asarray(K, np.float64)
-        self.fov_deg = fov_deg
-        self.disparity_shift = float(disparity_shift)
-        self.median_depth = float(median_depth)
-        self.repo = repo if repo is not None else (os.environ.get(ENV_DEPTH_ANYTHING_REPO) or None)
-        self._loaded = None
+        return kind, encoder, max_depth
+
+    def _from_hub_config(self, kind, encoder, max_depth):
+        config = read_hub_config(self.weights)
+        where = self.weights / HUB_CONFIG
+        if kind is not None and kind != config["kind"]:
+            raise ValueError(f"{where} is a {config['kind']} model (depth_estimation_type), but kind={kind!r}")
+        if encoder is not None and config["encoder"] is not None and encoder != config["encoder"]:
+            raise ValueError(f"{where} has a {config['encoder']} backbone, but encoder={encoder!r}")
+        if max_depth is not None:
+            if config["kind"] != "metric":
+                raise ValueError("max_depth applies to metric models only")
+            if float(max_depth) != config["max_depth"]:
+                raise ValueError(f"{where} has max_depth {config['max_depth']:g} (its head's range), "
+                                 f"but max_depth={max_depth}")
+        return config["kind"], config["encoder"] or "custom", config["max_depth"]
 
     @classmethod
     def from_settings(cls, weights: str | None = None, device: str = "cuda", **options) -> "DepthAnythingV2Reconstructor":
         return cls(weights=weights, device=device, **options)
 
     def load(self) -> types.SimpleNamespace:
-        """Imports torch and the right ``depth_anything_v2`` and loads the checkpoint (once)."""
+        """Imports torch and the right ``depth_anything_v2`` (or transformers) and loads the
+        checkpoint (once)."""
         if self._loaded is not None:
+            return self._loaded
+        if self.backend == "transformers":
+            self._loaded = self._load_hub()
             return self._loaded
         torch = import_torch()
         folder = None
@@ -306,11 +529,31 @@ class DepthAnythingV2Reconstructor:
         self._loaded = types.SimpleNamespace(torch=torch, model=model)
         return self._loaded
 
+    def _load_hub(self) -> types.SimpleNamespace:
+        use_local_files_only()
+        torch = import_torch()
+        transformers = import_module("transformers", install=TRANSFORMERS_INSTALL)
+        if not hasattr(transformers, "DepthAnythingForDepthEstimation"):
+            raise MissingPackageError(f"transformers {transformers.__version__} has no DepthAnythingForDepthEstimation; "
+                                      f"{TRANSFORMERS_INSTALL} (4.45 or later)")
+        model = transformers.DepthAnythingForDepthEstimation.from_pretrained(str(self.weights), local_files_only=True)
+        head = model.config.depth_estimation_type or "relative"
+        if head != self.kind:  # config.json was read above; the loaded model must agree
+            raise ValueError(f"{self.weights}: transformers built a {head} head, config.json says {self.kind}")
+        model = model.to(self.device).eval()
+        return types.SimpleNamespace(torch=torch, model=model)
+
     def predict(self, image: np.ndarray) -> np.ndarray:
         """The raw (H, W) float32 prediction for an (H, W, 3) uint8 RGB image: disparity
         (relative) or metres (metric)."""
         loaded = self.load()
         torch, model = loaded.torch, loaded.model
+        if self.backend == "transformers":
+            pixels = torch.from_numpy(hub_preprocess(image, self.preprocessing)).to(self.device)
+            with torch.no_grad():
+                out = model(pixel_values=pixels).predicted_depth[0]
+            h, w = np.asarray(image).shape[:2]
+            return resize_prediction(out.float().cpu().numpy(), h, w).astype(np.float32)
         bgr = np.ascontiguousarray(np.asarray(image)[..., ::-1])
         with torch.no_grad():
             tensor, (h, w) = model.image2tensor(bgr, self.input_size)
@@ -326,7 +569,8 @@ class DepthAnythingV2Reconstructor:
         K = scale_intrinsics(K, sx, sy)
         prediction = self.predict(image)
         what = f"{self.kind}{'' if self.max_depth is None else f' (max {self.max_depth:g} m)'}"
-        source = f"depth anything v2 {self.encoder} {what} {self.weights.name}, input frame only, {origin}"
+        via = " via transformers" if self.backend == "transformers" else ""
+        source = f"depth anything v2{via} {self.encoder} {what} {self.weights.name}, input frame only, {origin}"
         return depth_anything_to_reconstruction(
             prediction, image, K, kind=self.kind, disparity_shift=self.disparity_shift,
             median_depth=self.median_depth, source=source,
