@@ -245,7 +245,7 @@ def arm(
         out: Output folder.
         q0: Start configuration (default: the model's home pose).
         batch: Number of rollouts (random perturbations of q0 beyond the first).
-        model: Arm model: panda (7-DoF) or planar3.
+        model: Arm model: panda (7-DoF), ur5e (6-DoF), planar3, or the path of your own MJCF file (docs/ROBOTS.md).
         base_position: Arm base position in the scene.
         base_yaw: Arm base rotation about z, radians.
         steps: Control steps.

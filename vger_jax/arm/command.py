@@ -95,7 +95,8 @@ def arm_command(
     base_position (3,) m and base_yaw rad place the arm's base in the scene; steps x dt s of
     control; avoidance: "whole_arm" or "ee" (the paper); compare: also run the other mode
     and report both (link clearance is the point of the comparison); dynamics: step MJX
-    dynamics with the model's servos instead of kinematic integration.
+    dynamics with the model's servos instead of kinematic integration; model: a shipped name
+    or the path of an MJCF file that follows docs/ROBOTS.md.
 
     Clearance is measured against the UDF's training points (the geometry the UDF was fitted
     to, by a KD-tree), or against the UDF itself when the folder has none.
@@ -174,7 +175,7 @@ def arm_command(
 
     metrics = {
         "udf_dir": str(udf_dir),
-        "model": model,
+        "model": arm.spec.model_id,  # a shipped name, or the absolute path of the user's MJCF file
         "base_position": list(map(float, base_position)),
         "base_yaw": float(base_yaw),
         "goal": goal.tolist(),

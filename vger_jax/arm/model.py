@@ -1,28 +1,35 @@
-"""Arm models shipped with the package, and the ``Arm`` value the controller works on.
+"""Arm models: the ones shipped with the package, a user's own MJCF file, and the ``Arm`` value
+the controller works on.
 
 The MJCF files in ``models/`` are written for this package (PyPI's menagerie and
 robot_descriptions download robots at run time and do not work offline): ``panda`` is a
-7-DoF Franka Emika Panda from its published DH table and joint limits, ``planar3`` a 3-link
+7-DoF Franka Emika Panda from its published (modified) DH table and joint limits, ``ur5e`` a
+6-DoF Universal Robots UR5e from its published standard DH table, ``planar3`` a 3-link
 planar arm for fast tests. Links are primitive capsules (meshes make MJX compile slowly).
-Conventions every model here follows, and ``load_arm`` checks:
+``load_arm`` takes a shipped name or the path of any MJCF file that follows the conventions
+below (docs/ROBOTS.md explains them, with the UR5e as the worked example); a file that
+breaks them raises one ``ArmModelError`` that names the file and lists every problem:
 
-* hinge joints only (nq = nv = n), each with a position range;
+* hinge joints only (nq = nv = n), each with a position range (lower < upper);
 * a site named ``ee`` (the end effector) and sites named ``sphere_*`` (the collision spheres
-  whose clearance the controller keeps and the metrics report; a site's size is its radius);
-* a custom numeric ``velocity_limit`` with one joint speed limit per joint, rad/s;
-* a keyframe ``home`` (the default start configuration);
-* actuators: n position servos then n velocity servos, for the MJX dynamics rollout.
+  whose clearance the controller keeps and the metrics report; type sphere, size = radius > 0);
+* a custom numeric ``velocity_limit`` with one joint speed limit > 0 per joint, rad/s;
+* optional: a keyframe ``home`` within the limits (the default start configuration; without
+  one, q = 0 clipped into the limits);
+* optional, for the MJX dynamics rollout only: actuators, n position servos on the joints in
+  order, then n velocity servos in the same order.
 
 ``Arm`` is a pytree: its base pose (where the arm stands in the scene, world frame = the
 distance field's frame), joint limits and sphere radii are arrays, so ``jax.grad`` reaches
 the base pose; the MuJoCo model sits in a static ``ArmSpec`` that compares by identity.
-``load_arm`` caches one spec per model name, so arms built by separate calls share the
-compiled programs.
+``load_arm`` caches one spec per model (per file and modification time for a path), so arms
+built by separate calls share the compiled programs.
 """
 
 from __future__ import annotations
 
 import functools
+import os
 from pathlib import Path
 
 import jax
@@ -34,7 +41,9 @@ MODELS_DIR = Path(__file__).resolve().parent / "models"
 MODELS = {
     "panda": "panda.xml",  # Franka Emika Panda, 7 DoF, DH kinematics, 16 link spheres
     "planar3": "planar3.xml",  # planar 3-link arm (0.40, 0.30, 0.20 m), 6 link spheres
+    "ur5e": "ur5e.xml",  # Universal Robots UR5e, 6 DoF, standard DH kinematics, 13 link spheres
 }
+CONVENTIONS_DOC = "docs/ROBOTS.md"  # where the conventions of a model file are explained
 EE_SITE = "ee"
 SPHERE_PREFIX = "sphere_"
 VELOCITY_LIMIT = "velocity_limit"
@@ -66,51 +75,132 @@ class JointLimitError(ValueError):
     """A start configuration outside the joint position limits (or of the wrong shape)."""
 
 
+def _convention_problems(m) -> list[str]:
+    """Every way the MuJoCo model ``m`` breaks the conventions ``ArmSpec`` relies on, one
+    sentence each (empty: it follows them)."""
+    import mujoco
+
+    problems = []
+    n = int(m.njnt)
+    names = [m.joint(i).name or f"joint {i}" for i in range(n)]
+    if n == 0:
+        problems.append("it has no joints (vger_jax arms are chains of hinge joints)")
+    not_hinge = [f"{names[i]} ({mujoco.mjtJoint(int(m.jnt_type[i])).name.removeprefix('mjJNT_').lower()})"
+                 for i in range(n) if m.jnt_type[i] != mujoco.mjtJoint.mjJNT_HINGE]
+    if not_hinge:
+        problems.append(f"joints must all be hinges; these are not: {', '.join(not_hinge)}")
+    unlimited = [names[i] for i in range(n) if not m.jnt_limited[i]]
+    if unlimited:
+        problems.append(f"every joint needs a position range (range=\"lower upper\", rad); these have none: "
+                        f"{', '.join(unlimited)}")
+    empty = [f"{names[i]} [{m.jnt_range[i, 0]:g}, {m.jnt_range[i, 1]:g}]" for i in range(n)
+             if m.jnt_limited[i] and not m.jnt_range[i, 0] < m.jnt_range[i, 1]]
+    if empty:
+        problems.append(f"joint ranges need lower < upper: {', '.join(empty)}")
+    sites = [m.site(i).name for i in range(m.nsite)]
+    if EE_SITE not in sites:
+        problems.append(f"no site named {EE_SITE!r} (the end effector, e.g. <site name=\"{EE_SITE}\" pos=\"0 0 0.1\"/> "
+                        "in the last link)")
+    spheres = [i for i, s in enumerate(sites) if s.startswith(SPHERE_PREFIX)]
+    if not spheres:
+        problems.append(f"no collision spheres: sites named {SPHERE_PREFIX}* (type sphere, size = radius in m)")
+    wrong_type = [sites[i] for i in spheres if m.site_type[i] != mujoco.mjtGeom.mjGEOM_SPHERE]
+    if wrong_type:
+        problems.append(f"collision-sphere sites must have type=\"sphere\": {', '.join(wrong_type)}")
+    no_radius = [sites[i] for i in spheres if not m.site_size[i, 0] > 0]
+    if no_radius:
+        problems.append(f"collision-sphere sites need a radius size > 0: {', '.join(no_radius)}")
+    try:
+        velocity = np.asarray(m.numeric(VELOCITY_LIMIT).data, np.float64)
+    except KeyError:
+        problems.append(f"no joint speed limits: a custom numeric {VELOCITY_LIMIT!r} with one value > 0 (rad/s) per "
+                        f"joint, <custom><numeric name=\"{VELOCITY_LIMIT}\" data=\"...\"/></custom>")
+    else:
+        if velocity.shape != (n,) or not np.all(velocity > 0):
+            problems.append(f"{VELOCITY_LIMIT} needs {n} values > 0 (one per joint), got {velocity.tolist()}")
+    try:
+        home = np.asarray(m.key(HOME_KEY).qpos, np.float64)
+    except KeyError:
+        home = None
+    if home is not None and m.nq == n:
+        outside = [f"{names[i]} = {home[i]:g} not in [{m.jnt_range[i, 0]:g}, {m.jnt_range[i, 1]:g}]"
+                   for i in range(n) if m.jnt_limited[i] and not m.jnt_range[i, 0] <= home[i] <= m.jnt_range[i, 1]]
+        if outside:
+            problems.append(f"keyframe {HOME_KEY!r} is outside the joint limits: {'; '.join(outside)}")
+    if m.nu:
+        problems += _servo_problems(m, names)
+    return problems
+
+
+def _servo_problems(m, names: list[str]) -> list[str]:
+    """The actuator layout the dynamics rollout drives (ctrl = [q_ref (n), qdot_ref (n)]):
+    n position servos on joints 0..n-1 in order, then n velocity servos in the same order."""
+    import mujoco
+
+    n = int(m.njnt)
+    layout = f"the actuators must be {n} position servos (one per joint, in joint order) then {n} velocity servos"
+    if m.nu != 2 * n:
+        return [f"{layout}; found {m.nu} actuator(s) (or remove them all: they are only needed for dynamics=True)"]
+    wrong = []
+    for a in range(m.nu):
+        joint = a % n
+        kind = "position" if a < n else "velocity"
+        on_joint = m.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT and int(m.actuator_trnid[a, 0]) == joint
+        # MuJoCo's shortcuts: position = bias -kp q (biasprm[1] < 0); velocity = bias -kv qdot only.
+        bias = m.actuator_biasprm[a]
+        right_kind = bias[1] < 0 if kind == "position" else (bias[1] == 0 and bias[2] < 0)
+        if not (on_joint and right_kind):
+            wrong.append(f"actuator {a} ({m.actuator(a).name or 'unnamed'}) should be a {kind} servo on {names[joint]}")
+    return [f"{layout}: " + "; ".join(wrong)] if wrong else []
+
+
 class ArmSpec:
     """The static part of an arm: MuJoCo model, site indices and names. Compares by identity.
 
-    Attributes: name; path (the MJCF file); mj_model (C MuJoCo, never modified);
-    n_joints; joint_names; sphere_names (S,); sphere_site_ids (S,) int; ee_site_id;
-    sphere_radius (S,) m; q_lower, q_upper (n,) rad; velocity_limit (n,) rad/s;
-    home (n,) rad; link_body_ids: bodies from the base to the last link (for drawing).
+    Attributes: name (the shipped name, or the file's stem); path (the MJCF file); mj_model
+    (C MuJoCo, never modified); n_joints; joint_names; sphere_names (S,); sphere_site_ids
+    (S,) int; ee_site_id; sphere_radius (S,) m; q_lower, q_upper (n,) rad; velocity_limit
+    (n,) rad/s; home (n,) rad; has_servos (the actuators the dynamics rollout needs);
+    model_id (what ``load_arm`` takes to rebuild it: the shipped name or the absolute path);
+    link_body_ids: the bodies that move, and the base (for drawing).
+
+    Raises ArmModelError naming the file and listing every convention it breaks (see the
+    module docstring and docs/ROBOTS.md).
     """
 
     def __init__(self, name: str, path: Path):
         import mujoco
 
         self.name = name
-        self.path = path
-        m = mujoco.MjModel.from_xml_path(str(path))
+        self.path = Path(path)
+        try:
+            m = mujoco.MjModel.from_xml_path(str(path))
+        except ValueError as err:  # mujoco's parse and compile errors
+            raise ArmModelError(f"{path}: MuJoCo cannot load it: {err}") from err
         self.mj_model = m
-        if m.nq != m.nv or np.any(m.jnt_type != mujoco.mjtJoint.mjJNT_HINGE):
-            raise ArmModelError(f"{path}: vger_jax arms have hinge joints only (nq = nv)")
-        if not np.all(m.jnt_limited):
-            raise ArmModelError(f"{path}: every joint needs a range")
+        problems = _convention_problems(m)
+        if problems:
+            listed = "\n".join(f"  - {p}" for p in problems)
+            raise ArmModelError(
+                f"{path} does not follow the vger_jax arm conventions ({len(problems)} problem"
+                f"{'s' if len(problems) > 1 else ''}; see {CONVENTIONS_DOC}):\n{listed}")
         self.n_joints = int(m.nq)
-        self.joint_names = tuple(m.joint(i).name for i in range(m.njnt))
+        self.joint_names = tuple(m.joint(i).name or f"joint {i}" for i in range(m.njnt))
         sites = [(i, m.site(i).name) for i in range(m.nsite)]
         self.sphere_site_ids = np.array([i for i, s in sites if s.startswith(SPHERE_PREFIX)], np.int32)
         self.sphere_names = tuple(s for _, s in sites if s.startswith(SPHERE_PREFIX))
-        if EE_SITE not in {s for _, s in sites}:
-            raise ArmModelError(f"{path}: no site named {EE_SITE!r} (the end effector)")
-        if len(self.sphere_site_ids) == 0:
-            raise ArmModelError(f"{path}: no collision spheres (sites named {SPHERE_PREFIX}*)")
         self.ee_site_id = int(m.site(EE_SITE).id)
         self.sphere_radius = np.asarray(m.site_size[self.sphere_site_ids, 0], np.float64)
         self.q_lower = np.asarray(m.jnt_range[:, 0], np.float64)
         self.q_upper = np.asarray(m.jnt_range[:, 1], np.float64)
-        try:
-            self.velocity_limit = np.asarray(m.numeric(VELOCITY_LIMIT).data, np.float64)
-        except KeyError as err:
-            raise ArmModelError(f"{path}: no custom numeric {VELOCITY_LIMIT!r}") from err
-        if self.velocity_limit.shape != (self.n_joints,) or np.any(self.velocity_limit <= 0):
-            raise ArmModelError(f"{path}: {VELOCITY_LIMIT} needs {self.n_joints} positive values")
+        self.velocity_limit = np.asarray(m.numeric(VELOCITY_LIMIT).data, np.float64)
         try:
             self.home = np.asarray(m.key(HOME_KEY).qpos, np.float64)
-        except KeyError as err:
-            raise ArmModelError(f"{path}: no keyframe {HOME_KEY!r}") from err
-        if m.nu != 2 * self.n_joints:
-            raise ArmModelError(f"{path}: needs {self.n_joints} position then {self.n_joints} velocity actuators")
+        except KeyError:
+            self.home = np.clip(np.zeros(self.n_joints), self.q_lower, self.q_upper)
+        self.has_servos = m.nu == 2 * self.n_joints
+        # What load_arm takes to rebuild this spec: the shipped name, or the file's absolute path.
+        self.model_id = name if name in MODELS and self.path == MODELS_DIR / MODELS[name] else str(self.path)
         # Bodies along the chain (world excluded), drawn as the arm's skeleton.
         self.link_body_ids = np.arange(1, m.nbody, dtype=np.int32)
         self._mjx_models: dict = {}
@@ -158,12 +248,40 @@ class ArmSpec:
         return f"ArmSpec({self.name!r}, {self.n_joints} joints, {self.n_spheres} spheres)"
 
 
+def arm_spec(model: str | os.PathLike) -> ArmSpec:
+    """The (cached) ``ArmSpec`` of a shipped model name (see ``MODELS``) or of an MJCF file.
+
+    A string that names no shipped model is read as a path when it looks like one (it ends
+    in .xml or holds a path separator) or names an existing file. Raises ArmModelError for an
+    unknown name (listing the valid ones), a missing file, or a file that breaks the
+    conventions (listing every problem). A file is read again when it has changed on disk.
+    """
+    if isinstance(model, str) and model in MODELS:
+        return _shipped_spec(model)
+    text = os.fspath(model)
+    path = Path(text).expanduser()
+    looks_like_path = not isinstance(model, str) or text.endswith(".xml") or os.sep in text or "/" in text
+    if not path.is_file():
+        if looks_like_path:
+            what = "is a folder, not an MJCF file" if path.is_dir() else "does not exist"
+            raise ArmModelError(f"arm model file {path} {what}")
+        raise ArmModelError(f"unknown arm model {text!r}; valid models: {', '.join(sorted(MODELS))}, "
+                            f"or the path of an MJCF file that follows {CONVENTIONS_DOC}")
+    path = path.resolve()
+    shipped = {(MODELS_DIR / file).resolve(): name for name, file in MODELS.items()}
+    if path in shipped:  # a shipped model by its path: the same spec, the same compiled programs
+        return _shipped_spec(shipped[path])
+    return _file_spec(str(path), path.stat().st_mtime_ns)
+
+
 @functools.lru_cache(maxsize=None)
-def arm_spec(name: str) -> ArmSpec:
-    """The (cached) ``ArmSpec`` of a shipped model; ArmModelError lists the valid names."""
-    if name not in MODELS:
-        raise ArmModelError(f"unknown arm model {name!r}; valid models: {', '.join(sorted(MODELS))}")
+def _shipped_spec(name: str) -> ArmSpec:
     return ArmSpec(name, MODELS_DIR / MODELS[name])
+
+
+@functools.lru_cache(maxsize=32)
+def _file_spec(path: str, mtime_ns: int) -> ArmSpec:
+    return ArmSpec(Path(path).stem, Path(path))
 
 
 @struct.dataclass
@@ -223,11 +341,14 @@ def yaw_quat(yaw: float) -> np.ndarray:
     return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
 
 
-def load_arm(name: str = "panda", base_position=(0.0, 0.0, 0.0), base_quat=(1.0, 0.0, 0.0, 0.0), dtype=None) -> Arm:
-    """The shipped model ``name`` (see ``MODELS``) with its base at ``base_position`` (3,) m,
-    oriented by ``base_quat`` (4,) (w, x, y, z). dtype: float type of the leaves (default:
-    jax's default float, float64 under x64). Raises ArmModelError for an unknown name
-    (the message lists the valid ones) or a non-finite / zero base pose.
+def load_arm(name: str | os.PathLike = "panda", base_position=(0.0, 0.0, 0.0), base_quat=(1.0, 0.0, 0.0, 0.0),
+             dtype=None) -> Arm:
+    """The arm ``name`` with its base at ``base_position`` (3,) m, oriented by ``base_quat``
+    (4,) (w, x, y, z). name: a shipped model (see ``MODELS``) or the path of your own MJCF
+    file that follows the conventions of docs/ROBOTS.md. dtype: float type of the leaves
+    (default: jax's default float, float64 under x64). Raises ArmModelError for an unknown
+    name (the message lists the valid ones), a model file that breaks the conventions (the
+    message names the file and lists every problem) or a non-finite / zero base pose.
     """
     spec = arm_spec(name)
     dtype = dtype or jnp.result_type(float)
@@ -310,6 +431,7 @@ def closest_reachable(arm: Arm, goal, *, seeds: int = 8) -> tuple[np.ndarray, fl
 
 
 __all__ = [
+    "CONVENTIONS_DOC",
     "MODELS",
     "Arm",
     "ArmModelError",

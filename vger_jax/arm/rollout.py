@@ -16,11 +16,21 @@ parameters reuse the compiled program. ``jax.grad`` of any loss of the result w.
 the goal, the controller's gains, the base pose or the field parameters works unchanged.
 ``arm_rollout(..., mesh=make_mesh())`` splits the batch of starts over the mesh's devices
 (``vger_jax.parallel``).
+
+``arm_rollout(..., progress_fn=f)`` calls ``f(step, total)`` on the host from inside the
+compiled scan, every ``progress_every`` steps and at the last (``jax.debug.callback`` under a
+``lax.cond``; without ``progress_fn`` no callback is compiled in). The program takes a
+per-call token, not the function, so a new ``f`` reuses the compiled program; the token looks
+``f`` up in a registry on the host, and reports that arrive late or twice (one per device
+under a mesh) are dropped, so ``f`` sees increasing steps (after the last step, the first
+report step starts over: an outer jit's next execution).
 """
 
 from __future__ import annotations
 
-from typing import Any
+import itertools
+import threading
+from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
@@ -72,12 +82,61 @@ class ArmRollout:
         return self.reached_step >= 0
 
 
+# progress_every=0: about this many reports over the run. A report costs ~0.1-0.3 ms of host
+# round trip on a CPU (experiments/bench_arm_progress.py), so 20 keep a 0.2 s rollout within 3%.
+PROGRESS_REPORTS = 20
+
+
+class _ProgressRegistry:
+    """Host side of the in-scan progress reports: token -> [progress_fn, first step, last step shown]."""
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._entries: dict[int, list] = {}
+        self._tokens = itertools.count(1)
+
+    def register(self, progress_fn: Callable[[int, int], None], first_step: int) -> int:
+        """A new token for ``progress_fn``, whose program reports ``first_step`` first."""
+        with self._lock:
+            token = next(self._tokens) % (2 ** 31 - 1)
+            self._entries[token] = [progress_fn, int(first_step), 0]
+            return token
+
+    def release(self, token: int) -> None:
+        with self._lock:
+            self._entries.pop(token, None)
+
+    def report(self, token, step, total) -> None:
+        token, step, total = int(token), int(step), int(total)
+        with self._lock:
+            entry = self._entries.get(token)
+            if entry is None:
+                return
+            progress_fn, first, last = entry
+            # Increasing steps only (several devices report each step; late ones are dropped);
+            # after the last step, the first one again starts the next execution.
+            if not (step > last or (last == total and step == first)):
+                return
+            entry[2] = step
+        progress_fn(step, total)
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+
+_PROGRESS = _ProgressRegistry()
+
+
+def _report_progress(token, step, total) -> None:
+    _PROGRESS.report(token, step, total)
+
+
 def _signed_or_unsigned(field: Any, x: jax.Array) -> jax.Array:
     return field.signed(x) if hasattr(field, "signed") else field(x)
 
 
-def _rollout_one(arm: Arm, controller: ArmController, q0, dt, goal_tolerance, clearance_field, *,
-                 steps: int, dynamics: bool, substeps: int, record_spheres: bool) -> dict:
+def _rollout_one(arm: Arm, controller: ArmController, q0, dt, goal_tolerance, clearance_field, progress_token, *,
+                 steps: int, dynamics: bool, substeps: int, record_spheres: bool, progress_every: int) -> dict:
     goal = controller.policy.goal.astype(q0.dtype)
     lower, upper = arm.q_lower.astype(q0.dtype), arm.q_upper.astype(q0.dtype)
     n_spheres = arm.n_spheres
@@ -127,6 +186,12 @@ def _rollout_one(arm: Arm, controller: ArmController, q0, dt, goal_tolerance, cl
             out["spheres"] = kin.sphere_positions
         if dynamics:
             out["tracking"], out["velocity_tracking"] = errors
+        if progress_every:
+            # t and the token are not batched (vmap over starts): one host call per report.
+            done = t + 1
+            jax.lax.cond((done % progress_every == 0) | (done == steps),
+                         lambda: jax.debug.callback(_report_progress, progress_token, done, steps),
+                         lambda: None)
         return (new_state, reached, min_sphere, min_ee, min_clear), out
 
     inf = jnp.asarray(jnp.inf, q0.dtype)
@@ -160,16 +225,19 @@ def _rollout_one(arm: Arm, controller: ArmController, q0, dt, goal_tolerance, cl
     return result
 
 
-def _rollout_impl(arm, controller, q0, dt, goal_tolerance, clearance_field, *, steps, dynamics, substeps, record_spheres):
+def _rollout_impl(arm, controller, q0, dt, goal_tolerance, clearance_field, progress_token, *, steps, dynamics,
+                  substeps, record_spheres, progress_every):
     _TRACE_COUNT[0] += 1  # trace-time side effect: lets tests assert there is no recompilation
-    one = lambda q: _rollout_one(arm, controller, q, dt, goal_tolerance, clearance_field, steps=steps,
-                                 dynamics=dynamics, substeps=substeps, record_spheres=record_spheres)
+    one = lambda q: _rollout_one(arm, controller, q, dt, goal_tolerance, clearance_field, progress_token, steps=steps,
+                                 dynamics=dynamics, substeps=substeps, record_spheres=record_spheres,
+                                 progress_every=progress_every)
     per_start = one(q0) if q0.ndim == 1 else jax.vmap(one)(q0)
     return ArmRollout(**per_start)
 
 
 _TRACE_COUNT = [0]
-_rollout_jit = jax.jit(_rollout_impl, static_argnames=("steps", "dynamics", "substeps", "record_spheres"))
+_rollout_jit = jax.jit(_rollout_impl,
+                       static_argnames=("steps", "dynamics", "substeps", "record_spheres", "progress_every"))
 
 
 def arm_rollout(
@@ -184,6 +252,8 @@ def arm_rollout(
     clearance_field: Any = None,
     record_spheres: bool = True,
     mesh=None,
+    progress_fn: Callable[[int, int], None] | None = None,
+    progress_every: int = 0,
 ) -> ArmRollout:
     """Runs ``steps`` control steps of period ``dt`` (s) from each start configuration.
 
@@ -202,6 +272,13 @@ def arm_rollout(
         (B, n) over its devices, everything else replicated; a batch that the device count
         does not divide is padded and cut back (``vger_jax.parallel.batch_map``). None: one
         device.
+    progress_fn: called as ``progress_fn(step, total)`` on the host from inside the compiled
+        scan (total = steps), every ``progress_every`` steps and after the last step, with
+        increasing steps; None (default): no callback is compiled in. The call then waits for
+        the result (so every report has arrived when it returns). Under an outer jit the
+        function given at trace time stays registered and is called by each execution.
+    progress_every: steps between reports (static); 0 (default): every
+        max(1, steps // PROGRESS_REPORTS) steps.
     """
     if not isinstance(steps, (int, np.integer)) or isinstance(steps, bool) or steps <= 0:
         raise ValueError(f"steps must be a positive int, got {steps!r}")
@@ -219,8 +296,21 @@ def arm_rollout(
         c = _concrete(value)
         if c is not None and not (np.isfinite(c) and (c >= 0 if lower_ok else c > 0)):
             raise ValueError(f"{name} must be finite and {'>= 0' if lower_ok else '> 0'}, got {c}")
+    if progress_fn is not None and not callable(progress_fn):
+        raise TypeError(f"progress_fn must be callable(step, total) or None, got {progress_fn!r}")
+    if not isinstance(progress_every, (int, np.integer)) or isinstance(progress_every, bool) or progress_every < 0:
+        raise ValueError(f"progress_every must be an int >= 0, got {progress_every!r}")
+    every = 0
+    if progress_fn is not None:
+        every = int(progress_every) or max(1, int(steps) // PROGRESS_REPORTS)
     substeps = 0
     if dynamics:
+        if not arm.spec.has_servos:
+            from vger_jax.arm.model import CONVENTIONS_DOC, ArmModelError
+
+            raise ArmModelError(
+                f"dynamics=True needs the model's servos ({arm.n_joints} position then {arm.n_joints} velocity "
+                f"actuators, {CONVENTIONS_DOC}); {arm.spec.path} has none")
         c = _concrete(dt)
         if c is None:
             raise ValueError("dynamics=True needs a concrete dt (it sets the number of physics steps)")
@@ -230,15 +320,27 @@ def arm_rollout(
             raise ValueError(f"with dynamics=True, dt must be a multiple of the model timestep {timestep}, got {c}")
     dt = jnp.asarray(dt, q0.dtype)
     goal_tolerance = jnp.asarray(goal_tolerance, q0.dtype)
-    if mesh is not None:
-        if q0.ndim != 2:
-            raise ValueError(f"arm_rollout with a mesh needs a batch of starts (B, {arm.n_joints}), got shape {q0.shape}")
-        return batch_map(_rollout_impl, arm, controller, q0, dt, goal_tolerance, clearance_field, mesh=mesh,
-                         in_axes=(None, None, 0, None, None, None),
-                         static={"steps": int(steps), "dynamics": bool(dynamics), "substeps": substeps,
-                                 "record_spheres": bool(record_spheres)})
-    return _rollout_jit(arm, controller, q0, dt, goal_tolerance, clearance_field, steps=int(steps),
-                        dynamics=bool(dynamics), substeps=substeps, record_spheres=bool(record_spheres))
+    if mesh is not None and q0.ndim != 2:
+        raise ValueError(f"arm_rollout with a mesh needs a batch of starts (B, {arm.n_joints}), got shape {q0.shape}")
+    static = {"steps": int(steps), "dynamics": bool(dynamics), "substeps": substeps,
+              "record_spheres": bool(record_spheres), "progress_every": every}
+    token = _PROGRESS.register(progress_fn, min(every, int(steps))) if progress_fn is not None else 0
+    traced = False
+    try:
+        token_array = jnp.asarray(token, jnp.int32)
+        if mesh is not None:
+            result = batch_map(_rollout_impl, arm, controller, q0, dt, goal_tolerance, clearance_field, token_array,
+                               mesh=mesh, in_axes=(None, None, 0, None, None, None, None), static=static)
+        else:
+            result = _rollout_jit(arm, controller, q0, dt, goal_tolerance, clearance_field, token_array, **static)
+        if progress_fn is not None:
+            traced = any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(result))
+            if not traced:
+                jax.block_until_ready(result)
+    finally:
+        if progress_fn is not None and not traced:
+            _PROGRESS.release(token)
+    return result
 
 
 __all__ = ["ArmRollout", "arm_rollout"]
