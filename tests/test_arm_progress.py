@@ -1,5 +1,11 @@
 """Progress reports from inside the compiled arm rollout (``arm_rollout(progress_fn=...)``)."""
 
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -29,7 +35,7 @@ def test_reports_from_inside_the_scan_once_per_report_for_a_batch(setup, monkeyp
     arm, controller = setup
     raw = []
     report = rollout_module._PROGRESS.report
-    monkeypatch.setattr(rollout_module._PROGRESS, "report", lambda *a: (raw.append(int(a[1])), report(*a)))
+    monkeypatch.setattr(rollout_module._PROGRESS, "report", lambda *a: (raw.append(a[1]), report(*a)))
     seen = []
     result = arm_rollout(arm, controller, Q0, steps=STEPS, dt=DT, progress_fn=lambda s, t: seen.append((s, t)),
                          progress_every=EVERY)
@@ -72,13 +78,43 @@ def test_default_interval(setup):
 
 @pytest.mark.slow
 def test_reports_on_a_mesh_end_on_the_last_step(setup):
-    """Through batch_map (a mesh of one here; tests/test_parallel.py runs the 4-device mesh),
-    with an interval that does not divide the steps: the last step is still reported."""
+    """Through batch_map (a mesh of one here), with an interval that does not divide the
+    steps: the reports count back from the last step (40 = 1 + 13 x 3)."""
     arm, controller = setup
     on_mesh = []
     arm_rollout(arm, controller, Q0, steps=STEPS, dt=DT, mesh=make_mesh(jax.devices()[:1]),
                 progress_fn=lambda s, t: on_mesh.append(s), progress_every=3)
-    assert on_mesh == list(range(3, STEPS, 3)) + [STEPS]
+    assert on_mesh == list(range(4, STEPS + 1, 3))
+
+
+FOUR_DEVICES = """
+import vger_jax, jax, jax.numpy as jnp, numpy as np
+from vger_jax.arm import ArmConfig, arm_rollout, load_arm, make_controller
+from vger_jax.parallel import make_mesh
+from vger_jax.policy import PolicyConfig, make_policy, sphere
+assert len(jax.devices()) == 4
+arm = load_arm("planar3")
+policy = make_policy(sphere([0.3, 0.45, 0.0], 0.08), jnp.asarray([0.5, -0.2, 0.0], jnp.float32), config=PolicyConfig())
+seen = []
+q0 = np.tile([[1.2, 0.8, 0.6], [0.9, 0.5, 0.4]], (4, 1))
+arm_rollout(arm, make_controller(policy, ArmConfig()), q0, steps=10, dt=0.02, mesh=make_mesh(),
+            progress_fn=lambda s, t: seen.append(s), progress_every=3)
+print("REPORTS", seen)
+"""
+
+
+@pytest.mark.slow
+def test_four_devices_report_once():
+    """On a mesh of 4 (forced CPU devices, a fresh process) every device runs the callback;
+    the host keeps the first shard's, so each report arrives once."""
+    env = dict(os.environ)
+    flags = re.sub(r"--xla_force_host_platform_device_count=\S+", "", env.get("XLA_FLAGS", ""))
+    env.update(XLA_FLAGS=f"{flags} --xla_force_host_platform_device_count=4".strip(), JAX_PLATFORMS="cpu",
+               PYTHONPATH=os.pathsep.join(p for p in (str(Path(__file__).resolve().parent.parent),
+                                                      env.get("PYTHONPATH", "")) if p))
+    proc = subprocess.run([sys.executable, "-c", FOUR_DEVICES], env=env, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "REPORTS [4, 7, 10]" in proc.stdout
 
 
 def test_registry_drops_late_and_repeated_reports():
@@ -86,16 +122,16 @@ def test_registry_drops_late_and_repeated_reports():
     compiled into an outer program is called again by each execution."""
     registry = rollout_module._ProgressRegistry()
     seen = []
-    token = registry.register(lambda s, t: seen.append(s), first_step=4)
+    token = registry.register(lambda s, t: seen.append((s, t)), first_step=4, total=10)
     for step in (4, 4, 8, 4, 8, 10, 8, 10):  # two devices, the second one late
-        registry.report(token, step, 10)
-    assert seen == [4, 8, 10]
+        registry.report(token, step)
+    assert seen == [(4, 10), (8, 10), (10, 10)]
     for step in (4, 4, 8, 8, 10, 10):  # the next execution of an outer jit, on two devices
-        registry.report(token, step, 10)
-    assert seen == [4, 8, 10, 4, 8, 10]
+        registry.report(token, step)
+    assert [s for s, _ in seen] == [4, 8, 10, 4, 8, 10]
     registry.release(token)
-    registry.report(token, 4, 10)  # after release: ignored
-    assert seen == [4, 8, 10, 4, 8, 10] and len(registry) == 0
+    registry.report(token, 4)  # after release: ignored
+    assert len(seen) == 6 and len(registry) == 0
 
 
 def test_bad_progress_arguments(setup):

@@ -18,12 +18,13 @@ the goal, the controller's gains, the base pose or the field parameters works un
 (``vger_jax.parallel``).
 
 ``arm_rollout(..., progress_fn=f)`` calls ``f(step, total)`` on the host from inside the
-compiled scan, every ``progress_every`` steps and at the last (``jax.debug.callback`` under a
-``lax.cond``; without ``progress_fn`` no callback is compiled in). The program takes a
+compiled scan, every ``progress_every`` steps counted back from the last (the scan runs in
+chunks of ``progress_every`` steps with one ``jax.debug.callback`` after each; without
+``progress_fn`` it is the plain scan, with no callback compiled in). The program takes a
 per-call token, not the function, so a new ``f`` reuses the compiled program; the token looks
-``f`` up in a registry on the host, and reports that arrive late or twice (one per device
-under a mesh) are dropped, so ``f`` sees increasing steps (after the last step, the first
-report step starts over: an outer jit's next execution).
+``f`` up in a registry on the host. Under a mesh only the first shard's reports are kept;
+reports that arrive late or twice are dropped, so ``f`` sees increasing steps (after the
+last step, the first report step starts over: an outer jit's next execution).
 """
 
 from __future__ import annotations
@@ -88,36 +89,36 @@ PROGRESS_REPORTS = 20
 
 
 class _ProgressRegistry:
-    """Host side of the in-scan progress reports: token -> [progress_fn, first step, last step shown]."""
+    """Host side of the in-scan progress reports: token -> [progress_fn, first step, total, last step shown]."""
 
     def __init__(self):
         self._lock = threading.Lock()
         self._entries: dict[int, list] = {}
         self._tokens = itertools.count(1)
 
-    def register(self, progress_fn: Callable[[int, int], None], first_step: int) -> int:
-        """A new token for ``progress_fn``, whose program reports ``first_step`` first."""
+    def register(self, progress_fn: Callable[[int, int], None], first_step: int, total: int) -> int:
+        """A new token for ``progress_fn``, whose program reports ``first_step`` first and
+        ``total`` last."""
         with self._lock:
             token = next(self._tokens) % (2 ** 31 - 1)
-            self._entries[token] = [progress_fn, int(first_step), 0]
+            self._entries[token] = [progress_fn, int(first_step), int(total), 0]
             return token
 
     def release(self, token: int) -> None:
         with self._lock:
             self._entries.pop(token, None)
 
-    def report(self, token, step, total) -> None:
-        token, step, total = int(token), int(step), int(total)
+    def report(self, token: int, step: int) -> None:
         with self._lock:
             entry = self._entries.get(token)
             if entry is None:
                 return
-            progress_fn, first, last = entry
+            progress_fn, first, total, last = entry
             # Increasing steps only (several devices report each step; late ones are dropped);
             # after the last step, the first one again starts the next execution.
             if not (step > last or (last == total and step == first)):
                 return
-            entry[2] = step
+            entry[3] = step
         progress_fn(step, total)
 
     def __len__(self) -> int:
@@ -127,16 +128,55 @@ class _ProgressRegistry:
 _PROGRESS = _ProgressRegistry()
 
 
-def _report_progress(token, step, total) -> None:
-    _PROGRESS.report(token, step, total)
+def _report_progress(report) -> None:
+    token, step, shard = (int(v) for v in report)
+    if shard == 0:  # under a mesh every device reports; the first one speaks for all
+        _PROGRESS.report(token, step)
 
 
 def _signed_or_unsigned(field: Any, x: jax.Array) -> jax.Array:
     return field.signed(x) if hasattr(field, "signed") else field(x)
 
 
+def _scan_with_reports(step, carry0, steps: int, every: int, token, axes: tuple = ()):
+    """``lax.scan(step, carry0, arange(steps))``, reporting progress every ``every`` steps.
+
+    every = 0: the plain scan. Otherwise, when ``every`` does not divide ``steps``, first a
+    scan of the ``steps % every`` leading steps (no report), then a scan over chunks of
+    ``every`` steps, each an inner scan followed by one ``jax.debug.callback``: reports after
+    steps r + every, r + 2 every, ..., steps. The step itself is unchanged (no per-step
+    ``cond``) and every callback sits inside the loop: one after the loop, whose value does
+    not depend on the loop, was seen to run before it (unordered callbacks; ordered ones are
+    refused on more than one device). The step numbers and the token are not batched (vmap
+    over starts), so there is one host call per report (per device under a mesh, whose
+    ``axes`` give the shard's index: the host keeps shard 0's); its one argument is the array
+    (token, steps done, shard), because each argument of a callback costs a host transfer
+    (~55 vs ~130 us of CPU for three scalars, measured on the dev CPU).
+    """
+    ts = jnp.arange(steps, dtype=jnp.int32)
+    if not every:
+        return jax.lax.scan(step, carry0, ts)
+    every = min(every, steps)
+    full, rest = divmod(steps, every)
+
+    def chunk(carry, chunk_ts):
+        carry, outs = jax.lax.scan(step, carry, chunk_ts)
+        shard = jax.lax.axis_index(axes) if axes else 0
+        report = jnp.stack([jnp.asarray(token, jnp.int32), chunk_ts[-1] + 1, jnp.asarray(shard, jnp.int32)])
+        jax.debug.callback(_report_progress, report)
+        return carry, outs
+
+    carry, head = jax.lax.scan(step, carry0, ts[:rest]) if rest else (carry0, None)
+    carry, outs = jax.lax.scan(chunk, carry, ts[rest:].reshape(full, every))
+    outs = jax.tree.map(lambda o: o.reshape((full * every,) + o.shape[2:]), outs)
+    if rest:
+        outs = jax.tree.map(lambda a, b: jnp.concatenate([a, b], 0), head, outs)
+    return carry, outs
+
+
 def _rollout_one(arm: Arm, controller: ArmController, q0, dt, goal_tolerance, clearance_field, progress_token, *,
-                 steps: int, dynamics: bool, substeps: int, record_spheres: bool, progress_every: int) -> dict:
+                 steps: int, dynamics: bool, substeps: int, record_spheres: bool, progress_every: int,
+                 progress_axes: tuple = ()) -> dict:
     goal = controller.policy.goal.astype(q0.dtype)
     lower, upper = arm.q_lower.astype(q0.dtype), arm.q_upper.astype(q0.dtype)
     n_spheres = arm.n_spheres
@@ -186,17 +226,11 @@ def _rollout_one(arm: Arm, controller: ArmController, q0, dt, goal_tolerance, cl
             out["spheres"] = kin.sphere_positions
         if dynamics:
             out["tracking"], out["velocity_tracking"] = errors
-        if progress_every:
-            # t and the token are not batched (vmap over starts): one host call per report.
-            done = t + 1
-            jax.lax.cond((done % progress_every == 0) | (done == steps),
-                         lambda: jax.debug.callback(_report_progress, progress_token, done, steps),
-                         lambda: None)
         return (new_state, reached, min_sphere, min_ee, min_clear), out
 
     inf = jnp.asarray(jnp.inf, q0.dtype)
     carry0 = (state0, jnp.asarray(-1, jnp.int32), jnp.full((n_spheres,), inf), inf, jnp.full((n_spheres,), inf))
-    carry, outs = jax.lax.scan(step, carry0, jnp.arange(steps, dtype=jnp.int32))
+    carry, outs = _scan_with_reports(step, carry0, steps, progress_every, progress_token, progress_axes)
     state, reached, min_sphere, min_ee, min_clear = carry
     q_final = measured(state)
     # The final configuration's kinematics and field values close the path.
@@ -226,11 +260,11 @@ def _rollout_one(arm: Arm, controller: ArmController, q0, dt, goal_tolerance, cl
 
 
 def _rollout_impl(arm, controller, q0, dt, goal_tolerance, clearance_field, progress_token, *, steps, dynamics,
-                  substeps, record_spheres, progress_every):
+                  substeps, record_spheres, progress_every, progress_axes=()):
     _TRACE_COUNT[0] += 1  # trace-time side effect: lets tests assert there is no recompilation
     one = lambda q: _rollout_one(arm, controller, q, dt, goal_tolerance, clearance_field, progress_token, steps=steps,
                                  dynamics=dynamics, substeps=substeps, record_spheres=record_spheres,
-                                 progress_every=progress_every)
+                                 progress_every=progress_every, progress_axes=progress_axes)
     per_start = one(q0) if q0.ndim == 1 else jax.vmap(one)(q0)
     return ArmRollout(**per_start)
 
@@ -273,12 +307,14 @@ def arm_rollout(
         does not divide is padded and cut back (``vger_jax.parallel.batch_map``). None: one
         device.
     progress_fn: called as ``progress_fn(step, total)`` on the host from inside the compiled
-        scan (total = steps), every ``progress_every`` steps and after the last step, with
-        increasing steps; None (default): no callback is compiled in. The call then waits for
+        scan (total = steps), after steps r + k progress_every (r = steps % progress_every,
+        k = 1, 2, ...), so the last report is steps; increasing steps; None (default): no
+        callback is compiled in. The call then waits for
         the result (so every report has arrived when it returns). Under an outer jit the
         function given at trace time stays registered and is called by each execution.
     progress_every: steps between reports (static); 0 (default): every
-        max(1, steps // PROGRESS_REPORTS) steps.
+        max(1, steps // PROGRESS_REPORTS) steps. One that does not divide ``steps`` compiles
+        the step a second time, for the r leading steps.
     """
     if not isinstance(steps, (int, np.integer)) or isinstance(steps, bool) or steps <= 0:
         raise ValueError(f"steps must be a positive int, got {steps!r}")
@@ -324,13 +360,18 @@ def arm_rollout(
         raise ValueError(f"arm_rollout with a mesh needs a batch of starts (B, {arm.n_joints}), got shape {q0.shape}")
     static = {"steps": int(steps), "dynamics": bool(dynamics), "substeps": substeps,
               "record_spheres": bool(record_spheres), "progress_every": every}
-    token = _PROGRESS.register(progress_fn, min(every, int(steps))) if progress_fn is not None else 0
+    token = 0
+    if progress_fn is not None:
+        chunk = min(every, int(steps))
+        token = _PROGRESS.register(progress_fn, int(steps) % chunk + chunk, int(steps))  # the first report's step
     traced = False
     try:
         token_array = jnp.asarray(token, jnp.int32)
         if mesh is not None:
+            axes = tuple(mesh.axis_names) if every else ()  # batch_map splits over all of them
             result = batch_map(_rollout_impl, arm, controller, q0, dt, goal_tolerance, clearance_field, token_array,
-                               mesh=mesh, in_axes=(None, None, 0, None, None, None, None), static=static)
+                               mesh=mesh, in_axes=(None, None, 0, None, None, None, None),
+                               static={**static, "progress_axes": axes})
         else:
             result = _rollout_jit(arm, controller, q0, dt, goal_tolerance, clearance_field, token_array, **static)
         if progress_fn is not None:
