@@ -184,6 +184,7 @@ def test_optional_home_and_servos(tmp_path):
         arm_rollout(arm, make_controller(policy, ArmConfig()), arm.home, steps=5, dt=0.02, dynamics=True)
 
 
+@pytest.mark.slow
 def test_ur5e_from_a_file_path_reaches_a_goal(tmp_path):
     """The UR5e, loaded as a user's file, driven by whole-arm control past a sphere obstacle
     beside its path to a goal its end effector can reach (C MuJoCo at a known configuration)."""
