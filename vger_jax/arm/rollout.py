@@ -83,8 +83,9 @@ class ArmRollout:
         return self.reached_step >= 0
 
 
-# progress_every=0: about this many reports over the run. A report costs ~0.1-0.3 ms of host
-# round trip on a CPU (experiments/bench_arm_progress.py), so 20 keep a 0.2 s rollout within 3%.
+# progress_every=0: about this many reports over the run. One host callback costs ~55 us of
+# CPU (more wall time on a loaded machine); the chunked scan itself also costs a few percent
+# (experiments/bench_arm_progress.py measures both).
 PROGRESS_REPORTS = 20
 
 
