@@ -121,7 +121,8 @@ def arm_command(
     base_position (3,) m and base_yaw rad place the arm's base in the scene; steps x dt s of
     control; avoidance: "whole_arm" or "ee" (the paper); compare: also run the other mode
     and report both (link clearance is the point of the comparison); dynamics: step MJX
-    dynamics with the model's servos instead of kinematic integration.
+    dynamics with the model's servos instead of kinematic integration; model: a shipped name
+    or the path of an MJCF file that follows docs/ROBOTS.md.
 
     Clearance is measured against the UDF's training points (the geometry the UDF was fitted
     to, by a KD-tree), or against the UDF itself when the folder has none.
@@ -152,8 +153,10 @@ def arm_command(
         outcome = compute_arm_rollouts(arm, field, goal, starts, points=points, avoidance=avoidance, compare=compare,
                                        steps=steps, dt=dt, dynamics=dynamics, goal_tolerance=goal_tolerance,
                                        policy_config=policy_config, arm_config=arm_config, name=model)
-        metrics = arm_metrics(outcome, udf_dir=udf_dir, model=model, base_position=base_position, base_yaw=base_yaw)
-        title = (f"{model} on {udf_dir.name}: {avoidance.replace('_', '-')} control, start 0 of "
+        # a shipped name, or the absolute path of the user's MJCF file (the viewer reloads it)
+        metrics = arm_metrics(outcome, udf_dir=udf_dir, model=arm.spec.model_id, base_position=base_position,
+                              base_yaw=base_yaw)
+        title = (f"{Path(str(model)).stem} on {udf_dir.name}: {avoidance.replace('_', '-')} control, start 0 of "
                  f"{len(outcome.starts)}")
         write_arm_folder(out, outcome, render_arm_figure(outcome, title=title), metrics)
     return metrics
