@@ -32,6 +32,9 @@ from vger_jax.udf import (  # noqa: E402
     udf_accuracy,
 )
 from vger_jax.policy import (  # noqa: E402
+    GeodesicGuidance,
+    GoalUnreachableError,
+    GuidanceConfig,
     MetricPolicy,
     PolicyConfig,
     Rollout,
@@ -41,8 +44,12 @@ from vger_jax.policy import (  # noqa: E402
     check_problem,
     cylinder,
     fit_base_ds,
+    framed_field,
+    geodesic_guidance,
     goal_attractor,
+    guidance_grid,
     learned_base_ds,
+    make_guided_policy,
     make_policy,
     make_step_function,
     metric_tensor,
@@ -55,6 +62,7 @@ from vger_jax.policy import (  # noqa: E402
 )
 from vger_jax.metrics.trajectory import (  # noqa: E402
     clearance,
+    closest_approach,
     collision,
     discrete_frechet,
     mean_squared_jerk,
@@ -114,6 +122,8 @@ __all__ = [
     "MetricPolicy", "PolicyConfig", "Rollout", "box", "capsule", "check_problem", "cylinder", "fit_base_ds",
     "goal_attractor", "learned_base_ds", "make_policy", "make_step_function", "metric_tensor", "plane",
     "point_cloud_distance", "rollout", "rollout_loss", "RolloutLossConfig", "sphere", "union",
+    "GeodesicGuidance", "GoalUnreachableError", "GuidanceConfig", "framed_field", "geodesic_guidance",
+    "guidance_grid", "make_guided_policy",
     # host interface and offline (synthetic) backends
     "Cameras", "DepthFusion", "Reconstruction", "Reconstructor", "RenderedVideo", "SingleViewDepth", "Video",
     "VideoGenerator", "camera_path", "filter_by_confidence", "subsample_frames",
@@ -131,6 +141,6 @@ __all__ = [
     "HallucinatingFusion", "UncertaintyConfig", "inflate", "point_uncertainty", "uncertainty_aware_field",
     "uncertainty_field",
     # metrics
-    "clearance", "collision", "discrete_frechet", "mean_squared_jerk", "normalized_frechet", "success",
+    "clearance", "closest_approach", "collision", "discrete_frechet", "mean_squared_jerk", "normalized_frechet", "success",
     "chamfer_distance", "icp_align", "reconstruction_error",
 ]

@@ -123,3 +123,31 @@ def mean_squared_jerk(trajectory: jax.Array, dt: float) -> jax.Array:
         raise ValueError(f"mean_squared_jerk needs at least 4 points, got {trajectory.shape[-2]}")
     jerk = jnp.diff(trajectory, n=3, axis=-2) / dt**3
     return jnp.mean(jnp.sum(jerk * jerk, -1), -1)
+
+
+def closest_approach(trajectories, points, *, tree=None, chunk: int = 200_000):
+    """Closest approach of trajectories (..., T, 3) to a point cloud (N, 3): (...) world units.
+
+    Host-side and exact (scipy ``cKDTree`` in float64), for the full-resolution cloud a field
+    was fitted to: the field's own minimum along a trajectory is not a collision check when
+    the field over-reads distances near thin or sparsely sampled structure. Non-finite cloud
+    points (organised depth with NaNs) are dropped. ``tree``: a prebuilt ``cKDTree`` of the
+    finite points, to reuse across calls. Not differentiable (NumPy in, NumPy out).
+    """
+    import numpy as np
+    from scipy.spatial import cKDTree
+
+    traj = np.asarray(trajectories, np.float64)
+    if traj.ndim < 2 or traj.shape[-1] != 3:
+        raise ValueError(f"trajectories must have shape (..., T, 3), got {traj.shape}")
+    if tree is None:
+        pts = np.asarray(points, np.float64).reshape(-1, 3)
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        if len(pts) == 0:
+            raise ValueError("the point cloud has no finite points")
+        tree = cKDTree(pts)
+    flat = traj.reshape(-1, 3)
+    d = np.empty(len(flat))
+    for i in range(0, len(flat), chunk):
+        d[i : i + chunk] = tree.query(flat[i : i + chunk], workers=-1)[0]
+    return d.reshape(traj.shape[:-1]).min(axis=-1)

@@ -2,7 +2,9 @@
 
 ``make_policy(field, goal)`` builds the paper's metric-modulated policy around any distance
 field pytree (the trained ``vger_jax.udf.UDF`` or the analytic fields here);
-``rollout(policy, starts, steps=T, dt=dt)`` integrates it in one jitted ``lax.scan``.
+``rollout(policy, starts, steps=T, dt=dt)`` integrates it in one jitted ``lax.scan``;
+``make_guided_policy(field, goal, lower=..., upper=...)`` puts geodesic guidance under the
+same metric (``vger_jax.policy.guidance``).
 """
 
 from vger_jax.policy.base import (
@@ -21,6 +23,7 @@ from vger_jax.policy.fields import (
     Capsule,
     Cylinder,
     DistanceField,
+    FramedField,
     Plane,
     PointCloudDistance,
     Sphere,
@@ -28,17 +31,35 @@ from vger_jax.policy.fields import (
     box,
     capsule,
     cylinder,
+    framed_field,
     plane,
     point_cloud_distance,
     sphere,
     union,
 )
+from vger_jax.policy.guidance import (
+    GeodesicGuidance,
+    GoalUnreachableError,
+    GuidanceConfig,
+    GuidanceGrid,
+    field_error_margin,
+    geodesic_guidance,
+    guidance_batch,
+    guidance_clearance,
+    guidance_grid,
+    half_weight_distance,
+    make_guided_policy,
+    require_reachable,
+    stack_guidance,
+)
 from vger_jax.policy.metric import (
+    FRAMES,
     MetricPolicy,
     PolicyConfig,
     blow_up,
     blow_up_logit,
     distance_and_gradient,
+    field_frame_scale,
     make_policy,
     metric_tensor,
     modulate,
@@ -51,6 +72,23 @@ from vger_jax.policy.losses import RolloutLossConfig, combine_terms, rollout_los
 from vger_jax.policy.rollout import INTEGRATORS, Rollout, check_problem, integrate_step, make_step_function, rollout
 
 __all__ = [
+    "FramedField",
+    "framed_field",
+    "GeodesicGuidance",
+    "GoalUnreachableError",
+    "GuidanceConfig",
+    "GuidanceGrid",
+    "field_error_margin",
+    "geodesic_guidance",
+    "guidance_batch",
+    "guidance_clearance",
+    "guidance_grid",
+    "half_weight_distance",
+    "make_guided_policy",
+    "require_reachable",
+    "stack_guidance",
+    "FRAMES",
+    "field_frame_scale",
     "LOSS_TERMS",
     "RolloutLossConfig",
     "combine_terms",

@@ -136,6 +136,41 @@ class PointCloudDistance:
         return nearest.reshape(x.shape[:-1])
 
 
+@struct.dataclass
+class FramedField:
+    """A field that stores its normalisation, as a trained ``UDF`` does: ``field`` is given in
+    the normalised frame x_n = (x - center) / scale, and ``__call__`` takes world points
+    (..., 3) and returns world distances scale * field(x_n). ``signed`` when ``field`` has it.
+    A policy built with ``PolicyConfig(frame="field")`` applies its constants in that frame.
+    """
+
+    field: object
+    center: jax.Array
+    scale: jax.Array
+
+    def normalized(self, xn: jax.Array) -> jax.Array:
+        return self.field(xn)
+
+    def _xn(self, x: jax.Array) -> jax.Array:
+        return (x - jnp.asarray(self.center, x.dtype)) / jnp.asarray(self.scale, x.dtype)
+
+    def __call__(self, x: jax.Array) -> jax.Array:
+        x = jnp.asarray(x)
+        return jnp.asarray(self.scale, x.dtype) * self.field(self._xn(x))
+
+    def signed(self, x: jax.Array) -> jax.Array:
+        x = jnp.asarray(x)
+        return jnp.asarray(self.scale, x.dtype) * self.field.signed(self._xn(x))
+
+
+def framed_field(field, center, scale) -> FramedField:
+    """``FramedField(field, center (3,), scale ())``: ``field`` of normalised points seen in
+    the world frame x = center + scale * x_n."""
+    if not float(scale) > 0:
+        raise ValueError(f"scale must be > 0, got {scale}")
+    return FramedField(field, _float_array(center), _float_array(scale))
+
+
 def union(*parts: _Analytic | Sequence[_Analytic]) -> Union:
     """``union(a, b, c)`` or ``union([a, b, c])``."""
     if len(parts) == 1 and isinstance(parts[0], (list, tuple)):

@@ -25,8 +25,20 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from vger_jax.numerics import safe_normalize
-from vger_jax.policy.base import goal_attractor
+from vger_jax.numerics import safe_norm, safe_normalize
+from vger_jax.policy.base import GoalAttractor, goal_attractor
+
+
+FRAMES = ("field", "world")
+
+
+def field_frame_scale(field: Any):
+    """World units per policy unit for ``field``: its ``scale`` when it stores a
+    normalisation (it has ``center``, ``scale`` and ``normalized``, as a ``UDF`` and a
+    ``FramedField`` do), else None (world units). May be a tracer (a UDF under ``jax.grad``)."""
+    if all(hasattr(field, name) for name in ("center", "scale", "normalized")):
+        return jnp.asarray(field.scale)
+    return None
 
 
 @dataclasses.dataclass(frozen=True)
@@ -37,7 +49,16 @@ class PolicyConfig:
     beta: float = 100.0  # exponential decay rate of the blow-up, 1 / world unit (paper: 100)
     eps: float = 1e-8  # keeps 1 / (f + eps)^4 finite on the surface, world units (paper: 1e-8)
     gain: float = 1.0  # goal attractor rate K near the goal, 1 / time
-    max_speed: float = 1.0  # goal attractor speed bound, world units / time
+    max_speed: float = 1.0  # goal attractor speed bound, policy units / time
+    # "field": k, beta, eps, max_speed (and a rollout's goal tolerance) are in the field's
+    # normalised units when the field stores its normalisation (a UDF: x_n = (x - center) /
+    # scale; see ``field_frame_scale``), the paper's setting; "world": in world units, as
+    # before. Goals, starts and trajectories are world units either way.
+    frame: str = "field"
+
+    def __post_init__(self):
+        if self.frame not in FRAMES:
+            raise ValueError(f"PolicyConfig.frame must be one of {FRAMES}, got {self.frame!r}")
 
 
 def distance_and_gradient(field: Any, x: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -96,6 +117,13 @@ class MetricPolicy:
     k: jax.Array
     beta: jax.Array
     eps: jax.Array
+    # World units per policy unit: the metric reads f / frame_scale (k, beta, eps in the
+    # field's normalised units); 1 = world units.
+    frame_scale: Any = 1.0
+    # Goal relaxation radius rho, world units (None: off): the metric's weight is scaled by
+    # smoothstep(|x - goal| / rho), so a goal near a surface can be approached (see
+    # ``vger_jax.policy.guidance``).
+    relax_radius: Any = None
 
     @property
     def goal(self) -> jax.Array:
@@ -103,15 +131,31 @@ class MetricPolicy:
         return self.base.goal
 
     def with_goal(self, goal: jax.Array) -> "MetricPolicy":
-        """The same policy aimed at another goal (works with a traced goal under vmap)."""
-        return self.replace(base=self.base.with_goal(goal))
+        """The same policy aimed at another goal (works with a traced goal under vmap for the
+        attractor and the learned base; a ``GeodesicGuidance`` base rebuilds its map, and its
+        goal relaxation radius comes along)."""
+        base = self.base.with_goal(goal)
+        if self.relax_radius is not None and hasattr(base, "relax_radius"):
+            return self.replace(base=base, relax_radius=base.relax_radius)
+        return self.replace(base=base)
 
     def velocity_and_distance(self, x: jax.Array) -> tuple[jax.Array, jax.Array]:
         """(x' (..., 3), f(x) (...)) for x (..., 3); f comes free with the velocity."""
         f, df = distance_and_gradient(self.field, x)
         u, _ = safe_normalize(df)
-        w = modulation_weight(f, self.k, self.beta, self.eps)
+        w = self.weight(x, f)
         return modulate(self.base(x), u, w), f
+
+    def weight(self, x: jax.Array, f: jax.Array) -> jax.Array:
+        """The metric's weight w (...) at states x (..., 3) with field values f (...)."""
+        scale = jnp.asarray(self.frame_scale, f.dtype)
+        w = modulation_weight(f / scale, self.k, self.beta, self.eps)
+        if self.relax_radius is not None:
+            rho = jnp.asarray(self.relax_radius, f.dtype)
+            t = safe_norm(x - self.goal.astype(x.dtype)) / jnp.where(rho > 0, rho, 1.0)
+            t = jnp.clip(t, 0.0, 1.0)
+            w = w * jnp.where(rho > 0, t * t * (3.0 - 2.0 * t), 1.0)
+        return w
 
     def __call__(self, x: jax.Array) -> jax.Array:
         """x (..., 3) world units -> x' (..., 3) world units / time."""
@@ -121,8 +165,12 @@ class MetricPolicy:
 def make_policy(field: Any, goal, *, config: PolicyConfig | None = None, base: Any | None = None) -> MetricPolicy:
     """A ``MetricPolicy`` around ``field`` towards ``goal`` (3,).
 
-    base: a base-DS pytree (e.g. a fitted ``LearnedBaseDS``); it is re-aimed at ``goal``.
-    Default: ``GoalAttractor(goal, config.gain, config.max_speed)``.
+    base: a base-DS pytree (e.g. a fitted ``LearnedBaseDS`` or a ``GeodesicGuidance``); it
+    is re-aimed at ``goal`` and keeps its own (world) units. Default:
+    ``GoalAttractor(goal, config.gain, config.max_speed * frame_scale)``.
+    config.frame "field" (default): the metric applies k, beta, eps in the field's normalised
+    units when the field stores a normalisation (``field_frame_scale``); "world": in world
+    units (the behaviour before the frame existed).
     """
     config = config or PolicyConfig()
     if not callable(field):
@@ -139,8 +187,15 @@ def make_policy(field: Any, goal, *, config: PolicyConfig | None = None, base: A
             raise ValueError(f"PolicyConfig.{name} must be finite and > 0, got {value}")
     dtype = goal.dtype if jnp.issubdtype(goal.dtype, jnp.floating) else jnp.result_type(float)
     goal = goal.astype(dtype)
+    scale = field_frame_scale(field) if config.frame == "field" else None
+    frame_scale = 1.0 if scale is None else scale.astype(dtype)
     if base is None:
-        base = goal_attractor(goal, config.gain, config.max_speed)
+        if scale is None:
+            base = goal_attractor(goal, config.gain, config.max_speed)
+        else:
+            if not (config.gain > 0 and config.max_speed > 0):
+                raise ValueError(f"gain and max_speed must be > 0, got gain={config.gain}, max_speed={config.max_speed}")
+            base = GoalAttractor(goal, jnp.asarray(config.gain, dtype), config.max_speed * frame_scale)
     else:
         base = base.with_goal(goal)
     return MetricPolicy(
@@ -149,6 +204,7 @@ def make_policy(field: Any, goal, *, config: PolicyConfig | None = None, base: A
         k=jnp.asarray(config.k, dtype),
         beta=jnp.asarray(config.beta, dtype),
         eps=jnp.asarray(config.eps, dtype),
+        frame_scale=frame_scale,
     )
 
 
@@ -156,7 +212,7 @@ def metric_tensor(policy: MetricPolicy, x: jax.Array) -> jax.Array:
     """G(x) = I + f_blow u u^T, (..., 3, 3) for x (..., 3); symmetric positive definite."""
     f, df = distance_and_gradient(policy.field, x)
     u, _ = safe_normalize(df)
-    fb = blow_up(f, policy.k, policy.beta, policy.eps)
+    fb = blow_up(f / jnp.asarray(policy.frame_scale, f.dtype), policy.k, policy.beta, policy.eps)
     eye = jnp.eye(3, dtype=u.dtype)
     return eye + fb[..., None, None] * u[..., :, None] * u[..., None, :]
 
@@ -186,11 +242,13 @@ def _concrete(x) -> np.ndarray | None:
 
 
 __all__ = [
+    "FRAMES",
     "MetricPolicy",
     "PolicyConfig",
     "blow_up",
     "blow_up_logit",
     "distance_and_gradient",
+    "field_frame_scale",
     "make_policy",
     "metric_tensor",
     "modulate",

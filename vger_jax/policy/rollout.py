@@ -105,6 +105,8 @@ def make_step_function(policy, *, dt: float, integrator: str = "euler"):
 def _rollout_one(policy, start, dt, goal_tolerance, *, steps: int, integrator: str, remat_chunk: int | None) -> dict:
     """One start (3,) -> the per-start fields of a ``Rollout``, without batch axis."""
     goal = policy.goal
+    # The tolerance is in the policy's frame (``MetricPolicy.frame_scale`` world units each).
+    goal_tolerance = goal_tolerance * jnp.asarray(getattr(policy, "frame_scale", 1.0), goal_tolerance.dtype)
 
     def step(carry, t):
         x, done, reached, length, min_f = carry
@@ -186,7 +188,9 @@ def rollout(
         ``.field`` and ``.velocity_and_distance`` (a ``MetricPolicy``).
     start: (B, 3) or (3,) world units. dt: time units (> 0). steps: T > 0 (static).
     integrator: "euler" (one field evaluation per step) or "rk4" (four).
-    goal_tolerance: world units (>= 0); within it a trajectory holds still.
+    goal_tolerance: policy units (>= 0; world units times ``policy.frame_scale``, which is 1
+        for world-frame policies and a UDF's scale for field-frame ones); within it a
+        trajectory holds still.
     remat_chunk: if set, checkpoint every chunk of this many steps (bounded memory for
         reverse-mode gradients over long horizons); None: plain scan.
     mesh: a ``jax.sharding.Mesh`` (``vger_jax.parallel.make_mesh()``) to split the starts
@@ -224,6 +228,12 @@ def rollout(
             raise ValueError(f"{name} must be finite and {'>= 0' if lower_ok else '> 0'}, got {concrete}")
     dt = jnp.asarray(dt, start.dtype)
     goal_tolerance = jnp.asarray(goal_tolerance, start.dtype)
+    if hasattr(getattr(policy, "base", None), "unreachable_starts") and _concrete(start) is not None \
+            and _concrete(goal) is not None:
+        # Geodesic guidance knows which starts connect to the goal: none is a clear error.
+        from vger_jax.policy.guidance import require_reachable
+
+        require_reachable(policy.base, start)
     if mesh is not None:
         if start.ndim != 2:
             raise ValueError(f"rollout with a mesh needs a batch of starts (B, 3), got shape {start.shape}")
