@@ -28,7 +28,9 @@
 # 3. takes its gradient with respect to $k$, $\beta$, the goal, the starts, the base-DS and the UDF parameters;
 # 4. checks every one of them against central finite differences in float64 (the notebook fails if they disagree);
 # 5. shows that the default policy does not get through the slot, and uses gradient descent
-#    (optax) on the gains alone, and on the gains plus a learned base DS, to get through.
+#    (optax) on the gains alone, and on the gains plus a learned base DS, to get through;
+# 6. does the same with geodesic guidance as the base DS (`make_guided_policy`), which goes
+#    round the wall, and compares gradient descent with and without it.
 #
 # With `VGER_SMALL=1` everything runs with tiny settings (the tests execute the notebook that way).
 
@@ -47,8 +49,8 @@ import optax
 from vger_jax.cloud import PointCloud
 from vger_jax.metrics.trajectory import success
 from vger_jax.numerics import safe_normalize
-from vger_jax.policy import (PolicyConfig, box, distance_and_gradient, learned_base_ds, make_policy, modulation_weight,
-                             rollout, union)
+from vger_jax.policy import (GuidanceConfig, PolicyConfig, box, distance_and_gradient, learned_base_ds,
+                             make_guided_policy, make_policy, modulation_weight, rollout, union)
 from vger_jax.policy.losses import TERMS, RolloutLossConfig, rollout_loss
 from vger_jax.udf import UDF, UDFConfig, fit_udf
 
@@ -531,5 +533,90 @@ axes[2].plot(np.log10(defaults.k), np.log10(defaults.beta), "wx", ms=10)
 axes[2].set(xlabel="log10 k", ylabel="log10 beta", title="loss over (k, beta) (numbers: success)")
 axes[2].legend(fontsize=7)
 fig.colorbar(im, ax=axes[2])
+plt.show()
+# %% [markdown]
+# ## 8. With geodesic guidance
+#
+# `make_guided_policy` puts the same metric over a different base DS: the descent direction of the
+# geodesic distance to the goal, computed by fast marching on a grid of the field where free space
+# is $f > r$, with $r$ the distance at which the default metric's weight is one half, plus a margin
+# (`vger_jax.policy.guidance`). The slot ($h = 0.04$) is narrower than $2r$, so the map goes round
+# the wall instead of through it. The map is a constant of the rollout: gradients with respect to
+# $k$, $\beta$, the goal (`with_goal_fixed_map`), the starts and the attractor's gains flow exactly
+# as before. Gradient descent on the gains then runs through the guided policy, with the same loss
+# and optimiser settings as the "gains" run above.
+
+# %%
+GUIDE_BOX = ((-0.7, -0.9, -0.7), (0.7, 0.9, 0.7))
+t0 = time.perf_counter()
+GUIDED0 = make_guided_policy(FIELD, GOAL, lower=GUIDE_BOX[0], upper=GUIDE_BOX[1],
+                             guidance=GuidanceConfig(resolution=32 if SMALL else 48))
+print(f"guidance built in {time.perf_counter() - t0:.2f} s: r = {float(GUIDED0.base.clearance):.3f}, "
+      f"grid {GUIDED0.base.distance.shape}")
+
+
+def guided_from(p):
+    policy = GUIDED0.replace(base=GUIDED0.base.with_goal_fixed_map(p["goal"]))
+    return policy.replace(k=p["k"], beta=p["beta"])
+
+
+def guided_loss(p):
+    return rollout_loss(guided_from(p), p["start"], steps=STEPS, dt=DT, config=LOSS)
+
+
+GAINS_ADAM = optax.chain(optax.clip_by_global_norm(1.0), optax.adam(LEARNING_RATE_GAINS))
+
+
+@jax.jit
+def guided_step(t, opt_state):
+    gains = lambda t: {**PARAMS0, "k": jnp.exp(t["log_k"]), "beta": jnp.exp(t["log_beta"])}
+    (loss, (_, result)), g = jax.value_and_grad(lambda t: guided_loss(gains(t)), has_aux=True)(t)
+    updates, opt_state = GAINS_ADAM.update(g, opt_state, t)
+    ok = success(result.trajectories, GOAL, FIELD, tolerance=GOAL_TOLERANCE, robot_radius=ROBOT_RADIUS)
+    return optax.apply_updates(t, updates), opt_state, loss, jnp.mean(ok)
+
+
+t = {"log_k": jnp.log(PARAMS0["k"]), "log_beta": jnp.log(PARAMS0["beta"])}
+opt_state = GAINS_ADAM.init(t)
+guided_hist = []
+t0 = time.perf_counter()
+GUIDED_ITERATIONS = 8 if SMALL else 100  # the guided defaults already reach: fewer steps show the trend
+for _ in range(GUIDED_ITERATIONS):
+    t_next, opt_state, loss, rate_i = guided_step(t, opt_state)
+    guided_hist.append((float(loss), float(rate_i)))
+    t = t_next
+guided_hist = np.array(guided_hist)
+guided_opt = {**PARAMS0, "k": jnp.exp(t["log_k"]), "beta": jnp.exp(t["log_beta"])}
+print(f"guided gains: {time.perf_counter() - t0:5.1f} s, loss {guided_hist[0, 0]:.4f} -> {guided_hist[-1, 0]:.4f}, "
+      f"k = {float(guided_opt['k']):.3g}, beta = {float(guided_opt['beta']):.3g}")
+
+compare = {}
+for name, p in (("paper, default", PARAMS0), ("paper, gains", runs["gains"][0]),
+                ("paper, gains + base DS", runs["gains + base DS"][0])):
+    tr = rollout(policy_from(p, FIELD), ALL_STARTS, steps=STEPS, dt=DT, goal_tolerance=0.0).trajectories
+    compare[name] = (tr, float(batch_loss({**p, "start": TRAIN_STARTS}, FIELD)[0]))
+for name, p in (("guided, default", PARAMS0), ("guided, gains", guided_opt)):
+    tr = rollout(guided_from(p), ALL_STARTS, steps=STEPS, dt=DT, goal_tolerance=0.0).trajectories
+    compare[name] = (tr, float(guided_loss({**p, "start": TRAIN_STARTS})[0]))
+print(f"{'policy':>24} {'train':>6} {'held-out':>8} {'loss':>8} {'min clearance':>14} {'mean path':>10}")
+guided_rates = {}
+for name, (tr, loss) in compare.items():
+    ok_all = np.asarray(success(tr, GOAL, FIELD, tolerance=GOAL_TOLERANCE, robot_radius=ROBOT_RADIUS))
+    ok = {"train": ok_all[:N_TRAIN], "held-out": ok_all[N_TRAIN:]}  # (``split`` was reused by a plot loop)
+    guided_rates[name] = ok_all.mean()
+    length = float(jnp.mean(jnp.sum(jnp.linalg.norm(jnp.diff(tr, axis=1), axis=-1), -1)))
+    print(f"{name:>24} {ok['train'].mean():>6.2f} {ok['held-out'].mean():>8.2f} {loss:>8.4f} "
+          f"{float(jnp.min(FIELD.signed(tr))):>14.4f} {length:>10.3f}")
+assert guided_rates["guided, default"] > guided_rates["paper, default"], "guidance did not help the defaults"
+
+fig, axes = plt.subplots(1, 2, figsize=(10, 4.2))
+for ax, name in zip(axes, ("guided, default", "guided, gains")):
+    tr = np.asarray(compare[name][0])
+    for row in tr:
+        ax.plot(row[:, 0], row[:, 2], "-", color="tab:green", lw=1.0)
+    for (cx, _, cz), (hx, _, hz) in BOX_SPECS[:1]:
+        ax.add_patch(plt.Rectangle((cx - hx, cz - hz), 2 * hx, 2 * hz, color="0.6"))
+    ax.plot(GOAL[0], GOAL[2], "k*", ms=14)
+    ax.set(aspect="equal", xlabel="x", ylabel="z", title=f"{name} (x-z projection: over and under the wall)")
 plt.show()
 print(f"notebook ran in {time.perf_counter() - T0:.0f} s")

@@ -231,9 +231,14 @@ def rollout(
     if hasattr(getattr(policy, "base", None), "unreachable_starts") and _concrete(start) is not None \
             and _concrete(goal) is not None:
         # Geodesic guidance knows which starts connect to the goal: none is a clear error.
+        # Skipped under a trace whose values are not known (they are checked outside it).
         from vger_jax.policy.guidance import require_reachable
 
-        require_reachable(policy.base, start)
+        try:
+            with jax.ensure_compile_time_eval():
+                require_reachable(policy.base, start)
+        except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
+            pass
     if mesh is not None:
         if start.ndim != 2:
             raise ValueError(f"rollout with a mesh needs a batch of starts (B, 3), got shape {start.shape}")
