@@ -108,7 +108,12 @@ def main(argv=None) -> dict:
                         help="added to guidance's r for UDF fields (normalised units; the field's over-read)")
     parser.add_argument("--quick", action="store_true", help="tiny renders, a tiny UDF, few starts (tests)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--print-table", action="store_true", help="print the markdown table of --out and stop")
     args = parser.parse_args(argv)
+    if args.print_table:
+        payload = json.loads(args.out.read_text())
+        print(markdown(payload))
+        return payload
 
     settings = bench.BenchmarkSettings.quick() if args.quick else bench.BenchmarkSettings()
     udf_config = UDFConfig.quick(n_points=500, surface_batch=250, epochs_per_lr=3) if args.quick else UDFConfig.quick()
@@ -232,6 +237,21 @@ def main(argv=None) -> dict:
             _write(args.out, payload)
     _write(args.out, payload)
     return payload
+
+
+def markdown(payload: dict) -> str:
+    """The table of a payload: one row per (scene, field, policy)."""
+    head = "| scene | field | policy | rollouts | reach % | collision % | path / geodesic | min true clearance | min cloud approach | grid s | map s / goal | rollout s / goal |"
+    lines = [head, "|" + "---|" * (head.count("|") - 1)]
+    fmt = lambda v, f="{:.3g}": "–" if v is None else f.format(v)
+    for key, entry in payload.get("rows", {}).items():
+        scene, field = key.split("/")
+        for name, row in entry["policies"].items():
+            lines.append(f"| {scene} | {field} | {name} | {row['n_rollouts']} | {fmt(row['reach_pct'], '{:.1f}')} | "
+                         f"{fmt(row['collision_pct'], '{:.1f}')} | {fmt(row['mean_path_over_geodesic'], '{:.3f}')} | "
+                         f"{fmt(row['min_true_clearance'])} | {fmt(row['min_cloud_approach'])} | {fmt(row['grid_s'])} | "
+                         f"{fmt(row['map_s_mean'])} | {fmt(row['rollout_s_mean'])} |")
+    return "\n".join(lines)
 
 
 def _write(path: Path, payload: dict) -> None:
