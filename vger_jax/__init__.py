@@ -46,6 +46,9 @@ from vger_jax.udf import (  # noqa: E402
     udf_safety,
 )
 from vger_jax.policy import (  # noqa: E402
+    GeodesicGuidance,
+    GoalUnreachableError,
+    GuidanceConfig,
     MetricPolicy,
     PolicyConfig,
     Rollout,
@@ -55,8 +58,12 @@ from vger_jax.policy import (  # noqa: E402
     check_problem,
     cylinder,
     fit_base_ds,
+    framed_field,
+    geodesic_guidance,
     goal_attractor,
+    guidance_grid,
     learned_base_ds,
+    make_guided_policy,
     make_policy,
     make_step_function,
     metric_tensor,
@@ -73,6 +80,7 @@ from vger_jax.policy import (  # noqa: E402
 from vger_jax.storage import RunFolderBusy, run_folder_lock  # noqa: E402
 from vger_jax.metrics.trajectory import (  # noqa: E402
     clearance,
+    closest_approach,
     collision,
     discrete_frechet,
     mean_squared_jerk,
@@ -151,6 +159,8 @@ __all__ = [
     "RolloutOutcome", "compute_rollouts", "sample_starts",
     # one process per run folder
     "RunFolderBusy", "run_folder_lock",
+    "GeodesicGuidance", "GoalUnreachableError", "GuidanceConfig", "framed_field", "geodesic_guidance",
+    "guidance_grid", "make_guided_policy",
     # host interface and offline (synthetic) backends
     "Cameras", "DepthFusion", "Reconstruction", "Reconstructor", "RenderedVideo", "SingleViewDepth", "Video",
     "VideoGenerator", "camera_path", "filter_by_confidence", "subsample_frames",
@@ -173,6 +183,6 @@ __all__ = [
     "export_udf_mesh", "export_video_transforms", "export_viser_scene", "nerfstudio_transforms", "read_manifest",
     "settings_from_manifest", "udf_mesh",
     # metrics
-    "clearance", "collision", "discrete_frechet", "mean_squared_jerk", "normalized_frechet", "success",
+    "clearance", "closest_approach", "collision", "discrete_frechet", "mean_squared_jerk", "normalized_frechet", "success",
     "chamfer_distance", "icp_align", "reconstruction_error",
 ]
