@@ -85,7 +85,7 @@ def test_every_sweepable_name_is_array_valued_or_static_and_belongs_to_a_config(
     udf_fields = {f.name for f in dataclasses.fields(UDFConfig)}
     assert set(UDF_SPACE.names) | set(UDF_SPACE.not_sweepable) == udf_fields | {"learning_rate"}
     policy_fields = {f.name for f in dataclasses.fields(PolicyConfig)} | {f.name for f in dataclasses.fields(RolloutSettings)}
-    assert set(POLICY_SPACE.names) == policy_fields
+    assert set(POLICY_SPACE.names) | set(POLICY_SPACE.not_sweepable) == policy_fields | {"seed"}
 
 
 def test_unknown_kind_is_refused(tmp_path):

@@ -75,7 +75,10 @@ POLICY_STATIC_SETTINGS = ("steps", "integrator")
 POLICY_SPACE = SweepSpace(
     kind="policy", array_names=POLICY_ARRAY_SETTINGS, static_names=POLICY_STATIC_SETTINGS,
     types=field_types(PolicyConfig, RolloutSettings),
-    not_sweepable={"seed": "give the number of start sets with --seeds N (each seed draws new random starts)"})
+    not_sweepable={
+        "seed": "give the number of start sets with --seeds N (each seed draws new random starts)",
+        "frame": "a policy sweep runs the problem's field in its own units (no normalisation to change)",
+    })
 POLICY_METRICS = ("success_rate", "collision_rate", "reached_rate", "min_clearance", "mean_clearance",
                   "mean_path_length", "mean_path_ratio")
 PRIMARY_METRIC = ("success_rate", "max")

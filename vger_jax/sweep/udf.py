@@ -56,6 +56,13 @@ UDF_NOT_SWEEPABLE = {
     "nn_backend": "a sweep computes its exact targets by brute force inside the jitted fit",
     "steps_per_chunk": "a sweep runs each fit as one scan (it has no chunks)",
     "checkpoint_every": "a sweep stores finished groups, not checkpoints",
+    # The trusted field's far-field grid and full-cloud targets are built around one fit
+    # (vger_jax.udf.grid); a sweep trains and compares the SIREN alone.
+    **{name: "a sweep trains the SIREN alone (the distance grid and full-cloud targets belong to vger fit)"
+       for name in ("far_field", "grid_resolution", "grid_half_width", "blend_inner", "blend_outer", "grid_guard",
+                    "targets")},
+    **{name: "a sweep takes the cloud's points as given (sparse-point filtering belongs to vger fit)"
+       for name in ("outlier_factor", "outlier_min_neighbors")},
 }
 UDF_SPACE = SweepSpace(
     kind="udf", array_names=UDF_ARRAY_SETTINGS, static_names=UDF_STATIC_SETTINGS,
