@@ -7,8 +7,8 @@ import platform
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 SYNTHETIC_BANNER = (
     "All numbers are SYNTHETIC: the video is rendered from a known scene and the reconstructors "

@@ -9,7 +9,7 @@ of the same names, so a row of theirs beside a row of ours compares orderings, n
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

@@ -22,6 +22,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import vger_jax  # noqa: E402,F401  (sets XLA flags before jax starts)
 
+# isort: split
+
 from _common import SYNTHETIC_BANNER, Stopwatch, environment, git_commit, markdown_table, write_results  # noqa: E402
 from _paper import PAPER_FRAMES, bootstrap_mean_ci, fmt_ci  # noqa: E402
 
@@ -30,9 +32,9 @@ PAPER_TABLE_CHAMFER = PAPER_FRAMES  # their real table scene
 
 
 def main(argv=None) -> dict:
+    from vger_jax.evaluation import scene_suite as bench
     from vger_jax.host import uniform_frame_indices
     from vger_jax.scenes import SCENE_NAMES
-    from vger_jax.evaluation import scene_suite as bench
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True, help="results folder")

@@ -20,11 +20,12 @@ from __future__ import annotations
 
 import vger_jax  # noqa: F401  (sets the XLA flags before jax starts)
 
+# isort: split
+
 import argparse
 import os
 import platform
 import sys
-import time
 from pathlib import Path
 
 import jax

@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import vger_jax  # noqa: F401  (sets the XLA flags before jax starts)
 
+# isort: split
+
 import argparse
 import platform
 import sys

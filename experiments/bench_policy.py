@@ -39,6 +39,8 @@ if _EXTRA:
 
 import vger_jax  # noqa: E402,F401  (sets the project's XLA flags before jax starts)
 
+# isort: split
+
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
@@ -106,11 +108,11 @@ def latency(policy, *, dt: float, scan_steps: int, dispatches: int) -> dict:
         passed = jax.jit(integrate_step, static_argnums=3)
         closed = make_step_function(policy, dt=dt, integrator=integrator)
         for name, call in (("policy_argument", lambda y: passed(policy, y, dt, integrator)[0]), ("closed_over", lambda y: closed(y)[0])):
-            y = jax.block_until_ready(call(x))
+            jax.block_until_ready(call(x))  # compile
             times = []
             for _ in range(dispatches):
                 t0 = time.perf_counter()
-                y = jax.block_until_ready(call(x))
+                jax.block_until_ready(call(x))
                 times.append(time.perf_counter() - t0)
             result[f"dispatched_{name}_{integrator}_us"] = {"median": 1e6 * float(np.median(times)), "best": 1e6 * float(np.min(times))}
         best, median = _time(lambda: rollout(policy, x, steps=scan_steps, dt=dt, integrator=integrator, goal_tolerance=0.0).trajectories, 5)

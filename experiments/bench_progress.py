@@ -36,13 +36,14 @@ from pathlib import Path
 
 import vger_jax  # noqa: F401  (sets the project's XLA flags before jax starts)
 
+# isort: split
+
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import environment, git_commit  # noqa: E402
-
 from vger_jax import progress  # noqa: E402
 from vger_jax.policy import PolicyConfig, integrate_step, make_policy, rollout  # noqa: E402
 from vger_jax.storage import atomic_write_json  # noqa: E402

@@ -27,7 +27,6 @@ import datetime
 import os
 import platform
 import sys
-import time
 from pathlib import Path
 
 
@@ -49,6 +48,8 @@ if _EXTRA:
     os.environ["XLA_FLAGS"] = " ".join([os.environ.get("XLA_FLAGS", "")] + _EXTRA).strip()
 
 import vger_jax  # noqa: E402,F401  (sets the project's XLA flags before jax starts)
+
+# isort: split
 
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
@@ -271,7 +272,7 @@ def main(argv=None) -> dict:
     report = {
         "benchmark": "sharding scaling (vger_jax.parallel)",
         "quick": q,
-        "date": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "machine": {"platform": platform.platform(), "processor": platform.machine(), "cpu_count": os.cpu_count()},
         "backend": jax.default_backend(),
         "device_kind": jax.devices()[0].device_kind,

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import vger_jax  # noqa: F401  (sets XLA flags before jax starts)
 
+# isort: split
+
 import jax
 import numpy as np
 
@@ -33,10 +35,9 @@ def main(argv=None) -> dict:
     parser.add_argument("--far-fraction", type=float, default=0.0, help="share of uniform box queries (paper: 0)")
     args = parser.parse_args(argv)
 
-    from vger_jax.cloud import load_cloud
+    from vger_jax.cloud import default_cloud_path, load_cloud
     from vger_jax.storage import atomic_write_json
     from vger_jax.udf import UDFConfig, fit_udf, udf_accuracy
-    from vger_jax.cloud import default_cloud_path
 
     cloud_path = args.cloud or default_cloud_path()
     cloud = load_cloud(cloud_path)

@@ -30,6 +30,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import vger_jax  # noqa: F401  (sets XLA flags before jax starts)
 
+# isort: split
+
 import numpy as np
 
 from _common import SYNTHETIC_BANNER, environment, git_commit, markdown_table

@@ -67,7 +67,7 @@ def main(argv=None) -> dict:
     import torch
 
     import vger_jax.host.adapters as adapters
-    from vger_jax.host import camera_path, filter_by_confidence, look_at_camera, subsample_frames, Video
+    from vger_jax.host import Video, camera_path, filter_by_confidence, look_at_camera, subsample_frames
     from vger_jax.storage import atomic_write_json
 
     args.out.mkdir(parents=True, exist_ok=True)

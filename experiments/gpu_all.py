@@ -434,7 +434,6 @@ def part_udf_ours(ctx: Context) -> dict:
 @part("udf_fused", 100, "explicit value-and-gradient chunks (concat, separate, concat tf32x3) in fit_udf's loop")
 def part_udf_fused(ctx: Context) -> dict:
     from vger_jax.udf.siren_grad import make_fused_train_chunk
-    from vger_jax.udf.train import make_train_chunk
 
     config = _paper_config(ctx)
     points = _prepared_points(config)
@@ -737,14 +736,13 @@ def part_policy_torch_compile(ctx: Context) -> dict:
 @part("arm", 200, "Panda whole-arm arm-steps/s at B >= 16384, compile s, one compile per power-of-two bucket")
 def part_arm(ctx: Context) -> dict:
     import jax.numpy as jnp
+    import numpy as np
 
     from _common import bucketed_arm_rollout, time_calls
     from vger_jax.arm import ArmConfig, load_arm, make_controller
     from vger_jax.arm import rollout as arm_rollout_module
     from vger_jax.policy import PolicyConfig, make_policy
     from vger_jax.udf.siren_grad import fused_udf
-
-    import numpy as np
 
     arm = load_arm("panda")
     sizes = [8, 6, 32] if ctx.quick else [16384, 12000, 65536]  # 12000 shares 16384's compile

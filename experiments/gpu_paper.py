@@ -65,6 +65,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import vger_jax  # noqa: E402,F401  (sets XLA flags before jax starts)
 
+# isort: split
+
 import numpy as np  # noqa: E402
 
 from _paper import PAPER_DFD, PAPER_DFD_ROW_OF, bootstrap_mean_ci, fmt_ci, paper_cell  # noqa: E402
@@ -498,7 +500,7 @@ def summarize_ablation(groups: dict) -> dict:
     """Per setting (read-out, precision, far) the mean over seeds and bootstrap 95 % interval
     of every criterion; the winner of each; which settings meet the issue's MAE targets."""
     cells: dict = {}
-    for precision, payload in groups.items():
+    for payload in groups.values():
         for row in (payload.get("runs") or {}).values():
             key = f"{row['readout']}/{row['precision']}/far{row['far_fraction']:g}"
             cells.setdefault(key, []).append(row)
@@ -541,7 +543,7 @@ def _mean(values):
 def ablation_markdown(summary: dict) -> str:
     crits = list(ABLATION_CRITERIA)
     head = "| read-out / precision / far | " + " | ".join(crits) + " | meets targets |"
-    lines = [f"# UDF ablation at the paper recipe (mean over seeds [bootstrap 95 % interval])\n",
+    lines = ["# UDF ablation at the paper recipe (mean over seeds [bootstrap 95 % interval])\n",
              f"Provenance: {summary.get('provenance')}. Targets: {summary['targets']}.\n", head,
              "|" + "---|" * (len(crits) + 2)]
     for key, e in summary["settings"].items():
@@ -749,7 +751,7 @@ def paper_markdown(summary: dict) -> str:
     table = summary.get("table") or {}
     scenes = [s for s in ("bench", "garden", "office", "table", "cabinet", "stone") if s in table] + \
              [s for s in table if s not in ("bench", "garden", "office", "table", "cabinet", "stone")]
-    lines = [f"# Trajectories at the paper's UDF recipe\n", summary.get("note", ""), "",
+    lines = ["# Trajectories at the paper's UDF recipe\n", summary.get("note", ""), "",
              f"Recipe: {summary.get('recipe')}. Provenance: {summary.get('provenance')}. "
              f"Interval: {summary.get('interval')}.\n"]
     labels = sorted({lab for s in scenes for lab in table[s]})

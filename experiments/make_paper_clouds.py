@@ -38,6 +38,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import vger_jax  # noqa: E402,F401  (sets XLA flags before jax starts)
 
+# isort: split
+
 import numpy as np  # noqa: E402
 
 from _common import SYNTHETIC_BANNER, Stopwatch, git_commit  # noqa: E402

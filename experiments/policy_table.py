@@ -35,7 +35,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import vger_jax  # noqa: E402,F401  (sets XLA flags before jax starts)
 
-import jax  # noqa: E402
+# isort: split
+
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
@@ -85,8 +86,17 @@ def _starts(case, exact_base, n, r, rng, lower, upper):
 
 def main(argv=None) -> dict:
     from vger_jax.metrics.trajectory import closest_approach
-    from vger_jax.policy import (GoalUnreachableError, GuidanceConfig, PolicyConfig, geodesic_guidance,
-                                 guidance_clearance, guidance_grid, make_guided_policy, make_policy, rollout)
+    from vger_jax.policy import (
+        GoalUnreachableError,
+        GuidanceConfig,
+        PolicyConfig,
+        geodesic_guidance,
+        guidance_clearance,
+        guidance_grid,
+        make_guided_policy,
+        make_policy,
+        rollout,
+    )
     from vger_jax.scenes import SCENE_NAMES, field_in_normalized_frame
     from vger_jax.scenes import benchmark as bench
     from vger_jax.udf import UDFConfig

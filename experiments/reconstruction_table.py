@@ -27,6 +27,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import vger_jax  # noqa: E402,F401  (sets XLA flags before jax starts)
 
+# isort: split
+
 from _common import SYNTHETIC_BANNER, Stopwatch, environment, git_commit, markdown_table, write_results  # noqa: E402
 from _paper import PAPER_CHAMFER, PAPER_ROW_OF, bootstrap_mean_ci, fmt_ci, paper_cell  # noqa: E402
 
@@ -34,8 +36,8 @@ PAPER_SCENES = ("garden", "bench", "table", "office", "stone", "cabinet")  # the
 
 
 def main(argv=None) -> dict:
-    from vger_jax.scenes import SCENE_NAMES
     from vger_jax.evaluation import scene_suite as bench
+    from vger_jax.scenes import SCENE_NAMES
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True, help="results folder")

@@ -34,6 +34,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import vger_jax  # noqa: E402,F401  (sets XLA flags before jax starts)
 
+# isort: split
+
 import numpy as np  # noqa: E402
 
 from _common import (  # noqa: E402
@@ -50,8 +52,8 @@ FIELD_KINDS = {"udf": "SIREN UDF fit", "cloud": "exact distance to |P| points of
 
 
 def main(argv=None) -> dict:
-    from vger_jax.scenes import SCENE_NAMES
     from vger_jax.evaluation import scene_suite as bench
+    from vger_jax.scenes import SCENE_NAMES
     from vger_jax.udf import UDFConfig
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -159,7 +161,6 @@ def paper_preset(args) -> dict:
     """The paper's protocol (see the module docstring); resumable per (scene, seed)."""
     import gpu_paper
     from make_paper_clouds import DEFAULT_STRUCTURES, STAND_INS, reconstruct_structure
-
     from vger_jax.cloud import PointCloud
     from vger_jax.scenes import benchmark as bench
     from vger_jax.udf import fit_udf

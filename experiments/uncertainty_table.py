@@ -28,6 +28,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import vger_jax  # noqa: E402,F401  (sets XLA flags before jax starts)
 
+# isort: split
+
 import numpy as np  # noqa: E402
 
 from _common import (  # noqa: E402
@@ -53,12 +55,13 @@ def _policies(radii) -> list[tuple[str, str, float]]:
 
 
 def main(argv=None) -> dict:
+    from vger_jax.evaluation import scene_suite as bench
+    from vger_jax.host.hallucination import SEVERITIES, HallucinatingFusion
     from vger_jax.host.interface import filter_by_confidence, subsample_frames
     from vger_jax.metrics.trajectory import path_length
     from vger_jax.policy import point_cloud_distance
     from vger_jax.scenes import SCENE_NAMES
-    from vger_jax.evaluation import scene_suite as bench
-    from vger_jax.host.hallucination import SEVERITIES, HallucinatingFusion
+    from vger_jax.udf import UDFConfig
     from vger_jax.uncertainty import (
         UncertaintyConfig,
         constant_uncertainty,
@@ -67,7 +70,6 @@ def main(argv=None) -> dict:
         prepare_uncertain_cloud,
         uncertainty_field,
     )
-    from vger_jax.udf import UDFConfig
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True, help="results folder")

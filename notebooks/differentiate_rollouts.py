@@ -40,6 +40,8 @@ import time
 
 import vger_jax  # noqa: F401  (first: sets the CPU XLA flag before jax initialises)
 
+# isort: split
+
 import jax
 import jax.numpy as jnp
 import matplotlib.pyplot as plt
@@ -49,8 +51,18 @@ import optax
 from vger_jax.cloud import PointCloud
 from vger_jax.metrics.trajectory import success
 from vger_jax.numerics import safe_normalize
-from vger_jax.policy import (GuidanceConfig, PolicyConfig, box, distance_and_gradient, learned_base_ds,
-                             make_guided_policy, make_policy, modulation_weight, rollout, union)
+from vger_jax.policy import (
+    GuidanceConfig,
+    PolicyConfig,
+    box,
+    distance_and_gradient,
+    learned_base_ds,
+    make_guided_policy,
+    make_policy,
+    modulation_weight,
+    rollout,
+    union,
+)
 from vger_jax.policy.losses import TERMS, RolloutLossConfig, rollout_loss
 from vger_jax.udf import UDF, UDFConfig, fit_udf
 

@@ -104,7 +104,7 @@ config = vj.UDFConfig.quick(steps=UDF_STEPS, n_points=2000 if SMALL else 4000)
 fit = vj.fit_udf(kept.to_point_cloud(), config)
 udf = fit.udf
 accuracy = vj.udf_accuracy(udf, fit.training_points, n_queries=4000)
-print("held-out |f - d| (normalised units): mean %.4f" % accuracy["training_distribution"]["all"]["mean"])
+print(f"held-out |f - d| (normalised units): mean {accuracy['training_distribution']['all']['mean']:.4f}")
 
 xs = np.linspace(scene.bounds_min[0], scene.bounds_max[0], 96)
 zs = np.linspace(scene.bounds_min[2], scene.bounds_max[2], 96)

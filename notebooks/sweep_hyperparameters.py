@@ -39,16 +39,18 @@ import time
 
 import vger_jax  # noqa: F401  (first: sets the CPU XLA flag before jax initialises)
 
+# isort: split
+
 import jax
 import matplotlib.pyplot as plt
 import numpy as np
 
 from vger_jax.cloud import default_cloud_path, load_cloud
 from vger_jax.sweep import HeldOut, RolloutSettings, policy_sweep, scene_problem, udf_sweep
-from vger_jax.viz.sweep_figures import plot_heatmap
 from vger_jax.sweep import policy as policy_sweeps
 from vger_jax.sweep import udf as udf_sweeps
 from vger_jax.udf import UDFConfig
+from vger_jax.viz.sweep_figures import plot_heatmap
 
 SMALL = os.environ.get("VGER_SMALL") == "1"
 T0 = time.perf_counter()

@@ -8,6 +8,8 @@ import sys
 
 import vger_jax  # noqa: F401  (the project's XLA flags, before jax starts)
 
+# isort: split
+
 import jax
 import jax.numpy as jnp
 import numpy as np

@@ -12,6 +12,8 @@ import sys
 
 import vger_jax  # noqa: F401  (the project's XLA flags, before jax starts)
 
+# isort: split
+
 import jax
 
 

@@ -70,7 +70,7 @@ def test_no_callback_is_compiled_in_without_progress_fn(setup):
 
 def test_default_interval(setup):
     arm, controller = setup
-    assert EVERY == max(1, STEPS // rollout_module.PROGRESS_REPORTS)
+    assert max(1, STEPS // rollout_module.PROGRESS_REPORTS) == EVERY
     seen = []
     arm_rollout(arm, controller, Q0, steps=STEPS, dt=DT, progress_fn=lambda s, t: seen.append(s))
     assert seen == REPORTS

@@ -23,12 +23,11 @@ import jax.numpy as jnp  # noqa: E402
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from benchmarks.reference_torch import policy as tpolicy  # noqa: E402
 from benchmarks.reference_torch import udf as tudf  # noqa: E402
-
 from vger_jax.policy import make_policy, rollout, sphere  # noqa: E402
 from vger_jax.udf import UDFConfig, init_udf  # noqa: E402
+from vger_jax.udf.siren import siren_for  # noqa: E402
 from vger_jax.udf.targets import KDTreeTargets  # noqa: E402
 from vger_jax.udf.train import udf_loss  # noqa: E402
-from vger_jax.udf.siren import siren_for  # noqa: E402
 
 FORWARD_ATOL = 2e-5
 LOSS_RTOL = 1e-4

@@ -41,5 +41,5 @@ def test_tiny_random_model_through_the_adapter_matches_transformers(tmp_path):
         assert high - low > 0.1  # the rescaled head gives a map that varies
         assert run["points"] > 0
     metric = report["runs"]["tiny_metric"]
-    assert metric["max_depth"] == 20.0 and 0.0 < metric["prediction_range"][0] and metric["prediction_range"][1] < 20.0
+    assert metric["max_depth"] == 20.0 and metric["prediction_range"][0] > 0.0 and metric["prediction_range"][1] < 20.0
     assert report["runs"]["tiny_relative"]["max_depth"] is None

@@ -5,7 +5,6 @@ hand-built camera), the viser scene file, and settings read back from a manifest
 import json
 from pathlib import Path
 
-import jax
 import numpy as np
 import pytest
 

@@ -3,7 +3,14 @@
 import numpy as np
 import pytest
 
-from vger_jax.host import CAMERA_PRESETS, camera_path, fov_from_intrinsics, intrinsics_from_fov, look_at_c2w, look_at_camera
+from vger_jax.host import (
+    CAMERA_PRESETS,
+    camera_path,
+    fov_from_intrinsics,
+    intrinsics_from_fov,
+    look_at_c2w,
+    look_at_camera,
+)
 
 EYE, TARGET = np.array([0.6, -1.9, 1.3]), np.array([0.0, 0.1, 0.5])
 

@@ -4,7 +4,6 @@ working directory. A cell that raises fails the test with the cell's traceback."
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import pytest

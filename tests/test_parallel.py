@@ -21,7 +21,17 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from vger_jax.parallel import BATCH_AXIS, batch_map, batch_spec, make_mesh, pad_batch, replicate, shard_batch, shard_count, to_host
+from vger_jax.parallel import (
+    BATCH_AXIS,
+    batch_map,
+    batch_spec,
+    make_mesh,
+    pad_batch,
+    replicate,
+    shard_batch,
+    shard_count,
+    to_host,
+)
 from vger_jax.policy import PolicyConfig, make_policy, rollout, sphere
 
 ROOT = Path(__file__).resolve().parent.parent

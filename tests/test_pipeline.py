@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -354,7 +353,6 @@ def test_a_second_process_on_the_run_folder_fails_at_once(tmp_path):
     from vger_jax.storage import RunFolderBusy, run_folder_lock
 
     out = tmp_path / "run"
-    with run_folder_lock(out, command="another vger run"):
-        with pytest.raises(RunFolderBusy, match="in use by"):
-            run_pipeline(None, out, _settings(), progress=False, log=_Log())
+    with run_folder_lock(out, command="another vger run"), pytest.raises(RunFolderBusy, match="in use by"):
+        run_pipeline(None, out, _settings(), progress=False, log=_Log())
     assert not (out / "manifest.json").exists()

@@ -13,7 +13,7 @@ REQUIRED = {
 
 
 def test_all_names_import():
-    assert REQUIRED <= set(policy.__all__)
+    assert set(policy.__all__) >= REQUIRED
     for name in policy.__all__:
         assert getattr(policy, name) is not None, name
     assert len(set(policy.__all__)) == len(policy.__all__)

@@ -9,7 +9,14 @@ import numpy as np
 import pytest
 
 from vger_jax.commands import rollout as command
-from vger_jax.commands.rollout import METRICS_FILE, ROLLOUT_FIGURE, TRAJECTORIES_FILE, VECTOR_FIELD_FIGURE, rollout_command, summarize_rollout
+from vger_jax.commands.rollout import (
+    METRICS_FILE,
+    ROLLOUT_FIGURE,
+    TRAJECTORIES_FILE,
+    VECTOR_FIELD_FIGURE,
+    rollout_command,
+    summarize_rollout,
+)
 from vger_jax.policy import sphere
 
 OUTPUTS = (TRAJECTORIES_FILE, METRICS_FILE, ROLLOUT_FIGURE, VECTOR_FIELD_FIGURE)

@@ -3,11 +3,12 @@ stalls at, a goal next to a plane, unreachable goals, finite velocities everywhe
 policy's frame (similarity invariance), goal batches without recompilation, and float64
 finite-difference gradients through guided rollouts."""
 
+import sys
+
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-import sys
 
 from vger_jax.policy import fields as F
 from vger_jax.policy import make_policy, rollout

@@ -8,7 +8,15 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from vger_jax.policy import PolicyConfig, check_problem, integrate_step, make_policy, make_step_function, rollout, sphere
+from vger_jax.policy import (
+    PolicyConfig,
+    check_problem,
+    integrate_step,
+    make_policy,
+    make_step_function,
+    rollout,
+    sphere,
+)
 
 # The package re-exports the function ``rollout``, which shadows the submodule's attribute.
 rollout_module = importlib.import_module("vger_jax.policy.rollout")

@@ -149,7 +149,6 @@ def test_combine_fans_out_and_gives_two_argument_callables_no_scalars():
 
 def test_udf_sweep_group_reports_its_training_steps_once_per_step():
     from test_sweep import sphere_cloud
-
     from vger_jax.sweep import udf as udf_sweeps
     from vger_jax.sweep.engine import plan_groups
     from vger_jax.sweep.grid import expand_runs

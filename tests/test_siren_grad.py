@@ -17,8 +17,16 @@ import pytest
 from vger_jax.policy import distance_and_gradient, make_policy, rollout
 from vger_jax.udf import UDFConfig, init_udf
 from vger_jax.udf.siren import siren_for
-from vger_jax.udf.siren_grad import (fused_udf, fused_udf_loss, make_fused_train_chunk, policy_flops_per_state_step,
-                                     sincos, siren_flops, siren_forward, siren_value_and_grad)
+from vger_jax.udf.siren_grad import (
+    fused_udf,
+    fused_udf_loss,
+    make_fused_train_chunk,
+    policy_flops_per_state_step,
+    sincos,
+    siren_flops,
+    siren_forward,
+    siren_value_and_grad,
+)
 from vger_jax.udf.train import init_state, make_train_chunk, udf_loss
 
 X64_ATOL = 1e-10

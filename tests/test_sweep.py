@@ -9,6 +9,8 @@ import numpy as np
 import pytest
 
 from vger_jax.cloud import PointCloud, save_cloud
+from vger_jax.commands import sweep as sweep_cmd
+from vger_jax.commands.sweep import SweepMismatchError, summarize_sweep, sweep_command
 from vger_jax.policy import PolicyConfig, make_policy, rollout, sphere
 from vger_jax.sweep import (
     POLICY_SPACE,
@@ -23,8 +25,6 @@ from vger_jax.sweep import (
     udf_sweep,
     validate_grid,
 )
-from vger_jax.commands import sweep as sweep_cmd
-from vger_jax.commands.sweep import SweepMismatchError, summarize_sweep, sweep_command
 from vger_jax.sweep import policy as policy_sweeps
 from vger_jax.sweep import udf as udf_sweeps
 from vger_jax.sweep.engine import FAILED, OK, plan_groups, run_groups
@@ -299,9 +299,9 @@ def test_an_invalid_policy_gain_is_recorded_failed(policy_result):
 
 
 def test_policy_sweep_heatmap_and_lines():
-    from vger_jax.viz.sweep_figures import sweep_figure
     from vger_jax.sweep.engine import GroupResult, RunResult
     from vger_jax.sweep.table import SweepResult
+    from vger_jax.viz.sweep_figures import sweep_figure
 
     grid = {"k": [5.0, 20.0], "beta": [50.0, 100.0]}
     runs = expand_runs(grid, [0, 1])

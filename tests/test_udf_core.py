@@ -9,9 +9,9 @@ from scipy.spatial import cKDTree
 from vger_jax.udf import UDFConfig, init_siren, nearest_distance_brute
 from vger_jax.udf.config import lr_at
 from vger_jax.udf.sampling import sample_chunk
+from vger_jax.udf.siren import Siren
 from vger_jax.udf.targets import KDTreeTargets
 from vger_jax.udf.train import init_state, make_lr_schedule, udf_loss
-from vger_jax.udf.siren import Siren
 
 SMALL_D_ATOL = 1e-6  # float32 targets vs float64 cKDTree for d < 0.005 (≈ 2 ulp at |q| ~ 1)
 

@@ -11,8 +11,7 @@ from scipy.spatial import cKDTree
 
 from vger_jax.cloud import PointCloud
 from vger_jax.udf import UDF, UDFConfig, UDFFormatError, fit_udf, init_udf
-from vger_jax.udf.grid import (blend_with_grid, distance_grid, grid_axis, grid_error_bound, grid_spacing,
-                               trilinear)
+from vger_jax.udf.grid import blend_with_grid, distance_grid, grid_axis, grid_error_bound, grid_spacing, trilinear
 from vger_jax.udf.safety import SafetyThresholds, field_safety, safety_markers, safety_summary, udf_safety
 
 SMALL = SafetyThresholds(n_box=20_000, n_near=20_000)

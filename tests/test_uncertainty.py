@@ -12,6 +12,8 @@ import numpy as np
 import pytest
 
 from vger_jax.cloud import PointCloud, subsample_cloud
+from vger_jax.host.cameras import look_at_camera
+from vger_jax.host.hallucination import HallucinatingFusion
 from vger_jax.host.interface import (
     CONFIDENCE_KIND_DUST3R,
     CONFIDENCE_KIND_NONE,
@@ -19,10 +21,8 @@ from vger_jax.host.interface import (
     Cameras,
     subsample_frames,
 )
-from vger_jax.host.cameras import look_at_camera
-from vger_jax.host.hallucination import HallucinatingFusion
 from vger_jax.host.offline import DepthFusion
-from vger_jax.policy import make_policy, point_cloud_distance, rollout, sphere, union, box
+from vger_jax.policy import box, make_policy, point_cloud_distance, rollout, sphere, union
 from vger_jax.uncertainty import (
     InflatedField,
     UncertaintyConfig,

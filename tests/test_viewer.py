@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from vger_jax.cloud import PointCloud, save_cloud
+from vger_jax.commands.view import view_command
 from vger_jax.policy.fields import sphere
 from vger_jax.storage import atomic_save_npz, atomic_write_json
 from vger_jax.udf import UDFConfig
@@ -26,7 +27,6 @@ from vger_jax.viz.viewer import (
     slice_values,
     udf_volume,
 )
-from vger_jax.commands.view import view_command
 
 CHROMIUM = Path("/usr/bin/chromium")
 CLOUD_RGB = (230, 30, 200)  # magenta: a colour nothing else on the page has

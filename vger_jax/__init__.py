@@ -16,6 +16,7 @@ from vger_jax import _deprecated  # noqa: E402
 
 _deprecated.install()  # old module paths (vger_jax.udf.command, ...) keep working, with a warning
 
+from vger_jax.arm.settings import ArmSettings  # noqa: E402  (no mujoco: the arm model loads on first use)
 from vger_jax.cloud import (  # noqa: E402
     CloudError,
     PointCloud,
@@ -29,63 +30,14 @@ from vger_jax.cloud import (  # noqa: E402
     save_cloud,
     subsample_cloud,
 )
-from vger_jax.udf import (  # noqa: E402
-    UDF,
-    FitResult,
-    RunMismatchError,
-    UDFConfig,
-    UDFFormatError,
-    SafetyReport,
-    SafetyThresholds,
-    fit_udf,
-    field_safety,
-    load_training_points,
-    safety_markers,
-    safety_summary,
-    udf_accuracy,
-    udf_safety,
-)
-from vger_jax.policy import (  # noqa: E402
-    GeodesicGuidance,
-    GoalUnreachableError,
-    GuidanceConfig,
-    MetricPolicy,
-    PolicyConfig,
-    Rollout,
-    RolloutLossConfig,
-    box,
-    capsule,
-    check_problem,
-    cylinder,
-    fit_base_ds,
-    framed_field,
-    geodesic_guidance,
-    goal_attractor,
-    guidance_grid,
-    learned_base_ds,
-    make_guided_policy,
-    make_policy,
-    make_step_function,
-    metric_tensor,
-    plane,
-    point_cloud_distance,
-    rollout,
-    rollout_loss,
-    sphere,
-    union,
-    RolloutOutcome,
-    compute_rollouts,
-    sample_starts,
-)
-from vger_jax.storage import RunFolderBusy, run_folder_lock  # noqa: E402
-from vger_jax.metrics.trajectory import (  # noqa: E402
-    clearance,
-    closest_approach,
-    collision,
-    discrete_frechet,
-    mean_squared_jerk,
-    normalized_frechet,
-    success,
+from vger_jax.exports import (  # noqa: E402
+    export_udf_mesh,
+    export_video_transforms,
+    export_viser_scene,
+    nerfstudio_transforms,
+    read_manifest,
+    settings_from_manifest,
+    udf_mesh,
 )
 from vger_jax.host import (  # noqa: E402
     Cameras,
@@ -102,30 +54,78 @@ from vger_jax.host import (  # noqa: E402
     subsample_frames,
 )
 from vger_jax.metrics.reconstruction import chamfer_distance, icp_align, reconstruction_error  # noqa: E402
-from vger_jax.scenes import SCENE_NAMES, Scene, get_scene, render_views  # noqa: E402
-from vger_jax.scenes.sensor import SensorModel, SensorScan, sensor_cloud, sensor_scan  # noqa: E402
+from vger_jax.metrics.trajectory import (  # noqa: E402
+    clearance,
+    closest_approach,
+    collision,
+    discrete_frechet,
+    mean_squared_jerk,
+    normalized_frechet,
+    success,
+)
 from vger_jax.parallel import batch_map, make_mesh, pad_batch, replicate, shard_batch, to_host  # noqa: E402
 from vger_jax.pipeline import PipelineError, RunSettings, load_image, run_pipeline  # noqa: E402
+from vger_jax.policy import (  # noqa: E402
+    GeodesicGuidance,
+    GoalUnreachableError,
+    GuidanceConfig,
+    MetricPolicy,
+    PolicyConfig,
+    Rollout,
+    RolloutLossConfig,
+    RolloutOutcome,
+    box,
+    capsule,
+    check_problem,
+    compute_rollouts,
+    cylinder,
+    fit_base_ds,
+    framed_field,
+    geodesic_guidance,
+    goal_attractor,
+    guidance_grid,
+    learned_base_ds,
+    make_guided_policy,
+    make_policy,
+    make_step_function,
+    metric_tensor,
+    plane,
+    point_cloud_distance,
+    rollout,
+    rollout_loss,
+    sample_starts,
+    sphere,
+    union,
+)
 from vger_jax.policy.settings import RolloutSettings  # noqa: E402
-from vger_jax.arm.settings import ArmSettings  # noqa: E402  (no mujoco: the arm model loads on first use)
+from vger_jax.progress import ProgressBar  # noqa: E402
+from vger_jax.scenes import SCENE_NAMES, Scene, get_scene, render_views  # noqa: E402
+from vger_jax.scenes.sensor import SensorModel, SensorScan, sensor_cloud, sensor_scan  # noqa: E402
+from vger_jax.storage import RunFolderBusy, run_folder_lock  # noqa: E402
 from vger_jax.sweep import SweepResult, policy_sweep, scene_problem, udf_problem, udf_sweep  # noqa: E402
+from vger_jax.tracking import HistoryWriter, read_history, tensorboard_writer  # noqa: E402
+from vger_jax.udf import (  # noqa: E402
+    UDF,
+    FitResult,
+    RunMismatchError,
+    SafetyReport,
+    SafetyThresholds,
+    UDFConfig,
+    UDFFormatError,
+    field_safety,
+    fit_udf,
+    load_training_points,
+    safety_markers,
+    safety_summary,
+    udf_accuracy,
+    udf_safety,
+)
 from vger_jax.uncertainty import (  # noqa: E402
     UncertaintyConfig,
     inflate,
     point_uncertainty,
     uncertainty_aware_field,
     uncertainty_field,
-)
-from vger_jax.progress import ProgressBar  # noqa: E402
-from vger_jax.tracking import HistoryWriter, read_history, tensorboard_writer  # noqa: E402
-from vger_jax.exports import (  # noqa: E402
-    export_udf_mesh,
-    export_video_transforms,
-    export_viser_scene,
-    nerfstudio_transforms,
-    read_manifest,
-    settings_from_manifest,
-    udf_mesh,
 )
 
 __version__ = "0.1.0"

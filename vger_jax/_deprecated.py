@@ -18,7 +18,7 @@ import importlib.abc
 import importlib.util
 import sys
 import warnings
-from typing import Callable, Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 
 MOVED_MODULES = {
     "vger_jax.udf.command": "vger_jax.commands.fit",

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Annotated, Literal, Optional
+from typing import Annotated, Literal
 
 import tyro
 
@@ -18,13 +18,13 @@ def fit(
     cloud: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="CLOUD")],
     out: Path,
     preset: Preset = "quick",
-    steps: Optional[int] = None,
+    steps: int | None = None,
     seed: int = 0,
-    n_points: Optional[int] = None,
-    confidence_percentile: Optional[float] = None,
-    confidence_threshold: Optional[float] = None,
+    n_points: int | None = None,
+    confidence_percentile: float | None = None,
+    confidence_threshold: float | None = None,
     nn_backend: Literal["auto", "kdtree", "brute"] = "auto",
-    far_fraction: Optional[float] = None,
+    far_fraction: float | None = None,
 ) -> None:
     """Fits a SIREN unsigned distance field to a point cloud (PLY, PCD, XYZ or NPZ).
 
@@ -58,15 +58,15 @@ def rollout(
     udf_dir: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="UDF_DIR")],
     goal: tuple[float, float, float],
     out: Path,
-    start: Optional[tuple[float, float, float]] = None,
-    random_starts: Optional[int] = None,
+    start: tuple[float, float, float] | None = None,
+    random_starts: int | None = None,
     steps: int = 1000,
     dt: float = 0.01,
     integrator: Literal["euler", "rk4"] = "rk4",
     goal_tolerance: float = 0.02,
     seed: int = 0,
     uncertainty_radius: float = 0.0,
-    uncertainty_dir: Optional[Path] = None,
+    uncertainty_dir: Path | None = None,
 ) -> None:
     """Rolls the metric-modulated policy out on a trained UDF towards GOAL.
 
@@ -101,7 +101,7 @@ def arm(
     udf_dir: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="UDF_DIR")],
     goal: tuple[float, float, float],
     out: Path = Path("runs/arm"),
-    q0: Optional[tuple[float, ...]] = None,
+    q0: tuple[float, ...] | None = None,
     batch: int = 1,
     model: str = "panda",
     base_position: tuple[float, float, float] = (0.0, 0.0, 0.0),
@@ -152,12 +152,12 @@ def sweep(
     grid: Annotated[tuple[tuple[str, ...], ...], tyro.conf.UseAppendAction, tyro.conf.arg(metavar="NAME=V1,V2")] = (),
     seeds: int = 1,
     seed: int = 0,
-    steps: Optional[int] = None,
-    cloud: Optional[Path] = None,
+    steps: int | None = None,
+    cloud: Path | None = None,
     preset: Preset = "quick",
-    udf_dir: Optional[Path] = None,
-    scene: Optional[str] = None,
-    goal: Optional[tuple[float, float, float]] = None,
+    udf_dir: Path | None = None,
+    scene: str | None = None,
+    goal: tuple[float, float, float] | None = None,
     starts: int = 32,
     retry_failed: bool = False,
     shard: bool = False,

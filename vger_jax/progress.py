@@ -30,7 +30,8 @@ from __future__ import annotations
 
 import math
 import threading
-from typing import Any, Callable, Mapping
+from collections.abc import Callable, Mapping
+from typing import Any
 
 ProgressFn = Callable[..., None]  # progress_fn(done: int, total: int[, scalars: dict[str, float]])
 
@@ -265,7 +266,7 @@ class ProgressBar:
         with self._lock:
             self._close()
 
-    def __enter__(self) -> "ProgressBar":
+    def __enter__(self) -> ProgressBar:
         return self
 
     def __exit__(self, *exc) -> None:

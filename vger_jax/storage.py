@@ -12,12 +12,14 @@ import os
 import shutil
 import sys
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 
 from vger_jax.layout import LOCK_FILE
+
 
 def _umask() -> int:
     mask = os.umask(0)

@@ -22,8 +22,8 @@ import io
 import math
 import os
 import time
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
-from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -100,7 +100,7 @@ class HistoryWriter:
         self.last_step = max(self._steps, default=None)
         # The kept rows, rewritten at once (atomically); then appends go to the same file.
         atomic_write_text(path, self._text(rows))
-        self._file = open(path, "a", newline="")
+        self._file = open(path, "a", newline="")  # noqa: SIM115  (kept open for appends; close() closes it)
         self._writer = csv.writer(self._file)
         self.closed = False
         self._chunks_seen = 0
@@ -147,7 +147,7 @@ class HistoryWriter:
         atomic_write_text(self.path, self._text(rows))
         self._steps = {int(r[0]) for r in rows}
         self.last_step = max(self._steps, default=None)
-        self._file = open(self.path, "a", newline="")
+        self._file = open(self.path, "a", newline="")  # noqa: SIM115  (kept open for appends; close() closes it)
         self._writer = csv.writer(self._file)
 
     def on_chunk(self, step: int, losses: np.ndarray) -> None:
@@ -178,7 +178,7 @@ class HistoryWriter:
         atomic_write_text(self.path, self._text(rows))
         return self.path
 
-    def __enter__(self) -> "HistoryWriter":
+    def __enter__(self) -> HistoryWriter:
         return self
 
     def __exit__(self, *exc) -> None:

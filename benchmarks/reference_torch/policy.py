@@ -16,7 +16,7 @@ trace). ``make_rollout(..., compile=True)`` compiles the step.
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 

@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Callable
+from collections.abc import Callable
 
 import torch
 
@@ -63,7 +63,7 @@ class Siren(torch.nn.Module):
         return out.abs() if self.output == "abs" else out
 
     # --- parameter exchange with vger_jax (flax) ---
-    def load_flax(self, params: dict) -> "Siren":
+    def load_flax(self, params: dict) -> Siren:
         """Copies flax SIREN params ({'sine_i': {'kernel', 'bias'}, 'readout': ...}) in."""
         import numpy as np
 

@@ -107,7 +107,7 @@ class ArmController:
     gate_iterations: int = struct.field(pytree_node=False, default=2)
     saturation_passes: int = struct.field(pytree_node=False, default=2)
 
-    def with_goal(self, goal: jax.Array) -> "ArmController":
+    def with_goal(self, goal: jax.Array) -> ArmController:
         return self.replace(policy=self.policy.with_goal(goal))
 
 

@@ -213,7 +213,7 @@ class ArmSpec:
     def n_spheres(self) -> int:
         return len(self.sphere_site_ids)
 
-    def mjx_model(self, dtype) -> "object":
+    def mjx_model(self, dtype) -> object:
         """The ``mjx.Model`` with float arrays of ``dtype`` (float32, or float64 under x64).
 
         Called at trace time: the model enters the compiled program as constants, which on
@@ -277,7 +277,7 @@ def arm_spec(model: str | os.PathLike) -> ArmSpec:
     return _file_spec(str(path), path.stat().st_mtime_ns)
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _shipped_spec(name: str) -> ArmSpec:
     return ArmSpec(name, MODELS_DIR / MODELS[name])
 
@@ -318,7 +318,7 @@ class Arm:
         """(n,) rad, the model's ``home`` keyframe."""
         return self.spec.home
 
-    def with_base(self, position, quat=None) -> "Arm":
+    def with_base(self, position, quat=None) -> Arm:
         """The same arm at another base pose: position (3,) m, quat (4,) (w, x, y, z)."""
         rotation = self.base_rotation if quat is None else quat_to_matrix(quat, self.base_rotation.dtype)
         return self.replace(base_position=jnp.asarray(position, self.base_position.dtype), base_rotation=rotation)

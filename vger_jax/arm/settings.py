@@ -51,5 +51,5 @@ class ArmSettings:
         if errors:
             raise ValueError("invalid ArmSettings: " + "; ".join(errors))
 
-    def replace(self, **changes) -> "ArmSettings":
+    def replace(self, **changes) -> ArmSettings:
         return dataclasses.replace(self, **changes)

@@ -117,7 +117,7 @@ class PointCloud:
             f"source={self.source!r})"
         )
 
-    def select(self, mask_or_index) -> "PointCloud":
+    def select(self, mask_or_index) -> PointCloud:
         """The subset picked by a boolean mask of shape (N,) or an integer index array;
         colours and confidence stay aligned with their points."""
         where = describe_source(self.source)
@@ -172,7 +172,7 @@ class Similarity:
         object.__setattr__(self, "scale", scale)
 
     @classmethod
-    def identity(cls) -> "Similarity":
+    def identity(cls) -> Similarity:
         return cls(center=np.zeros(3), scale=1.0)
 
     @staticmethod
@@ -203,7 +203,7 @@ class Similarity:
         return {"center": [float(v) for v in self.center], "scale": float(self.scale)}
 
     @classmethod
-    def from_dict(cls, d: dict) -> "Similarity":
+    def from_dict(cls, d: dict) -> Similarity:
         try:
             return cls(center=d["center"], scale=d["scale"])
         except (KeyError, TypeError) as err:

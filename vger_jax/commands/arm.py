@@ -10,8 +10,8 @@ computed and rendered in memory first; only then are the files written, each ato
 from __future__ import annotations
 
 import platform
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Mapping
 
 import jax
 import numpy as np

@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import platform
 import time
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import jax
 import numpy as np
@@ -27,9 +28,9 @@ from vger_jax.policy.evaluation import (
     compute_rollouts,
 )
 from vger_jax.policy.starts import sample_starts, start_box
+from vger_jax.storage import atomic_save_npz, atomic_write_bytes, atomic_write_json, run_folder_lock
 from vger_jax.udf.model import load_udf_and_points
 from vger_jax.uncertainty import UncertaintyConfig, load_point_uncertainty, uncertainty_aware_field
-from vger_jax.storage import atomic_save_npz, atomic_write_bytes, atomic_write_json, run_folder_lock
 from vger_jax.viz import policy_figures
 from vger_jax.viz.figures import figure_png
 

@@ -22,14 +22,22 @@ import hashlib
 import json
 import platform
 import time
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
 import jax
 
 from vger_jax import layout
 from vger_jax.cloud import default_cloud_path, load_cloud
-from vger_jax.storage import atomic_write_bytes, atomic_write_json, atomic_write_text, holds_files, run_folder_lock, to_json
+from vger_jax.storage import (
+    atomic_write_bytes,
+    atomic_write_json,
+    atomic_write_text,
+    holds_files,
+    run_folder_lock,
+    to_json,
+)
 from vger_jax.sweep.engine import Group, GroupResult
 from vger_jax.sweep.grid import SweepGridError, seed_list
 from vger_jax.sweep.policy import scene_problem, udf_problem

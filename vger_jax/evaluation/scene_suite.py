@@ -71,7 +71,7 @@ class BenchmarkSettings:
     seed: int = 0
 
     @classmethod
-    def quick(cls, **overrides) -> "BenchmarkSettings":
+    def quick(cls, **overrides) -> BenchmarkSettings:
         base = dict(width=64, height=48, reference_points=4000, max_points=4000)
         base.update(overrides)
         return cls(**base)
@@ -148,7 +148,7 @@ class TrajectorySettings:
     seed: int = 0
 
     @classmethod
-    def quick(cls, **overrides) -> "TrajectorySettings":
+    def quick(cls, **overrides) -> TrajectorySettings:
         base = dict(steps=300, starts_per_task=2, dt=0.02)
         base.update(overrides)
         return cls(**base)

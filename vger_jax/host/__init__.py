@@ -10,6 +10,7 @@ from vger_jax.host.cameras import (
     look_at_c2w,
     look_at_camera,
 )
+from vger_jax.host.hallucination import HALLUCINATION_MODES, SEVERITIES, HallucinatingFusion
 from vger_jax.host.interface import (
     CONFIDENCE_KIND_DUST3R,
     CONFIDENCE_KIND_NONE,
@@ -25,7 +26,6 @@ from vger_jax.host.interface import (
     subsample_frames,
     uniform_frame_indices,
 )
-from vger_jax.host.hallucination import HALLUCINATION_MODES, SEVERITIES, HallucinatingFusion
 from vger_jax.host.offline import DepthFusion, RenderedVideo, SingleViewDepth
 
 __all__ = [

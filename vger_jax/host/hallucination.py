@@ -66,7 +66,7 @@ class _NoiseField:
     phase: np.ndarray  # (M,)
 
     @classmethod
-    def draw(cls, rng: np.random.Generator, length_scale: float) -> "_NoiseField":
+    def draw(cls, rng: np.random.Generator, length_scale: float) -> _NoiseField:
         return cls(rng.normal(0.0, 1.0 / length_scale, (_N_FEATURES, 3)), rng.uniform(0.0, 2.0 * np.pi, _N_FEATURES))
 
     def __call__(self, p: np.ndarray) -> np.ndarray:

@@ -117,7 +117,7 @@ class Cameras:
     def __len__(self) -> int:
         return len(self.K)
 
-    def __getitem__(self, index) -> "Cameras":
+    def __getitem__(self, index) -> Cameras:
         """A subset of views: an int, a slice or an index array."""
         if isinstance(index, (int, np.integer)):
             index = [int(index)]
@@ -293,7 +293,7 @@ class Reconstruction:
     def __len__(self) -> int:
         return len(self.points)
 
-    def select(self, mask_or_index: np.ndarray) -> "Reconstruction":
+    def select(self, mask_or_index: np.ndarray) -> Reconstruction:
         """The points picked by a boolean mask (M,) or an index array; everything else kept."""
         sel = np.asarray(mask_or_index)
         return dataclasses.replace(

@@ -214,7 +214,7 @@ class SingleViewDepth:
     seed: int = 0
 
     @classmethod
-    def exact(cls, scene) -> "SingleViewDepth":
+    def exact(cls, scene) -> SingleViewDepth:
         """Exact depth of the input view: the single-view upper bound."""
         return cls(scene, blur_sigma=0.0)
 

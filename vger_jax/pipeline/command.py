@@ -12,8 +12,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Callable, Optional
+from typing import Annotated
 
 import tyro
 
@@ -51,9 +52,9 @@ class RunCommand:
     labelled synthetic everywhere; without IMAGE they render the scene's input view.
     """
 
-    image: Annotated[Optional[Path], tyro.conf.Positional, tyro.conf.arg(metavar="IMAGE")] = None  # input photo (PNG/JPEG/...; grayscale and RGBA are converted); optional with --video rendered
+    image: Annotated[Path | None, tyro.conf.Positional, tyro.conf.arg(metavar="IMAGE")] = None  # input photo (PNG/JPEG/...; grayscale and RGBA are converted); optional with --video rendered
     out: Path = Path("runs/run")  # run folder
-    preset: Optional[UDFPreset] = None  # the UDF recipe the --udf.* defaults come from: quick or paper (default: quick on a CPU, paper on a GPU)
+    preset: UDFPreset | None = None  # the UDF recipe the --udf.* defaults come from: quick or paper (default: quick on a CPU, paper on a GPU)
     smoke: bool = False  # a seconds-scale version (tiny frames, few steps) to check an install; its numbers mean nothing
     settings: Annotated[RunSettings, tyro.conf.arg(name="")] = dataclasses.field(default_factory=RunSettings.template)
 
@@ -70,7 +71,7 @@ class DemoCommand:
     """
 
     out: Path = Path("runs/demo")  # run folder (a re-run with the same settings reuses finished stages)
-    preset: Optional[UDFPreset] = None  # the UDF recipe the --udf.* defaults come from: quick or paper (default: quick on a CPU, paper on a GPU)
+    preset: UDFPreset | None = None  # the UDF recipe the --udf.* defaults come from: quick or paper (default: quick on a CPU, paper on a GPU)
     smoke: bool = False  # a seconds-scale version (tiny frames, few steps) to check an install; its numbers mean nothing
     settings: Annotated[RunSettings, tyro.conf.arg(name="")] = dataclasses.field(default_factory=RunSettings.template)
 

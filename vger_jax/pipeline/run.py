@@ -7,8 +7,9 @@ import os
 import platform
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from vger_jax.layout import RunFolder
 from vger_jax.pipeline import stages

@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import typing
-from typing import Annotated, Any, Literal, Optional
+from typing import Annotated, Any, Literal
 
 import tyro
 
@@ -71,15 +71,15 @@ class RunSettings:
 
     video: VideoBackend = "rendered"  # video backend: seva (Stable Virtual Camera) or rendered (synthetic)
     fusion: FusionBackend = "depth-fusion"  # reconstructor: dust3r, vggt, depth-anything, or an offline one (synthetic)
-    single_view: Optional[SingleViewBackend] = None  # single-view baseline cloud (default: single-view-depth when synthetic, else none)
-    scene: Optional[SceneName] = None  # synthetic scene the offline backends render (their geometry, and the report's truth)
+    single_view: SingleViewBackend | None = None  # single-view baseline cloud (default: single-view-depth when synthetic, else none)
+    scene: SceneName | None = None  # synthetic scene the offline backends render (their geometry, and the report's truth)
     image_size: int = 256  # frame side of the offline renderer, pixels (the real models resize to their own sizes)
     n_frames: int = 21  # frames of the generated video (Seva: 21 per pass)
-    camera_preset: Optional[CameraPreset] = None  # camera path (default: the scene's, or orbit for a real image)
+    camera_preset: CameraPreset | None = None  # camera path (default: the scene's, or orbit for a real image)
     k_frames: int = 10  # frames given to the reconstructor, spread uniformly, frame 0 kept (paper: 10)
-    confidence_threshold: Optional[float] = None  # cloud stage: keep points with at least this confidence (the model's units)
-    confidence_percentile: Optional[float] = None  # cloud stage: keep points above this percentile of confidence
-    goal: Optional[tuple[float, float, float]] = None  # policy goal X Y Z in the cloud's units (default: the scene's first task, else the freest point)
+    confidence_threshold: float | None = None  # cloud stage: keep points with at least this confidence (the model's units)
+    confidence_percentile: float | None = None  # cloud stage: keep points above this percentile of confidence
+    goal: tuple[float, float, float] | None = None  # policy goal X Y Z in the cloud's units (default: the scene's first task, else the freest point)
     seed: int = 0  # seed of every random choice of every stage
     udf: UDFConfig = dataclasses.field(default_factory=UDFConfig.quick)  # the UDF fit (the preset's recipe)
     policy: PolicyConfig = dataclasses.field(default_factory=PolicyConfig)  # the metric policy of the rollouts
@@ -167,7 +167,7 @@ class RunSettings:
                 return name
         return "custom"
 
-    def replace(self, **changes) -> "RunSettings":
+    def replace(self, **changes) -> RunSettings:
         return dataclasses.replace(self, **changes)
 
     # --- the manifest form ---
@@ -179,35 +179,35 @@ class RunSettings:
         return d
 
     @classmethod
-    def from_dict(cls, d: dict) -> "RunSettings":
+    def from_dict(cls, d: dict) -> RunSettings:
         """The settings of a ``to_dict`` (a manifest's ``settings``); refuses unknown keys at every level."""
         return _from_dict(cls, d, "settings")
 
     # --- presets ---
 
     @classmethod
-    def quick(cls, **overrides) -> "RunSettings":
+    def quick(cls, **overrides) -> RunSettings:
         """The CPU preset: the UDF's quick recipe (``UDFConfig.quick``), everything else the paper's."""
         return cls(**{"udf": UDFConfig.quick(), **overrides})
 
     @classmethod
-    def paper(cls, **overrides) -> "RunSettings":
+    def paper(cls, **overrides) -> RunSettings:
         """The paper's settings throughout (the 16 000-step UDF recipe, ``UDFConfig.paper``)."""
         return cls(**{"udf": UDFConfig.paper(), **overrides})
 
     @classmethod
-    def smoke(cls, udf_preset: UDFPreset = "quick", **overrides) -> "RunSettings":
+    def smoke(cls, udf_preset: UDFPreset = "quick", **overrides) -> RunSettings:
         """A seconds-scale run for tests and a first check: tiny frames, few steps; numbers mean nothing."""
         return cls(**{**_smoke_fields(udf_preset), **overrides})
 
     @classmethod
-    def preset(cls, name: str, **overrides) -> "RunSettings":
+    def preset(cls, name: str, **overrides) -> RunSettings:
         if name not in RUN_PRESETS:
             raise PipelineError(f"unknown run preset {name!r}; choose one of {list(RUN_PRESETS)}")
         return getattr(cls, name)(**overrides)
 
     @classmethod
-    def template(cls, **fields) -> "RunSettings":
+    def template(cls, **fields) -> RunSettings:
         """Defaults for the CLI parser, not validated (e.g. no scene chosen yet): tyro reads the
         fields of this instance as the flags' defaults and builds the real settings through
         ``RunSettings(...)``, which validates them."""

@@ -19,6 +19,7 @@ from vger_jax.policy.base import (
     learned_base_ds,
     saturate_speed,
 )
+from vger_jax.policy.evaluation import RolloutOutcome, compute_rollouts
 from vger_jax.policy.fields import (
     Box,
     Capsule,
@@ -53,6 +54,8 @@ from vger_jax.policy.guidance import (
     require_reachable,
     stack_guidance,
 )
+from vger_jax.policy.losses import TERMS as LOSS_TERMS
+from vger_jax.policy.losses import RolloutLossConfig, combine_terms, rollout_loss, rollout_loss_terms
 from vger_jax.policy.metric import (
     FRAMES,
     MetricPolicy,
@@ -68,10 +71,7 @@ from vger_jax.policy.metric import (
     qp_objective,
     qp_velocity,
 )
-from vger_jax.policy.losses import TERMS as LOSS_TERMS
-from vger_jax.policy.losses import RolloutLossConfig, combine_terms, rollout_loss, rollout_loss_terms
 from vger_jax.policy.rollout import INTEGRATORS, Rollout, check_problem, integrate_step, make_step_function, rollout
-from vger_jax.policy.evaluation import RolloutOutcome, compute_rollouts
 from vger_jax.policy.starts import sample_starts, start_box
 
 __all__ = [

@@ -17,7 +17,7 @@ and ``jax.grad`` reaches their parameters:
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
@@ -62,7 +62,7 @@ class GoalAttractor:
         """The attractor's speed at distance r (...) from the goal: v_max tanh(K r / v_max)."""
         return self.max_speed * jnp.tanh(self.gain * r / self.max_speed)
 
-    def with_goal(self, goal: jax.Array) -> "GoalAttractor":
+    def with_goal(self, goal: jax.Array) -> GoalAttractor:
         return self.replace(goal=jnp.asarray(goal))
 
 
@@ -125,7 +125,7 @@ class LearnedBaseDS:
     def goal(self) -> jax.Array:
         return self.attractor.goal
 
-    def with_goal(self, goal: jax.Array) -> "LearnedBaseDS":
+    def with_goal(self, goal: jax.Array) -> LearnedBaseDS:
         return self.replace(attractor=self.attractor.with_goal(goal))
 
     def correction(self, x: jax.Array) -> jax.Array:

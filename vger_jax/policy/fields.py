@@ -13,7 +13,8 @@ quantity a UDF fitted to points sampled on the surface approximates.
 
 from __future__ import annotations
 
-from typing import Protocol, Sequence
+from collections.abc import Sequence
+from typing import Protocol
 
 import jax
 import jax.numpy as jnp

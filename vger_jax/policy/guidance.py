@@ -55,16 +55,17 @@ from __future__ import annotations
 import dataclasses
 import time
 import types
-from typing import Any, Callable, Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from vger_jax.numerics import concrete as _concrete
 from vger_jax.numerics import safe_norm
 from vger_jax.policy.base import GoalAttractor, goal_attractor
-from vger_jax.numerics import concrete as _concrete
 
 GRID_BATCH = 32_768  # field evaluations per jitted call while sampling the grid
 GRADIENT_FLOOR = 0.05  # delta in -grad D / sqrt(|grad D|^2 + delta^2): finite, ~unit speed
@@ -317,7 +318,7 @@ class GeodesicGuidance:
     def goal(self) -> jax.Array:
         return self.attractor.goal
 
-    def with_goal(self, goal) -> "GeodesicGuidance":
+    def with_goal(self, goal) -> GeodesicGuidance:
         """The guidance towards ``goal``: the same object when it equals the map's goal, else
         a map rebuilt on the host on the same grid. A traced goal raises (no map can be built
         under a trace): use ``with_goal_fixed_map`` to differentiate w.r.t. the goal with the
@@ -337,7 +338,7 @@ class GeodesicGuidance:
         src = self.source
         return _build(src.grid, goal, src.r, src.config, src.attractor, dtype=self.distance.dtype, source=src)
 
-    def with_goal_fixed_map(self, goal) -> "GeodesicGuidance":
+    def with_goal_fixed_map(self, goal) -> GeodesicGuidance:
         """The attractor re-aimed at ``goal`` (traced or not), the map kept: for gradients
         w.r.t. the goal at the goal the map was built for (where the map is constant)."""
         return self.replace(attractor=self.attractor.with_goal(jnp.asarray(goal)))

@@ -29,7 +29,6 @@ from vger_jax import numerics
 from vger_jax.numerics import safe_norm, safe_normalize
 from vger_jax.policy.base import GoalAttractor, goal_attractor
 
-
 FRAMES = ("field", "world")
 
 
@@ -131,7 +130,7 @@ class MetricPolicy:
         """(3,) world units."""
         return self.base.goal
 
-    def with_goal(self, goal: jax.Array) -> "MetricPolicy":
+    def with_goal(self, goal: jax.Array) -> MetricPolicy:
         """The same policy aimed at another goal (works with a traced goal under vmap for the
         attractor and the learned base; a ``GeodesicGuidance`` base rebuilds its map, and its
         goal relaxation radius comes along)."""

@@ -44,5 +44,5 @@ class RolloutSettings:
         if errors:
             raise ValueError("invalid RolloutSettings: " + "; ".join(errors))
 
-    def replace(self, **changes) -> "RolloutSettings":
+    def replace(self, **changes) -> RolloutSettings:
         return dataclasses.replace(self, **changes)

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
-from vger_jax.host.cameras import DEFAULT_FOV_DEG, camera_path, look_at_camera
+from vger_jax.host.cameras import camera_path, look_at_camera
 from vger_jax.host.interface import Cameras
 from vger_jax.policy import fields
 from vger_jax.scenes.primitives import MESH_TOLERANCE, Part
@@ -197,7 +197,7 @@ class Scene:
             raise ValueError(f"scene {self.name}: the input camera is inside the geometry")
 
 
-def field_in_normalized_frame(field, similarity) -> "NormalizedField | NormalizedSignedField":
+def field_in_normalized_frame(field, similarity) -> NormalizedField | NormalizedSignedField:
     """A world-frame distance ``field`` seen in the normalised frame of ``similarity`` (a
     ``vger_jax.cloud.Similarity``: x_n = (x - center) / scale), so that the policy runs on
     the exact geometry and on a UDF in the same units (the paper's [-1, 1] scene).

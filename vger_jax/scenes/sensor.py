@@ -54,7 +54,7 @@ class SensorModel:
             raise ValueError("invalid SensorModel: " + "; ".join(errors))
 
     @classmethod
-    def exact(cls) -> "SensorModel":
+    def exact(cls) -> SensorModel:
         """No error at all: the renderer's depth (for references)."""
         return cls(noise_at_1m=0.0, dropout=0.0, flying_share=0.0, edge_dropout=0.0, max_range=np.inf)
 

@@ -222,7 +222,7 @@ _BUILDERS = {
 }
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def get_scene(name: str) -> Scene:
     """The synthetic scene called ``name`` (one of ``SCENE_NAMES``); ValueError otherwise."""
     if name not in _BUILDERS:

@@ -10,7 +10,8 @@ from __future__ import annotations
 
 import dataclasses
 import time
-from typing import Any, Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
+from typing import Any
 
 from vger_jax.progress import ProgressFn
 from vger_jax.sweep.grid import Run, SweepSpace, group_runs
@@ -54,7 +55,7 @@ class RunResult:
         return {"status": self.status, "reason": self.reason, "metrics": self.metrics}
 
     @classmethod
-    def from_dict(cls, d: Mapping) -> "RunResult":
+    def from_dict(cls, d: Mapping) -> RunResult:
         return cls(status=d["status"], reason=d["reason"], metrics=dict(d["metrics"]))
 
 
@@ -77,7 +78,7 @@ class GroupResult:
                 "run_s": self.run_s, "error": self.error, "info": self.info}
 
     @classmethod
-    def from_dict(cls, d: Mapping) -> "GroupResult":
+    def from_dict(cls, d: Mapping) -> GroupResult:
         return cls(index=d["index"], key=dict(d["key"]), run_indices=list(d["run_indices"]),
                    results=[RunResult.from_dict(r) for r in d["results"]], compile_s=d.get("compile_s"),
                    run_s=d.get("run_s"), error=d.get("error"), info=dict(d.get("info") or {}))

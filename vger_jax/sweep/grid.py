@@ -15,7 +15,8 @@ import itertools
 import numbers
 import types
 import typing
-from typing import Any, Iterable, Literal, Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any, Literal
 
 
 class SweepGridError(ValueError):

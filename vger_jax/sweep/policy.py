@@ -17,8 +17,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Literal, NamedTuple, Sequence
+from typing import Any, Literal, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -228,7 +229,7 @@ class PolicyHyper(NamedTuple):
     robot_radius: Any
 
     @classmethod
-    def of(cls, c: PolicyConfiguration) -> "PolicyHyper":
+    def of(cls, c: PolicyConfiguration) -> PolicyHyper:
         p, r = c.policy, c.rollout
         return cls(*(np.asarray(v, np.float32) for v in
                      (p.k, p.beta, p.eps, p.gain, p.max_speed, r.dt, r.goal_tolerance, r.robot_radius)))

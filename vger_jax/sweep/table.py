@@ -7,7 +7,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import io
-from typing import Any, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 

@@ -25,7 +25,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Any, NamedTuple, Sequence
+from collections.abc import Sequence
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -80,7 +81,7 @@ class HeldOut:
     batch: int = 4096  # held-out queries evaluated per vectorised block (bounds memory)
 
     @classmethod
-    def for_config(cls, config: UDFConfig, **overrides) -> "HeldOut":
+    def for_config(cls, config: UDFConfig, **overrides) -> HeldOut:
         return cls(**{"sigma_min": config.sigma_min, "sigma_max": config.sigma_max, **overrides})
 
 
@@ -97,7 +98,7 @@ class UDFHyper(NamedTuple):
     learning_rates: Any  # (L,) one per schedule stage
 
     @classmethod
-    def of(cls, config: UDFConfig) -> "UDFHyper":
+    def of(cls, config: UDFConfig) -> UDFHyper:
         f = lambda v: np.asarray(v, np.float32)
         return cls(np.asarray(config.seed, np.int32), f(config.sigma_min), f(config.sigma_max), f(config.box_margin),
                    f(config.omega0), f(config.alpha_surf), f(config.alpha_eik), f(config.learning_rates))

@@ -7,7 +7,6 @@ The reference is the point set itself (scipy cKDTree, float64).
 
 from __future__ import annotations
 
-
 import jax
 import jax.numpy as jnp
 import numpy as np

@@ -118,14 +118,14 @@ class UDFConfig:
     def query_batch(self) -> int:
         return self.surface_batch * self.queries_per_point
 
-    def replace(self, **changes) -> "UDFConfig":
+    def replace(self, **changes) -> UDFConfig:
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, d: dict) -> "UDFConfig":
+    def from_dict(cls, d: dict) -> UDFConfig:
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = set(d) - known
         if unknown:
@@ -137,13 +137,13 @@ class UDFConfig:
 
     # --- presets ---
     @classmethod
-    def paper(cls, **overrides) -> "UDFConfig":
+    def paper(cls, **overrides) -> UDFConfig:
         """The paper's recipe exactly: |P| = 10 000, |B_s| = 5000, 16 000 steps, SIREN 3×256,
         ω0 = 25, queries only near the surface (pass ``far_fraction=0.25`` to also teach free space)."""
         return cls(**overrides)
 
     @classmethod
-    def quick(cls, **overrides) -> "UDFConfig":
+    def quick(cls, **overrides) -> UDFConfig:
         """The CPU default (``vger fit``): the paper's network and loss, fewer points and steps
         (|P| = 4000, |B_s| = 2000, 1200 steps), and two deviations from the paper for a field a
         policy can trust (issue 14; measured in EXPERIMENTS.md, "Field trust"):
@@ -169,7 +169,7 @@ class UDFConfig:
         return cls(**base)
 
     @classmethod
-    def quick_siren(cls, **overrides) -> "UDFConfig":
+    def quick_siren(cls, **overrides) -> UDFConfig:
         """The former quick preset: SIREN only, a quarter of the queries uniform in the box.
 
         The far queries are not in the paper. Without them the field is unconstrained farther
@@ -184,7 +184,7 @@ class UDFConfig:
         return cls(**base)
 
     @classmethod
-    def paper_grid(cls, **overrides) -> "UDFConfig":
+    def paper_grid(cls, **overrides) -> UDFConfig:
         """The paper's recipe (16 000 steps, |P| = 10 000, |B_s| = 5000) with the quick preset's
         two deviations (distance grid, full-cloud targets): the GPU choice."""
         base = dict(far_field="grid", targets="cloud")
@@ -192,7 +192,7 @@ class UDFConfig:
         return cls(**base)
 
     @classmethod
-    def preset(cls, name: str, **overrides) -> "UDFConfig":
+    def preset(cls, name: str, **overrides) -> UDFConfig:
         presets = {"paper": cls.paper, "quick": cls.quick, "quick_siren": cls.quick_siren,
                    "paper_grid": cls.paper_grid}
         if name not in presets:

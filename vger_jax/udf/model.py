@@ -102,7 +102,7 @@ class UDF:
         return directory
 
     @classmethod
-    def load(cls, directory: str | Path) -> "UDF":
+    def load(cls, directory: str | Path) -> UDF:
         directory = Path(directory)
         meta_path, params_path = directory / META_FILE, directory / PARAMS_FILE
         if not meta_path.is_file():
@@ -155,7 +155,7 @@ def load_training_points(directory: str | Path) -> np.ndarray:
         return np.asarray(data["points"])
 
 
-def load_udf_and_points(directory: str | Path) -> tuple["UDF", np.ndarray | None]:
+def load_udf_and_points(directory: str | Path) -> tuple[UDF, np.ndarray | None]:
     """(UDF, training points (N, 3) or None when the folder has none) of a ``vger fit`` folder."""
     udf = UDF.load(directory)
     try:

@@ -32,14 +32,14 @@ Numbers (float64 autodiff and finite differences as the reference): tests/test_s
 from __future__ import annotations
 
 import functools
-from typing import Any, Sequence
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import optax
 from flax import struct
 
-from vger_jax.numerics import _parity_sign, _reduce, _sin_reduced, _INV_PI, safe_norm
+from vger_jax.numerics import _INV_PI, _parity_sign, _reduce, _sin_reduced, safe_norm
 
 # cos on [-π/2, π/2]: even minimax-style polynomial (Taylor to x^12 is enough for 2e-7 there).
 _C = (1.0, -0.5, 4.1666666666666664e-02, -1.3888888888888889e-03, 2.4801587301587302e-05,

@@ -15,8 +15,9 @@ import hashlib
 import json
 import time
 import warnings
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable, NamedTuple
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -30,8 +31,8 @@ from vger_jax.numerics import safe_norm
 from vger_jax.storage import atomic_save_npz, atomic_write_bytes, atomic_write_json
 from vger_jax.udf.config import UDFConfig
 from vger_jax.udf.grid import distance_grid
-from vger_jax.udf.outliers import sparse_point_mask
 from vger_jax.udf.model import UDF
+from vger_jax.udf.outliers import sparse_point_mask
 from vger_jax.udf.safety import SafetyReport, SafetyThresholds, field_safety
 from vger_jax.udf.sampling import Batches, sample_chunk, stream_keys
 from vger_jax.udf.siren import Siren, init_siren, siren_for

@@ -12,6 +12,7 @@ seeded hallucination model of the offline fusion to measure it against
     policy = make_policy(inflate(field_n, uncertainty_field(pts_n, u_n, 0.1), radius=0.05), goal_n)
 """
 
+from vger_jax._deprecated import forward
 from vger_jax.uncertainty.field import (
     ConstantUncertainty,
     InflatedField,
@@ -21,7 +22,6 @@ from vger_jax.uncertainty.field import (
     uncertainty_aware_field,
     uncertainty_field,
 )
-from vger_jax._deprecated import forward
 from vger_jax.uncertainty.points import (
     POINT_UNCERTAINTY_FILE,
     UncertaintyConfig,

@@ -89,7 +89,7 @@ class UncertaintyConfig:
         if errors:
             raise ValueError("invalid UncertaintyConfig: " + "; ".join(errors))
 
-    def replace(self, **changes) -> "UncertaintyConfig":
+    def replace(self, **changes) -> UncertaintyConfig:
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict:

@@ -15,8 +15,9 @@ MP4 needs even sides: frames are padded by one edge pixel where a side is odd.
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 

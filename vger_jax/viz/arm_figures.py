@@ -9,7 +9,8 @@ and its collision spheres (centres and radii), so no renderer or display is need
 
 from __future__ import annotations
 
-from typing import Any, Mapping, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import jax.numpy as jnp
 import numpy as np

@@ -495,7 +495,7 @@ class DepthAnythingV2Reconstructor:
         return config["kind"], config["encoder"] or "custom", config["max_depth"]
 
     @classmethod
-    def from_settings(cls, weights: str | None = None, device: str = "cuda", **options) -> "DepthAnythingV2Reconstructor":
+    def from_settings(cls, weights: str | None = None, device: str = "cuda", **options) -> DepthAnythingV2Reconstructor:
         return cls(weights=weights, device=device, **options)
 
     def load(self) -> types.SimpleNamespace:

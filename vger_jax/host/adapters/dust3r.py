@@ -28,8 +28,8 @@ import copy
 import os
 import tempfile
 import types
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 
@@ -173,7 +173,7 @@ class Dust3rReconstructor:
         self._loaded = None
 
     @classmethod
-    def from_settings(cls, weights: str | None = None, device: str = "cuda", **options) -> "Dust3rReconstructor":
+    def from_settings(cls, weights: str | None = None, device: str = "cuda", **options) -> Dust3rReconstructor:
         return cls(weights=weights, device=device, **options)
 
     def load(self) -> types.SimpleNamespace:

@@ -297,7 +297,7 @@ class SevaGenerator:
         self._loaded = None
 
     @classmethod
-    def from_settings(cls, weights: str | None = None, device: str = "cuda", **options) -> "SevaGenerator":
+    def from_settings(cls, weights: str | None = None, device: str = "cuda", **options) -> SevaGenerator:
         """The constructor under the factory's calling convention (``make_video_generator``)."""
         return cls(weights=weights, device=device, **options)
 

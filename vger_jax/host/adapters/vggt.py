@@ -183,7 +183,7 @@ class VGGTReconstructor:
         self._loaded = None
 
     @classmethod
-    def from_settings(cls, weights: str | None = None, device: str = "cuda", **options) -> "VGGTReconstructor":
+    def from_settings(cls, weights: str | None = None, device: str = "cuda", **options) -> VGGTReconstructor:
         return cls(weights=weights, device=device, **options)
 
     def load(self) -> types.SimpleNamespace:
