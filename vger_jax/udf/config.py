@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Literal
+from typing import Any, Literal
 
 NNBackend = Literal["auto", "kdtree", "brute"]
 
@@ -163,7 +163,7 @@ class UDFConfig:
         With the grid answering far away, no queries are spent in free space (``far_fraction``
         = 0). ``quick_siren`` is the former SIREN-only preset.
         """
-        base = dict(n_points=4000, surface_batch=2000, epochs_per_lr=150, steps_per_chunk=100,
+        base: dict[str, Any] = dict(n_points=4000, surface_batch=2000, epochs_per_lr=150, steps_per_chunk=100,
                     far_fraction=0.0, far_field="grid", targets="cloud")
         base.update(overrides)
         return cls(**base)
@@ -179,7 +179,7 @@ class UDFConfig:
         still leave phantoms: cabinet fused cloud, 10⁵ box queries: 7.5 % false obstacles,
         1283 phantoms, 1.6 % missed obstacles (2-core machine, see EXPERIMENTS.md).
         """
-        base = dict(n_points=4000, surface_batch=2000, epochs_per_lr=150, steps_per_chunk=100, far_fraction=0.25)
+        base: dict[str, Any] = dict(n_points=4000, surface_batch=2000, epochs_per_lr=150, steps_per_chunk=100, far_fraction=0.25)
         base.update(overrides)
         return cls(**base)
 
@@ -187,7 +187,7 @@ class UDFConfig:
     def paper_grid(cls, **overrides) -> UDFConfig:
         """The paper's recipe (16 000 steps, |P| = 10 000, |B_s| = 5000) with the quick preset's
         two deviations (distance grid, full-cloud targets): the GPU choice."""
-        base = dict(far_field="grid", targets="cloud")
+        base: dict[str, Any] = dict(far_field="grid", targets="cloud")
         base.update(overrides)
         return cls(**base)
 
