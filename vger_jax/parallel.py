@@ -161,7 +161,7 @@ def to_host(tree: Any) -> Any:
 def _check_in_axes(in_axes: Any, n_args: int) -> tuple[int | None, ...]:
     if in_axes is None or (isinstance(in_axes, (int, np.integer)) and not isinstance(in_axes, bool)):
         in_axes = (in_axes,) * n_args
-    in_axes = tuple(in_axes)
+    in_axes = tuple(in_axes)  # pyright: ignore[reportArgumentType]  (a sequence here; anything else raises, as meant)
     if len(in_axes) != n_args:
         raise ValueError(f"in_axes has {len(in_axes)} entries for {n_args} positional arguments")
     for i, ax in enumerate(in_axes):
@@ -207,7 +207,7 @@ def _compiled(fn: Callable, mesh: Mesh, axis: tuple[str, ...], in_axes: tuple[in
                 raise
             raise ValueError("batch_map: every output leaf of fn must have the batch axis first "
                              f"(fn returned a leaf without it): {err}") from err
-        if n % count:
+        if n % count:  # pyright: ignore[reportOptionalOperand]  (_check_in_axes requires a batched argument, so n is set)
             out = jax.tree.map(lambda o: o[:n], out)
         return out
 
@@ -251,7 +251,7 @@ def batch_map(fn: Callable, *args: Any, mesh: Mesh | None = None, in_axes: Any =
 
 
 def _is_global(x: Any) -> bool:
-    return isinstance(x, jax.core.Tracer) or (isinstance(x, jax.Array) and not x.is_fully_addressable)
+    return isinstance(x, jax.core.Tracer) or (isinstance(x, jax.Array) and not x.is_fully_addressable)  # pyright: ignore[reportAttributeAccessIssue]  (jax.core is not re-exported by jax's __init__)
 
 
 def _place_host_data(args, in_axes, mesh, axis):

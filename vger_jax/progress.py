@@ -58,7 +58,7 @@ def _host_call(progress_fn: ProgressFn, total: int, with_scalars: bool):
     def call(done, scalars=None):
         done = int(done)
         if with_scalars:
-            progress_fn(done, total, {k: float(v) for k, v in scalars.items()})
+            progress_fn(done, total, {k: float(v) for k, v in scalars.items()})  # pyright: ignore[reportOptionalMemberAccess]  (with_scalars: the callback passes them)
         else:
             progress_fn(done, total)
 

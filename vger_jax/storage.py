@@ -70,7 +70,7 @@ def atomic_write_json(path: str | os.PathLike, obj: Any) -> Path:
 def atomic_save_npz(path: str | os.PathLike, **arrays: np.ndarray) -> Path:
     """``np.savez_compressed`` through a temporary file and a rename."""
     buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays)
+    np.savez_compressed(buf, **arrays)  # pyright: ignore[reportArgumentType]  (numpy's stub types **arrays as its keyword options)
     return atomic_write_bytes(path, buf.getvalue())
 
 @contextlib.contextmanager

@@ -198,7 +198,7 @@ def read_history(path: str | os.PathLike) -> dict[str, np.ndarray]:
     if not header or tuple(header[:2]) != FIXED_COLUMNS:
         raise HistoryError(f"{path}: not a history file (its header is {header}, expected {list(FIXED_COLUMNS)} first)")
     rows = _parse_rows(path, text, header)
-    out = {"step": np.array([int(r[0]) for r in rows], np.int64)}
+    out: dict[str, np.ndarray] = {"step": np.array([int(r[0]) for r in rows], np.int64)}
     for i, name in enumerate(header[1:], start=1):
         out[name] = np.array([float(r[i]) if r[i] != "" else np.nan for r in rows], np.float64)
     return out

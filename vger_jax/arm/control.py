@@ -59,6 +59,7 @@ clipped so that q + dt q' stays within [q_lower, q_upper].
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -108,7 +109,7 @@ class ArmController:
     saturation_passes: int = struct.field(pytree_node=False, default=2)
 
     def with_goal(self, goal: jax.Array) -> ArmController:
-        return self.replace(policy=self.policy.with_goal(goal))
+        return self.replace(policy=self.policy.with_goal(goal))  # pyright: ignore[reportAttributeAccessIssue]  (flax.struct.dataclass adds replace at runtime)
 
 
 def make_controller(policy: MetricPolicy, config: ArmConfig | None = None) -> ArmController:
@@ -150,17 +151,17 @@ def solve_spd(matrix: jax.Array, rhs: jax.Array) -> jax.Array:
     scaled = matrix * scale[..., :, None] * scale[..., None, :]
     rhs = rhs * scale
     a = lambda i, j: scaled[..., i, j]
-    lower = [[None] * n for _ in range(n)]
+    lower: list[list[Any]] = [[None] * n for _ in range(n)]
     for j in range(n):
         pivot = a(j, j) - sum((lower[j][k] ** 2 for k in range(j)), jnp.zeros_like(a(j, j)))
         lower[j][j] = jnp.sqrt(jnp.maximum(pivot, n * eps))
         for i in range(j + 1, n):
             partial = a(i, j) - sum((lower[i][k] * lower[j][k] for k in range(j)), jnp.zeros_like(a(i, j)))
             lower[i][j] = partial / lower[j][j]
-    y = [None] * n
+    y: list[Any] = [None] * n
     for i in range(n):
         y[i] = (rhs[..., i] - sum((lower[i][k] * y[k] for k in range(i)), jnp.zeros_like(rhs[..., i]))) / lower[i][i]
-    x = [None] * n
+    x: list[Any] = [None] * n
     for i in reversed(range(n)):
         x[i] = (y[i] - sum((lower[k][i] * x[k] for k in range(i + 1, n)), jnp.zeros_like(y[i]))) / lower[i][i]
     return jnp.stack(x, -1) * scale

@@ -96,11 +96,11 @@ def link_positions(arm: Arm, q) -> np.ndarray:
     spec = arm.spec
     q = np.asarray(q, np.float64)
     flat = q.reshape(-1, spec.n_joints)
-    data = mujoco.MjData(spec.mj_model)
+    data = mujoco.MjData(spec.mj_model)  # pyright: ignore[reportAttributeAccessIssue]  (mujoco's compiled bindings ship no stubs)
     out = np.empty((len(flat), len(spec.link_body_ids), 3))
     for i, config in enumerate(flat):
         data.qpos[:] = config
-        mujoco.mj_kinematics(spec.mj_model, data)
+        mujoco.mj_kinematics(spec.mj_model, data)  # pyright: ignore[reportAttributeAccessIssue]  (mujoco's compiled bindings ship no stubs)
         out[i] = data.xpos[spec.link_body_ids]
     rotation, position = np.asarray(arm.base_rotation, np.float64), np.asarray(arm.base_position, np.float64)
     out = out @ rotation.T + position

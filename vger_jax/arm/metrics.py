@@ -12,6 +12,7 @@ from typing import Any
 
 import jax
 import numpy as np
+from numpy.typing import ArrayLike
 
 LIMIT_TOLERANCE = 1e-6  # rad (rad/s): a joint counts as past a limit only beyond this rounding margin
 
@@ -52,7 +53,7 @@ def path_deviation(ee_path: np.ndarray, reference: np.ndarray, start, goal) -> d
     }
 
 
-def sphere_clearance_series(sphere_paths: np.ndarray, radius: np.ndarray, field: Any = None, points: np.ndarray | None = None) -> np.ndarray:
+def sphere_clearance_series(sphere_paths: ArrayLike, radius: ArrayLike, field: Any = None, points: ArrayLike | None = None) -> np.ndarray:
     """Clearance (..., S) m of every sphere at every recorded step: distance from the sphere
     centres (..., S, 3) to the exact geometry minus the radius (S,). Negative = penetration.
 
@@ -65,7 +66,7 @@ def sphere_clearance_series(sphere_paths: np.ndarray, radius: np.ndarray, field:
         raise ValueError("give exactly one of field or points")
     flat = paths.reshape(-1, 3)
     if points is not None:
-        from scipy.spatial import cKDTree
+        from scipy.spatial import cKDTree  # pyright: ignore[reportAttributeAccessIssue]  (compiled; pyright cannot see it)
 
         distance, _ = cKDTree(np.asarray(points, np.float64)).query(flat)
     else:
@@ -75,7 +76,7 @@ def sphere_clearance_series(sphere_paths: np.ndarray, radius: np.ndarray, field:
     return distance.reshape(paths.shape[:-1]) - radius
 
 
-def limit_violations(joints: np.ndarray, lower, upper, joint_velocities: np.ndarray | None = None, velocity_limit=None) -> dict:
+def limit_violations(joints: ArrayLike, lower, upper, joint_velocities: ArrayLike | None = None, velocity_limit=None) -> dict:
     """Counts of (step, joint) entries past the position limits (joints (..., T+1, n) rad)
     and, when given, the velocity limits (joint_velocities (..., T, n) rad/s), with the
     largest excess of each, beyond ``LIMIT_TOLERANCE``."""

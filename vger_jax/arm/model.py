@@ -31,6 +31,7 @@ from __future__ import annotations
 import functools
 import os
 from pathlib import Path
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -88,8 +89,8 @@ def _convention_problems(m) -> list[str]:
     names = [m.joint(i).name or f"joint {i}" for i in range(n)]
     if n == 0:
         problems.append("it has no joints (vger_jax arms are chains of hinge joints)")
-    not_hinge = [f"{names[i]} ({mujoco.mjtJoint(int(m.jnt_type[i])).name.removeprefix('mjJNT_').lower()})"
-                 for i in range(n) if m.jnt_type[i] != mujoco.mjtJoint.mjJNT_HINGE]
+    not_hinge = [f"{names[i]} ({mujoco.mjtJoint(int(m.jnt_type[i])).name.removeprefix('mjJNT_').lower()})"  # pyright: ignore[reportAttributeAccessIssue]  (mujoco's compiled bindings ship no stubs)
+                 for i in range(n) if m.jnt_type[i] != mujoco.mjtJoint.mjJNT_HINGE]  # pyright: ignore[reportAttributeAccessIssue]  (mujoco's compiled bindings ship no stubs)
     if not_hinge:
         problems.append(f"joints must all be hinges; these are not: {', '.join(not_hinge)}")
     unlimited = [names[i] for i in range(n) if not m.jnt_limited[i]]
@@ -107,7 +108,7 @@ def _convention_problems(m) -> list[str]:
     spheres = [i for i, s in enumerate(sites) if s.startswith(SPHERE_PREFIX)]
     if not spheres:
         problems.append(f"no collision spheres: sites named {SPHERE_PREFIX}* (type sphere, size = radius in m)")
-    wrong_type = [sites[i] for i in spheres if m.site_type[i] != mujoco.mjtGeom.mjGEOM_SPHERE]
+    wrong_type = [sites[i] for i in spheres if m.site_type[i] != mujoco.mjtGeom.mjGEOM_SPHERE]  # pyright: ignore[reportAttributeAccessIssue]  (mujoco's compiled bindings ship no stubs)
     if wrong_type:
         problems.append(f"collision-sphere sites must have type=\"sphere\": {', '.join(wrong_type)}")
     no_radius = [sites[i] for i in spheres if not m.site_size[i, 0] > 0]
@@ -148,7 +149,7 @@ def _servo_problems(m, names: list[str]) -> list[str]:
     for a in range(m.nu):
         joint = a % n
         kind = "position" if a < n else "velocity"
-        on_joint = m.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT and int(m.actuator_trnid[a, 0]) == joint
+        on_joint = m.actuator_trntype[a] == mujoco.mjtTrn.mjTRN_JOINT and int(m.actuator_trnid[a, 0]) == joint  # pyright: ignore[reportAttributeAccessIssue]  (mujoco's compiled bindings ship no stubs)
         # MuJoCo's shortcuts: position = bias -kp q (biasprm[1] < 0); velocity = bias -kv qdot only.
         bias = m.actuator_biasprm[a]
         right_kind = bias[1] < 0 if kind == "position" else (bias[1] == 0 and bias[2] < 0)
@@ -177,7 +178,7 @@ class ArmSpec:
         self.name = name
         self.path = Path(path)
         try:
-            m = mujoco.MjModel.from_xml_path(str(path))
+            m = mujoco.MjModel.from_xml_path(str(path))  # pyright: ignore[reportAttributeAccessIssue]  (mujoco's compiled bindings ship no stubs)
         except ValueError as err:  # mujoco's parse and compile errors
             raise ArmModelError(f"{path}: MuJoCo cannot load it: {err}") from err
         self.mj_model = m
@@ -213,7 +214,7 @@ class ArmSpec:
     def n_spheres(self) -> int:
         return len(self.sphere_site_ids)
 
-    def mjx_model(self, dtype) -> object:
+    def mjx_model(self, dtype) -> Any:  # an mjx.Model (mjx is imported lazily)
         """The ``mjx.Model`` with float arrays of ``dtype`` (float32, or float64 under x64).
 
         Called at trace time: the model enters the compiled program as constants, which on
@@ -236,13 +237,13 @@ class ArmSpec:
             import mujoco
 
             m = self.mj_model
-            d = mujoco.MjData(m)
+            d = mujoco.MjData(m)  # pyright: ignore[reportAttributeAccessIssue]  (mujoco's compiled bindings ship no stubs)
             rng = np.random.default_rng(0)
             qs = rng.uniform(self.q_lower, self.q_upper, (WORKSPACE_SAMPLES, self.n_joints))
             out = np.empty((WORKSPACE_SAMPLES, 3))
             for i, q in enumerate(qs):
                 d.qpos[:] = q
-                mujoco.mj_kinematics(m, d)
+                mujoco.mj_kinematics(m, d)  # pyright: ignore[reportAttributeAccessIssue]  (mujoco's compiled bindings ship no stubs)
                 out[i] = d.site_xpos[self.ee_site_id]
             self._workspace = (qs, out)
         return self._workspace
@@ -321,7 +322,7 @@ class Arm:
     def with_base(self, position, quat=None) -> Arm:
         """The same arm at another base pose: position (3,) m, quat (4,) (w, x, y, z)."""
         rotation = self.base_rotation if quat is None else quat_to_matrix(quat, self.base_rotation.dtype)
-        return self.replace(base_position=jnp.asarray(position, self.base_position.dtype), base_rotation=rotation)
+        return self.replace(base_position=jnp.asarray(position, self.base_position.dtype), base_rotation=rotation)  # pyright: ignore[reportAttributeAccessIssue]  (flax.struct.dataclass adds replace at runtime)
 
     def to_world(self, points: jax.Array) -> jax.Array:
         """Base-frame points (..., 3) -> world (..., 3)."""
@@ -414,14 +415,14 @@ def closest_reachable(arm: Arm, goal, *, seeds: int = 8) -> tuple[np.ndarray, fl
     samples_q, samples_x = spec.workspace()
     starts = samples_q[np.argsort(np.linalg.norm(samples_x - goal_base, axis=-1))[:seeds]]
     m = spec.mj_model
-    d = mujoco.MjData(m)
+    d = mujoco.MjData(m)  # pyright: ignore[reportAttributeAccessIssue]  (mujoco's compiled bindings ship no stubs)
     jac = np.zeros((3, spec.n_joints))
 
     def objective(q):
         d.qpos[:] = q
-        mujoco.mj_kinematics(m, d)
-        mujoco.mj_comPos(m, d)
-        mujoco.mj_jacSite(m, d, jac, None, spec.ee_site_id)
+        mujoco.mj_kinematics(m, d)  # pyright: ignore[reportAttributeAccessIssue]  (mujoco's compiled bindings ship no stubs)
+        mujoco.mj_comPos(m, d)  # pyright: ignore[reportAttributeAccessIssue]  (mujoco's compiled bindings ship no stubs)
+        mujoco.mj_jacSite(m, d, jac, None, spec.ee_site_id)  # pyright: ignore[reportAttributeAccessIssue]  (mujoco's compiled bindings ship no stubs)
         error = d.site_xpos[spec.ee_site_id] - goal_base
         return float(error @ error), 2.0 * jac.T @ error
 
@@ -429,7 +430,7 @@ def closest_reachable(arm: Arm, goal, *, seeds: int = 8) -> tuple[np.ndarray, fl
     best = min((minimize(objective, q, jac=True, method="L-BFGS-B", bounds=bounds, options={"maxiter": 200})
                 for q in starts), key=lambda r: r.fun)
     d.qpos[:] = best.x
-    mujoco.mj_kinematics(m, d)
+    mujoco.mj_kinematics(m, d)  # pyright: ignore[reportAttributeAccessIssue]  (mujoco's compiled bindings ship no stubs)
     point = d.site_xpos[spec.ee_site_id].copy()
     return rotation @ point + position, float(np.linalg.norm(point - goal_base))
 

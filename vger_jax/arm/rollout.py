@@ -140,7 +140,7 @@ def _signed_or_unsigned(field: Any, x: jax.Array) -> jax.Array:
     return field.signed(x) if hasattr(field, "signed") else field(x)
 
 
-def _scan_with_reports(step, carry0, steps: int, every: int, token, axes: tuple = ()):
+def _scan_with_reports(step, carry0, steps: int, every: int, token, axes: tuple = ()) -> tuple[Any, Any]:
     """``lax.scan(step, carry0, arange(steps))``, reporting progress every ``every`` steps.
 
     every = 0: the plain scan. Otherwise, when ``every`` does not divide ``steps``, first a
@@ -282,9 +282,9 @@ def arm_rollout(
     q0,
     *,
     steps: int = 500,
-    dt: float = 0.01,
+    dt: float | jax.Array = 0.01,
     dynamics: bool = False,
-    goal_tolerance: float = 0.01,
+    goal_tolerance: float | jax.Array = 0.01,
     clearance_field: Any = None,
     record_spheres: bool = True,
     mesh=None,
@@ -377,7 +377,7 @@ def arm_rollout(
         else:
             result = _rollout_jit(arm, controller, q0, dt, goal_tolerance, clearance_field, token_array, **static)
         if progress_fn is not None:
-            traced = any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(result))
+            traced = any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(result))  # pyright: ignore[reportAttributeAccessIssue]  (jax.core is not re-exported by jax's __init__)
             if not traced:
                 jax.block_until_ready(result)
     finally:

@@ -297,7 +297,7 @@ def _read_pcd(path: Path):
     # We raise our own error below; open3d's console warnings would only duplicate it.
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
         pcd = o3d.t.io.read_point_cloud(
-            str(path), remove_nan_points=False, remove_infinite_points=False
+            str(path), remove_nan_points=False, remove_infinite_points=False  # pyright: ignore[reportArgumentType]  (open3d's stubs say PathLike; it takes str)
         )
     keys = set(pcd.point)
     got = len(pcd.point["positions"]) if "positions" in keys else 0
@@ -317,17 +317,17 @@ def _write_pcd(path: Path, cloud: PointCloud, ascii: bool, compressed: bool) -> 
     from vger_jax._env import import_open3d
 
     o3d = import_open3d()
-    pcd = o3d.t.geometry.PointCloud(o3d.core.Tensor(np.ascontiguousarray(cloud.points)))
+    pcd = o3d.t.geometry.PointCloud(o3d.core.Tensor(np.ascontiguousarray(cloud.points)))  # pyright: ignore[reportCallIssue]  (open3d's stubs omit Tensor(ndarray))
     if cloud.colors is not None:
-        pcd.point["colors"] = o3d.core.Tensor(np.ascontiguousarray(cloud.colors))
+        pcd.point["colors"] = o3d.core.Tensor(np.ascontiguousarray(cloud.colors))  # pyright: ignore[reportCallIssue]  (open3d's stubs omit Tensor(ndarray))
     if cloud.confidence is not None:
-        pcd.point["confidence"] = o3d.core.Tensor(np.ascontiguousarray(cloud.confidence[:, None]))
+        pcd.point["confidence"] = o3d.core.Tensor(np.ascontiguousarray(cloud.confidence[:, None]))  # pyright: ignore[reportCallIssue]  (open3d's stubs omit Tensor(ndarray))
     # open3d writes in place; write a sibling with the right extension, then rename over.
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".pcd", dir=path.parent)
     os.close(fd)
     try:
         ok = o3d.t.io.write_point_cloud(
-            tmp, pcd, write_ascii=ascii, compressed=compressed and not ascii
+            tmp, pcd, write_ascii=ascii, compressed=compressed and not ascii  # pyright: ignore[reportArgumentType]  (open3d's stubs say PathLike; it takes str)
         )
         if not ok:
             raise CloudError(f"cannot write point cloud '{path}': open3d's PCD writer failed")

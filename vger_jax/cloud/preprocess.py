@@ -51,6 +51,7 @@ def _confidence_threshold(
         )
     if threshold is not None:
         return float(threshold)
+    assert percentile is not None  # exactly one of the two, checked above
     if not 0.0 <= percentile <= 100.0:
         raise CloudError(f"{where}: confidence percentile must lie in [0, 100], got {percentile}")
     finite = cloud.confidence[np.isfinite(cloud.confidence)]
@@ -66,6 +67,7 @@ def filter_confidence(
     percentile (0..100) of the cloud's finite confidences. Give exactly one of the two."""
     _require_points(cloud, "filter_confidence")
     cut = _confidence_threshold(cloud, threshold, percentile)
+    assert cloud.confidence is not None  # _confidence_threshold raised otherwise
     keep = cloud.confidence >= cut
     if not keep.any():
         raise CloudError(

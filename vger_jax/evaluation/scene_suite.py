@@ -32,12 +32,13 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from typing import Any
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 
-from vger_jax.cloud import PointCloud, normalize_cloud
+from vger_jax.cloud import PointCloud, Similarity, normalize_cloud
 from vger_jax.host.interface import Reconstruction, Video, filter_by_confidence, subsample_frames
 from vger_jax.host.offline import DepthFusion, RenderedVideo, SingleViewDepth
 from vger_jax.metrics.reconstruction import ReconstructionScore, reconstruction_error
@@ -89,7 +90,7 @@ class SceneCase:
     image: np.ndarray
     video: Video
     reference: np.ndarray
-    similarity: object
+    similarity: Similarity
 
 
 def prepare_case(scene: Scene | str, settings: BenchmarkSettings) -> SceneCase:
@@ -149,7 +150,7 @@ class TrajectorySettings:
 
     @classmethod
     def quick(cls, **overrides) -> TrajectorySettings:
-        base = dict(steps=300, starts_per_task=2, dt=0.02)
+        base: dict[str, Any] = dict(steps=300, starts_per_task=2, dt=0.02)
         base.update(overrides)
         return cls(**base)
 
@@ -248,7 +249,7 @@ def evaluate_trajectories(case: SceneCase, fields: dict, settings: TrajectorySet
     starts, goals, task = task_starts(case, settings)
     exact_field = field_in_normalized_frame(case.scene.field, case.similarity)
     exact = rollout_field(exact_field, starts, goals, settings)
-    out = {"starts": starts, "goals": goals, "task": task}
+    out: dict[str, Any] = {"starts": starts, "goals": goals, "task": task}
     out["exact"] = {"trajectories": exact, **trajectory_metrics(case, exact, exact, starts, goals, settings)}
     for label, field_n in fields.items():
         t0 = time.perf_counter()

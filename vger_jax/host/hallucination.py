@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any
 
 import numpy as np
 from scipy.special import ndtr
@@ -83,7 +84,7 @@ class HallucinatingFusion:
     randomness. Lengths in metres, angles in degrees.
     """
 
-    scene: object
+    scene: Any  # a vger_jax.scenes.Scene (host does not import scenes)
     mode: str = "displaced"
     severity: float = 1.0
     seed: int = 0

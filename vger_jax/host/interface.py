@@ -300,7 +300,7 @@ class Reconstruction:
             self,
             points=self.points[sel],
             colors=None if self.colors is None else self.colors[sel],
-            confidence=self.confidence[sel],
+            confidence=self.confidence[sel],  # pyright: ignore[reportOptionalSubscript]  (__post_init__ fills it: never None)
             frame_index=self.frame_index[sel],
         )
 
@@ -365,7 +365,7 @@ def subsample_frames(video: Video, k: int) -> Video:
         cameras=None if video.cameras is None else video.cameras[idx],
         synthetic=video.synthetic,
         source=video.source,
-        frame_numbers=video.frame_numbers[idx],
+        frame_numbers=video.frame_numbers[idx],  # pyright: ignore[reportOptionalSubscript]  (__post_init__ fills it: never None)
     )
 
 
@@ -386,7 +386,7 @@ def filter_by_confidence(
     """
     if threshold is not None and percentile is not None:
         raise ValueError("give threshold or percentile, not both")
-    finite = np.all(np.isfinite(recon.points), axis=1) & np.isfinite(recon.confidence)
+    finite = np.all(np.isfinite(recon.points), axis=1) & np.isfinite(recon.confidence)  # pyright: ignore[reportCallIssue,reportArgumentType]  (__post_init__ fills it: never None)
     if threshold is None and percentile is None:
         if recon.confidence_kind not in DEFAULT_CONFIDENCE_FILTERS:
             raise ValueError(
@@ -402,13 +402,13 @@ def filter_by_confidence(
     keep = finite
     conf = recon.confidence
     if percentile is not None and finite.any():
-        threshold = float(np.percentile(conf[finite], percentile))
+        threshold = float(np.percentile(conf[finite], percentile))  # pyright: ignore[reportOptionalSubscript]  (__post_init__ fills it: never None)
     if threshold is not None:
-        keep = keep & (conf >= threshold)
+        keep = keep & (conf >= threshold)  # pyright: ignore[reportOptionalOperand]  (__post_init__ fills it: never None)
     if not keep.any():
         if not finite.any():
             raise ValueError(f"reconstruction from {recon.source!r} has no finite points ({len(recon)} in all)")
-        lo, med, hi = np.percentile(conf[finite], [0, 50, 100])
+        lo, med, hi = np.percentile(conf[finite], [0, 50, 100])  # pyright: ignore[reportOptionalSubscript]  (__post_init__ fills it: never None)
         raise ValueError(
             f"no point of the reconstruction from {recon.source!r} has confidence >= {threshold:g} "
             f"(kind {recon.confidence_kind!r}: min {lo:.3g}, median {med:.3g}, max {hi:.3g}); "

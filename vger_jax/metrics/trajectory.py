@@ -135,7 +135,7 @@ def closest_approach(trajectories, points, *, tree=None, chunk: int = 200_000):
     finite points, to reuse across calls. Not differentiable (NumPy in, NumPy out).
     """
     import numpy as np
-    from scipy.spatial import cKDTree
+    from scipy.spatial import cKDTree  # pyright: ignore[reportAttributeAccessIssue]  (compiled; pyright cannot see it)
 
     traj = np.asarray(trajectories, np.float64)
     if traj.ndim < 2 or traj.shape[-1] != 3:

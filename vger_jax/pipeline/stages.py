@@ -289,7 +289,7 @@ def load_fitted_field(folder: FitFolder) -> FittedField:
 def auto_goal(points: np.ndarray, seed: int = 0, n_candidates: int = 4096) -> np.ndarray:
     """A goal for a cloud with no task: of ``n_candidates`` random points in the cloud's box
     (shrunk by 10% on each side), the one farthest from every point (by a KD-tree)."""
-    from scipy.spatial import cKDTree
+    from scipy.spatial import cKDTree  # pyright: ignore[reportAttributeAccessIssue]  (compiled; pyright cannot see it)
 
     lo, hi = points.min(0), points.max(0)
     pad = 0.1 * (hi - lo)

@@ -63,7 +63,7 @@ class GoalAttractor:
         return self.max_speed * jnp.tanh(self.gain * r / self.max_speed)
 
     def with_goal(self, goal: jax.Array) -> GoalAttractor:
-        return self.replace(goal=jnp.asarray(goal))
+        return self.replace(goal=jnp.asarray(goal))  # pyright: ignore[reportAttributeAccessIssue]  (flax.struct.dataclass adds replace at runtime)
 
 
 def goal_attractor(goal, gain: float = 1.0, max_speed: float = 1.0) -> GoalAttractor:
@@ -126,7 +126,7 @@ class LearnedBaseDS:
         return self.attractor.goal
 
     def with_goal(self, goal: jax.Array) -> LearnedBaseDS:
-        return self.replace(attractor=self.attractor.with_goal(goal))
+        return self.replace(attractor=self.attractor.with_goal(goal))  # pyright: ignore[reportAttributeAccessIssue]  (flax.struct.dataclass adds replace at runtime)
 
     def correction(self, x: jax.Array) -> jax.Array:
         """The gated network output (..., 3): zero at the goal (quadratically)."""
@@ -249,8 +249,8 @@ def fit_base_ds(
     trainable = {"params": ds0.params, "log_gain": jnp.log(ds0.attractor.gain), "log_max_speed": jnp.log(ds0.attractor.max_speed)}
 
     def build(t) -> LearnedBaseDS:
-        attractor = ds0.attractor.replace(gain=jnp.exp(t["log_gain"]), max_speed=jnp.exp(t["log_max_speed"]))
-        return ds0.replace(attractor=attractor, params=t["params"])
+        attractor = ds0.attractor.replace(gain=jnp.exp(t["log_gain"]), max_speed=jnp.exp(t["log_max_speed"]))  # pyright: ignore[reportAttributeAccessIssue]  (flax.struct.dataclass adds replace at runtime)
+        return ds0.replace(attractor=attractor, params=t["params"])  # pyright: ignore[reportAttributeAccessIssue]  (flax.struct.dataclass adds replace at runtime)
 
     def loss_fn(t):
         return jnp.mean(jnp.sum((build(t)(x) - v) ** 2, -1))

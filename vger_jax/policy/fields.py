@@ -13,8 +13,8 @@ quantity a UDF fitted to points sampled on the surface approximates.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import Protocol
+from collections.abc import Callable, Sequence
+from typing import Any, Protocol
 
 import jax
 import jax.numpy as jnp
@@ -30,6 +30,8 @@ class DistanceField(Protocol):
 
 
 class _Analytic:
+    signed: Callable[[jax.Array], jax.Array]  # each shape defines it (an annotation only: no attribute)
+
     def __call__(self, x: jax.Array) -> jax.Array:
         return jnp.abs(self.signed(x))
 
@@ -145,7 +147,7 @@ class FramedField:
     A policy built with ``PolicyConfig(frame="field")`` applies its constants in that frame.
     """
 
-    field: object
+    field: Any  # a DistanceField in the normalised frame, with ``signed`` when signed
     center: jax.Array
     scale: jax.Array
 

@@ -265,7 +265,7 @@ def _distance_map(grid: GuidanceGrid, goal: np.ndarray, r: float, config: Guidan
             f"goal {goal.tolist()} has no free grid node within {r0:.4g} (clearance {goal_clearance:.4g} policy "
             f"units, r = {r:.4g}{'' if config.relax_goal else ', relax_goal off'}); refine the grid or move the goal")
     phi = np.ma.MaskedArray(dist_units - 1.0, mask=~free)
-    d = skfmm.distance(phi, dx=tuple(float(q) for q in ratio))
+    d = skfmm.distance(phi, dx=tuple(float(q) for q in ratio))  # pyright: ignore[reportArgumentType]  (scikit-fmm takes one spacing per axis)
     reach_mask = ~np.ma.getmaskarray(d) & free
     D = np.where(reach_mask, h * (np.ma.getdata(d) + 1.0), np.nan)
     D = np.where(seed, np.minimum(np.nan_to_num(D, nan=np.inf), dist_goal), D)  # exact inside the seed ball
@@ -273,12 +273,12 @@ def _distance_map(grid: GuidanceGrid, goal: np.ndarray, r: float, config: Guidan
         raise GoalUnreachableError(
             f"goal {goal.tolist()} is enclosed: only {int(reach_mask.sum())} free grid cells connect to it")
     # Blocked and unreachable cells: D of the nearest reachable cell + the distance to it.
-    edt, idx = ndimage.distance_transform_edt(~reach_mask, sampling=ratio, return_indices=True)
+    edt, idx = ndimage.distance_transform_edt(~reach_mask, sampling=ratio, return_indices=True)  # pyright: ignore[reportGeneralTypeIssues]  (return_indices=True: (distances, indices))
     nearest = D[tuple(idx)]
     filled = np.where(reach_mask, D, nearest + h * edt)
     # An answer where reachable, or blocked with a reachable nearest free cell; nothing in
     # free cells that cannot reach the goal (they may be far from it through a wall).
-    _, idx_free = ndimage.distance_transform_edt(~free, sampling=ratio, return_indices=True)
+    _, idx_free = ndimage.distance_transform_edt(~free, sampling=ratio, return_indices=True)  # pyright: ignore[reportGeneralTypeIssues]  (return_indices=True: (distances, indices))
     blocked_ok = ~free & reach_mask[tuple(idx_free)]
     answer = (reach_mask | blocked_ok).astype(np.float64)
     answer[0, :, :] = answer[-1, :, :] = answer[:, 0, :] = answer[:, -1, :] = answer[:, :, 0] = answer[:, :, -1] = 0.0
@@ -341,7 +341,7 @@ class GeodesicGuidance:
     def with_goal_fixed_map(self, goal) -> GeodesicGuidance:
         """The attractor re-aimed at ``goal`` (traced or not), the map kept: for gradients
         w.r.t. the goal at the goal the map was built for (where the map is constant)."""
-        return self.replace(attractor=self.attractor.with_goal(jnp.asarray(goal)))
+        return self.replace(attractor=self.attractor.with_goal(jnp.asarray(goal)))  # pyright: ignore[reportAttributeAccessIssue]  (flax.struct.dataclass adds replace at runtime)
 
     # --- evaluation ---
     def _interp(self, grid: jax.Array, x: jax.Array) -> jax.Array:
@@ -404,7 +404,7 @@ def _build(grid: GuidanceGrid, goal: np.ndarray, r: float, config: GuidanceConfi
     return GeodesicGuidance(
         attractor=att,
         distance=jnp.asarray(filled, dtype),
-        gradient=jnp.asarray(np.stack(np.gradient(filled, *grid.spacing, edge_order=2), -1), dtype),
+        gradient=jnp.asarray(np.stack(np.gradient(filled, *grid.spacing, edge_order=2), -1), dtype),  # pyright: ignore[reportCallIssue,reportArgumentType]  (np.gradient of a 3-D array: a list)
         answer=jnp.asarray(answer, dtype),
         origin=jnp.asarray(grid.origin, dtype),
         spacing=jnp.asarray(grid.spacing, dtype),
@@ -447,7 +447,7 @@ def stack_guidance(guidances: Sequence[GeodesicGuidance]) -> GeodesicGuidance:
     for g in guidances[1:]:
         if g.source is not first.source and (g.source is None or first.source is None or g.source.grid is not first.source.grid):
             raise ValueError("stack_guidance: every guidance must come from the same GuidanceGrid")
-    stripped = [g.replace(source=first.source) for g in guidances]
+    stripped = [g.replace(source=first.source) for g in guidances]  # pyright: ignore[reportAttributeAccessIssue]  (flax.struct.dataclass adds replace at runtime)
     return jax.tree.map(lambda *xs: jnp.stack(xs), *stripped)
 
 
@@ -517,7 +517,7 @@ def make_guided_policy(field: Any, goal, *, lower=None, upper=None, grid: Guidan
     base = geodesic_guidance(grid, goal, config=guidance, k=config.k, beta=config.beta, eps=config.eps,
                              gain=config.gain, max_speed=config.max_speed, dtype=dtype)
     policy = make_policy(field, jnp.asarray(np.asarray(goal), dtype), config=config, base=base)
-    policy = policy.replace(relax_radius=base.relax_radius)  # 0: off (an array, so goals share one compile)
+    policy = policy.replace(relax_radius=base.relax_radius)  # pyright: ignore[reportAttributeAccessIssue]  (flax.struct.dataclass adds replace at runtime); 0: off (an array, so goals share one compile)
     if starts is not None:
         require_reachable(base, starts)
     return policy
@@ -533,7 +533,7 @@ def field_error_margin(field: Any, points, *, band: float, n_queries: int = 20_0
     (world units; add it to the guidance's r, divided by the frame scale, as
     ``GuidanceConfig.inflation``), "over_read_max", "under_read_max", "n_queries"}.
     """
-    from scipy.spatial import cKDTree
+    from scipy.spatial import cKDTree  # pyright: ignore[reportAttributeAccessIssue]  (compiled; pyright cannot see it)
 
     pts = np.asarray(points, np.float64).reshape(-1, 3)
     pts = pts[np.all(np.isfinite(pts), axis=1)]

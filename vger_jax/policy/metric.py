@@ -136,8 +136,8 @@ class MetricPolicy:
         goal relaxation radius comes along)."""
         base = self.base.with_goal(goal)
         if self.relax_radius is not None and hasattr(base, "relax_radius"):
-            return self.replace(base=base, relax_radius=base.relax_radius)
-        return self.replace(base=base)
+            return self.replace(base=base, relax_radius=base.relax_radius)  # pyright: ignore[reportAttributeAccessIssue]  (flax.struct.dataclass adds replace at runtime)
+        return self.replace(base=base)  # pyright: ignore[reportAttributeAccessIssue]  (flax.struct.dataclass adds replace at runtime)
 
     def velocity_and_distance(self, x: jax.Array) -> tuple[jax.Array, jax.Array]:
         """(x' (..., 3), f(x) (...)) for x (..., 3); f comes free with the velocity."""
@@ -195,7 +195,7 @@ def make_policy(field: Any, goal, *, config: PolicyConfig | None = None, base: A
         else:
             if not (config.gain > 0 and config.max_speed > 0):
                 raise ValueError(f"gain and max_speed must be > 0, got gain={config.gain}, max_speed={config.max_speed}")
-            base = GoalAttractor(goal, jnp.asarray(config.gain, dtype), config.max_speed * frame_scale)
+            base = GoalAttractor(goal, jnp.asarray(config.gain, dtype), config.max_speed * frame_scale)  # pyright: ignore[reportArgumentType]  (a Python float leaf acts as a scalar array)
     else:
         base = base.with_goal(goal)
     return MetricPolicy(

@@ -176,9 +176,9 @@ def rollout(
     start,
     *,
     steps: int = 500,
-    dt: float = 0.01,
+    dt: float | jax.Array = 0.01,
     integrator: str = "euler",
-    goal_tolerance: float = 1e-2,
+    goal_tolerance: float | jax.Array = 1e-2,
     remat_chunk: int | None = None,
     mesh=None,
 ) -> Rollout:

@@ -40,7 +40,7 @@ class Part:
     """
 
     name: str
-    shape: object
+    shape: fields.Sphere | fields.Box | fields.Capsule | fields.Cylinder
     color: tuple[float, float, float]
 
     def __post_init__(self):

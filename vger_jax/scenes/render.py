@@ -79,7 +79,7 @@ class SceneRenderer:
         o3d = import_open3d()
         shape = np.shape(origins)[:-1]
         rays = np.concatenate([np.reshape(origins, (-1, 3)), np.reshape(directions, (-1, 3))], axis=1)
-        out = self._raycaster.cast_rays(o3d.core.Tensor(rays.astype(np.float32)))
+        out = self._raycaster.cast_rays(o3d.core.Tensor(rays.astype(np.float32)))  # pyright: ignore[reportCallIssue]  (open3d's stubs omit Tensor(ndarray))
         t = out["t_hit"].numpy().astype(np.float64)
         gid = out["geometry_ids"].numpy().astype(np.int64)
         normals = out["primitive_normals"].numpy().astype(np.float64)

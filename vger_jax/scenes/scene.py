@@ -14,6 +14,7 @@ World frame: metres, z up, the floor's top at z = 0. A scene knows
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -94,7 +95,7 @@ class Scene:
     def field(self) -> fields.Union:
         """The exact solid as a distance-field pytree: ``field.signed(x)`` (negative inside)
         and ``field(x) = |signed|`` for x (..., 3) in metres."""
-        return self._field
+        return self._field  # pyright: ignore[reportAttributeAccessIssue]  (set in __post_init__ (frozen dataclass))
 
     def signed_distance(self, points: np.ndarray) -> np.ndarray:
         """Exact signed distance (M,) in metres for world points (M, 3), negative inside."""
@@ -106,7 +107,7 @@ class Scene:
             size = min(_FIELD_CHUNK, max(256, 1 << (len(chunk) - 1).bit_length()))
             padded = np.zeros((size, 3), np.float32)
             padded[: len(chunk)] = chunk
-            out[i : i + len(chunk)] = np.asarray(_signed(self._field, padded))[: len(chunk)]
+            out[i : i + len(chunk)] = np.asarray(_signed(self._field, padded))[: len(chunk)]  # pyright: ignore[reportAttributeAccessIssue]  (set in __post_init__ (frozen dataclass))
         return out
 
     @property
@@ -221,7 +222,7 @@ class NormalizedField:
     world units per normalised unit): ``__call__`` maps (..., 3) normalised points to
     normalised unsigned distances (...,). A uniform scale keeps an exact distance exact."""
 
-    field: object
+    field: Any  # a world distance field (``signed`` too for NormalizedSignedField)
     center: jax.Array
     scale: jax.Array
 

@@ -19,6 +19,8 @@ orbits it (the office, backed by a wall, uses Seva's forward-facing lemniscate i
 
 from __future__ import annotations
 
+# pyright: reportArgumentType=false
+# (the Scene table passes tuples and lists where Scene declares np.ndarray: __post_init__ converts them)
 import functools
 
 from vger_jax.host.cameras import DEFAULT_FOV_DEG

@@ -138,14 +138,16 @@ def run_groups(groups: Sequence[Group], run_group: Callable[..., GroupResult], *
         steps_bar = ProgressBar(f"{desc}: steps", leave=False)
         owned.append(steps_bar)
 
-        def step_progress_fn(group: Group) -> ProgressFn:
+        def steps_bar_for(group: Group) -> ProgressFn:
             steps_bar.reset()
             steps_bar.set_description(f"{desc}: group {group.index} steps")
             return steps_bar
 
+        step_progress_fn = steps_bar_for
+
     def describe(text: str) -> None:
         if hasattr(progress_fn, "set_description"):
-            progress_fn.set_description(f"{desc} ({text})")
+            progress_fn.set_description(f"{desc} ({text})")  # pyright: ignore[reportOptionalMemberAccess]  (hasattr ruled out None)
 
     total = len(groups)
     out: list[GroupResult] = []

@@ -364,7 +364,7 @@ def run_policy_group(group: Group, problem: PolicyProblem, *, sweep_fn=None,
     configs = [group.configs[i] for i in valid]
     inputs = policy_inputs(problem, configs)
     settings = configs[0].rollout
-    extra = {} if progress_fn is None else {"progress_fn": progress_fn}
+    extra: dict[str, Any] = {} if progress_fn is None else {"progress_fn": progress_fn}
     fn = (sweep_fn or policy_sweep_function)(settings.steps, settings.integrator, **extra)
     raw, compile_s, run_s = timed_call(fn, problem.field, inputs)
     results: list[RunResult | None] = [None] * len(group.runs)
@@ -375,5 +375,5 @@ def run_policy_group(group: Group, problem: PolicyProblem, *, sweep_fn=None,
             results[i] = RunResult(FAILED, err, {m: None for m in POLICY_METRICS})
     info = {"steps": settings.steps, "integrator": settings.integrator, "configurations_vmapped": len(configs),
             "starts_per_configuration": int(inputs.starts.shape[1])}
-    return GroupResult(group.index, group.key, [r.index for r in group.runs], results,
+    return GroupResult(group.index, group.key, [r.index for r in group.runs], results,  # pyright: ignore[reportArgumentType]  (every slot is filled above)
                        compile_s=compile_s, run_s=run_s, info=info)

@@ -32,7 +32,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
-from scipy.spatial import cKDTree
+from scipy.spatial import cKDTree  # pyright: ignore[reportAttributeAccessIssue]  (compiled; pyright cannot see it)
 
 from vger_jax import progress
 from vger_jax.cloud import PointCloud
@@ -223,7 +223,7 @@ def make_udf_train(template: UDFConfig, *, eval_batch: int = 4096, progress_fn: 
     """
     total = template.total_steps
     boundaries = template.lr_boundaries
-    sampling = dict(surface_batch=template.surface_batch, steps_per_epoch=template.steps_per_epoch,
+    sampling: dict[str, Any] = dict(surface_batch=template.surface_batch, steps_per_epoch=template.steps_per_epoch,
                     queries_per_point=template.queries_per_point, far_fraction=template.far_fraction)
 
     def train(inputs: UDFSweepInputs) -> dict:
@@ -310,7 +310,7 @@ def run_udf_group(group: Group, cloud: PointCloud, held_out: HeldOut, *, sweep_f
     valid = group.valid
     configs = [group.configs[i] for i in valid]
     inputs, report = udf_inputs(cloud, configs, held_out)
-    extra = {} if progress_fn is None else {"progress_fn": progress_fn}
+    extra: dict[str, Any] = {} if progress_fn is None else {"progress_fn": progress_fn}
     fn = (sweep_fn or udf_sweep_function)(configs[0], eval_batch=held_out.batch, **extra)
     raw, compile_s, run_s = timed_call(fn, inputs)
     results: list[RunResult | None] = [None] * len(group.runs)
@@ -322,5 +322,5 @@ def run_udf_group(group: Group, cloud: PointCloud, held_out: HeldOut, *, sweep_f
             results[i] = RunResult(FAILED, err, dict(empty))
     report["steps"] = configs[0].total_steps
     report["configurations_vmapped"] = len(configs)
-    return GroupResult(group.index, group.key, [r.index for r in group.runs], results,
+    return GroupResult(group.index, group.key, [r.index for r in group.runs], results,  # pyright: ignore[reportArgumentType]  (every slot is filled above)
                        compile_s=compile_s, run_s=run_s, info=report)

@@ -7,10 +7,12 @@ The reference is the point set itself (scipy cKDTree, float64).
 
 from __future__ import annotations
 
+from typing import Any
+
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy.spatial import cKDTree
+from scipy.spatial import cKDTree  # pyright: ignore[reportAttributeAccessIssue]  (compiled; pyright cannot see it)
 
 from vger_jax.udf.model import UDF
 
@@ -47,7 +49,7 @@ def _error_stats(err: np.ndarray) -> dict:
 def _query_report(f, g, q, tree: cKDTree, points: np.ndarray) -> dict:
     d, idx = tree.query(q.astype(np.float64), k=1, workers=-1)
     err = np.abs(f.astype(np.float64) - d)
-    report = {"all": _error_stats(err)}
+    report: dict[str, Any] = {"all": _error_stats(err)}
     report["bands"] = {name: _error_stats(err[(d >= lo) & (d < hi)]) for name, lo, hi in BANDS}
     gnorm = np.linalg.norm(g.astype(np.float64), axis=-1)
     report["eikonal_abs"] = float(np.mean(np.abs(gnorm - 1.0)))

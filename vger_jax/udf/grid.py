@@ -34,7 +34,7 @@ import math
 import jax
 import jax.numpy as jnp
 import numpy as np
-from scipy.spatial import cKDTree
+from scipy.spatial import cKDTree  # pyright: ignore[reportAttributeAccessIssue]  (compiled; pyright cannot see it)
 
 from vger_jax.numerics import safe_norm
 
@@ -80,7 +80,7 @@ def distance_grid(points_n: np.ndarray, resolution: int, half_width: float, *, e
     seed = np.isfinite(d_seed)
     nearest_seed = ndimage.distance_transform_edt(~seed.reshape(g, g, g), return_distances=False,
                                                   return_indices=True)
-    flat = np.ravel_multi_index(tuple(nearest_seed.reshape(3, -1)), (g, g, g))
+    flat = np.ravel_multi_index(tuple(nearest_seed.reshape(3, -1)), (g, g, g))  # pyright: ignore[reportAttributeAccessIssue,reportOptionalMemberAccess]  (return_distances=False: an index array)
     out = np.linalg.norm(nodes - pts[i_seed[flat]], axis=1)  # upper bound everywhere
     out[seed] = d_seed[seed]
     # Exact where it matters; the known upper bound keeps each query's search ball small.

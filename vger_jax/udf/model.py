@@ -16,6 +16,7 @@ from __future__ import annotations
 import hashlib
 import json
 from pathlib import Path
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -41,7 +42,7 @@ class UDFFormatError(ValueError):
 
 @struct.dataclass
 class UDF:
-    params: dict  # flax SIREN parameters
+    params: Any  # flax SIREN parameters (a nested dict or FrozenDict)
     center: jax.Array  # (3,) normalisation centre, user units
     scale: jax.Array  # () normalisation scale: x_n = (x − center) / scale
     config: UDFConfig = struct.field(pytree_node=False)
@@ -56,14 +57,14 @@ class UDF:
         SIREN, blended with the distance grid when there is one."""
         f = self.module.apply({"params": self.params}, xn)
         if self.grid is None:
-            return f
+            return f  # pyright: ignore[reportReturnType]  (flax's apply returns the output alone without mutable)
         c = self.config
-        return blend_with_grid(f, xn, self.grid, half_width=c.grid_half_width, inner=c.blend_inner,
+        return blend_with_grid(f, xn, self.grid, half_width=c.grid_half_width, inner=c.blend_inner,  # pyright: ignore[reportArgumentType]  (flax's apply returns the output alone without mutable)
                                outer=c.blend_outer, guard=c.grid_guard)
 
     def network(self, xn: jax.Array) -> jax.Array:
         """The SIREN alone (no grid), normalised units at normalised points (..., 3)."""
-        return self.module.apply({"params": self.params}, xn)
+        return self.module.apply({"params": self.params}, xn)  # pyright: ignore[reportReturnType]  (flax's apply returns the output alone without mutable)
 
     def __call__(self, x: jax.Array) -> jax.Array:
         """Unsigned distance (...) at points x (..., 3), both in the cloud's own units."""

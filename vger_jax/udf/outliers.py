@@ -10,7 +10,7 @@ cloud's median nearest-neighbour spacing.
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
+from scipy.spatial import cKDTree  # pyright: ignore[reportAttributeAccessIssue]  (compiled; pyright cannot see it)
 
 
 def sparse_point_mask(points: np.ndarray, factor: float, min_neighbors: int = 3, workers: int = -1) -> np.ndarray:

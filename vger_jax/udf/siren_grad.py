@@ -51,7 +51,7 @@ def _cos_reduced(r: jax.Array) -> jax.Array:
     p = _C[-1]
     for c in reversed(_C[:-1]):
         p = p * r2 + c
-    return p
+    return p  # pyright: ignore[reportReturnType]  (r is an array, so p is one)
 
 
 @jax.custom_jvp

@@ -17,7 +17,7 @@ import time
 import warnings
 from collections.abc import Callable
 from pathlib import Path
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -49,7 +49,7 @@ class RunMismatchError(ValueError):
 
 class TrainState(struct.PyTreeNode):
     step: jax.Array  # () int32, steps taken
-    params: dict
+    params: Any  # flax parameters (a nested dict or FrozenDict)
     opt_state: optax.OptState
 
 
@@ -75,7 +75,7 @@ def udf_loss(params, module: Siren, config: UDFConfig, surface: jax.Array, queri
     f_surface = f(surface)
     f_q, grad_q = jax.vmap(jax.value_and_grad(f))(queries)
     l_fit = jnp.mean((f_q - targets) ** 2)
-    l_surf = jnp.mean(jnp.abs(f_surface))
+    l_surf = jnp.mean(jnp.abs(f_surface))  # pyright: ignore[reportArgumentType]  (flax's apply returns the output alone without mutable)
     # safe_norm: the gradient of |∇f| stays finite where ∇f vanishes (PAPER_NOTES §5).
     l_eik = jnp.mean((safe_norm(grad_q) - 1.0) ** 2)
     loss = l_fit + config.alpha_surf * l_surf + config.alpha_eik * l_eik

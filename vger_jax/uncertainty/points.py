@@ -203,7 +203,7 @@ def prepare_uncertain_cloud(
     points, u = _check_u(points, u, source or "prepare_uncertain_cloud")
     cloud = PointCloud(points=points, confidence=1.0 - u, source=source)
     prepared, similarity, report = prepare_cloud(cloud, n_points=n_points, method=method, seed=seed)
-    u_out = np.clip(1.0 - prepared.confidence.astype(np.float64), 0.0, 1.0).astype(np.float32)
+    u_out = np.clip(1.0 - prepared.confidence.astype(np.float64), 0.0, 1.0).astype(np.float32)  # pyright: ignore[reportOptionalMemberAccess]  (the cloud was built with a confidence)
     return np.asarray(prepared.points), u_out, similarity, report
 
 

@@ -366,7 +366,7 @@ def isosurface(volume: np.ndarray, axes, level: float) -> tuple[np.ndarray, np.n
     if not (np.nanmin(volume) < level < np.nanmax(volume)):
         return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32)
     # open3d indexes the volume [z, y, x] and puts voxel [k, j, i] at (i, j, k).
-    tensor = o3d.core.Tensor(np.ascontiguousarray(volume.transpose(2, 1, 0)))
+    tensor = o3d.core.Tensor(np.ascontiguousarray(volume.transpose(2, 1, 0)))  # pyright: ignore[reportCallIssue]  (open3d's stubs omit Tensor(ndarray))
     mesh = o3d.t.geometry.TriangleMesh.create_isosurfaces(tensor, [float(level)])
     if "positions" not in mesh.vertex or len(mesh.vertex.positions) == 0:
         return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32)

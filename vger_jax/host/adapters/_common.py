@@ -69,7 +69,7 @@ def use_local_files_only() -> None:
     os.environ["TRANSFORMERS_OFFLINE"] = "1"
     hub = sys.modules.get("huggingface_hub.constants")
     if hub is not None and hasattr(hub, "HF_HUB_OFFLINE"):
-        hub.HF_HUB_OFFLINE = True
+        hub.HF_HUB_OFFLINE = True  # pyright: ignore[reportAttributeAccessIssue]  (a module attribute that huggingface_hub defines)
 
 
 def resolve_weights(

@@ -152,7 +152,7 @@ def read_hub_config(folder: str | os.PathLike) -> dict:
             raise ValueError(f"{path}: a metric model needs max_depth > 0 (20 indoor, 80 outdoor), got {max_depth!r}")
         max_depth = float(max_depth)
     backbone = config.get("backbone_config") or {}
-    return {"kind": kind, "max_depth": max_depth, "encoder": HUB_ENCODERS.get(backbone.get("hidden_size")),
+    return {"kind": kind, "max_depth": max_depth, "encoder": HUB_ENCODERS.get(backbone.get("hidden_size")),  # pyright: ignore[reportArgumentType]  (get(None) gives None, as meant)
             "patch_size": int(config.get("patch_size", 14))}
 
 
@@ -515,11 +515,11 @@ class DepthAnythingV2Reconstructor:
         is_metric = "max_depth" in inspect.signature(dpt.DepthAnythingV2.__init__).parameters
         if is_metric != (self.kind == "metric"):
             raise MissingPackageError(
-                f"the importable depth_anything_v2 ({Path(dpt.__file__).parent}) is the "
+                f"the importable depth_anything_v2 ({Path(dpt.__file__).parent}) is the "  # pyright: ignore[reportArgumentType]  (a package module has a __file__)
                 f"{'metric' if is_metric else 'relative'} one but the checkpoint is {self.kind}; pass "
                 f"repo=<clone> (the adapter then imports from <clone>{'/metric_depth' if self.kind == 'metric' else ''})"
             )
-        config = dict(DEPTH_ANYTHING_CONFIGS[self.encoder])
+        config = dict(DEPTH_ANYTHING_CONFIGS[self.encoder])  # pyright: ignore[reportArgumentType]  (__init__ resolved the encoder from the file name or hub config)
         if self.kind == "metric":
             config["max_depth"] = self.max_depth
         with torch.device(self.device):

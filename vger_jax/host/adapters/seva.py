@@ -186,8 +186,8 @@ def make_gradio_stand_in() -> types.ModuleType:
     """A module named ``gradio`` holding only ``Progress`` (``_GradioProgressStandIn``),
     marked ``__vger_stand_in__ = True``."""
     module = types.ModuleType("gradio", "vger_jax stand-in for gradio while seva imports (no GUI)")
-    module.Progress = _GradioProgressStandIn
-    module.__vger_stand_in__ = True
+    module.Progress = _GradioProgressStandIn  # pyright: ignore[reportAttributeAccessIssue]  (attributes of a stand-in module)
+    module.__vger_stand_in__ = True  # pyright: ignore[reportAttributeAccessIssue]  (attributes of a stand-in module)
     return module
 
 
@@ -212,7 +212,7 @@ def gradio_stand_in():
         if previous is _MISSING:
             sys.modules.pop("gradio", None)
         else:
-            sys.modules["gradio"] = previous
+            sys.modules["gradio"] = previous  # pyright: ignore[reportArgumentType]  (a module once _MISSING is ruled out)
 
 
 _MISSING = object()
