@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import tyro
 
@@ -47,7 +47,7 @@ def fit(
     """
     from vger_jax.commands.fit import fit_command, summarize_fit
 
-    overrides = {k: v for k, v in dict(n_points=n_points, confidence_percentile=confidence_percentile,
+    overrides: dict[str, Any] = {k: v for k, v in dict(n_points=n_points, confidence_percentile=confidence_percentile,
                                        confidence_threshold=confidence_threshold,
                                        far_fraction=far_fraction).items() if v is not None}
     metrics = fit_command(cloud, out, preset=preset, steps=steps, seed=seed, nn_backend=nn_backend, **overrides)

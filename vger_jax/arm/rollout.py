@@ -227,7 +227,7 @@ def _rollout_one(arm: Arm, controller: ArmController, q0, dt, goal_tolerance, cl
         if record_spheres:
             out["spheres"] = kin.sphere_positions
         if dynamics:
-            out["tracking"], out["velocity_tracking"] = errors
+            out["tracking"], out["velocity_tracking"] = errors  # pyright: ignore[reportGeneralTypeIssues]  (with dynamics, advance returns both errors)
         return (new_state, reached, min_sphere, min_ee, min_clear), out
 
     inf = jnp.asarray(jnp.inf, q0.dtype)

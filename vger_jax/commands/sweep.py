@@ -205,7 +205,7 @@ def plan_policy_sweep(grid: dict, seeds: int, *, seed: int = 0, udf_dir=None, sc
         problem = udf_problem(udf_dir, goal=goal, n_starts=starts, min_start_clearance=min_start_clearance)
         identity = {"udf_dir": str(udf_dir), "udf_json_sha256": _file_sha256(layout.FitFolder(udf_dir).udf_meta)}
     else:
-        problem = scene_problem(scene, goal=goal, n_starts=starts, min_start_clearance=min_start_clearance)
+        problem = scene_problem(scene, goal=goal, n_starts=starts, min_start_clearance=min_start_clearance)  # pyright: ignore[reportArgumentType]  (exactly one of udf_dir or scene, checked above)
         identity = {"scene": scene}
     data = {**identity, **problem.describe()}
     spec = {"kind": "policy", "grid": grid, "seeds": seed_list(seeds, seed), "data": data}

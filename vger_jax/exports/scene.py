@@ -187,6 +187,6 @@ def export_viser_scene(run_dir: str | os.PathLike, path: str | os.PathLike | Non
         quiet.__exit__(None, None, None)
     atomic_write_bytes(path, blob)
     if html_path is not None:
-        atomic_write_text(html_path, page)
+        atomic_write_text(html_path, page)  # pyright: ignore[reportArgumentType]  (page is made when html_path is)
     return {"viser": str(path), "html": None if html_path is None else str(html_path), "parts": data.parts(),
             "frames": n, "bytes": len(blob), "synthetic": data.synthetic}

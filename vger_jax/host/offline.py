@@ -17,6 +17,7 @@ DepthAnything-V2.
 from __future__ import annotations
 
 import dataclasses
+from typing import Any
 
 import numpy as np
 from scipy import ndimage
@@ -80,7 +81,7 @@ class RenderedVideo:
     has no effect.
     """
 
-    scene: object
+    scene: Any  # a vger_jax.scenes.Scene (host does not import scenes)
 
     def generate(self, image: np.ndarray, trajectory: Cameras, seed: int = 0) -> Video:
         image = _check_image(image, trajectory)
@@ -135,7 +136,7 @@ class DepthFusion:
     Raises ValueError when no frame sees any of the scene.
     """
 
-    scene: object
+    scene: Any  # a vger_jax.scenes.Scene (host does not import scenes)
     depth_noise_std: float = 0.0
     seed: int = 0
     edge_relative_jump: float = 0.05
@@ -206,7 +207,7 @@ class SingleViewDepth:
     nothing of the scene.
     """
 
-    scene: object
+    scene: Any  # a vger_jax.scenes.Scene (host does not import scenes)
     blur_sigma: float = 0.01
     depth_scale: float = 1.0
     depth_shift: float = 0.0

@@ -67,8 +67,8 @@ def make_reconstructor(name: str, settings: RunSettings):
 def real_backends(settings: RunSettings) -> list[str]:
     """The real (model-backed) backends the run uses."""
     names = [settings.video] if VIDEO_BACKENDS[settings.video] == "real" else []
-    return names + [n for n in (settings.fusion, settings.single_view)
-                    if {**FUSION_BACKENDS, **SINGLE_VIEW_BACKENDS}.get(n) == "real"]
+    return names + [n for n in (settings.fusion, settings.single_view)  # pyright: ignore[reportReturnType]  (__post_init__ replaces a None single_view by a name)
+                    if {**FUSION_BACKENDS, **SINGLE_VIEW_BACKENDS}.get(n) == "real"]  # pyright: ignore[reportArgumentType]  (__post_init__ replaces a None single_view by a name)
 
 
 def check_real_backends(settings: RunSettings) -> None:

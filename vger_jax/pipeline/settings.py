@@ -11,7 +11,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import typing
-from typing import Annotated, Any, Literal
+from typing import TYPE_CHECKING, Annotated, Any, Literal
 
 import tyro
 
@@ -35,8 +35,11 @@ SINGLE_VIEW_BACKENDS = {"single-view-depth": "synthetic", "depth-anything": "rea
 VideoBackend = Literal["rendered", "seva"]
 FusionBackend = Literal["depth-fusion", "single-view-depth", "dust3r", "vggt", "depth-anything"]
 SingleViewBackend = Literal["single-view-depth", "depth-anything", "none"]
-SceneName = Literal[SCENE_NAMES]  # type: ignore[valid-type]
-CameraPreset = Literal[CAMERA_PRESETS]  # type: ignore[valid-type]
+if TYPE_CHECKING:  # a Literal built from a tuple is a runtime type (tyro reads it), not a static one
+    SceneName = CameraPreset = str
+else:
+    SceneName = Literal[SCENE_NAMES]
+    CameraPreset = Literal[CAMERA_PRESETS]
 UDFPreset = Literal["quick", "paper"]
 RUN_PRESETS = ("quick", "paper", "smoke")
 # Images smaller than this (shorter side, pixels) are too small for any of the models.
@@ -113,7 +116,7 @@ class RunSettings:
         if self.single_view not in SINGLE_VIEW_BACKENDS:
             errors.append(f"unknown single-view backend {self.single_view!r}; choose one of {sorted(SINGLE_VIEW_BACKENDS)}")
         backends = {**VIDEO_BACKENDS, **FUSION_BACKENDS, **SINGLE_VIEW_BACKENDS}
-        synthetic = [b for b in (self.video, self.fusion, self.single_view) if backends.get(b) == "synthetic"]
+        synthetic = [b for b in (self.video, self.fusion, self.single_view) if backends.get(b) == "synthetic"]  # pyright: ignore[reportArgumentType]  (__post_init__ replaces a None single_view by a name)
         if self.scene is None and synthetic:
             errors.append(f"the synthetic backend(s) {synthetic} render a known scene: pass --scene "
                           "(one of the synthetic scenes, e.g. table)")

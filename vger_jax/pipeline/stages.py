@@ -245,7 +245,7 @@ def single_view_stage(settings: RunSettings, video, folder: CloudFolder):
     """The single-view baseline: the backend's cloud of frame 0 alone. Writes cloud.ply and single_view.json."""
     first = dataclasses.replace(video, frames=video.frames[:1],
                                 cameras=None if video.cameras is None else video.cameras[:1], frame_numbers=None)
-    recon = make_reconstructor(settings.single_view, settings).reconstruct(first)
+    recon = make_reconstructor(settings.single_view, settings).reconstruct(first)  # pyright: ignore[reportArgumentType]  (__post_init__ replaces a None single_view by a name)
     save_cloud(folder.cloud, recon.to_point_cloud(), comments=(f"vger_jax single-view baseline: {recon.source}",))
     info = {"source": recon.source, "synthetic": bool(recon.synthetic), "n_points": len(recon)}
     atomic_write_json(folder.single_view_info, info)
@@ -280,7 +280,7 @@ def udf_stage(settings: RunSettings, cloud: FilteredCloud, folder: FitFolder, *,
 
 def load_fitted_field(folder: FitFolder) -> FittedField:
     udf, points = load_udf_and_points(folder.root)
-    return FittedField(udf=udf, points=points)
+    return FittedField(udf=udf, points=points)  # pyright: ignore[reportArgumentType]  (udf_stage saves the training points with the UDF)
 
 
 # --------------------------------------------------------------------------- goal, rollout
@@ -333,6 +333,7 @@ def policy_field(settings: RunSettings, fitted: FittedField, cloud: FilteredClou
     radius = settings.rollout.uncertainty_radius
     if not radius:
         return fitted.udf
+    assert cloud is not None  # the run passes the cloud whenever the radius is > 0
 
     return uncertainty_aware_field(fitted.udf, cloud.cloud.points, cloud.uncertainty,
                                    UncertaintyConfig(radius=float(radius)), scale=float(fitted.udf.scale))
@@ -382,7 +383,9 @@ def rollout_stage(settings: RunSettings, fitted: FittedField, cloud: FilteredClo
 
 def arm_placement(settings: RunSettings, goal: np.ndarray) -> tuple[np.ndarray, float]:
     """The arm's base position (3,) m and yaw (rad): ``place_base`` on the scene's exact geometry."""
-    placed = place_base(load_arm(settings.arm.model), scene_of(settings).field, goal)
+    scene = scene_of(settings)
+    assert scene is not None  # RunSettings refuses --arm without a synthetic --scene
+    placed = place_base(load_arm(settings.arm.model), scene.field, goal)
     rotation = np.asarray(placed.base_rotation)
     return np.asarray(placed.base_position, np.float64), float(np.arctan2(rotation[1, 0], rotation[0, 0]))
 

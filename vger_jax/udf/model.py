@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from pathlib import Path
 from typing import Any
 
@@ -103,7 +104,7 @@ class UDF:
         return directory
 
     @classmethod
-    def load(cls, directory: str | Path) -> UDF:
+    def load(cls, directory: str | os.PathLike) -> UDF:
         directory = Path(directory)
         meta_path, params_path = directory / META_FILE, directory / PARAMS_FILE
         if not meta_path.is_file():

@@ -106,7 +106,7 @@ def read_animation(path: str | os.PathLike) -> np.ndarray:
 
     reader = imageio.get_reader(path, format="FFMPEG")
     try:
-        return np.stack([np.asarray(f)[..., :3] for f in reader])
+        return np.stack([np.asarray(f)[..., :3] for f in reader])  # pyright: ignore[reportGeneralTypeIssues]  (a reader iterates its frames)
     finally:
         reader.close()
 
@@ -121,14 +121,14 @@ def frame_indices(n_times: int, n_frames: int) -> np.ndarray:
 # --------------------------------------------------------------------------- drawing
 
 
-def _figure(size: tuple[int, int], dpi: int = 100):
+def _figure(size: tuple[int, int], dpi: int = 100) -> tuple[Any, Any]:  # (Figure, Axes3D): the stubs know no 3-D axes
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     width, height = size
     fig = Figure(figsize=(width / dpi, height / dpi), dpi=dpi)
     FigureCanvasAgg(fig)
-    ax = fig.add_axes([0.0, 0.0, 1.0, 0.93], projection="3d")
+    ax = fig.add_axes((0.0, 0.0, 1.0, 0.93), projection="3d")
     return fig, ax
 
 
@@ -137,7 +137,7 @@ def _grab(fig) -> np.ndarray:
     return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
 
 
-def _box(ax, chunks: Sequence[np.ndarray], pad: float = 0.05) -> float:
+def _box(ax, chunks: Sequence[np.ndarray | None], pad: float = 0.05) -> float:
     every = np.concatenate([np.asarray(c, np.float64).reshape(-1, 3) for c in chunks if c is not None and np.size(c)])
     every = every[np.all(np.isfinite(every), axis=1)]
     lo, hi = every.min(0), every.max(0)
@@ -261,7 +261,7 @@ def arm_frames(centres: np.ndarray, radii: np.ndarray, clearance: np.ndarray, *,
                          alpha=0.85, edgecolors="k", linewidths=0.3, depthshade=False)
     capsules = []
     if segments is not None:
-        widths = np.maximum(2.0 * segment_radii / span * width_points, 1.0)
+        widths = np.maximum(2.0 * segment_radii / span * width_points, 1.0)  # pyright: ignore[reportOperatorIssue]  (segment_radii comes with segments)
         capsules = [ax.plot([], [], [], color="#9a9aa6", lw=w, solid_capstyle="round", alpha=0.6)[0] for w in widths]
     trace = ax.plot([], [], [], color="#1e5ae6", lw=1.2)[0] if ee_path is not None else None
     from matplotlib.cm import ScalarMappable
@@ -276,7 +276,7 @@ def arm_frames(centres: np.ndarray, radii: np.ndarray, clearance: np.ndarray, *,
         for line, (a, b) in zip(capsules, segments[t] if segments is not None else []):
             line.set_data_3d([a[0], b[0]], [a[1], b[1]], [a[2], b[2]])
         if trace is not None:
-            trace.set_data_3d(ee_path[: t + 1, 0], ee_path[: t + 1, 1], ee_path[: t + 1, 2])
+            trace.set_data_3d(ee_path[: t + 1, 0], ee_path[: t + 1, 1], ee_path[: t + 1, 2])  # pyright: ignore[reportOptionalSubscript]  (trace exists only with an ee_path)
         clock = f"t = {t * dt:.2f} s" if dt is not None else f"step {t}/{n_t - 1}"
         low = np.nanmin(clearance[t])
         text.set_text(f"{title}  {clock}  min clearance {low * 100:.1f} cm" if title else

@@ -99,7 +99,7 @@ def arm_path_figure(
         pts = pts[inside]
         if len(pts) > 4000:
             pts = pts[np.random.default_rng(0).choice(len(pts), 4000, replace=False)]
-        ax3.scatter(pts[:, 0], pts[:, 1], pts[:, 2], s=1, c="0.5", alpha=0.3, depthshade=False)
+        ax3.scatter(pts[:, 0], pts[:, 1], pts[:, 2], s=1, c="0.5", alpha=0.3, depthshade=False)  # pyright: ignore[reportArgumentType]  (a 3-D axes; the stubs type it as 2-D)
     cmap = colormaps["Blues"]
     instants = np.unique(np.linspace(0, steps, max(snapshots, 2)).round().astype(int))
     for rank, t in enumerate(instants):
@@ -108,7 +108,7 @@ def arm_path_figure(
         ax3.plot(skeleton[:, 0], skeleton[:, 1], skeleton[:, 2], "-o", color=color, lw=2.5, ms=3)
     span = float(np.max(hi - lo))
     last = sphere_paths[-1]
-    ax3.scatter(last[:, 0], last[:, 1], last[:, 2], s=_sphere_marker_sizes(ax3, np.asarray(sphere_radius), span),
+    ax3.scatter(last[:, 0], last[:, 1], last[:, 2], s=_sphere_marker_sizes(ax3, np.asarray(sphere_radius), span),  # pyright: ignore[reportArgumentType]  (a 3-D axes; the stubs type it as 2-D)
                 color="tab:orange", alpha=0.25, edgecolor="tab:orange", depthshade=False)
     ax3.plot(ee_path[:, 0], ee_path[:, 1], ee_path[:, 2], color="tab:green", lw=1.6, label="end effector")
     if task_path is not None:

@@ -91,7 +91,7 @@ def rollout_figure(
         pts = np.asarray(points)
         if len(pts) > max_points:
             pts = pts[np.random.default_rng(0).choice(len(pts), max_points, replace=False)]
-        ax3.scatter(pts[:, 0], pts[:, 1], pts[:, 2], s=1, c="0.55", alpha=0.35, depthshade=False)
+        ax3.scatter(pts[:, 0], pts[:, 1], pts[:, 2], s=1, c="0.55", alpha=0.35, depthshade=False)  # pyright: ignore[reportArgumentType]  (a 3-D axes; the stubs type it as 2-D)
     colors = _colors(len(trajectories))
     for traj, color in zip(trajectories, colors):
         ax3.plot(traj[:, 0], traj[:, 1], traj[:, 2], color=color, lw=1.2)

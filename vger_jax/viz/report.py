@@ -47,7 +47,7 @@ def uncertainty_figure(points: np.ndarray, u: np.ndarray, note: str, max_points:
         points, u = points[pick], u[pick]
     fig = Figure(figsize=(9.0, 4.2))
     ax = fig.add_subplot(1, 2, 1, projection="3d")
-    sc = ax.scatter(*points.T, c=u, s=0.5, cmap="viridis", vmin=0.0, vmax=1.0, depthshade=False, linewidths=0)
+    sc = ax.scatter(*points.T, c=u, s=0.5, cmap="viridis", vmin=0.0, vmax=1.0, depthshade=False, linewidths=0)  # pyright: ignore[reportArgumentType]  (a 3-D axes; the stubs type it as 2-D)
     fig.colorbar(sc, ax=ax, shrink=0.7, label="u")
     ax.set_title("cloud coloured by uncertainty u", fontsize=9)
     ax.tick_params(labelsize=6)

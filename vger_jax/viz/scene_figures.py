@@ -36,7 +36,7 @@ def input_view_figure(image: np.ndarray, title: str, note: str = SYNTHETIC_NOTE)
     return fig
 
 
-def frames_figure(frames: np.ndarray, frame_numbers: Sequence[int], title: str, columns: int = 5,
+def frames_figure(frames: np.ndarray, frame_numbers: Sequence[int] | np.ndarray, title: str, columns: int = 5,
                   note: str = f"{SYNTHETIC_NOTE}: rendered frames", highlight: Sequence[int] = ()) -> Figure:
     """A grid of video frames (K, H, W, 3) uint8, each labelled with its frame number; frames
     whose number is in ``highlight`` get a red border (e.g. the K given to the reconstructor)."""
@@ -107,7 +107,7 @@ def clouds_figure(
         ax = fig.add_subplot(1, n, i + 1, projection="3d")
         pts, col = _subsample(np.asarray(points), colors, max_points, rng)
         c = "0.3" if col is None else np.asarray(col, np.float64) / 255.0
-        ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], c=c, s=0.4, depthshade=False, linewidths=0)
+        ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], c=c, s=0.4, depthshade=False, linewidths=0)  # pyright: ignore[reportArgumentType]  (a 3-D axes; the stubs type it as 2-D)
         ax.view_init(elev=elevation, azim=azimuth)
         _set_box(ax, lo, hi)
         ax.set_title(f"{label}\n{len(points)} points", fontsize=8)
@@ -138,7 +138,7 @@ def trajectories_figure(
     for i, (label, (points, trajectories)) in enumerate(panels.items()):
         ax = fig.add_subplot(1, n, i + 1, projection="3d")
         pts, _ = _subsample(np.asarray(points), None, max_points, rng)
-        ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], c="0.55", s=0.3, alpha=0.35, depthshade=False, linewidths=0)
+        ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], c="0.55", s=0.3, alpha=0.35, depthshade=False, linewidths=0)  # pyright: ignore[reportArgumentType]  (a 3-D axes; the stubs type it as 2-D)
         for b in range(len(trajectories)):
             color = _TRAJECTORY_COLORS[b % len(_TRAJECTORY_COLORS)]
             ax.plot(*np.asarray(exact[b]).T, color="k", lw=0.8, ls="--")

@@ -553,7 +553,7 @@ class _Page:
             center["xyz".index(axis)] = state["position"]
             from viser import transforms
 
-            self.slice = scene.add_image("/udf/slice", rgb, render_width=float(hi[u] - lo[u]),
+            self.slice = scene.add_image("/udf/slice", rgb, render_width=float(hi[u] - lo[u]),  # pyright: ignore[reportAttributeAccessIssue]  (set by the slice's draw callback)
                                          render_height=float(hi[v] - lo[v]), format="png",
                                          wxyz=transforms.SO3.from_matrix(rotation).wxyz, position=tuple(center),
                                          visible=slice_box.value)
@@ -580,7 +580,7 @@ class _Page:
 
         @slice_box.on_update
         def _(event):
-            self.slice.visible = event.target.value
+            self.slice.visible = event.target.value  # pyright: ignore[reportAttributeAccessIssue]  (set by the slice's draw callback)
 
         @level.on_update
         def _(event):
@@ -605,6 +605,7 @@ class _Page:
 
     def _rollout(self):
         scene, gui, r = self.server.scene, self.server.gui, self.data.rollout
+        assert r is not None  # called only when the run folder has rollouts
         segments, colors = _trajectory_segments(r)
         marker = 0.01 * self.extent
         lines = scene.add_line_segments("/rollout/trajectories", segments, colors, thickness=2.0,
@@ -626,9 +627,10 @@ class _Page:
 
     def _arm(self):
         scene, gui, a = self.server.scene, self.server.gui, self.data.arm
+        assert a is not None  # called only when the run folder has arm rollouts
         batch, steps, n_spheres = a.sphere_paths.shape[:3]
         nominal = a.sphere_radius is None
-        radius = np.full(n_spheres, 0.01 * self.extent) if nominal else a.sphere_radius
+        radius: np.ndarray = np.full(n_spheres, 0.01 * self.extent) if nominal else a.sphere_radius  # pyright: ignore[reportAssignmentType]  (nominal: sphere_radius is None)
         state = {"b": 0, "t": 0}
         spheres = [scene.add_icosphere(f"/arm/spheres/{s}", radius=float(radius[s]), color=SPHERE_COLOR,
                                        subdivisions=2, opacity=0.85, position=tuple(a.sphere_paths[0, 0, s]))
@@ -645,7 +647,7 @@ class _Page:
             if a.compare_ee_path is not None:
                 paths["compare"] = scene.add_line_segments("/arm/compare_ee_path", _path_segments(a.compare_ee_path[b]),
                                                            COMPARE_COLOR, thickness=2.0, thickness_units="screen",
-                                                           visible=compare_box.value)
+                                                           visible=compare_box.value)  # pyright: ignore[reportOptionalMemberAccess]  (made when compare_ee_path is)
 
         def place():
             b, t = state["b"], state["t"]
