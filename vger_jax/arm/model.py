@@ -89,8 +89,9 @@ def _convention_problems(m) -> list[str]:
     names = [m.joint(i).name or f"joint {i}" for i in range(n)]
     if n == 0:
         problems.append("it has no joints (vger_jax arms are chains of hinge joints)")
-    not_hinge = [f"{names[i]} ({mujoco.mjtJoint(int(m.jnt_type[i])).name.removeprefix('mjJNT_').lower()})"  # pyright: ignore[reportAttributeAccessIssue]  (mujoco's compiled bindings ship no stubs)
-                 for i in range(n) if m.jnt_type[i] != mujoco.mjtJoint.mjJNT_HINGE]  # pyright: ignore[reportAttributeAccessIssue]  (mujoco's compiled bindings ship no stubs)
+    joint_type = mujoco.mjtJoint  # pyright: ignore[reportAttributeAccessIssue]  (mujoco's compiled bindings ship no stubs)
+    not_hinge = [f"{names[i]} ({joint_type(int(m.jnt_type[i])).name.removeprefix('mjJNT_').lower()})"
+                 for i in range(n) if m.jnt_type[i] != joint_type.mjJNT_HINGE]
     if not_hinge:
         problems.append(f"joints must all be hinges; these are not: {', '.join(not_hinge)}")
     unlimited = [names[i] for i in range(n) if not m.jnt_limited[i]]

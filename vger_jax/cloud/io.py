@@ -296,9 +296,7 @@ def _read_pcd(path: Path):
     o3d = import_open3d()
     # We raise our own error below; open3d's console warnings would only duplicate it.
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-        pcd = o3d.t.io.read_point_cloud(
-            str(path), remove_nan_points=False, remove_infinite_points=False  # pyright: ignore[reportArgumentType]  (open3d's stubs say PathLike; it takes str)
-        )
+        pcd = o3d.t.io.read_point_cloud(str(path), remove_nan_points=False, remove_infinite_points=False)  # pyright: ignore[reportArgumentType]  (open3d's stubs say PathLike; it takes str)
     keys = set(pcd.point)
     got = len(pcd.point["positions"]) if "positions" in keys else 0
     if got != n_points:
@@ -326,9 +324,7 @@ def _write_pcd(path: Path, cloud: PointCloud, ascii: bool, compressed: bool) -> 
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".pcd", dir=path.parent)
     os.close(fd)
     try:
-        ok = o3d.t.io.write_point_cloud(
-            tmp, pcd, write_ascii=ascii, compressed=compressed and not ascii  # pyright: ignore[reportArgumentType]  (open3d's stubs say PathLike; it takes str)
-        )
+        ok = o3d.t.io.write_point_cloud(tmp, pcd, write_ascii=ascii, compressed=compressed and not ascii)  # pyright: ignore[reportArgumentType]  (open3d's stubs say PathLike; it takes str)
         if not ok:
             raise CloudError(f"cannot write point cloud '{path}': open3d's PCD writer failed")
         os.replace(tmp, path)

@@ -68,8 +68,9 @@ def choose_starts(field, points, goal, *, start=None, random_starts: int | None 
         raise ValueError("give exactly one of start or random_starts")
     if start is not None:
         return np.atleast_2d(np.asarray(start, np.float64)), "given"
+    assert random_starts is not None  # exactly one of the two, checked above
     lo, hi = start_box(points, goal)
-    starts = sample_starts(field, int(random_starts), lo, hi, goal=goal, min_clearance=min_start_clearance,  # pyright: ignore[reportArgumentType]  (exactly one of start or random_starts, checked above)
+    starts = sample_starts(field, int(random_starts), lo, hi, goal=goal, min_clearance=min_start_clearance,
                            min_goal_distance=START_GOAL_DISTANCE_TOLERANCES * goal_tolerance, seed=seed)
     return starts, f"random ({random_starts}, seed {seed})"
 

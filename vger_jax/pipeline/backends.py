@@ -33,9 +33,9 @@ def scene_of(settings: RunSettings):
     return None if settings.scene is None else get_scene(settings.scene)
 
 
-def weights_of(settings: RunSettings, backend: str) -> str | None:
+def weights_of(settings: RunSettings, backend: str | None) -> str | None:
     """The local weight path given for ``backend`` (None: its environment variable)."""
-    return dict(settings.weights).get(backend)
+    return None if backend is None else dict(settings.weights).get(backend)
 
 
 def backend_settings(settings: RunSettings, backend: str) -> dict:
@@ -66,9 +66,10 @@ def make_reconstructor(name: str, settings: RunSettings):
 
 def real_backends(settings: RunSettings) -> list[str]:
     """The real (model-backed) backends the run uses."""
+    assert settings.single_view is not None  # __post_init__ replaces a None by a name
     names = [settings.video] if VIDEO_BACKENDS[settings.video] == "real" else []
-    return names + [n for n in (settings.fusion, settings.single_view)  # pyright: ignore[reportReturnType]  (__post_init__ replaces a None single_view by a name)
-                    if {**FUSION_BACKENDS, **SINGLE_VIEW_BACKENDS}.get(n) == "real"]  # pyright: ignore[reportArgumentType]  (__post_init__ replaces a None single_view by a name)
+    return names + [n for n in (settings.fusion, settings.single_view)
+                    if {**FUSION_BACKENDS, **SINGLE_VIEW_BACKENDS}.get(n) == "real"]
 
 
 def check_real_backends(settings: RunSettings) -> None:

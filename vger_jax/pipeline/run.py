@@ -40,7 +40,7 @@ def stage_specs(s: RunSettings, image_sha256: str | None) -> dict[str, dict]:
                            "weights": weights_of(s, s.fusion)},
         "cloud": {"threshold": s.confidence_threshold, "percentile": s.confidence_percentile},
         "single_view": {"backend": s.single_view, "seed": s.seed, "scene": s.scene,
-                        "weights": weights_of(s, s.single_view)},  # pyright: ignore[reportArgumentType]  (__post_init__ replaces a None single_view by a name)
+                        "weights": weights_of(s, s.single_view)},
         "udf": {"config": s.udf.to_dict()},
         "rollout": {"goal": s.goal, "seed": s.seed, "scene": s.scene, "policy": s.to_dict()["policy"],
                     "rollout": s.to_dict()["rollout"]},

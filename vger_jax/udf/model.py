@@ -56,11 +56,11 @@ class UDF:
     def normalized(self, xn: jax.Array) -> jax.Array:
         """The field in the normalised frame: distances (...) at normalised points (..., 3): the
         SIREN, blended with the distance grid when there is one."""
-        f = self.module.apply({"params": self.params}, xn)
+        f: jax.Array = self.module.apply({"params": self.params}, xn)  # pyright: ignore[reportAssignmentType]  (flax's apply returns the output alone without mutable)
         if self.grid is None:
-            return f  # pyright: ignore[reportReturnType]  (flax's apply returns the output alone without mutable)
+            return f
         c = self.config
-        return blend_with_grid(f, xn, self.grid, half_width=c.grid_half_width, inner=c.blend_inner,  # pyright: ignore[reportArgumentType]  (flax's apply returns the output alone without mutable)
+        return blend_with_grid(f, xn, self.grid, half_width=c.grid_half_width, inner=c.blend_inner,
                                outer=c.blend_outer, guard=c.grid_guard)
 
     def network(self, xn: jax.Array) -> jax.Array:

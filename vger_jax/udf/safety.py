@@ -224,9 +224,11 @@ def field_safety(field_n: FieldFn, reference_n: np.ndarray | None = None, *, cen
         n_phantom_candidates=int(phantom_cand.sum()), n_phantom=int(phantom_hit.sum()),
         n_missed_candidates=int(missed_cand.sum()), n_missed=int(missed_hit.sum()),
         worst_under_read=float(d_all[under] - f_all[under]),
-        worst_under_read_at=tuple(float(v) for v in world(q_all[under])), worst_under_read_d=float(d_all[under]),  # pyright: ignore[reportArgumentType]  (world() gives (3,) coordinates)
+        worst_under_read_at=tuple(float(v) for v in world(q_all[under])),  # pyright: ignore[reportArgumentType]  (world() gives (3,) coordinates)
+        worst_under_read_d=float(d_all[under]),
         worst_over_read=float(f_all[over] - d_all[over]),
-        worst_over_read_at=tuple(float(v) for v in world(q_all[over])), worst_over_read_d=float(d_all[over]),  # pyright: ignore[reportArgumentType]  (world() gives (3,) coordinates)
+        worst_over_read_at=tuple(float(v) for v in world(q_all[over])),  # pyright: ignore[reportArgumentType]  (world() gives (3,) coordinates)
+        worst_over_read_d=float(d_all[over]),
         box_mean_abs_error=float(np.mean(np.abs(f_box - d_box))),
         near_mean_abs_error=float(np.mean(np.abs(f_near - d_near))),
         false_points=world(box[false_hit][: th.max_marks]).astype(np.float32),

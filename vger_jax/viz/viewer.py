@@ -465,6 +465,8 @@ def _synthetic_line(data: ViewData) -> str:
 class _Page:
     """Builds the scene and GUI on a server and keeps the handles the callbacks change."""
 
+    slice: Any  # the UDF slice image handle, made by the slice callback (an annotation only)
+
     def __init__(self, server, data: ViewData, resolution: int):
         self.server, self.data = server, data
         self.lo, self.hi = data.bounds()
@@ -553,7 +555,7 @@ class _Page:
             center["xyz".index(axis)] = state["position"]
             from viser import transforms
 
-            self.slice = scene.add_image("/udf/slice", rgb, render_width=float(hi[u] - lo[u]),  # pyright: ignore[reportAttributeAccessIssue]  (set by the slice's draw callback)
+            self.slice = scene.add_image("/udf/slice", rgb, render_width=float(hi[u] - lo[u]),
                                          render_height=float(hi[v] - lo[v]), format="png",
                                          wxyz=transforms.SO3.from_matrix(rotation).wxyz, position=tuple(center),
                                          visible=slice_box.value)
@@ -580,7 +582,7 @@ class _Page:
 
         @slice_box.on_update
         def _(event):
-            self.slice.visible = event.target.value  # pyright: ignore[reportAttributeAccessIssue]  (set by the slice's draw callback)
+            self.slice.visible = event.target.value
 
         @level.on_update
         def _(event):
@@ -645,9 +647,10 @@ class _Page:
             paths["ee"] = scene.add_line_segments("/arm/ee_path", _path_segments(a.ee_path[b]), EE_COLOR,
                                                   thickness=3.0, thickness_units="screen", visible=path_box.value)
             if a.compare_ee_path is not None:
+                assert compare_box is not None  # made when compare_ee_path is
                 paths["compare"] = scene.add_line_segments("/arm/compare_ee_path", _path_segments(a.compare_ee_path[b]),
                                                            COMPARE_COLOR, thickness=2.0, thickness_units="screen",
-                                                           visible=compare_box.value)  # pyright: ignore[reportOptionalMemberAccess]  (made when compare_ee_path is)
+                                                           visible=compare_box.value)
 
         def place():
             b, t = state["b"], state["t"]
