@@ -30,7 +30,8 @@ from __future__ import annotations
 
 import math
 import threading
-from typing import Any, Callable, Mapping
+from collections.abc import Callable, Mapping
+from typing import Any
 
 ProgressFn = Callable[..., None]  # progress_fn(done: int, total: int[, scalars: dict[str, float]])
 
@@ -57,7 +58,7 @@ def _host_call(progress_fn: ProgressFn, total: int, with_scalars: bool):
     def call(done, scalars=None):
         done = int(done)
         if with_scalars:
-            progress_fn(done, total, {k: float(v) for k, v in scalars.items()})
+            progress_fn(done, total, {k: float(v) for k, v in scalars.items()})  # pyright: ignore[reportOptionalMemberAccess]  (with_scalars: the callback passes them)
         else:
             progress_fn(done, total)
 
@@ -265,7 +266,7 @@ class ProgressBar:
         with self._lock:
             self._close()
 
-    def __enter__(self) -> "ProgressBar":
+    def __enter__(self) -> ProgressBar:
         return self
 
     def __exit__(self, *exc) -> None:

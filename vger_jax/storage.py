@@ -12,12 +12,14 @@ import os
 import shutil
 import sys
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import numpy as np
 
 from vger_jax.layout import LOCK_FILE
+
 
 def _umask() -> int:
     mask = os.umask(0)
@@ -68,7 +70,7 @@ def atomic_write_json(path: str | os.PathLike, obj: Any) -> Path:
 def atomic_save_npz(path: str | os.PathLike, **arrays: np.ndarray) -> Path:
     """``np.savez_compressed`` through a temporary file and a rename."""
     buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays)
+    np.savez_compressed(buf, **arrays)  # pyright: ignore[reportArgumentType]  (numpy's stub types **arrays as its keyword options)
     return atomic_write_bytes(path, buf.getvalue())
 
 @contextlib.contextmanager

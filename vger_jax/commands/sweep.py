@@ -22,14 +22,22 @@ import hashlib
 import json
 import platform
 import time
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any
 
 import jax
 
 from vger_jax import layout
 from vger_jax.cloud import default_cloud_path, load_cloud
-from vger_jax.storage import atomic_write_bytes, atomic_write_json, atomic_write_text, holds_files, run_folder_lock, to_json
+from vger_jax.storage import (
+    atomic_write_bytes,
+    atomic_write_json,
+    atomic_write_text,
+    holds_files,
+    run_folder_lock,
+    to_json,
+)
 from vger_jax.sweep.engine import Group, GroupResult
 from vger_jax.sweep.grid import SweepGridError, seed_list
 from vger_jax.sweep.policy import scene_problem, udf_problem
@@ -197,7 +205,7 @@ def plan_policy_sweep(grid: dict, seeds: int, *, seed: int = 0, udf_dir=None, sc
         problem = udf_problem(udf_dir, goal=goal, n_starts=starts, min_start_clearance=min_start_clearance)
         identity = {"udf_dir": str(udf_dir), "udf_json_sha256": _file_sha256(layout.FitFolder(udf_dir).udf_meta)}
     else:
-        problem = scene_problem(scene, goal=goal, n_starts=starts, min_start_clearance=min_start_clearance)
+        problem = scene_problem(scene, goal=goal, n_starts=starts, min_start_clearance=min_start_clearance)  # pyright: ignore[reportArgumentType]  (exactly one of udf_dir or scene, checked above)
         identity = {"scene": scene}
     data = {**identity, **problem.describe()}
     spec = {"kind": "policy", "grid": grid, "seeds": seed_list(seeds, seed), "data": data}

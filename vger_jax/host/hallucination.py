@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from typing import Any
 
 import numpy as np
 from scipy.special import ndtr
@@ -66,7 +67,7 @@ class _NoiseField:
     phase: np.ndarray  # (M,)
 
     @classmethod
-    def draw(cls, rng: np.random.Generator, length_scale: float) -> "_NoiseField":
+    def draw(cls, rng: np.random.Generator, length_scale: float) -> _NoiseField:
         return cls(rng.normal(0.0, 1.0 / length_scale, (_N_FEATURES, 3)), rng.uniform(0.0, 2.0 * np.pi, _N_FEATURES))
 
     def __call__(self, p: np.ndarray) -> np.ndarray:
@@ -83,7 +84,7 @@ class HallucinatingFusion:
     randomness. Lengths in metres, angles in degrees.
     """
 
-    scene: object
+    scene: Any  # a vger_jax.scenes.Scene (host does not import scenes)
     mode: str = "displaced"
     severity: float = 1.0
     seed: int = 0

@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import hashlib
 import json
+import os
 from pathlib import Path
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -41,7 +43,7 @@ class UDFFormatError(ValueError):
 
 @struct.dataclass
 class UDF:
-    params: dict  # flax SIREN parameters
+    params: Any  # flax SIREN parameters (a nested dict or FrozenDict)
     center: jax.Array  # (3,) normalisation centre, user units
     scale: jax.Array  # () normalisation scale: x_n = (x − center) / scale
     config: UDFConfig = struct.field(pytree_node=False)
@@ -54,7 +56,7 @@ class UDF:
     def normalized(self, xn: jax.Array) -> jax.Array:
         """The field in the normalised frame: distances (...) at normalised points (..., 3): the
         SIREN, blended with the distance grid when there is one."""
-        f = self.module.apply({"params": self.params}, xn)
+        f: jax.Array = self.module.apply({"params": self.params}, xn)  # pyright: ignore[reportAssignmentType]  (flax's apply returns the output alone without mutable)
         if self.grid is None:
             return f
         c = self.config
@@ -63,7 +65,7 @@ class UDF:
 
     def network(self, xn: jax.Array) -> jax.Array:
         """The SIREN alone (no grid), normalised units at normalised points (..., 3)."""
-        return self.module.apply({"params": self.params}, xn)
+        return self.module.apply({"params": self.params}, xn)  # pyright: ignore[reportReturnType]  (flax's apply returns the output alone without mutable)
 
     def __call__(self, x: jax.Array) -> jax.Array:
         """Unsigned distance (...) at points x (..., 3), both in the cloud's own units."""
@@ -102,7 +104,7 @@ class UDF:
         return directory
 
     @classmethod
-    def load(cls, directory: str | Path) -> "UDF":
+    def load(cls, directory: str | os.PathLike) -> UDF:
         directory = Path(directory)
         meta_path, params_path = directory / META_FILE, directory / PARAMS_FILE
         if not meta_path.is_file():
@@ -155,7 +157,7 @@ def load_training_points(directory: str | Path) -> np.ndarray:
         return np.asarray(data["points"])
 
 
-def load_udf_and_points(directory: str | Path) -> tuple["UDF", np.ndarray | None]:
+def load_udf_and_points(directory: str | Path) -> tuple[UDF, np.ndarray | None]:
     """(UDF, training points (N, 3) or None when the folder has none) of a ``vger fit`` folder."""
     udf = UDF.load(directory)
     try:

@@ -15,8 +15,9 @@ import hashlib
 import json
 import time
 import warnings
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable, NamedTuple
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -30,8 +31,8 @@ from vger_jax.numerics import safe_norm
 from vger_jax.storage import atomic_save_npz, atomic_write_bytes, atomic_write_json
 from vger_jax.udf.config import UDFConfig
 from vger_jax.udf.grid import distance_grid
-from vger_jax.udf.outliers import sparse_point_mask
 from vger_jax.udf.model import UDF
+from vger_jax.udf.outliers import sparse_point_mask
 from vger_jax.udf.safety import SafetyReport, SafetyThresholds, field_safety
 from vger_jax.udf.sampling import Batches, sample_chunk, stream_keys
 from vger_jax.udf.siren import Siren, init_siren, siren_for
@@ -48,7 +49,7 @@ class RunMismatchError(ValueError):
 
 class TrainState(struct.PyTreeNode):
     step: jax.Array  # () int32, steps taken
-    params: dict
+    params: Any  # flax parameters (a nested dict or FrozenDict)
     opt_state: optax.OptState
 
 
@@ -74,7 +75,7 @@ def udf_loss(params, module: Siren, config: UDFConfig, surface: jax.Array, queri
     f_surface = f(surface)
     f_q, grad_q = jax.vmap(jax.value_and_grad(f))(queries)
     l_fit = jnp.mean((f_q - targets) ** 2)
-    l_surf = jnp.mean(jnp.abs(f_surface))
+    l_surf = jnp.mean(jnp.abs(f_surface))  # pyright: ignore[reportArgumentType]  (flax's apply returns the output alone without mutable)
     # safe_norm: the gradient of |∇f| stays finite where ∇f vanishes (PAPER_NOTES §5).
     l_eik = jnp.mean((safe_norm(grad_q) - 1.0) ** 2)
     loss = l_fit + config.alpha_surf * l_surf + config.alpha_eik * l_eik

@@ -366,7 +366,7 @@ def isosurface(volume: np.ndarray, axes, level: float) -> tuple[np.ndarray, np.n
     if not (np.nanmin(volume) < level < np.nanmax(volume)):
         return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32)
     # open3d indexes the volume [z, y, x] and puts voxel [k, j, i] at (i, j, k).
-    tensor = o3d.core.Tensor(np.ascontiguousarray(volume.transpose(2, 1, 0)))
+    tensor = o3d.core.Tensor(np.ascontiguousarray(volume.transpose(2, 1, 0)))  # pyright: ignore[reportCallIssue]  (open3d's stubs omit Tensor(ndarray))
     mesh = o3d.t.geometry.TriangleMesh.create_isosurfaces(tensor, [float(level)])
     if "positions" not in mesh.vertex or len(mesh.vertex.positions) == 0:
         return np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32)
@@ -464,6 +464,8 @@ def _synthetic_line(data: ViewData) -> str:
 
 class _Page:
     """Builds the scene and GUI on a server and keeps the handles the callbacks change."""
+
+    slice: Any  # the UDF slice image handle, made by the slice callback (an annotation only)
 
     def __init__(self, server, data: ViewData, resolution: int):
         self.server, self.data = server, data
@@ -605,6 +607,7 @@ class _Page:
 
     def _rollout(self):
         scene, gui, r = self.server.scene, self.server.gui, self.data.rollout
+        assert r is not None  # called only when the run folder has rollouts
         segments, colors = _trajectory_segments(r)
         marker = 0.01 * self.extent
         lines = scene.add_line_segments("/rollout/trajectories", segments, colors, thickness=2.0,
@@ -626,9 +629,10 @@ class _Page:
 
     def _arm(self):
         scene, gui, a = self.server.scene, self.server.gui, self.data.arm
+        assert a is not None  # called only when the run folder has arm rollouts
         batch, steps, n_spheres = a.sphere_paths.shape[:3]
         nominal = a.sphere_radius is None
-        radius = np.full(n_spheres, 0.01 * self.extent) if nominal else a.sphere_radius
+        radius: np.ndarray = np.full(n_spheres, 0.01 * self.extent) if nominal else a.sphere_radius  # pyright: ignore[reportAssignmentType]  (nominal: sphere_radius is None)
         state = {"b": 0, "t": 0}
         spheres = [scene.add_icosphere(f"/arm/spheres/{s}", radius=float(radius[s]), color=SPHERE_COLOR,
                                        subdivisions=2, opacity=0.85, position=tuple(a.sphere_paths[0, 0, s]))
@@ -643,6 +647,7 @@ class _Page:
             paths["ee"] = scene.add_line_segments("/arm/ee_path", _path_segments(a.ee_path[b]), EE_COLOR,
                                                   thickness=3.0, thickness_units="screen", visible=path_box.value)
             if a.compare_ee_path is not None:
+                assert compare_box is not None  # made when compare_ee_path is
                 paths["compare"] = scene.add_line_segments("/arm/compare_ee_path", _path_segments(a.compare_ee_path[b]),
                                                            COMPARE_COLOR, thickness=2.0, thickness_units="screen",
                                                            visible=compare_box.value)
