@@ -51,7 +51,8 @@ def test_command_writes_everything(tmp_path, analytic_udf):
 
 def test_command_reports_problems_and_validates(tmp_path, analytic_udf, no_figures):
     out = tmp_path / "run"
-    metrics = rollout_command(tmp_path / "udf", [0.0, 0.0, 0.1], out=out, start=[-1.0, 0.1, 0.0], steps=20, dt=0.02, integrator="euler")
+    metrics = rollout_command(tmp_path / "udf", [0.0, 0.0, 0.1], out=out, start=[-1.0, 0.1, 0.0], steps=20, dt=0.02,
+                              integrator="euler", guidance="none")
     assert any("goal" in w and "inside an obstacle" in w for w in metrics["warnings"])
     with pytest.raises(ValueError, match="exactly one"):
         rollout_command(tmp_path / "udf", [0.0, 0.0, 1.0], out=tmp_path / "x")
@@ -84,7 +85,38 @@ def test_command_on_a_saved_udf(tmp_path, no_figures):
     udf = udf_module.UDF(params=params, center=jnp.zeros(3), scale=jnp.ones(()), config=config)
     points = np.random.default_rng(0).uniform(-0.5, 0.5, (200, 3)).astype(np.float32)
     udf.save(tmp_path / "udf", training_points=points)
-    metrics = rollout_command(tmp_path / "udf", [0.4, 0.4, 0.0], out=tmp_path / "run", start=[[-0.5, -0.5, 0.0], [0.5, -0.5, 0.1]], steps=50, dt=0.02, integrator="euler")
+    metrics = rollout_command(tmp_path / "udf", [0.4, 0.4, 0.0], out=tmp_path / "run", start=[[-0.5, -0.5, 0.0], [0.5, -0.5, 0.1]], steps=50, dt=0.02, integrator="euler",
+                              guidance="none")  # a random net has no free space for a geodesic map
     assert metrics["num_starts"] == 2
     assert all((tmp_path / "run" / name).is_file() for name in OUTPUTS)
     assert np.all(np.isfinite(np.asarray(metrics["per_trajectory"]["path_length"])))
+
+
+def test_guidance_choice_is_recorded(tmp_path, analytic_udf, no_figures):
+    """The default (geodesic) and --guidance none both run and say which ran; the closest
+    approach to the cloud is measured against the training points (cKDTree)."""
+    from scipy.spatial import cKDTree
+
+    kwargs = dict(random_starts=4, steps=200, dt=0.02, seed=1, integrator="euler")
+    guided = rollout_command(tmp_path / "udf", [0.9, 0.1, 0.0], out=tmp_path / "g", **kwargs)
+    paper = rollout_command(tmp_path / "udf", [0.9, 0.1, 0.0], out=tmp_path / "p", guidance="none", **kwargs)
+    assert guided["policy"]["guidance"] == "geodesic" and guided["policy"]["base"] == "geodesic"
+    assert guided["policy"]["r_world"] > 0 and guided["policy"]["grid_build_s"] >= 0
+    assert guided["timings_s"]["guidance_map"] is not None
+    assert paper["policy"]["guidance"] == "none" and paper["policy"]["base"] == "attractor"
+    assert "r_world" not in paper["policy"] and paper["timings_s"]["guidance_grid"] is None
+    assert json.loads((tmp_path / "p" / METRICS_FILE).read_text())["policy"] == paper["policy"]
+    assert "geodesic-guided" in summarize_rollout(guided, tmp_path / "g")
+    assert "paper metric policy" in summarize_rollout(paper, tmp_path / "p")
+    with np.load(tmp_path / "g" / TRAJECTORIES_FILE) as data:
+        expected = cKDTree(analytic_udf).query(data["trajectories"].reshape(-1, 3))[0].reshape(4, -1).min(1)
+    np.testing.assert_allclose(guided["per_trajectory"]["closest_cloud_approach"], expected, rtol=1e-9)
+    assert guided["summary"]["closest_cloud_approach"] == pytest.approx(expected.min())
+
+
+def test_guided_goal_inside_obstacle_is_a_clear_error(tmp_path, analytic_udf, no_figures):
+    from vger_jax.policy import GoalUnreachableError
+
+    with pytest.raises(GoalUnreachableError):
+        rollout_command(tmp_path / "udf", [0.0, 0.0, 0.1], out=tmp_path / "x", start=[-1.0, 0.1, 0.0], steps=20)
+    assert not (tmp_path / "x" / METRICS_FILE).exists()

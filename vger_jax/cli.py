@@ -11,7 +11,8 @@ import tyro
 
 from vger_jax.pipeline.command import DemoCommand, RunCommand
 
-Preset = Literal["quick", "paper"]
+Preset = Literal["quick", "quick_siren", "paper", "paper_grid"]
+Guidance = Literal["geodesic", "none"]
 
 
 def fit(
@@ -35,7 +36,9 @@ def fit(
     Args:
         cloud: Point cloud file.
         out: Output folder (new, empty, or an earlier run of the same fit).
-        preset: quick (CPU, about a minute) or paper (the paper's 16 000-step recipe).
+        preset: quick (CPU, about a minute; distance grid blended with the SIREN, phantom-free),
+            quick_siren (the SIREN alone, the former quick), paper (the paper's 16 000-step
+            recipe, phantom-prone) or paper_grid (the paper's recipe with the distance grid).
         steps: Total optimiser steps (default: the preset's).
         seed: Seed for initialisation, sampling and noise.
         n_points: Points kept after filtering, |P| (default: the preset's).
@@ -67,6 +70,10 @@ def rollout(
     seed: int = 0,
     uncertainty_radius: float = 0.0,
     uncertainty_dir: Optional[Path] = None,
+    guidance: Guidance = "geodesic",
+    guidance_resolution: int = 64,
+    guidance_clearance: Optional[float] = None,
+    cloud: Optional[Path] = None,
 ) -> None:
     """Rolls the metric-modulated policy out on a trained UDF towards GOAL.
 
@@ -88,12 +95,23 @@ def rollout(
         uncertainty_radius: Beyond the paper: run the policy on f - r*u(x), r in normalised units
             (0 = the paper's policy); u(x) from point_uncertainty.npz (written by `vger run` in its cloud/).
         uncertainty_dir: Folder holding point_uncertainty.npz (default: UDF_DIR).
+        guidance: Base DS of the policy: geodesic (around obstacles, beyond the paper; the
+            default) or none (the paper's straight-line attractor).
+        guidance_resolution: Geodesic guidance: grid samples along each axis.
+        guidance_clearance: Geodesic guidance: clearance r in normalised units (default: the
+            metric's half-weight distance + 0.02).
+        cloud: Full-resolution cloud file to measure each trajectory's closest approach
+            against (default: the UDF's training points).
     """
     from vger_jax.commands.rollout import rollout_command, summarize_rollout
+    from vger_jax.policy.guidance import GuidanceConfig
 
     metrics = rollout_command(udf_dir, goal, out=out, start=start, random_starts=random_starts, steps=steps,
                               dt=dt, integrator=integrator, goal_tolerance=goal_tolerance, seed=seed,
-                              uncertainty_radius=uncertainty_radius, uncertainty_dir=uncertainty_dir)
+                              uncertainty_radius=uncertainty_radius, uncertainty_dir=uncertainty_dir,
+                              guidance=guidance, cloud=cloud,
+                              guidance_config=GuidanceConfig(resolution=guidance_resolution,
+                                                             clearance=guidance_clearance))
     print(summarize_rollout(metrics, out))
 
 

@@ -26,6 +26,7 @@ from vger_jax.policy.evaluation import (
     RolloutOutcome,
     compute_rollouts,
 )
+from vger_jax.policy.guidance import GuidanceConfig
 from vger_jax.policy.starts import sample_starts, start_box
 from vger_jax.udf.model import load_udf_and_points
 from vger_jax.uncertainty import UncertaintyConfig, load_point_uncertainty, uncertainty_aware_field
@@ -85,10 +86,13 @@ def rollout_metrics(outcome: RolloutOutcome, *, udf_dir, start_source: str, unce
         **{k: settings[k] for k in ("steps", "dt", "integrator", "goal_tolerance", "robot_radius")},
         "uncertainty_radius": float(uncertainty_radius),
         "policy_config": settings["policy_config"],
+        "policy": settings["policy"],
         "warnings": list(outcome.warnings),
         "summary": outcome.summary(),
         "per_trajectory": outcome.per_trajectory(),
-        "timings_s": {"load_and_check": load_s, "rollout_incl_compile": outcome.seconds},
+        "timings_s": {"load_and_check": load_s, "rollout_incl_compile": outcome.seconds,
+                      "guidance_grid": outcome.guidance_info.get("grid_build_s"),
+                      "guidance_map": outcome.guidance_info.get("map_build_s")},
         "device": str(jax.devices()[0]),
         "host": platform.node(),
     }
@@ -107,6 +111,17 @@ def render_rollout_figures(outcome: RolloutOutcome, *, points=None, title: str =
                                                       title=title),
         VECTOR_FIELD_FIGURE: policy_figures.vector_field_figure(outcome.policy, lo=figure_lo - pad, hi=figure_hi + pad),
     }
+
+
+def guidance_box(points, goal, starts) -> tuple[np.ndarray, np.ndarray]:
+    """The guidance grid's box (world units): ``start_box(points, goal)`` (the cloud and the
+    goal) grown to hold every start, then by ``FIGURE_PAD`` of its largest side (the grid's
+    border has no answer, so no start may sit on it)."""
+    lo, hi = start_box(points, goal)
+    starts = np.atleast_2d(np.asarray(starts, np.float64))
+    lo, hi = np.minimum(lo, starts.min(0)), np.maximum(hi, starts.max(0))
+    pad = FIGURE_PAD * float(np.max(hi - lo))
+    return lo - pad, hi + pad
 
 
 def write_rollout_folder(out, outcome: RolloutOutcome, figures: Mapping[str, Any], metrics: Mapping) -> Path:
@@ -139,6 +154,9 @@ def rollout_command(
     robot_radius: float = DEFAULT_ROBOT_RADIUS,
     uncertainty_radius: float = 0.0,
     uncertainty_dir=None,
+    guidance: str = "geodesic",
+    guidance_config: GuidanceConfig | None = None,
+    cloud=None,
 ) -> dict:
     """Rolls the metric-modulated policy of the UDF in ``udf_dir`` out towards ``goal`` (3,).
 
@@ -155,6 +173,11 @@ def rollout_command(
     ``uncertainty_radius`` r > 0 (normalised units; beyond the paper) runs the policy on
     f − r·u(x) instead of f, with u(x) from the per-point uncertainty in ``uncertainty_dir``
     (``point_uncertainty.npz``; default ``udf_dir``); r = 0 is the paper's policy, unchanged.
+    guidance: the policy's base DS, "geodesic" (default; ``GuidanceConfig``
+    ``guidance_config``, its grid over the cloud's box grown to hold the starts) or "none"
+    (the paper's attractor). A goal no start can reach is a ``GoalUnreachableError``.
+    Every trajectory's closest approach to ``cloud`` ((N, 3) points or a cloud file; default:
+    the UDF's training points) is reported as ``closest_cloud_approach``.
     A folder another process is writing is refused at once (``RunFolderBusy``).
     Returns the metrics dictionary.
     """
@@ -170,9 +193,15 @@ def rollout_command(
                                            uncertainty_dir=uncertainty_dir)
         starts, start_source = choose_starts(field, points, goal, start=start, random_starts=random_starts, seed=seed,
                                              goal_tolerance=goal_tolerance, min_start_clearance=min_start_clearance)
+        if isinstance(cloud, (str, Path)):
+            from vger_jax.cloud import load_cloud
+
+            cloud = load_cloud(Path(cloud)).points
         load_s = time.perf_counter() - t0
         outcome = compute_rollouts(field, goal, starts, config=config, steps=steps, dt=dt, integrator=integrator,
-                                   goal_tolerance=goal_tolerance, robot_radius=robot_radius)
+                                   goal_tolerance=goal_tolerance, robot_radius=robot_radius, guidance=guidance,
+                                   guidance_config=guidance_config, box=guidance_box(points, goal, starts),
+                                   cloud=points if cloud is None else cloud)
         metrics = rollout_metrics(outcome, udf_dir=udf_dir, start_source=start_source,
                                   uncertainty_radius=uncertainty_radius, load_s=load_s)
         figures = render_rollout_figures(outcome, points=points, title=f"Rollouts on {udf_dir.name}")
@@ -185,13 +214,27 @@ def summarize_rollout(metrics: dict, out) -> str:
     s = metrics["summary"]
     lines = [
         f"rollouts: {out}  ({metrics['num_starts']} starts, {metrics['steps']} steps of {metrics['dt']:g}, {metrics['integrator']})",
+        f"  policy: {policy_line(metrics.get('policy'))}",
         f"  reached {100 * s['reached_fraction']:.1f}%  collided {100 * s['collision_fraction']:.1f}%  "
         f"min distance {s['min_distance']:.4g}  mean path ratio {s['mean_path_ratio']:.3f}",
     ]
+    if s.get("closest_cloud_approach") is not None:
+        lines.append(f"  closest approach to the cloud {s['closest_cloud_approach']:.4g}")
     lines += [f"  warning: {w}" for w in metrics["warnings"]]
     return "\n".join(lines)
 
 
+def policy_line(record: Mapping | None) -> str:
+    """One line naming the policy of a metrics record's ``policy`` entry."""
+    if not record:
+        return "paper metric policy (attractor base)"
+    line = f"{record['name']}, {record['frame']} frame"
+    if record.get("guidance") == "geodesic":
+        line += (f", r = {record['r_world']:.4g} (world units), grid {'x'.join(map(str, record['grid_resolution']))}"
+                 f" built in {record['grid_build_s']:.2f} s + map {record['map_build_s']:.2f} s")
+    return line
+
+
 __all__ = ["METRICS_FILE", "ROLLOUT_FIGURE", "TRAJECTORIES_FILE", "VECTOR_FIELD_FIGURE", "choose_starts",
-           "load_rollout_field", "render_rollout_figures", "rollout_command", "rollout_metrics", "sample_starts",
+           "guidance_box", "load_rollout_field", "policy_line", "render_rollout_figures", "rollout_command", "rollout_metrics", "sample_starts",
            "start_box", "summarize_rollout", "write_rollout_folder"]

@@ -10,9 +10,12 @@ import dataclasses
 import math
 from typing import Literal
 
-from vger_jax.policy.evaluation import DEFAULT_GOAL_TOLERANCE, DEFAULT_ROBOT_RADIUS
+from vger_jax.policy.evaluation import DEFAULT_GOAL_TOLERANCE, DEFAULT_ROBOT_RADIUS, GUIDANCE_CHOICES
+from vger_jax.policy.guidance import GuidanceConfig
 
 Integrator = Literal["euler", "rk4"]
+# The policy's base DS: geodesic guidance (around obstacles; the default) or none (the paper's attractor).
+Guidance = Literal["geodesic", "none"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -26,6 +29,9 @@ class RolloutSettings:
     goal_tolerance: float = DEFAULT_GOAL_TOLERANCE  # distance at which a trajectory counts as arrived and holds still
     robot_radius: float = DEFAULT_ROBOT_RADIUS  # a trajectory collides when its minimum field value falls below this
     uncertainty_radius: float = 0.0  # beyond the paper: avoid f - r*u(x), r in normalised units; 0 = the paper
+    guidance: Guidance = "geodesic"  # base DS: geodesic (around obstacles, beyond the paper) or none (the paper's attractor)
+    guidance_config: GuidanceConfig = dataclasses.field(default_factory=GuidanceConfig)  # the geodesic guidance's grid and clearance
+    compare_policies: bool = False  # also roll the other policy out on the same starts (written under compare/)
 
     def __post_init__(self):
         errors = []
@@ -41,6 +47,10 @@ class RolloutSettings:
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 errors.append(f"{name} must be finite and >= 0 (got {value})")
+        if self.guidance not in GUIDANCE_CHOICES:
+            errors.append(f"guidance must be one of {', '.join(GUIDANCE_CHOICES)} (got {self.guidance!r})")
+        if self.guidance_config.resolution < 4:
+            errors.append(f"guidance_config.resolution must be >= 4 (got {self.guidance_config.resolution})")
         if errors:
             raise ValueError("invalid RolloutSettings: " + "; ".join(errors))
 
