@@ -32,7 +32,8 @@ def test_fit_writes_udf_metrics_and_figure(tiny_cloud, tmp_path, capsys):
     assert metrics["synthetic"] is False
     assert {"training_distribution", "uniform_box"} <= set(metrics["accuracy"])
     assert (out / "fit.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "fitted UDF" in capsys.readouterr().out
+    assert "fitted UDF" in (printed := capsys.readouterr().out)
+    assert "field safety against the full cloud" in printed and metrics["report"]["safety"]["truth"] == "cloud"
     # the same command again resumes at the end: same field, no error
     assert main(["fit", str(tiny_cloud), "--out", str(out), *TINY_FLAGS]) == 0
     # a different run into the same folder is refused
@@ -71,3 +72,38 @@ def test_help_lists_commands_and_flags():
 
 def test_unknown_flag_exits_non_zero(capsys):
     assert main(["fit", "x.ply", "--out", "o", "--no-such-flag"]) != 0
+
+
+def test_rollout_guidance_choice_is_recorded(tiny_cloud, tmp_path, capsys):
+    """`vger rollout --guidance none` and the default (geodesic) on a tiny fit: the metrics say
+    which ran, and the closest approach to the cloud is reported."""
+    udf = tmp_path / "udf"
+    assert main(["fit", str(tiny_cloud), "--out", str(udf), *TINY_FLAGS]) == 0
+    common = ["rollout", str(udf), "--goal", "1.0", "0.0", "0.0", "--start", "-1.0", "0.1", "0.0",
+              "--steps", "30", "--integrator", "euler"]
+    assert main([*common, "--out", str(tmp_path / "paper"), "--guidance", "none"]) == 0
+    assert main([*common, "--out", str(tmp_path / "guided"), "--guidance-resolution", "16"]) == 0
+    paper = json.loads((tmp_path / "paper" / "rollout_metrics.json").read_text())
+    guided = json.loads((tmp_path / "guided" / "rollout_metrics.json").read_text())
+    assert paper["policy"]["guidance"] == "none" and guided["policy"]["guidance"] == "geodesic"
+    assert guided["policy"]["grid_resolution"] == [16, 16, 16] and guided["policy"]["frame"] == "field"
+    for m in (paper, guided):
+        assert m["summary"]["closest_cloud_approach"] >= 0
+    printed = capsys.readouterr().out
+    assert "paper metric policy" in printed and "geodesic-guided" in printed
+
+
+def test_unreachable_goal_is_a_clean_error(tmp_path, capsys, monkeypatch):
+    """A goal inside an obstacle under the guided policy: exit code 2 and the error's message."""
+    from vger_jax.commands import rollout as command
+    from vger_jax.policy import sphere
+
+    d = np.random.default_rng(0).normal(size=(200, 3))
+    monkeypatch.setattr(command, "_load_udf",
+                        lambda udf_dir: (sphere([0.0, 0.0, 0.0], 0.3), 0.3 * d / np.linalg.norm(d, axis=1, keepdims=True)))
+    argv = ["rollout", str(tmp_path / "udf"), "--goal", "0.0", "0.0", "0.1", "--start", "-1.0", "0.1", "0.0",
+            "--out", str(tmp_path / "run"), "--steps", "10"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("vger: error:") and "goal" in err and "Traceback" not in err
+    assert not (tmp_path / "run" / "rollout_metrics.json").exists()

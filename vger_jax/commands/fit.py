@@ -7,14 +7,17 @@ run-folder lock.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from pathlib import Path
+
+import numpy as np
 
 from vger_jax.cloud import default_cloud_path, load_cloud
 from vger_jax.layout import FitFolder
 from vger_jax.progress import ProgressBar
 from vger_jax.storage import atomic_write_bytes, atomic_write_json, holds_files, run_folder_lock
-from vger_jax.udf import FitResult, UDFConfig, fit_udf, udf_accuracy
+from vger_jax.udf import FitResult, SafetyReport, SafetyThresholds, UDFConfig, fit_udf, safety_markers, safety_summary, udf_accuracy
 from vger_jax.udf.train import LOSS_NAMES
 from vger_jax.viz.figures import figure_png
 from vger_jax.viz.udf_figures import FIT_FIGURE_DPI, fit_figure
@@ -61,8 +64,25 @@ def fit_metrics(result: FitResult, config: UDFConfig, *, cloud: str, preset: str
 
 
 def render_fit_figure(result: FitResult, title: str):
-    """Field slices with the training points, and the loss curve (``fit.png``)."""
-    return fit_figure(result.udf, result.training_points, result.history, title=title)
+    """Field slices with the training points and the safety report's false and missed
+    obstacles (``safety_markers``), and the loss curve (``fit.png``)."""
+    markers = safety_markers(result.safety) if result.safety is not None else None
+    return fit_figure(result.udf, result.training_points, result.history, title=title, markers=markers)
+
+
+def safety_report_of(metrics: dict) -> SafetyReport | None:
+    """The fit's ``SafetyReport`` from its metrics record (``report["safety"]``; the marked
+    points are not stored, so they come back empty), or None when the fit had none."""
+    record = metrics.get("report", {}).get("safety")
+    if not record:
+        return None
+    names = {f.name for f in dataclasses.fields(SafetyReport)}
+    kwargs = {k: v for k, v in record.items() if k in names}
+    kwargs.update(thresholds=SafetyThresholds(**record["thresholds"]), false_points=np.zeros((0, 3)),
+                  missed_points=np.zeros((0, 3)))
+    for k in ("worst_under_read_at", "worst_over_read_at"):
+        kwargs[k] = tuple(kwargs[k])
+    return SafetyReport(**kwargs)
 
 
 def write_fit_folder(out, result: FitResult, figure, metrics: dict) -> Path:
@@ -117,9 +137,11 @@ def summarize_fit(metrics: dict, out: Path) -> str:
         + (f" ({t['steps_per_s']:.1f} steps/s)" if t["steps_per_s"] else ""),
         f"  files: {' '.join(FitFolder.FILES)}",
     ]
+    safety = safety_report_of(metrics)
+    lines.append("  " + (safety_summary(safety) if safety is not None else "field safety: not measured"))
     if metrics.get("synthetic"):
         lines.append("  (" + SYNTHETIC_NOTE + ")")
     return "\n".join(lines)
 
 
-__all__ = ["SYNTHETIC_NOTE", "fit_command", "fit_metrics", "render_fit_figure", "summarize_fit", "write_fit_folder"]
+__all__ = ["SYNTHETIC_NOTE", "fit_command", "fit_metrics", "render_fit_figure", "safety_report_of", "summarize_fit", "write_fit_folder"]

@@ -35,10 +35,19 @@ def field_slice(field, points: np.ndarray, plane: str = "xy", resolution: int = 
     return values, (u[0], u[-1], v[0], v[-1]), (iu, iv, iw), offset
 
 
+# How the safety report's offending queries are drawn on the slices.
+SAFETY_MARKER_STYLE = {"false": dict(marker="x", c="magenta", s=18, label="false obstacles (f < d/2)"),
+                       "missed": dict(marker="+", c="orange", s=22, label="missed obstacles (f > d + margin)")}
+
+
 def fit_figure(field, points: np.ndarray, history: np.ndarray | None, title: str = "UDF fit",
-               slab: float | None = None):
+               slab: float | None = None, markers: dict[str, np.ndarray] | None = None):
     """Three field slices (xy, xz, yz) with the points within ``slab`` of each, plus the loss
-    curve (``history`` (steps, 4): total, L_fit, L_surf, L_eik); a matplotlib Figure."""
+    curve (``history`` (steps, 4): total, L_fit, L_surf, L_eik); a matplotlib Figure.
+
+    ``markers`` ({"false": (K, 3), "missed": (M, 3)} world points, ``udf.safety_markers``):
+    the safety report's false- and missed-obstacle queries, every one projected onto each
+    slice (they lie anywhere in the box, rarely on a slice's plane)."""
     from matplotlib.figure import Figure
 
     points = np.asarray(points)
@@ -54,6 +63,11 @@ def fit_figure(field, points: np.ndarray, history: np.ndarray | None, title: str
         ax.contour(values, levels=8, origin="lower", extent=ext, colors="white", linewidths=0.5, alpha=0.6)
         near = np.abs(points[:, iw] - offset) < slab
         ax.scatter(points[near, iu], points[near, iv], s=1.5, c="red", label=f"points within ±{slab:.3g}")
+        for kind, style in SAFETY_MARKER_STYLE.items():
+            marks = np.asarray((markers or {}).get(kind, np.zeros((0, 3)))).reshape(-1, 3)
+            if len(marks):
+                ax.scatter(marks[:, iu], marks[:, iv], linewidths=0.8,
+                           **{**style, "label": f"{style['label']}: {len(marks)}, projected"})
         ax.set_xlabel(names[iu])
         ax.set_ylabel(names[iv])
         ax.set_title(f"f on {plane} at {names[iw]} = {offset:.3g}")
