@@ -76,6 +76,12 @@ def test_manifest_records_settings_versions_backends_and_synthetic(finished_run)
     keys = [st["key"] for name, st in on_disk["stages"].items() if st["status"] != "skipped"]
     assert len(set(keys)) == len(keys) and all(len(k) == 64 for k in keys)
     assert "synthetic" in on_disk["stages"]["video"]["source"]
+    # which policy ran, with the guidance's r and build times; the closest approach to the full cloud
+    policy = on_disk["stages"]["rollout"]["policy"]
+    assert policy["guidance"] == "geodesic" and policy["frame"] == "field" and policy["r_world"] > 0
+    assert policy["grid_build_s"] >= 0 and policy["map_build_s"] >= 0
+    assert on_disk["settings"]["rollout"]["guidance"] == "geodesic"
+    assert on_disk["stages"]["rollout"]["closest_cloud_approach"] >= 0
 
 
 def test_report_is_labelled_synthetic_and_links_existing_figures(finished_run):
@@ -358,3 +364,25 @@ def test_a_second_process_on_the_run_folder_fails_at_once(tmp_path):
         with pytest.raises(RunFolderBusy, match="in use by"):
             run_pipeline(None, out, _settings(), progress=False, log=_Log())
     assert not (out / "manifest.json").exists()
+
+
+def test_compare_policies_runs_the_paper_policy_on_the_same_starts(finished_run, tmp_path):
+    """rollout.compare_policies: the other policy (here the paper's) on the same starts, in
+    rollout/compare/, in the manifest and side by side in the report; only the rollout re-runs."""
+    import shutil
+
+    out = tmp_path / "copy"
+    shutil.copytree(finished_run[0], out)
+    base = _settings(arm=True)
+    log = _Log()
+    manifest = run_pipeline(None, out, base.replace(rollout=base.rollout.replace(compare_policies=True)),
+                            progress=False, log=log)
+    assert log.status("udf") == "cached" and log.status("rollout") == "running"
+    main_m = json.loads((out / "rollout" / "rollout_metrics.json").read_text())
+    other_m = json.loads((out / "rollout" / "compare" / "rollout_metrics.json").read_text())
+    assert main_m["policy"]["guidance"] == "geodesic" and other_m["policy"]["guidance"] == "none"
+    assert main_m["per_trajectory"]["start"] == other_m["per_trajectory"]["start"]
+    assert manifest["stages"]["rollout"]["compare"]["policy"]["guidance"] == "none"
+    report = (out / "report.md").read_text()
+    assert "## The paper's policy and the guided one" in report and "rollout/compare/rollout.png" in report
+    assert (out / "rollout" / "compare" / "rollout.png").is_file()

@@ -60,6 +60,9 @@ def test_smoke_and_demo_defaults():
     command, _ = _parse("--smoke", "--seed", "3", demo=True)
     s = command.settings
     assert s.scene == "cabinet" and s.run_arm and s.image_size == 64 and s.udf.steps == 150 and s.udf.seed == 3
+    assert s.rollout.compare_policies and s.rollout.guidance == "geodesic"  # the demo sets both policies side by side
+    paper, _ = _parse("--rollout.guidance", "none", "--rollout.guidance-config.resolution", "32", demo=True)
+    assert paper.settings.rollout.guidance == "none" and paper.settings.rollout.guidance_config.resolution == 32
     run, _ = _parse("img.png", "--scene", "table", "--out", "somewhere")
     assert str(run.image) == "img.png" and str(run.out) == "somewhere" and run.settings.n_frames == 21
 
@@ -69,3 +72,17 @@ def test_bad_settings_fail_with_the_settings_message():
         _parse("--n-frames", "4")
     with pytest.raises(SystemExit):
         _parse("--scene", "kitchen")  # not one of the Literal's values: tyro names the valid ones
+
+
+def test_presets_include_the_trusted_field_recipes_and_the_gpu_default_is_phantom_free(monkeypatch):
+    from vger_jax.pipeline import command as run_command
+    from vger_jax.udf import UDFConfig
+
+    for name in ("quick_siren", "paper_grid"):
+        command, _ = _parse("--scene", "table", "--preset", name)
+        assert command.settings.udf == UDFConfig.preset(name) and command.settings.udf_preset == name
+    monkeypatch.setattr(run_command, "default_preset", lambda: "paper_grid")
+    command, _ = _parse(demo=True)
+    assert command.settings.udf == UDFConfig.paper_grid()
+    command, _ = _parse("--preset", "paper", demo=True)
+    assert command.settings.udf == UDFConfig.paper()

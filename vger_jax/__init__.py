@@ -75,6 +75,7 @@ from vger_jax.policy import (  # noqa: E402
     union,
     RolloutOutcome,
     compute_rollouts,
+    policy_grid,
     sample_starts,
 )
 from vger_jax.storage import RunFolderBusy, run_folder_lock  # noqa: E402
@@ -156,7 +157,7 @@ __all__ = [
     "MetricPolicy", "PolicyConfig", "Rollout", "box", "capsule", "check_problem", "cylinder", "fit_base_ds",
     "goal_attractor", "learned_base_ds", "make_policy", "make_step_function", "metric_tensor", "plane",
     "point_cloud_distance", "rollout", "rollout_loss", "RolloutLossConfig", "sphere", "union",
-    "RolloutOutcome", "compute_rollouts", "sample_starts",
+    "RolloutOutcome", "compute_rollouts", "policy_grid", "sample_starts",
     # one process per run folder
     "RunFolderBusy", "run_folder_lock",
     "GeodesicGuidance", "GoalUnreachableError", "GuidanceConfig", "framed_field", "geodesic_guidance",

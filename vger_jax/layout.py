@@ -90,6 +90,8 @@ ROLLOUT_METRICS_FILE = "rollout_metrics.json"
 ROLLOUT_FIGURE_FILE = "rollout.png"
 VECTOR_FIELD_FIGURE_FILE = "vector_field.png"
 ROLLOUT_SUMMARY_FILE = "summary.json"
+# rollout/ of a run with ``rollout.compare_policies``: the other policy on the same starts.
+ROLLOUT_COMPARE_DIR = "compare"
 
 # ---------------------------------------------------------------------------- vger arm
 
@@ -232,6 +234,11 @@ class RolloutFolder(_Folder):
     @property
     def summary(self) -> Path:
         return self.root / ROLLOUT_SUMMARY_FILE
+
+    @property
+    def compare(self) -> "RolloutFolder":
+        """The other policy's rollouts on the same starts (``rollout.compare_policies``)."""
+        return RolloutFolder(self.root / ROLLOUT_COMPARE_DIR)
 
     FILES = (TRAJECTORIES_FILE, ROLLOUT_METRICS_FILE, ROLLOUT_FIGURE_FILE, VECTOR_FIELD_FIGURE_FILE)
 

@@ -17,7 +17,8 @@ from typing import Annotated, Callable, Optional
 
 import tyro
 
-from vger_jax.pipeline.settings import RunSettings, UDFPreset, preset_fields
+from vger_jax.policy.settings import RolloutSettings
+from vger_jax.pipeline.settings import UDF_PRESETS, RunSettings, UDFPreset, preset_fields
 
 DEMO_SCENE = "cabinet"
 
@@ -53,7 +54,7 @@ class RunCommand:
 
     image: Annotated[Optional[Path], tyro.conf.Positional, tyro.conf.arg(metavar="IMAGE")] = None  # input photo (PNG/JPEG/...; grayscale and RGBA are converted); optional with --video rendered
     out: Path = Path("runs/run")  # run folder
-    preset: Optional[UDFPreset] = None  # the UDF recipe the --udf.* defaults come from: quick or paper (default: quick on a CPU, paper on a GPU)
+    preset: Optional[UDFPreset] = None  # the UDF recipe the --udf.* defaults come from: quick, quick_siren, paper or paper_grid (default: quick on a CPU, paper_grid on a GPU; paper is the paper's phantom-prone recipe)
     smoke: bool = False  # a seconds-scale version (tiny frames, few steps) to check an install; its numbers mean nothing
     settings: Annotated[RunSettings, tyro.conf.arg(name="")] = dataclasses.field(default_factory=RunSettings.template)
 
@@ -63,14 +64,15 @@ class DemoCommand:
     """Runs the main job end to end on the embedded default, the synthetic "cabinet" scene
     (the paper's example: reach the front of a cabinet from behind it, which the input view
     does not see): its input view, a rendered orbit video, depth fusion of K = 10 frames (and a
-    single-view baseline), the UDF, policy rollouts from several starts, and the Panda arm. Writes a run
+    single-view baseline), the UDF, policy rollouts from several starts (the geodesic-guided
+    policy and, on the same starts, the paper's, side by side in the report), and the Panda arm. Writes a run
     folder (see `vger run`; every flag of `vger run` works here too) with report.md and prints where
     everything is. Everything in it is synthetic and labelled so. About 3-5 minutes on a 2-core CPU;
     re-running resumes or reuses.
     """
 
     out: Path = Path("runs/demo")  # run folder (a re-run with the same settings reuses finished stages)
-    preset: Optional[UDFPreset] = None  # the UDF recipe the --udf.* defaults come from: quick or paper (default: quick on a CPU, paper on a GPU)
+    preset: Optional[UDFPreset] = None  # the UDF recipe the --udf.* defaults come from: quick, quick_siren, paper or paper_grid (default: quick on a CPU, paper_grid on a GPU; paper is the paper's phantom-prone recipe)
     smoke: bool = False  # a seconds-scale version (tiny frames, few steps) to check an install; its numbers mean nothing
     settings: Annotated[RunSettings, tyro.conf.arg(name="")] = dataclasses.field(default_factory=RunSettings.template)
 
@@ -106,23 +108,27 @@ def parse(argv: list[str], *, demo: bool = False, warn: Callable[[str], None] | 
     warn = warn or (lambda message: print(f"vger: note: {message}", file=sys.stderr))
     argv = rename_old_flags(list(argv), warn)
     preset, smoke = _early_flags(argv)
-    if preset not in (None, "quick", "paper"):
+    if preset not in (None, *UDF_PRESETS):
         preset = None  # tyro reports the bad value with the valid ones
     recipe = preset or default_preset()
     fields = preset_fields("smoke", udf_preset=recipe) if smoke else preset_fields(recipe)
     cls = DemoCommand if demo else RunCommand
     if demo:
-        fields.update(scene=DEMO_SCENE, run_arm=True)
+        # The demo's report sets the paper's policy beside the guided one on the same starts.
+        rollout = fields.get("rollout", RolloutSettings()).replace(compare_policies=True)
+        fields.update(scene=DEMO_SCENE, run_arm=True, rollout=rollout)
     default = cls(preset=preset, smoke=smoke, settings=RunSettings.template(**fields))
     doc = (cls.__doc__ or "").strip() + "\n\n" + _renamed_note()
     return tyro.cli(cls, args=argv, default=default, prog=f"vger {'demo' if demo else 'run'}", description=doc)
 
 
 def default_preset() -> str:
-    """quick on a CPU, paper on a GPU."""
+    """quick on a CPU; paper_grid on a GPU: the paper's recipe with the distance grid blended
+    in, free of the phantom surfaces the paper's recipe leaves in free space (EXPERIMENTS.md,
+    field trust); ``--preset paper`` runs the paper's recipe as written."""
     import jax
 
-    return "quick" if jax.default_backend() == "cpu" else "paper"
+    return "quick" if jax.default_backend() == "cpu" else "paper_grid"
 
 
 def main(argv: list[str], *, demo: bool = False) -> None:

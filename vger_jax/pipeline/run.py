@@ -212,8 +212,7 @@ class Pipeline:
         self.stage("udf", specs["udf"], lambda: stages.udf_stage(s, v("cloud"), f.udf, progress=self.progress),
                    resumable=True)
         self.stage("rollout", specs["rollout"],
-                   lambda: stages.rollout_stage(s, v("udf"), v("cloud") if s.rollout.uncertainty_radius else None,
-                                                self.goal(), f.rollout))
+                   lambda: stages.rollout_stage(s, v("udf"), v("cloud"), self.goal(), f.rollout))
         if s.run_arm:
             self.stage("arm", specs["arm"], lambda: stages.arm_stage(s, v("udf"), self.goal(), f.arm))
         else:
@@ -259,8 +258,13 @@ def summarize_run(manifest: dict, out: str | os.PathLike) -> str:
             lines.append(f"  {name:<15} {st['status']:<9} {st['seconds']:7.1f} s{where}")
     roll = stages_.get("rollout", {})
     if "reached_fraction" in roll:
-        lines.append(f"  rollouts: reached {100 * roll['reached_fraction']:.0f}%, collided (UDF) "
+        name = roll.get("policy", {}).get("name", "paper metric policy")
+        lines.append(f"  rollouts ({name}): reached {100 * roll['reached_fraction']:.0f}%, collided (UDF) "
                      f"{100 * roll['collision_fraction']:.0f}%")
+        other = roll.get("compare")
+        if other:
+            lines.append(f"  rollouts ({other['policy']['name']}, same starts): reached "
+                         f"{100 * other['reached_fraction']:.0f}%, collided (UDF) {100 * other['collision_fraction']:.0f}%")
     if manifest.get("synthetic_note"):
         lines.append(f"  ({manifest['synthetic_note']})")
     lines.append(f"  manifest: {folder.manifest}")

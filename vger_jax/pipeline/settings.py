@@ -37,8 +37,9 @@ FusionBackend = Literal["depth-fusion", "single-view-depth", "dust3r", "vggt", "
 SingleViewBackend = Literal["single-view-depth", "depth-anything", "none"]
 SceneName = Literal[SCENE_NAMES]  # type: ignore[valid-type]
 CameraPreset = Literal[CAMERA_PRESETS]  # type: ignore[valid-type]
-UDFPreset = Literal["quick", "paper"]
-RUN_PRESETS = ("quick", "paper", "smoke")
+UDFPreset = Literal["quick", "quick_siren", "paper", "paper_grid"]
+UDF_PRESETS = ("quick", "quick_siren", "paper", "paper_grid")
+RUN_PRESETS = (*UDF_PRESETS, "smoke")
 # Images smaller than this (shorter side, pixels) are too small for any of the models.
 MIN_IMAGE_SIDE = 32
 
@@ -161,8 +162,8 @@ class RunSettings:
 
     @property
     def udf_preset(self) -> str:
-        """The UDF preset ``udf`` equals (the seed aside): quick, paper, or custom."""
-        for name in ("quick", "paper"):
+        """The UDF preset ``udf`` equals (the seed aside): one of ``UDF_PRESETS``, or custom."""
+        for name in UDF_PRESETS:
             if UDFConfig.preset(name, seed=self.udf.seed) == self.udf:
                 return name
         return "custom"
@@ -194,6 +195,17 @@ class RunSettings:
     def paper(cls, **overrides) -> "RunSettings":
         """The paper's settings throughout (the 16 000-step UDF recipe, ``UDFConfig.paper``)."""
         return cls(**{"udf": UDFConfig.paper(), **overrides})
+
+    @classmethod
+    def quick_siren(cls, **overrides) -> "RunSettings":
+        """The CPU preset with the SIREN alone (``UDFConfig.quick_siren``, the former quick recipe)."""
+        return cls(**{"udf": UDFConfig.quick_siren(), **overrides})
+
+    @classmethod
+    def paper_grid(cls, **overrides) -> "RunSettings":
+        """The paper's recipe with the distance grid blended in (``UDFConfig.paper_grid``):
+        phantom-free, the GPU default of ``vger run``/``vger demo``."""
+        return cls(**{"udf": UDFConfig.paper_grid(), **overrides})
 
     @classmethod
     def smoke(cls, udf_preset: UDFPreset = "quick", **overrides) -> "RunSettings":
@@ -235,7 +247,7 @@ def preset_fields(name: str, udf_preset: str | None = None) -> dict[str, Any]:
     UDF recipe of the smoke preset."""
     if name == "smoke":
         return _smoke_fields(udf_preset or "quick")
-    if name in ("quick", "paper"):
+    if name in UDF_PRESETS:
         return {"udf": UDFConfig.preset(name)}
     raise PipelineError(f"unknown run preset {name!r}; choose one of {list(RUN_PRESETS)}")
 

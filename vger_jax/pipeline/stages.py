@@ -24,6 +24,7 @@ from vger_jax.cloud import load_cloud, save_cloud
 from vger_jax.commands.arm import arm_metrics, render_arm_figure, write_arm_folder
 from vger_jax.commands.fit import fit_metrics, fit_progress, render_fit_figure, write_fit_folder
 from vger_jax.commands.rollout import (
+    guidance_box,
     render_rollout_figures,
     rollout_metrics,
     write_rollout_folder,
@@ -337,14 +338,26 @@ def policy_field(settings: RunSettings, fitted: FittedField, cloud: FilteredClou
                                    UncertaintyConfig(radius=float(radius)), scale=float(fitted.udf.scale))
 
 
+OTHER_POLICY = {"geodesic": "none", "none": "geodesic"}
+
+
 def compute_run_rollouts(settings: RunSettings, fitted: FittedField, cloud: FilteredCloud | None,
-                         goal: np.ndarray) -> RolloutOutcome:
-    """Compute only: the ``RolloutOutcome`` of the run's starts towards ``goal`` (3,)."""
+                         goal: np.ndarray, *, guidance: str | None = None, starts: np.ndarray | None = None,
+                         grid=None) -> RolloutOutcome:
+    """Compute only: the ``RolloutOutcome`` of the run's starts (or ``starts``) towards ``goal``
+    (3,) with ``rollout.guidance`` (or ``guidance``): the guided policy's grid covers the
+    cloud, the goal and the starts (``grid``: reuse one of this field); closest approach
+    measured against the full filtered cloud (cloud/cloud.ply) when given, else the UDF's
+    training points."""
     r = settings.rollout
-    starts = rollout_starts(settings, fitted.udf, fitted.points, goal)
+    if starts is None:
+        starts = rollout_starts(settings, fitted.udf, fitted.points, goal)
+    full = cloud.cloud.points if cloud is not None else fitted.points
     return compute_rollouts(policy_field(settings, fitted, cloud), goal, starts, config=settings.policy, steps=r.steps,
                             dt=r.dt, integrator=r.integrator, goal_tolerance=r.goal_tolerance,
-                            robot_radius=r.robot_radius)
+                            robot_radius=r.robot_radius, guidance=guidance or r.guidance,
+                            guidance_config=r.guidance_config, grid=grid,
+                            box=guidance_box(fitted.points, goal, starts), cloud=full)
 
 
 def true_clearance(trajectories: np.ndarray, scene) -> dict:
@@ -360,20 +373,39 @@ def rollout_stage(settings: RunSettings, fitted: FittedField, cloud: FilteredClo
     """Starts, rollouts and their clearance to the true scene (synthetic runs); writes the
     ``vger rollout`` files with the rollout command's writer, and summary.json. Returns the
     ``RolloutOutcome`` (the arm and the report take the values from it, not from the files)."""
+    r = settings.rollout
     outcome = compute_run_rollouts(settings, fitted, cloud, goal)
     start_source = ("the scene task's start and " if settings.goal is None and settings.scene else "") + (
-        f"random ({settings.rollout.n_starts}, seed {settings.seed})")
-    metrics = rollout_metrics(outcome, udf_dir=folder.root.parent / UDF_DIR, start_source=start_source,
-                              uncertainty_radius=settings.rollout.uncertainty_radius)
-    summary = dict(metrics["summary"])
+        f"random ({r.n_starts}, seed {settings.seed})")
     scene = scene_of(settings)
-    if scene is not None:
-        summary.update(true_clearance(outcome.trajectories, scene))
-    figures = render_rollout_figures(outcome, points=fitted.points, title="Rollouts on the run's UDF")
-    write_rollout_folder(folder.root, outcome, figures, metrics)
-    atomic_write_json(folder.summary, summary)
-    return outcome, {"summary": summary, "manifest": {"reached_fraction": summary["reached_fraction"],
-                                                      "collision_fraction": summary["collision_fraction"]}}
+
+    def write(out: RolloutOutcome, where: RolloutFolder, title: str) -> dict:
+        metrics = rollout_metrics(out, udf_dir=folder.root.parent / UDF_DIR, start_source=start_source,
+                                  uncertainty_radius=r.uncertainty_radius)
+        summary = dict(metrics["summary"], policy=out.policy_record())
+        if scene is not None:
+            summary.update(true_clearance(out.trajectories, scene))
+        write_rollout_folder(where.root, out, render_rollout_figures(out, points=fitted.points, title=title), metrics)
+        atomic_write_json(where.summary, summary)
+        return summary
+
+    def record(summary: dict) -> dict:
+        return {k: summary.get(k) for k in ("policy", "reached_fraction", "collision_fraction",
+                                             "closest_cloud_approach", "true_collision_fraction")
+                if k in summary}
+
+    other = None
+    if r.compare_policies:
+        # The other policy on the same starts, written first: rollout_metrics.json of the main
+        # policy (written last) marks the stage complete.
+        other = compute_run_rollouts(settings, fitted, cloud, goal, guidance=OTHER_POLICY[r.guidance],
+                                     starts=outcome.starts)
+        other_summary = write(other, folder.compare, f"Rollouts on the run's UDF: {other.policy_record()['name']}")
+    summary = write(outcome, folder, f"Rollouts on the run's UDF: {outcome.policy_record()['name']}")
+    manifest = record(summary)
+    if other is not None:
+        manifest["compare"] = record(other_summary)
+    return outcome, {"summary": summary, "manifest": manifest}
 
 
 # --------------------------------------------------------------------------- arm
@@ -396,7 +428,8 @@ def arm_stage(settings: RunSettings, fitted: FittedField, goal: np.ndarray, fold
     outcome = compute_arm_rollouts(arm, fitted.udf, goal, starts, points=fitted.points,
                                    avoidance=a.control.avoidance, compare=a.compare, steps=a.steps, dt=a.dt,
                                    dynamics=a.dynamics, goal_tolerance=a.goal_tolerance, policy_config=a.policy,
-                                   arm_config=a.control, name=a.model)
+                                   arm_config=a.control, name=a.model, guidance=a.guidance,
+                                   guidance_config=a.guidance_config)
     metrics = arm_metrics(outcome, udf_dir=folder.root.parent / UDF_DIR, model=a.model, base_position=base.tolist(),
                           base_yaw=yaw)
     title = f"{a.model} on the run's UDF: {a.control.avoidance.replace('_', '-')} control, start 0 of {len(starts)}"
@@ -404,4 +437,4 @@ def arm_stage(settings: RunSettings, fitted: FittedField, goal: np.ndarray, fold
     atomic_write_json(folder.placement, {"base_position": base.tolist(), "base_yaw": yaw,
                                          "rule": "vger_jax.arm.evaluate.place_base on the scene's exact geometry"})
     return None, {"base_position": base.tolist(), "base_yaw": yaw,
-                  "manifest": {"base_position": base.tolist(), "base_yaw": yaw}}
+                  "manifest": {"base_position": base.tolist(), "base_yaw": yaw, "policy": outcome.policy_record()}}

@@ -71,7 +71,7 @@ from vger_jax.policy.metric import (
 from vger_jax.policy.losses import TERMS as LOSS_TERMS
 from vger_jax.policy.losses import RolloutLossConfig, combine_terms, rollout_loss, rollout_loss_terms
 from vger_jax.policy.rollout import INTEGRATORS, Rollout, check_problem, integrate_step, make_step_function, rollout
-from vger_jax.policy.evaluation import RolloutOutcome, compute_rollouts
+from vger_jax.policy.evaluation import GUIDANCE_CHOICES, RolloutOutcome, compute_rollouts, policy_grid
 from vger_jax.policy.starts import sample_starts, start_box
 
 __all__ = [
@@ -141,6 +141,8 @@ __all__ = [
     # a batch of rollouts evaluated as one value; where they start
     "RolloutOutcome",
     "compute_rollouts",
+    "GUIDANCE_CHOICES",
+    "policy_grid",
     "sample_starts",
     "start_box",
 ]

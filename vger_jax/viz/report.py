@@ -123,7 +123,8 @@ def write_report(root: str | Path, manifest: dict) -> Path:
     run = RunFolder(root)
     figs = _figures(root, manifest)
     lines = _header(manifest)
-    for section in (_input_section, _cloud_sections, _udf_section, _rollout_section, _arm_section):
+    for section in (_input_section, _cloud_sections, _udf_section, _rollout_section, _policy_comparison_section,
+                    _arm_section):
         lines += section(run, manifest["settings"], figs)
     lines += ["## Settings", "", "```json", json.dumps(manifest["settings"], indent=2), "```", ""]
     atomic_write_text(run.report, "\n".join(lines))
@@ -209,8 +210,29 @@ def _udf_section(run: RunFolder, s: dict, figs: dict) -> list[str]:
         lines += _table([("training distribution", td.get("mean"), td.get("median"), td.get("p90")),
                          ("uniform in the box", box.get("mean"), box.get("median"), box.get("p90"))],
                         ("queries", "mean", "median", "p90"))
+        lines += _safety_table(fit["report"].get("safety"))
         lines += [f"![UDF slices and loss]({_link(run, run.udf.figure)})", ""]
     return lines
+
+
+def _safety_table(safety: dict | None) -> list[str]:
+    """The fit's false/missed-obstacle numbers (``udf.safety``), one small table."""
+    if not safety:
+        return []
+    th = safety["thresholds"]
+    against = (f"the full cloud ({safety['n_reference_points']} points)" if safety["truth"] == "cloud"
+               else "the exact geometry")
+    rows = [(f"false obstacles (d ≥ {th['false_min_distance']} reads f < {th['false_ratio']}·d)",
+             f"{100 * safety['false_obstacle_rate']:.2f} % of {safety['n_false_candidates']}"),
+            (f"phantoms (d ≥ {th['phantom_min_distance']} reads f < {th['phantom_max_value']})",
+             f"{safety['n_phantom']} of {safety['n_phantom_candidates']}"),
+            (f"missed obstacles (d ≤ {th['missed_max_distance']} reads f > d + {th['missed_margin']})",
+             f"{100 * safety['missed_obstacle_rate']:.2f} % of {safety['n_missed_candidates']}"),
+            ("worst under-read / over-read", f"{safety['worst_under_read']:.3f} / {safety['worst_over_read']:.3f}")]
+    verdict = "meets" if safety["meets_targets"] else "**misses**"
+    return ["", f"Field safety against {against}, normalised units; the field {verdict} the targets "
+            "(≤ 0.1 % false, no phantom, ≤ 0.1 % missed). Marked on the slices below.", ""] + _table(
+        rows, ("check", "rate"))
 
 
 def _rollout_section(run: RunFolder, s: dict, figs: dict) -> list[str]:
@@ -230,6 +252,27 @@ def _rollout_section(run: RunFolder, s: dict, figs: dict) -> list[str]:
                   f"{roll['integrator']} steps of {roll['dt']:g}.", ""] + _table(rows, ("metric", "value"))
         lines += [f"![trajectories]({_link(run, run.rollout.figure)})", "",
                   f"![vector field]({_link(run, run.rollout.vector_field_figure)})", ""]
+    return lines
+
+
+def _policy_row(name: str, sm: dict) -> tuple:
+    return (name, sm["reached_fraction"], sm["collision_fraction"], sm.get("true_collision_fraction"),
+            sm.get("closest_cloud_approach"), sm["mean_path_ratio"])
+
+
+def _policy_comparison_section(run: RunFolder, s: dict, figs: dict) -> list[str]:
+    """The run's policy and the other one (``rollout.compare_policies``) on the same starts."""
+    main, other = _json(run.rollout.summary), _json(run.rollout.compare.summary)
+    if main is None or other is None or "policy" not in main:
+        return []
+    rows = [_policy_row(sm["policy"]["name"], sm) for sm in (main, other)]
+    lines = ["## The paper's policy and the guided one", "",
+             "The same starts and goal under both base DS: the paper's straight-line attractor and the geodesic "
+             "guidance (around obstacles, beyond the paper).", ""]
+    lines += _table(rows, ("policy", "reached", "collided (UDF)", "collided (true geometry)",
+                           "closest approach to the cloud", "path / straight line"))
+    lines += [f"| ![{main['policy']['name']}]({_link(run, run.rollout.figure)}) "
+              f"| ![{other['policy']['name']}]({_link(run, run.rollout.compare.figure)}) |", "|---|---|", ""]
     return lines
 
 
