@@ -30,7 +30,9 @@ def udf_dir(tmp_path_factory):
 
 def test_arm_command_writes_trajectories_metrics_and_figure(udf_dir, tmp_path):
     out = tmp_path / "arm"
-    metrics = arm_command(udf_dir, [0.5, -0.3, 0.0], out=out, model="planar3", batch=2, steps=40, dt=0.02, compare=False)
+    metrics = arm_command(udf_dir, [0.5, -0.3, 0.0], out=out, model="planar3", batch=2, steps=40, dt=0.02, compare=False,
+                          guidance="none")  # an untrained field has no free space for a geodesic map
+    assert metrics["policy"]["guidance"] == "none" and "paper metric policy" in summarize_arm(metrics, out)
     assert json.loads((out / METRICS_FILE).read_text())["summary"] == metrics["summary"]
     assert (out / FIGURE_FILE).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with np.load(out / TRAJECTORIES_FILE) as data:
@@ -47,7 +49,7 @@ def test_arm_command_writes_trajectories_metrics_and_figure(udf_dir, tmp_path):
 
 def test_arm_command_reports_an_unreachable_goal(udf_dir, tmp_path):
     metrics = arm_command(udf_dir, [2.0, 0.0, 0.0], out=tmp_path / "far", model="planar3", batch=2, steps=40, dt=0.02,
-                          compare=False)
+                          compare=False, guidance="none")
     assert any("out of reach" in w for w in metrics["warnings"])
     np.testing.assert_allclose(metrics["closest_reachable_point"], [0.9, 0.0, 0.0], atol=1e-3)
 
@@ -66,10 +68,29 @@ def test_arm_command_bad_input_leaves_no_output(udf_dir, tmp_path):
 @pytest.mark.slow
 def test_arm_command_panda_compares_both_controllers(udf_dir, tmp_path):
     metrics = arm_command(udf_dir, [0.4, 0.3, 0.4], out=tmp_path / "panda", model="panda", steps=40, dt=0.02,
-                          base_position=(0.0, 0.0, -0.3), base_yaw=0.3)
+                          base_position=(0.0, 0.0, -0.3), base_yaw=0.3, guidance="none")
     assert set(metrics["modes"]) == {"whole_arm", "ee"}
     with np.load(tmp_path / "panda" / TRAJECTORIES_FILE) as data:
         assert data["joints"].shape == (1, 41, 7) and data["compare_joints"].shape == (1, 41, 7)
+
+
+def test_guided_end_effector_policy_on_an_analytic_field():
+    """The end effector follows the guided task-space policy (the default) with whole-arm
+    avoidance; the outcome records the policy, and the paper's policy is one argument away."""
+    from vger_jax.arm import compute_arm_rollouts, load_arm
+    from vger_jax.policy import GuidanceConfig, sphere
+
+    arm = load_arm("planar3")
+    field = sphere([0.2, 0.6, 0.0], 0.08)
+    kwargs = dict(compare=False, steps=40, dt=0.02, guidance_config=GuidanceConfig(resolution=24))
+    guided = compute_arm_rollouts(arm, field, [0.5, -0.3, 0.0], np.asarray(arm.home)[None], **kwargs)
+    paper = compute_arm_rollouts(arm, field, [0.5, -0.3, 0.0], np.asarray(arm.home)[None], guidance="none", **kwargs)
+    record = guided.policy_record()
+    assert record["guidance"] == "geodesic" and record["grid_resolution"] == [24, 24, 24] and record["r_world"] > 0
+    assert paper.policy_record()["guidance"] == "none" and "r_world" not in paper.policy_record()
+    assert guided.avoidance == "whole_arm" and np.all(np.isfinite(np.asarray(guided.main.result.joints)))
+    ee_moved = np.linalg.norm(np.asarray(guided.main.result.ee_path)[0, -1] - np.asarray(guided.main.result.ee_path)[0, 0])
+    assert ee_moved > 0.05  # the guided policy drives the end effector
 
 
 def test_arm_path_figure_draws_from_arrays():

@@ -130,6 +130,8 @@ def arm(
     compare: bool = True,
     dynamics: bool = False,
     seed: int = 0,
+    guidance: Guidance = "geodesic",
+    guidance_resolution: int = 64,
 ) -> None:
     """Drives a robot arm (MJX kinematics, damped pseudoinverse) with the UDF's policy.
 
@@ -152,15 +154,20 @@ def arm(
         compare: Also run the other avoidance mode and report both.
         dynamics: Step MJX dynamics with servos tracking the commanded joint velocity.
         seed: Seed for the perturbed starts.
+        guidance: The end effector's task-space policy: geodesic (around obstacles, beyond the
+            paper; the default) or none (the paper's attractor). The links avoid the field in either.
+        guidance_resolution: Geodesic guidance: grid samples along each axis.
     """
     from vger_jax._env import configure_xla_flags
 
     configure_xla_flags(arm=True)  # MJX's CPU flag, before the UDF is loaded (vger_jax._env)
     from vger_jax.commands.arm import arm_command, summarize_arm
+    from vger_jax.policy.guidance import GuidanceConfig
 
     metrics = arm_command(udf_dir, goal, out=out, q0=q0, batch=batch, model=model, base_position=base_position,
                           base_yaw=base_yaw, steps=steps, dt=dt, avoidance=avoidance, compare=compare,
-                          dynamics=dynamics, seed=seed)
+                          dynamics=dynamics, seed=seed, guidance=guidance,
+                          guidance_config=GuidanceConfig(resolution=guidance_resolution))
     print(summarize_arm(metrics, out))
 
 

@@ -29,12 +29,16 @@ from vger_jax.arm.metrics import (
 )
 from vger_jax.arm.model import Arm, closest_reachable
 from vger_jax.arm.rollout import ArmRollout, arm_rollout
+from vger_jax.policy.guidance import GuidanceConfig, make_guided_policy
 from vger_jax.policy.metric import PolicyConfig, make_policy
 
 # The task-space policy an arm follows unless told otherwise: slower than the point robot's.
 DEFAULT_ARM_POLICY = PolicyConfig(gain=2.0, max_speed=0.5)
 # Perturbed starts stay this share of each joint's range inside its limits.
 START_LIMIT_MARGIN = 0.02
+# The guided policy's grid covers the clearance points (or, without them, the goal, the
+# end-effector starts and the arm's base) grown by this share of the box's largest side.
+ARM_GUIDANCE_PAD = 0.15
 
 _kinematics = jax.jit(forward_kinematics)
 
@@ -126,6 +130,15 @@ class ArmOutcome:
     warnings: tuple[str, ...]
     points: np.ndarray | None
     check_seconds: float
+    guidance: str = "none"
+    guidance_info: dict = dataclasses.field(default_factory=dict)
+
+    def policy_record(self) -> dict:
+        """Which task-space policy the end effector followed (as ``RolloutOutcome.policy_record``)."""
+        guided = self.guidance == "geodesic"
+        return {"name": "geodesic-guided metric policy" if guided else "paper metric policy (attractor base)",
+                "guidance": self.guidance, "base": "geodesic" if guided else "attractor",
+                "frame": self.policy_config.frame, **self.guidance_info}
 
     @property
     def main(self) -> ArmRun:
@@ -178,11 +191,17 @@ def check_arm_problem(arm: Arm, starts: np.ndarray, goal: np.ndarray, *, points=
 def compute_arm_rollouts(arm: Arm, field: Any, goal, starts, *, points=None, avoidance: str = "whole_arm",
                          compare: bool = True, steps: int = 600, dt: float = 0.01, dynamics: bool = False,
                          goal_tolerance: float = 0.01, policy_config: PolicyConfig | None = None,
-                         arm_config: ArmConfig | None = None, name: str | None = None) -> ArmOutcome:
+                         arm_config: ArmConfig | None = None, name: str | None = None, guidance: str = "geodesic",
+                         guidance_config: GuidanceConfig | None = None, box=None) -> ArmOutcome:
     """Drives ``arm`` from ``starts`` (B, n) rad with the metric policy of ``field`` towards
     ``goal`` (3,) m (see the module docstring). ``points`` (N, 3): the geometry clearance is
-    measured against (default: the field itself). Raises ValueError for a bad goal or
-    avoidance mode, FloatingPointError when the rollout goes non-finite."""
+    measured against (default: the field itself). guidance: the task-space policy's base DS,
+    "geodesic" (default; ``make_guided_policy`` with ``guidance_config``, its grid over
+    ``box`` = (lower, upper) m or the points, the goal, the end-effector starts and the base,
+    grown by ``ARM_GUIDANCE_PAD``) or "none" (the paper's attractor); the link spheres avoid
+    the field in either (whole-arm avoidance). Raises ValueError for a bad goal, guidance or
+    avoidance mode, ``GoalUnreachableError`` (guided) when no end-effector start can reach
+    the goal, FloatingPointError when the rollout goes non-finite."""
     goal = np.asarray(goal, np.float64)
     if goal.shape != (3,) or not np.all(np.isfinite(goal)):
         raise ValueError(f"goal must be 3 finite numbers, got {np.asarray(goal).tolist()}")
@@ -191,8 +210,29 @@ def compute_arm_rollouts(arm: Arm, field: Any, goal, starts, *, points=None, avo
     starts = np.atleast_2d(np.asarray(starts, np.float64))
     policy_config = policy_config or DEFAULT_ARM_POLICY
     arm_config = arm_config or ArmConfig(avoidance=avoidance)
+    if guidance not in ("geodesic", "none"):
+        raise ValueError(f"guidance must be geodesic or none, got {guidance!r}")
     t0 = time.perf_counter()
-    policy = make_policy(field, jnp.asarray(goal, jnp.float32), config=policy_config)
+    info: dict = {}
+    if guidance == "geodesic":
+        guidance_config = guidance_config or GuidanceConfig()
+        ee_starts = np.asarray(_kinematics(arm, jnp.asarray(starts, jnp.float32)).ee_position, np.float64)
+        if box is None:
+            extra = [goal[None], ee_starts, np.asarray(arm.base_position, np.float64)[None]]
+            pts = np.vstack(([np.asarray(points, np.float64).reshape(-1, 3)] if points is not None else []) + extra)
+            pts = pts[np.all(np.isfinite(pts), axis=1)]
+            lo, hi = pts.min(0), pts.max(0)
+            pad = ARM_GUIDANCE_PAD * float(np.max(hi - lo))
+            box = (lo - pad, hi + pad)
+        policy = make_guided_policy(field, goal, lower=box[0], upper=box[1], config=policy_config,
+                                    guidance=guidance_config, starts=ee_starts)
+        r = float(np.asarray(policy.base.clearance))
+        grid = policy.base.source.grid
+        info = {"guidance_config": guidance_config.to_dict(), "r_world": r, "r_policy": r / grid.frame_scale,
+                "grid_resolution": list(grid.values.shape), "grid_build_s": float(grid.seconds),
+                "map_build_s": time.perf_counter() - t0 - float(grid.seconds)}
+    else:
+        policy = make_policy(field, jnp.asarray(goal, jnp.float32), config=policy_config)
     warnings, reachable_point, reachable_distance = check_arm_problem(
         arm, starts, goal, points=points, field=field, goal_tolerance=goal_tolerance, name=name or arm.spec.name)
     check_s = time.perf_counter() - t0
@@ -215,8 +255,8 @@ def compute_arm_rollouts(arm: Arm, field: Any, goal, starts, *, points=None, avo
                       steps=int(steps), dt=float(dt), dynamics=bool(dynamics), policy_config=policy_config,
                       arm_config=arm_config, reachable_point=np.asarray(reachable_point),
                       reachable_distance=float(reachable_distance), warnings=tuple(warnings), points=points,
-                      check_seconds=check_s)
+                      check_seconds=check_s, guidance=guidance, guidance_info=info)
 
 
-__all__ = ["ArmOutcome", "ArmRun", "DEFAULT_ARM_POLICY", "arm_starts", "check_arm_problem", "compute_arm_rollouts",
+__all__ = ["ARM_GUIDANCE_PAD", "ArmOutcome", "ArmRun", "DEFAULT_ARM_POLICY", "arm_starts", "check_arm_problem", "compute_arm_rollouts",
            "run_metrics"]

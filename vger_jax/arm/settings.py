@@ -8,6 +8,7 @@ import math
 from typing import Literal
 
 from vger_jax.arm.control import ArmConfig
+from vger_jax.policy.guidance import GuidanceConfig
 from vger_jax.policy.metric import PolicyConfig
 
 ArmModelName = Literal["panda", "planar3"]
@@ -31,6 +32,8 @@ class ArmSettings:
     batch: int = 1  # rollouts: the home pose, then perturbations of it
     q0_spread: float = 0.3  # half-width of the uniform joint perturbation of the extra starts, rad
     policy: PolicyConfig = dataclasses.field(default_factory=_arm_policy)  # the task-space policy
+    guidance: Literal["geodesic", "none"] = "geodesic"  # the task-space policy's base DS: geodesic (beyond the paper) or none (the paper's attractor)
+    guidance_config: GuidanceConfig = dataclasses.field(default_factory=GuidanceConfig)  # the geodesic guidance's grid and clearance
     control: ArmConfig = dataclasses.field(default_factory=ArmConfig)  # the joint-space controller
 
     def __post_init__(self):
@@ -48,6 +51,8 @@ class ArmSettings:
                 errors.append(f"{name} must be finite and >= 0 (got {value})")
         if self.control.avoidance not in ("whole_arm", "ee"):
             errors.append(f"control.avoidance must be whole_arm or ee (got {self.control.avoidance!r})")
+        if self.guidance not in ("geodesic", "none"):
+            errors.append(f"guidance must be geodesic or none (got {self.guidance!r})")
         if errors:
             raise ValueError("invalid ArmSettings: " + "; ".join(errors))
 

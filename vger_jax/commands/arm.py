@@ -44,10 +44,13 @@ def arm_metrics(outcome, *, udf_dir, model: str, base_position, base_yaw: float)
         "avoidance": outcome.avoidance,
         "clearance_reference": outcome.clearance_reference,
         "policy_config": {k: getattr(outcome.policy_config, k) for k in outcome.policy_config.__dataclass_fields__},
+        "policy": outcome.policy_record(),
         "arm_config": {k: getattr(outcome.arm_config, k) for k in outcome.arm_config.__dataclass_fields__},
         "warnings": list(outcome.warnings),
         "modes": {mode: run.metrics for mode, run in outcome.runs.items()},
         "timings_s": {"load_and_check": outcome.check_seconds,
+                      "guidance_grid": outcome.guidance_info.get("grid_build_s"),
+                      "guidance_map": outcome.guidance_info.get("map_build_s"),
                       **{f"rollout_{m}_incl_compile": run.seconds for m, run in outcome.runs.items()}},
         "device": str(jax.devices()[0]),
         "host": platform.node(),
@@ -112,6 +115,8 @@ def arm_command(
     seed: int = 0,
     policy_config=None,
     arm_config=None,
+    guidance: str = "geodesic",
+    guidance_config=None,
 ) -> dict:
     """Drives arm ``model`` with the metric policy of the UDF in ``udf_dir`` towards ``goal``.
 
@@ -122,7 +127,9 @@ def arm_command(
     control; avoidance: "whole_arm" or "ee" (the paper); compare: also run the other mode
     and report both (link clearance is the point of the comparison); dynamics: step MJX
     dynamics with the model's servos instead of kinematic integration; model: a shipped name
-    or the path of an MJCF file that follows docs/ROBOTS.md.
+    or the path of an MJCF file that follows docs/ROBOTS.md; guidance: the end effector's
+    task-space policy, "geodesic" (default; ``GuidanceConfig`` ``guidance_config``) or
+    "none" (the paper's attractor), with the link spheres' avoidance in either.
 
     Clearance is measured against the UDF's training points (the geometry the UDF was fitted
     to, by a KD-tree), or against the UDF itself when the folder has none.
@@ -152,7 +159,8 @@ def arm_command(
         field, points = load_udf_and_points(udf_dir)
         outcome = compute_arm_rollouts(arm, field, goal, starts, points=points, avoidance=avoidance, compare=compare,
                                        steps=steps, dt=dt, dynamics=dynamics, goal_tolerance=goal_tolerance,
-                                       policy_config=policy_config, arm_config=arm_config, name=model)
+                                       policy_config=policy_config, arm_config=arm_config, name=model,
+                                       guidance=guidance, guidance_config=guidance_config)
         # a shipped name, or the absolute path of the user's MJCF file (the viewer reloads it)
         metrics = arm_metrics(outcome, udf_dir=udf_dir, model=arm.spec.model_id, base_position=base_position,
                               base_yaw=base_yaw)
@@ -166,6 +174,10 @@ def summarize_arm(metrics: dict, out) -> str:
     """A few lines for the terminal."""
     lines = [f"arm: {out}  ({metrics['model']}, {metrics['num_starts']} start(s), {metrics['steps']} steps of "
              f"{metrics['dt']:g} s, {metrics['integration']})"]
+    if metrics.get("policy"):
+        from vger_jax.commands.rollout import policy_line
+
+        lines.append(f"  task-space policy: {policy_line(metrics['policy'])}")
     for mode, m in metrics["modes"].items():
         s = m["summary"]
         lines.append(f"  {mode:9s} reached {100 * s['reached_fraction']:.0f}%  colliding {100 * s['collision_fraction']:.0f}%  "
