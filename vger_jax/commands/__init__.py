@@ -19,8 +19,10 @@ stages call the same pieces with values they already hold.
 
     load_rollout_field(udf_dir, *, uncertainty_radius, uncertainty_dir) -> (field, points | None)
     choose_starts(field, points, goal, *, start | random_starts, seed, ...) -> (starts (B, 3), source)
+    policy_grid(field, lower, upper, *, config, guidance_config) -> GuidanceGrid  # one per field
     compute_rollouts(field, goal, starts, *, config, steps, dt, integrator, goal_tolerance,
-                     robot_radius) -> RolloutOutcome                          # vger_jax.policy.evaluation
+                     robot_radius, guidance, guidance_config, grid, box, cloud)
+                     -> RolloutOutcome                                        # vger_jax.policy.evaluation
     rollout_metrics(outcome, *, udf_dir, start_source, uncertainty_radius, load_s) -> dict
     render_rollout_figures(outcome, *, points, title) -> {file name: Figure}
     write_rollout_folder(out, outcome, figures, metrics) -> Path
@@ -30,7 +32,8 @@ stages call the same pieces with values they already hold.
 
     arm_starts(arm, q0, batch, spread, seed) -> (B, n)                        # vger_jax.arm.drive
     compute_arm_rollouts(arm, field, goal, starts, *, points, avoidance, compare, steps, dt,
-                         dynamics, goal_tolerance, policy_config, arm_config) -> ArmOutcome
+                         dynamics, goal_tolerance, policy_config, arm_config, guidance,
+                         guidance_config, box) -> ArmOutcome
     arm_metrics(outcome, *, udf_dir, model, base_position, base_yaw) -> dict
     render_arm_figure(outcome, *, title) -> Figure
     write_arm_folder(out, outcome, figure, metrics) -> Path
