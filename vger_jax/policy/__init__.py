@@ -19,7 +19,7 @@ from vger_jax.policy.base import (
     learned_base_ds,
     saturate_speed,
 )
-from vger_jax.policy.evaluation import RolloutOutcome, compute_rollouts
+from vger_jax.policy.evaluation import GUIDANCE_CHOICES, RolloutOutcome, compute_rollouts, policy_grid
 from vger_jax.policy.fields import (
     Box,
     Capsule,
@@ -141,6 +141,8 @@ __all__ = [
     # a batch of rollouts evaluated as one value; where they start
     "RolloutOutcome",
     "compute_rollouts",
+    "GUIDANCE_CHOICES",
+    "policy_grid",
     "sample_starts",
     "start_box",
 ]
