@@ -219,3 +219,25 @@ def test_step_function_matches_rollout_steps():
         make_step_function(policy, dt=0.0)
     with pytest.raises(ValueError, match="integrator"):
         make_step_function(policy, dt=0.1, integrator="leapfrog")
+
+
+def test_progress_fn_reports_from_inside_the_scan_without_recompiling_per_hook():
+    policy = _policy()
+    starts = jnp.asarray(_grid_starts()[:4])
+    plain = rollout(policy, starts, steps=30, dt=0.01, goal_tolerance=1e-2)
+    first, second = [], []
+    with_progress = rollout(policy, starts, steps=30, dt=0.01, goal_tolerance=1e-2, progress_every=10,
+                            progress_fn=lambda done, total: first.append((done, total)))
+    cache = rollout_module._rollout_jit._cache_size()
+    traces = rollout_module._TRACE_COUNT[0]
+    rollout(policy, starts * 0.9, steps=30, dt=0.01, goal_tolerance=1e-2, progress_every=10,
+            progress_fn=lambda done, total: second.append(done))
+    assert rollout_module._rollout_jit._cache_size() == cache and rollout_module._TRACE_COUNT[0] == traces
+    # One report per chunk of 10 steps, not one per start (the chunk counter is not batched).
+    assert sorted(first) == [(10, 30), (20, 30), (30, 30)] and sorted(second) == [10, 20, 30]
+    np.testing.assert_array_equal(np.asarray(with_progress.trajectories), np.asarray(plain.trajectories))
+    assert len(importlib.import_module("vger_jax.progress").HOOKS) == 0  # released once the result is ready
+    # remat chunks report once each
+    remat = []
+    rollout(policy, starts, steps=30, dt=0.01, remat_chunk=15, progress_fn=lambda d, t: remat.append(d))
+    assert sorted(remat) == [15, 30]

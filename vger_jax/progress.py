@@ -118,6 +118,15 @@ def scan(f: Callable, init, xs=None, length: int | None = None, *, progress_fn: 
         flip = lambda t: jax.tree.map(lambda a: jnp.flip(a, 0), t)
         carry, ys = scan(f, init, flip(xs), n, progress_fn=progress_fn, every=every, ordered=ordered, **scan_kwargs)
         return carry, flip(ys)
+    return _chunked_scan(f, init, xs, n, every, lambda done: _emit(progress_fn, done, n, ordered), scan_kwargs)
+
+
+def _chunked_scan(f: Callable, init, xs, n: int, every: int, emit: Callable, scan_kwargs: dict):
+    """The loop of ``scan``: a head of ``n % every`` steps, then chunks of ``every`` steps with
+    ``emit(done)`` (a traced, unbatched int32) after each; ``emit(n)`` after a lone head."""
+    import jax
+    import jax.numpy as jnp
+
     n_chunks, head = divmod(n, every)
     take = lambda t, lo, hi: jax.tree.map(lambda a: a[lo:hi], t)
     carry, pieces = init, []
@@ -125,14 +134,14 @@ def scan(f: Callable, init, xs=None, length: int | None = None, *, progress_fn: 
         carry, ys_head = jax.lax.scan(f, carry, take(xs, 0, head), head, **scan_kwargs)
         pieces.append(ys_head)
         if not n_chunks:
-            _emit(progress_fn, jnp.asarray(n, jnp.int32), n, ordered)
+            emit(jnp.asarray(n, jnp.int32))
     if n_chunks:
         chunked = jax.tree.map(lambda a: a[head:].reshape((n_chunks, every) + a.shape[1:]), xs)
 
         def outer(carry, inputs):
             i, x = inputs
             carry, ys = jax.lax.scan(f, carry, x, every, **scan_kwargs)
-            _emit(progress_fn, head + (i + 1) * every, n, ordered)
+            emit(head + (i + 1) * every)
             return carry, ys
 
         # The chunk counter is created here, a constant: never batched, so vmap does not
@@ -142,6 +151,67 @@ def scan(f: Callable, init, xs=None, length: int | None = None, *, progress_fn: 
     if len(pieces) == 1:
         return carry, pieces[0]
     return carry, jax.tree.map(lambda *a: jnp.concatenate(a, 0), *pieces)
+
+
+class HookRegistry:
+    """Host side of progress hooks that must not be part of a jitted function's cache key.
+
+    ``token = HOOKS.register(progress_fn, total)`` gives an int; the compiled program takes
+    the token as a traced int32 argument and calls back ``HOOKS.dispatch`` with
+    (token, done) (``token_scan``), so a new ``progress_fn`` reuses the compiled program.
+    ``release(token)`` once the result is ready. Thread-safe.
+    """
+
+    def __init__(self):
+        self._lock = threading.Lock()
+        self._entries: dict[int, tuple[ProgressFn, int]] = {}
+        self._next = 1
+
+    def register(self, progress_fn: ProgressFn, total: int) -> int:
+        with self._lock:
+            token = self._next
+            self._next = self._next % (2 ** 31 - 2) + 1
+            self._entries[token] = (progress_fn, int(total))
+            return token
+
+    def release(self, token: int) -> None:
+        with self._lock:
+            self._entries.pop(int(token), None)
+
+    def dispatch(self, packed) -> None:
+        token, done = (int(v) for v in packed)
+        with self._lock:
+            entry = self._entries.get(token)
+        if entry is not None:
+            entry[0](done, entry[1])
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+
+HOOKS = HookRegistry()
+
+
+def _dispatch(packed) -> None:
+    HOOKS.dispatch(packed)
+
+
+def token_scan(f: Callable, init, xs=None, length: int | None = None, *, token=None, every: int = 0, **scan_kwargs):
+    """``scan`` whose reports go to the hook registered under ``token`` (a traced int32 from
+    ``HOOKS.register``): one callback per report carrying (token, done). every = 0 or token
+    None: ``lax.scan`` itself, no callback traced. For jitted functions that take the token
+    as an argument, so the hook is not a static argument (no recompilation per hook)."""
+    import jax
+    import jax.numpy as jnp
+
+    if token is None or not every:
+        return jax.lax.scan(f, init, xs, length, **scan_kwargs)
+    leaves = jax.tree.leaves(xs)
+    n = int(leaves[0].shape[0]) if leaves else int(length)
+    every = min(_check(n, every), max(n, 1))
+    token = jnp.asarray(token, jnp.int32)
+    emit = lambda done: jax.debug.callback(_dispatch, jnp.stack([token, jnp.asarray(done, jnp.int32)]))
+    return _chunked_scan(f, init, xs, n, every, emit, scan_kwargs)
 
 
 def _emit(progress_fn: ProgressFn, done, total: int, ordered: bool) -> None:

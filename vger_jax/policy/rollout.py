@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from flax import struct
 
+from vger_jax import progress as _progress
 from vger_jax.numerics import concrete as _concrete
 from vger_jax.numerics import safe_norm
 from vger_jax.parallel import batch_map
@@ -102,7 +103,8 @@ def make_step_function(policy, *, dt: float, integrator: str = "euler"):
     return jax.jit(lambda x: integrate_step(policy, x, dt, integrator))
 
 
-def _rollout_one(policy, start, dt, goal_tolerance, *, steps: int, integrator: str, remat_chunk: int | None) -> dict:
+def _rollout_one(policy, start, dt, goal_tolerance, token=None, *, steps: int, integrator: str,
+                 remat_chunk: int | None, progress_every: int = 0) -> dict:
     """One start (3,) -> the per-start fields of a ``Rollout``, without batch axis."""
     goal = policy.goal
     # The tolerance is in the policy's frame (``MetricPolicy.frame_scale`` world units each).
@@ -125,7 +127,7 @@ def _rollout_one(policy, start, dt, goal_tolerance, *, steps: int, integrator: s
     carry = (start, done0, jnp.where(done0, 0, -1).astype(jnp.int32), zero, jnp.asarray(jnp.inf, start.dtype))
     times = jnp.arange(steps, dtype=jnp.int32)
     if remat_chunk is None or remat_chunk >= steps:
-        carry, xs = jax.lax.scan(step, carry, times)
+        carry, xs = _progress.token_scan(step, carry, times, token=token, every=progress_every)
     else:
         n_chunks, remainder = divmod(steps, remat_chunk)
 
@@ -133,7 +135,10 @@ def _rollout_one(policy, start, dt, goal_tolerance, *, steps: int, integrator: s
         # pass recomputes the chunk. prevent_cse=False is safe (and faster) under scan.
         @functools.partial(jax.checkpoint, prevent_cse=False)
         def chunk(c, ts):
-            return jax.lax.scan(step, c, ts)
+            c, ys = jax.lax.scan(step, c, ts)
+            if progress_every and token is not None:  # one report per checkpointed chunk
+                jax.debug.callback(_progress._dispatch, jnp.stack([jnp.asarray(token, jnp.int32), ts[-1] + 1]))
+            return c, ys
 
         carry, xs = jax.lax.scan(chunk, carry, times[: n_chunks * remat_chunk].reshape(n_chunks, remat_chunk))
         xs = xs.reshape(n_chunks * remat_chunk, 3)
@@ -152,22 +157,24 @@ def _rollout_one(policy, start, dt, goal_tolerance, *, steps: int, integrator: s
     }
 
 
-def _rollout_impl(policy, start, dt, goal_tolerance, *, steps, integrator, remat_chunk) -> Rollout:
+def _rollout_impl(policy, start, dt, goal_tolerance, token, *, steps, integrator, remat_chunk, progress_every=0) -> Rollout:
     _TRACE_COUNT[0] += 1  # trace-time side effect: lets tests assert there is no recompilation
-    one = lambda s: _rollout_one(policy, s, dt, goal_tolerance, steps=steps, integrator=integrator, remat_chunk=remat_chunk)
+    one = lambda s: _rollout_one(policy, s, dt, goal_tolerance, token, steps=steps, integrator=integrator,
+                                 remat_chunk=remat_chunk, progress_every=progress_every)
     per_start = one(start) if start.ndim == 1 else jax.vmap(one)(start)
     return Rollout(goal_distance=_clearance(policy.field, policy.goal), **per_start)
 
 
-def _rollout_rows(policy, start, dt, goal_tolerance, *, steps, integrator, remat_chunk) -> dict:
+def _rollout_rows(policy, start, dt, goal_tolerance, token, *, steps, integrator, remat_chunk, progress_every=0) -> dict:
     """The per-start fields for a batch of starts (B, 3): what ``batch_map`` shards."""
     _TRACE_COUNT[0] += 1
-    one = lambda s: _rollout_one(policy, s, dt, goal_tolerance, steps=steps, integrator=integrator, remat_chunk=remat_chunk)
+    one = lambda s: _rollout_one(policy, s, dt, goal_tolerance, token, steps=steps, integrator=integrator,
+                                 remat_chunk=remat_chunk, progress_every=progress_every)
     return jax.vmap(one)(start)
 
 
 _TRACE_COUNT = [0]
-_rollout_jit = jax.jit(_rollout_impl, static_argnames=("steps", "integrator", "remat_chunk"))
+_rollout_jit = jax.jit(_rollout_impl, static_argnames=("steps", "integrator", "remat_chunk", "progress_every"))
 _goal_distance_jit = jax.jit(lambda field, goal: _clearance(field, goal))
 
 
@@ -181,6 +188,8 @@ def rollout(
     goal_tolerance: float = 1e-2,
     remat_chunk: int | None = None,
     mesh=None,
+    progress_fn=None,
+    progress_every: int = 0,
 ) -> Rollout:
     """Integrates x' = policy(x) from ``start`` for ``steps`` fixed steps of ``dt``.
 
@@ -196,6 +205,14 @@ def rollout(
     mesh: a ``jax.sharding.Mesh`` (``vger_jax.parallel.make_mesh()``) to split the starts
         (B, 3) over its devices, the policy replicated; a batch that the device count does
         not divide is padded and cut back (``vger_jax.parallel.batch_map``). None: one device.
+    progress_fn: called as ``progress_fn(done, total)`` on the host from inside the compiled
+        scan (``vger_jax.progress``; e.g. a ``ProgressBar``), total = steps; the hook is not
+        part of the compiled program's key (a registered token is passed instead), so a new
+        hook does not recompile; the call then waits for the result. None: no callback is
+        compiled in. With ``remat_chunk`` it reports once per chunk; under a mesh each device
+        reports (a ``ProgressBar`` shows the largest step).
+    progress_every: steps between reports (static); 0: about ``progress.DEFAULT_UPDATES``
+        reports per rollout.
 
     Validation happens here, before tracing, with ValueErrors that name the argument; values
     that are tracers (inside the caller's jit/vmap/grad) are checked for shape only.
@@ -239,17 +256,33 @@ def rollout(
                 require_reachable(policy.base, start)
         except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
             pass
-    if mesh is not None:
-        if start.ndim != 2:
-            raise ValueError(f"rollout with a mesh needs a batch of starts (B, 3), got shape {start.shape}")
-        rows = batch_map(_rollout_rows, policy, start, dt, goal_tolerance, mesh=mesh, in_axes=(None, 0, None, None),
-                         static={"steps": int(steps), "integrator": integrator,
-                                 "remat_chunk": None if remat_chunk is None else int(remat_chunk)})
-        return Rollout(goal_distance=_goal_distance_jit(policy.field, policy.goal), **rows)
-    return _rollout_jit(
-        policy, start, dt, goal_tolerance, steps=int(steps), integrator=integrator,
-        remat_chunk=None if remat_chunk is None else int(remat_chunk),
-    )
+    if progress_fn is not None and not callable(progress_fn):
+        raise TypeError(f"progress_fn must be callable(done, total) or None, got {progress_fn!r}")
+    if not isinstance(progress_every, (int, np.integer)) or isinstance(progress_every, bool) or progress_every < 0:
+        raise ValueError(f"progress_every must be an int >= 0, got {progress_every!r}")
+    every = 0 if progress_fn is None else min(int(steps), int(progress_every) or _progress.default_every(int(steps)))
+    static = {"steps": int(steps), "integrator": integrator,
+              "remat_chunk": None if remat_chunk is None else int(remat_chunk), "progress_every": every}
+    token = _progress.HOOKS.register(progress_fn, int(steps)) if progress_fn is not None else 0
+    traced = False
+    try:
+        token_array = jnp.asarray(token, jnp.int32)
+        if mesh is not None:
+            if start.ndim != 2:
+                raise ValueError(f"rollout with a mesh needs a batch of starts (B, 3), got shape {start.shape}")
+            rows = batch_map(_rollout_rows, policy, start, dt, goal_tolerance, token_array, mesh=mesh,
+                             in_axes=(None, 0, None, None, None), static=static)
+            result = Rollout(goal_distance=_goal_distance_jit(policy.field, policy.goal), **rows)
+        else:
+            result = _rollout_jit(policy, start, dt, goal_tolerance, token_array, **static)
+        if progress_fn is not None:
+            traced = any(isinstance(leaf, jax.core.Tracer) for leaf in jax.tree.leaves(result))
+            if not traced:
+                jax.block_until_ready(result)
+    finally:
+        if progress_fn is not None and not traced:
+            _progress.HOOKS.release(token)
+    return result
 
 
 @jax.jit
