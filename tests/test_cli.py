@@ -33,8 +33,14 @@ def test_fit_writes_udf_metrics_and_figure(tiny_cloud, tmp_path, capsys):
     assert {"training_distribution", "uniform_box"} <= set(metrics["accuracy"])
     assert (out / "fit.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "fitted UDF" in capsys.readouterr().out
-    # the same command again resumes at the end: same field, no error
+    from vger_jax.tracking import read_history
+
+    history = read_history(out / "history.csv")  # one row per step, the loss terms
+    assert history["step"].tolist() == list(range(1, 21))
+    np.testing.assert_allclose(history["loss"], metrics["loss_curve"]["loss"], rtol=1e-6)
+    # the same command again resumes at the end: same field, no error, no duplicated rows
     assert main(["fit", str(tiny_cloud), "--out", str(out), *TINY_FLAGS]) == 0
+    assert read_history(out / "history.csv")["step"].tolist() == list(range(1, 21))
     # a different run into the same folder is refused
     assert main(["fit", str(tiny_cloud), "--out", str(out), *TINY_FLAGS, "--seed", "3"]) == 2
     assert "different run" in capsys.readouterr().err
@@ -71,3 +77,17 @@ def test_help_lists_commands_and_flags():
 
 def test_unknown_flag_exits_non_zero(capsys):
     assert main(["fit", "x.ply", "--out", "o", "--no-such-flag"]) != 0
+
+
+def test_fit_tensorboard_writes_event_files_and_a_missing_package_is_a_clear_error(tiny_cloud, tmp_path, capsys,
+                                                                                    monkeypatch):
+    pytest.importorskip("tensorboardX")
+    logdir = tmp_path / "tb"
+    assert main(["fit", str(tiny_cloud), "--out", str(tmp_path / "run"), "--steps", "10", "--n-points", "300",
+                 "--tensorboard", str(logdir)]) == 0
+    events = list(logdir.glob("events.out.tfevents.*"))
+    assert events and b"fit/loss" in events[0].read_bytes()  # the loss terms went through the progress hook
+    monkeypatch.setitem(sys.modules, "tensorboardX", None)  # as if not installed
+    assert main(["fit", str(tiny_cloud), "--out", str(tmp_path / "run2"), "--steps", "10", "--n-points", "300",
+                 "--tensorboard", str(logdir)]) == 2
+    assert "pip install tensorboardX" in capsys.readouterr().err

@@ -232,6 +232,11 @@ def test_sweep_command_resumes_after_an_interruption_and_refuses_another_grid(tm
 
     again = sweep_command("udf", grid, 2, out, **kwargs)  # finished: nothing is recomputed
     assert calls == [0, 1, 1] and again["resumed_groups"] == 2
+    from vger_jax.tracking import read_history
+
+    history = read_history(out / "history.csv")  # one row per finished group, none duplicated by the resume
+    assert history["step"].tolist() == [0, 1] and history["runs"].tolist() == [4.0, 4.0]
+    assert history["ok"].tolist() == [4.0, 4.0] and np.all(history["run_s"] > 0)
 
     with pytest.raises(SweepMismatchError, match=r"holds a different sweep \(grid.sigma_max: \[0.05, 0.1\] -> \[0.05, 0.2\]"):
         sweep_command("udf", [g.replace("0.05,0.1", "0.05,0.2") for g in grid], 2, out, **kwargs)

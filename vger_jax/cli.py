@@ -25,12 +25,13 @@ def fit(
     confidence_threshold: Optional[float] = None,
     nn_backend: Literal["auto", "kdtree", "brute"] = "auto",
     far_fraction: Optional[float] = None,
+    tensorboard: Optional[Path] = None,
 ) -> None:
     """Fits a SIREN unsigned distance field to a point cloud (PLY, PCD, XYZ or NPZ).
 
     Writes into OUT: udf.json + udf_params.msgpack (the field), training_points.npz,
     checkpoint/ (an interrupted fit resumes when re-run), metrics.json (loss curve, accuracy,
-    timings) and fit.png (field slices with the points, loss curve).
+    timings), history.csv (one row per step) and fit.png (field slices with the points, loss curve).
 
     Args:
         cloud: Point cloud file.
@@ -44,13 +45,15 @@ def fit(
         nn_backend: Exact nearest-neighbour targets: kdtree (host), brute (in jit), auto.
         far_fraction: Share of queries drawn uniformly in the box, teaching the field far from
             the points (not in the paper; quick preset: 0.25, paper preset: 0).
+        tensorboard: Also write the loss terms as TensorBoard scalars into this folder (needs tensorboardX).
     """
     from vger_jax.commands.fit import fit_command, summarize_fit
 
     overrides = {k: v for k, v in dict(n_points=n_points, confidence_percentile=confidence_percentile,
                                        confidence_threshold=confidence_threshold,
                                        far_fraction=far_fraction).items() if v is not None}
-    metrics = fit_command(cloud, out, preset=preset, steps=steps, seed=seed, nn_backend=nn_backend, **overrides)
+    metrics = fit_command(cloud, out, preset=preset, steps=steps, seed=seed, nn_backend=nn_backend,
+                          tensorboard=tensorboard, **overrides)
     print(summarize_fit(metrics, out))
 
 

@@ -15,6 +15,7 @@ Folders (``*`` marks the file written last: its presence marks a finished run):
     training_points.npz   the normalised-back points the field was fitted to
     checkpoint/           resume state (``CheckpointFolder``: meta.json, state.msgpack, history.npz)
     fit.png               field slices with the points, loss curve
+    history.csv           one row per step: step, wall_time, loss, fit, surf, eik (vger_jax.tracking)
     metrics.json *        settings, loss curve, accuracy, timings
 
 ``vger rollout`` -> ``RolloutFolder``::
@@ -37,6 +38,7 @@ Folders (``*`` marks the file written last: its presence marks a finished run):
     sweep_spec.json       what the sweep is; written first
     groups/group_NNN.json one per finished shape-sharing group (resume)
     sweep.csv, sweep.png
+    history.csv           one row per finished group: step (groups done), wall_time, runs, ok, run_s
     sweep.json *
 
 ``vger run`` / ``vger demo`` -> ``RunFolder``::
@@ -81,6 +83,7 @@ CHECKPOINT_STATE_FILE = "state.msgpack"
 CHECKPOINT_HISTORY_FILE = "history.npz"
 FIT_METRICS_FILE = "metrics.json"
 FIT_FIGURE_FILE = "fit.png"
+HISTORY_FILE = "history.csv"  # vger_jax.tracking.HISTORY_FILE: a fit's steps, a sweep's finished groups
 POINT_UNCERTAINTY_FILE = "point_uncertainty.npz"
 
 # ---------------------------------------------------------------------------- vger rollout
@@ -205,8 +208,12 @@ class FitFolder(_Folder):
     def point_uncertainty(self) -> Path:
         return self.root / POINT_UNCERTAINTY_FILE
 
+    @property
+    def history(self) -> Path:
+        return self.root / HISTORY_FILE
+
     FILES = (UDF_META_FILE, UDF_PARAMS_FILE, UDF_GRID_FILE, TRAINING_POINTS_FILE, FIT_METRICS_FILE, FIT_FIGURE_FILE,
-             CHECKPOINT_DIR + "/")
+             CHECKPOINT_DIR + "/", HISTORY_FILE)
 
 
 @dataclasses.dataclass(frozen=True, init=False)
@@ -286,7 +293,11 @@ class SweepFolder(_Folder):
     def figure(self) -> Path:
         return self.root / SWEEP_FIGURE_FILE
 
-    FILES = (SWEEP_SPEC_FILE, SWEEP_GROUPS_DIR + "/", SWEEP_CSV_FILE, SWEEP_FIGURE_FILE, SWEEP_JSON_FILE)
+    @property
+    def history(self) -> Path:
+        return self.root / HISTORY_FILE
+
+    FILES = (SWEEP_SPEC_FILE, SWEEP_GROUPS_DIR + "/", SWEEP_CSV_FILE, SWEEP_FIGURE_FILE, SWEEP_JSON_FILE, HISTORY_FILE)
 
 
 @dataclasses.dataclass(frozen=True, init=False)

@@ -178,11 +178,13 @@ def check_arm_problem(arm: Arm, starts: np.ndarray, goal: np.ndarray, *, points=
 def compute_arm_rollouts(arm: Arm, field: Any, goal, starts, *, points=None, avoidance: str = "whole_arm",
                          compare: bool = True, steps: int = 600, dt: float = 0.01, dynamics: bool = False,
                          goal_tolerance: float = 0.01, policy_config: PolicyConfig | None = None,
-                         arm_config: ArmConfig | None = None, name: str | None = None) -> ArmOutcome:
+                         arm_config: ArmConfig | None = None, name: str | None = None,
+                         progress_fn=None) -> ArmOutcome:
     """Drives ``arm`` from ``starts`` (B, n) rad with the metric policy of ``field`` towards
     ``goal`` (3,) m (see the module docstring). ``points`` (N, 3): the geometry clearance is
     measured against (default: the field itself). Raises ValueError for a bad goal or
-    avoidance mode, FloatingPointError when the rollout goes non-finite."""
+    avoidance mode, FloatingPointError when the rollout goes non-finite. progress_fn(done, total):
+    called from inside the compiled rollouts, the modes one after the other (total = modes x steps)."""
     goal = np.asarray(goal, np.float64)
     if goal.shape != (3,) or not np.all(np.isfinite(goal)):
         raise ValueError(f"goal must be 3 finite numbers, got {np.asarray(goal).tolist()}")
@@ -197,12 +199,18 @@ def compute_arm_rollouts(arm: Arm, field: Any, goal, starts, *, points=None, avo
         arm, starts, goal, points=points, field=field, goal_tolerance=goal_tolerance, name=name or arm.spec.name)
     check_s = time.perf_counter() - t0
 
+    modes = [avoidance] + ([m for m in AVOIDANCE if m != avoidance] if compare else [])
+
     def run(mode: str) -> ArmRun:
+        k = modes.index(mode)
+        hook = None if progress_fn is None else (
+            lambda done, total: progress_fn(k * int(steps) + done, len(modes) * int(steps)))
         config = arm_config if mode == arm_config.avoidance else dataclasses.replace(arm_config, avoidance=mode)
         controller = make_controller(policy, config)
         t = time.perf_counter()
         result = jax.block_until_ready(arm_rollout(arm, controller, jnp.asarray(starts, jnp.float32), steps=steps, dt=dt,
-                                                   dynamics=dynamics, goal_tolerance=goal_tolerance))
+                                                   dynamics=dynamics, goal_tolerance=goal_tolerance,
+                                                   progress_fn=hook))
         seconds = time.perf_counter() - t
         if not np.all(np.isfinite(np.asarray(result.joints))):
             raise FloatingPointError("the arm rollout produced non-finite joints; the UDF may be corrupt")
@@ -210,7 +218,6 @@ def compute_arm_rollouts(arm: Arm, field: Any, goal, starts, *, points=None, avo
         reference = task_space_reference(controller, np.asarray(result.ee_path)[:, 0], steps=steps, dt=dt)
         return ArmRun(mode, result, clearance, reference, seconds, run_metrics(result, arm, clearance, reference, goal))
 
-    modes = [avoidance] + ([m for m in AVOIDANCE if m != avoidance] if compare else [])
     return ArmOutcome(arm=arm, goal=goal, starts=starts, runs={mode: run(mode) for mode in modes}, avoidance=avoidance,
                       steps=int(steps), dt=float(dt), dynamics=bool(dynamics), policy_config=policy_config,
                       arm_config=arm_config, reachable_point=np.asarray(reachable_point),

@@ -17,6 +17,7 @@ import jax
 import numpy as np
 
 from vger_jax import layout
+from vger_jax.progress import ProgressBar
 from vger_jax.storage import atomic_save_npz, atomic_write_bytes, atomic_write_json, run_folder_lock
 from vger_jax.udf.model import load_udf_and_points
 from vger_jax.viz.figures import figure_png
@@ -112,6 +113,7 @@ def arm_command(
     seed: int = 0,
     policy_config=None,
     arm_config=None,
+    progress: bool = True,
 ) -> dict:
     """Drives arm ``model`` with the metric policy of the UDF in ``udf_dir`` towards ``goal``.
 
@@ -131,7 +133,8 @@ def arm_command(
     task_path (B, T+1, 3), the same prefixed ``compare_`` for the other mode, goal, starts,
     dt), arm_metrics.json and arm.png. Returns the metrics dictionary. Raises ArmModelError
     for an unknown model (listing the valid ones), JointLimitError for q0 outside the limits,
-    RunFolderBusy (at once) for a folder another process is writing.
+    RunFolderBusy (at once) for a folder another process is writing. progress: a bar moving
+    from inside the compiled rollouts (quiet when stderr is not a terminal).
     """
     from vger_jax.arm.control import AVOIDANCE  # MuJoCo: see render_arm_figure
     from vger_jax.arm.drive import arm_starts, compute_arm_rollouts
@@ -152,7 +155,8 @@ def arm_command(
         field, points = load_udf_and_points(udf_dir)
         outcome = compute_arm_rollouts(arm, field, goal, starts, points=points, avoidance=avoidance, compare=compare,
                                        steps=steps, dt=dt, dynamics=dynamics, goal_tolerance=goal_tolerance,
-                                       policy_config=policy_config, arm_config=arm_config, name=model)
+                                       policy_config=policy_config, arm_config=arm_config, name=model,
+                                       progress_fn=ProgressBar("vger arm") if progress else None)
         # a shipped name, or the absolute path of the user's MJCF file (the viewer reloads it)
         metrics = arm_metrics(outcome, udf_dir=udf_dir, model=arm.spec.model_id, base_position=base_position,
                               base_yaw=base_yaw)

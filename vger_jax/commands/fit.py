@@ -13,7 +13,8 @@ from pathlib import Path
 from vger_jax.cloud import default_cloud_path, load_cloud
 from vger_jax.layout import FitFolder
 from vger_jax.progress import ProgressBar
-from vger_jax.storage import atomic_write_bytes, atomic_write_json, holds_files, run_folder_lock
+from vger_jax.storage import LOCK_FILE, atomic_write_bytes, atomic_write_json, holds_files, run_folder_lock
+from vger_jax.tracking import HistoryWriter, tensorboard_writer
 from vger_jax.udf import FitResult, UDFConfig, fit_udf, udf_accuracy
 from vger_jax.udf.train import LOSS_NAMES
 from vger_jax.viz.figures import figure_png
@@ -23,10 +24,17 @@ SYNTHETIC_NOTE = ("synthetic: the embedded default cloud is sampled from analyti
                   "not reconstructed by a real model")
 
 
-def fit_progress() -> ProgressBar:
+def fit_progress(writer=None) -> ProgressBar:
     """The ``progress_fn`` the fit commands pass to ``fit_udf``: a bar with the loss terms,
-    quiet when stderr is not a terminal."""
-    return ProgressBar("fit UDF", postfix=("loss", "fit"))
+    quiet when stderr is not a terminal; ``writer`` (``tracking.tensorboard_writer``) gets the
+    loss terms as TensorBoard scalars."""
+    return ProgressBar("fit UDF", postfix=("loss", "fit"), writer=writer, tag_prefix="fit/")
+
+
+def fit_history(out) -> HistoryWriter:
+    """``history.csv`` of the fit in ``out`` (one row per step, the loss terms): pass its
+    ``on_chunk`` to ``fit_udf``; a resumed fit continues it without duplicated rows."""
+    return HistoryWriter(FitFolder(out).history, LOSS_NAMES)
 
 
 def _check_out_dir(out: Path) -> None:
@@ -34,8 +42,10 @@ def _check_out_dir(out: Path) -> None:
         return
     if not out.is_dir():
         raise FileExistsError(f"{out} exists and is not a folder")
-    ours = FitFolder(out).checkpoint.meta.is_file()
-    if not ours and holds_files(out):
+    folder = FitFolder(out)
+    ours = folder.checkpoint.meta.is_file()
+    only_history = all(p.name in (folder.history.name, LOCK_FILE) for p in out.iterdir())  # stopped before a checkpoint
+    if not ours and not only_history and holds_files(out):
         raise FileExistsError(
             f"{out} already holds files that are not a `vger fit` run; choose an empty or new --out folder")
 
@@ -77,13 +87,15 @@ def write_fit_folder(out, result: FitResult, figure, metrics: dict) -> Path:
 
 
 def fit_command(cloud: Path, out: Path, *, preset: str = "quick", steps: int | None = None, seed: int = 0,
-                progress: bool = True, **config_overrides) -> dict:
+                progress: bool = True, tensorboard=None, **config_overrides) -> dict:
     """Fits a UDF to ``cloud`` and writes into ``out``: the UDF (udf.json, udf_params.msgpack,
     training_points.npz), checkpoint/ (resume state), metrics.json and fit.png.
 
     Re-running with the same cloud and settings resumes an interrupted fit (or, when finished,
     rewrites the report); a folder holding a different run is refused, and so is a folder
-    another process is writing (``RunFolderBusy``, at once).
+    another process is writing (``RunFolderBusy``, at once). history.csv gets one row per step
+    (resumed without duplicates); ``tensorboard``: a folder for TensorBoard scalars of the loss
+    terms (needs tensorboardX).
     Returns the metrics dictionary.
     """
     cloud_path, out = Path(cloud), Path(out)
@@ -95,9 +107,25 @@ def fit_command(cloud: Path, out: Path, *, preset: str = "quick", steps: int | N
         pc = load_cloud(cloud_path)
         _check_out_dir(out)
         synthetic = cloud_path.resolve() == default_cloud_path().resolve()
+        writer = None
+        if tensorboard is not None:
+            try:
+                writer = tensorboard_writer(tensorboard)
+            except ImportError as err:
+                from vger_jax.host.adapters import MissingPackageError
+
+                raise MissingPackageError(f"tensorboard folder {tensorboard}: {err}") from err
         t0 = time.perf_counter()
-        result = fit_udf(pc, config, checkpoint_dir=FitFolder(out).checkpoint.root,
-                         progress_fn=fit_progress() if progress else None)
+        bar = fit_progress(writer) if progress or writer is not None else None
+        if bar is not None and not progress:
+            bar.disable = True
+        with fit_history(out) as history:
+            try:
+                result = fit_udf(pc, config, checkpoint_dir=FitFolder(out).checkpoint.root, progress_fn=bar,
+                                 on_chunk=history.on_chunk)
+            finally:
+                if writer is not None:
+                    writer.close()
         metrics = fit_metrics(result, config, cloud=str(cloud_path), preset=preset, synthetic=synthetic,
                               wall_s=time.perf_counter() - t0)
         title = f"UDF of {cloud_path.name}" + (" (synthetic default cloud)" if synthetic else "")

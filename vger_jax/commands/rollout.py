@@ -27,6 +27,7 @@ from vger_jax.policy.evaluation import (
     compute_rollouts,
 )
 from vger_jax.policy.starts import sample_starts, start_box
+from vger_jax.progress import ProgressBar
 from vger_jax.udf.model import load_udf_and_points
 from vger_jax.uncertainty import UncertaintyConfig, load_point_uncertainty, uncertainty_aware_field
 from vger_jax.storage import atomic_save_npz, atomic_write_bytes, atomic_write_json, run_folder_lock
@@ -139,6 +140,7 @@ def rollout_command(
     robot_radius: float = DEFAULT_ROBOT_RADIUS,
     uncertainty_radius: float = 0.0,
     uncertainty_dir=None,
+    progress: bool = True,
 ) -> dict:
     """Rolls the metric-modulated policy of the UDF in ``udf_dir`` out towards ``goal`` (3,).
 
@@ -156,6 +158,7 @@ def rollout_command(
     f − r·u(x) instead of f, with u(x) from the per-point uncertainty in ``uncertainty_dir``
     (``point_uncertainty.npz``; default ``udf_dir``); r = 0 is the paper's policy, unchanged.
     A folder another process is writing is refused at once (``RunFolderBusy``).
+    progress: a bar moving from inside the compiled rollout (quiet when stderr is not a terminal).
     Returns the metrics dictionary.
     """
     udf_dir = Path(udf_dir)
@@ -172,7 +175,8 @@ def rollout_command(
                                              goal_tolerance=goal_tolerance, min_start_clearance=min_start_clearance)
         load_s = time.perf_counter() - t0
         outcome = compute_rollouts(field, goal, starts, config=config, steps=steps, dt=dt, integrator=integrator,
-                                   goal_tolerance=goal_tolerance, robot_radius=robot_radius)
+                                   goal_tolerance=goal_tolerance, robot_radius=robot_radius,
+                                   progress_fn=ProgressBar("vger rollout") if progress else None)
         metrics = rollout_metrics(outcome, udf_dir=udf_dir, start_source=start_source,
                                   uncertainty_radius=uncertainty_radius, load_s=load_s)
         figures = render_rollout_figures(outcome, points=points, title=f"Rollouts on {udf_dir.name}")

@@ -30,12 +30,13 @@ import jax
 from vger_jax import layout
 from vger_jax.cloud import default_cloud_path, load_cloud
 from vger_jax.storage import atomic_write_bytes, atomic_write_json, atomic_write_text, holds_files, run_folder_lock, to_json
-from vger_jax.sweep.engine import Group, GroupResult
+from vger_jax.sweep.engine import OK, Group, GroupResult
 from vger_jax.sweep.grid import SweepGridError, seed_list
 from vger_jax.sweep.policy import scene_problem, udf_problem
 from vger_jax.sweep.runner import KINDS, as_grid, mesh_sweep_fn, policy_sweep, udf_sweep
 from vger_jax.sweep.table import SweepResult
 from vger_jax.sweep.udf import HeldOut
+from vger_jax.tracking import HistoryWriter
 from vger_jax.udf.config import UDFConfig
 from vger_jax.viz.figures import figure_png
 from vger_jax.viz.sweep_figures import sweep_figure
@@ -46,6 +47,7 @@ CSV_FILE = layout.SWEEP_CSV_FILE
 JSON_FILE = layout.SWEEP_JSON_FILE
 FIGURE_FILE = layout.SWEEP_FIGURE_FILE
 FORMAT_VERSION = 1
+HISTORY_COLUMNS = ("runs", "ok", "failed", "compile_s", "run_s")  # history.csv, one row per finished group
 FIGURE_DPI = 110
 
 SYNTHETIC_NOTE = ("synthetic: the data are the embedded default cloud or a synthetic scene (analytic primitives), "
@@ -141,6 +143,12 @@ class SweepStore:
 
     def save(self, group: Group, result: GroupResult) -> None:
         atomic_write_json(self.group_path(group), {"spec_sha256": self.spec_sha256, "result": result.to_dict()})
+        # history.csv: one row per finished group, step = the group's index (a resumed sweep
+        # skips the groups it already holds, so rows are never duplicated)
+        ok = sum(r.status == OK for r in result.results)
+        with HistoryWriter(layout.SweepFolder(self.out).history, HISTORY_COLUMNS) as history:
+            history.append(group.index, runs=len(result.results), ok=ok, failed=len(result.results) - ok,
+                           compile_s=result.compile_s, run_s=result.run_s)
 
 
 def _file_sha256(path: Path) -> str:

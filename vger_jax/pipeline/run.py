@@ -213,9 +213,10 @@ class Pipeline:
                    resumable=True)
         self.stage("rollout", specs["rollout"],
                    lambda: stages.rollout_stage(s, v("udf"), v("cloud") if s.rollout.uncertainty_radius else None,
-                                                self.goal(), f.rollout))
+                                                self.goal(), f.rollout, progress=self.progress))
         if s.run_arm:
-            self.stage("arm", specs["arm"], lambda: stages.arm_stage(s, v("udf"), self.goal(), f.arm))
+            self.stage("arm", specs["arm"], lambda: stages.arm_stage(s, v("udf"), self.goal(), f.arm,
+                                                                     progress=self.progress))
         else:
             self.skip("arm", "not asked for (--arm)")
         self._report()

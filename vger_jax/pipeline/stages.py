@@ -22,7 +22,7 @@ from vger_jax.arm.evaluate import place_base
 from vger_jax.arm.model import check_configuration, load_arm, yaw_quat
 from vger_jax.cloud import load_cloud, save_cloud
 from vger_jax.commands.arm import arm_metrics, render_arm_figure, write_arm_folder
-from vger_jax.commands.fit import fit_metrics, fit_progress, render_fit_figure, write_fit_folder
+from vger_jax.commands.fit import fit_history, fit_metrics, fit_progress, render_fit_figure, write_fit_folder
 from vger_jax.commands.rollout import (
     render_rollout_figures,
     rollout_metrics,
@@ -59,6 +59,7 @@ from vger_jax.pipeline.backends import (
 from vger_jax.pipeline.images import InputImage, resize_image
 from vger_jax.pipeline.settings import PipelineError, RunSettings
 from vger_jax.policy.evaluation import RolloutOutcome, compute_rollouts
+from vger_jax.progress import ProgressBar
 from vger_jax.policy.starts import sample_starts
 from vger_jax.scenes import render_views
 from vger_jax.storage import (
@@ -267,8 +268,9 @@ def udf_stage(settings: RunSettings, cloud: FilteredCloud, folder: FitFolder, *,
     the ``vger fit`` files with the fit command's writer."""
     config = settings.udf
     t0 = time.perf_counter()
-    result = fit_udf(cloud.cloud, config, checkpoint_dir=folder.checkpoint.root,
-                     progress_fn=fit_progress() if progress else None)
+    with fit_history(folder.root) as history:
+        result = fit_udf(cloud.cloud, config, checkpoint_dir=folder.checkpoint.root,
+                         progress_fn=fit_progress() if progress else None, on_chunk=history.on_chunk)
     metrics = fit_metrics(result, config, cloud=str(folder.root.parent / CLOUD_DIR / CLOUD_FILE),
                           preset=settings.udf_preset, synthetic=cloud.synthetic, wall_s=time.perf_counter() - t0)
     write_fit_folder(folder.root, result, render_fit_figure(result, "UDF of the run's cloud"), metrics)
@@ -338,13 +340,13 @@ def policy_field(settings: RunSettings, fitted: FittedField, cloud: FilteredClou
 
 
 def compute_run_rollouts(settings: RunSettings, fitted: FittedField, cloud: FilteredCloud | None,
-                         goal: np.ndarray) -> RolloutOutcome:
+                         goal: np.ndarray, *, progress_fn=None) -> RolloutOutcome:
     """Compute only: the ``RolloutOutcome`` of the run's starts towards ``goal`` (3,)."""
     r = settings.rollout
     starts = rollout_starts(settings, fitted.udf, fitted.points, goal)
     return compute_rollouts(policy_field(settings, fitted, cloud), goal, starts, config=settings.policy, steps=r.steps,
                             dt=r.dt, integrator=r.integrator, goal_tolerance=r.goal_tolerance,
-                            robot_radius=r.robot_radius)
+                            robot_radius=r.robot_radius, progress_fn=progress_fn)
 
 
 def true_clearance(trajectories: np.ndarray, scene) -> dict:
@@ -356,11 +358,12 @@ def true_clearance(trajectories: np.ndarray, scene) -> dict:
 
 
 def rollout_stage(settings: RunSettings, fitted: FittedField, cloud: FilteredCloud | None, goal: np.ndarray,
-                  folder: RolloutFolder):
+                  folder: RolloutFolder, *, progress: bool = False):
     """Starts, rollouts and their clearance to the true scene (synthetic runs); writes the
     ``vger rollout`` files with the rollout command's writer, and summary.json. Returns the
     ``RolloutOutcome`` (the arm and the report take the values from it, not from the files)."""
-    outcome = compute_run_rollouts(settings, fitted, cloud, goal)
+    outcome = compute_run_rollouts(settings, fitted, cloud, goal,
+                                   progress_fn=ProgressBar("    rollouts", leave=False) if progress else None)
     start_source = ("the scene task's start and " if settings.goal is None and settings.scene else "") + (
         f"random ({settings.rollout.n_starts}, seed {settings.seed})")
     metrics = rollout_metrics(outcome, udf_dir=folder.root.parent / UDF_DIR, start_source=start_source,
@@ -386,7 +389,8 @@ def arm_placement(settings: RunSettings, goal: np.ndarray) -> tuple[np.ndarray, 
     return np.asarray(placed.base_position, np.float64), float(np.arctan2(rotation[1, 0], rotation[0, 0]))
 
 
-def arm_stage(settings: RunSettings, fitted: FittedField, goal: np.ndarray, folder: ArmFolder):
+def arm_stage(settings: RunSettings, fitted: FittedField, goal: np.ndarray, folder: ArmFolder, *,
+              progress: bool = False):
     """Drives the arm towards the rollouts' goal on the fitted field (in memory); writes the
     ``vger arm`` files with the arm command's writer, and placement.json."""
     a = settings.arm
@@ -396,7 +400,8 @@ def arm_stage(settings: RunSettings, fitted: FittedField, goal: np.ndarray, fold
     outcome = compute_arm_rollouts(arm, fitted.udf, goal, starts, points=fitted.points,
                                    avoidance=a.control.avoidance, compare=a.compare, steps=a.steps, dt=a.dt,
                                    dynamics=a.dynamics, goal_tolerance=a.goal_tolerance, policy_config=a.policy,
-                                   arm_config=a.control, name=a.model)
+                                   arm_config=a.control, name=a.model,
+                                   progress_fn=ProgressBar("    arm", leave=False) if progress else None)
     metrics = arm_metrics(outcome, udf_dir=folder.root.parent / UDF_DIR, model=a.model, base_position=base.tolist(),
                           base_yaw=yaw)
     title = f"{a.model} on the run's UDF: {a.control.avoidance.replace('_', '-')} control, start 0 of {len(starts)}"

@@ -101,12 +101,13 @@ class RolloutOutcome:
 
 def compute_rollouts(field: Any, goal, starts, *, config: PolicyConfig | None = None, steps: int = 1000,
                      dt: float = 0.01, integrator: str = "rk4", goal_tolerance: float = DEFAULT_GOAL_TOLERANCE,
-                     robot_radius: float = DEFAULT_ROBOT_RADIUS) -> RolloutOutcome:
+                     robot_radius: float = DEFAULT_ROBOT_RADIUS, progress_fn=None) -> RolloutOutcome:
     """Rolls the metric-modulated policy of ``field`` out from ``starts`` ((3,) or (B, 3))
     towards ``goal`` (3,) and evaluates the trajectories (see ``RolloutOutcome``).
 
     Raises ValueError for a goal that is not 3 finite numbers and FloatingPointError when the
-    rollout produces non-finite states (a corrupt field)."""
+    rollout produces non-finite states (a corrupt field). progress_fn(done, total): called from
+    inside the compiled rollout (``rollout``'s progress_fn)."""
     goal = np.asarray(goal, np.float64)
     if goal.shape != (3,) or not np.all(np.isfinite(goal)):
         raise ValueError(f"goal must be 3 finite numbers, got {goal.tolist()}")
@@ -116,7 +117,8 @@ def compute_rollouts(field: Any, goal, starts, *, config: PolicyConfig | None = 
     warnings = check_problem(policy, starts, goal_tolerance=goal_tolerance)
     t0 = time.perf_counter()
     result = jax.block_until_ready(rollout(policy, jnp.asarray(starts, jnp.float32), steps=steps, dt=dt,
-                                           integrator=integrator, goal_tolerance=goal_tolerance))
+                                           integrator=integrator, goal_tolerance=goal_tolerance,
+                                           progress_fn=progress_fn))
     seconds = time.perf_counter() - t0
     traj = np.asarray(result.trajectories)
     if not np.all(np.isfinite(traj)):

@@ -68,7 +68,8 @@ def udf_sweep(cloud, grid, seeds: int = 1, *, base=None, base_seed: int = 0, hel
     held_out = held_out or udf_sweeps.HeldOut.for_config(base)
     runs = expand_runs(grid, seed_list(seeds, base_seed))
     groups = plan_groups(runs, udf_sweeps.UDF_SPACE, lambda run: udf_sweeps.udf_config_for(base, run))
-    results = _run(groups, lambda g: udf_sweeps.run_udf_group(g, cloud, held_out, sweep_fn=sweep_fn),
+    results = _run(groups, lambda g, progress_fn=None: udf_sweeps.run_udf_group(g, cloud, held_out, sweep_fn=sweep_fn,
+                                                                              progress_fn=progress_fn),
                    udf_sweeps.UDF_METRICS, store, progress, "sweep udf")
     meta = {"base": base.to_dict(), "held_out": dataclasses.asdict(held_out),
             "data": {"source": getattr(cloud, "source", None) or "in-memory cloud", "points": len(cloud)}}
@@ -91,7 +92,8 @@ def policy_sweep(problem, grid, seeds: int = 1, *, base_policy=None, base_rollou
     runs = expand_runs(grid, seed_list(seeds, base_seed))
     groups = plan_groups(runs, policy_sweeps.POLICY_SPACE,
                          lambda run: policy_sweeps.policy_config_for(base_policy, base_rollout, run))
-    results = _run(groups, lambda g: policy_sweeps.run_policy_group(g, problem, sweep_fn=sweep_fn),
+    results = _run(groups, lambda g, progress_fn=None: policy_sweeps.run_policy_group(g, problem, sweep_fn=sweep_fn,
+                                                                                    progress_fn=progress_fn),
                    policy_sweeps.POLICY_METRICS, store, progress, "sweep policy")
     meta = {"base": {"policy": dataclasses.asdict(base_policy), "rollout": dataclasses.asdict(base_rollout)},
             "data": problem.describe()}
@@ -100,7 +102,9 @@ def policy_sweep(problem, grid, seeds: int = 1, *, base_policy=None, base_rollou
 
 
 def _run(groups: list[Group], run_group, metric_names, store, progress: bool, desc: str) -> list[GroupResult]:
+    # With progress, a second bar moves within each group, from inside its compiled loop.
     return run_groups(groups, run_group, metric_names=metric_names, progress=progress, desc=desc,
+                      step_progress=progress,
                       finished=store.finished if store is not None else None,
                       on_done=store.save if store is not None else None)
 
@@ -110,14 +114,15 @@ def mesh_sweep_fn(kind: str, mesh):
     (``vger_jax.parallel.batch_map``; a batch the device count does not divide is padded).
     A mesh of one gives the same numbers as the default vmapped call."""
     if kind == "udf":
-        def sharded_udf(template, *, eval_batch):
-            fn = jax.vmap(udf_sweeps.make_udf_train(template, eval_batch=eval_batch))
+        def sharded_udf(template, *, eval_batch, progress_fn=None):
+            fn = jax.vmap(udf_sweeps.make_udf_train(template, eval_batch=eval_batch, progress_fn=progress_fn))
             return lambda inputs: batch_map(fn, inputs, mesh=mesh)
 
         return sharded_udf
     if kind == "policy":
-        def sharded_policy(steps, integrator):
-            fn = jax.vmap(policy_sweeps.make_policy_evaluation(steps, integrator), in_axes=(None, 0))
+        def sharded_policy(steps, integrator, progress_fn=None):
+            fn = jax.vmap(policy_sweeps.make_policy_evaluation(steps, integrator, progress_fn=progress_fn),
+                          in_axes=(None, 0))
             return lambda field, inputs: batch_map(fn, field, inputs, mesh=mesh, in_axes=(None, 0))
 
         return sharded_policy
