@@ -3,6 +3,7 @@ and docstring into flags and help, so the two cannot drift apart."""
 
 from __future__ import annotations
 
+import logging
 import sys
 from pathlib import Path
 from typing import Annotated, Literal, Optional
@@ -249,16 +250,66 @@ def _user_errors() -> tuple[type[BaseException], ...]:
             FloatingPointError)
 
 
+class _ConsoleHandler(logging.Handler):
+    """Message-only lines: info and below to stdout, warnings and errors to stderr (the streams
+    looked up at each record, so captured or redirected streams are honoured)."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            stream = sys.stderr if record.levelno >= logging.WARNING else sys.stdout
+            stream.write(self.format(record) + "\n")
+            stream.flush()
+        except Exception:  # noqa: BLE001  (logging must not raise)
+            self.handleError(record)
+
+
+VERBOSITY_FLAGS = {"-v": logging.DEBUG, "--verbose": logging.DEBUG, "-q": logging.WARNING, "--quiet": logging.WARNING}
+
+
+def configure_logging(level: int = logging.INFO) -> logging.Logger:
+    """Attaches the console handler to the ``vger_jax`` logger (once; a later call only sets
+    the level): the library logs, the CLI decides what is shown."""
+    logger = logging.getLogger("vger_jax")
+    for handler in [h for h in logger.handlers if isinstance(h, _ConsoleHandler)]:
+        logger.removeHandler(handler)
+    handler = _ConsoleHandler()
+    handler.setFormatter(logging.Formatter("%(message)s"))
+    logger.addHandler(handler)
+    logger.setLevel(level)
+    logger.propagate = False
+    return logger
+
+
+def _verbosity(argv: list[str]) -> tuple[list[str], int]:
+    """Removes the global -v/--verbose and -q/--quiet flags (before or after the subcommand)
+    from argv; returns the rest and the log level (the last flag wins)."""
+    level, rest = logging.INFO, []
+    for i, arg in enumerate(argv):
+        if arg == "--":  # what follows is positional
+            rest.extend(argv[i:])
+            break
+        if arg in VERBOSITY_FLAGS:
+            level = VERBOSITY_FLAGS[arg]
+        else:
+            rest.append(arg)
+    return rest, level
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``vger`` console script. Returns the exit status."""
+    """Entry point of the ``vger`` console script. Returns the exit status.
+
+    Global flags, before or after the subcommand: -v/--verbose (debug lines too), -q/--quiet
+    (warnings and errors only; the summaries of the commands are still printed)."""
     import vger_jax  # noqa: F401  (sets the XLA flags before jax starts)
 
     argv = sys.argv[1:] if argv is None else list(argv)
+    argv, level = _verbosity(argv)
+    configure_logging(level)
     try:
         if argv and argv[0] in ("run", "demo"):
             from vger_jax.pipeline.command import main as run_main
 
-            run_main(argv[1:], demo=argv[0] == "demo")
+            print(run_main(argv[1:], demo=argv[0] == "demo"))
         else:
             tyro.extras.subcommand_cli_from_dict(COMMANDS, prog="vger", args=argv,
                                                  description="VGER in JAX: one image to a collision-avoiding policy.")

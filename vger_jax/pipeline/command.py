@@ -11,13 +11,15 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import sys
+import logging
 from pathlib import Path
 from typing import Annotated, Callable, Optional
 
 import tyro
 
 from vger_jax.pipeline.settings import RunSettings, UDFPreset, preset_fields
+
+_LOG = logging.getLogger(__name__)
 
 DEMO_SCENE = "cabinet"
 
@@ -103,7 +105,7 @@ def _renamed_note() -> str:
 
 def parse(argv: list[str], *, demo: bool = False, warn: Callable[[str], None] | None = None):
     """The ``RunCommand`` (or ``DemoCommand``) of ``argv``; its ``settings`` are validated."""
-    warn = warn or (lambda message: print(f"vger: note: {message}", file=sys.stderr))
+    warn = warn or (lambda message: _LOG.warning(f"vger: note: {message}"))
     argv = rename_old_flags(list(argv), warn)
     preset, smoke = _early_flags(argv)
     if preset not in (None, "quick", "paper"):
@@ -125,15 +127,16 @@ def default_preset() -> str:
     return "quick" if jax.default_backend() == "cpu" else "paper"
 
 
-def main(argv: list[str], *, demo: bool = False) -> None:
-    """Body of ``vger run`` / ``vger demo``: parse, run the pipeline, print the summary."""
+def main(argv: list[str], *, demo: bool = False) -> str:
+    """Body of ``vger run`` / ``vger demo``: parse, run the pipeline; returns the summary (the
+    CLI prints it)."""
     from vger_jax.pipeline.run import run_pipeline, summarize_run
 
     command = parse(argv, demo=demo)
     settings = command.settings
     if demo:
         recipe = "smoke" if command.smoke else (command.preset or default_preset())
-        print(f"vger demo: synthetic scene '{settings.scene}' -> rendered video -> depth fusion -> UDF ({recipe}) -> "
+        _LOG.info(f"vger demo: synthetic scene '{settings.scene}' -> rendered video -> depth fusion -> UDF ({recipe}) -> "
               "policy -> arm" + ("  [smoke settings]" if command.smoke else ""))
     manifest = run_pipeline(getattr(command, "image", None), command.out, settings)
-    print(summarize_run(manifest, command.out))
+    return summarize_run(manifest, command.out)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
 import platform
 import sys
@@ -23,6 +24,8 @@ from vger_jax.pipeline.images import InputImage, load_image
 from vger_jax.pipeline.settings import PipelineError, RunSettings
 from vger_jax.storage import atomic_write_json, run_folder_lock
 from vger_jax.viz.report import write_report
+
+_LOG = logging.getLogger(__name__)
 
 STAGES = ("input", "video", "reconstruction", "cloud", "single_view", "udf", "rollout", "arm", "report")
 SYNTHETIC_NOTE = ("synthetic: the offline backends render and fuse a known scene; no number here is a result of "
@@ -69,7 +72,7 @@ class Pipeline:
     a cached stage's value is read from its folder only when a later stage needs it."""
 
     def __init__(self, out: str | os.PathLike, settings: RunSettings, image: str | os.PathLike | None = None,
-                 progress: bool = True, log: Callable[[str], None] = print):
+                 progress: bool = True, log: Callable[[str], None] | None = None):
         self.run = RunDirectory(out)
         self.folder: RunFolder = self.run.folder
         self.settings = settings
@@ -80,7 +83,7 @@ class Pipeline:
         if self.image_path is None and settings.video != "rendered":
             raise PipelineError(f"the {settings.video} video backend needs an IMAGE")
         self.progress = progress
-        self.log = log
+        self.log = log or _LOG.info  # one line per stage; the CLI shows info lines (-q hides them)
         self.outcomes: dict[str, StageOutcome] = {}
         self.values: dict[str, Any] = {}
         self.manifest = self._initial_manifest()
@@ -233,7 +236,7 @@ class Pipeline:
 
 
 def run_pipeline(image: str | os.PathLike | None, out: str | os.PathLike, settings: RunSettings | None = None, *,
-                 progress: bool = True, log: Callable[[str], None] = print) -> dict:
+                 progress: bool = True, log: Callable[[str], None] | None = None) -> dict:
     """Runs (or resumes) the whole pipeline into ``out``; returns the manifest.
 
     ``settings`` default: ``RunSettings()`` (which needs a scene for the offline backends).
