@@ -218,7 +218,9 @@ def test_view_command_serves_until_ctrl_c(run_dir):
     import threading
     import urllib.request
 
-    code = f"from vger_jax.commands.view import view_command; view_command({str(run_dir / 'rollout')!r}, port=0)"
+    # The command logs its lines; the CLI's handler (vger_jax.cli.configure_logging) shows them.
+    code = ("from vger_jax.cli import configure_logging; from vger_jax.commands.view import view_command; "
+            f"configure_logging(); view_command({str(run_dir / 'rollout')!r}, port=0)")
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     lines: queue.Queue = queue.Queue()
     reader = threading.Thread(target=lambda: [lines.put(line) for line in proc.stdout], daemon=True)
@@ -427,3 +429,50 @@ def test_page_draws_in_a_headless_browser(run_dir, tmp_path):
     errors = [text for kind, text in messages if kind == "error"]
     assert not page_errors and not errors, (page_errors, errors)
     assert any("Connected!" in text for kind, text in messages)  # the client reached the server
+
+
+def test_capsule_poses_join_consecutive_spheres():
+    from scipy.spatial.transform import Rotation
+
+    from vger_jax.viz.viewer import capsule_poses
+
+    centers = np.array([[0.0, 0.0, 0.0], [0.3, 0.4, 0.0], [0.3, 0.4, -1.0], [0.3, 0.4, 1.0], [0.3, 0.4, 1.0]])
+    poses = capsule_poses(centers)
+    assert len(poses) == len(centers) - 1
+    for (mid, wxyz, length), p0, p1 in zip(poses, centers[:-1], centers[1:]):
+        np.testing.assert_allclose(mid, 0.5 * (p0 + p1), atol=1e-12)
+        assert length == pytest.approx(np.linalg.norm(p1 - p0), abs=1e-12)
+        assert np.linalg.norm(wxyz) == pytest.approx(1.0, abs=1e-12)
+        if length > 0:  # +z turned onto the pair's direction (float64 rotation, 1e-9)
+            z = Rotation.from_quat([*wxyz[1:], wxyz[0]]).apply([0.0, 0.0, 1.0])
+            np.testing.assert_allclose(z, (p1 - p0) / length, atol=1e-9)
+
+
+def test_play_button_advances_the_time_slider_in_a_headless_browser(run_dir):
+    if not CHROMIUM.exists():
+        pytest.skip(f"{CHROMIUM} is absent (CI installs Debian chromium in .ci/run)")
+    from playwright.sync_api import sync_playwright
+
+    server = serve_viewer(run_dir, port=0)
+    page_errors = []
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(executable_path=str(CHROMIUM), args=BROWSER_ARGS)
+            try:
+                page = browser.new_page(viewport={"width": 1100, "height": 750})
+                page.on("pageerror", lambda e: page_errors.append(str(e)))
+                page.goto(f"http://127.0.0.1:{server.get_port()}/")
+                page.get_by_text("SYNTHETIC run").wait_for(timeout=DRAW_TIMEOUT_S * 1000)
+                assert _number(page, "time step") == 0
+                page.get_by_role("button", name="play", exact=True).click()
+                _wait_for(lambda: _number(page, "time step") >= 2, DRAW_TIMEOUT_S, "the time step to advance")
+                page.get_by_role("button", name="pause", exact=True).click()
+                time.sleep(1.0)  # a step already on its way may still arrive
+                paused = _number(page, "time step")
+                time.sleep(1.0)
+                assert _number(page, "time step") == paused  # paused: the slider holds still
+            finally:
+                browser.close()
+    finally:
+        server.stop()
+    assert not page_errors, page_errors

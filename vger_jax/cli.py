@@ -219,7 +219,8 @@ def view(
     Shows what RUN_DIR holds: the fused and single-view clouds, the UDF as an iso-surface
     and a slice coloured by distance (level, axis and position on sliders), the rollouts
     (green: reached the goal clear of the surface, red: not) with start and goal markers,
-    and the arm's link spheres and end-effector path on a time slider. RUN_DIR may also be a
+    and the arm's link spheres and capsules and end-effector path on a time slider (play/pause
+    button). RUN_DIR may also be a
     bare `vger fit`, `vger rollout` or `vger arm` folder. Synthetic runs are labelled on the page.
 
     Args:

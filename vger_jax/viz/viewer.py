@@ -4,8 +4,8 @@ It shows what it finds and says what it did not: the fused cloud and the single-
 cloud (toggles), the UDF as an iso-surface (open3d's flying-edges marching cubes over a grid
 of UDF values, level on a slider) and as a slice plane coloured by distance (axis and position
 on sliders), the policy's rollouts (green: reached the goal without touching the surface, red:
-did not) with start and goal markers, and the arm's link spheres and end-effector path with a
-time slider.
+did not) with start and goal markers, and the arm's link spheres, the capsules between
+consecutive spheres and the end-effector path on a time slider with a play/pause button.
 
 ``load_view_data`` only reads files (no server), ``serve_viewer`` starts the page and returns
 at once; ``vger_jax.commands.view.view_command`` serves until Ctrl-C. viser, JAX and open3d are imported inside the
@@ -17,6 +17,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import threading
+import time
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -43,6 +45,7 @@ SURFACE_COLOR = (150, 200, 240)
 EE_COLOR = (30, 90, 230)
 COMPARE_COLOR = (240, 140, 20)
 SPHERE_COLOR = (200, 200, 210)
+PLAY_FPS = 10.0  # time steps per second while the time slider plays
 
 # Where each part lives: in a run folder (first) or in a bare stage folder passed on its own.
 CLOUD_FILES = (f"{layout.CLOUD_DIR}/{layout.CLOUD_FILE}", layout.CLOUD_FILE)
@@ -629,10 +632,23 @@ class _Page:
         batch, steps, n_spheres = a.sphere_paths.shape[:3]
         nominal = a.sphere_radius is None
         radius = np.full(n_spheres, 0.01 * self.extent) if nominal else a.sphere_radius
-        state = {"b": 0, "t": 0}
+        state = {"b": 0, "t": 0, "playing": False}
         spheres = [scene.add_icosphere(f"/arm/spheres/{s}", radius=float(radius[s]), color=SPHERE_COLOR,
                                        subdivisions=2, opacity=0.85, position=tuple(a.sphere_paths[0, 0, s]))
                    for s in range(n_spheres)]
+        capsule_radius = np.minimum(radius[:-1], radius[1:])
+        capsules: dict[int, Any] = {}
+
+        def draw_capsules():
+            # A capsule between consecutive link spheres: a cylinder of the smaller radius, the
+            # two spheres its caps. Its length changes where the pair spans a joint, so each is
+            # re-added (same name: replaced) at its length.
+            b, t = state["b"], state["t"]
+            for s, (mid, wxyz, length) in enumerate(capsule_poses(a.sphere_paths[b, t])):
+                capsules[s] = scene.add_cylinder(f"/arm/capsules/{s}", radius=float(capsule_radius[s]),
+                                                 height=max(float(length), 1e-9), color=SPHERE_COLOR,
+                                                 radial_segments=16, opacity=0.85, wxyz=tuple(wxyz),
+                                                 position=tuple(mid), visible=capsule_box.value)
         ee = scene.add_icosphere("/arm/ee", radius=0.5 * float(radius.min()), color=EE_COLOR,
                                  position=tuple(a.ee_path[0, 0]))
         scene.add_icosphere("/arm/goal", radius=0.01 * self.extent, color=GOAL_COLOR, position=tuple(a.goal))
@@ -653,22 +669,47 @@ class _Page:
                 for s, handle in enumerate(spheres):
                     handle.position = tuple(a.sphere_paths[b, t, s])
                 ee.position = tuple(a.ee_path[b, t])
+                draw_capsules()
 
         with gui.add_folder("Arm"):
             gui.add_markdown(f"{a.model or 'arm'}, {a.mode.replace('_', '-')} control: {batch} rollout(s) of "
                              f"{steps - 1} steps of {a.dt:g} s" + (" (sphere radii nominal)" if nominal else ""))
             time_slider = gui.add_slider("time step", 0, steps - 1, 1, 0, hint="control step (× dt s)")
+            play_button = gui.add_button("play", hint="play / pause the time slider (loops)")
             rollout_slider = gui.add_slider("rollout", 0, batch - 1, 1, 0) if batch > 1 else None
             sphere_box = gui.add_checkbox("link spheres", True)
+            capsule_box = gui.add_checkbox("link capsules", True)
             path_box = gui.add_checkbox(f"end-effector path ({a.mode.replace('_', '-')})", True)
             compare_box = (gui.add_checkbox(f"end-effector path ({(a.compare_mode or 'other').replace('_', '-')})", True)
                            if a.compare_ee_path is not None else None)
         draw_paths()
+        draw_capsules()
 
         @time_slider.on_update
         def _(event):
             state["t"] = int(event.target.value)
             place()
+
+        def play():
+            # Advances the slider (whose update moves the arm) until paused; the last step
+            # wraps to the first.
+            period = 1.0 / PLAY_FPS
+            while state["playing"]:
+                time.sleep(period)
+                if state["playing"]:
+                    time_slider.value = (int(time_slider.value) + 1) % steps
+
+        @play_button.on_click
+        def _(event):
+            state["playing"] = not state["playing"]
+            play_button.label = "pause" if state["playing"] else "play"
+            if state["playing"]:
+                threading.Thread(target=play, name="vger-view-play", daemon=True).start()
+
+        @capsule_box.on_update
+        def _(event):
+            for handle in capsules.values():
+                handle.visible = event.target.value
 
         if rollout_slider is not None:
             @rollout_slider.on_update
@@ -685,6 +726,25 @@ class _Page:
         path_box.on_update(lambda event: setattr(paths["ee"], "visible", event.target.value))
         if compare_box is not None:
             compare_box.on_update(lambda event: setattr(paths["compare"], "visible", event.target.value))
+
+
+def capsule_poses(centers: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, float]]:
+    """The capsules between consecutive sphere centres (S, 3): for each pair (s, s+1) its
+    midpoint (3,), the unit quaternion wxyz (4,) turning +z onto the direction from s to s+1
+    (viser's cylinders lie along z) and the distance between the centres."""
+    centers = np.asarray(centers, np.float64)
+    out = []
+    for p0, p1 in zip(centers[:-1], centers[1:]):
+        d = p1 - p0
+        length = float(np.linalg.norm(d))
+        u = d / length if length > 0 else np.array([0.0, 0.0, 1.0])
+        if u[2] < -1.0 + 1e-12:  # opposite to +z: half a turn about x
+            q = np.array([0.0, 1.0, 0.0, 0.0])
+        else:  # the half-way rotation: w = 1 + z·u, axis z × u
+            q = np.array([1.0 + u[2], -u[1], u[0], 0.0])
+            q /= np.linalg.norm(q)
+        out.append((0.5 * (p0 + p1), q, length))
+    return out
 
 
 def serve_viewer(path, host: str = "127.0.0.1", port: int = 8080, open_browser: bool = False, *,
