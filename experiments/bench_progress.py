@@ -11,7 +11,9 @@ processes hits them alike):
   default), the callback a disabled ``ProgressBar`` (the host work a quiet bar does);
 * ``progress_every_step``: reporting every step (the worst case, for scale);
 * ``sweep_chunks``: the policy sweep's ``chunked_trajectories`` (a scan over chunks of
-  ``rollout`` calls, reporting per chunk) against one ``rollout`` call.
+  ``rollout`` calls, reporting per chunk) against one ``rollout`` call;
+* ``rollout_progress``: ``rollout(..., progress_fn=bar)`` (what ``vger rollout`` runs: the hook
+  reached through a registered token, reporting every ``T // 20`` steps) against ``rollout``.
 
 Overhead = median(variant) / median(plain) − 1 of the process's CPU seconds per call (steadier
 than wall time where other processes share the cores; wall-time overheads are kept as well).
@@ -89,12 +91,17 @@ def make_variants(policy, steps: int, dt: float, tolerance: float):
         return jax.jit(lambda s: rollout(policy, s, steps=steps, dt=dt, integrator="rk4",
                                          goal_tolerance=tolerance).trajectories)
 
+    def whole_with_progress():
+        return lambda s: rollout(policy, s, steps=steps, dt=dt, integrator="rk4", goal_tolerance=tolerance,
+                                 progress_fn=counted).trajectories
+
     variants = {
         "plain": scanned(None, None),
         "progress": scanned(counted, None),
         "progress_every_step": scanned(counted, 1),
         "rollout": whole(),
         "sweep_chunks": chunked(),
+        "rollout_progress": whole_with_progress(),
     }
     return variants, calls
 
@@ -121,11 +128,13 @@ def run(batch: int, steps: int, repeats: int, width: int, layers: int, dt: float
         "progress": float(np.abs(outputs["progress"] - outputs["plain"]).max()),
         "progress_every_step": float(np.abs(outputs["progress_every_step"] - outputs["plain"]).max()),
         "sweep_chunks": float(np.abs(outputs["sweep_chunks"] - outputs["rollout"]).max()),
+        "rollout_progress": float(np.abs(outputs["rollout_progress"] - outputs["rollout"]).max()),
     }
     def overheads(m):
         return {"progress": m["progress"] / m["plain"] - 1.0,
                 "progress_every_step": m["progress_every_step"] / m["plain"] - 1.0,
-                "sweep_chunks": m["sweep_chunks"] / m["rollout"] - 1.0}
+                "sweep_chunks": m["sweep_chunks"] / m["rollout"] - 1.0,
+                "rollout_progress": m["rollout_progress"] / m["rollout"] - 1.0}
 
     # CPU seconds of this process (all its threads) leave out the time other processes hold
     # the cores, so on a shared machine they are the steadier measure; wall time is kept too.
@@ -139,7 +148,8 @@ def run(batch: int, steps: int, repeats: int, width: int, layers: int, dt: float
         "overhead_measure": "median process CPU seconds (all threads) per call, variant / baseline - 1",
         "max_abs_difference": same,
         "same_trajectories": all(v <= SAME_TRAJECTORY_ATOL for v in same.values()),
-        "within_target": overhead["progress"] <= TARGET_OVERHEAD, "target_overhead": TARGET_OVERHEAD,
+        "within_target": overhead["progress"] <= TARGET_OVERHEAD and overhead["rollout_progress"] <= TARGET_OVERHEAD,
+        "target_overhead": TARGET_OVERHEAD,
         "callbacks_seen": calls[0],
     }
 
@@ -168,7 +178,8 @@ def main(argv=None) -> dict:
     print(f"{batch} starts x {steps} steps, median of {repeats}: plain {result['median_s']['plain']:.3f} s wall, "
           f"{result['median_cpu_s']['plain']:.3f} s CPU; CPU-time overheads: "
           f"progress every {result['every_default']} steps {o['progress'] * 100:+.1f} %, every step "
-          f"{o['progress_every_step'] * 100:+.1f} %, sweep chunks vs rollout {o['sweep_chunks'] * 100:+.1f} % "
+          f"{o['progress_every_step'] * 100:+.1f} %, sweep chunks vs rollout {o['sweep_chunks'] * 100:+.1f} %, "
+          f"rollout(progress_fn=) vs rollout {o['rollout_progress'] * 100:+.1f} % "
           f"(target <= {TARGET_OVERHEAD * 100:.0f} %; same trajectories: {result['same_trajectories']})")
     return payload
 
