@@ -229,8 +229,9 @@ def test_progress_benchmark_runs_tiny_and_checks_its_variants_agree(tmp_path):
     payload = module.main(["--batch", "3", "--steps", "12", "--repeats", "1", "--width", "8", "--layers", "1",
                            "--machine", "test", "--out", str(out)])
     assert json.loads(out.read_text())["steps"] == 12
-    assert payload["same_trajectories"] and set(payload["overhead"]) == {"progress", "progress_every_step", "sweep_chunks"}
+    assert payload["same_trajectories"] and set(payload["overhead"]) == {"progress", "progress_every_step", "sweep_chunks",
+                                                                    "rollout_progress"}
     # Calls seen: the default reporting (every step at 12 steps) and every step, each per call
     # (compile + 1 repeat), and the sweep's 1-step chunks (12 // 20 -> 1): one call per reported
-    # step, not one per start.
-    assert payload["callbacks_seen"] == 2 * (12 + 12 + 12)
+    # step, not one per start; and rollout(progress_fn=) reporting every step (12 // 20 -> 1).
+    assert payload["callbacks_seen"] == 2 * (12 + 12 + 12 + 12)
