@@ -775,7 +775,7 @@ def viewer_url(server) -> str:
     return f"http://{'127.0.0.1' if host in ('0.0.0.0', '') else host}:{server.get_port()}"
 
 
-__all__ = ["ArmView", "CloudView", "NothingToViewError", "RolloutView", "ViewData", "grid_axes", "isosurface",
+__all__ = ["ArmView", "CloudView", "NothingToViewError", "RolloutView", "ViewData", "capsule_poses", "grid_axes", "isosurface",
            "load_view_data", "serve_viewer", "slice_rgb", "slice_values", "udf_volume", "viewer_url"]
 
 # ``view_command`` (serve until Ctrl-C) is the command's, in vger_jax.commands.view; the old name
