@@ -3,6 +3,7 @@ and docstring into flags and help, so the two cannot drift apart."""
 
 from __future__ import annotations
 
+import logging
 import sys
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -26,12 +27,13 @@ def fit(
     confidence_threshold: float | None = None,
     nn_backend: Literal["auto", "kdtree", "brute"] = "auto",
     far_fraction: float | None = None,
+    tensorboard: Path | None = None,
 ) -> None:
     """Fits a SIREN unsigned distance field to a point cloud (PLY, PCD, XYZ or NPZ).
 
     Writes into OUT: udf.json + udf_params.msgpack (the field), training_points.npz,
     checkpoint/ (an interrupted fit resumes when re-run), metrics.json (loss curve, accuracy,
-    timings) and fit.png (field slices with the points, loss curve).
+    timings), history.csv (one row per step) and fit.png (field slices with the points, loss curve).
 
     Args:
         cloud: Point cloud file.
@@ -47,13 +49,15 @@ def fit(
         nn_backend: Exact nearest-neighbour targets: kdtree (host), brute (in jit), auto.
         far_fraction: Share of queries drawn uniformly in the box, teaching the field far from
             the points (not in the paper; quick preset: 0.25, paper preset: 0).
+        tensorboard: Also write the loss terms as TensorBoard scalars into this folder (needs tensorboardX).
     """
     from vger_jax.commands.fit import fit_command, summarize_fit
 
     overrides: dict[str, Any] = {k: v for k, v in dict(n_points=n_points, confidence_percentile=confidence_percentile,
                                        confidence_threshold=confidence_threshold,
                                        far_fraction=far_fraction).items() if v is not None}
-    metrics = fit_command(cloud, out, preset=preset, steps=steps, seed=seed, nn_backend=nn_backend, **overrides)
+    metrics = fit_command(cloud, out, preset=preset, steps=steps, seed=seed, nn_backend=nn_backend,
+                          tensorboard=tensorboard, **overrides)
     print(summarize_fit(metrics, out))
 
 
@@ -240,7 +244,8 @@ def view(
     Shows what RUN_DIR holds: the fused and single-view clouds, the UDF as an iso-surface
     and a slice coloured by distance (level, axis and position on sliders), the rollouts
     (green: reached the goal clear of the surface, red: not) with start and goal markers,
-    and the arm's link spheres and end-effector path on a time slider. RUN_DIR may also be a
+    and the arm's link spheres and capsules and end-effector path on a time slider (play/pause
+    button). RUN_DIR may also be a
     bare `vger fit`, `vger rollout` or `vger arm` folder. Synthetic runs are labelled on the page.
 
     Args:
@@ -271,16 +276,66 @@ def _user_errors() -> tuple[type[BaseException], ...]:
             FloatingPointError)
 
 
+class _ConsoleHandler(logging.Handler):
+    """Message-only lines: info and below to stdout, warnings and errors to stderr (the streams
+    looked up at each record, so captured or redirected streams are honoured)."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        try:
+            stream = sys.stderr if record.levelno >= logging.WARNING else sys.stdout
+            stream.write(self.format(record) + "\n")
+            stream.flush()
+        except Exception:  # noqa: BLE001  (logging must not raise)
+            self.handleError(record)
+
+
+VERBOSITY_FLAGS = {"-v": logging.DEBUG, "--verbose": logging.DEBUG, "-q": logging.WARNING, "--quiet": logging.WARNING}
+
+
+def configure_logging(level: int = logging.INFO) -> logging.Logger:
+    """Attaches the console handler to the ``vger_jax`` logger (once; a later call only sets
+    the level): the library logs, the CLI decides what is shown."""
+    logger = logging.getLogger("vger_jax")
+    for handler in [h for h in logger.handlers if isinstance(h, _ConsoleHandler)]:
+        logger.removeHandler(handler)
+    handler = _ConsoleHandler()
+    handler.setFormatter(logging.Formatter("%(message)s"))
+    logger.addHandler(handler)
+    logger.setLevel(level)
+    logger.propagate = False
+    return logger
+
+
+def _verbosity(argv: list[str]) -> tuple[list[str], int]:
+    """Removes the global -v/--verbose and -q/--quiet flags (before or after the subcommand)
+    from argv; returns the rest and the log level (the last flag wins)."""
+    level, rest = logging.INFO, []
+    for i, arg in enumerate(argv):
+        if arg == "--":  # what follows is positional
+            rest.extend(argv[i:])
+            break
+        if arg in VERBOSITY_FLAGS:
+            level = VERBOSITY_FLAGS[arg]
+        else:
+            rest.append(arg)
+    return rest, level
+
+
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``vger`` console script. Returns the exit status."""
+    """Entry point of the ``vger`` console script. Returns the exit status.
+
+    Global flags, before or after the subcommand: -v/--verbose (debug lines too), -q/--quiet
+    (warnings and errors only; the summaries of the commands are still printed)."""
     import vger_jax  # noqa: F401  (sets the XLA flags before jax starts)
 
     argv = sys.argv[1:] if argv is None else list(argv)
+    argv, level = _verbosity(argv)
+    configure_logging(level)
     try:
         if argv and argv[0] in ("run", "demo"):
             from vger_jax.pipeline.command import main as run_main
 
-            run_main(argv[1:], demo=argv[0] == "demo")
+            print(run_main(argv[1:], demo=argv[0] == "demo"))
         else:
             tyro.extras.subcommand_cli_from_dict(COMMANDS, prog="vger", args=argv,
                                                  description="VGER in JAX: one image to a collision-avoiding policy.")

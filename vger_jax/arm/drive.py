@@ -192,7 +192,7 @@ def compute_arm_rollouts(arm: Arm, field: Any, goal, starts, *, points=None, avo
                          compare: bool = True, steps: int = 600, dt: float = 0.01, dynamics: bool = False,
                          goal_tolerance: float = 0.01, policy_config: PolicyConfig | None = None,
                          arm_config: ArmConfig | None = None, name: str | None = None, guidance: str = "geodesic",
-                         guidance_config: GuidanceConfig | None = None, box=None) -> ArmOutcome:
+                         guidance_config: GuidanceConfig | None = None, box=None, progress_fn=None) -> ArmOutcome:
     """Drives ``arm`` from ``starts`` (B, n) rad with the metric policy of ``field`` towards
     ``goal`` (3,) m (see the module docstring). ``points`` (N, 3): the geometry clearance is
     measured against (default: the field itself). guidance: the task-space policy's base DS,
@@ -201,7 +201,8 @@ def compute_arm_rollouts(arm: Arm, field: Any, goal, starts, *, points=None, avo
     grown by ``ARM_GUIDANCE_PAD``) or "none" (the paper's attractor); the link spheres avoid
     the field in either (whole-arm avoidance). Raises ValueError for a bad goal, guidance or
     avoidance mode, ``GoalUnreachableError`` (guided) when no end-effector start can reach
-    the goal, FloatingPointError when the rollout goes non-finite."""
+    the goal, FloatingPointError when the rollout goes non-finite. progress_fn(done, total):
+    called from inside the compiled rollouts, the modes one after the other (total = modes x steps)."""
     goal = np.asarray(goal, np.float64)
     if goal.shape != (3,) or not np.all(np.isfinite(goal)):
         raise ValueError(f"goal must be 3 finite numbers, got {np.asarray(goal).tolist()}")
@@ -237,12 +238,24 @@ def compute_arm_rollouts(arm: Arm, field: Any, goal, starts, *, points=None, avo
         arm, starts, goal, points=points, field=field, goal_tolerance=goal_tolerance, name=name or arm.spec.name)
     check_s = time.perf_counter() - t0
 
+    modes = [avoidance] + ([m for m in AVOIDANCE if m != avoidance] if compare else [])
+
     def run(mode: str) -> ArmRun:
+        k = modes.index(mode)
+        hook = None
+        if progress_fn is not None:
+            report = progress_fn
+
+            def on_one_bar(done: int, total: int) -> None:  # the modes one after the other on one bar
+                report(k * int(steps) + done, len(modes) * int(steps))
+
+            hook = on_one_bar
         config = arm_config if mode == arm_config.avoidance else dataclasses.replace(arm_config, avoidance=mode)
         controller = make_controller(policy, config)
         t = time.perf_counter()
         result = jax.block_until_ready(arm_rollout(arm, controller, jnp.asarray(starts, jnp.float32), steps=steps, dt=dt,
-                                                   dynamics=dynamics, goal_tolerance=goal_tolerance))
+                                                   dynamics=dynamics, goal_tolerance=goal_tolerance,
+                                                   progress_fn=hook))
         seconds = time.perf_counter() - t
         if not np.all(np.isfinite(np.asarray(result.joints))):
             raise FloatingPointError("the arm rollout produced non-finite joints; the UDF may be corrupt")
@@ -250,7 +263,6 @@ def compute_arm_rollouts(arm: Arm, field: Any, goal, starts, *, points=None, avo
         reference = task_space_reference(controller, np.asarray(result.ee_path)[:, 0], steps=steps, dt=dt)
         return ArmRun(mode, result, clearance, reference, seconds, run_metrics(result, arm, clearance, reference, goal))
 
-    modes = [avoidance] + ([m for m in AVOIDANCE if m != avoidance] if compare else [])
     return ArmOutcome(arm=arm, goal=goal, starts=starts, runs={mode: run(mode) for mode in modes}, avoidance=avoidance,
                       steps=int(steps), dt=float(dt), dynamics=bool(dynamics), policy_config=policy_config,
                       arm_config=arm_config, reachable_point=np.asarray(reachable_point),

@@ -29,6 +29,7 @@ from vger_jax.policy.evaluation import (
 )
 from vger_jax.policy.guidance import GuidanceConfig
 from vger_jax.policy.starts import sample_starts, start_box
+from vger_jax.progress import ProgressBar
 from vger_jax.storage import atomic_save_npz, atomic_write_bytes, atomic_write_json, run_folder_lock
 from vger_jax.udf.model import load_udf_and_points
 from vger_jax.uncertainty import UncertaintyConfig, load_point_uncertainty, uncertainty_aware_field
@@ -159,6 +160,7 @@ def rollout_command(
     guidance: str = "geodesic",
     guidance_config: GuidanceConfig | None = None,
     cloud=None,
+    progress: bool = True,
 ) -> dict:
     """Rolls the metric-modulated policy of the UDF in ``udf_dir`` out towards ``goal`` (3,).
 
@@ -181,6 +183,7 @@ def rollout_command(
     Every trajectory's closest approach to ``cloud`` ((N, 3) points or a cloud file; default:
     the UDF's training points) is reported as ``closest_cloud_approach``.
     A folder another process is writing is refused at once (``RunFolderBusy``).
+    progress: a bar moving from inside the compiled rollout (quiet when stderr is not a terminal).
     Returns the metrics dictionary.
     """
     udf_dir = Path(udf_dir)
@@ -203,7 +206,8 @@ def rollout_command(
         outcome = compute_rollouts(field, goal, starts, config=config, steps=steps, dt=dt, integrator=integrator,
                                    goal_tolerance=goal_tolerance, robot_radius=robot_radius, guidance=guidance,
                                    guidance_config=guidance_config, box=guidance_box(points, goal, starts),
-                                   cloud=points if cloud is None else cloud)
+                                   cloud=points if cloud is None else cloud,
+                                   progress_fn=ProgressBar("vger rollout") if progress else None)
         metrics = rollout_metrics(outcome, udf_dir=udf_dir, start_source=start_source,
                                   uncertainty_radius=uncertainty_radius, load_s=load_s)
         figures = render_rollout_figures(outcome, points=points, title=f"Rollouts on {udf_dir.name}")

@@ -23,7 +23,7 @@ from vger_jax.arm.evaluate import place_base
 from vger_jax.arm.model import check_configuration, load_arm, yaw_quat
 from vger_jax.cloud import load_cloud, save_cloud
 from vger_jax.commands.arm import arm_metrics, render_arm_figure, write_arm_folder
-from vger_jax.commands.fit import fit_metrics, fit_progress, render_fit_figure, write_fit_folder
+from vger_jax.commands.fit import fit_history, fit_metrics, fit_progress, render_fit_figure, write_fit_folder
 from vger_jax.commands.rollout import (
     guidance_box,
     render_rollout_figures,
@@ -62,6 +62,7 @@ from vger_jax.pipeline.images import InputImage, resize_image
 from vger_jax.pipeline.settings import PipelineError, RunSettings
 from vger_jax.policy.evaluation import RolloutOutcome, compute_rollouts
 from vger_jax.policy.starts import sample_starts
+from vger_jax.progress import ProgressBar
 from vger_jax.scenes import render_views
 from vger_jax.storage import (
     atomic_directory,
@@ -269,8 +270,9 @@ def udf_stage(settings: RunSettings, cloud: FilteredCloud, folder: FitFolder, *,
     the ``vger fit`` files with the fit command's writer."""
     config = settings.udf
     t0 = time.perf_counter()
-    result = fit_udf(cloud.cloud, config, checkpoint_dir=folder.checkpoint.root,
-                     progress_fn=fit_progress() if progress else None)
+    with fit_history(folder.root) as history:
+        result = fit_udf(cloud.cloud, config, checkpoint_dir=folder.checkpoint.root,
+                         progress_fn=fit_progress() if progress else None, on_chunk=history.on_chunk)
     metrics = fit_metrics(result, config, cloud=str(folder.root.parent / CLOUD_DIR / CLOUD_FILE),
                           preset=settings.udf_preset, synthetic=cloud.synthetic, wall_s=time.perf_counter() - t0)
     write_fit_folder(folder.root, result, render_fit_figure(result, "UDF of the run's cloud"), metrics)
@@ -345,7 +347,7 @@ OTHER_POLICY = {"geodesic": "none", "none": "geodesic"}
 
 def compute_run_rollouts(settings: RunSettings, fitted: FittedField, cloud: FilteredCloud | None,
                          goal: np.ndarray, *, guidance: str | None = None, starts: np.ndarray | None = None,
-                         grid=None) -> RolloutOutcome:
+                         grid=None, progress_fn=None) -> RolloutOutcome:
     """Compute only: the ``RolloutOutcome`` of the run's starts (or ``starts``) towards ``goal``
     (3,) with ``rollout.guidance`` (or ``guidance``): the guided policy's grid covers the
     cloud, the goal and the starts (``grid``: reuse one of this field); closest approach
@@ -359,7 +361,8 @@ def compute_run_rollouts(settings: RunSettings, fitted: FittedField, cloud: Filt
                             dt=r.dt, integrator=r.integrator, goal_tolerance=r.goal_tolerance,
                             robot_radius=r.robot_radius, guidance=guidance or r.guidance,
                             guidance_config=r.guidance_config, grid=grid,
-                            box=guidance_box(fitted.points, goal, starts), cloud=full)
+                            box=guidance_box(fitted.points, goal, starts), cloud=full,
+                            progress_fn=progress_fn)
 
 
 def true_clearance(trajectories: np.ndarray, scene) -> dict:
@@ -371,12 +374,13 @@ def true_clearance(trajectories: np.ndarray, scene) -> dict:
 
 
 def rollout_stage(settings: RunSettings, fitted: FittedField, cloud: FilteredCloud | None, goal: np.ndarray,
-                  folder: RolloutFolder):
+                  folder: RolloutFolder, *, progress: bool = False):
     """Starts, rollouts and their clearance to the true scene (synthetic runs); writes the
     ``vger rollout`` files with the rollout command's writer, and summary.json. Returns the
     ``RolloutOutcome`` (the arm and the report take the values from it, not from the files)."""
     r = settings.rollout
-    outcome = compute_run_rollouts(settings, fitted, cloud, goal)
+    outcome = compute_run_rollouts(settings, fitted, cloud, goal,
+                                   progress_fn=ProgressBar("    rollouts", leave=False) if progress else None)
     start_source = ("the scene task's start and " if settings.goal is None and settings.scene else "") + (
         f"random ({r.n_starts}, seed {settings.seed})")
     scene = scene_of(settings)
@@ -422,7 +426,8 @@ def arm_placement(settings: RunSettings, goal: np.ndarray) -> tuple[np.ndarray, 
     return np.asarray(placed.base_position, np.float64), float(np.arctan2(rotation[1, 0], rotation[0, 0]))
 
 
-def arm_stage(settings: RunSettings, fitted: FittedField, goal: np.ndarray, folder: ArmFolder):
+def arm_stage(settings: RunSettings, fitted: FittedField, goal: np.ndarray, folder: ArmFolder, *,
+              progress: bool = False):
     """Drives the arm towards the rollouts' goal on the fitted field (in memory); writes the
     ``vger arm`` files with the arm command's writer, and placement.json."""
     a = settings.arm
@@ -433,7 +438,8 @@ def arm_stage(settings: RunSettings, fitted: FittedField, goal: np.ndarray, fold
                                    avoidance=a.control.avoidance, compare=a.compare, steps=a.steps, dt=a.dt,
                                    dynamics=a.dynamics, goal_tolerance=a.goal_tolerance, policy_config=a.policy,
                                    arm_config=a.control, name=a.model, guidance=a.guidance,
-                                   guidance_config=a.guidance_config)
+                                   guidance_config=a.guidance_config,
+                                   progress_fn=ProgressBar("    arm", leave=False) if progress else None)
     metrics = arm_metrics(outcome, udf_dir=folder.root.parent / UDF_DIR, model=a.model, base_position=base.tolist(),
                           base_yaw=yaw)
     title = f"{a.model} on the run's UDF: {a.control.avoidance.replace('_', '-')} control, start 0 of {len(starts)}"
