@@ -50,6 +50,9 @@ Folders (``*`` marks the file written last: its presence marks a finished run):
     rollout/              a RolloutFolder
     arm/                  an ArmFolder
     report.md, figures/   (input.png, frames.png, clouds.png, uncertainty.png)
+    scene.viser, scene.html  the run as a viser recording (vger_jax.exports.scene)
+    (motion and exports: video/video.mp4, video.gif, transforms.json; udf/udf_mesh.ply;
+     rollout/rollout.gif; arm/arm.gif)
     manifest.json         every setting, backend, version and per-stage key/status/time
     .stages/              per stage <stage>.json (its record) and <stage>.pending
     previous/             stage folders of other settings: <stage>-<key16>/ (with .record.json)
@@ -132,6 +135,15 @@ INPUT_FIGURE_FILE = "input.png"
 FRAMES_FIGURE_FILE = "frames.png"
 CLOUDS_FIGURE_FILE = "clouds.png"
 UNCERTAINTY_FIGURE_FILE = "uncertainty.png"
+# motion and exports (vger_jax.pipeline.motion): written with their stage, rewritten when deleted
+VIDEO_MP4_FILE = "video.mp4"  # in video/: the generated frames as a video
+VIDEO_GIF_FILE = "video.gif"
+TRANSFORMS_FILE = "transforms.json"  # in video/: nerfstudio cameras of the frames
+UDF_MESH_FILE = "udf_mesh.ply"  # in udf/: the field's iso-surface
+ROLLOUT_ANIMATION_FILE = "rollout.gif"  # in rollout/: the trajectories growing over time
+ARM_ANIMATION_FILE = "arm.gif"  # in arm/: the arm moving, link spheres coloured by clearance
+SCENE_FILE = "scene.viser"  # in the run folder: the viser recording (and scene.html, self-contained)
+SCENE_HTML_FILE = "scene.html"
 
 
 def frame_name(index: int) -> str:
@@ -205,6 +217,10 @@ class FitFolder(_Folder):
     def point_uncertainty(self) -> Path:
         return self.root / POINT_UNCERTAINTY_FILE
 
+    @property
+    def mesh(self) -> Path:
+        return self.root / UDF_MESH_FILE
+
     FILES = (UDF_META_FILE, UDF_PARAMS_FILE, UDF_GRID_FILE, TRAINING_POINTS_FILE, FIT_METRICS_FILE, FIT_FIGURE_FILE,
              CHECKPOINT_DIR + "/")
 
@@ -233,6 +249,10 @@ class RolloutFolder(_Folder):
     def summary(self) -> Path:
         return self.root / ROLLOUT_SUMMARY_FILE
 
+    @property
+    def animation(self) -> Path:
+        return self.root / ROLLOUT_ANIMATION_FILE
+
     FILES = (TRAJECTORIES_FILE, ROLLOUT_METRICS_FILE, ROLLOUT_FIGURE_FILE, VECTOR_FIELD_FIGURE_FILE)
 
 
@@ -255,6 +275,10 @@ class ArmFolder(_Folder):
     @property
     def placement(self) -> Path:
         return self.root / ARM_PLACEMENT_FILE
+
+    @property
+    def animation(self) -> Path:
+        return self.root / ARM_ANIMATION_FILE
 
     FILES = (ARM_TRAJECTORIES_FILE, ARM_METRICS_FILE, ARM_FIGURE_FILE)
 
@@ -321,6 +345,18 @@ class VideoFolder(_Folder):
     @property
     def cameras(self) -> Path:
         return self.root / CAMERAS_FILE
+
+    @property
+    def mp4(self) -> Path:
+        return self.root / VIDEO_MP4_FILE
+
+    @property
+    def gif(self) -> Path:
+        return self.root / VIDEO_GIF_FILE
+
+    @property
+    def transforms(self) -> Path:
+        return self.root / TRANSFORMS_FILE
 
 
 @dataclasses.dataclass(frozen=True, init=False)
@@ -460,6 +496,14 @@ class RunFolder(_Folder):
     def previous_stage(self, stage: str, key: str) -> Path:
         """Where a stage's output of other settings is kept: previous/<stage>-<key[:16]>/."""
         return self.previous / f"{stage}-{key[:16]}"
+
+    @property
+    def scene(self) -> Path:
+        return self.root / SCENE_FILE
+
+    @property
+    def scene_html(self) -> Path:
+        return self.root / SCENE_HTML_FILE
 
 
 __all__ = [name for name in dir() if not name.startswith("_") and (name.isupper() or name.endswith("Folder"))] + ["frame_name", "group_file_name"]

@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from vger_jax.layout import RunFolder
-from vger_jax.pipeline import stages
+from vger_jax.pipeline import motion, stages
 from vger_jax.pipeline.backends import check_real_backends, weights_of
 from vger_jax.pipeline.cache import (
     FORMAT_VERSION,
@@ -170,8 +170,17 @@ class Pipeline:
                 self.run.clear_pending(name)
                 outcome = StageOutcome(name, key, "ran", seconds, info)
         self.outcomes[name] = outcome
+        self._motion(name, only_missing=outcome.status != "ran")
         self._write_manifest()
         return outcome
+
+    def _motion(self, name: str, *, only_missing: bool) -> None:
+        """The stage's motion and export files (``pipeline.motion``): all after it ran, the
+        missing ones when it was cached or restored."""
+        written = motion.write_stage_motion(self.folder, name, only_missing=only_missing,
+                                            synthetic=self.settings.synthetic)
+        if written:
+            self.log(f"    wrote {', '.join(p.relative_to(self.folder.root).as_posix() for p in written)}")
 
     def skip(self, name: str, reason: str) -> None:
         record = self.run.record(name)
@@ -225,6 +234,7 @@ class Pipeline:
         """The report is cheap and reflects the whole run: written anew every time."""
         t0 = time.perf_counter()
         self.log(f"{self._header('report')}: writing")
+        self._motion("scene", only_missing=all(o.status in ("cached", "skipped") for o in self.outcomes.values()))
         write_report(self.run.root, self.manifest)
         self.outcomes["report"] = StageOutcome("report", stage_key({k: o.key for k, o in self.outcomes.items()}), "ran",
                                                time.perf_counter() - t0, {})

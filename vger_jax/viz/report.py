@@ -123,7 +123,8 @@ def write_report(root: str | Path, manifest: dict) -> Path:
     run = RunFolder(root)
     figs = _figures(root, manifest)
     lines = _header(manifest)
-    for section in (_input_section, _cloud_sections, _udf_section, _rollout_section, _arm_section):
+    for section in (_input_section, _cloud_sections, _udf_section, _rollout_section, _arm_section,
+                    _motion_section):
         lines += section(run, manifest["settings"], figs)
     lines += ["## Settings", "", "```json", json.dumps(manifest["settings"], indent=2), "```", ""]
     atomic_write_text(run.report, "\n".join(lines))
@@ -248,4 +249,27 @@ def _arm_section(run: RunFolder, s: dict, figs: dict) -> list[str]:
                                "limit violations"))
         lines += [f"- warning: {w}" for w in arm["warnings"]]
         lines += ["", f"![arm]({_link(run, run.arm.figure)})", ""]
+    return lines
+
+
+def _motion_section(run: RunFolder, s: dict, figs: dict) -> list[str]:
+    """Links to the motion and export files the run folder holds (``vger_jax.pipeline.motion``);
+    the GIFs embedded as images."""
+    offline = s.get("video") == "rendered" or s.get("fusion") in ("depth-fusion", "single-view-depth")
+    synthetic = "synthetic " if offline else ""
+    gifs = [(run.video.gif, f"the {synthetic}video"), (run.rollout.animation, f"{synthetic}rollouts over time"),
+            (run.arm.animation, f"the {synthetic}arm moving, link spheres coloured by clearance (UDF − radius)")]
+    files = [(run.video.mp4, "the generated frames as MP4"),
+             (run.video.transforms, "the frames' cameras for nerfstudio (`ns-train ... --data video/`)"),
+             (run.udf.mesh, "the UDF's iso-surface (MeshLab, Blender, trimesh; `vger export mesh` for other levels)"),
+             (run.scene_html, "the whole run as a viser scene: open in any browser, no server"),
+             (run.scene, "the same as a viser recording (see `vger_jax.exports.scene`)")]
+    present = [(p, t) for p, t in gifs + files if p.is_file()]
+    if not present:
+        return []
+    lines = ["## Motion and exports", ""]
+    if synthetic:
+        lines += ["Everything here is synthetic (offline backends on a known scene).", ""]
+    lines += [f"- [{_link(run, p)}]({_link(run, p)}): {t}" for p, t in present] + [""]
+    lines += [f"![{t}]({_link(run, p)})" + "\n" for p, t in gifs if p.is_file()]
     return lines
