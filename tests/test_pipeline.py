@@ -4,6 +4,7 @@ stage caching, settings changes, resume after an interrupted stage, and bad inpu
 from __future__ import annotations
 
 import json
+import re
 import warnings
 from pathlib import Path
 
@@ -358,3 +359,118 @@ def test_a_second_process_on_the_run_folder_fails_at_once(tmp_path):
         with pytest.raises(RunFolderBusy, match="in use by"):
             run_pipeline(None, out, _settings(), progress=False, log=_Log())
     assert not (out / "manifest.json").exists()
+
+
+# --------------------------------------------------------------------------- motion and exports
+
+# As tests/test_export.py: marching cubes interpolates linearly along a grid edge, so the
+# fitted SIREN at a vertex misses the level by a fraction of a grid step h (max there 0.25 h).
+RUN_MESH_TOLERANCE_CELLS = 0.5
+
+
+def test_run_folder_holds_the_motion_and_the_exports(finished_run):
+    from vger_jax.pipeline import motion
+    from vger_jax.udf.model import UDF
+    from vger_jax.viz.animation import read_animation
+
+    out, _, _ = finished_run
+    for name in ("video/video.gif", "video/video.mp4"):
+        frames = read_animation(out / name)
+        assert frames.shape == (6, 64, 64, 3), (name, frames.shape)  # every rendered frame, at its size
+    first = np.asarray(Image.open(out / "video" / "frames" / "000.png"))
+    assert np.abs(read_animation(out / "video/video.gif")[0].astype(int) - first).mean() < 8  # palette error only
+    for name in ("rollout/rollout.gif", "arm/arm.gif"):
+        frames = read_animation(out / name)
+        width, height = motion.ANIMATION_SIZE
+        assert 2 <= len(frames) <= motion.ANIMATION_FRAMES and frames.shape[1:] == (height, width, 3), name
+        assert np.any(frames[0] != frames[-1])  # it moves
+    transforms = json.loads((out / "video" / "transforms.json").read_text())
+    assert {"fl_x", "fl_y", "cx", "cy", "w", "h", "frames"} <= set(transforms)
+    assert len(transforms["frames"]) == 6 and transforms["vger_jax"]["synthetic"] is True
+    for frame in transforms["frames"]:
+        assert (out / "video" / frame["file_path"]).is_file()
+        assert np.asarray(frame["transform_matrix"]).shape == (4, 4)
+    import trimesh
+
+    mesh = trimesh.load(out / "udf" / "udf_mesh.ply", force="mesh", process=False)
+    vertices = np.asarray(mesh.vertices, np.float32)
+    assert len(vertices) > 0 and len(mesh.faces) > 0
+    udf = UDF.load(out / "udf")
+    lo, hi = np.asarray(udf.center) - udf.scale * udf.config.box_margin, np.asarray(udf.center) + udf.scale * udf.config.box_margin
+    spacing = float(np.max(hi - lo)) / (motion.MESH_RESOLUTION - 1)
+    error = np.abs(np.asarray(udf(vertices)) - 2 * spacing) / spacing  # default level: two grid steps
+    assert error.max() <= RUN_MESH_TOLERANCE_CELLS, error.max()
+    assert (out / "scene.viser").stat().st_size > 0 and "__VISER_EMBED_DATA__" in (out / "scene.html").read_text()
+    report = (out / "report.md").read_text()
+    section = report.split("## Motion and exports", 1)[1].split("\n## ", 1)[0]
+    assert "synthetic" in section
+    for name in ("video/video.mp4", "video/video.gif", "video/transforms.json", "udf/udf_mesh.ply",
+                 "rollout/rollout.gif", "arm/arm.gif", "scene.viser", "scene.html"):
+        assert f"]({name})" in section, name
+    for name in ("video/video.gif", "rollout/rollout.gif", "arm/arm.gif"):
+        assert re.search(rf"!\[[^\]]*\]\({re.escape(name)}\)", section), name
+
+
+def test_a_deleted_motion_file_is_rewritten_and_its_stage_stays_cached(finished_run, tmp_path):
+    import shutil
+
+    out = tmp_path / "copy"
+    shutil.copytree(finished_run[0], out)
+    kept = (out / "video" / "video.mp4").stat().st_mtime_ns
+    (out / "rollout" / "rollout.gif").unlink()
+    (out / "udf" / "udf_mesh.ply").unlink()
+    log = _Log()
+    run_pipeline(None, out, _settings(arm=True), progress=False, log=log)
+    assert all(log.status(s) == "cached" for s in ("video", "udf", "rollout", "arm"))
+    assert (out / "rollout" / "rollout.gif").is_file() and (out / "udf" / "udf_mesh.ply").is_file()
+    assert (out / "video" / "video.mp4").stat().st_mtime_ns == kept  # present files are not redone
+    assert any("wrote rollout/rollout.gif" in line for line in log) and any("udf/udf_mesh.ply" in line for line in log)
+
+
+def test_run_from_its_manifest_gives_the_same_stage_keys(finished_run, tmp_path, capsys):
+    """`vger run --from-manifest` rebuilds the run's settings: in a copy of the run every stage
+    key matches, so nothing is recomputed (and a fresh folder would get these keys)."""
+    import shutil
+
+    from vger_jax.cli import main
+
+    out, manifest, _ = finished_run
+    new = tmp_path / "again"
+    shutil.copytree(out, new)
+    (new / "manifest.json").unlink()
+    assert main(["run", "--from-manifest", str(out / "manifest.json"), "--out", str(new)]) == 0
+    again = json.loads((new / "manifest.json").read_text())
+    assert again["settings"] == json.loads((out / "manifest.json").read_text())["settings"]
+    stages_ = ("input", "video", "reconstruction", "cloud", "single_view", "udf", "rollout", "arm")
+    assert {s: again["stages"][s]["key"] for s in stages_} == {s: manifest["stages"][s]["key"] for s in stages_}
+    assert all(again["stages"][s]["status"] == "cached" for s in stages_)
+    assert main(["run", "--from-manifest", str(out / "manifest.json"), "--udf.steps", "3"]) == 2
+    assert "drop --udf.steps 3" in capsys.readouterr().err
+    assert main(["run", "--from-manifest", str(tmp_path / "nowhere.json")]) == 2
+    assert "no manifest" in capsys.readouterr().err
+
+
+def test_vger_export_commands_on_a_run_folder(finished_run, tmp_path, capsys):
+    from vger_jax.cli import main
+    from vger_jax.storage import run_folder_lock
+
+    out, _, _ = finished_run
+    assert main(["export", "mesh", str(out / "udf"), "--out", str(tmp_path / "m.obj"), "--resolution", "24"]) == 0
+    import trimesh
+
+    assert len(trimesh.load(tmp_path / "m.obj", force="mesh", process=False).vertices) > 0
+    assert main(["export", "transforms", str(out / "video"), "--out", str(tmp_path)]) == 0
+    t = json.loads((tmp_path / "transforms.json").read_text())
+    assert all((tmp_path / f["file_path"]).is_file() for f in t["frames"])
+    assert main(["export", "scene", str(out), "--out", str(tmp_path / "s.viser"), "--resolution", "16"]) == 0
+    assert (tmp_path / "s.viser").is_file() and (tmp_path / "scene.html").is_file()
+    capsys.readouterr()
+    assert main(["export", "mesh", str(out), "--out", str(tmp_path / "x.ply")]) == 2  # the run, not its udf/
+    assert "no udf.json" in capsys.readouterr().err
+    assert main(["export", "mesh", str(tmp_path / "missing"), "--out", str(tmp_path / "x.ply")]) == 2
+    assert main(["export", "mesh", str(out / "udf"), "--out", str(tmp_path / "x.stl")]) == 2
+    assert main(["export", "transforms", str(out / "udf")]) == 2
+    assert not (tmp_path / "x.ply").exists()
+    with run_folder_lock(out, command="test"):  # into the run folder: waits for no one, fails at once
+        assert main(["export", "transforms", str(out / "video")]) == 2
+    assert "is in use by" in capsys.readouterr().err

@@ -230,8 +230,51 @@ def view(
     view_command(run_dir, host=host, port=port, open_browser=open_browser, resolution=resolution)
 
 
+def export(
+    kind: Annotated[Literal["mesh", "transforms", "scene"], tyro.conf.Positional, tyro.conf.arg(metavar="KIND")],
+    source: Annotated[Path, tyro.conf.Positional, tyro.conf.arg(metavar="FOLDER")],
+    out: Optional[Path] = None,
+    level: Optional[float] = None,
+    resolution: Optional[int] = None,
+    html: bool = True,
+) -> None:
+    """Writes a file other tools open, from a folder the other commands wrote (atomically; under
+    the folder's lock when it goes into a run folder).
+
+    mesh FIT_DIR --out mesh.ply|.obj|.glb: the UDF's iso-surface {f = level} (MeshLab, Blender,
+    trimesh); FIT_DIR is a `vger fit` folder or a run folder's udf/. An unsigned field has no sign
+    change at the surface: the mesh is the obstacle grown by `level`.
+    transforms VIDEO_DIR [--out PATH]: the video's cameras as nerfstudio's transforms.json
+    (default VIDEO_DIR/transforms.json; frame paths relative to it).
+    scene RUN_DIR [--out PATH.viser]: the run as a viser recording (default RUN_DIR/scene.viser)
+    and, unless --no-html, a self-contained scene.html beside it that any browser opens.
+
+    Args:
+        kind: mesh, transforms or scene.
+        source: FIT_DIR (mesh), VIDEO_DIR (transforms) or RUN_DIR (scene).
+        out: The file to write (required for mesh).
+        level: mesh: the iso level in the field's units (default: two grid spacings).
+        resolution: mesh / scene: grid samples along the box's longest side (default 128 / 64).
+        html: scene: also write scene.html.
+    """
+    from vger_jax.commands.export import export_mesh_command, export_scene_command, export_transforms_command
+
+    if kind == "mesh":
+        if out is None:
+            raise ValueError("vger export mesh needs --out PATH.ply|.obj|.glb")
+        info = export_mesh_command(source, out, level=level, resolution=resolution or 128)
+        print(f"mesh: {info['path']}  ({info['vertices']} vertices, {info['faces']} faces, level {info['level']:.4g})")
+    elif kind == "transforms":
+        print(f"transforms: {export_transforms_command(source, out)}")
+    else:
+        info = export_scene_command(source, out, html=html, mesh_resolution=resolution or 64)
+        print(f"scene: {info['viser']}" + (f"  page: {info['html']}" if info["html"] else "")
+              + ("  (synthetic)" if info.get("synthetic") else ""))
+
+
 # run and demo are dataclasses built from RunSettings, parsed by vger_jax.pipeline.command.
-COMMANDS = {"demo": DemoCommand, "run": RunCommand, "fit": fit, "rollout": rollout, "arm": arm, "sweep": sweep, "view": view}
+COMMANDS = {"demo": DemoCommand, "run": RunCommand, "fit": fit, "rollout": rollout, "arm": arm, "sweep": sweep, "view": view,
+            "export": export}
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:

@@ -53,6 +53,7 @@ class RunCommand:
 
     image: Annotated[Optional[Path], tyro.conf.Positional, tyro.conf.arg(metavar="IMAGE")] = None  # input photo (PNG/JPEG/...; grayscale and RGBA are converted); optional with --video rendered
     out: Path = Path("runs/run")  # run folder
+    from_manifest: Optional[Path] = None  # re-run a run from its manifest.json: its settings and its input image (give no other settings)
     preset: Optional[UDFPreset] = None  # the UDF recipe the --udf.* defaults come from: quick or paper (default: quick on a CPU, paper on a GPU)
     smoke: bool = False  # a seconds-scale version (tiny frames, few steps) to check an install; its numbers mean nothing
     settings: Annotated[RunSettings, tyro.conf.arg(name="")] = dataclasses.field(default_factory=RunSettings.template)
@@ -129,6 +130,12 @@ def main(argv: list[str], *, demo: bool = False) -> None:
     """Body of ``vger run`` / ``vger demo``: parse, run the pipeline, print the summary."""
     from vger_jax.pipeline.run import run_pipeline, summarize_run
 
+    rerun = None if demo else from_manifest_argv(argv)
+    if rerun is not None:
+        settings, image = settings_of_manifest(rerun[0])
+        print(f"vger run: re-running {rerun[0]} into {rerun[1]}" + ("  (synthetic)" if settings.synthetic else ""))
+        print(summarize_run(run_pipeline(image, rerun[1], settings), rerun[1]))
+        return
     command = parse(argv, demo=demo)
     settings = command.settings
     if demo:
@@ -137,3 +144,30 @@ def main(argv: list[str], *, demo: bool = False) -> None:
               "policy -> arm" + ("  [smoke settings]" if command.smoke else ""))
     manifest = run_pipeline(getattr(command, "image", None), command.out, settings)
     print(summarize_run(manifest, command.out))
+
+
+def from_manifest_argv(argv: list[str]) -> tuple[Path, Path] | None:
+    """(manifest, out) of ``vger run --from-manifest PATH [--out NEW]``, None without the flag.
+    Refuses anything else beside them (an IMAGE, settings flags): the manifest's run is what
+    runs again, read before the settings parser (which would ask for a scene)."""
+    from vger_jax.pipeline.settings import PipelineError
+
+    early = argparse.ArgumentParser(add_help=False)
+    early.add_argument("--from-manifest", type=Path, default=None)
+    early.add_argument("--out", type=Path, default=RunCommand.out)
+    known, rest = early.parse_known_args(argv)
+    if known.from_manifest is None:
+        return None
+    if rest:
+        raise PipelineError(f"--from-manifest runs the manifest's own settings and image; drop {' '.join(rest)}")
+    return known.from_manifest, known.out
+
+
+def settings_of_manifest(path: str | Path) -> tuple[RunSettings, Path | None]:
+    """The settings and input image the run of ``path`` (a manifest.json or its run folder) recorded."""
+    from vger_jax.exports.manifest import image_from_manifest, read_manifest, settings_from_manifest
+
+    manifest = read_manifest(path)
+    settings = RunSettings.from_dict(settings_from_manifest(manifest))
+    image = image_from_manifest(manifest)
+    return settings, None if image is None else Path(image)

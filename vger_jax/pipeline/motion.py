@@ -11,6 +11,7 @@ whenever a stage ran or it is missing. Sizes are modest on purpose (the smoke de
 
 from __future__ import annotations
 
+import warnings
 from pathlib import Path
 from typing import Callable
 
@@ -74,7 +75,9 @@ def write_arm_motion(run: RunFolder, synthetic: bool | None = None) -> list[Path
     from vger_jax.viz.animation import save_arm_animation
     from vger_jax.viz.viewer import _load_arm
 
-    a = _load_arm(run.arm.root, [])
+    with warnings.catch_warnings():  # the model is loaded for its sphere radii only, not to be driven by MJX
+        warnings.filterwarnings("ignore", message="jax initialised its backend", category=RuntimeWarning)
+        a = _load_arm(run.arm.root, [])
     centres = a.sphere_paths[0]  # (T+1, S, 3)
     radii = a.sphere_radius if a.sphere_radius is not None else np.full(centres.shape[1], 0.04)
     clearance = evaluate_field(UDF.load(run.udf.root), centres).astype(np.float64) - radii[None]
@@ -95,8 +98,10 @@ def write_scene(run: RunFolder, synthetic: bool | None = None) -> list[Path]:
     """scene.viser and scene.html of the whole run (``vger_jax.exports.export_viser_scene``)."""
     from vger_jax.exports.scene import export_viser_scene
 
-    written = export_viser_scene(run.root, run.scene, html=run.scene_html, frames=SCENE_FRAMES,
-                                 mesh_resolution=SCENE_MESH_RESOLUTION)
+    with warnings.catch_warnings():  # the arm model is loaded for its sphere radii only
+        warnings.filterwarnings("ignore", message="jax initialised its backend", category=RuntimeWarning)
+        written = export_viser_scene(run.root, run.scene, html=run.scene_html, frames=SCENE_FRAMES,
+                                     mesh_resolution=SCENE_MESH_RESOLUTION)
     return [Path(written["viser"]), Path(written["html"])]
 
 
