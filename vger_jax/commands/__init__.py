@@ -48,8 +48,12 @@ stages call the same pieces with values they already hold.
 ``vger view`` (``commands.view``): ``view_command(run_dir, *, host, port, open_browser,
 resolution)``, reads only.
 
+``vger export`` (``commands.export``): ``export_mesh_command(fit_dir, out, *, level, resolution)``,
+``export_transforms_command(video_dir, out)``, ``export_scene_command(run_dir, out, *, html,
+mesh_resolution)`` (``vger_jax.exports`` under the folder's lock).
+
 The submodules are imported on use (``vger_jax.commands.fit`` ...): the arm's pulls in MuJoCo
 and the view's viser, and ``import vger_jax`` stays light.
 """
 
-__all__ = ["arm", "fit", "rollout", "sweep", "view"]
+__all__ = ["arm", "export", "fit", "rollout", "sweep", "view"]

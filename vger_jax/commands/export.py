@@ -14,8 +14,8 @@ it never races a ``vger run`` writing the same folder.
 from __future__ import annotations
 
 import contextlib
+from contextlib import AbstractContextManager
 from pathlib import Path
-from typing import ContextManager
 
 from vger_jax import layout
 from vger_jax.storage import run_folder_lock
@@ -40,7 +40,7 @@ def _run_root(path: Path) -> Path | None:
     return None
 
 
-def _lock(out: Path, source: Path, command: str) -> ContextManager:
+def _lock(out: Path, source: Path, command: str) -> AbstractContextManager:
     """The lock to write ``out`` under: its run folder's, else the source folder's when ``out``
     is inside it, else none (a file of the user's own)."""
     root = _run_root(out)

@@ -41,7 +41,10 @@ class RunCommand:
     interrupted one; changed settings re-run only what depends on them, and the old output
     moves to OUT/previous/). Writes input/, video/, reconstruction/, cloud/, single_view/,
     udf/, rollout/, arm/, report.md, figures/ and manifest.json (every setting, version,
-    backend, and whether the run is synthetic). One process at a time writes OUT.
+    backend, and whether the run is synthetic), and the motion and exports: video/video.mp4,
+    video/video.gif, video/transforms.json (nerfstudio), udf/udf_mesh.ply, rollout/rollout.gif,
+    arm/arm.gif, scene.viser and scene.html. One process at a time writes OUT.
+    --from-manifest RUN/manifest.json [--out NEW] runs a run again from its recorded settings and image.
 
     The real backends (seva, dust3r, vggt, depth-anything) need PyTorch, the upstream package
     and local weights (--weights NAME=PATH, e.g. dust3r=/models/DUSt3R_ViTLarge_BaseDecoder_512_dpt.pth,

@@ -12,8 +12,8 @@ whenever a stage ran or it is missing. Sizes are modest on purpose (the smoke de
 from __future__ import annotations
 
 import warnings
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 
