@@ -71,3 +71,17 @@ def test_help_lists_commands_and_flags():
 
 def test_unknown_flag_exits_non_zero(capsys):
     assert main(["fit", "x.ply", "--out", "o", "--no-such-flag"]) != 0
+
+
+def test_export_help_names_its_kinds_and_bad_requests_exit_2(tmp_path, capsys):
+    sub = subprocess.run([sys.executable, "-m", "vger_jax.cli", "export", "--help"], capture_output=True, text=True)
+    assert sub.returncode == 0
+    for word in ("mesh", "transforms", "scene", "--out", "--level", "--resolution"):
+        assert word in sub.stdout, word
+    assert main(["export", "mesh", str(tmp_path)]) == 2
+    assert "needs --out" in capsys.readouterr().err
+    assert main(["export", "scene", str(tmp_path / "missing")]) == 2
+    assert "no such folder" in capsys.readouterr().err
+    assert main(["export", "scene", str(tmp_path), "--out", str(tmp_path / "scene.html")]) == 2
+    assert ".viser" in capsys.readouterr().err
+    assert sorted(p.name for p in tmp_path.iterdir()) == []  # nothing written
