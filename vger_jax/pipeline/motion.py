@@ -55,16 +55,29 @@ def write_udf_mesh(run: RunFolder, synthetic: bool | None = None) -> list[Path]:
     return [Path(written["path"])]
 
 
-def write_rollout_motion(run: RunFolder, synthetic: bool | None = None) -> list[Path]:
-    """rollout/rollout.gif: the trajectories growing over time (green: reached without collision)."""
+def write_rollout_motion(run: RunFolder, synthetic: bool | None = None, value=None) -> list[Path]:
+    """rollout/rollout.gif: the trajectories growing over time (green: reached without collision).
+    value: the stage's ``RolloutOutcome`` when it ran in this process (else read from rollout/)."""
     from vger_jax.viz.animation import save_rollout_animation
     from vger_jax.viz.viewer import _load_rollout
 
-    r = _load_rollout(run.rollout.root)
+    r = _load_rollout(run.rollout.root) if value is None else _outcome_view(value)
     points = _training_points(run)
     return [save_rollout_animation(run.rollout.animation, r.trajectories, goal=r.goal, success=r.success,
                                    points=points, n_frames=ANIMATION_FRAMES, size=ANIMATION_SIZE,
                                    fps=ANIMATION_FPS, title="Rollouts" + _synthetic_tag(synthetic))]
+
+
+def _outcome_view(outcome):
+    import types
+
+    from vger_jax.viz.viewer import DEFAULT_ROBOT_RADIUS
+
+    radius = float(getattr(outcome, "robot_radius", DEFAULT_ROBOT_RADIUS) or DEFAULT_ROBOT_RADIUS)
+    reached = np.asarray(outcome.reached_step) >= 0
+    success = reached & (np.asarray(outcome.min_distance) >= radius)
+    return types.SimpleNamespace(trajectories=np.asarray(outcome.trajectories), goal=np.asarray(outcome.goal),
+                                 success=success)
 
 
 def write_arm_motion(run: RunFolder, synthetic: bool | None = None) -> list[Path]:
@@ -121,11 +134,14 @@ def stage_motion_files(run: RunFolder, stage: str) -> list[Path]:
     return STAGE_FILES[stage][0](run) if stage in STAGE_FILES else []
 
 
-def write_stage_motion(run: RunFolder, stage: str, *, only_missing: bool, synthetic: bool | None = None) -> list[Path]:
+def write_stage_motion(run: RunFolder, stage: str, *, only_missing: bool, synthetic: bool | None = None,
+                       value=None) -> list[Path]:
     """Writes ``stage``'s motion/export files (all, or with ``only_missing`` those not there);
     returns what it wrote."""
     if stage not in STAGE_FILES:
         return []
     if only_missing and all(p.is_file() for p in stage_motion_files(run, stage)):
         return []
+    if stage == "rollout" and value is not None:
+        return write_rollout_motion(run, synthetic, value=value)
     return STAGE_FILES[stage][1](run, synthetic)

@@ -178,7 +178,8 @@ class Pipeline:
         """The stage's motion and export files (``pipeline.motion``): all after it ran, the
         missing ones when it was cached or restored."""
         written = motion.write_stage_motion(self.folder, name, only_missing=only_missing,
-                                            synthetic=self.settings.synthetic)
+                                            synthetic=self.settings.synthetic,
+                                            value=None if only_missing else self.values.get(name))
         if written:
             self.log(f"    wrote {', '.join(p.relative_to(self.folder.root).as_posix() for p in written)}")
 
