@@ -341,11 +341,12 @@ def test_the_rollout_stage_takes_values_and_reads_no_file_of_its_own(finished_ru
     real_load = np.load
 
     def recording_load(file, *args, **kwargs):
-        opened.append(str(file))
+        if not any("] report:" in line for line in log):  # the report and scene.viser read the whole folder
+            opened.append(str(file))
         return real_load(file, *args, **kwargs)
 
-    monkeypatch.setattr(np, "load", recording_load)
     log = _Log()
+    monkeypatch.setattr(np, "load", recording_load)
     run_pipeline(None, out, _settings(arm=True, rollout_steps=110), progress=False, log=log)
     assert log.status("rollout") == "running"
     assert not [p for p in opened if "trajectories.npz" in p and "/rollout/" in p and "previous" not in p], opened
