@@ -45,7 +45,10 @@ class RunCommand:
     interrupted one; changed settings re-run only what depends on them, and the old output
     moves to OUT/previous/). Writes input/, video/, reconstruction/, cloud/, single_view/,
     udf/, rollout/, arm/, report.md, figures/ and manifest.json (every setting, version,
-    backend, and whether the run is synthetic). One process at a time writes OUT.
+    backend, and whether the run is synthetic), and the motion and exports: video/video.mp4,
+    video/video.gif, video/transforms.json (nerfstudio), udf/udf_mesh.ply, rollout/rollout.gif,
+    arm/arm.gif, scene.viser and scene.html. One process at a time writes OUT.
+    --from-manifest RUN/manifest.json [--out NEW] runs a run again from its recorded settings and image.
 
     The real backends (seva, dust3r, vggt, depth-anything) need PyTorch, the upstream package
     and local weights (--weights NAME=PATH, e.g. dust3r=/models/DUSt3R_ViTLarge_BaseDecoder_512_dpt.pth,
@@ -57,6 +60,7 @@ class RunCommand:
 
     image: Annotated[Path | None, tyro.conf.Positional, tyro.conf.arg(metavar="IMAGE")] = None  # input photo (PNG/JPEG/...; grayscale and RGBA are converted); optional with --video rendered
     out: Path = Path("runs/run")  # run folder
+    from_manifest: Path | None = None  # re-run a run from its manifest.json: its settings and its input image (give no other settings)
     preset: UDFPreset | None = None  # the UDF recipe the --udf.* defaults come from: quick, quick_siren, paper or paper_grid (default: quick on a CPU, paper_grid on a GPU; paper is the paper's phantom-prone recipe)
     smoke: bool = False  # a seconds-scale version (tiny frames, few steps) to check an install; its numbers mean nothing
     settings: Annotated[RunSettings, tyro.conf.arg(name="")] = dataclasses.field(default_factory=RunSettings.template)
@@ -139,6 +143,11 @@ def main(argv: list[str], *, demo: bool = False) -> str:
     CLI prints it)."""
     from vger_jax.pipeline.run import run_pipeline, summarize_run
 
+    rerun = None if demo else from_manifest_argv(argv)
+    if rerun is not None:
+        settings, image = settings_of_manifest(rerun[0])
+        _LOG.info(f"vger run: re-running {rerun[0]} into {rerun[1]}" + ("  (synthetic)" if settings.synthetic else ""))
+        return summarize_run(run_pipeline(image, rerun[1], settings), rerun[1])
     command = parse(argv, demo=demo)
     settings = command.settings
     if demo:
@@ -147,3 +156,30 @@ def main(argv: list[str], *, demo: bool = False) -> str:
               "policy -> arm" + ("  [smoke settings]" if command.smoke else ""))
     manifest = run_pipeline(getattr(command, "image", None), command.out, settings)
     return summarize_run(manifest, command.out)
+
+
+def from_manifest_argv(argv: list[str]) -> tuple[Path, Path] | None:
+    """(manifest, out) of ``vger run --from-manifest PATH [--out NEW]``, None without the flag.
+    Refuses anything else beside them (an IMAGE, settings flags): the manifest's run is what
+    runs again, read before the settings parser (which would ask for a scene)."""
+    from vger_jax.pipeline.settings import PipelineError
+
+    early = argparse.ArgumentParser(add_help=False)
+    early.add_argument("--from-manifest", type=Path, default=None)
+    early.add_argument("--out", type=Path, default=RunCommand.out)
+    known, rest = early.parse_known_args(argv)
+    if known.from_manifest is None:
+        return None
+    if rest:
+        raise PipelineError(f"--from-manifest runs the manifest's own settings and image; drop {' '.join(rest)}")
+    return known.from_manifest, known.out
+
+
+def settings_of_manifest(path: str | Path) -> tuple[RunSettings, Path | None]:
+    """The settings and input image the run of ``path`` (a manifest.json or its run folder) recorded."""
+    from vger_jax.exports.manifest import image_from_manifest, read_manifest, settings_from_manifest
+
+    manifest = read_manifest(path)
+    settings = RunSettings.from_dict(settings_from_manifest(manifest))
+    image = image_from_manifest(manifest)
+    return settings, None if image is None else Path(image)
