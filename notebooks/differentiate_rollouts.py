@@ -161,7 +161,7 @@ def sample_box_surface(center, half, n, rng):
 rng = np.random.default_rng(0)
 cloud_points = np.concatenate([sample_box_surface(c, h, UDF_FIT["n_points"] // 2, rng) for c, h in BOX_SPECS])
 assert np.abs(np.asarray(FIELD.signed(jnp.asarray(cloud_points, jnp.float32)))).max() < 1e-6  # on the surface
-udf_config = UDFConfig.quick(**UDF_FIT, steps_per_chunk=100)
+udf_config = UDFConfig.quick_siren(**UDF_FIT, steps_per_chunk=100)  # the SIREN alone: its weights are what is differentiated
 fit = fit_udf(PointCloud(cloud_points.astype(np.float32)), udf_config)
 UDF_FIELD = fit.udf
 

@@ -29,6 +29,7 @@ def test_card_detection_and_limit():
 
 
 def test_failures_are_recorded_and_the_run_goes_on(tmp_path):
+    open3d_before = "open3d" in sys.modules  # --inline shares this process with the tests before it
     records = gpu_all.main(["--quick", "--inline", "--out", str(tmp_path), "--part", "selftest_error", "env",
                             "guidance", "no_such_part", "env.no_such_flags", "--bundle", str(tmp_path / "b.tar.gz")])
     status = {r["part"]: r["status"] for r in records}
@@ -39,7 +40,8 @@ def test_failures_are_recorded_and_the_run_goes_on(tmp_path):
     assert "fails on purpose" in saved["error"] and "Traceback" in saved["traceback"]
     env = json.loads((tmp_path / "env.json").read_text())
     assert env["policy_flop_limit"]["flops_per_state_step_excluding_trig"] > 5e5
-    assert env["open3d_imported"] is False
+    if not open3d_before:  # otherwise an earlier test loaded it and the record cannot tell
+        assert env["open3d_imported"] is False
     with tarfile.open(tmp_path / "b.tar.gz") as tar:
         assert {"env.json", "selftest_error.json", "gpu_all_table.md"} <= set(tar.getnames())
     assert "| selftest_error | error |" in (tmp_path / "gpu_all_table.md").read_text()

@@ -141,8 +141,14 @@ def default_preset() -> str:
 def main(argv: list[str], *, demo: bool = False) -> str:
     """Body of ``vger run`` / ``vger demo``: parse, run the pipeline; returns the summary (the
     CLI prints it)."""
+    from vger_jax._env import configure_xla_flags
     from vger_jax.pipeline.run import run_pipeline, summarize_run
 
+    if demo or any(flag in argv for flag in ("--arm", "--run-arm", "--run_arm")):
+        # MJX's CPU flag must precede jax's first computation, and choosing the default
+        # preset asks jax for its backend (vger_jax._env); a re-run from a manifest gets it
+        # from run_pipeline, which has not computed yet.
+        configure_xla_flags(arm=True)
     rerun = None if demo else from_manifest_argv(argv)
     if rerun is not None:
         settings, image = settings_of_manifest(rerun[0])
