@@ -21,7 +21,9 @@ def git_commit(repo: Path | None = None) -> str:
     """The checkout's commit (short hash, "+dirty" when the tree differs), or why not."""
     repo = repo or Path(__file__).resolve().parent.parent
     try:
-        head = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=repo, capture_output=True, text=True, timeout=10)
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=repo, capture_output=True, text=True, timeout=10
+        )
         if head.returncode != 0:
             return "no commit yet"
         dirty = subprocess.run(["git", "status", "--porcelain"], cwd=repo, capture_output=True, text=True, timeout=10)
@@ -100,7 +102,11 @@ def save_world_trajectories(path: Path, case, evaluation: dict) -> Path:
     from vger_jax.storage import atomic_save_npz
 
     sim = case.similarity
-    arrays = {"starts": sim.to_world(evaluation["starts"]), "goals": sim.to_world(evaluation["goals"]), "task": evaluation["task"]}
+    arrays = {
+        "starts": sim.to_world(evaluation["starts"]),
+        "goals": sim.to_world(evaluation["goals"]),
+        "task": evaluation["task"],
+    }
     for label, e in evaluation.items():
         if isinstance(e, dict):
             arrays[label.replace("/", "__")] = sim.to_world(e["trajectories"])

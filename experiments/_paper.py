@@ -15,9 +15,30 @@ import numpy as np
 
 # Table 1 of the paper: ICP-aligned Chamfer in [-1, 1] (lower is better).
 PAPER_CHAMFER = {
-    "DepthAnything-V2": {"garden": 0.222, "bench": 0.033, "table": 0.065, "office": 0.065, "stone": 0.259, "cabinet": 0.148},
-    "VGGT (single image)": {"garden": 0.109, "bench": 0.068, "table": 0.094, "office": 0.062, "stone": 0.296, "cabinet": 0.121},
-    "DUSt3R (single image)": {"garden": 0.266, "bench": 0.049, "table": 0.045, "office": 0.054, "stone": 0.283, "cabinet": 0.090},
+    "DepthAnything-V2": {
+        "garden": 0.222,
+        "bench": 0.033,
+        "table": 0.065,
+        "office": 0.065,
+        "stone": 0.259,
+        "cabinet": 0.148,
+    },
+    "VGGT (single image)": {
+        "garden": 0.109,
+        "bench": 0.068,
+        "table": 0.094,
+        "office": 0.062,
+        "stone": 0.296,
+        "cabinet": 0.121,
+    },
+    "DUSt3R (single image)": {
+        "garden": 0.266,
+        "bench": 0.049,
+        "table": 0.045,
+        "office": 0.054,
+        "stone": 0.283,
+        "cabinet": 0.090,
+    },
     "VGER": {"garden": 0.075, "bench": 0.029, "table": 0.030, "office": 0.047, "stone": 0.096, "cabinet": 0.044},
 }
 # Table 2: DFD / |start - goal| against the rollout on the ground-truth structure ("Indoor" = our office).
@@ -41,8 +62,13 @@ BOOTSTRAP_RESAMPLES = 2000
 BOOTSTRAP_SEED = 0
 
 
-def bootstrap_mean_ci(groups: Sequence[Sequence[float]], *, resamples: int = BOOTSTRAP_RESAMPLES,
-                      seed: int = BOOTSTRAP_SEED, level: float = 0.95) -> dict:
+def bootstrap_mean_ci(
+    groups: Sequence[Sequence[float]],
+    *,
+    resamples: int = BOOTSTRAP_RESAMPLES,
+    seed: int = BOOTSTRAP_SEED,
+    level: float = 0.95,
+) -> dict:
     """Mean and percentile bootstrap interval of a two-level sample: ``groups`` is one list of
     values per seed (rollouts of that seed; a single value for a per-seed score). Each resample
     draws the seeds with replacement, then the values within each drawn seed with replacement,
@@ -77,7 +103,7 @@ def bootstrap_mean_ci(groups: Sequence[Sequence[float]], *, resamples: int = BOO
 
 
 def fmt_ci(ci: dict | None, digits: int = 3) -> str:
-    """"0.123 [0.100, 0.150]" (95 % interval), or "—" when there is nothing."""
+    """ "0.123 [0.100, 0.150]" (95 % interval), or "—" when there is nothing."""
     if not ci or ci.get("mean") is None:
         return "—"
     m, lo, hi = ci["mean"], ci["lo"], ci["hi"]

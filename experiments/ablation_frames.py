@@ -41,10 +41,14 @@ def main(argv=None) -> dict:
     parser.add_argument("--quick", action="store_true", help="tiny images and clouds (the tests' setting)")
     parser.add_argument("--scene", default="table", choices=SCENE_NAMES)
     parser.add_argument("--ks", type=int, nargs="+", default=list(PAPER_KS))
-    parser.add_argument("--noise", type=float, nargs="+", default=[0.0, 0.005], help="fusion depth noise levels, metres")
+    parser.add_argument(
+        "--noise", type=float, nargs="+", default=[0.0, 0.005], help="fusion depth noise levels, metres"
+    )
     parser.add_argument("--no-figures", action="store_true")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--preset", default="default", choices=["default", "paper"], help="paper: seeds 0 1 2 with intervals")
+    parser.add_argument(
+        "--preset", default="default", choices=["default", "paper"], help="paper: seeds 0 1 2 with intervals"
+    )
     parser.add_argument("--seeds", type=int, nargs="+", default=None)
     args = parser.parse_args(argv)
     watch = Stopwatch()
@@ -65,22 +69,37 @@ def main(argv=None) -> dict:
                 t = Stopwatch()
                 recon = bench.reconstruct(case, "fusion", noisy, k_frames=k)
                 s = bench.score(case, recon.points, settings).to_dict()
-                s.update(n_points=len(recon), frames=uniform_frame_indices(len(case.video), k).tolist(),
-                         source=recon.source, wall_s=t())
+                s.update(
+                    n_points=len(recon),
+                    frames=uniform_frame_indices(len(case.video), k).tolist(),
+                    source=recon.source,
+                    wall_s=t(),
+                )
                 rows[str(k)] = s
                 if noise == args.noise[0] and seed == seeds[0]:
                     clouds[k] = recon
             series[f"{noise:g}"] = rows
-            print(f"seed {seed}, noise {noise:g} m: " + ", ".join(f"K={k} {rows[str(k)]['chamfer']:.4f}" for k in args.ks), flush=True)
+            print(
+                f"seed {seed}, noise {noise:g} m: "
+                + ", ".join(f"K={k} {rows[str(k)]['chamfer']:.4f}" for k in args.ks),
+                flush=True,
+            )
         by_seed[seed] = series
         if seed == seeds[0]:
             first_case = case
     case = first_case
     settings = (bench.BenchmarkSettings.quick if args.quick else bench.BenchmarkSettings)(seed=seeds[0])
     series, floor = by_seed[seeds[0]], floors[seeds[0]]
-    aggregate = {n: {str(k): {m: bootstrap_mean_ci([[by_seed[sd][n][str(k)][m]] for sd in seeds])
-                              for m in ("chamfer", "accuracy", "completeness")} for k in args.ks}
-                 for n in series}
+    aggregate = {
+        n: {
+            str(k): {
+                m: bootstrap_mean_ci([[by_seed[sd][n][str(k)][m]] for sd in seeds])
+                for m in ("chamfer", "accuracy", "completeness")
+            }
+            for k in args.ks
+        }
+        for n in series
+    }
     aggregate_floor = bootstrap_mean_ci([[floors[sd]["chamfer"]] for sd in seeds])
 
     payload = {
@@ -126,11 +145,18 @@ def _markdown(payload: dict) -> str:
     ]
     rows = []
     for noise, r in payload["series_by_depth_noise_m"].items():
-        rows.append([f"fusion, depth noise {noise} m"] +
-                    [f"{r[str(k)]['chamfer']:.4f} ({r[str(k)]['accuracy']:.4f} / {r[str(k)]['completeness']:.4f})" for k in ks])
+        rows.append(
+            [f"fusion, depth noise {noise} m"]
+            + [
+                f"{r[str(k)]['chamfer']:.4f} ({r[str(k)]['accuracy']:.4f} / {r[str(k)]['completeness']:.4f})"
+                for k in ks
+            ]
+        )
     rows.append(["sampling floor"] + [f"{payload['sampling_floor']['chamfer']:.4f}"] * len(ks))
     paper = payload["paper_table_chamfer"]
-    rows.append(["paper (real table scene, DUSt3R on Seva frames)"] + [f"{paper[k]:.3f}" if k in paper else "" for k in ks])
+    rows.append(
+        ["paper (real table scene, DUSt3R on Seva frames)"] + [f"{paper[k]:.3f}" if k in paper else "" for k in ks]
+    )
     text.append(markdown_table(["K"] + [str(k) for k in ks], rows))
     return "\n".join(text)
 
@@ -145,11 +171,15 @@ def _markdown_seeds(payload: dict) -> str:
         f"{s['reference_points']} ground-truth points; ICP-aligned Chamfer in the [-1, 1] frame, mean over seeds "
         f"[{payload['interval']}]. Wall time {payload['wall_s']:.1f} s.\n",
     ]
-    rows = [[f"fusion, depth noise {noise} m"] + [fmt_ci(r[str(k)]["chamfer"], 4) for k in ks]
-            for noise, r in payload["aggregate"].items()]
+    rows = [
+        [f"fusion, depth noise {noise} m"] + [fmt_ci(r[str(k)]["chamfer"], 4) for k in ks]
+        for noise, r in payload["aggregate"].items()
+    ]
     rows.append(["sampling floor"] + [fmt_ci(payload["aggregate_sampling_floor"], 4)] * len(ks))
     paper = payload["paper_table_chamfer"]
-    rows.append(["paper (real table scene, DUSt3R on Seva frames)"] + [f"{paper[k]:.3f}" if k in paper else "" for k in ks])
+    rows.append(
+        ["paper (real table scene, DUSt3R on Seva frames)"] + [f"{paper[k]:.3f}" if k in paper else "" for k in ks]
+    )
     text.append(markdown_table(["K"] + [str(k) for k in ks], rows))
     return "\n".join(text)
 
@@ -158,14 +188,25 @@ def _figures(out: Path, case, clouds: dict, payload: dict) -> None:
     from vger_jax.viz.scene_figures import ablation_figure, clouds_figure, save_figure, side_azimuth
 
     ks = payload["ks"]
-    rows = {f"fusion, noise {n} m": [r[str(k)]["chamfer"] for k in ks] for n, r in payload["series_by_depth_noise_m"].items()}
+    rows = {
+        f"fusion, noise {n} m": [r[str(k)]["chamfer"] for k in ks]
+        for n, r in payload["series_by_depth_noise_m"].items()
+    }
     rows["sampling floor"] = [payload["sampling_floor"]["chamfer"]] * len(ks)
-    save_figure(ablation_figure(ks, rows, f"{case.scene.name}: Chamfer vs frames fused", "Chamfer, [-1, 1] frame"),
-                out / "ablation_frames.png")
+    save_figure(
+        ablation_figure(ks, rows, f"{case.scene.name}: Chamfer vs frames fused", "Chamfer, [-1, 1] frame"),
+        out / "ablation_frames.png",
+    )
     panels = {f"K = {k}": (clouds[k].points, clouds[k].colors) for k in ks}
-    save_figure(clouds_figure(panels, (case.scene.bounds_min, case.scene.bounds_max),
-                              f"{case.scene.name}: fused clouds by frame count", azimuth=side_azimuth(case.video.cameras.forward[0])),
-                out / "ablation_frames_clouds.png")
+    save_figure(
+        clouds_figure(
+            panels,
+            (case.scene.bounds_min, case.scene.bounds_max),
+            f"{case.scene.name}: fused clouds by frame count",
+            azimuth=side_azimuth(case.video.cameras.forward[0]),
+        ),
+        out / "ablation_frames_clouds.png",
+    )
 
 
 if __name__ == "__main__":

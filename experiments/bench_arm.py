@@ -50,8 +50,9 @@ def paper_siren(seed: int = 0) -> tuple[UDF, str]:
 def _starts(arm, batch: int, seed: int = 0) -> jax.Array:
     rng = np.random.default_rng(seed)
     lower, upper = np.asarray(arm.q_lower), np.asarray(arm.q_upper)
-    return jnp.asarray(rng.uniform(lower + 0.05 * (upper - lower), upper - 0.05 * (upper - lower), (batch, arm.n_joints)),
-                       jnp.float32)
+    return jnp.asarray(
+        rng.uniform(lower + 0.05 * (upper - lower), upper - 0.05 * (upper - lower), (batch, arm.n_joints)), jnp.float32
+    )
 
 
 def throughput(arm, policy, batches, modes, *, work: float, max_steps: int, repeats: int, dt: float) -> list[dict]:
@@ -75,8 +76,11 @@ def throughput(arm, policy, batches, modes, *, work: float, max_steps: int, repe
                 "arm_steps_per_s_median": batch * steps / median,
             }
             rows.append(row)
-            print(f"  {mode:9s} batch {batch:6d} x {steps:5d} steps: {row['arm_steps_per_s']:12.0f} arm-steps/s "
-                  f"(median {row['arm_steps_per_s_median']:.0f}; first call {first:.1f} s)", flush=True)
+            print(
+                f"  {mode:9s} batch {batch:6d} x {steps:5d} steps: {row['arm_steps_per_s']:12.0f} arm-steps/s "
+                f"(median {row['arm_steps_per_s_median']:.0f}; first call {first:.1f} s)",
+                flush=True,
+            )
     return rows
 
 
@@ -88,7 +92,10 @@ def breakdown(arm, policy, batch: int, repeats: int) -> dict:
     points = jnp.concatenate([kin.sphere_positions, kin.ee_position[:, None]], 1)  # (batch, S + 1, 3)
     parts = {
         "kinematics_and_jacobians": (kinematics, (arm, q)),
-        "field_value_and_gradient_at_all_spheres": (jax.jit(lambda f, x: distance_and_gradient(f, x)), (policy.field, points)),
+        "field_value_and_gradient_at_all_spheres": (
+            jax.jit(lambda f, x: distance_and_gradient(f, x)),
+            (policy.field, points),
+        ),
     }
     for mode in ("ee", "whole_arm"):
         controller = make_controller(policy, ArmConfig(avoidance=mode))
@@ -97,8 +104,11 @@ def breakdown(arm, policy, batch: int, repeats: int) -> dict:
     out = {"batch": batch}
     for name, (fn, args) in parts.items():
         first, best, median = time_calls(lambda: fn(*args), repeats)
-        out[name] = {"us_per_config_best": 1e6 * best / batch, "us_per_config_median": 1e6 * median / batch,
-                     "first_call_s": first}
+        out[name] = {
+            "us_per_config_best": 1e6 * best / batch,
+            "us_per_config_median": 1e6 * median / batch,
+            "first_call_s": first,
+        }
         print(f"  {name}: {1e6 * best / batch:.2f} us/config (first call {first:.1f} s)", flush=True)
     return out
 
@@ -106,16 +116,27 @@ def breakdown(arm, policy, batch: int, repeats: int) -> dict:
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--out", required=True, help="JSON output path")
-    parser.add_argument("--quick", action="store_true", help="small run: fewer steps and repeats, batches up to 1024 on a CPU")
+    parser.add_argument(
+        "--quick", action="store_true", help="small run: fewer steps and repeats, batches up to 1024 on a CPU"
+    )
     parser.add_argument("--model", default="panda", help="shipped arm model (panda: 7 joints, 16 link spheres)")
     parser.add_argument("--modes", nargs="+", default=["whole_arm", "ee"], choices=["whole_arm", "ee"])
-    parser.add_argument("--max-batch", type=int, default=None,
-                        help="largest batch (default 16384; 1024 with --quick on a CPU)")
-    parser.add_argument("--field", default="library", choices=["library", "fused"],
-                        help="fused: the SIREN behind vger_jax.udf.siren_grad's explicit value-and-gradient pass")
+    parser.add_argument(
+        "--max-batch", type=int, default=None, help="largest batch (default 16384; 1024 with --quick on a CPU)"
+    )
+    parser.add_argument(
+        "--field",
+        default="library",
+        choices=["library", "fused"],
+        help="fused: the SIREN behind vger_jax.udf.siren_grad's explicit value-and-gradient pass",
+    )
     parser.add_argument("--breakdown-batch", type=int, default=None, help="batch of the per-part timing (default 256)")
-    parser.add_argument("--matmul-precision", default=None, choices=["default", "high", "highest"],
-                        help="jax_default_matmul_precision (GPUs run float32 matmuls as TF32 under 'default')")
+    parser.add_argument(
+        "--matmul-precision",
+        default=None,
+        choices=["default", "high", "highest"],
+        help="jax_default_matmul_precision (GPUs run float32 matmuls as TF32 under 'default')",
+    )
     args = parser.parse_args(argv)
     if args.matmul_precision:
         jax.config.update("jax_default_matmul_precision", args.matmul_precision)
@@ -134,11 +155,22 @@ def main(argv=None) -> dict:
         batches.append(max_batch)
     work = (4e3 if args.quick else 2e4) if on_cpu else (4e6 if args.quick else 2e7)
     load_before = os.getloadavg()
-    print(f"device: {jax.devices()[0]}  arm: {args.model} ({arm.n_joints} joints, {arm.n_spheres} spheres)  "
-          f"field: {field_description}", flush=True)
+    print(
+        f"device: {jax.devices()[0]}  arm: {args.model} ({arm.n_joints} joints, {arm.n_spheres} spheres)  "
+        f"field: {field_description}",
+        flush=True,
+    )
     print("throughput:", flush=True)
-    rows = throughput(arm, policy, batches, args.modes, work=work, max_steps=200 if args.quick else 1000,
-                      repeats=2 if args.quick else 3, dt=0.01)
+    rows = throughput(
+        arm,
+        policy,
+        batches,
+        args.modes,
+        work=work,
+        max_steps=200 if args.quick else 1000,
+        repeats=2 if args.quick else 3,
+        dt=0.01,
+    )
     print("breakdown:", flush=True)
     parts = breakdown(arm, policy, args.breakdown_batch or 256, repeats=3 if args.quick else 10)
     report = {

@@ -45,20 +45,23 @@ def _field(kind: str):
     return field, f"SIREN {field.config.hidden_layers}x{field.config.width} (random init)"
 
 
-def overhead(model: str, field_kind: str, batch: int, *, steps: int, progress_every: int, pairs: int,
-             dt: float = 0.01) -> dict:
+def overhead(
+    model: str, field_kind: str, batch: int, *, steps: int, progress_every: int, pairs: int, dt: float = 0.01
+) -> dict:
     """Three programs, timed in rotation: no progress_fn; progress with one report at the end
     (progress_every=steps: the cond in every step, one host call, i.e. the structural cost);
     progress every ``progress_every`` steps (0: the default). Wall and process CPU time."""
     arm = load_arm(model)
     field, field_name = _field(field_kind)
     goal = jnp.asarray([0.4, 0.3, 0.3] if model != "planar3" else [0.5, -0.2, 0.0], jnp.float32)
-    controller = make_controller(make_policy(field, goal, config=PolicyConfig(gain=2.0, max_speed=0.5)),
-                                 ArmConfig(avoidance="whole_arm"))
+    controller = make_controller(
+        make_policy(field, goal, config=PolicyConfig(gain=2.0, max_speed=0.5)), ArmConfig(avoidance="whole_arm")
+    )
     rng = np.random.default_rng(0)
     lower, upper = np.asarray(arm.q_lower), np.asarray(arm.q_upper)
-    q0 = jnp.asarray(rng.uniform(lower + 0.1 * (upper - lower), upper - 0.1 * (upper - lower), (batch, arm.n_joints)),
-                     jnp.float32)
+    q0 = jnp.asarray(
+        rng.uniform(lower + 0.1 * (upper - lower), upper - 0.1 * (upper - lower), (batch, arm.n_joints)), jnp.float32
+    )
     calls = [0]
 
     def count(step, total):
@@ -66,9 +69,12 @@ def overhead(model: str, field_kind: str, batch: int, *, steps: int, progress_ev
 
     def runner(every):
         if every is None:
-            return lambda: jax.block_until_ready(arm_rollout(arm, controller, q0, steps=steps, dt=dt, record_spheres=False))
-        return lambda: arm_rollout(arm, controller, q0, steps=steps, dt=dt, record_spheres=False, progress_fn=count,
-                                   progress_every=every)
+            return lambda: jax.block_until_ready(
+                arm_rollout(arm, controller, q0, steps=steps, dt=dt, record_spheres=False)
+            )
+        return lambda: arm_rollout(
+            arm, controller, q0, steps=steps, dt=dt, record_spheres=False, progress_fn=count, progress_every=every
+        )
 
     configs = {"without": runner(None), "one_report": runner(steps), "with": runner(progress_every)}
     first = {}
@@ -81,15 +87,21 @@ def overhead(model: str, field_kind: str, batch: int, *, steps: int, progress_ev
     cpu = {name: [] for name in configs}
     names = list(configs)
     for i in range(pairs):
-        for name in names[i % 3:] + names[:i % 3]:  # rotate the order: load drift favours none
+        for name in names[i % 3 :] + names[: i % 3]:  # rotate the order: load drift favours none
             w0, c0 = time.perf_counter(), time.process_time()
             configs[name]()
             wall[name].append(time.perf_counter() - w0)
             cpu[name].append(time.process_time() - c0)
-    row = {"model": model, "field": field_name, "batch": batch, "steps": steps,
-           "progress_every": progress_every or max(1, steps // PROGRESS_REPORTS),
-           "reports_per_call": (calls[0] - pairs) // pairs, "rounds": pairs,
-           "first_call_s": first}
+    row = {
+        "model": model,
+        "field": field_name,
+        "batch": batch,
+        "steps": steps,
+        "progress_every": progress_every or max(1, steps // PROGRESS_REPORTS),
+        "reports_per_call": (calls[0] - pairs) // pairs,
+        "rounds": pairs,
+        "first_call_s": first,
+    }
     for label, times in (("wall", wall), ("cpu", cpu)):
         base = np.asarray(times["without"])
         row[f"{label}_median_s"] = {name: float(np.median(t)) for name, t in times.items()}
@@ -118,15 +130,19 @@ def main(argv=None) -> dict:
         "device": str(jax.devices()[0]),
         "host": platform.node(),
         "jax": jax.__version__,
-        "note": ("median over rounds of (time with / time without) - 1; wall and process CPU time. On a shared "
-                 "machine wall time is noisy; CPU time counts the work the reports add"),
+        "note": (
+            "median over rounds of (time with / time without) - 1; wall and process CPU time. On a shared "
+            "machine wall time is noisy; CPU time counts the work the reports add"
+        ),
     }
     atomic_write_json(args.out, result)
     for r in rows:
-        print(f"{r['model']:8s} {r['field']:28s} batch {r['batch']:3d}: without {r['wall_median_s']['without'] * 1e3:8.1f} ms; "
-              f"{r['reports_per_call']} reports: wall {100 * r['wall_overhead_with']:+.2f}%, cpu "
-              f"{100 * r['cpu_overhead_with']:+.2f}%; one report: wall {100 * r['wall_overhead_one_report']:+.2f}%, "
-              f"cpu {100 * r['cpu_overhead_one_report']:+.2f}%")
+        print(
+            f"{r['model']:8s} {r['field']:28s} batch {r['batch']:3d}: without {r['wall_median_s']['without'] * 1e3:8.1f} ms; "
+            f"{r['reports_per_call']} reports: wall {100 * r['wall_overhead_with']:+.2f}%, cpu "
+            f"{100 * r['cpu_overhead_with']:+.2f}%; one report: wall {100 * r['wall_overhead_one_report']:+.2f}%, "
+            f"cpu {100 * r['cpu_overhead_one_report']:+.2f}%"
+        )
     return result
 
 

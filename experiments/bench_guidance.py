@@ -77,11 +77,18 @@ def main(argv=None) -> dict:
     goal = np.array([0.8, 0.0, 0.0])
     rows = {}
     for name, field in fields.items():
-        grid_best, grid_median = _best(lambda: guidance_grid(field, lower, upper, resolution=args.resolution), args.repeats)
+        grid_best, grid_median = _best(
+            lambda: guidance_grid(field, lower, upper, resolution=args.resolution), args.repeats
+        )
         grid = guidance_grid(field, lower, upper, resolution=args.resolution)
         map_best, map_median = _best(lambda: geodesic_guidance(grid, goal), args.repeats)
-        rows[name] = {"grid_s_best": grid_best, "grid_s_median": grid_median, "map_s_best": map_best,
-                      "map_s_median": map_median, "total_s_best": grid_best + map_best}
+        rows[name] = {
+            "grid_s_best": grid_best,
+            "grid_s_median": grid_median,
+            "map_s_best": map_best,
+            "map_s_median": map_median,
+            "total_s_best": grid_best + map_best,
+        }
         print(name, rows[name], flush=True)
     # No NaN / inf: velocities and Jacobians of the guided policy over random states.
     field = fields["analytic_box"]
@@ -104,10 +111,17 @@ def main(argv=None) -> dict:
             bad_j += int((~np.isfinite(np.asarray(jacobian(policy, chunk)))).any(axis=(-1, -2)).sum())
     payload = {
         "what": "geodesic guidance build time (grid of the field + fast-marching map) and a NaN sweep",
-        "label": args.label, "device": str(jax.devices()[0]), "backend": jax.default_backend(),
-        "platform": platform.platform(), "resolution": args.resolution, "repeats": args.repeats,
-        "rows": rows, "states": args.states, "nonfinite_velocities": bad_v,
-        "jacobian_states": min(args.states, 4 * 65_536), "nonfinite_jacobians": bad_j,
+        "label": args.label,
+        "device": str(jax.devices()[0]),
+        "backend": jax.default_backend(),
+        "platform": platform.platform(),
+        "resolution": args.resolution,
+        "repeats": args.repeats,
+        "rows": rows,
+        "states": args.states,
+        "nonfinite_velocities": bad_v,
+        "jacobian_states": min(args.states, 4 * 65_536),
+        "nonfinite_jacobians": bad_j,
         "nan_sweep_s": time.perf_counter() - t0,
     }
     atomic_write_json(args.out, payload)

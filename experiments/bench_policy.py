@@ -81,8 +81,13 @@ def throughput(policy, batches, integrators, *, work: float, max_steps: int, rep
         for batch in batches:
             steps = int(min(max_steps, max(10, work // batch)))
             starts = jax.random.uniform(key, (batch, 3), minval=-1.0, maxval=1.0)
-            best, median, cpu = _time(lambda: rollout(policy, starts, steps=steps, dt=dt, integrator=integrator, goal_tolerance=0.0).trajectories,
-                                      repeats, with_cpu=True)
+            best, median, cpu = _time(
+                lambda: (
+                    rollout(policy, starts, steps=steps, dt=dt, integrator=integrator, goal_tolerance=0.0).trajectories
+                ),
+                repeats,
+                with_cpu=True,
+            )
             row = {
                 "integrator": integrator,
                 "batch": batch,
@@ -96,8 +101,11 @@ def throughput(policy, batches, integrators, *, work: float, max_steps: int, rep
                 "field_evals_per_step": 1 if integrator == "euler" else 4,
             }
             rows.append(row)
-            print(f"  {integrator:5s} batch {batch:6d} x {steps:5d} steps: {row['state_steps_per_s'] / 1e6:8.3f} M state-steps/s "
-                  f"(median {row['state_steps_per_s_median'] / 1e6:.3f}; {row['state_steps_per_cpu_s'] / 1e6:.3f} per CPU-s)", flush=True)
+            print(
+                f"  {integrator:5s} batch {batch:6d} x {steps:5d} steps: {row['state_steps_per_s'] / 1e6:8.3f} M state-steps/s "
+                f"(median {row['state_steps_per_s_median'] / 1e6:.3f}; {row['state_steps_per_cpu_s'] / 1e6:.3f} per CPU-s)",
+                flush=True,
+            )
     return rows
 
 
@@ -107,16 +115,29 @@ def latency(policy, *, dt: float, scan_steps: int, dispatches: int) -> dict:
     for integrator in ("euler", "rk4"):
         passed = jax.jit(integrate_step, static_argnums=3)
         closed = make_step_function(policy, dt=dt, integrator=integrator)
-        for name, call in (("policy_argument", lambda y: passed(policy, y, dt, integrator)[0]), ("closed_over", lambda y: closed(y)[0])):
+        for name, call in (
+            ("policy_argument", lambda y: passed(policy, y, dt, integrator)[0]),
+            ("closed_over", lambda y: closed(y)[0]),
+        ):
             jax.block_until_ready(call(x))  # compile
             times = []
             for _ in range(dispatches):
                 t0 = time.perf_counter()
                 jax.block_until_ready(call(x))
                 times.append(time.perf_counter() - t0)
-            result[f"dispatched_{name}_{integrator}_us"] = {"median": 1e6 * float(np.median(times)), "best": 1e6 * float(np.min(times))}
-        best, median = _time(lambda: rollout(policy, x, steps=scan_steps, dt=dt, integrator=integrator, goal_tolerance=0.0).trajectories, 5)
-        result[f"in_scan_{integrator}_us"] = {"best": 1e6 * best / scan_steps, "median": 1e6 * median / scan_steps, "steps": scan_steps}
+            result[f"dispatched_{name}_{integrator}_us"] = {
+                "median": 1e6 * float(np.median(times)),
+                "best": 1e6 * float(np.min(times)),
+            }
+        best, median = _time(
+            lambda: rollout(policy, x, steps=scan_steps, dt=dt, integrator=integrator, goal_tolerance=0.0).trajectories,
+            5,
+        )
+        result[f"in_scan_{integrator}_us"] = {
+            "best": 1e6 * best / scan_steps,
+            "median": 1e6 * median / scan_steps,
+            "steps": scan_steps,
+        }
     for k, v in result.items():
         print(f"  {k}: best {v['best']:.2f} us, median {v['median']:.2f} us", flush=True)
     return result
@@ -128,13 +149,24 @@ def main(argv=None) -> dict:
     parser.add_argument("--quick", action="store_true", help="small run: batches 1..4096, fewer steps and repeats")
     parser.add_argument("--integrators", nargs="+", default=["euler", "rk4"], choices=["euler", "rk4"])
     parser.add_argument("--max-batch", type=int, default=None, help="largest batch (default 4096 quick, 65536 full)")
-    parser.add_argument("--field", default="library", choices=["library", "fused"],
-                        help="fused: the SIREN behind vger_jax.udf.siren_grad's explicit value-and-gradient pass")
+    parser.add_argument(
+        "--field",
+        default="library",
+        choices=["library", "fused"],
+        help="fused: the SIREN behind vger_jax.udf.siren_grad's explicit value-and-gradient pass",
+    )
     parser.add_argument("--skip-latency", action="store_true")
-    parser.add_argument("--xla-flags", default=None,
-                        help="extra XLA_FLAGS appended before jax starts, e.g. --xla_cpu_prefer_vector_width=512")
-    parser.add_argument("--matmul-precision", default=None, choices=["default", "high", "highest"],
-                        help="jax_default_matmul_precision (GPUs run float32 matmuls as TF32 under 'default')")
+    parser.add_argument(
+        "--xla-flags",
+        default=None,
+        help="extra XLA_FLAGS appended before jax starts, e.g. --xla_cpu_prefer_vector_width=512",
+    )
+    parser.add_argument(
+        "--matmul-precision",
+        default=None,
+        choices=["default", "high", "highest"],
+        help="jax_default_matmul_precision (GPUs run float32 matmuls as TF32 under 'default')",
+    )
     args = parser.parse_args(argv)
     if args.matmul_precision:
         jax.config.update("jax_default_matmul_precision", args.matmul_precision)
@@ -152,8 +184,15 @@ def main(argv=None) -> dict:
     load_before = os.getloadavg()
     print(f"device: {jax.devices()[0]}  field: {field_description}", flush=True)
     print("throughput:", flush=True)
-    rows = throughput(policy, batches, args.integrators, work=work, max_steps=2000 if args.quick else 10000,
-                      repeats=2 if args.quick else 3, dt=0.01)
+    rows = throughput(
+        policy,
+        batches,
+        args.integrators,
+        work=work,
+        max_steps=2000 if args.quick else 10000,
+        repeats=2 if args.quick else 3,
+        dt=0.01,
+    )
     lat = None
     if not args.skip_latency:
         print("single-state latency:", flush=True)

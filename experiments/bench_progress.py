@@ -84,17 +84,22 @@ def make_variants(policy, steps: int, dt: float, tolerance: float):
         return jax.jit(jax.vmap(one))
 
     def chunked():
-        one = lambda s: chunked_trajectories(policy, s, steps=steps, dt=dt, integrator="rk4", goal_tolerance=tolerance,
-                                             progress_fn=counted)
+        one = lambda s: chunked_trajectories(
+            policy, s, steps=steps, dt=dt, integrator="rk4", goal_tolerance=tolerance, progress_fn=counted
+        )
         return jax.jit(jax.vmap(one))
 
     def whole():
-        return jax.jit(lambda s: rollout(policy, s, steps=steps, dt=dt, integrator="rk4",
-                                         goal_tolerance=tolerance).trajectories)
+        return jax.jit(
+            lambda s: rollout(policy, s, steps=steps, dt=dt, integrator="rk4", goal_tolerance=tolerance).trajectories
+        )
 
     def whole_with_progress():
-        return lambda s: rollout(policy, s, steps=steps, dt=dt, integrator="rk4", goal_tolerance=tolerance,
-                                 progress_fn=counted).trajectories
+        return lambda s: (
+            rollout(
+                policy, s, steps=steps, dt=dt, integrator="rk4", goal_tolerance=tolerance, progress_fn=counted
+            ).trajectories
+        )
 
     variants = {
         "plain": scanned(None, None),
@@ -107,7 +112,9 @@ def make_variants(policy, steps: int, dt: float, tolerance: float):
     return variants, calls
 
 
-def run(batch: int, steps: int, repeats: int, width: int, layers: int, dt: float = 0.01, tolerance: float = 0.02) -> dict:
+def run(
+    batch: int, steps: int, repeats: int, width: int, layers: int, dt: float = 0.01, tolerance: float = 0.02
+) -> dict:
     policy, starts = make_problem(batch, width, layers)
     variants, calls = make_variants(policy, steps, dt, tolerance)
     compile_s, outputs = {}, {}
@@ -131,21 +138,32 @@ def run(batch: int, steps: int, repeats: int, width: int, layers: int, dt: float
         "sweep_chunks": float(np.abs(outputs["sweep_chunks"] - outputs["rollout"]).max()),
         "rollout_progress": float(np.abs(outputs["rollout_progress"] - outputs["rollout"]).max()),
     }
+
     def overheads(m):
-        return {"progress": m["progress"] / m["plain"] - 1.0,
-                "progress_every_step": m["progress_every_step"] / m["plain"] - 1.0,
-                "sweep_chunks": m["sweep_chunks"] / m["rollout"] - 1.0,
-                "rollout_progress": m["rollout_progress"] / m["rollout"] - 1.0}
+        return {
+            "progress": m["progress"] / m["plain"] - 1.0,
+            "progress_every_step": m["progress_every_step"] / m["plain"] - 1.0,
+            "sweep_chunks": m["sweep_chunks"] / m["rollout"] - 1.0,
+            "rollout_progress": m["rollout_progress"] / m["rollout"] - 1.0,
+        }
 
     # CPU seconds of this process (all its threads) leave out the time other processes hold
     # the cores, so on a shared machine they are the steadier measure; wall time is kept too.
     overhead, overhead_wall = overheads(median_cpu), overheads(median)
     return {
-        "batch": batch, "steps": steps, "repeats": repeats, "field": f"SIREN {layers}x{width} (random init)",
+        "batch": batch,
+        "steps": steps,
+        "repeats": repeats,
+        "field": f"SIREN {layers}x{width} (random init)",
         "every_default": progress.default_every(steps),
-        "median_s": median, "best_s": {n: float(np.min(t)) for n, t in times.items()}, "times_s": times,
-        "median_cpu_s": median_cpu, "cpu_s": cpu,
-        "first_call_s": compile_s, "overhead": overhead, "overhead_wall": overhead_wall,
+        "median_s": median,
+        "best_s": {n: float(np.min(t)) for n, t in times.items()},
+        "times_s": times,
+        "median_cpu_s": median_cpu,
+        "cpu_s": cpu,
+        "first_call_s": compile_s,
+        "overhead": overhead,
+        "overhead_wall": overhead_wall,
         "overhead_measure": "median process CPU seconds (all threads) per call, variant / baseline - 1",
         "max_abs_difference": same,
         "same_trajectories": all(v <= SAME_TRAJECTORY_ATOL for v in same.values()),
@@ -170,18 +188,26 @@ def main(argv=None) -> dict:
     steps = args.steps or (300 if args.quick else 1000)
     repeats = args.repeats or (7 if args.quick else 10)
     result = run(batch, steps, repeats, args.width, args.layers)
-    payload = {"benchmark": "progress inside a compiled rollout-sized scan", "mode": "quick" if args.quick else "full",
-               "machine": args.machine, "cpu_affinity": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
-               "commit": git_commit(), "environment": environment(), **result}
+    payload = {
+        "benchmark": "progress inside a compiled rollout-sized scan",
+        "mode": "quick" if args.quick else "full",
+        "machine": args.machine,
+        "cpu_affinity": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+        "commit": git_commit(),
+        "environment": environment(),
+        **result,
+    }
     if args.out is not None:
         atomic_write_json(args.out, payload)
     o = result["overhead"]
-    print(f"{batch} starts x {steps} steps, median of {repeats}: plain {result['median_s']['plain']:.3f} s wall, "
-          f"{result['median_cpu_s']['plain']:.3f} s CPU; CPU-time overheads: "
-          f"progress every {result['every_default']} steps {o['progress'] * 100:+.1f} %, every step "
-          f"{o['progress_every_step'] * 100:+.1f} %, sweep chunks vs rollout {o['sweep_chunks'] * 100:+.1f} %, "
-          f"rollout(progress_fn=) vs rollout {o['rollout_progress'] * 100:+.1f} % "
-          f"(target <= {TARGET_OVERHEAD * 100:.0f} %; same trajectories: {result['same_trajectories']})")
+    print(
+        f"{batch} starts x {steps} steps, median of {repeats}: plain {result['median_s']['plain']:.3f} s wall, "
+        f"{result['median_cpu_s']['plain']:.3f} s CPU; CPU-time overheads: "
+        f"progress every {result['every_default']} steps {o['progress'] * 100:+.1f} %, every step "
+        f"{o['progress_every_step'] * 100:+.1f} %, sweep chunks vs rollout {o['sweep_chunks'] * 100:+.1f} %, "
+        f"rollout(progress_fn=) vs rollout {o['rollout_progress'] * 100:+.1f} % "
+        f"(target <= {TARGET_OVERHEAD * 100:.0f} %; same trajectories: {result['same_trajectories']})"
+    )
     return payload
 
 

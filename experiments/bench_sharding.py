@@ -88,9 +88,16 @@ def _add_scaling(rows: list[dict], key: str, per_s: str) -> None:
 
 
 def _print(label: str, r: dict, per_s: str) -> None:
-    s = "" if r.get("speedup_vs_1_device") is None else f"  speedup {r['speedup_vs_1_device']:.2f}x, efficiency {r['efficiency']:.2f}"
-    print(f"  {label}: {r['devices']} device(s) {r.get('path', 'mesh'):9s} batch {r.get('batch', r.get('configurations'))}: "
-          f"{r[per_s]:.4g} {per_s} (best {r['best_s']:.4f} s, first call {r['first_call_s']:.1f} s){s}", flush=True)
+    s = (
+        ""
+        if r.get("speedup_vs_1_device") is None
+        else f"  speedup {r['speedup_vs_1_device']:.2f}x, efficiency {r['efficiency']:.2f}"
+    )
+    print(
+        f"  {label}: {r['devices']} device(s) {r.get('path', 'mesh'):9s} batch {r.get('batch', r.get('configurations'))}: "
+        f"{r[per_s]:.4g} {per_s} (best {r['best_s']:.4f} s, first call {r['first_call_s']:.1f} s){s}",
+        flush=True,
+    )
 
 
 def bench_rollouts(policy, counts, batches, *, steps, repeats, dt) -> list[dict]:
@@ -102,16 +109,38 @@ def bench_rollouts(policy, counts, batches, *, steps, repeats, dt) -> list[dict]
             starts = _placed(starts_host, mesh)
             run = lambda: rollout(policy, starts, steps=steps, dt=dt, goal_tolerance=0.0, mesh=mesh).trajectories
             first, best, median = time_calls(run, repeats)
-            rows.append({"devices": k, "path": "mesh", "batch": batch, "steps": steps, "first_call_s": first,
-                         "best_s": best, "median_s": median, "rollouts_per_s": batch / best,
-                         "rollouts_per_s_median": batch / median, "state_steps_per_s": batch * steps / best})
+            rows.append(
+                {
+                    "devices": k,
+                    "path": "mesh",
+                    "batch": batch,
+                    "steps": steps,
+                    "first_call_s": first,
+                    "best_s": best,
+                    "median_s": median,
+                    "rollouts_per_s": batch / best,
+                    "rollouts_per_s_median": batch / median,
+                    "state_steps_per_s": batch * steps / best,
+                }
+            )
         if jax.process_count() == 1:  # the unsharded baseline (one device, mesh=None)
             starts = jax.device_put(starts_host, jax.devices()[0])
             run = lambda: rollout(policy, starts, steps=steps, dt=dt, goal_tolerance=0.0).trajectories
             first, best, median = time_calls(run, repeats)
-            rows.append({"devices": 1, "path": "mesh=None", "batch": batch, "steps": steps, "first_call_s": first,
-                         "best_s": best, "median_s": median, "rollouts_per_s": batch / best,
-                         "rollouts_per_s_median": batch / median, "state_steps_per_s": batch * steps / best})
+            rows.append(
+                {
+                    "devices": 1,
+                    "path": "mesh=None",
+                    "batch": batch,
+                    "steps": steps,
+                    "first_call_s": first,
+                    "best_s": best,
+                    "median_s": median,
+                    "rollouts_per_s": batch / best,
+                    "rollouts_per_s_median": batch / median,
+                    "state_steps_per_s": batch * steps / best,
+                }
+            )
     _add_scaling(rows, "batch", "rollouts_per_s")
     for r in rows:
         _print("rollout", r, "rollouts_per_s")
@@ -128,15 +157,28 @@ def bench_arm(model: str, field, counts, batches, *, steps, repeats, dt) -> list
     rows = []
     for batch in batches:
         rng = np.random.default_rng(batch)
-        q_host = rng.uniform(lower + 0.05 * (upper - lower), upper - 0.05 * (upper - lower), (batch, arm.n_joints)).astype(np.float32)
+        q_host = rng.uniform(
+            lower + 0.05 * (upper - lower), upper - 0.05 * (upper - lower), (batch, arm.n_joints)
+        ).astype(np.float32)
         for k in counts:
             mesh = make_mesh(jax.devices()[:k])
             q0 = _placed(q_host, mesh)
             run = lambda: arm_rollout(arm, controller, q0, steps=steps, dt=dt, record_spheres=False, mesh=mesh).joints
             first, best, median = time_calls(run, repeats)
-            rows.append({"devices": k, "path": "mesh", "model": model, "batch": batch, "steps": steps, "first_call_s": first,
-                         "best_s": best, "median_s": median, "rollouts_per_s": batch / best,
-                         "arm_steps_per_s": batch * steps / best})
+            rows.append(
+                {
+                    "devices": k,
+                    "path": "mesh",
+                    "model": model,
+                    "batch": batch,
+                    "steps": steps,
+                    "first_call_s": first,
+                    "best_s": best,
+                    "median_s": median,
+                    "rollouts_per_s": batch / best,
+                    "arm_steps_per_s": batch * steps / best,
+                }
+            )
     _add_scaling(rows, "batch", "rollouts_per_s")
     for r in rows:
         _print(f"arm {model}", r, "rollouts_per_s")
@@ -156,14 +198,22 @@ def bench_sweep(field, counts, *, configurations, starts_per_config, steps, repe
     rng = np.random.default_rng(7)
     c, s = configurations, starts_per_config
     f32 = lambda a: np.asarray(a, np.float32)
-    hyper = PolicyHyper(k=f32(rng.uniform(10, 40, c)), beta=f32(rng.uniform(50, 200, c)), eps=f32(np.full(c, 1e-8)),
-                        gain=f32(rng.uniform(0.5, 2.0, c)), max_speed=f32(rng.uniform(0.5, 1.5, c)),
-                        dt=f32(rng.uniform(0.005, 0.02, c)), goal_tolerance=f32(np.full(c, 0.02)),
-                        robot_radius=f32(np.full(c, 0.02)))
+    hyper = PolicyHyper(
+        k=f32(rng.uniform(10, 40, c)),
+        beta=f32(rng.uniform(50, 200, c)),
+        eps=f32(np.full(c, 1e-8)),
+        gain=f32(rng.uniform(0.5, 2.0, c)),
+        max_speed=f32(rng.uniform(0.5, 1.5, c)),
+        dt=f32(rng.uniform(0.005, 0.02, c)),
+        goal_tolerance=f32(np.full(c, 0.02)),
+        robot_radius=f32(np.full(c, 0.02)),
+    )
     starts = f32(rng.uniform(-1.0, 1.0, (c, s, 3)))
     goals = np.repeat(f32(rng.uniform(-0.5, 0.5, (c, 1, 3))), s, axis=1)
     inputs = PolicySweepInputs(hyper, starts, goals)
-    evaluate = jax.vmap(make_policy_evaluation(steps, "euler"), in_axes=(None, 0))  # one function object: one cache entry per mesh
+    evaluate = jax.vmap(
+        make_policy_evaluation(steps, "euler"), in_axes=(None, 0)
+    )  # one function object: one cache entry per mesh
     rows, metrics = [], {}
     for k in counts:
         mesh = make_mesh(jax.devices()[:k])
@@ -171,24 +221,57 @@ def bench_sweep(field, counts, *, configurations, starts_per_config, steps, repe
         run = lambda: batch_map(evaluate, field, placed, mesh=mesh, in_axes=(None, 0))
         first, best, median = time_calls(run, repeats)
         metrics[k] = {m: v[:c] for m, v in to_host(run()).items()}
-        rows.append({"devices": k, "configurations": c, "starts_per_configuration": s, "steps": steps,
-                     "first_call_s": first, "best_s": best, "median_s": median, "configurations_per_s": c / best,
-                     "wall_s": best})
+        rows.append(
+            {
+                "devices": k,
+                "configurations": c,
+                "starts_per_configuration": s,
+                "steps": steps,
+                "first_call_s": first,
+                "best_s": best,
+                "median_s": median,
+                "configurations_per_s": c / best,
+                "wall_s": best,
+            }
+        )
     _add_scaling(rows, "configurations", "configurations_per_s")
     for r in rows:
         _print("sweep", r, "configurations_per_s")
     k0 = counts[0]
-    agreement = {k: max(float(np.max(np.abs(np.asarray(metrics[k][m], np.float64) - np.asarray(metrics[k0][m], np.float64)),
-                                     initial=0.0)) for m in metrics[k0]) for k in counts}
-    return {"available": True, "evaluation": "vger_jax.sweep.policy.make_policy_evaluation (Euler), vmapped over configurations",
-            "rows": rows, "max_metric_difference_vs_first_mesh": agreement}
+    agreement = {
+        k: max(
+            float(
+                np.max(
+                    np.abs(np.asarray(metrics[k][m], np.float64) - np.asarray(metrics[k0][m], np.float64)), initial=0.0
+                )
+            )
+            for m in metrics[k0]
+        )
+        for k in counts
+    }
+    return {
+        "available": True,
+        "evaluation": "vger_jax.sweep.policy.make_policy_evaluation (Euler), vmapped over configurations",
+        "rows": rows,
+        "max_metric_difference_vs_first_mesh": agreement,
+    }
 
 
 def _versions() -> dict:
     from importlib.metadata import PackageNotFoundError, version
 
     out = {"python": platform.python_version()}
-    for name in ("jax", "jaxlib", "flax", "optax", "numpy", "mujoco", "mujoco-mjx", "jax-cuda12-plugin", "jax-cuda13-plugin"):
+    for name in (
+        "jax",
+        "jaxlib",
+        "flax",
+        "optax",
+        "numpy",
+        "mujoco",
+        "mujoco-mjx",
+        "jax-cuda12-plugin",
+        "jax-cuda13-plugin",
+    ):
         try:
             out[name] = version(name)
         except PackageNotFoundError:
@@ -199,33 +282,62 @@ def _versions() -> dict:
 def _targets(rows: list[dict]) -> dict:
     at_2 = [r for r in rows if r["devices"] == 2 and r.get("path") == "mesh" and r["batch"] >= TARGET_BATCH]
     if not at_2:
-        return {"speedup_2_devices_batch_ge_2^18": None, "met": None,
-                "note": "not measured: needs 2 devices and a batch >= 2^18"}
+        return {
+            "speedup_2_devices_batch_ge_2^18": None,
+            "met": None,
+            "note": "not measured: needs 2 devices and a batch >= 2^18",
+        }
     worst = min(r["speedup_vs_1_device"] for r in at_2)
-    return {"speedup_2_devices_batch_ge_2^18": worst, "target": TARGET_SPEEDUP_2, "met": bool(worst >= TARGET_SPEEDUP_2)}
+    return {
+        "speedup_2_devices_batch_ge_2^18": worst,
+        "target": TARGET_SPEEDUP_2,
+        "met": bool(worst >= TARGET_SPEEDUP_2),
+    }
 
 
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--out", required=True, help="JSON output path")
-    parser.add_argument("--quick", action="store_true", help="small run (CPU smoke): small batches, few steps and repeats")
-    parser.add_argument("--device-counts", type=int, nargs="+", default=None,
-                        help="mesh sizes (default 1, 2, 4, ... and all local devices)")
-    parser.add_argument("--batches", type=int, nargs="+", default=None,
-                        help="rollout batch sizes (default 2^12 2^14 2^16 2^18; --quick 2^8 2^10)")
+    parser.add_argument(
+        "--quick", action="store_true", help="small run (CPU smoke): small batches, few steps and repeats"
+    )
+    parser.add_argument(
+        "--device-counts",
+        type=int,
+        nargs="+",
+        default=None,
+        help="mesh sizes (default 1, 2, 4, ... and all local devices)",
+    )
+    parser.add_argument(
+        "--batches",
+        type=int,
+        nargs="+",
+        default=None,
+        help="rollout batch sizes (default 2^12 2^14 2^16 2^18; --quick 2^8 2^10)",
+    )
     parser.add_argument("--steps", type=int, default=None, help="rollout steps (default 200; --quick 20)")
     parser.add_argument("--repeats", type=int, default=None, help="timed calls per row (default 5; --quick 2)")
     parser.add_argument("--arm-model", default="panda", help="shipped arm model for the arm rows, or 'none'")
     parser.add_argument("--arm-batches", type=int, nargs="+", default=None, help="(default 4096 16384; --quick 16)")
     parser.add_argument("--arm-steps", type=int, default=None, help="(default 100; --quick 10)")
     parser.add_argument("--sweep-configurations", type=int, default=None, help="(default 256; --quick 8)")
-    parser.add_argument("--sweep-starts", type=int, default=None, help="starts per configuration (default 256; --quick 8)")
+    parser.add_argument(
+        "--sweep-starts", type=int, default=None, help="starts per configuration (default 256; --quick 8)"
+    )
     parser.add_argument("--skip-sweep", action="store_true")
-    parser.add_argument("--host-devices", type=int, default=None,
-                        help="force this many CPU host devices (XLA flag, read before jax starts; CPU only)")
+    parser.add_argument(
+        "--host-devices",
+        type=int,
+        default=None,
+        help="force this many CPU host devices (XLA flag, read before jax starts; CPU only)",
+    )
     parser.add_argument("--xla-flags", default=None, help="extra XLA_FLAGS appended before jax starts")
-    parser.add_argument("--matmul-precision", default=None, choices=["default", "high", "highest"],
-                        help="jax_default_matmul_precision (GPUs run float32 matmuls as TF32 under 'default')")
+    parser.add_argument(
+        "--matmul-precision",
+        default=None,
+        choices=["default", "high", "highest"],
+        help="jax_default_matmul_precision (GPUs run float32 matmuls as TF32 under 'default')",
+    )
     parser.add_argument("--coordinator-address", default=None, help="several hosts: HOST0:PORT of process 0")
     parser.add_argument("--num-processes", type=int, default=None, help="several hosts: number of processes")
     parser.add_argument("--process-id", type=int, default=None, help="several hosts: this process's index")
@@ -234,8 +346,9 @@ def main(argv=None) -> dict:
     if any(v is not None for v in multi):
         if any(v is None for v in multi):
             parser.error("--coordinator-address, --num-processes and --process-id go together")
-        jax.distributed.initialize(coordinator_address=args.coordinator_address, num_processes=args.num_processes,
-                                   process_id=args.process_id)
+        jax.distributed.initialize(
+            coordinator_address=args.coordinator_address, num_processes=args.num_processes, process_id=args.process_id
+        )
     if args.matmul_precision:
         jax.config.update("jax_default_matmul_precision", args.matmul_precision)
 
@@ -255,17 +368,36 @@ def main(argv=None) -> dict:
     policy = make_policy(field, jnp.array([0.5, 0.5, 0.5]), config=PolicyConfig())
     on_cpu = jax.default_backend() == "cpu"
     load_before = os.getloadavg()
-    print(f"devices: {n} x {jax.devices()[0].device_kind} ({jax.process_count()} process(es)); mesh sizes {counts}; "
-          f"field: {field_description}", flush=True)
+    print(
+        f"devices: {n} x {jax.devices()[0].device_kind} ({jax.process_count()} process(es)); mesh sizes {counts}; "
+        f"field: {field_description}",
+        flush=True,
+    )
 
     rollout_rows = bench_rollouts(policy, counts, batches, steps=steps, repeats=repeats, dt=0.01)
     arm_rows = None
     if args.arm_model.lower() != "none":
-        arm_rows = bench_arm(args.arm_model, field, counts, args.arm_batches or ([16] if q else [4096, 16384]),
-                             steps=args.arm_steps or (10 if q else 100), repeats=repeats, dt=0.01)
-    sweep = {"available": False, "reason": "--skip-sweep"} if args.skip_sweep else bench_sweep(
-        field, counts, configurations=args.sweep_configurations or (8 if q else 256),
-        starts_per_config=args.sweep_starts or (8 if q else 256), steps=steps, repeats=repeats)
+        arm_rows = bench_arm(
+            args.arm_model,
+            field,
+            counts,
+            args.arm_batches or ([16] if q else [4096, 16384]),
+            steps=args.arm_steps or (10 if q else 100),
+            repeats=repeats,
+            dt=0.01,
+        )
+    sweep = (
+        {"available": False, "reason": "--skip-sweep"}
+        if args.skip_sweep
+        else bench_sweep(
+            field,
+            counts,
+            configurations=args.sweep_configurations or (8 if q else 256),
+            starts_per_config=args.sweep_starts or (8 if q else 256),
+            steps=steps,
+            repeats=repeats,
+        )
+    )
     if not sweep.get("available"):
         print(f"  sweep: not available ({sweep['reason']})", flush=True)
 
@@ -283,8 +415,12 @@ def main(argv=None) -> dict:
         "matmul_precision": args.matmul_precision or "default",
         "field": field_description,
         "policy": "MetricPolicy (PolicyConfig defaults) over the goal attractor, float32, Euler, goal_tolerance 0",
-        "warning": (f"CPU host devices forced by XLA flag share {os.cpu_count()} CPU cores: a smoke test of the sharded "
-                    "code path, not a scaling result") if on_cpu and n > 1 else None,
+        "warning": (
+            f"CPU host devices forced by XLA flag share {os.cpu_count()} CPU cores: a smoke test of the sharded "
+            "code path, not a scaling result"
+        )
+        if on_cpu and n > 1
+        else None,
         "load_average_before": load_before,
         "load_average_after": os.getloadavg(),
         "rollout": rollout_rows,

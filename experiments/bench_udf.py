@@ -41,8 +41,13 @@ def main(argv=None) -> dict:
 
     cloud_path = args.cloud or default_cloud_path()
     cloud = load_cloud(cloud_path)
-    config = UDFConfig.paper(steps=args.steps, nn_backend=args.nn_backend, seed=args.seed,
-                             steps_per_chunk=args.steps_per_chunk, far_fraction=args.far_fraction)
+    config = UDFConfig.paper(
+        steps=args.steps,
+        nn_backend=args.nn_backend,
+        seed=args.seed,
+        steps_per_chunk=args.steps_per_chunk,
+        far_fraction=args.far_fraction,
+    )
     t0 = time.perf_counter()
     result = fit_udf(cloud, config)
     wall = time.perf_counter() - t0
@@ -68,18 +73,26 @@ def main(argv=None) -> dict:
         "heldout_mae_training_distribution": acc["training_distribution"]["all"]["mean"],
         "heldout_mae_uniform_box": acc["uniform_box"]["all"]["mean"],
         "accuracy": acc,
-        "device": str(dev), "device_kind": getattr(dev, "device_kind", None), "backend": jax.default_backend(),
-        "versions": {"python": platform.python_version(), "jax": jax.__version__,
-                     "jaxlib": getattr(__import__("jaxlib"), "__version__", None),
-                     "flax": __import__("flax").__version__, "optax": __import__("optax").__version__,
-                     "numpy": np.__version__},
+        "device": str(dev),
+        "device_kind": getattr(dev, "device_kind", None),
+        "backend": jax.default_backend(),
+        "versions": {
+            "python": platform.python_version(),
+            "jax": jax.__version__,
+            "jaxlib": getattr(__import__("jaxlib"), "__version__", None),
+            "flax": __import__("flax").__version__,
+            "optax": __import__("optax").__version__,
+            "numpy": np.__version__,
+        },
         "host": {"machine": platform.machine(), "cpus": __import__("os").cpu_count()},
         "date": time.strftime("%Y-%m-%d"),
     }
     atomic_write_json(args.out, record)
     print(f"{'steps':>7} {'backend':>7} {'compile s':>9} {'train s':>8} {'steps/s':>8} {'MAE':>8} device")
-    print(f"{record['steps']:>7} {record['nn_backend']:>7} {record['compile_s']:>9.1f} {record['train_s']:>8.1f} "
-          f"{record['steps_per_s']:>8.1f} {record['heldout_mae_training_distribution']:>8.4f} {record['device_kind']}")
+    print(
+        f"{record['steps']:>7} {record['nn_backend']:>7} {record['compile_s']:>9.1f} {record['train_s']:>8.1f} "
+        f"{record['steps_per_s']:>8.1f} {record['heldout_mae_training_distribution']:>8.4f} {record['device_kind']}"
+    )
     return record
 
 

@@ -90,30 +90,71 @@ def run_one(scene_name: str, kind: str, preset: str, args, cache: dict) -> dict:
     for truth in ("cloud", "exact"):
         if truth not in entry:
             t1 = time.perf_counter()
-            entry[truth] = safety_queries(full_n, center=tr.center, scale=tr.scale, thresholds=thresholds,
-                                          true_distance=exact_distance(scene) if truth == "exact" else None)
+            entry[truth] = safety_queries(
+                full_n,
+                center=tr.center,
+                scale=tr.scale,
+                thresholds=thresholds,
+                true_distance=exact_distance(scene) if truth == "exact" else None,
+            )
             entry[truth + "_s"] = time.perf_counter() - t1
-        reports[truth] = field_safety(result.udf.normalized, center=tr.center, scale=tr.scale,
-                                      queries=entry[truth]).to_dict()
-    return {"scene": scene_name, "cloud": kind, "preset": preset, "n_cloud_points": int(len(pts)),
-            "n_points_fitted": result.report["n_points"], "steps": config.total_steps, "fit_s": fit_s,
-            "fit_cpu_s": fit_cpu_s,
-            "timings": result.report["timings"], "config": config.to_dict(), "safety": reports,
-            "cloud_s": entry["cloud_s"]}
+        reports[truth] = field_safety(
+            result.udf.normalized, center=tr.center, scale=tr.scale, queries=entry[truth]
+        ).to_dict()
+    return {
+        "scene": scene_name,
+        "cloud": kind,
+        "preset": preset,
+        "n_cloud_points": int(len(pts)),
+        "n_points_fitted": result.report["n_points"],
+        "steps": config.total_steps,
+        "fit_s": fit_s,
+        "fit_cpu_s": fit_cpu_s,
+        "timings": result.report["timings"],
+        "config": config.to_dict(),
+        "safety": reports,
+        "cloud_s": entry["cloud_s"],
+    }
 
 
 def markdown(rows: list[dict]) -> str:
     table = []
     for r in rows:
         c, e = r["safety"]["cloud"], r["safety"]["exact"]
-        table.append([r["scene"], r["cloud"], r["preset"], r["n_cloud_points"], r["steps"],
-                      f"{r['fit_s']:.0f}",
-                      f"{100 * c['false_obstacle_rate']:.2f}", c["n_phantom"], f"{100 * c['missed_obstacle_rate']:.2f}",
-                      f"{100 * e['false_obstacle_rate']:.2f}", e["n_phantom"], f"{100 * e['missed_obstacle_rate']:.2f}",
-                      f"{c['worst_under_read']:.3f}", f"{c['worst_over_read']:.3f}"])
-    headers = ["scene", "cloud", "preset", "points", "steps", "fit s", "false % (cloud)", "phantoms (cloud)",
-               "missed % (cloud)", "false % (exact)", "phantoms (exact)", "missed % (exact)",
-               "worst under (cloud)", "worst over (cloud)"]
+        table.append(
+            [
+                r["scene"],
+                r["cloud"],
+                r["preset"],
+                r["n_cloud_points"],
+                r["steps"],
+                f"{r['fit_s']:.0f}",
+                f"{100 * c['false_obstacle_rate']:.2f}",
+                c["n_phantom"],
+                f"{100 * c['missed_obstacle_rate']:.2f}",
+                f"{100 * e['false_obstacle_rate']:.2f}",
+                e["n_phantom"],
+                f"{100 * e['missed_obstacle_rate']:.2f}",
+                f"{c['worst_under_read']:.3f}",
+                f"{c['worst_over_read']:.3f}",
+            ]
+        )
+    headers = [
+        "scene",
+        "cloud",
+        "preset",
+        "points",
+        "steps",
+        "fit s",
+        "false % (cloud)",
+        "phantoms (cloud)",
+        "missed % (cloud)",
+        "false % (exact)",
+        "phantoms (exact)",
+        "missed % (exact)",
+        "worst under (cloud)",
+        "worst over (cloud)",
+    ]
     return markdown_table(headers, table)
 
 
@@ -129,7 +170,9 @@ def main(argv=None) -> dict:
     parser.add_argument("--n-box", type=int, default=100_000)
     parser.add_argument("--n-near", type=int, default=100_000)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--machine", default="", help="where it runs, for the record (e.g. '2-core CPU, shared, contended')")
+    parser.add_argument(
+        "--machine", default="", help="where it runs, for the record (e.g. '2-core CPU, shared, contended')"
+    )
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
     args = parser.parse_args(argv)
 
@@ -146,16 +189,25 @@ def main(argv=None) -> dict:
                 if (scene_name, kind, preset, args.steps) in done:
                     continue
                 row = run_one(scene_name, kind, preset, args, cache)
-                row.update(steps_override=args.steps, machine=args.machine, commit=git_commit(),
-                           environment=environment(), n_box=args.n_box, n_near=args.n_near)
+                row.update(
+                    steps_override=args.steps,
+                    machine=args.machine,
+                    commit=git_commit(),
+                    environment=environment(),
+                    n_box=args.n_box,
+                    n_near=args.n_near,
+                )
                 payload["rows"].append(row)
                 atomic_write_json(args.out, payload)
                 atomic_write_text(args.out.with_suffix(".md"), markdown(payload["rows"]))
                 c = row["safety"]["cloud"]
-                print(f"{scene_name}/{kind}/{preset}: fit {row['fit_s']:.0f} s, false {100 * c['false_obstacle_rate']:.2f} %, "
-                      f"phantoms {c['n_phantom']}, missed {100 * c['missed_obstacle_rate']:.2f} % (cloud truth); "
-                      f"exact: false {100 * row['safety']['exact']['false_obstacle_rate']:.2f} %, "
-                      f"missed {100 * row['safety']['exact']['missed_obstacle_rate']:.2f} %", flush=True)
+                print(
+                    f"{scene_name}/{kind}/{preset}: fit {row['fit_s']:.0f} s, false {100 * c['false_obstacle_rate']:.2f} %, "
+                    f"phantoms {c['n_phantom']}, missed {100 * c['missed_obstacle_rate']:.2f} % (cloud truth); "
+                    f"exact: false {100 * row['safety']['exact']['false_obstacle_rate']:.2f} %, "
+                    f"missed {100 * row['safety']['exact']['missed_obstacle_rate']:.2f} %",
+                    flush=True,
+                )
     return payload
 
 

@@ -47,14 +47,21 @@ def main(argv=None) -> dict:
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--upstream", type=Path, required=True)
     parser.add_argument("--extra-site", type=Path, default=None)
-    parser.add_argument("--work", type=Path, default=Path(tempfile.gettempdir()) / "vger-random-weights",
-                        help="where the random checkpoints are written (~16 GB)")
+    parser.add_argument(
+        "--work",
+        type=Path,
+        default=Path(tempfile.gettempdir()) / "vger-random-weights",
+        help="where the random checkpoints are written (~16 GB)",
+    )
     parser.add_argument("--seva-frames", type=int, default=21)
     parser.add_argument("--seva-steps", type=int, default=50)
     parser.add_argument("--fusion-frames", type=int, default=10)
     parser.add_argument("--dust3r-niter", type=int, default=300)
-    parser.add_argument("--only", default="seva,dust3r,vggt,depth-anything",
-                        help="stages, run in this order; the reconstructors take Seva's video when Seva ran first")
+    parser.add_argument(
+        "--only",
+        default="seva,dust3r,vggt,depth-anything",
+        help="stages, run in this order; the reconstructors take Seva's video when Seva ran first",
+    )
     parser.add_argument("--deadline-s", type=float, default=None, help="start no stage after this many seconds")
     args = parser.parse_args(argv)
     if args.extra_site is not None:
@@ -137,9 +144,13 @@ def main(argv=None) -> dict:
     def run_one(rec, video):
         torch.cuda.reset_peak_memory_stats()
         recon, run_s = timed(lambda: rec.reconstruct(video))
-        return {"frames": len(video), "reconstruct_s": run_s,
-                "peak_gpu_gib": round(torch.cuda.max_memory_allocated() / 2**30, 2),
-                "reprojection_px": reprojection_error(recon), **describe(recon)}
+        return {
+            "frames": len(video),
+            "reconstruct_s": run_s,
+            "peak_gpu_gib": round(torch.cuda.max_memory_allocated() / 2**30, 2),
+            "reprojection_px": reprojection_error(recon),
+            **describe(recon),
+        }
 
     def describe(recon):
         conf = recon.confidence
@@ -148,7 +159,9 @@ def main(argv=None) -> dict:
             "points_dtype": str(recon.points.dtype),
             "confidence_kind": recon.confidence_kind,
             "confidence_range": [float(conf.min()), float(np.median(conf)), float(conf.max())],
-            "cameras": None if recon.cameras is None else [len(recon.cameras), recon.cameras.width, recon.cameras.height],
+            "cameras": None
+            if recon.cameras is None
+            else [len(recon.cameras), recon.cameras.width, recon.cameras.height],
             "source": recon.source,
         }
         try:
@@ -181,14 +194,23 @@ def main(argv=None) -> dict:
         t0 = time.perf_counter()
         with torch.device("cuda"):
             model = Seva(SevaParams()).to(torch.bfloat16)
-        safetensors.torch.save_file({k: v.contiguous() for k, v in model.state_dict().items()}, str(d / "modelv1.1.safetensors"))
+        safetensors.torch.save_file(
+            {k: v.contiguous() for k, v in model.state_dict().items()}, str(d / "modelv1.1.safetensors")
+        )
         n_params = sum(p.numel() for p in model.parameters())
         del model
         # The SD 2.1 VAE's architecture (stabilityai/stable-diffusion-2-1-base, vae/config.json).
         vae = AutoencoderKL(
-            in_channels=3, out_channels=3, down_block_types=["DownEncoderBlock2D"] * 4,
-            up_block_types=["UpDecoderBlock2D"] * 4, block_out_channels=[128, 256, 512, 512],
-            layers_per_block=2, act_fn="silu", latent_channels=4, norm_num_groups=32, sample_size=768,
+            in_channels=3,
+            out_channels=3,
+            down_block_types=["DownEncoderBlock2D"] * 4,
+            up_block_types=["UpDecoderBlock2D"] * 4,
+            block_out_channels=[128, 256, 512, 512],
+            layers_per_block=2,
+            act_fn="silu",
+            latent_channels=4,
+            norm_num_groups=32,
+            sample_size=768,
             scaling_factor=0.18215,
         )
         vae.save_pretrained(str(d / "vae"))
@@ -200,8 +222,12 @@ def main(argv=None) -> dict:
         torch.cuda.empty_cache()
         build_s = round(time.perf_counter() - t0, 2)
         gen = adapters.make_video_generator(
-            "seva", weights=str(d / "modelv1.1.safetensors"), vae=str(d / "vae"),
-            clip=str(d / "open_clip_pytorch_model.bin"), device="cuda", num_steps=args.seva_steps,
+            "seva",
+            weights=str(d / "modelv1.1.safetensors"),
+            vae=str(d / "vae"),
+            clip=str(d / "open_clip_pytorch_model.bin"),
+            device="cuda",
+            num_steps=args.seva_steps,
         )
         _, load_s = timed(gen.load)
         torch.cuda.reset_peak_memory_stats()
@@ -252,9 +278,19 @@ def main(argv=None) -> dict:
         t0 = time.perf_counter()
         with torch.device("cuda"):
             net = AsymmetricCroCo3DStereo(
-                pos_embed="RoPE100", patch_embed_cls="ManyAR_PatchEmbed", img_size=(512, 512), head_type="dpt",
-                output_mode="pts3d", depth_mode=("exp", -math.inf, math.inf), conf_mode=("exp", 1, math.inf),
-                enc_embed_dim=1024, enc_depth=24, enc_num_heads=16, dec_embed_dim=768, dec_depth=12, dec_num_heads=12,
+                pos_embed="RoPE100",
+                patch_embed_cls="ManyAR_PatchEmbed",
+                img_size=(512, 512),
+                head_type="dpt",
+                output_mode="pts3d",
+                depth_mode=("exp", -math.inf, math.inf),
+                conf_mode=("exp", 1, math.inf),
+                enc_embed_dim=1024,
+                enc_depth=24,
+                enc_num_heads=16,
+                dec_embed_dim=768,
+                dec_depth=12,
+                dec_num_heads=12,
             )
         path = d / "DUSt3R_ViTLarge_BaseDecoder_512_dpt.pth"
         torch.save({"args": _argparse.Namespace(model=spec), "model": net.state_dict()}, str(path))
@@ -270,7 +306,6 @@ def main(argv=None) -> dict:
             "multi_view": attempt(lambda: run_one(rec, fusion_video)),
             "single_image": attempt(lambda: run_one(rec, single)),
         }
-
 
     # ---------------------------------------------------------------- VGGT
     def run_vggt():
@@ -305,11 +340,19 @@ def main(argv=None) -> dict:
         with torch.no_grad(), torch.autocast("cuda", dtype=loaded.dtype):
             preds = loaded.model(images)
         extr, intr = pose_encoding_to_extri_intri(preds["pose_enc"], images.shape[-2:])
-        host = {k: v.float().cpu().numpy().squeeze(0) for k, v in
-                {"extr": extr, "intr": intr, "depth": preds["depth"], "conf": preds["depth_conf"]}.items()}
+        host = {
+            k: v.float().cpu().numpy().squeeze(0)
+            for k, v in {"extr": extr, "intr": intr, "depth": preds["depth"], "conf": preds["depth_conf"]}.items()
+        }
         upstream = unproject_depth_map_to_point_map(host["depth"], host["extr"], host["intr"])
-        ours = vggt_to_reconstruction(host["extr"], host["intr"], host["depth"], host["conf"],
-                                      float_images_to_uint8(images.float().cpu().numpy(), (0.0, 1.0)), source="check")
+        ours = vggt_to_reconstruction(
+            host["extr"],
+            host["intr"],
+            host["depth"],
+            host["conf"],
+            float_images_to_uint8(images.float().cpu().numpy(), (0.0, 1.0)),
+            source="check",
+        )
         keep = host["depth"][..., 0] > 1e-8
         diff = float(np.abs(upstream[keep].astype(np.float64) - ours.points.astype(np.float64)).max())
         scale = float(np.abs(upstream[keep]).max())
@@ -323,7 +366,6 @@ def main(argv=None) -> dict:
             "max_abs_diff_vs_upstream_unproject": diff,
             "upstream_points_max_abs": scale,
         }
-
 
     # ---------------------------------------------------------------- Depth Anything V2
     def run_depth_anything():
@@ -344,13 +386,17 @@ def main(argv=None) -> dict:
         sys.path.insert(0, str(repo / "metric_depth"))
         from depth_anything_v2.dpt import DepthAnythingV2 as Metric
 
-        torch.save(Metric(**DEPTH_ANYTHING_CONFIGS["vits"], max_depth=20.0).state_dict(),
-                   str(d / "depth_anything_v2_metric_hypersim_vits.pth"))
+        torch.save(
+            Metric(**DEPTH_ANYTHING_CONFIGS["vits"], max_depth=20.0).state_dict(),
+            str(d / "depth_anything_v2_metric_hypersim_vits.pth"),
+        )
         sys.path.remove(str(repo / "metric_depth"))
         build_s = round(time.perf_counter() - t0, 2)
         out = {"random_checkpoints_s": build_s}
-        for label, file in (("relative_vitl", "depth_anything_v2_vitl.pth"),
-                            ("metric_hypersim_vits", "depth_anything_v2_metric_hypersim_vits.pth")):
+        for label, file in (
+            ("relative_vitl", "depth_anything_v2_vitl.pth"),
+            ("metric_hypersim_vits", "depth_anything_v2_metric_hypersim_vits.pth"),
+        ):
             rec = adapters.make_reconstructor("depth-anything", weights=str(d / file), device="cuda", repo=str(repo))
             _, load_s = timed(rec.load)
             out[label] = {"load_s": load_s, **attempt(lambda r=rec: run_one(r, single))}
@@ -371,16 +417,26 @@ def main(argv=None) -> dict:
         if not r["ok"]:
             print(f"{name:<34}{'NO':<5}  {r['error'][:90]}")
             continue
-        rows = [(name, r)] if name == "seva" else [
-            (f"{name}/{k}", {**r, **v}) for k, v in r.items() if isinstance(v, dict) and ("points" in v or "error" in v)
-        ]
+        rows = (
+            [(name, r)]
+            if name == "seva"
+            else [
+                (f"{name}/{k}", {**r, **v})
+                for k, v in r.items()
+                if isinstance(v, dict) and ("points" in v or "error" in v)
+            ]
+        )
         for label, v in rows:
             if "error" in v:
                 print(f"{label:<34}{'NO':<5}  {v['error'][:90]}")
                 continue
             run = v.get("generate_s", v.get("reconstruct_s"))
             peak = v.get("generate_peak_gpu_gib", v.get("peak_gpu_gib"))
-            what = f"frames {v['frames']}" if name == "seva" else f"{v['points']} pts, reproj {v['reprojection_px']:.1e} px"
+            what = (
+                f"frames {v['frames']}"
+                if name == "seva"
+                else f"{v['points']} pts, reproj {v['reprojection_px']:.1e} px"
+            )
             print(f"{label:<34}{'yes':<5}{v.get('load_s', float('nan')):>9.2f}{run:>9.2f}{peak:>10.2f}  {what}")
     return report
 
@@ -394,15 +450,33 @@ if __name__ == "__main__":
 #   python -c "import sys; sys.path.insert(0, 'experiments'); import gpu_adapters as g; g.run_depth_anything_transformers('OUT')"
 HUB_ARCHITECTURES = {
     # Tiny: a few thousand parameters, seconds on a CPU (the CI-free test runs this one).
-    "tiny": {"backbone": {"hidden_size": 32, "num_hidden_layers": 4, "num_attention_heads": 2, "intermediate_size": 64,
-                          "out_indices": [1, 2, 3, 4]},
-             "reassemble_hidden_size": 32, "neck_hidden_sizes": [8, 16, 32, 64], "fusion_hidden_size": 16,
-             "head_hidden_size": 8},
+    "tiny": {
+        "backbone": {
+            "hidden_size": 32,
+            "num_hidden_layers": 4,
+            "num_attention_heads": 2,
+            "intermediate_size": 64,
+            "out_indices": [1, 2, 3, 4],
+        },
+        "reassemble_hidden_size": 32,
+        "neck_hidden_sizes": [8, 16, 32, 64],
+        "fusion_hidden_size": 16,
+        "head_hidden_size": 8,
+    },
     # The architecture of depth-anything/Depth-Anything-V2-Small-hf (ViT-S/14 DINOv2, 24.8 M parameters).
-    "small": {"backbone": {"hidden_size": 384, "num_hidden_layers": 12, "num_attention_heads": 6, "intermediate_size": 1536,
-                           "out_indices": [3, 6, 9, 12]},
-              "reassemble_hidden_size": 384, "neck_hidden_sizes": [48, 96, 192, 384], "fusion_hidden_size": 64,
-              "head_hidden_size": 32},
+    "small": {
+        "backbone": {
+            "hidden_size": 384,
+            "num_hidden_layers": 12,
+            "num_attention_heads": 6,
+            "intermediate_size": 1536,
+            "out_indices": [3, 6, 9, 12],
+        },
+        "reassemble_hidden_size": 384,
+        "neck_hidden_sizes": [48, 96, 192, 384],
+        "fusion_hidden_size": 64,
+        "head_hidden_size": 32,
+    },
 }
 
 
@@ -438,15 +512,25 @@ def run_depth_anything_transformers(out_dir, sizes=("tiny", "small"), device=Non
     cuda = device.startswith("cuda")
     report = {
         "what": "Depth Anything V2 through transformers with RANDOMLY INITIALISED weights (outputs meaningless; "
-                "loading, shapes, pre/post-processing vs transformers' own, time proven)",
+        "loading, shapes, pre/post-processing vs transformers' own, time proven)",
         "device": torch.cuda.get_device_name(0) if cuda else "cpu",
-        "torch": torch.__version__, "transformers": transformers.__version__, "runs": {},
+        "torch": torch.__version__,
+        "transformers": transformers.__version__,
+        "runs": {},
     }
     processor_cls = getattr(transformers, "DPTImageProcessorPil", None) or transformers.DPTImageProcessor
     processor = processor_cls(
-        size={"height": HUB_PREPROCESSING["size"][0], "width": HUB_PREPROCESSING["size"][1]}, keep_aspect_ratio=True,
-        ensure_multiple_of=14, resample=3, do_rescale=True, rescale_factor=1 / 255, do_normalize=True,
-        image_mean=list(HUB_PREPROCESSING["image_mean"]), image_std=list(HUB_PREPROCESSING["image_std"]), do_pad=False)
+        size={"height": HUB_PREPROCESSING["size"][0], "width": HUB_PREPROCESSING["size"][1]},
+        keep_aspect_ratio=True,
+        ensure_multiple_of=14,
+        resample=3,
+        do_rescale=True,
+        rescale_factor=1 / 255,
+        do_normalize=True,
+        image_mean=list(HUB_PREPROCESSING["image_mean"]),
+        image_std=list(HUB_PREPROCESSING["image_std"]),
+        do_pad=False,
+    )
     report["reference_processor"] = processor_cls.__name__
     rng = np.random.default_rng(0)
     h, w = image_size
@@ -464,13 +548,18 @@ def run_depth_anything_transformers(out_dir, sizes=("tiny", "small"), device=Non
                 label = f"{size}_{kind}"
                 try:
                     torch.manual_seed(0)
-                    backbone = transformers.Dinov2Config(image_size=518, patch_size=14, reshape_hidden_states=False,
-                                                         **arch["backbone"])
+                    backbone = transformers.Dinov2Config(
+                        image_size=518, patch_size=14, reshape_hidden_states=False, **arch["backbone"]
+                    )
                     config = transformers.DepthAnythingConfig(
-                        backbone_config=backbone, reassemble_hidden_size=arch["reassemble_hidden_size"],
-                        neck_hidden_sizes=arch["neck_hidden_sizes"], fusion_hidden_size=arch["fusion_hidden_size"],
-                        head_hidden_size=arch["head_hidden_size"], depth_estimation_type=kind,
-                        max_depth=20 if kind == "metric" else 1)
+                        backbone_config=backbone,
+                        reassemble_hidden_size=arch["reassemble_hidden_size"],
+                        neck_hidden_sizes=arch["neck_hidden_sizes"],
+                        fusion_hidden_size=arch["fusion_hidden_size"],
+                        head_hidden_size=arch["head_hidden_size"],
+                        depth_estimation_type=kind,
+                        max_depth=20 if kind == "metric" else 1,
+                    )
                     model = transformers.DepthAnythingForDepthEstimation(config).eval()
                     # An untrained head's last layer varies by ~1e-5 over the image: rescale it so its
                     # output has unit spread (bias 1 for the relative ReLU, 0 for the metric sigmoid).
@@ -484,13 +573,24 @@ def run_depth_anything_transformers(out_dir, sizes=("tiny", "small"), device=Non
                         model.head.conv3.bias.fill_(1.0 if kind == "relative" else 0.0)
                     folder = Path(tmp) / label
                     model.save_pretrained(folder)
-                    (folder / "preprocessor_config.json").write_text(json.dumps({
-                        "image_processor_type": "DPTImageProcessor", "do_resize": True, "do_rescale": True,
-                        "do_normalize": True, "do_pad": False, "keep_aspect_ratio": True, "ensure_multiple_of": 14,
-                        "resample": 3, "rescale_factor": 1 / 255,
-                        "size": {"height": HUB_PREPROCESSING["size"][0], "width": HUB_PREPROCESSING["size"][1]},
-                        "image_mean": list(HUB_PREPROCESSING["image_mean"]),
-                        "image_std": list(HUB_PREPROCESSING["image_std"])}))
+                    (folder / "preprocessor_config.json").write_text(
+                        json.dumps(
+                            {
+                                "image_processor_type": "DPTImageProcessor",
+                                "do_resize": True,
+                                "do_rescale": True,
+                                "do_normalize": True,
+                                "do_pad": False,
+                                "keep_aspect_ratio": True,
+                                "ensure_multiple_of": 14,
+                                "resample": 3,
+                                "rescale_factor": 1 / 255,
+                                "size": {"height": HUB_PREPROCESSING["size"][0], "width": HUB_PREPROCESSING["size"][1]},
+                                "image_mean": list(HUB_PREPROCESSING["image_mean"]),
+                                "image_std": list(HUB_PREPROCESSING["image_std"]),
+                            }
+                        )
+                    )
                     files = sorted(os.listdir(folder))
                     rec = DepthAnythingV2Reconstructor(folder, device=device)
                     sync()
@@ -502,35 +602,55 @@ def run_depth_anything_transformers(out_dir, sizes=("tiny", "small"), device=Non
                     prediction = rec.predict(image)
                     sync()
                     predict_s = time.perf_counter() - t0
-                    recon = rec.reconstruct(Video(frames=image[None], cameras=None, synthetic=True, source="test image"))
+                    recon = rec.reconstruct(
+                        Video(frames=image[None], cameras=None, synthetic=True, source="test image")
+                    )
                     # transformers' own pipeline on the same model.
                     inputs = processor(images=image, return_tensors="pt")
                     ref_pixels = inputs["pixel_values"].numpy()
                     ours_pixels = hub_preprocess(image, rec.preprocessing)
                     with torch.no_grad():
                         outputs = rec.load().model(pixel_values=inputs["pixel_values"].to(device))
-                    reference = processor.post_process_depth_estimation(outputs, target_sizes=[(h, w)])[0]["predicted_depth"]
+                    reference = processor.post_process_depth_estimation(outputs, target_sizes=[(h, w)])[0][
+                        "predicted_depth"
+                    ]
                     reference = reference.float().cpu().numpy()
                     scale = float(np.abs(reference).max())
                     report["runs"][label] = {
-                        "ok": True, "files": files, "backend": rec.backend, "kind": rec.kind, "max_depth": rec.max_depth,
+                        "ok": True,
+                        "files": files,
+                        "backend": rec.backend,
+                        "kind": rec.kind,
+                        "max_depth": rec.max_depth,
                         "parameters": int(sum(p.numel() for p in model.parameters())),
-                        "input_shape": list(ours_pixels.shape), "reference_input_shape": list(ref_pixels.shape),
-                        "pixel_values_max_abs_diff": (float(np.abs(ref_pixels - ours_pixels).max())
-                                                      if ref_pixels.shape == ours_pixels.shape else None),
+                        "input_shape": list(ours_pixels.shape),
+                        "reference_input_shape": list(ref_pixels.shape),
+                        "pixel_values_max_abs_diff": (
+                            float(np.abs(ref_pixels - ours_pixels).max())
+                            if ref_pixels.shape == ours_pixels.shape
+                            else None
+                        ),
                         "prediction_shape": list(prediction.shape),
                         "prediction_range": [float(prediction.min()), float(prediction.max())],
-                        "prediction_max_rel_diff_vs_transformers": float(np.abs(prediction - reference).max() / max(scale, 1e-12)),
-                        "points": int(len(recon.points)), "source": recon.source,
-                        "load_s": round(load_s, 3), "predict_s": round(predict_s, 3),
+                        "prediction_max_rel_diff_vs_transformers": float(
+                            np.abs(prediction - reference).max() / max(scale, 1e-12)
+                        ),
+                        "points": int(len(recon.points)),
+                        "source": recon.source,
+                        "load_s": round(load_s, 3),
+                        "predict_s": round(predict_s, 3),
                     }
                 except Exception as err:  # recorded; the next run still goes
                     import traceback
 
-                    report["runs"][label] = {"ok": False, "error": f"{type(err).__name__}: {err}",
-                                             "traceback": traceback.format_exc()[-2000:]}
+                    report["runs"][label] = {
+                        "ok": False,
+                        "error": f"{type(err).__name__}: {err}",
+                        "traceback": traceback.format_exc()[-2000:],
+                    }
                 atomic_write_json(out_dir / "depth_anything_transformers.json", report)
                 r = report["runs"][label]
-                print(f"[depth-anything-transformers {label}] "
-                      f"{'ok' if r['ok'] else 'FAILED: ' + r['error']}", flush=True)
+                print(
+                    f"[depth-anything-transformers {label}] {'ok' if r['ok'] else 'FAILED: ' + r['error']}", flush=True
+                )
     return report

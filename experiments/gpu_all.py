@@ -67,8 +67,11 @@ def _pre_jax_setup(argv: list[str]) -> None:
     """Environment that must be set before jax starts: no preallocation, --xla-flags."""
     os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
     for i, arg in enumerate(argv):
-        extra = argv[i + 1] if arg == "--xla-flags" and i + 1 < len(argv) else (
-            arg.split("=", 1)[1] if arg.startswith("--xla-flags=") else None)
+        extra = (
+            argv[i + 1]
+            if arg == "--xla-flags" and i + 1 < len(argv)
+            else (arg.split("=", 1)[1] if arg.startswith("--xla-flags=") else None)
+        )
         if extra:
             os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") + " " + extra).strip()
 
@@ -112,8 +115,12 @@ def flop_limit(peak_tflops: float | None) -> dict:
     count = policy_flops_per_state_step()
     no_trig = count["flops_per_state_step_excluding_trig"]
     with_trig = no_trig + TRIG_FLOPS * count["trig_evaluations_per_state_step"]
-    out = {"flops_per_state_step_excluding_trig": no_trig, "flops_per_state_step_with_trig": with_trig,
-           "trig_flops_each": TRIG_FLOPS, "count": count}
+    out = {
+        "flops_per_state_step_excluding_trig": no_trig,
+        "flops_per_state_step_with_trig": with_trig,
+        "trig_flops_each": TRIG_FLOPS,
+        "count": count,
+    }
     if peak_tflops:
         out["state_steps_per_s_limit_excluding_trig"] = peak_tflops * 1e12 / no_trig
         out["state_steps_per_s_limit_with_trig"] = peak_tflops * 1e12 / with_trig
@@ -133,6 +140,7 @@ def part(name: str, estimate_s: float, description: str):
     def register(fn):
         PARTS[name] = {"fn": fn, "estimate_s": estimate_s, "description": description}
         return fn
+
     return register
 
 
@@ -157,17 +165,26 @@ class Context:
         """Writes what the part has so far (status "incomplete"): a part killed at its timeout
         keeps its finished measurements."""
         if self.name:
-            _write_json(self.out / f"{self.name}.json", dict(payload, part=self.name, status="incomplete",
-                                                              wall_s=self.elapsed()))
+            _write_json(
+                self.out / f"{self.name}.json",
+                dict(payload, part=self.name, status="incomplete", wall_s=self.elapsed()),
+            )
 
 
 def _jax_env() -> dict:
     import jax
 
     dev = jax.devices()[0]
-    env = {"python": platform.python_version(), "jax": jax.__version__, "backend": jax.default_backend(),
-           "device": str(dev), "device_kind": getattr(dev, "device_kind", None),
-           "xla_flags": os.environ.get("XLA_FLAGS", ""), "label": os.environ.get("GPU_ALL_LABEL", ""), "date_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime())}
+    env = {
+        "python": platform.python_version(),
+        "jax": jax.__version__,
+        "backend": jax.default_backend(),
+        "device": str(dev),
+        "device_kind": getattr(dev, "device_kind", None),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "label": os.environ.get("GPU_ALL_LABEL", ""),
+        "date_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime()),
+    }
     for mod in ("jaxlib", "flax", "optax", "numpy"):
         try:
             env[mod] = __import__(mod).__version__
@@ -245,8 +262,11 @@ def _precision_error(field, reference, n: int = 4096) -> dict:
     x = jax.random.uniform(jax.random.key(7), (n, 3), minval=-1.0, maxval=1.0)
     f, g = jax.jit(distance_and_gradient)(field, x)
     f0, g0 = jax.jit(distance_and_gradient)(reference, x)
-    return {"max_abs_f_error": float(jnp.max(jnp.abs(f - f0))), "max_f": float(jnp.max(jnp.abs(f0))),
-            "max_rel_grad_error": float(jnp.max(jnp.abs(g - g0)) / jnp.max(jnp.abs(g0)))}
+    return {
+        "max_abs_f_error": float(jnp.max(jnp.abs(f - f0))),
+        "max_f": float(jnp.max(jnp.abs(f0))),
+        "max_rel_grad_error": float(jnp.max(jnp.abs(g - g0)) / jnp.max(jnp.abs(g0))),
+    }
 
 
 def _paper_config(ctx: Context, **overrides):
@@ -269,9 +289,14 @@ def _prepared_points(config):
     from vger_jax.cloud import default_cloud_path, load_cloud, prepare_cloud
 
     cloud = load_cloud(default_cloud_path())
-    prepared, _, _ = prepare_cloud(cloud, n_points=config.n_points, confidence_threshold=config.confidence_threshold,
-                                   confidence_percentile=config.confidence_percentile, method=config.subsample,
-                                   seed=config.seed)
+    prepared, _, _ = prepare_cloud(
+        cloud,
+        n_points=config.n_points,
+        confidence_threshold=config.confidence_threshold,
+        confidence_percentile=config.confidence_percentile,
+        method=config.subsample,
+        seed=config.seed,
+    )
     return np.asarray(prepared.points, np.float32)
 
 
@@ -282,11 +307,15 @@ def _accuracy(params, config, points_np) -> dict:
 
     udf = UDF(params=params, center=jnp.zeros(3, jnp.float32), scale=jnp.ones((), jnp.float32), config=config)
     acc = udf_accuracy(udf, points_np)
-    return {"heldout_mae_training_distribution": acc["training_distribution"]["all"]["mean"],
-            "heldout_mae_uniform_box": acc["uniform_box"]["all"]["mean"], "accuracy": acc}
+    return {
+        "heldout_mae_training_distribution": acc["training_distribution"]["all"]["mean"],
+        "heldout_mae_uniform_box": acc["uniform_box"]["all"]["mean"],
+        "accuracy": acc,
+    }
 
 
 # --- parts ---------------------------------------------------------------------------------
+
 
 @part("env", 15, "card, versions, peaks, FLOPs per state-step and the policy's float32 limit")
 def part_env(ctx: Context) -> dict:
@@ -295,8 +324,12 @@ def part_env(ctx: Context) -> dict:
     env = _jax_env()
     info: dict = {"env": env}
     try:
-        info["nvidia_smi"] = subprocess.run(["nvidia-smi", "--query-gpu=name,memory.total,clocks.max.sm,driver_version",
-                                             "--format=csv"], capture_output=True, text=True, timeout=20).stdout
+        info["nvidia_smi"] = subprocess.run(
+            ["nvidia-smi", "--query-gpu=name,memory.total,clocks.max.sm,driver_version", "--format=csv"],
+            capture_output=True,
+            text=True,
+            timeout=20,
+        ).stdout
     except Exception as err:  # noqa: BLE001
         info["nvidia_smi"] = f"unavailable ({err})"
     name = env.get("device_kind") or ""
@@ -315,8 +348,11 @@ def part_env(ctx: Context) -> dict:
             import torch
 
             sms = torch.cuda.get_device_properties(0).multi_processor_count
-        computed = {"sms": sms, "max_sm_clock_mhz": clock_mhz,
-                    "fp32_tflops": sms * FP32_LANES_PER_SM["hopper"] * 2 * clock_mhz * 1e6 / 1e12}
+        computed = {
+            "sms": sms,
+            "max_sm_clock_mhz": clock_mhz,
+            "fp32_tflops": sms * FP32_LANES_PER_SM["hopper"] * 2 * clock_mhz * 1e6 / 1e12,
+        }
     except Exception as err:  # noqa: BLE001
         computed = {"unavailable": repr(err)}
     info["computed_fp32_peak"] = computed
@@ -325,19 +361,28 @@ def part_env(ctx: Context) -> dict:
     try:
         import torch
 
-        info["torch"] = {"version": torch.__version__, "cuda": torch.version.cuda, "available": torch.cuda.is_available()}
+        info["torch"] = {
+            "version": torch.__version__,
+            "cuda": torch.version.cuda,
+            "available": torch.cuda.is_available(),
+        }
     except ImportError as err:
         info["torch"] = f"unavailable ({err})"
     lim = info["policy_flop_limit"]
     ctx.log(f"card {card} ({name}); fp32 peak {peak} TFLOP/s (datasheet), computed {computed}")
-    ctx.log(f"policy FLOPs per state-step: {lim['flops_per_state_step_excluding_trig']} (+ trig: "
-            f"{lim['flops_per_state_step_with_trig']}); float32 limit "
-            f"{lim.get('state_steps_per_s_limit_excluding_trig', float('nan')) / 1e6:.1f} M state-steps/s "
-            f"({lim.get('state_steps_per_s_limit_with_trig', float('nan')) / 1e6:.1f} M with trig)")
-    info["summary"] = [["env", "card", card, ""], ["env", "fp32 peak (datasheet)", peak, "TFLOP/s"],
-                       ["env", "FLOPs/state-step (no trig)", lim["flops_per_state_step_excluding_trig"], "FLOP"],
-                       ["env", "fp32 limit (no trig)", lim.get("state_steps_per_s_limit_excluding_trig"), "state-steps/s"],
-                       ["env", "fp32 limit (trig 16 FLOP)", lim.get("state_steps_per_s_limit_with_trig"), "state-steps/s"]]
+    ctx.log(
+        f"policy FLOPs per state-step: {lim['flops_per_state_step_excluding_trig']} (+ trig: "
+        f"{lim['flops_per_state_step_with_trig']}); float32 limit "
+        f"{lim.get('state_steps_per_s_limit_excluding_trig', float('nan')) / 1e6:.1f} M state-steps/s "
+        f"({lim.get('state_steps_per_s_limit_with_trig', float('nan')) / 1e6:.1f} M with trig)"
+    )
+    info["summary"] = [
+        ["env", "card", card, ""],
+        ["env", "fp32 peak (datasheet)", peak, "TFLOP/s"],
+        ["env", "FLOPs/state-step (no trig)", lim["flops_per_state_step_excluding_trig"], "FLOP"],
+        ["env", "fp32 limit (no trig)", lim.get("state_steps_per_s_limit_excluding_trig"), "state-steps/s"],
+        ["env", "fp32 limit (trig 16 FLOP)", lim.get("state_steps_per_s_limit_with_trig"), "state-steps/s"],
+    ]
     return info
 
 
@@ -355,7 +400,9 @@ def _chunk_loop(points_np, config, chunk_fn, ctx: Context, label: str) -> dict:
     points = jnp.asarray(points_np)
     backend = resolve_backend(config)
     tree = KDTreeTargets(points_np) if backend == "kdtree" else None
-    targets_for = (lambda b: jnp.asarray(tree(np.asarray(b.queries)))) if tree else (lambda b: brute_targets(b.queries, points))
+    targets_for = (
+        (lambda b: jnp.asarray(tree(np.asarray(b.queries)))) if tree else (lambda b: brute_targets(b.queries, points))
+    )
     sample = jax.jit(sample_chunk, static_argnums=(1, 3))
     total, size = config.total_steps, config.steps_per_chunk
     state = init_state(config)
@@ -389,16 +436,25 @@ def _chunk_loop(points_np, config, chunk_fn, ctx: Context, label: str) -> dict:
     hist = np.concatenate(history)
     if not np.all(np.isfinite(hist)):
         raise FloatingPointError(f"{label}: non-finite loss")
-    row = {"variant": label, "steps": total, "compile_s": compile_s, "first_chunk_sample_and_targets_s": prep_s,
-           "train_s": train_s, "steps_per_s": total / train_s, "final_losses": hist[-1].tolist(),
-           "nn_backend": backend}
+    row = {
+        "variant": label,
+        "steps": total,
+        "compile_s": compile_s,
+        "first_chunk_sample_and_targets_s": prep_s,
+        "train_s": train_s,
+        "steps_per_s": total / train_s,
+        "final_losses": hist[-1].tolist(),
+        "nn_backend": backend,
+    }
     try:
         row.update(_accuracy(state.params, config, points_np))
     except Exception as err:  # noqa: BLE001  (keep the timings when only the accuracy fails)
         row.update({"heldout_mae_training_distribution": None, "accuracy_error": f"{type(err).__name__}: {err}"[:2000]})
     mae = row["heldout_mae_training_distribution"]
-    ctx.log(f"  {label}: {row['steps_per_s']:.0f} steps/s, train {train_s:.2f} s, compile {compile_s:.2f} s, "
-            f"MAE {mae if mae is None else round(mae, 4)}")
+    ctx.log(
+        f"  {label}: {row['steps_per_s']:.0f} steps/s, train {train_s:.2f} s, compile {compile_s:.2f} s, "
+        f"MAE {mae if mae is None else round(mae, 4)}"
+    )
     return row
 
 
@@ -417,18 +473,34 @@ def part_udf_ours(ctx: Context) -> dict:
     t = result.report["timings"]
     dev = jax.devices()[0]
     mem = dev.memory_stats() if hasattr(dev, "memory_stats") else None
-    row = {"recipe": "paper (UDFConfig.paper)", "config": config.to_dict(), "steps": config.total_steps,
-           "compile_s": t["compile_s"], "train_s": t["train_s"], "steps_per_s": t["steps_per_s"], "wall_s": wall,
-           "nn_backend": result.report["nn_backend"], "peak_device_bytes": (mem or {}).get("peak_bytes_in_use"),
-           "heldout_mae_training_distribution": acc["training_distribution"]["all"]["mean"],
-           "heldout_mae_uniform_box": acc["uniform_box"]["all"]["mean"], "accuracy": acc}
-    ctx.log(f"fit_udf: {row['steps_per_s']:.0f} steps/s, train {row['train_s']:.2f} s, compile {row['compile_s']:.2f} s, "
-            f"wall {wall:.1f} s, MAE {row['heldout_mae_training_distribution']:.4f}")
-    return {"env": _jax_env(), "fit_udf": row,
-            "summary": [["udf ours fit_udf", "steps/s", row["steps_per_s"], ""],
-                        ["udf ours fit_udf", "train s", row["train_s"], "s"],
-                        ["udf ours fit_udf", "compile s", row["compile_s"], "s"],
-                        ["udf ours fit_udf", "held-out MAE", row["heldout_mae_training_distribution"], ""]]}
+    row = {
+        "recipe": "paper (UDFConfig.paper)",
+        "config": config.to_dict(),
+        "steps": config.total_steps,
+        "compile_s": t["compile_s"],
+        "train_s": t["train_s"],
+        "steps_per_s": t["steps_per_s"],
+        "wall_s": wall,
+        "nn_backend": result.report["nn_backend"],
+        "peak_device_bytes": (mem or {}).get("peak_bytes_in_use"),
+        "heldout_mae_training_distribution": acc["training_distribution"]["all"]["mean"],
+        "heldout_mae_uniform_box": acc["uniform_box"]["all"]["mean"],
+        "accuracy": acc,
+    }
+    ctx.log(
+        f"fit_udf: {row['steps_per_s']:.0f} steps/s, train {row['train_s']:.2f} s, compile {row['compile_s']:.2f} s, "
+        f"wall {wall:.1f} s, MAE {row['heldout_mae_training_distribution']:.4f}"
+    )
+    return {
+        "env": _jax_env(),
+        "fit_udf": row,
+        "summary": [
+            ["udf ours fit_udf", "steps/s", row["steps_per_s"], ""],
+            ["udf ours fit_udf", "train s", row["train_s"], "s"],
+            ["udf ours fit_udf", "compile s", row["compile_s"], "s"],
+            ["udf ours fit_udf", "held-out MAE", row["heldout_mae_training_distribution"], ""],
+        ],
+    }
 
 
 @part("udf_fused", 100, "explicit value-and-gradient chunks (concat, separate, concat tf32x3) in fit_udf's loop")
@@ -438,9 +510,11 @@ def part_udf_fused(ctx: Context) -> dict:
     config = _paper_config(ctx)
     points = _prepared_points(config)
     x3 = config.replace(matmul_precision=matmul_precision("tf32x3"))
-    variants = {"fused_concat": (config, lambda: make_fused_train_chunk(config, "concat")),
-                "fused_separate": (config, lambda: make_fused_train_chunk(config, "separate")),
-                "fused_concat tf32x3 (not highest)": (x3, lambda: make_fused_train_chunk(x3, "concat"))}
+    variants = {
+        "fused_concat": (config, lambda: make_fused_train_chunk(config, "concat")),
+        "fused_separate": (config, lambda: make_fused_train_chunk(config, "separate")),
+        "fused_concat tf32x3 (not highest)": (x3, lambda: make_fused_train_chunk(x3, "concat")),
+    }
     rows, errors, summary = [], {}, []
     for label, (cfg, make) in variants.items():
         if ctx.left() < 20:
@@ -486,17 +560,28 @@ def part_udf_torch(ctx: Context) -> dict:
             continue
         t0 = time.perf_counter()
         try:
-            r = tudf.train(points, mode=mode, steps=config.total_steps, surface_batch=config.surface_batch,
-                           hidden_layers=config.hidden_layers, width=config.width, omega0=config.omega0,
-                           output=config.output, seed=ctx.seed, time_budget_s=min(budget, max(ctx.left() - 20, 5)))
+            r = tudf.train(
+                points,
+                mode=mode,
+                steps=config.total_steps,
+                surface_batch=config.surface_batch,
+                hidden_layers=config.hidden_layers,
+                width=config.width,
+                omega0=config.omega0,
+                output=config.output,
+                seed=ctx.seed,
+                time_budget_s=min(budget, max(ctx.left() - 20, 5)),
+            )
             row.update({k: r[k] for k in ("steps_run", "first_steps_s", "warmup_steps", "train_s", "steps_per_s")})
             row["status"] = "ok"
             row["train_s_full_recipe_estimate"] = config.total_steps / r["steps_per_s"] if r["steps_per_s"] else None
             if r["steps_run"] == config.total_steps:
                 params = {k: {kk: jnp.asarray(vv) for kk, vv in v.items()} for k, v in r["model"].to_flax().items()}
                 row.update(_accuracy(params, config, points_np))
-            ctx.log(f"  torch {mode}: {row['steps_per_s']:.0f} steps/s ({row['steps_run']} steps, first "
-                    f"{row['warmup_steps']} in {row['first_steps_s']:.1f} s)")
+            ctx.log(
+                f"  torch {mode}: {row['steps_per_s']:.0f} steps/s ({row['steps_run']} steps, first "
+                f"{row['warmup_steps']} in {row['first_steps_s']:.1f} s)"
+            )
             summary.append([f"udf torch {mode}", "steps/s", row["steps_per_s"], ""])
         except Exception as err:  # noqa: BLE001
             row["status"] = "error"
@@ -509,9 +594,15 @@ def part_udf_torch(ctx: Context) -> dict:
         ctx.save_partial({"rows": rows, "summary": summary})
         if device.type == "cuda":
             torch.cuda.empty_cache()
-    return {"env": _jax_env(), "torch": torch.__version__, "device": str(device), "config": config.to_dict(),
-            "rows": rows, "summary": summary,
-            "note": "targets by torch.cdist with direct differences; batches from torch's RNG (same distribution)"}
+    return {
+        "env": _jax_env(),
+        "torch": torch.__version__,
+        "device": str(device),
+        "config": config.to_dict(),
+        "rows": rows,
+        "summary": summary,
+        "note": "targets by torch.cdist with direct differences; batches from torch's RNG (same distribution)",
+    }
 
 
 def _policy_sizes(ctx: Context) -> list[int]:
@@ -536,12 +627,21 @@ def _policy_rows_jax(policy, ctx: Context, label: str, sizes) -> list[dict]:
         starts = jax.random.uniform(jax.random.key(1), (batch, 3), minval=-1.0, maxval=1.0)
         run = lambda: rollout(policy, starts, steps=steps, dt=0.01, goal_tolerance=0.0).trajectories
         first, best, median = time_calls(run, 2 if ctx.quick else 3)
-        row = {"variant": label, "batch": batch, "steps": steps, "first_call_s": first, "best_s": best,
-               "median_s": median, "state_steps_per_s": batch * steps / best,
-               "state_steps_per_s_median": batch * steps / median}
+        row = {
+            "variant": label,
+            "batch": batch,
+            "steps": steps,
+            "first_call_s": first,
+            "best_s": best,
+            "median_s": median,
+            "state_steps_per_s": batch * steps / best,
+            "state_steps_per_s_median": batch * steps / median,
+        }
         rows.append(row)
-        ctx.log(f"  {label} B={batch:6d} x {steps}: {row['state_steps_per_s'] / 1e6:8.2f} M state-steps/s "
-                f"(first call {first:.2f} s)")
+        ctx.log(
+            f"  {label} B={batch:6d} x {steps}: {row['state_steps_per_s'] / 1e6:8.2f} M state-steps/s "
+            f"(first call {first:.2f} s)"
+        )
     return rows
 
 
@@ -553,8 +653,9 @@ def _in_scan_jax(policy, ctx: Context, label: str) -> dict:
 
     steps = 200 if ctx.quick else 20000
     x = jnp.array([0.1, -0.2, 0.3], jnp.float32)
-    first, best, median = time_calls(lambda: rollout(policy, x, steps=steps, dt=0.01, goal_tolerance=0.0).trajectories,
-                                     2 if ctx.quick else 5)
+    first, best, median = time_calls(
+        lambda: rollout(policy, x, steps=steps, dt=0.01, goal_tolerance=0.0).trajectories, 2 if ctx.quick else 5
+    )
     row = {"variant": label, "steps": steps, "best_us": 1e6 * best / steps, "median_us": 1e6 * median / steps}
     ctx.log(f"  {label} in-scan single step: {row['best_us']:.2f} us (median {row['median_us']:.2f})")
     return row
@@ -570,12 +671,14 @@ def part_policy_ours(ctx: Context) -> dict:
     goal = jnp.array([0.5, 0.5, 0.5])
     sizes = _policy_sizes(ctx)
     rows, in_scan, errors, summary = [], [], {}, []
-    variants = [("library highest", lambda: _paper_udf(ctx), sizes),
-                ("fused highest", lambda: fused_udf(_paper_udf(ctx)), sizes),
-                ("library TF32 (precision=default)", lambda: _paper_udf(ctx, "default"), sizes[-1:]),
-                ("fused TF32 (precision=default)", lambda: fused_udf(_paper_udf(ctx, "default")), sizes[-1:]),
-                ("fused tf32x3 (3-pass TF32, not highest)", lambda: fused_udf(_paper_udf(ctx, "tf32x3")), sizes[-1:]),
-                ("fused bf16x6 (6-pass bf16, not highest)", lambda: fused_udf(_paper_udf(ctx, "bf16x6")), sizes[-1:])]
+    variants = [
+        ("library highest", lambda: _paper_udf(ctx), sizes),
+        ("fused highest", lambda: fused_udf(_paper_udf(ctx)), sizes),
+        ("library TF32 (precision=default)", lambda: _paper_udf(ctx, "default"), sizes[-1:]),
+        ("fused TF32 (precision=default)", lambda: fused_udf(_paper_udf(ctx, "default")), sizes[-1:]),
+        ("fused tf32x3 (3-pass TF32, not highest)", lambda: fused_udf(_paper_udf(ctx, "tf32x3")), sizes[-1:]),
+        ("fused bf16x6 (6-pass bf16, not highest)", lambda: fused_udf(_paper_udf(ctx, "bf16x6")), sizes[-1:]),
+    ]
     precision_errors = {}
     reference = _paper_udf(ctx)
     for label, make_field, bs in variants:
@@ -595,7 +698,9 @@ def part_policy_ours(ctx: Context) -> dict:
             policy = make_policy(field, goal, config=PolicyConfig())
             got = _policy_rows_jax(policy, ctx, label, bs)
             rows += got
-            summary += [[f"policy ours {label}", f"B={r['batch']}", r["state_steps_per_s"], "state-steps/s"] for r in got]
+            summary += [
+                [f"policy ours {label}", f"B={r['batch']}", r["state_steps_per_s"], "state-steps/s"] for r in got
+            ]
             if "highest" in label:
                 s = _in_scan_jax(policy, ctx, label)
                 in_scan.append(s)
@@ -604,9 +709,16 @@ def part_policy_ours(ctx: Context) -> dict:
         except Exception as err:  # noqa: BLE001
             errors[label] = f"{type(err).__name__}: {err}"[:2000]
             ctx.log(f"  {label} failed: {errors[label][:300]}")
-    return {"env": _jax_env(), "policy": "MetricPolicy(k=20, beta=100, eps=1e-8) over GoalAttractor(1, 1), Euler, dt 0.01, "
-            "float32, SIREN 3x256 omega0 25 random reference init", "rows": rows, "in_scan": in_scan,
-            "precision_errors_vs_highest": precision_errors, "errors": errors, "summary": summary}
+    return {
+        "env": _jax_env(),
+        "policy": "MetricPolicy(k=20, beta=100, eps=1e-8) over GoalAttractor(1, 1), Euler, dt 0.01, "
+        "float32, SIREN 3x256 omega0 25 random reference init",
+        "rows": rows,
+        "in_scan": in_scan,
+        "precision_errors_vs_highest": precision_errors,
+        "errors": errors,
+        "summary": summary,
+    }
 
 
 def _torch_siren(ctx: Context, device):
@@ -644,11 +756,21 @@ def _policy_rows_torch(step, ctx, label, sizes, device, goal) -> list[dict]:
             _sync_torch()
             times.append(time.perf_counter() - t0)
         best, median = min(times), float(np.median(times))
-        row = {"variant": label, "batch": batch, "steps": steps, "first_call_s": first, "best_s": best, "median_s": median,
-               "state_steps_per_s": batch * steps / best, "state_steps_per_s_median": batch * steps / median}
+        row = {
+            "variant": label,
+            "batch": batch,
+            "steps": steps,
+            "first_call_s": first,
+            "best_s": best,
+            "median_s": median,
+            "state_steps_per_s": batch * steps / best,
+            "state_steps_per_s_median": batch * steps / median,
+        }
         rows.append(row)
-        ctx.log(f"  torch {label} B={batch:6d} x {steps}: {row['state_steps_per_s'] / 1e6:8.2f} M state-steps/s "
-                f"(first call {first:.2f} s)")
+        ctx.log(
+            f"  torch {label} B={batch:6d} x {steps}: {row['state_steps_per_s'] / 1e6:8.2f} M state-steps/s "
+            f"(first call {first:.2f} s)"
+        )
     return rows
 
 
@@ -689,7 +811,9 @@ def part_policy_torch(ctx: Context) -> dict:
             step = tpolicy.make_step(model, goal, dt=0.01, grad_mode="autograd")
             got = _policy_rows_torch(step, ctx, label, bs, device, goal)
             rows += got
-            summary += [[f"policy torch {label}", f"B={r['batch']}", r["state_steps_per_s"], "state-steps/s"] for r in got]
+            summary += [
+                [f"policy torch {label}", f"B={r['batch']}", r["state_steps_per_s"], "state-steps/s"] for r in got
+            ]
             if not tf32:
                 s = _torch_in_scan(step, ctx, label, device, goal)
                 in_scan.append(s)
@@ -698,8 +822,15 @@ def part_policy_torch(ctx: Context) -> dict:
             errors[label] = f"{type(err).__name__}: {err}"[:2000]
             ctx.log(f"  torch {label} failed: {errors[label][:300]}")
     _set_torch_precision(False)
-    return {"env": _jax_env(), "torch": torch.__version__, "device": str(device), "rows": rows, "in_scan": in_scan,
-            "errors": errors, "summary": summary}
+    return {
+        "env": _jax_env(),
+        "torch": torch.__version__,
+        "device": str(device),
+        "rows": rows,
+        "in_scan": in_scan,
+        "errors": errors,
+        "summary": summary,
+    }
 
 
 @part("policy_torch_compile", 200, "PyTorch rollout with the torch.func step under torch.compile, per B")
@@ -723,14 +854,22 @@ def part_policy_torch_compile(ctx: Context) -> dict:
             step = tpolicy.make_step(model, goal, dt=0.01, grad_mode="func", compile=True)
             got = _policy_rows_torch(step, ctx, label, [batch], device, goal)
             rows += got
-            summary += [[f"policy torch {label}", f"B={r['batch']}", r["state_steps_per_s"], "state-steps/s"] for r in got]
+            summary += [
+                [f"policy torch {label}", f"B={r['batch']}", r["state_steps_per_s"], "state-steps/s"] for r in got
+            ]
             ctx.save_partial({"rows": rows, "errors": errors, "summary": summary})
         except Exception as err:  # noqa: BLE001
             errors[f"B={batch}"] = f"{type(err).__name__}: {err}"[:2000]
             ctx.log(f"  torch compile B={batch} failed: {errors[f'B={batch}'][:300]}")
             summary.append([f"policy torch {label}", f"B={batch}", "error", ""])
-    return {"env": _jax_env(), "torch": torch.__version__, "device": str(device), "rows": rows, "errors": errors,
-            "summary": summary}
+    return {
+        "env": _jax_env(),
+        "torch": torch.__version__,
+        "device": str(device),
+        "rows": rows,
+        "errors": errors,
+        "summary": summary,
+    }
 
 
 @part("arm", 200, "Panda whole-arm arm-steps/s at B >= 16384, compile s, one compile per power-of-two bucket")
@@ -748,8 +887,11 @@ def part_arm(ctx: Context) -> dict:
     sizes = [8, 6, 32] if ctx.quick else [16384, 12000, 65536]  # 12000 shares 16384's compile
     steps = 3 if ctx.quick else 100
     rows, errors, summary = [], {}, []
-    variants = (("library field", lambda: _paper_udf(ctx), sizes), ("fused field", lambda: fused_udf(_paper_udf(ctx)), sizes),
-                ("fused field tf32x3 (not highest)", lambda: fused_udf(_paper_udf(ctx, "tf32x3")), sizes[:1]))
+    variants = (
+        ("library field", lambda: _paper_udf(ctx), sizes),
+        ("fused field", lambda: fused_udf(_paper_udf(ctx)), sizes),
+        ("fused field tf32x3 (not highest)", lambda: fused_udf(_paper_udf(ctx, "tf32x3")), sizes[:1]),
+    )
     for label, make_field, batches in variants:
         if "tf32x3" in label and _backend() == "cpu":
             errors[label] = "skipped: multi-pass dot algorithms are not supported by XLA:CPU"
@@ -763,25 +905,49 @@ def part_arm(ctx: Context) -> dict:
             try:
                 rng = np.random.default_rng(0)
                 lo, hi = np.asarray(arm.q_lower), np.asarray(arm.q_upper)
-                q0 = jnp.asarray(rng.uniform(lo + 0.05 * (hi - lo), hi - 0.05 * (hi - lo), (batch, arm.n_joints)), jnp.float32)
+                q0 = jnp.asarray(
+                    rng.uniform(lo + 0.05 * (hi - lo), hi - 0.05 * (hi - lo), (batch, arm.n_joints)), jnp.float32
+                )
                 traces = arm_rollout_module._TRACE_COUNT[0]
-                run = lambda: bucketed_arm_rollout(arm, controller, q0, steps=steps, dt=0.01, record_spheres=False).joints
+                run = lambda: (
+                    bucketed_arm_rollout(arm, controller, q0, steps=steps, dt=0.01, record_spheres=False).joints
+                )
                 first, best, median = time_calls(run, 2 if ctx.quick else 3)
-                row = {"variant": label, "avoidance": "whole_arm", "batch": batch, "bucket": int(2 ** math.ceil(math.log2(batch))),
-                       "steps": steps, "first_call_s": first, "compile_s": max(first - median, 0.0),
-                       "new_traces": arm_rollout_module._TRACE_COUNT[0] - traces, "best_s": best, "median_s": median,
-                       "arm_steps_per_s": batch * steps / best, "arm_steps_per_s_median": batch * steps / median}
+                row = {
+                    "variant": label,
+                    "avoidance": "whole_arm",
+                    "batch": batch,
+                    "bucket": int(2 ** math.ceil(math.log2(batch))),
+                    "steps": steps,
+                    "first_call_s": first,
+                    "compile_s": max(first - median, 0.0),
+                    "new_traces": arm_rollout_module._TRACE_COUNT[0] - traces,
+                    "best_s": best,
+                    "median_s": median,
+                    "arm_steps_per_s": batch * steps / best,
+                    "arm_steps_per_s_median": batch * steps / median,
+                }
                 rows.append(row)
-                ctx.log(f"  arm {label} B={batch} (bucket {row['bucket']}): {row['arm_steps_per_s'] / 1e6:.2f} M arm-steps/s, "
-                        f"first call {first:.1f} s, compile {row['compile_s']:.1f} s, new traces {row['new_traces']}")
-                summary += [[f"arm {label}", f"B={batch} arm-steps/s", row["arm_steps_per_s"], ""],
-                            [f"arm {label}", f"B={batch} compile s", row["compile_s"], "s"]]
+                ctx.log(
+                    f"  arm {label} B={batch} (bucket {row['bucket']}): {row['arm_steps_per_s'] / 1e6:.2f} M arm-steps/s, "
+                    f"first call {first:.1f} s, compile {row['compile_s']:.1f} s, new traces {row['new_traces']}"
+                )
+                summary += [
+                    [f"arm {label}", f"B={batch} arm-steps/s", row["arm_steps_per_s"], ""],
+                    [f"arm {label}", f"B={batch} compile s", row["compile_s"], "s"],
+                ]
                 ctx.save_partial({"rows": rows, "errors": errors, "summary": summary})
             except Exception as err:  # noqa: BLE001
                 errors[f"{label} B={batch}"] = f"{type(err).__name__}: {err}"[:2000]
                 ctx.log(f"  arm {label} B={batch} failed: {errors[f'{label} B={batch}'][:300]}")
-    return {"env": _jax_env(), "arm": {"model": "panda", "joints": arm.n_joints, "spheres": arm.n_spheres},
-            "field_points_per_arm_step": arm.n_spheres + 1, "rows": rows, "errors": errors, "summary": summary}
+    return {
+        "env": _jax_env(),
+        "arm": {"model": "panda", "joints": arm.n_joints, "spheres": arm.n_spheres},
+        "field_points_per_arm_step": arm.n_spheres + 1,
+        "rows": rows,
+        "errors": errors,
+        "summary": summary,
+    }
 
 
 @part("guidance", 90, "experiments/bench_guidance.py (guidance build on a 64^3 grid), if present")
@@ -825,10 +991,16 @@ def part_paper(ctx: Context) -> dict:
         try:
             results[name] = {"status": "ok", "result": fn(ctx)}
         except Exception as err:  # noqa: BLE001
-            results[name] = {"status": "error", "error": f"{type(err).__name__}: {err}"[:3000],
-                             "traceback_tail": traceback.format_exc()[-3000:]}
-    return {"env": _jax_env(), "parts": results,
-            "summary": [["paper", name, r["status"], ""] for name, r in results.items()]}
+            results[name] = {
+                "status": "error",
+                "error": f"{type(err).__name__}: {err}"[:3000],
+                "traceback_tail": traceback.format_exc()[-3000:],
+            }
+    return {
+        "env": _jax_env(),
+        "parts": results,
+        "summary": [["paper", name, r["status"], ""] for name, r in results.items()],
+    }
 
 
 @part("selftest_error", 5, "always fails (checks that a failing part is recorded and the others still run)")
@@ -845,6 +1017,7 @@ def part_selftest_timeout(ctx: Context) -> dict:
 
 
 # --- running parts ---------------------------------------------------------------------------
+
 
 def _json_default(o):
     import numpy as np
@@ -881,8 +1054,13 @@ def _status_of(result: dict) -> str:
 def run_one(name: str, out: Path, quick: bool, budget_s: float) -> dict:
     """Runs part ``name`` here and writes ``out/<name>.json``; never raises."""
     base, tag = split_name(name)
-    record = {"part": name, "quick": quick, "xla_flags": os.environ.get("XLA_FLAGS", ""), "tag": tag,
-              "started_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime())}
+    record = {
+        "part": name,
+        "quick": quick,
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "tag": tag,
+        "started_utc": time.strftime("%Y-%m-%d %H:%M:%S", time.gmtime()),
+    }
     ctx = Context(quick, out, tag, budget_s)
     ctx.name = name
     ctx.log(f"part {name} ({PARTS.get(base, {}).get('description', '?')})")
@@ -909,8 +1087,16 @@ def run_one(name: str, out: Path, quick: bool, budget_s: float) -> dict:
 
 def run_subprocess(name: str, out: Path, quick: bool, timeout_s: float) -> dict:
     base, tag = split_name(name)
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--run-one", name, "--out", str(out),
-           "--part-budget-s", str(max(timeout_s - 10, 5))]
+    cmd = [
+        sys.executable,
+        str(Path(__file__).resolve()),
+        "--run-one",
+        name,
+        "--out",
+        str(out),
+        "--part-budget-s",
+        str(max(timeout_s - 10, 5)),
+    ]
     if quick:
         cmd.append("--quick")
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -929,7 +1115,11 @@ def run_subprocess(name: str, out: Path, quick: bool, timeout_s: float) -> dict:
         rc = proc.returncode
     except subprocess.TimeoutExpired as err:
         rc = "timeout"
-        tail = (err.stderr or b"")[-4000:].decode(errors="replace") if isinstance(err.stderr, bytes) else str(err.stderr or "")[-4000:]
+        tail = (
+            (err.stderr or b"")[-4000:].decode(errors="replace")
+            if isinstance(err.stderr, bytes)
+            else str(err.stderr or "")[-4000:]
+        )
     if path.exists():
         try:
             rec = json.loads(path.read_text())
@@ -941,8 +1131,14 @@ def run_subprocess(name: str, out: Path, quick: bool, timeout_s: float) -> dict:
             return rec
         except json.JSONDecodeError:
             pass
-    record = {"part": name, "status": "error", "error": f"subprocess ended (rc {rc}) without writing its JSON",
-              "stderr_tail": tail, "wall_s": time.perf_counter() - t0, "quick": quick}
+    record = {
+        "part": name,
+        "status": "error",
+        "error": f"subprocess ended (rc {rc}) without writing its JSON",
+        "stderr_tail": tail,
+        "wall_s": time.perf_counter() - t0,
+        "quick": quick,
+    }
     _write_json(path, record)
     return record
 
@@ -992,9 +1188,11 @@ def ratios(records: list[dict]) -> list[str]:
         ref = [x for x in torch_rows if x["batch"] == batch and "TF32" not in x["variant"]]
         if ref:
             best_ref = max(ref, key=lambda x: x["state_steps_per_s"])
-            lines.append(f"policy B={batch}: ours {best_ours['variant']} {best_ours['state_steps_per_s'] / 1e6:.2f} M / torch "
-                         f"{best_ref['variant']} {best_ref['state_steps_per_s'] / 1e6:.2f} M = "
-                         f"{best_ours['state_steps_per_s'] / best_ref['state_steps_per_s']:.2f}x")
+            lines.append(
+                f"policy B={batch}: ours {best_ours['variant']} {best_ours['state_steps_per_s'] / 1e6:.2f} M / torch "
+                f"{best_ref['variant']} {best_ref['state_steps_per_s'] / 1e6:.2f} M = "
+                f"{best_ours['state_steps_per_s'] / best_ref['state_steps_per_s']:.2f}x"
+            )
     eager = [x for x in by.get("udf_torch", {}).get("rows", []) if x.get("mode") == "eager" and x.get("steps_per_s")]
     if eager:
         ref = eager[0]["steps_per_s"]
@@ -1010,15 +1208,23 @@ def ratios(records: list[dict]) -> list[str]:
 def main(argv=None) -> list[dict]:
     argv = sys.argv[1:] if argv is None else argv
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, default=Path(os.environ.get("OUT", "results")) / "gpu_all",
-                        help="folder of the per-part JSON files (default $OUT/gpu_all)")
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=Path(os.environ.get("OUT", "results")) / "gpu_all",
+        help="folder of the per-part JSON files (default $OUT/gpu_all)",
+    )
     parser.add_argument("--part", nargs="+", default=None, help="parts or groups to run (default: all)")
     parser.add_argument("--quick", action="store_true", help="tiny configs (a CPU smoke test)")
     parser.add_argument("--inline", action="store_true", help="run the parts in this process (no subprocesses)")
     parser.add_argument("--budget-s", type=float, default=530.0, help="wall-clock budget of the whole run")
-    parser.add_argument("--bundle", type=Path, default=None, help="also pack the JSON files and the table into this .tar.gz")
+    parser.add_argument(
+        "--bundle", type=Path, default=None, help="also pack the JSON files and the table into this .tar.gz"
+    )
     parser.add_argument("--xla-flags", default=None, help="extra XLA_FLAGS for this process (read before jax starts)")
-    parser.add_argument("--label", default=None, help="provenance recorded in every JSON, e.g. the commit (no git on the device)")
+    parser.add_argument(
+        "--label", default=None, help="provenance recorded in every JSON, e.g. the commit (no git on the device)"
+    )
     parser.add_argument("--list", action="store_true", help="list the parts and groups and exit")
     parser.add_argument("--run-one", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--part-budget-s", type=float, default=None, help=argparse.SUPPRESS)
@@ -1046,7 +1252,11 @@ def main(argv=None) -> list[dict]:
         left = args.budget_s - (time.perf_counter() - start)
         estimate = PARTS.get(split_name(name)[0], {}).get("estimate_s", 60)
         if left < min(estimate * 0.5, 60) and not args.quick:
-            rec = {"part": name, "status": "skipped", "reason": f"run budget: {left:.0f} s left, part needs ~{estimate:.0f} s"}
+            rec = {
+                "part": name,
+                "status": "skipped",
+                "reason": f"run budget: {left:.0f} s left, part needs ~{estimate:.0f} s",
+            }
             _write_json(args.out / f"{name}.json", rec)
             records.append(rec)
             print(f"skipping {name}: {rec['reason']}", flush=True)

@@ -84,8 +84,10 @@ CONTACT = 0.01  # near-contact: the rollout came within this of a point of the f
 # Part 2 starts no chunk (2 scenes x 3 structures = 6 fits, ~1.3 min on an H100) after this many
 # seconds unless told otherwise (GPU_PAPER_BUDGET_S); a later call continues where it stopped.
 DEFAULT_PAPER_BUDGET_S = float(os.environ.get("GPU_PAPER_BUDGET_S", "120"))
-SYNTHETIC_NOTE = ("SYNTHETIC: scenes rendered from known geometry, reconstructions from exact depth with "
-                  "error models; not results of Seva, DUSt3R, VGGT or DepthAnything-V2.")
+SYNTHETIC_NOTE = (
+    "SYNTHETIC: scenes rendered from known geometry, reconstructions from exact depth with "
+    "error models; not results of Seva, DUSt3R, VGGT or DepthAnything-V2."
+)
 
 
 # ============================================================================ fitting
@@ -136,8 +138,9 @@ _COMPILED: dict = {}
 def fit_function(template):
     """``jit(vmap(train))``: (points (C, N, 3), hyper, use_abs (C,), use_far (C,)) ->
     (params (C, ...), losses (C, T, 4)). One per template (its static settings)."""
-    key = json.dumps({k: v for k, v in template.to_dict().items() if k not in ("seed", "far_fraction", "output")},
-                     sort_keys=True)
+    key = json.dumps(
+        {k: v for k, v in template.to_dict().items() if k not in ("seed", "far_fraction", "output")}, sort_keys=True
+    )
     if key in _FIT_FNS:
         return _FIT_FNS[key]
     import jax
@@ -151,13 +154,21 @@ def fit_function(template):
     from vger_jax.udf.train import TrainState, make_train_step
 
     total, boundaries = template.total_steps, template.lr_boundaries
-    sampling = dict(surface_batch=template.surface_batch, steps_per_epoch=template.steps_per_epoch,
-                    queries_per_point=template.queries_per_point)
+    sampling = dict(
+        surface_batch=template.surface_batch,
+        steps_per_epoch=template.steps_per_epoch,
+        queries_per_point=template.queries_per_point,
+    )
 
     def train(points, hyper, use_abs, use_far):
         key_init, key_surface, key_noise = stream_keys(hyper.seed)
-        module = Siren(hidden_layers=template.hidden_layers, width=template.width, omega0=hyper.omega0,
-                       output="linear", precision=template.matmul_precision)
+        module = Siren(
+            hidden_layers=template.hidden_layers,
+            width=template.width,
+            omega0=hyper.omega0,
+            output="linear",
+            precision=template.matmul_precision,
+        )
         params = module.init(key_init, jnp.zeros((1, 3), jnp.float32))["params"]
         optimizer = optax.adam(piecewise_constant(hyper.learning_rates, boundaries))
         state = TrainState(step=jnp.zeros((), jnp.int32), params=params, opt_state=optimizer.init(params))
@@ -219,8 +230,14 @@ def run_fits(jobs: list[FitJob], template) -> dict:
         # One canonical config per read-out: the UDF's config is static pytree data, so fields
         # that differ only in seed or far queries then share every compiled evaluation/rollout.
         canonical = template.replace(seed=0, far_fraction=0.0, output=job.output)
-        udfs.append(UDF(params=p, center=jnp.asarray(job.center, jnp.float32),
-                        scale=jnp.asarray(job.scale, jnp.float32), config=canonical))
+        udfs.append(
+            UDF(
+                params=p,
+                center=jnp.asarray(job.center, jnp.float32),
+                scale=jnp.asarray(job.scale, jnp.float32),
+                config=canonical,
+            )
+        )
     losses = np.asarray(losses)
     finite = [bool(np.all(np.isfinite(losses[i]))) for i in range(len(jobs))]
     return {"udfs": udfs, "losses": losses, "compile_s": compile_s, "run_s": run_s, "finite": finite}
@@ -229,9 +246,12 @@ def run_fits(jobs: list[FitJob], template) -> dict:
 def loss_summary(losses: np.ndarray, every: int = 1000) -> dict:
     """Last-step losses and a thinned curve (loss, fit, surf, eik), for the JSON."""
     bad = ~np.all(np.isfinite(losses), axis=1)
-    return {"final": {k: float(v) for k, v in zip(("loss", "fit", "surf", "eik"), losses[-1])},
-            "first_nonfinite_step": int(np.argmax(bad)) if bad.any() else None,
-            "curve_every": every, "curve": losses[::every].tolist()}
+    return {
+        "final": {k: float(v) for k, v in zip(("loss", "fit", "surf", "eik"), losses[-1])},
+        "first_nonfinite_step": int(np.argmax(bad)) if bad.any() else None,
+        "curve_every": every,
+        "curve": losses[::every].tolist(),
+    }
 
 
 # ============================================================================ field metrics
@@ -248,12 +268,12 @@ def _values_and_grads(udf, x: np.ndarray, batch: int = 8192) -> tuple[np.ndarray
         _VG[id(type(udf))] = fn
     f, g = [], []
     for i in range(0, len(x), batch):
-        chunk = x[i:i + batch]
+        chunk = x[i : i + batch]
         pad = batch - len(chunk)
         padded = np.concatenate([chunk, np.repeat(chunk[:1], pad, 0)]) if pad else chunk
         fi, gi = fn(udf, jnp.asarray(padded, jnp.float32))
-        f.append(np.asarray(fi)[:len(chunk)])
-        g.append(np.linalg.norm(np.asarray(gi, np.float64), axis=-1)[:len(chunk)])
+        f.append(np.asarray(fi)[: len(chunk)])
+        g.append(np.linalg.norm(np.asarray(gi, np.float64), axis=-1)[: len(chunk)])
     return np.concatenate(f).astype(np.float64), np.concatenate(g)
 
 
@@ -306,8 +326,12 @@ def held_out(points_n: np.ndarray, n: int, seed: int = 12345) -> dict:
     from scipy.spatial import cKDTree
 
     tree = cKDTree(np.asarray(points_n, np.float64))
-    return {"near": q_near, "d_near": tree.query(q_near.astype(np.float64), k=1, workers=-1)[0],
-            "box": q_box, "d_box": tree.query(q_box.astype(np.float64), k=1, workers=-1)[0]}
+    return {
+        "near": q_near,
+        "d_near": tree.query(q_near.astype(np.float64), k=1, workers=-1)[0],
+        "box": q_box,
+        "d_box": tree.query(q_box.astype(np.float64), k=1, workers=-1)[0],
+    }
 
 
 # ============================================================================ rollouts
@@ -326,8 +350,11 @@ def rollout_pairs(field, starts: np.ndarray, goals: np.ndarray, steps: int, dt: 
 
     key = (steps, dt, tol)
     if key not in _ROLL:
+
         def run(fld, s, g):
-            one = lambda si, gi: rollout(make_policy(fld, gi), si[None], steps=steps, dt=dt, goal_tolerance=tol).trajectories[0]
+            one = lambda si, gi: rollout(
+                make_policy(fld, gi), si[None], steps=steps, dt=dt, goal_tolerance=tol
+            ).trajectories[0]
             return jax.vmap(one)(s, g)
 
         _ROLL[key] = jax.jit(run)
@@ -368,8 +395,14 @@ def _provenance() -> dict:
     from _common import git_commit
 
     d = jax.devices()[0]
-    return {"device": str(d), "device_kind": getattr(d, "device_kind", ""), "backend": jax.default_backend(),
-            "jax": jax.__version__, "commit": git_commit(), "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())}
+    return {
+        "device": str(d),
+        "device_kind": getattr(d, "device_kind", ""),
+        "backend": jax.default_backend(),
+        "jax": jax.__version__,
+        "commit": git_commit(),
+        "date": time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime()),
+    }
 
 
 def ablation_tasks(points_n: np.ndarray, n_pairs: int, seed: int = 7) -> tuple[np.ndarray, np.ndarray]:
@@ -388,8 +421,9 @@ def ablation_tasks(points_n: np.ndarray, n_pairs: int, seed: int = 7) -> tuple[n
     return np.asarray(starts, np.float32), np.asarray(goals, np.float32)
 
 
-def part_udf_ablation(out_dir, quick: bool = False, *, seeds=SEEDS, precisions=PRECISIONS,
-                      budget_s: float | None = None) -> dict:
+def part_udf_ablation(
+    out_dir, quick: bool = False, *, seeds=SEEDS, precisions=PRECISIONS, budget_s: float | None = None
+) -> dict:
     """Part 1 (see the module docstring). Writes ``out_dir/udf_ablation/<precision>.json`` per
     precision group (12 fits: read-out x far x seeds) and ``ablation_summary.json``; returns the
     summary's short form."""
@@ -424,9 +458,13 @@ def part_udf_ablation(out_dir, quick: bool = False, *, seeds=SEEDS, precisions=P
         dfd = normalized_dfd(tr, exact_tr, starts, goals)
         clearance = tree.query(tr.reshape(-1, 3).astype(np.float64), k=1, workers=-1)[0].reshape(tr.shape[:2]).min(1)
         reached = np.linalg.norm(tr[:, -1] - goals, axis=1) <= traj.goal_tolerance * 1.0001
-        return {"normalized_dfd_mean": float(np.mean(dfd)), "normalized_dfd": dfd.tolist(),
-                "reached_rate": float(np.mean(reached)), "contact_rate": float(np.mean(clearance < CONTACT)),
-                "min_clearance": float(clearance.min())}
+        return {
+            "normalized_dfd_mean": float(np.mean(dfd)),
+            "normalized_dfd": dfd.tolist(),
+            "reached_rate": float(np.mean(reached)),
+            "contact_rate": float(np.mean(clearance < CONTACT)),
+            "min_clearance": float(clearance.min()),
+        }
 
     exact_metrics = policy_metrics(exact_tr)
     groups = {}
@@ -439,29 +477,69 @@ def part_udf_ablation(out_dir, quick: bool = False, *, seeds=SEEDS, precisions=P
             groups[precision] = {"status": "not run", "reason": f"time budget {budget_s:.0f} s spent"}
             continue
         template = template0.replace(matmul_precision=precision)
-        jobs = [FitJob(f"{r}/{precision}/far{f:g}/seed{s}", prepared[s][0], prepared[s][1].center, prepared[s][1].scale,
-                       s, r, f) for r in READOUTS for f in FARS for s in seeds]
-        payload = {"experiment": "udf_ablation", "synthetic_cloud": True, "precision": precision, "recipe": template.to_dict(),
-                   "steps": template.total_steps, "cloud": "vger_jax/data/default_cloud.ply (synthetic tabletop, 10 000 points)",
-                   "held_out_queries": n_held, "policy_pairs": n_pairs, "trajectory_settings": traj.to_dict(),
-                   "exact_policy": exact_metrics, "provenance": _provenance(), "runs": {}}
+        jobs = [
+            FitJob(
+                f"{r}/{precision}/far{f:g}/seed{s}",
+                prepared[s][0],
+                prepared[s][1].center,
+                prepared[s][1].scale,
+                s,
+                r,
+                f,
+            )
+            for r in READOUTS
+            for f in FARS
+            for s in seeds
+        ]
+        payload = {
+            "experiment": "udf_ablation",
+            "synthetic_cloud": True,
+            "precision": precision,
+            "recipe": template.to_dict(),
+            "steps": template.total_steps,
+            "cloud": "vger_jax/data/default_cloud.ply (synthetic tabletop, 10 000 points)",
+            "held_out_queries": n_held,
+            "policy_pairs": n_pairs,
+            "trajectory_settings": traj.to_dict(),
+            "exact_policy": exact_metrics,
+            "provenance": _provenance(),
+            "runs": {},
+        }
         try:
             fits = run_fits(jobs, template)
-            payload.update(status="ok", compile_s=fits["compile_s"], run_s=fits["run_s"], fits_vmapped=len(jobs),
-                           steps_per_s_per_fit=template.total_steps / fits["run_s"] * len(jobs))
+            payload.update(
+                status="ok",
+                compile_s=fits["compile_s"],
+                run_s=fits["run_s"],
+                fits_vmapped=len(jobs),
+                steps_per_s_per_fit=template.total_steps / fits["run_s"] * len(jobs),
+            )
             for job, udf, losses, finite in zip(jobs, fits["udfs"], fits["losses"], fits["finite"]):
-                row = {"readout": job.output, "precision": precision, "far_fraction": job.far_fraction, "seed": job.seed,
-                       "finite": finite, "losses": loss_summary(losses)}
+                row = {
+                    "readout": job.output,
+                    "precision": precision,
+                    "far_fraction": job.far_fraction,
+                    "seed": job.seed,
+                    "finite": finite,
+                    "losses": loss_summary(losses),
+                }
                 try:
                     if not finite:
                         raise FloatingPointError("non-finite loss (diverged)")
                     import jax.numpy as jnp
 
                     from vger_jax.udf import UDF
-                    unit = UDF(params=udf.params, center=jnp.zeros(3, jnp.float32), scale=jnp.ones((), jnp.float32),
-                               config=udf.config)  # the cloud's normalised frame itself
+
+                    unit = UDF(
+                        params=udf.params,
+                        center=jnp.zeros(3, jnp.float32),
+                        scale=jnp.ones((), jnp.float32),
+                        config=udf.config,
+                    )  # the cloud's normalised frame itself
                     row.update(field_metrics(unit, job.points, held))
-                    row["policy"] = policy_metrics(rollout_pairs(unit, starts, goals, traj.steps, traj.dt, traj.goal_tolerance))
+                    row["policy"] = policy_metrics(
+                        rollout_pairs(unit, starts, goals, traj.steps, traj.dt, traj.goal_tolerance)
+                    )
                     row["status"] = "ok"
                 except Exception as err:  # one bad field must not lose the others
                     row.update(status="failed", error=f"{type(err).__name__}: {err}")
@@ -475,14 +553,24 @@ def part_udf_ablation(out_dir, quick: bool = False, *, seeds=SEEDS, precisions=P
     summary["wall_s"] = time.perf_counter() - t_start
     _write(out / "ablation_summary.json", summary)
     _write_text(out / "ablation_summary.md", ablation_markdown(summary))
-    return {"part": "udf_ablation", "status": summary["status"], "winners": summary.get("winners"),
-            "best_mae_training_distribution": summary.get("best_mae_training_distribution"),
-            "json": str(out / "ablation_summary.json"), "wall_s": summary["wall_s"]}
+    return {
+        "part": "udf_ablation",
+        "status": summary["status"],
+        "winners": summary.get("winners"),
+        "best_mae_training_distribution": summary.get("best_mae_training_distribution"),
+        "json": str(out / "ablation_summary.json"),
+        "wall_s": summary["wall_s"],
+    }
 
 
 ABLATION_CRITERIA = {  # metric -> direction; "winner" = best mean over seeds
-    "mae_training_distribution": "min", "mae_uniform_box": "min", "eikonal_abs_near": "min", "eikonal_abs_box": "min",
-    "false_obstacle_rate": "min", "missed_obstacle_rate": "min", "policy.normalized_dfd_mean": "min",
+    "mae_training_distribution": "min",
+    "mae_uniform_box": "min",
+    "eikonal_abs_near": "min",
+    "eikonal_abs_box": "min",
+    "false_obstacle_rate": "min",
+    "missed_obstacle_rate": "min",
+    "policy.normalized_dfd_mean": "min",
     "policy.reached_rate": "max",
 }
 TARGETS = {"mae_training_distribution": 0.005, "mae_uniform_box": 0.01}  # the issue's goals
@@ -507,7 +595,11 @@ def summarize_ablation(groups: dict) -> dict:
     table = {}
     for key, rows in sorted(cells.items()):
         ok = [r for r in rows if r.get("status") == "ok"]
-        entry = {"seeds_ok": len(ok), "seeds": len(rows), "failures": [r.get("error") for r in rows if r.get("status") != "ok"]}
+        entry = {
+            "seeds_ok": len(ok),
+            "seeds": len(rows),
+            "failures": [r.get("error") for r in rows if r.get("status") != "ok"],
+        }
         for crit in ABLATION_CRITERIA:
             entry[crit] = bootstrap_mean_ci([[v] for v in (_get(r, crit) for r in ok) if v is not None])
         bands = {}
@@ -523,16 +615,35 @@ def summarize_ablation(groups: dict) -> dict:
         if scored:
             winners[crit] = (min if direction == "min" else max)(scored)[1]
     statuses = {p: g.get("status", "?") for p, g in groups.items()}
-    best = min((v["mae_training_distribution"]["mean"], k) for k, v in table.items()
-               if v["mae_training_distribution"]["mean"] is not None) if table else None
-    return {"experiment": "udf_ablation_summary", "status": "ok" if all(s == "ok" for s in statuses.values()) else str(statuses),
-            "groups": statuses, "settings": table, "winners": winners, "targets": TARGETS,
-            "meeting_targets": [k for k, v in table.items() if v["meets_targets"]],
-            "best_mae_training_distribution": {"setting": best[1], "mae": best[0]} if best else None,
-            "timings": {p: {"compile_s": g.get("compile_s"), "run_s": g.get("run_s"),
-                            "steps_per_s_per_fit": g.get("steps_per_s_per_fit")} for p, g in groups.items()},
-            "provenance": next((g.get("provenance") for g in groups.values() if g.get("provenance")), None),
-            "exact_policy": next((g.get("exact_policy") for g in groups.values() if g.get("exact_policy")), None)}
+    best = (
+        min(
+            (v["mae_training_distribution"]["mean"], k)
+            for k, v in table.items()
+            if v["mae_training_distribution"]["mean"] is not None
+        )
+        if table
+        else None
+    )
+    return {
+        "experiment": "udf_ablation_summary",
+        "status": "ok" if all(s == "ok" for s in statuses.values()) else str(statuses),
+        "groups": statuses,
+        "settings": table,
+        "winners": winners,
+        "targets": TARGETS,
+        "meeting_targets": [k for k, v in table.items() if v["meets_targets"]],
+        "best_mae_training_distribution": {"setting": best[1], "mae": best[0]} if best else None,
+        "timings": {
+            p: {
+                "compile_s": g.get("compile_s"),
+                "run_s": g.get("run_s"),
+                "steps_per_s_per_fit": g.get("steps_per_s_per_fit"),
+            }
+            for p, g in groups.items()
+        },
+        "provenance": next((g.get("provenance") for g in groups.values() if g.get("provenance")), None),
+        "exact_policy": next((g.get("exact_policy") for g in groups.values() if g.get("exact_policy")), None),
+    }
 
 
 def _mean(values):
@@ -543,12 +654,19 @@ def _mean(values):
 def ablation_markdown(summary: dict) -> str:
     crits = list(ABLATION_CRITERIA)
     head = "| read-out / precision / far | " + " | ".join(crits) + " | meets targets |"
-    lines = ["# UDF ablation at the paper recipe (mean over seeds [bootstrap 95 % interval])\n",
-             f"Provenance: {summary.get('provenance')}. Targets: {summary['targets']}.\n", head,
-             "|" + "---|" * (len(crits) + 2)]
+    lines = [
+        "# UDF ablation at the paper recipe (mean over seeds [bootstrap 95 % interval])\n",
+        f"Provenance: {summary.get('provenance')}. Targets: {summary['targets']}.\n",
+        head,
+        "|" + "---|" * (len(crits) + 2),
+    ]
     for key, e in summary["settings"].items():
         cells = [fmt_ci(e[c], 4) + (" **best**" if summary["winners"].get(c) == key else "") for c in crits]
-        lines.append(f"| {key} ({e['seeds_ok']}/{e['seeds']}) | " + " | ".join(cells) + f" | {'yes' if e['meets_targets'] else 'no'} |")
+        lines.append(
+            f"| {key} ({e['seeds_ok']}/{e['seeds']}) | "
+            + " | ".join(cells)
+            + f" | {'yes' if e['meets_targets'] else 'no'} |"
+        )
     lines.append("\nWinners: " + ", ".join(f"{c}: {k}" for c, k in summary["winners"].items()))
     lines.append("\nMAE per band of true distance (training distribution; uniform box), mean over seeds:\n")
     for key, e in summary["settings"].items():
@@ -569,9 +687,20 @@ def _case(scene_name: str, arrays: dict, seed: int):
     return SimpleNamespace(scene=get_scene(scene_name), similarity=sim)
 
 
-def part_paper_experiments(out_dir, quick: bool = False, *, clouds_dir: str | Path | None = None, scenes=None,
-                           structures=None, seeds=None, budget_s: float | None = DEFAULT_PAPER_BUDGET_S, chunk_scenes: int = 2,
-                           precision: str = "highest", far_fraction: float = FAR_FRACTION, output: str = "abs") -> dict:
+def part_paper_experiments(
+    out_dir,
+    quick: bool = False,
+    *,
+    clouds_dir: str | Path | None = None,
+    scenes=None,
+    structures=None,
+    seeds=None,
+    budget_s: float | None = DEFAULT_PAPER_BUDGET_S,
+    chunk_scenes: int = 2,
+    precision: str = "highest",
+    far_fraction: float = FAR_FRACTION,
+    output: str = "abs",
+) -> dict:
     """Part 2 (see the module docstring). ``clouds_dir``: NPZ of ``make_paper_clouds.py``
     (default ``experiments/data/paper_clouds``; in ``quick`` mode the tiny clouds are made
     here if open3d is importable, else the committed ones are subsampled). Writes
@@ -586,7 +715,10 @@ def part_paper_experiments(out_dir, quick: bool = False, *, clouds_dir: str | Pa
     traj = bench.TrajectorySettings.quick() if quick else bench.TrajectorySettings()
     data = _load_clouds(clouds_dir, scenes, quick, template.n_points)
     if not data:
-        summary = {"status": "failed", "error": f"no paper-cloud NPZ in {clouds_dir} (run experiments/make_paper_clouds.py)"}
+        summary = {
+            "status": "failed",
+            "error": f"no paper-cloud NPZ in {clouds_dir} (run experiments/make_paper_clouds.py)",
+        }
         _write(out / "trajectories_paper.json", summary)
         return {"part": "paper_experiments", **summary}
     any_meta = next(iter(data.values()))[1]
@@ -598,7 +730,7 @@ def part_paper_experiments(out_dir, quick: bool = False, *, clouds_dir: str | Pa
         seeds = seeds[:2]
     # seed-major: every scene once before any scene twice
     units = [(s, name) for s in seeds for name in data]
-    chunks = [units[i:i + chunk_scenes] for i in range(0, len(units), chunk_scenes)]
+    chunks = [units[i : i + chunk_scenes] for i in range(0, len(units), chunk_scenes)]
     done, skipped, failed = [], [], []
     last_chunk_s = None
     for chunk in chunks:
@@ -618,9 +750,20 @@ def part_paper_experiments(out_dir, quick: bool = False, *, clouds_dir: str | Pa
                 for m in structures:
                     key = f"s{s}/{m}"
                     if f"{key}/points" not in arrays:
-                        raise KeyError(f"{clouds_dir / (n + '.npz')}: no {key} (structures there: {data[n][1]['structures']})")
-                    jobs.append(FitJob(f"{n}/{m}/seed{s}", _subsample(arrays[f"{key}/points"], template.n_points, s),
-                                       arrays[f"{key}/center"], float(arrays[f"{key}/scale"]), s, output, far_fraction))
+                        raise KeyError(
+                            f"{clouds_dir / (n + '.npz')}: no {key} (structures there: {data[n][1]['structures']})"
+                        )
+                    jobs.append(
+                        FitJob(
+                            f"{n}/{m}/seed{s}",
+                            _subsample(arrays[f"{key}/points"], template.n_points, s),
+                            arrays[f"{key}/center"],
+                            float(arrays[f"{key}/scale"]),
+                            s,
+                            output,
+                            far_fraction,
+                        )
+                    )
                     where.append((s, n, m))
             by_size: dict = {}
             for i, j in enumerate(jobs):
@@ -630,9 +773,14 @@ def part_paper_experiments(out_dir, quick: bool = False, *, clouds_dir: str | Pa
                 fits = run_fits([jobs[i] for i in idx], template)
                 for k, i in enumerate(idx):
                     udfs[i] = fits["udfs"][k]
-                    fit_info[i] = {"finite": fits["finite"][k], "losses": loss_summary(fits["losses"][k]),
-                                   "compile_s": fits["compile_s"], "run_s": fits["run_s"], "fits_vmapped": len(idx),
-                                   "n_points": len(jobs[i].points)}
+                    fit_info[i] = {
+                        "finite": fits["finite"][k],
+                        "losses": loss_summary(fits["losses"][k]),
+                        "compile_s": fits["compile_s"],
+                        "run_s": fits["run_s"],
+                        "fits_vmapped": len(idx),
+                        "n_points": len(jobs[i].points),
+                    }
             for s, n in todo:
                 rows = {m: (udfs[i], fit_info[i], jobs[i]) for i, (si, ni, m) in enumerate(where) if (si, ni) == (s, n)}
                 payload = _scene_rollouts(n, s, data[n][0], rows, traj, template)
@@ -642,18 +790,29 @@ def part_paper_experiments(out_dir, quick: bool = False, *, clouds_dir: str | Pa
         except Exception as err:
             for s, n in todo:
                 failed.append({"scene": n, "seed": s, "error": f"{type(err).__name__}: {err}"})
-            _write(out / f"failed_chunk_{todo[0][1]}_s{todo[0][0]}.json",
-                   {"units": todo, "error": f"{type(err).__name__}: {err}", "traceback": traceback.format_exc()})
+            _write(
+                out / f"failed_chunk_{todo[0][1]}_s{todo[0][0]}.json",
+                {"units": todo, "error": f"{type(err).__name__}: {err}", "traceback": traceback.format_exc()},
+            )
         last_chunk_s = time.perf_counter() - t_chunk
     summary = summarize_paper(out, structures)
-    summary.update(not_run=[{"scene": n, "seed": s, "reason": f"time budget {budget_s} s"} for s, n in skipped],
-                   failed=failed, wall_s=time.perf_counter() - t_start, recipe=template.replace(far_fraction=far_fraction,
-                                                                                                output=output).to_dict())
+    summary.update(
+        not_run=[{"scene": n, "seed": s, "reason": f"time budget {budget_s} s"} for s, n in skipped],
+        failed=failed,
+        wall_s=time.perf_counter() - t_start,
+        recipe=template.replace(far_fraction=far_fraction, output=output).to_dict(),
+    )
     _write(out / "trajectories_paper.json", summary)
     _write_text(out / "trajectories_paper.md", paper_markdown(summary))
-    return {"part": "paper_experiments", "status": "ok" if not failed and not skipped else "partial",
-            "units_done": len(done), "units_not_run": len(skipped), "units_failed": len(failed),
-            "json": str(out / "trajectories_paper.json"), "wall_s": summary["wall_s"]}
+    return {
+        "part": "paper_experiments",
+        "status": "ok" if not failed and not skipped else "partial",
+        "units_done": len(done),
+        "units_not_run": len(skipped),
+        "units_failed": len(failed),
+        "json": str(out / "trajectories_paper.json"),
+        "wall_s": summary["wall_s"],
+    }
 
 
 def _subsample(points: np.ndarray, n: int, seed: int) -> np.ndarray:
@@ -704,15 +863,30 @@ def _scene_rollouts(name: str, seed: int, arrays: dict, rows: dict, traj, templa
         trajectories[f"{m}/cloud"] = roll(point_cloud_distance(cloud_n))
         fields[m] = entry
     gt = trajectories.get("ground_truth/udf")
-    result = {"experiment": "paper_trajectories", "synthetic": True, "note": SYNTHETIC_NOTE, "scene": name, "seed": seed,
-              "tasks": list(case.scene.task_names), "task_of_start": task.tolist(), "n_starts": int(len(starts)),
-              "trajectory_settings": settings.to_dict(), "recipe": template.to_dict(), "provenance": _provenance(),
-              "fields": {}, "structures": fields}
+    result = {
+        "experiment": "paper_trajectories",
+        "synthetic": True,
+        "note": SYNTHETIC_NOTE,
+        "scene": name,
+        "seed": seed,
+        "tasks": list(case.scene.task_names),
+        "task_of_start": task.tolist(),
+        "n_starts": int(len(starts)),
+        "trajectory_settings": settings.to_dict(),
+        "recipe": template.to_dict(),
+        "provenance": _provenance(),
+        "fields": {},
+        "structures": fields,
+    }
     for label, tr in trajectories.items():
         met = bench.trajectory_metrics(case, tr, exact_tr, starts, goals, settings)
-        row = {"dfd_vs_exact": met["normalized_dfd"].tolist(), "success": met["success"].tolist(),
-               "collided": met["collided"].tolist(), "reached": met["reached"].tolist(),
-               "min_clearance": float(met["clearance"].min())}
+        row = {
+            "dfd_vs_exact": met["normalized_dfd"].tolist(),
+            "success": met["success"].tolist(),
+            "collided": met["collided"].tolist(),
+            "reached": met["reached"].tolist(),
+            "min_clearance": float(met["clearance"].min()),
+        }
         if gt is not None:
             row["dfd_vs_ground_truth_udf"] = normalized_dfd(tr, gt, starts, goals).tolist()
         result["fields"][label] = row
@@ -741,33 +915,56 @@ def summarize_paper(out: Path, structures) -> dict:
                 "success_rate": bootstrap_mean_ci([[float(v) for v in r["success"]] for r in rows]),
                 "collision_rate": bootstrap_mean_ci([[float(v) for v in r["collided"]] for r in rows]),
             }
-    return {"experiment": "paper_trajectories_summary", "synthetic": True, "note": SYNTHETIC_NOTE,
-            "structures": list(structures), "provenance": provenance, "table": table,
-            "paper_dfd": PAPER_DFD, "paper_row_of": PAPER_DFD_ROW_OF,
-            "interval": "percentile bootstrap, 2000 resamples: seeds with replacement, then starts within each seed"}
+    return {
+        "experiment": "paper_trajectories_summary",
+        "synthetic": True,
+        "note": SYNTHETIC_NOTE,
+        "structures": list(structures),
+        "provenance": provenance,
+        "table": table,
+        "paper_dfd": PAPER_DFD,
+        "paper_row_of": PAPER_DFD_ROW_OF,
+        "interval": "percentile bootstrap, 2000 resamples: seeds with replacement, then starts within each seed",
+    }
 
 
 def paper_markdown(summary: dict) -> str:
     table = summary.get("table") or {}
-    scenes = [s for s in ("bench", "garden", "office", "table", "cabinet", "stone") if s in table] + \
-             [s for s in table if s not in ("bench", "garden", "office", "table", "cabinet", "stone")]
-    lines = ["# Trajectories at the paper's UDF recipe\n", summary.get("note", ""), "",
-             f"Recipe: {summary.get('recipe')}. Provenance: {summary.get('provenance')}. "
-             f"Interval: {summary.get('interval')}.\n"]
+    scenes = [s for s in ("bench", "garden", "office", "table", "cabinet", "stone") if s in table] + [
+        s for s in table if s not in ("bench", "garden", "office", "table", "cabinet", "stone")
+    ]
+    lines = [
+        "# Trajectories at the paper's UDF recipe\n",
+        summary.get("note", ""),
+        "",
+        f"Recipe: {summary.get('recipe')}. Provenance: {summary.get('provenance')}. "
+        f"Interval: {summary.get('interval')}.\n",
+    ]
     labels = sorted({lab for s in scenes for lab in table[s]})
-    for metric, title in (("dfd_vs_ground_truth_udf", "DFD / |start - goal| against the ground-truth structure's UDF rollouts (the paper's protocol)"),
-                          ("dfd_vs_exact", "DFD / |start - goal| against the exact-geometry rollouts"),
-                          ("success_rate", "success rate"), ("collision_rate", "collision rate")):
+    for metric, title in (
+        (
+            "dfd_vs_ground_truth_udf",
+            "DFD / |start - goal| against the ground-truth structure's UDF rollouts (the paper's protocol)",
+        ),
+        ("dfd_vs_exact", "DFD / |start - goal| against the exact-geometry rollouts"),
+        ("success_rate", "success rate"),
+        ("collision_rate", "collision rate"),
+    ):
         lines += [f"## {title}\n", "| structure — field | " + " | ".join(scenes) + " |", "|---|" + "---|" * len(scenes)]
         for lab in labels:
             lines.append(f"| {lab} | " + " | ".join(fmt_ci(table[s].get(lab, {}).get(metric)) for s in scenes) + " |")
         if metric == "dfd_vs_ground_truth_udf":
             for ours, paper_row in PAPER_DFD_ROW_OF.items():
-                lines.append(f"| paper: {paper_row} (real scenes; beside {ours}/udf) | "
-                             + " | ".join(paper_cell(PAPER_DFD, paper_row, s) for s in scenes) + " |")
+                lines.append(
+                    f"| paper: {paper_row} (real scenes; beside {ours}/udf) | "
+                    + " | ".join(paper_cell(PAPER_DFD, paper_row, s) for s in scenes)
+                    + " |"
+                )
         lines.append("")
     if summary.get("not_run"):
-        lines.append("Not run: " + ", ".join(f"{u['scene']} seed {u['seed']} ({u['reason']})" for u in summary["not_run"]))
+        lines.append(
+            "Not run: " + ", ".join(f"{u['scene']} seed {u['seed']} ({u['reason']})" for u in summary["not_run"])
+        )
     if summary.get("failed"):
         lines.append("Failed: " + ", ".join(f"{u['scene']} seed {u['seed']}: {u['error']}" for u in summary["failed"]))
     return "\n".join(lines) + "\n"
@@ -781,26 +978,42 @@ def main(argv=None) -> dict:
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--quick", action="store_true", help="tiny fits and rollouts (CPU smoke test)")
     parser.add_argument("--parts", nargs="+", default=["ablation", "paper"], choices=["ablation", "paper"])
-    parser.add_argument("--budget-s", type=float, default=None,
-                        help="per part: start no group/chunk after this (default: none for the ablation, "
-                             f"{DEFAULT_PAPER_BUDGET_S:.0f} s or $GPU_PAPER_BUDGET_S for the experiments)")
+    parser.add_argument(
+        "--budget-s",
+        type=float,
+        default=None,
+        help="per part: start no group/chunk after this (default: none for the ablation, "
+        f"{DEFAULT_PAPER_BUDGET_S:.0f} s or $GPU_PAPER_BUDGET_S for the experiments)",
+    )
     parser.add_argument("--clouds", type=Path, default=None, help="folder of make_paper_clouds.py NPZ")
     parser.add_argument("--scenes", nargs="+", default=None)
     parser.add_argument("--seeds", type=int, nargs="+", default=None)
-    parser.add_argument("--precision", default="highest", choices=["highest", "default"], help="part 2's matmul precision")
-    parser.add_argument("--far-fraction", type=float, default=FAR_FRACTION, choices=list(FARS), help="part 2's far queries")
+    parser.add_argument(
+        "--precision", default="highest", choices=["highest", "default"], help="part 2's matmul precision"
+    )
+    parser.add_argument(
+        "--far-fraction", type=float, default=FAR_FRACTION, choices=list(FARS), help="part 2's far queries"
+    )
     parser.add_argument("--output", default="abs", choices=list(READOUTS), help="part 2's read-out")
     args = parser.parse_args(argv)
     results = {}
     if "ablation" in args.parts:
-        results["ablation"] = part_udf_ablation(args.out, args.quick, budget_s=args.budget_s,
-                                                **({"seeds": tuple(args.seeds)} if args.seeds else {}))
+        results["ablation"] = part_udf_ablation(
+            args.out, args.quick, budget_s=args.budget_s, **({"seeds": tuple(args.seeds)} if args.seeds else {})
+        )
         print(json.dumps(results["ablation"], indent=1), flush=True)
     if "paper" in args.parts:
-        results["paper"] = part_paper_experiments(args.out, args.quick, clouds_dir=args.clouds, scenes=args.scenes,
-                                                  seeds=args.seeds, precision=args.precision,
-                                                  budget_s=DEFAULT_PAPER_BUDGET_S if args.budget_s is None else args.budget_s,
-                                                  far_fraction=args.far_fraction, output=args.output)
+        results["paper"] = part_paper_experiments(
+            args.out,
+            args.quick,
+            clouds_dir=args.clouds,
+            scenes=args.scenes,
+            seeds=args.seeds,
+            precision=args.precision,
+            budget_s=DEFAULT_PAPER_BUDGET_S if args.budget_s is None else args.budget_s,
+            far_fraction=args.far_fraction,
+            output=args.output,
+        )
         print(json.dumps(results["paper"], indent=1), flush=True)
     return results
 

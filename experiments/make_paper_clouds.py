@@ -93,8 +93,9 @@ def make_scene(name: str, seeds, structures, n_points: int, quick: bool) -> tupl
         meta.setdefault("settings", settings.to_dict())
         for structure in structures:
             world = reconstruct_structure(case, structure, settings)
-            prepared, sim, report = prepare_cloud(PointCloud(points=world, source=f"{name}: {structure}"),
-                                                  n_points=n_points, seed=seed)
+            prepared, sim, report = prepare_cloud(
+                PointCloud(points=world, source=f"{name}: {structure}"), n_points=n_points, seed=seed
+            )
             arrays[f"s{seed}/{structure}/points"] = np.asarray(prepared.points, np.float32)
             arrays[f"s{seed}/{structure}/center"] = np.asarray(sim.center, np.float64)
             arrays[f"s{seed}/{structure}/scale"] = np.asarray(sim.scale, np.float64)
@@ -140,9 +141,16 @@ def main(argv=None) -> dict:
     structures = list(DEFAULT_STRUCTURES) + (list(STAND_INS) if args.baselines else [])
     n_points = args.n_points or (500 if args.quick else 10_000)
     args.out.mkdir(parents=True, exist_ok=True)
-    manifest = {"format": FORMAT, "synthetic": True, "note": SYNTHETIC_BANNER, "commit": git_commit(),
-                "mode": "quick" if args.quick else "full", "structures": {s: PAPER_STRUCTURES[s] for s in structures},
-                "stand_ins": {s: STAND_INS[s] for s in structures if s in STAND_INS}, "scenes": {}}
+    manifest = {
+        "format": FORMAT,
+        "synthetic": True,
+        "note": SYNTHETIC_BANNER,
+        "commit": git_commit(),
+        "mode": "quick" if args.quick else "full",
+        "structures": {s: PAPER_STRUCTURES[s] for s in structures},
+        "stand_ins": {s: STAND_INS[s] for s in structures if s in STAND_INS},
+        "scenes": {},
+    }
     for name in args.scenes:
         t = Stopwatch()
         arrays, meta = make_scene(name, args.seeds, structures, n_points, args.quick)

@@ -42,8 +42,11 @@ import numpy as np  # noqa: E402
 
 from _common import environment, git_commit  # noqa: E402
 
-FIELDS = {"exact": "exact geometry", "fusion": "SIREN UDF of the fused multi-view cloud",
-          "single": "SIREN UDF of the single-view (smeared depth) cloud"}
+FIELDS = {
+    "exact": "exact geometry",
+    "fusion": "SIREN UDF of the fused multi-view cloud",
+    "single": "SIREN UDF of the single-view (smeared depth) cloud",
+}
 POLICIES = ("paper", "guided")
 RECON = {"fusion": "fusion", "single": "single_smeared"}
 
@@ -59,8 +62,9 @@ def _fit(case, kind, points, udf_config, cache: Path):
         return UDF.load(folder), {**report, "cached": True}
     t0 = time.perf_counter()
     kwargs = {"progress": False} if "progress" in inspect.signature(fit_udf).parameters else {}
-    result = fit_udf(PointCloud(points=np.asarray(points, np.float32), source=f"{case.scene.name}: {kind}"), udf_config,
-                     **kwargs)
+    result = fit_udf(
+        PointCloud(points=np.asarray(points, np.float32), source=f"{case.scene.name}: {kind}"), udf_config, **kwargs
+    )
     report = {"fit_s": time.perf_counter() - t0, "n_points": int(result.report.get("n_points", 0))}
     result.udf.save(folder)
     (folder / "fit_report.json").write_text(json.dumps(report))
@@ -114,8 +118,12 @@ def main(argv=None) -> dict:
     parser.add_argument("--goal-tolerance", type=float, default=0.02, help="normalised units")
     parser.add_argument("--min-goal-clearance", type=float, default=0.03, help="normalised units, true geometry")
     parser.add_argument("--resolution", type=int, default=64, help="guidance grid samples per axis")
-    parser.add_argument("--inflation", type=float, default=0.0,
-                        help="added to guidance's r for UDF fields (normalised units; the field's over-read)")
+    parser.add_argument(
+        "--inflation",
+        type=float,
+        default=0.0,
+        help="added to guidance's r for UDF fields (normalised units; the field's over-read)",
+    )
     parser.add_argument("--quick", action="store_true", help="tiny renders, a tiny UDF, few starts (tests)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--print-table", action="store_true", help="print the markdown table of --out and stop")
@@ -130,12 +138,17 @@ def main(argv=None) -> dict:
     config = PolicyConfig()
     r = guidance_clearance(config.k, config.beta, config.eps, GuidanceConfig())
     payload = json.loads(args.out.read_text()) if args.out.is_file() else {}
-    payload.update({
-        "what": "reach table, paper vs geodesic-guided policy; SYNTHETIC scenes", "commit": git_commit(),
-        "environment": environment(), "policy_config": config.__dict__, "guidance_r": r,
-        "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
-        "udf_config": udf_config.to_dict(),
-    })
+    payload.update(
+        {
+            "what": "reach table, paper vs geodesic-guided policy; SYNTHETIC scenes",
+            "commit": git_commit(),
+            "environment": environment(),
+            "policy_config": config.__dict__,
+            "guidance_r": r,
+            "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+            "udf_config": udf_config.to_dict(),
+        }
+    )
     rows = payload.setdefault("rows", {})
     for scene_name in args.scenes:
         case = None
@@ -164,13 +177,22 @@ def main(argv=None) -> dict:
                     except GoalUnreachableError as err:
                         print(f"{scene_name}: goal {g.tolist()} skipped: {err}", flush=True)
                 rng = np.random.default_rng(args.seed)
-                starts = [_starts(case, geodesic_guidance(exact_grid, g, r=r), args.starts, r, rng, lower, upper)
-                          for g in goals]
+                starts = [
+                    _starts(case, geodesic_guidance(exact_grid, g, r=r), args.starts, r, rng, lower, upper)
+                    for g in goals
+                ]
                 geodesic = [np.asarray(ref.geodesic_distance(jnp.asarray(s))) for ref, s in zip(refs, starts)]
-                print(f"{scene_name}: {len(goals)} goals, {[len(s) for s in starts]} starts, "
-                      f"reference maps {time.perf_counter() - t0:.1f} s", flush=True)
-            entry = {"field": FIELDS[field_kind], "goals": [g.tolist() for g in goals],
-                     "n_starts": [len(s) for s in starts], "policies": {}}
+                print(
+                    f"{scene_name}: {len(goals)} goals, {[len(s) for s in starts]} starts, "
+                    f"reference maps {time.perf_counter() - t0:.1f} s",
+                    flush=True,
+                )
+            entry = {
+                "field": FIELDS[field_kind],
+                "goals": [g.tolist() for g in goals],
+                "n_starts": [len(s) for s in starts],
+                "policies": {},
+            }
             cloud_tree = None
             if field_kind == "exact":
                 field = exact_field
@@ -180,13 +202,22 @@ def main(argv=None) -> dict:
                 field = field_in_normalized_frame(udf, sim)
                 entry["fit"] = fit_report
                 from scipy.spatial import cKDTree
+
                 full = sim.to_normalized(np.asarray(points, np.float64))
                 cloud_tree = cKDTree(full[np.all(np.isfinite(full), axis=1)])
                 entry["cloud_points"] = int(cloud_tree.n)
             grid = None
             for policy_name in args.policies:
-                stats = {"reached": [], "collided": [], "path_ratio": [], "true_clearance": [], "cloud_approach": [],
-                         "build_s": [], "rollout_s": [], "errors": []}
+                stats = {
+                    "reached": [],
+                    "collided": [],
+                    "path_ratio": [],
+                    "true_clearance": [],
+                    "cloud_approach": [],
+                    "build_s": [],
+                    "rollout_s": [],
+                    "errors": [],
+                }
                 if policy_name == "guided":
                     t0 = time.perf_counter()
                     grid = guidance_grid(field, lower, upper, resolution=args.resolution)
@@ -198,9 +229,13 @@ def main(argv=None) -> dict:
                             policy = make_policy(field, jnp.asarray(g, jnp.float32), config=config)
                         else:
                             inflation = args.inflation if field_kind != "exact" else 0.0
-                            policy = make_guided_policy(field, g, grid=grid, config=config,
-                                                        guidance=GuidanceConfig(resolution=args.resolution,
-                                                                                inflation=inflation))
+                            policy = make_guided_policy(
+                                field,
+                                g,
+                                grid=grid,
+                                config=config,
+                                guidance=GuidanceConfig(resolution=args.resolution, inflation=inflation),
+                            )
                     except GoalUnreachableError as err:  # the fitted field may close the goal in
                         stats["errors"].append(str(err))
                         stats["reached"] += [False] * len(s)
@@ -209,7 +244,9 @@ def main(argv=None) -> dict:
                     build = time.perf_counter() - t0
                     t0 = time.perf_counter()
                     try:
-                        out = rollout(policy, jnp.asarray(s), steps=args.steps, dt=args.dt, goal_tolerance=args.goal_tolerance)
+                        out = rollout(
+                            policy, jnp.asarray(s), steps=args.steps, dt=args.dt, goal_tolerance=args.goal_tolerance
+                        )
                         traj = np.asarray(out.trajectories)
                     except GoalUnreachableError as err:
                         stats["errors"].append(str(err))
@@ -219,7 +256,9 @@ def main(argv=None) -> dict:
                     stats["rollout_s"].append(time.perf_counter() - t0)
                     stats["build_s"].append(build)
                     reached = np.asarray(out.reached)
-                    signed = scene.signed_distance(sim.to_world(traj.reshape(-1, 3))).reshape(traj.shape[:2]) / sim.scale
+                    signed = (
+                        scene.signed_distance(sim.to_world(traj.reshape(-1, 3))).reshape(traj.shape[:2]) / sim.scale
+                    )
                     clear = signed.min(axis=1)
                     stats["reached"] += reached.tolist()
                     stats["collided"] += (clear < 0).tolist()
@@ -242,7 +281,10 @@ def main(argv=None) -> dict:
                     "errors": stats["errors"],
                 }
                 entry["policies"][policy_name] = summary
-                print(f"{key} {policy_name}: " + json.dumps({k: v for k, v in summary.items() if k != "errors"}), flush=True)
+                print(
+                    f"{key} {policy_name}: " + json.dumps({k: v for k, v in summary.items() if k != "errors"}),
+                    flush=True,
+                )
             rows[key] = entry
             _write(args.out, payload)
     _write(args.out, payload)
@@ -257,10 +299,12 @@ def markdown(payload: dict) -> str:
     for key, entry in payload.get("rows", {}).items():
         scene, field = key.split("/")
         for name, row in entry["policies"].items():
-            lines.append(f"| {scene} | {field} | {name} | {row['n_rollouts']} | {fmt(row['reach_pct'], '{:.1f}')} | "
-                         f"{fmt(row['collision_pct'], '{:.1f}')} | {fmt(row['mean_path_over_geodesic'], '{:.3f}')} | "
-                         f"{fmt(row['min_true_clearance'])} | {fmt(row['min_cloud_approach'])} | {fmt(row['grid_s'])} | "
-                         f"{fmt(row['map_s_mean'])} | {fmt(row['rollout_s_mean'])} |")
+            lines.append(
+                f"| {scene} | {field} | {name} | {row['n_rollouts']} | {fmt(row['reach_pct'], '{:.1f}')} | "
+                f"{fmt(row['collision_pct'], '{:.1f}')} | {fmt(row['mean_path_over_geodesic'], '{:.3f}')} | "
+                f"{fmt(row['min_true_clearance'])} | {fmt(row['min_cloud_approach'])} | {fmt(row['grid_s'])} | "
+                f"{fmt(row['map_s_mean'])} | {fmt(row['rollout_s_mean'])} |"
+            )
     return "\n".join(lines)
 
 

@@ -43,13 +43,24 @@ def main(argv=None) -> dict:
     parser.add_argument("--out", type=Path, required=True, help="results folder")
     parser.add_argument("--quick", action="store_true", help="tiny images and clouds (the tests' setting)")
     parser.add_argument("--scenes", nargs="+", default=list(SCENE_NAMES), choices=SCENE_NAMES)
-    parser.add_argument("--blur-sweep", type=float, nargs="*", default=None,
-                        help="extra smearing strengths for the baseline (default: 0.005 0.02; none in --quick)")
+    parser.add_argument(
+        "--blur-sweep",
+        type=float,
+        nargs="*",
+        default=None,
+        help="extra smearing strengths for the baseline (default: 0.005 0.02; none in --quick)",
+    )
     parser.add_argument("--no-figures", action="store_true")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--preset", default="default", choices=["default", "paper"],
-                        help="paper: + VGGT/DUSt3R single-view stand-ins, seeds 0 1 2, intervals, the paper's numbers")
-    parser.add_argument("--seeds", type=int, nargs="+", default=None, help="seeds to run (default: --seed; paper: 0 1 2)")
+    parser.add_argument(
+        "--preset",
+        default="default",
+        choices=["default", "paper"],
+        help="paper: + VGGT/DUSt3R single-view stand-ins, seeds 0 1 2, intervals, the paper's numbers",
+    )
+    parser.add_argument(
+        "--seeds", type=int, nargs="+", default=None, help="seeds to run (default: --seed; paper: 0 1 2)"
+    )
     args = parser.parse_args(argv)
     watch = Stopwatch()
     commit = git_commit()  # now, not at the end: others may commit while this runs
@@ -92,16 +103,25 @@ def main(argv=None) -> dict:
             results[name] = row
             if not args.no_figures and seed == seeds[0]:
                 _figures(args.out, case, clouds, settings)
-            print(f"seed {seed} {name}: " + ", ".join(f"{m} {row[m]['chamfer']:.4f}" for m in methods)
-                  + f" ({row['wall_s']:.1f} s)", flush=True)
+            print(
+                f"seed {seed} {name}: "
+                + ", ".join(f"{m} {row[m]['chamfer']:.4f}" for m in methods)
+                + f" ({row['wall_s']:.1f} s)",
+                flush=True,
+            )
         by_seed[seed] = results
     results = by_seed[seeds[0]]
     settings = (bench.BenchmarkSettings.quick if args.quick else bench.BenchmarkSettings)(seed=seeds[0])
     aggregate = {
-        name: {m: {k: bootstrap_mean_ci([[by_seed[sd][name][m][k]] for sd in seeds])
-                   for k in ("chamfer", "accuracy", "completeness")}
-               for m in [*methods, "sampling_floor"] + [k for k in results[name] if k.startswith("single_smeared@")]}
-        for name in args.scenes}
+        name: {
+            m: {
+                k: bootstrap_mean_ci([[by_seed[sd][name][m][k]] for sd in seeds])
+                for k in ("chamfer", "accuracy", "completeness")
+            }
+            for m in [*methods, "sampling_floor"] + [k for k in results[name] if k.startswith("single_smeared@")]
+        }
+        for name in args.scenes
+    }
 
     payload = {
         "experiment": "reconstruction_table",
@@ -144,13 +164,20 @@ def _markdown(payload: dict) -> str:
         "## Chamfer (lower is better)\n",
     ]
     rows = [[payload["methods"][m]] + [results[n][m]["chamfer"] for n in scenes] for m in methods]
-    rows += [[f"baseline, sigma = {sig:g} x width"] + [results[n][f"single_smeared@{sig:g}"]["chamfer"] for n in scenes]
-             for sig in payload["blur_sweep"]]
-    rows.append(["sampling floor (2nd sample of the true surface)"] + [results[n]["sampling_floor"]["chamfer"] for n in scenes])
+    rows += [
+        [f"baseline, sigma = {sig:g} x width"] + [results[n][f"single_smeared@{sig:g}"]["chamfer"] for n in scenes]
+        for sig in payload["blur_sweep"]
+    ]
+    rows.append(
+        ["sampling floor (2nd sample of the true surface)"] + [results[n]["sampling_floor"]["chamfer"] for n in scenes]
+    )
     text.append(markdown_table(["method"] + scenes, rows))
     text.append("\n## Accuracy / completeness (estimate -> truth / truth -> estimate)\n")
-    rows = [[payload["methods"][m]] + [f"{results[n][m]['accuracy']:.4f} / {results[n][m]['completeness']:.4f}" for n in scenes]
-            for m in methods]
+    rows = [
+        [payload["methods"][m]]
+        + [f"{results[n][m]['accuracy']:.4f} / {results[n][m]['completeness']:.4f}" for n in scenes]
+        for m in methods
+    ]
     text.append(markdown_table(["method"] + scenes, rows))
     return "\n".join(text)
 
@@ -175,11 +202,17 @@ def _markdown_seeds(payload: dict) -> str:
         rows.append([payload["methods"][m]] + [fmt_ci(agg[n][m]["chamfer"], 4) for n in scenes])
         if m in PAPER_ROW_OF:
             rows.append([f"paper: {PAPER_ROW_OF[m]}"] + [paper_cell(PAPER_CHAMFER, PAPER_ROW_OF[m], n) for n in scenes])
-    rows.append(["sampling floor (2nd sample of the true surface)"] + [fmt_ci(agg[n]["sampling_floor"]["chamfer"], 4) for n in scenes])
+    rows.append(
+        ["sampling floor (2nd sample of the true surface)"]
+        + [fmt_ci(agg[n]["sampling_floor"]["chamfer"], 4) for n in scenes]
+    )
     text.append(markdown_table(["method"] + scenes, rows))
     text.append("\n## Accuracy / completeness (estimate -> truth / truth -> estimate), mean over seeds\n")
-    rows = [[payload["methods"][m]] + [f"{agg[n][m]['accuracy']['mean']:.4f} / {agg[n][m]['completeness']['mean']:.4f}"
-                                       for n in scenes] for m in methods]
+    rows = [
+        [payload["methods"][m]]
+        + [f"{agg[n][m]['accuracy']['mean']:.4f} / {agg[n][m]['completeness']['mean']:.4f}" for n in scenes]
+        for m in methods
+    ]
     text.append(markdown_table(["method"] + scenes, rows))
     return "\n".join(text)
 
@@ -191,8 +224,12 @@ def _figures(out: Path, case, clouds: dict, settings) -> None:
     name = case.scene.name
     save_figure(input_view_figure(case.image, name), out / f"{name}_input.png")
     idx = uniform_frame_indices(len(case.video), settings.k_frames)
-    save_figure(frames_figure(case.video.frames[idx], case.video.frame_numbers[idx], f"{name}: the K = {settings.k_frames} fused frames"),
-                out / f"{name}_frames.png")
+    save_figure(
+        frames_figure(
+            case.video.frames[idx], case.video.frame_numbers[idx], f"{name}: the K = {settings.k_frames} fused frames"
+        ),
+        out / f"{name}_frames.png",
+    )
     forward = case.video.cameras.forward[0]
     panels = {
         "single view, smeared depth": (clouds["single_smeared"].points, clouds["single_smeared"].colors),
@@ -201,8 +238,12 @@ def _figures(out: Path, case, clouds: dict, settings) -> None:
         "ground truth": (case.reference, None),
     }
     bounds = (case.scene.bounds_min, case.scene.bounds_max)
-    save_figure(clouds_figure(panels, bounds, f"{name}: clouds seen from the side of the input view",
-                              azimuth=side_azimuth(forward)), out / f"{name}_clouds.png")
+    save_figure(
+        clouds_figure(
+            panels, bounds, f"{name}: clouds seen from the side of the input view", azimuth=side_azimuth(forward)
+        ),
+        out / f"{name}_clouds.png",
+    )
 
 
 if __name__ == "__main__":

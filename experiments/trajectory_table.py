@@ -58,15 +58,22 @@ def main(argv=None) -> dict:
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True, help="results folder")
-    parser.add_argument("--quick", action="store_true", help="tiny images, a tiny UDF, short rollouts (the tests' setting)")
+    parser.add_argument(
+        "--quick", action="store_true", help="tiny images, a tiny UDF, short rollouts (the tests' setting)"
+    )
     parser.add_argument("--scenes", nargs="+", default=list(SCENE_NAMES), choices=SCENE_NAMES)
     parser.add_argument("--fields", nargs="+", default=list(FIELD_KINDS), choices=list(FIELD_KINDS))
-    parser.add_argument("--udf-preset", default="quick", choices=["quick", "paper"],
-                        help="UDFConfig preset for the full run (quick: |P| = 4000, 1200 steps; paper: 10 000, 16 000)")
+    parser.add_argument(
+        "--udf-preset",
+        default="quick",
+        choices=["quick", "paper"],
+        help="UDFConfig preset for the full run (quick: |P| = 4000, 1200 steps; paper: 10 000, 16 000)",
+    )
     parser.add_argument("--udf-steps", type=int, default=None, help="override the UDF's total steps")
     parser.add_argument("--udf-points", type=int, default=None, help="override the UDF's |P| (paper: 10 000)")
-    parser.add_argument("--cloud-points", type=int, default=None,
-                        help="points of the 'cloud' field (default: the UDF's |P|)")
+    parser.add_argument(
+        "--cloud-points", type=int, default=None, help="points of the 'cloud' field (default: the UDF's |P|)"
+    )
     parser.add_argument("--no-figures", action="store_true")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--preset", default="default", choices=["default", "paper"])
@@ -82,7 +89,9 @@ def main(argv=None) -> dict:
     if args.quick:
         settings = bench.BenchmarkSettings.quick(seed=args.seed)
         traj_settings = bench.TrajectorySettings.quick(seed=args.seed)
-        udf_config = UDFConfig.quick(n_points=1000, surface_batch=500, width=64, epochs_per_lr=10, steps_per_chunk=20, seed=args.seed)
+        udf_config = UDFConfig.quick(
+            n_points=1000, surface_batch=500, width=64, epochs_per_lr=10, steps_per_chunk=20, seed=args.seed
+        )
     else:
         settings = bench.BenchmarkSettings(seed=args.seed)
         traj_settings = bench.TrajectorySettings(seed=args.seed)
@@ -104,33 +113,49 @@ def main(argv=None) -> dict:
         for structure in structures:
             if "udf" in args.fields:
                 fields[f"{structure}/udf"], fits[structure] = bench.udf_field(
-                    case, clouds[structure], udf_config, source=f"{name}: {structure}")
+                    case, clouds[structure], udf_config, source=f"{name}: {structure}"
+                )
             if "cloud" in args.fields:
                 fields[f"{structure}/cloud"] = bench.cloud_field(case, clouds[structure], cloud_points, seed=args.seed)
         evaluation = bench.evaluate_trajectories(case, fields, traj_settings)
-        row = {"tasks": list(case.scene.task_names), "task_of_start": evaluation["task"].tolist(),
-               "starts_world": case.similarity.to_world(evaluation["starts"]).tolist(),
-               "goals_world": case.similarity.to_world(evaluation["goals"]).tolist(), "fields": {}}
+        row = {
+            "tasks": list(case.scene.task_names),
+            "task_of_start": evaluation["task"].tolist(),
+            "starts_world": case.similarity.to_world(evaluation["starts"]).tolist(),
+            "goals_world": case.similarity.to_world(evaluation["goals"]).tolist(),
+            "fields": {},
+        }
         for label in ["exact"] + list(fields):
             e = evaluation[label]
             row["fields"][label] = {
                 "normalized_dfd_mean": float(np.mean(e["normalized_dfd"])),
-                "normalized_dfd_per_task": [float(np.mean(e["normalized_dfd"][evaluation["task"] == t]))
-                                            for t in range(len(case.scene.task_names))],
+                "normalized_dfd_per_task": [
+                    float(np.mean(e["normalized_dfd"][evaluation["task"] == t]))
+                    for t in range(len(case.scene.task_names))
+                ],
                 "success_rate": float(np.mean(e["success"])),
                 "collision_rate": float(np.mean(e["collided"])),
                 "reached_rate": float(np.mean(e["reached"])),
                 "min_clearance": float(np.min(e["clearance"])),
                 "normalized_dfd": e["normalized_dfd"].tolist(),
             }
-        row["udf_fits"] = {s: {"wall_s": f["wall_s"], "final_loss": f["final_loss"], "n_points": f["n_points"],
-                               "timings": f["timings"]} for s, f in fits.items()}
+        row["udf_fits"] = {
+            s: {
+                "wall_s": f["wall_s"],
+                "final_loss": f["final_loss"],
+                "n_points": f["n_points"],
+                "timings": f["timings"],
+            }
+            for s, f in fits.items()
+        }
         row["wall_s"] = scene_watch()
         results[name] = row
         save_world_trajectories(args.out / f"trajectories_{case.scene.name}.npz", case, evaluation)
         if not args.no_figures:
             _figures(args.out, case, clouds, evaluation, args.fields)
-        summary = ", ".join(f"{k} {v['normalized_dfd_mean']:.3f}/{v['success_rate']:.2f}" for k, v in row["fields"].items())
+        summary = ", ".join(
+            f"{k} {v['normalized_dfd_mean']:.3f}/{v['success_rate']:.2f}" for k, v in row["fields"].items()
+        )
         print(f"{name} ({row['wall_s']:.0f} s): DFD/success {summary}", flush=True)
 
     payload = {
@@ -145,7 +170,7 @@ def main(argv=None) -> dict:
         "udf_steps": udf_config.total_steps,
         "cloud_points": cloud_points,
         "policy": "vger_jax.policy.make_policy defaults (k = 20, beta = 100, eps = 1e-8, goal attractor gain 1, speed 1), "
-                  "ground truth's [-1, 1] frame, Euler",
+        "ground truth's [-1, 1] frame, Euler",
         "structures": {**bench.METHODS, bench.GROUND_TRUTH: "the ground-truth points themselves"},
         "field_kinds": {k: FIELD_KINDS[k] for k in args.fields},
         "results": results,
@@ -187,24 +212,54 @@ def paper_preset(args) -> dict:
             rows = {}
             for m in structures:
                 cfg = template.replace(seed=seed, far_fraction=args.udf_far)
-                fit = fit_udf(PointCloud(points=reconstruct_structure(case, m, settings), source=f"{name}: {m}"), cfg,
-                              progress=False)
+                fit = fit_udf(
+                    PointCloud(points=reconstruct_structure(case, m, settings), source=f"{name}: {m}"),
+                    cfg,
+                    progress=False,
+                )
                 points_n = fit.transform.to_normalized(fit.training_points.astype(np.float64)).astype(np.float32)
-                job = gpu_paper.FitJob(f"{name}/{m}/seed{seed}", points_n, fit.transform.center, fit.transform.scale, seed,
-                                       cfg.output, cfg.far_fraction)
-                info = {"finite": bool(np.all(np.isfinite(fit.history))), "losses": gpu_paper.loss_summary(fit.history),
-                        "timings": fit.report["timings"], "n_points": int(len(points_n))}
+                job = gpu_paper.FitJob(
+                    f"{name}/{m}/seed{seed}",
+                    points_n,
+                    fit.transform.center,
+                    fit.transform.scale,
+                    seed,
+                    cfg.output,
+                    cfg.far_fraction,
+                )
+                info = {
+                    "finite": bool(np.all(np.isfinite(fit.history))),
+                    "losses": gpu_paper.loss_summary(fit.history),
+                    "timings": fit.report["timings"],
+                    "n_points": int(len(points_n)),
+                }
                 rows[m] = (fit.udf, info, job)
-            arrays = {f"s{seed}/gt_center": np.asarray(case.similarity.center), f"s{seed}/gt_scale": np.asarray(case.similarity.scale)}
-            payload = gpu_paper._scene_rollouts(name, seed, arrays, rows, traj, template.replace(far_fraction=args.udf_far))
+            arrays = {
+                f"s{seed}/gt_center": np.asarray(case.similarity.center),
+                f"s{seed}/gt_scale": np.asarray(case.similarity.scale),
+            }
+            payload = gpu_paper._scene_rollouts(
+                name, seed, arrays, rows, traj, template.replace(far_fraction=args.udf_far)
+            )
             payload["wall_s"] = t0()
             gpu_paper._write(path, payload)
-            print(f"{name} seed {seed}: " + ", ".join(
-                f"{k} {np.mean(v.get('dfd_vs_ground_truth_udf', [np.nan])):.3f}" for k, v in payload["fields"].items())
-                  + f" ({payload['wall_s']:.0f} s)", flush=True)
+            print(
+                f"{name} seed {seed}: "
+                + ", ".join(
+                    f"{k} {np.mean(v.get('dfd_vs_ground_truth_udf', [np.nan])):.3f}"
+                    for k, v in payload["fields"].items()
+                )
+                + f" ({payload['wall_s']:.0f} s)",
+                flush=True,
+            )
     summary = gpu_paper.summarize_paper(out, structures)
-    summary.update(recipe=template.replace(far_fraction=args.udf_far).to_dict(), wall_s=watch(), not_run=[], failed=[],
-                   mode="quick" if args.quick else "full")
+    summary.update(
+        recipe=template.replace(far_fraction=args.udf_far).to_dict(),
+        wall_s=watch(),
+        not_run=[],
+        failed=[],
+        mode="quick" if args.quick else "full",
+    )
     gpu_paper._write(out / "trajectories_paper.json", summary)
     gpu_paper._write_text(out / "trajectories_paper.md", gpu_paper.paper_markdown(summary))
     print(f"wrote {out}/trajectories_paper.json and .md in {summary['wall_s']:.0f} s")
@@ -234,10 +289,19 @@ def _markdown(payload: dict) -> str:
 
     rows = [[name(k)] + [results[s]["fields"][k]["normalized_dfd_mean"] for s in scenes] for k in labels]
     text.append(markdown_table(["structure — field"] + scenes, rows))
-    text.append("\n## Success / collision rate (exact geometry: " +
-                ", ".join(f"{s} {results[s]['fields']['exact']['success_rate']:.2f}" for s in scenes) + " success)\n")
-    rows = [[name(k)] + [f"{results[s]['fields'][k]['success_rate']:.2f} / {results[s]['fields'][k]['collision_rate']:.2f}"
-                         for s in scenes] for k in labels]
+    text.append(
+        "\n## Success / collision rate (exact geometry: "
+        + ", ".join(f"{s} {results[s]['fields']['exact']['success_rate']:.2f}" for s in scenes)
+        + " success)\n"
+    )
+    rows = [
+        [name(k)]
+        + [
+            f"{results[s]['fields'][k]['success_rate']:.2f} / {results[s]['fields'][k]['collision_rate']:.2f}"
+            for s in scenes
+        ]
+        for k in labels
+    ]
     text.append(markdown_table(["structure — field"] + scenes, rows))
     return "\n".join(text)
 
@@ -249,12 +313,20 @@ def _figures(out: Path, case, clouds: dict, evaluation: dict, kinds) -> None:
     exact = sim.to_world(evaluation["exact"]["trajectories"])
     starts, goals = sim.to_world(evaluation["starts"]), sim.to_world(evaluation["goals"])
     bounds = (case.scene.bounds_min, case.scene.bounds_max)
-    titles = {"single_smeared": "single view, smeared depth", "single_exact": "single view, exact depth",
-              "fusion": "multi-view fusion", "ground_truth": "ground-truth points"}
+    titles = {
+        "single_smeared": "single view, smeared depth",
+        "single_exact": "single view, exact depth",
+        "fusion": "multi-view fusion",
+        "ground_truth": "ground-truth points",
+    }
     for kind in kinds:
-        panels = {f"{titles[s]} ({kind})": (clouds[s], sim.to_world(evaluation[f"{s}/{kind}"]["trajectories"]))
-                  for s in titles}
-        fig = trajectories_figure(panels, exact, starts, goals, bounds, f"{case.scene.name}: policy rollouts on each structure")
+        panels = {
+            f"{titles[s]} ({kind})": (clouds[s], sim.to_world(evaluation[f"{s}/{kind}"]["trajectories"]))
+            for s in titles
+        }
+        fig = trajectories_figure(
+            panels, exact, starts, goals, bounds, f"{case.scene.name}: policy rollouts on each structure"
+        )
         save_figure(fig, out / f"{case.scene.name}_trajectories_{kind}.png")
 
 

@@ -50,8 +50,11 @@ PLAIN = "r=0"
 def _policies(radii) -> list[tuple[str, str, float]]:
     """(label, kind, r): the paper's policy, f - r u(x) for each r, and the control f - r
     (a uniform margin, u = 1 everywhere) for each r."""
-    return ([(PLAIN, "plain", 0.0)] + [(f"u r={r:g}", "u", r) for r in radii]
-            + [(f"uniform r={r:g}", "uniform", r) for r in radii])
+    return (
+        [(PLAIN, "plain", 0.0)]
+        + [(f"u r={r:g}", "u", r) for r in radii]
+        + [(f"uniform r={r:g}", "uniform", r) for r in radii]
+    )
 
 
 def main(argv=None) -> dict:
@@ -73,21 +76,35 @@ def main(argv=None) -> dict:
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True, help="results folder")
-    parser.add_argument("--quick", action="store_true", help="tiny images, few points, short rollouts (the tests' setting)")
+    parser.add_argument(
+        "--quick", action="store_true", help="tiny images, few points, short rollouts (the tests' setting)"
+    )
     parser.add_argument("--scenes", nargs="+", default=list(SCENE_NAMES), choices=SCENE_NAMES)
     parser.add_argument("--modes", nargs="+", default=list(MODES), choices=list(MODES) + ["all"])
     parser.add_argument("--severities", nargs="+", default=list(SEVERITIES), choices=list(SEVERITIES))
-    parser.add_argument("--radii", type=float, nargs="+", default=[0.05, 0.1],
-                        help="inflation radii r > 0 to compare with the paper's r = 0, normalised units")
-    parser.add_argument("--bandwidth", type=float, default=UncertaintyConfig.bandwidth,
-                        help="kernel width of u(x), normalised units")
+    parser.add_argument(
+        "--radii",
+        type=float,
+        nargs="+",
+        default=[0.05, 0.1],
+        help="inflation radii r > 0 to compare with the paper's r = 0, normalised units",
+    )
+    parser.add_argument(
+        "--bandwidth", type=float, default=UncertaintyConfig.bandwidth, help="kernel width of u(x), normalised units"
+    )
     parser.add_argument("--field", default="cloud", choices=list(FIELD_KINDS))
     parser.add_argument("--points", type=int, default=None, help="|P| (default 10 000, the paper's; --quick 1000)")
-    parser.add_argument("--u-points", type=int, default=None,
-                        help="points of the kernel field u(x), drawn from the |P| (default 2000; --quick 500)")
+    parser.add_argument(
+        "--u-points",
+        type=int,
+        default=None,
+        help="points of the kernel field u(x), drawn from the |P| (default 2000; --quick 500)",
+    )
     parser.add_argument("--udf-steps", type=int, default=None, help="override the UDF's total steps (--field udf)")
     parser.add_argument("--no-figures", action="store_true")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the starts' jitter, subsampling and the hallucinations")
+    parser.add_argument(
+        "--seed", type=int, default=0, help="seed of the starts' jitter, subsampling and the hallucinations"
+    )
     args = parser.parse_args(argv)
     if any(r <= 0 for r in args.radii):
         parser.error(f"--radii must be > 0 (r = 0, the paper's policy, is always run); got {args.radii}")
@@ -99,8 +116,9 @@ def main(argv=None) -> dict:
         traj_settings = bench.TrajectorySettings.quick(seed=args.seed)
         n_points = args.points or 1000
         u_points = args.u_points or 500
-        udf_config = UDFConfig.quick(n_points=n_points, surface_batch=500, width=64, epochs_per_lr=10,
-                                     steps_per_chunk=20, seed=args.seed)
+        udf_config = UDFConfig.quick(
+            n_points=n_points, surface_batch=500, width=64, epochs_per_lr=10, steps_per_chunk=20, seed=args.seed
+        )
     else:
         settings = bench.BenchmarkSettings(seed=args.seed)
         traj_settings = bench.TrajectorySettings(seed=args.seed)
@@ -126,21 +144,28 @@ def main(argv=None) -> dict:
         fields, clouds, row_conditions, aliases = {}, {}, {}, {}
         for mode, severity in conditions:
             key = f"{mode}/{severity}"
-            model = HallucinatingFusion(case.scene, mode="displaced" if mode == "none" else mode,
-                                        severity=SEVERITIES[severity], seed=args.seed)
+            model = HallucinatingFusion(
+                case.scene, mode="displaced" if mode == "none" else mode, severity=SEVERITIES[severity], seed=args.seed
+            )
             recon, corrupted = model.reconstruct_with_report(frames)
             if mode != "none" and max(corrupted["strength"]) == 0 and "none/none" in row_conditions:
                 # No frame is far enough from the input view to hallucinate (the office's
                 # forward-facing path): the exact fusion again, so its rollouts are reused.
                 aliases[key] = "none/none"
                 clouds[key] = clouds["none/none"]
-                row_conditions[key] = {**row_conditions["none/none"], "mode": mode, "severity": severity,
-                                       "severity_value": SEVERITIES[severity], "same_as": "none/none"}
+                row_conditions[key] = {
+                    **row_conditions["none/none"],
+                    "mode": mode,
+                    "severity": severity,
+                    "severity_value": SEVERITIES[severity],
+                    "same_as": "none/none",
+                }
                 continue
             recon = filter_by_confidence(recon)
             u = point_uncertainty(recon, ucfg)
-            pts_own, u_sub, own_sim, _ = prepare_uncertain_cloud(recon.points, u, n_points=n_points, seed=args.seed,
-                                                                 source=f"{name}: {key}")
+            pts_own, u_sub, own_sim, _ = prepare_uncertain_cloud(
+                recon.points, u, n_points=n_points, seed=args.seed, source=f"{name}: {key}"
+            )
             world = own_sim.to_world(pts_own.astype(np.float64))
             pts_n = sim.to_normalized(world).astype(np.float32)
             if args.field == "cloud":
@@ -153,21 +178,31 @@ def main(argv=None) -> dict:
             u_field = uncertainty_field(pts_n[pick], u_sub[pick], ucfg.bandwidth)
             margin = constant_uncertainty(1.0)
             for label, kind, r in policies:
-                fields[f"{key}/{label}"] = base if kind == "plain" else inflate(base, u_field if kind == "u" else margin, r)
+                fields[f"{key}/{label}"] = (
+                    base if kind == "plain" else inflate(base, u_field if kind == "u" else margin, r)
+                )
             clouds[key] = (world, u_sub)
             row_conditions[key] = {
-                "mode": mode, "severity": severity, "severity_value": SEVERITIES[severity],
-                "n_points_fused": int(len(recon)), "n_points_field": int(len(pts_n)),
+                "mode": mode,
+                "severity": severity,
+                "severity_value": SEVERITIES[severity],
+                "n_points_fused": int(len(recon)),
+                "n_points_field": int(len(pts_n)),
                 "corrupted": {k: v for k, v in corrupted.items() if k != "strength"},
                 "frame_strength": corrupted["strength"],
-                "u_mean": float(np.mean(u_sub)), "u_quantiles": np.quantile(u_sub, [0.1, 0.5, 0.9]).tolist(),
+                "u_mean": float(np.mean(u_sub)),
+                "u_quantiles": np.quantile(u_sub, [0.1, 0.5, 0.9]).tolist(),
                 **_geometry_error(case, recon.points),
                 **({"udf_fit": {"wall_s": fit["wall_s"], "final_loss": fit["final_loss"]}} if fit else {}),
             }
         evaluation = bench.evaluate_trajectories(case, fields, traj_settings)
         exact_length = np.asarray(path_length(evaluation["exact"]["trajectories"]))
-        row = {"tasks": list(case.scene.task_names), "task_of_start": evaluation["task"].tolist(),
-               "exact": _summary(evaluation["exact"], exact_length, exact_length), "conditions": row_conditions}
+        row = {
+            "tasks": list(case.scene.task_names),
+            "task_of_start": evaluation["task"].tolist(),
+            "exact": _summary(evaluation["exact"], exact_length, exact_length),
+            "conditions": row_conditions,
+        }
         for key in row_conditions:
             row_conditions[key]["policies"] = {}
             for label in labels:
@@ -181,37 +216,58 @@ def main(argv=None) -> dict:
                 evaluation[f"{key}/{label}"] = evaluation[f"{source}/{label}"]
         save_world_trajectories(args.out / f"uncertainty_{case.scene.name}.npz", case, evaluation)
         if not args.no_figures:
-            _scene_figure(args.out, case, clouds, evaluation, conditions, [PLAIN] + [f"u r={r:g}" for r in radii]
-                          + [f"uniform r={radii[-1]:g}"])
-        plain = {k: (v["policies"][PLAIN]["collision_rate"], v["policies"][f"u r={radii[-1]:g}"]["collision_rate"])
-                 for k, v in row_conditions.items()}
-        print(f"{name} ({row['wall_s']:.0f} s): collision rate r=0 -> u r={radii[-1]:g}: "
-              + ", ".join(f"{k} {a:.2f}->{b:.2f}" for k, (a, b) in plain.items()), flush=True)
+            _scene_figure(
+                args.out,
+                case,
+                clouds,
+                evaluation,
+                conditions,
+                [PLAIN] + [f"u r={r:g}" for r in radii] + [f"uniform r={radii[-1]:g}"],
+            )
+        plain = {
+            k: (v["policies"][PLAIN]["collision_rate"], v["policies"][f"u r={radii[-1]:g}"]["collision_rate"])
+            for k, v in row_conditions.items()
+        }
+        print(
+            f"{name} ({row['wall_s']:.0f} s): collision rate r=0 -> u r={radii[-1]:g}: "
+            + ", ".join(f"{k} {a:.2f}->{b:.2f}" for k, (a, b) in plain.items()),
+            flush=True,
+        )
 
     payload = {
         "experiment": "uncertainty_table",
         "synthetic": True,
         "note": SYNTHETIC_BANNER + " The hallucinations are a seeded synthetic model (vger_jax.uncertainty."
-                "HallucinatingFusion), not the behaviour of any video model.",
+        "HallucinatingFusion), not the behaviour of any video model.",
         "commit": commit,
         "mode": "quick" if args.quick else "full",
         "settings": settings.to_dict(),
         "trajectory_settings": traj_settings.to_dict(),
         "uncertainty_config": ucfg.to_dict(),
-        "hallucination_model": {f.name: f.default for f in dataclasses.fields(HallucinatingFusion)
-                                if f.name not in ("scene", "mode", "severity")},
+        "hallucination_model": {
+            f.name: f.default
+            for f in dataclasses.fields(HallucinatingFusion)
+            if f.name not in ("scene", "mode", "severity")
+        },
         "field": args.field,
         "field_description": FIELD_KINDS[args.field],
         "n_points": n_points,
         "u_points": u_points,
         **({"udf_config": udf_config.to_dict(), "udf_steps": udf_config.total_steps} if args.field == "udf" else {}),
         "radii": radii,
-        "policies": {label: ("the paper's policy" if kind == "plain" else
-                             f"f - {r:g} u(x)" if kind == "u" else f"f - {r:g} (uniform margin, control)")
-                     for label, kind, r in policies},
+        "policies": {
+            label: (
+                "the paper's policy"
+                if kind == "plain"
+                else f"f - {r:g} u(x)"
+                if kind == "u"
+                else f"f - {r:g} (uniform margin, control)"
+            )
+            for label, kind, r in policies
+        },
         "conditions": [f"{m}/{s}" for m, s in conditions],
         "policy": "vger_jax.policy.make_policy defaults (k = 20, beta = 100, eps = 1e-8, goal attractor gain 1, speed 1) on "
-                  "f_eff = f - r u(x) (r = 0: the paper's policy), ground truth's [-1, 1] frame, Euler",
+        "f_eff = f - r u(x) (r = 0: the paper's policy), ground truth's [-1, 1] frame, Euler",
         "results": results,
         "aggregate": _aggregate(results, [f"{m}/{s}" for m, s in conditions], labels),
         "environment": environment(),
@@ -234,8 +290,11 @@ def _geometry_error(case, points: np.ndarray) -> dict:
     to_surface = np.abs(case.scene.signed_distance(points)) / scale
     tree = cKDTree(np.asarray(points, np.float64))
     completeness = tree.query(np.asarray(case.reference, np.float64))[0] / scale
-    return {"accuracy": float(np.mean(to_surface)), "off_surface_fraction": float(np.mean(to_surface > 0.02)),
-            "completeness": float(np.mean(completeness))}
+    return {
+        "accuracy": float(np.mean(to_surface)),
+        "off_surface_fraction": float(np.mean(to_surface > 0.02)),
+        "completeness": float(np.mean(completeness)),
+    }
 
 
 def _summary(e: dict, length: np.ndarray, exact_length: np.ndarray) -> dict:
@@ -289,10 +348,23 @@ def _markdown(payload: dict) -> str:
     for c, per in agg.items():
         for label in labels:
             a = per[label]
-            rows.append([c, label, a["collision_rate"], a["success_rate"], a["path_length_ratio_mean"],
-                         a["normalized_dfd_mean"], a["min_clearance"]])
-    text.append(markdown_table(["hallucination", "policy", "collision", "success", "path length ratio", "normalised DFD",
-                                "min clearance"], rows))
+            rows.append(
+                [
+                    c,
+                    label,
+                    a["collision_rate"],
+                    a["success_rate"],
+                    a["path_length_ratio_mean"],
+                    a["normalized_dfd_mean"],
+                    a["min_clearance"],
+                ]
+            )
+    text.append(
+        markdown_table(
+            ["hallucination", "policy", "collision", "success", "path length ratio", "normalised DFD", "min clearance"],
+            rows,
+        )
+    )
     text.append("\n## Per scene: collision / success rate\n")
     rows = []
     for c in agg:
@@ -304,8 +376,15 @@ def _markdown(payload: dict) -> str:
             rows.append([c, label] + cells)
     text.append(markdown_table(["hallucination", "policy"] + scenes, rows))
     text.append("\n## Per scene: how wrong the fused cloud is (accuracy / completeness, normalised units; mean u)\n")
-    rows = [[c] + [f"{results[s]['conditions'][c]['accuracy']:.4f} / {results[s]['conditions'][c]['completeness']:.4f}; "
-                   f"{results[s]['conditions'][c]['u_mean']:.2f}" for s in scenes] for c in agg]
+    rows = [
+        [c]
+        + [
+            f"{results[s]['conditions'][c]['accuracy']:.4f} / {results[s]['conditions'][c]['completeness']:.4f}; "
+            f"{results[s]['conditions'][c]['u_mean']:.2f}"
+            for s in scenes
+        ]
+        for c in agg
+    ]
     text.append(markdown_table(["hallucination"] + scenes, rows))
     return "\n".join(text)
 
@@ -338,8 +417,17 @@ def _scene_figure(out: Path, case, clouds: dict, evaluation: dict, conditions, l
         for j, label in enumerate(labels):
             e = evaluation[f"{key}/{label}"]
             ax = fig.add_subplot(len(rows), len(labels), i * len(labels) + j + 1, projection="3d")
-            ax.scatter(*world[pick].T, c=u[pick], cmap="viridis", vmin=0, vmax=1, s=1.5, alpha=0.6, depthshade=False,
-                       linewidths=0)
+            ax.scatter(
+                *world[pick].T,
+                c=u[pick],
+                cmap="viridis",
+                vmin=0,
+                vmax=1,
+                s=1.5,
+                alpha=0.6,
+                depthshade=False,
+                linewidths=0,
+            )
             tr = sim.to_world(e["trajectories"])
             for b in range(len(tr)):
                 ax.plot(*exact[b].T, color="k", lw=0.7, ls="--")
@@ -350,10 +438,16 @@ def _scene_figure(out: Path, case, clouds: dict, evaluation: dict, conditions, l
             ax.set_xlim(lo[0], hi[0])
             ax.set_ylim(lo[1], hi[1])
             ax.set_zlim(lo[2], hi[2])
-            ax.set_title(f"{key}, {'paper policy (r = 0)' if label == PLAIN else label}\n"
-                         f"collision {np.mean(e['collided']):.2f}, success {np.mean(e['success']):.2f}", fontsize=8)
-    fig.suptitle(f"{case.scene.name}: rollouts (red: enters the true solid; dashed: exact geometry); "
-                 f"cloud coloured by u (0 purple, 1 yellow) ({SYNTHETIC_NOTE})", fontsize=9)
+            ax.set_title(
+                f"{key}, {'paper policy (r = 0)' if label == PLAIN else label}\n"
+                f"collision {np.mean(e['collided']):.2f}, success {np.mean(e['success']):.2f}",
+                fontsize=8,
+            )
+    fig.suptitle(
+        f"{case.scene.name}: rollouts (red: enters the true solid; dashed: exact geometry); "
+        f"cloud coloured by u (0 purple, 1 yellow) ({SYNTHETIC_NOTE})",
+        fontsize=9,
+    )
     save_figure(fig, out / f"{case.scene.name}_uncertainty.png")
 
 
@@ -366,8 +460,12 @@ def _summary_figure(out: Path, payload: dict) -> None:
     agg = payload["aggregate"]
     labels = list(payload["policies"])
     modes = sorted({c.split("/")[0] for c in agg if not c.startswith("none")}) or ["none"]
-    metrics = [("collision_rate", "collision rate"), ("success_rate", "success rate"),
-               ("path_length_ratio_mean", "path length / exact"), ("normalized_dfd_mean", "normalised DFD")]
+    metrics = [
+        ("collision_rate", "collision rate"),
+        ("success_rate", "success rate"),
+        ("path_length_ratio_mean", "path length / exact"),
+        ("normalized_dfd_mean", "normalised DFD"),
+    ]
     fig = Figure(figsize=(3.6 * len(modes), 2.6 * len(metrics)))
     for j, mode in enumerate(modes):
         keys = (["none/none"] if "none/none" in agg else []) + [c for c in agg if c.startswith(f"{mode}/")]
@@ -375,9 +473,13 @@ def _summary_figure(out: Path, payload: dict) -> None:
         for i, (metric, name) in enumerate(metrics):
             ax = fig.add_subplot(len(metrics), len(modes), i * len(modes) + j + 1)
             for label in labels:
-                ax.plot(xs, [agg[k][label][metric] for k in keys], marker="o" if not label.startswith("uniform") else "x",
-                        ls="--" if label.startswith("uniform") else "-",
-                        label="paper (r = 0)" if label == PLAIN else label)
+                ax.plot(
+                    xs,
+                    [agg[k][label][metric] for k in keys],
+                    marker="o" if not label.startswith("uniform") else "x",
+                    ls="--" if label.startswith("uniform") else "-",
+                    label="paper (r = 0)" if label == PLAIN else label,
+                )
             ax.set_xticks(xs)
             ax.set_xticklabels([k.split("/")[1] for k in keys])
             ax.grid(alpha=0.3)
@@ -387,8 +489,11 @@ def _summary_figure(out: Path, payload: dict) -> None:
                 ax.set_title(f"hallucination: {mode}")
             if i == 0 and j == len(modes) - 1:
                 ax.legend(fontsize=7)
-    fig.suptitle(f"Uncertainty-aware vs paper policy, mean over {len(payload['results'])} scenes "
-                 f"({payload['field']} field; {SYNTHETIC_NOTE}, synthetic hallucinations)", fontsize=9)
+    fig.suptitle(
+        f"Uncertainty-aware vs paper policy, mean over {len(payload['results'])} scenes "
+        f"({payload['field']} field; {SYNTHETIC_NOTE}, synthetic hallucinations)",
+        fontsize=9,
+    )
     save_figure(fig, out / "uncertainty_summary.png")
 
 

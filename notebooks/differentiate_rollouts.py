@@ -78,8 +78,11 @@ ROBOT_RADIUS = 0.01  # ... and never comes closer than this to the wall
 LOSS = RolloutLossConfig(terminal=1.0, progress=1.0, clearance=10.0, path_length=0.05, margin=0.02)
 
 # The fitted UDF (only its gradients are checked here; the optimisation runs on the exact field).
-UDF_FIT = dict(n_points=1500, surface_batch=750, hidden_layers=2, width=32, steps=200) if SMALL else \
-    dict(n_points=4000, surface_batch=1000, hidden_layers=3, width=64, steps=1500)
+UDF_FIT = (
+    dict(n_points=1500, surface_batch=750, hidden_layers=2, width=32, steps=200)
+    if SMALL
+    else dict(n_points=4000, surface_batch=1000, hidden_layers=3, width=64, steps=1500)
+)
 
 # Gradient check and optimisation.
 FD_STEP = 1e-6  # central-difference step, float64
@@ -115,8 +118,14 @@ def wall():
 FIELD = wall()
 GOAL = jnp.array([0.5, 0.0, 0.0])
 TRAIN_STARTS = jnp.stack([jnp.full(N_TRAIN, -0.5), jnp.linspace(-0.3, 0.3, N_TRAIN), jnp.zeros(N_TRAIN)], -1)
-HELD_OUT_STARTS = jnp.stack([jnp.full(N_HELD_OUT, -0.45), jnp.linspace(-0.27, 0.27, N_HELD_OUT) + 0.013,
-                             0.06 * (-1.0) ** jnp.arange(N_HELD_OUT)], -1)
+HELD_OUT_STARTS = jnp.stack(
+    [
+        jnp.full(N_HELD_OUT, -0.45),
+        jnp.linspace(-0.27, 0.27, N_HELD_OUT) + 0.013,
+        0.06 * (-1.0) ** jnp.arange(N_HELD_OUT),
+    ],
+    -1,
+)
 
 
 def draw_wall(ax):
@@ -127,8 +136,10 @@ def draw_wall(ax):
 
 
 _d = PolicyConfig()
-print(f"default metric at f = h = {SLOT_HALF_WIDTH}: w = {float(modulation_weight(SLOT_HALF_WIDTH, _d.k, _d.beta, _d.eps)):.6f}; "
-      f"at f = 2h: w = {float(modulation_weight(2 * SLOT_HALF_WIDTH, _d.k, _d.beta, _d.eps)):.4f}")
+print(
+    f"default metric at f = h = {SLOT_HALF_WIDTH}: w = {float(modulation_weight(SLOT_HALF_WIDTH, _d.k, _d.beta, _d.eps)):.6f}; "
+    f"at f = 2h: w = {float(modulation_weight(2 * SLOT_HALF_WIDTH, _d.k, _d.beta, _d.eps)):.4f}"
+)
 
 fig, ax = plt.subplots(figsize=(5, 4))
 draw_wall(ax)
@@ -147,6 +158,7 @@ plt.show()
 # exact distance is printed; a small fit closes part of the slot, which does not matter for the
 # gradient check.
 
+
 # %%
 def sample_box_surface(center, half, n, rng):
     """n points uniform on the surface of the box (center (3,), half extents (3,))."""
@@ -161,7 +173,9 @@ def sample_box_surface(center, half, n, rng):
 rng = np.random.default_rng(0)
 cloud_points = np.concatenate([sample_box_surface(c, h, UDF_FIT["n_points"] // 2, rng) for c, h in BOX_SPECS])
 assert np.abs(np.asarray(FIELD.signed(jnp.asarray(cloud_points, jnp.float32)))).max() < 1e-6  # on the surface
-udf_config = UDFConfig.quick_siren(**UDF_FIT, steps_per_chunk=100)  # the SIREN alone: its weights are what is differentiated
+udf_config = UDFConfig.quick_siren(
+    **UDF_FIT, steps_per_chunk=100
+)  # the SIREN alone: its weights are what is differentiated
 fit = fit_udf(PointCloud(cloud_points.astype(np.float32)), udf_config)
 UDF_FIELD = fit.udf
 
@@ -170,11 +184,15 @@ plane = np.stack([xs, ys, np.zeros_like(xs)], -1).astype(np.float32)
 exact = np.abs(np.asarray(FIELD.signed(jnp.asarray(plane))))
 learned = np.asarray(UDF_FIELD(jnp.asarray(plane)))
 near = exact < 0.1
-print(f"UDF: {udf_config.hidden_layers}x{udf_config.width} SIREN, {udf_config.total_steps} steps, "
-      f"fit {fit.report['timings']['train_s']:.1f} s")
-print(f"|UDF - exact| on the z=0 section: mean {np.abs(learned - exact).mean():.4f}, "
-      f"within 0.1 of the wall {np.abs(learned - exact)[near].mean():.4f}; "
-      f"at the slot centre: UDF {float(UDF_FIELD(jnp.zeros(3))):.4f}, exact {SLOT_HALF_WIDTH}")
+print(
+    f"UDF: {udf_config.hidden_layers}x{udf_config.width} SIREN, {udf_config.total_steps} steps, "
+    f"fit {fit.report['timings']['train_s']:.1f} s"
+)
+print(
+    f"|UDF - exact| on the z=0 section: mean {np.abs(learned - exact).mean():.4f}, "
+    f"within 0.1 of the wall {np.abs(learned - exact)[near].mean():.4f}; "
+    f"at the slot centre: UDF {float(UDF_FIELD(jnp.zeros(3))):.4f}, exact {SLOT_HALF_WIDTH}"
+)
 
 fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
 for ax, values, title in zip(axes, (exact, learned), ("exact distance", "fitted UDF")):
@@ -216,11 +234,18 @@ def batch_loss(p, field):
 
 
 defaults = PolicyConfig()
-PARAMS0 = {"k": jnp.asarray(defaults.k), "beta": jnp.asarray(defaults.beta), "goal": GOAL,
-           "start": TRAIN_STARTS, "base": BASE0.params}
+PARAMS0 = {
+    "k": jnp.asarray(defaults.k),
+    "beta": jnp.asarray(defaults.beta),
+    "goal": GOAL,
+    "start": TRAIN_STARTS,
+    "base": BASE0.params,
+}
 loss0, (terms0, result0) = jax.jit(batch_loss)(PARAMS0, UDF_FIELD)
-print(f"loss at the defaults, on the UDF: {float(loss0):.4f}; batch means of the terms: "
-      + ", ".join(f"{n} {float(jnp.mean(terms0[n])):.4f}" for n in TERMS))
+print(
+    f"loss at the defaults, on the UDF: {float(loss0):.4f}; batch means of the terms: "
+    + ", ".join(f"{n} {float(jnp.mean(terms0[n])):.4f}" for n in TERMS)
+)
 print(f"smallest UDF value along these trajectories: {float(jnp.min(result0.min_distance)):.4f}")
 
 # %% [markdown]
@@ -230,6 +255,7 @@ print(f"smallest UDF value along these trajectories: {float(jnp.min(result0.min_
 # $\beta$ (scalars), the goal (3,), the starts (B, 3), the base-DS network and the SIREN weights.
 # A fresh base DS has a zero read-out layer (its network output is exactly zero), so its gradient
 # lives in the read-out alone (printed per layer); that is the layer gradient descent moves first.
+
 
 # %%
 def loss_all(q, udf=UDF_FIELD):
@@ -243,9 +269,13 @@ print(f"dL/dk    = {float(grads['k']):+.4e}")
 print(f"dL/dbeta = {float(grads['beta']):+.4e}")
 print(f"dL/dgoal = {np.array2string(np.asarray(grads['goal']), precision=4)}")
 print(f"|dL/dstart| per start = {np.array2string(np.linalg.norm(np.asarray(grads['start']), axis=-1), precision=4)}")
-print(f"|dL/d base-DS params| = {tree_norm(grads['base']):.4e} ({sum(x.size for x in jax.tree.leaves(BASE0.params))} parameters); "
-      f"per layer {[round(tree_norm(layer), 6) for layer in grads['base']]}")
-print(f"|dL/d UDF params|     = {tree_norm(grads['udf']):.4e} ({sum(x.size for x in jax.tree.leaves(UDF_FIELD.params))} parameters)")
+print(
+    f"|dL/d base-DS params| = {tree_norm(grads['base']):.4e} ({sum(x.size for x in jax.tree.leaves(BASE0.params))} parameters); "
+    f"per layer {[round(tree_norm(layer), 6) for layer in grads['base']]}"
+)
+print(
+    f"|dL/d UDF params|     = {tree_norm(grads['udf']):.4e} ({sum(x.size for x in jax.tree.leaves(UDF_FIELD.params))} parameters)"
+)
 
 # %% [markdown]
 # ## 4. Check against finite differences (float64)
@@ -261,6 +291,7 @@ print(f"|dL/d UDF params|     = {tree_norm(grads['udf']):.4e} ({sum(x.size for x
 # classical sense and the central difference converges to the derivative (section 4b shows why
 # the exact box field is not used for this check).
 
+
 # %%
 def probe_directions(fun, params, key, names):
     """A jitted probe(params, directions, eps) -> (autodiff, central difference), one entry per
@@ -270,7 +301,9 @@ def probe_directions(fun, params, key, names):
     for name, k in zip(names, jax.random.split(key, len(names))):
         leaves, treedef = jax.tree.flatten(params[name])
         keys = jax.random.split(k, len(leaves))
-        d = [jnp.ones_like(x) if x.ndim == 0 else jax.random.normal(kk, x.shape, x.dtype) for kk, x in zip(keys, leaves)]
+        d = [
+            jnp.ones_like(x) if x.ndim == 0 else jax.random.normal(kk, x.shape, x.dtype) for kk, x in zip(keys, leaves)
+        ]
         norm = jnp.sqrt(sum(jnp.sum(x * x) for x in d))
         zero = {n: jax.tree.map(jnp.zeros_like, params[n]) for n in params}
         directions.append({**zero, name: jax.tree.unflatten(treedef, [x / norm for x in d])})
@@ -291,8 +324,12 @@ def probe_directions(fun, params, key, names):
 NAMES = ("k", "beta", "goal", "start", "base", "udf")
 with jax.enable_x64(True):
     to64 = lambda t: jax.tree.map(lambda x: jnp.asarray(x, jnp.float64), t)
-    udf64 = UDF(params=to64(UDF_FIELD.params), center=to64(UDF_FIELD.center), scale=to64(UDF_FIELD.scale),
-                config=UDF_FIELD.config)
+    udf64 = UDF(
+        params=to64(UDF_FIELD.params),
+        center=to64(UDF_FIELD.center),
+        scale=to64(UDF_FIELD.scale),
+        config=UDF_FIELD.config,
+    )
     params64 = {**to64(PARAMS0), "udf": udf64.params}
     probe, stacked = probe_directions(lambda q: loss_all(q, udf64), params64, jax.random.PRNGKey(1), NAMES)
     analytic, numeric = (np.asarray(a, np.float64) for a in probe(params64, stacked, FD_STEP))
@@ -327,7 +364,9 @@ with jax.enable_x64(True):
     exact64 = to64(PARAMS0)
     fun_exact = lambda q: batch_loss(q, field64)[0]
     probe_exact, stacked_exact = probe_directions(fun_exact, exact64, jax.random.PRNGKey(2), ("start",))
-    spread = [(eps, *(float(x[0]) for x in probe_exact(exact64, stacked_exact, eps))) for eps in (1e-4, 1e-5, 1e-6, 1e-7)]
+    spread = [
+        (eps, *(float(x[0]) for x in probe_exact(exact64, stacked_exact, eps))) for eps in (1e-4, 1e-5, 1e-6, 1e-7)
+    ]
     traj = rollout(policy_from(exact64, field64), exact64["start"], steps=STEPS, dt=DT, goal_tolerance=0.0).trajectories
     nearer = jnp.sign(field64.parts[0].signed(traj) - field64.parts[1].signed(traj))
     crossings = np.asarray(jnp.sum(nearer[:, 1:] != nearer[:, :-1], -1))
@@ -341,6 +380,7 @@ for eps, a, n in spread:
 # From here on the policy runs on the exact field. A start succeeds when its trajectory ends within
 # `GOAL_TOLERANCE` of the goal and its signed clearance never drops below `ROBOT_RADIUS`
 # (`vger_jax.metrics.trajectory.success`).
+
 
 # %%
 @jax.jit
@@ -363,8 +403,10 @@ default_all = rollout(default_policy, ALL_STARTS, steps=STEPS, dt=DT, goal_toler
 default_traj = split(default_all)
 default_ok = success(default_all, GOAL, FIELD, tolerance=GOAL_TOLERANCE, robot_radius=ROBOT_RADIUS)
 default_success = split(default_ok)
-print(f"default policy: success {default_success['train'].sum()}/{N_TRAIN} training starts, "
-      f"{default_success['held-out'].sum()}/{N_HELD_OUT} held-out")
+print(
+    f"default policy: success {default_success['train'].sum()}/{N_TRAIN} training starts, "
+    f"{default_success['held-out'].sum()}/{N_HELD_OUT} held-out"
+)
 
 # The optimisation starts from a fresh learned base DS: the attractor up to its projection's
 # softplus ramp, a relative change of the velocity of the order printed here.
@@ -372,9 +414,11 @@ fresh_ok, _ = evaluate(PARAMS0, ALL_STARTS)
 along = default_all.reshape(-1, 3)
 v_fresh = policy_from(PARAMS0, FIELD).base(along)
 v_attr = default_policy.base(along)
-print(f"fresh learned base DS: success {int(fresh_ok.sum())}/{len(ALL_STARTS)} (default {int(default_ok.sum())}"
-      f"/{len(ALL_STARTS)}); max |g_fresh - g_attractor| / |g_attractor| along the default trajectories "
-      f"{float(jnp.max(jnp.linalg.norm(v_fresh - v_attr, axis=-1) / jnp.linalg.norm(v_attr, axis=-1))):.1e}")
+print(
+    f"fresh learned base DS: success {int(fresh_ok.sum())}/{len(ALL_STARTS)} (default {int(default_ok.sum())}"
+    f"/{len(ALL_STARTS)}); max |g_fresh - g_attractor| / |g_attractor| along the default trajectories "
+    f"{float(jnp.max(jnp.linalg.norm(v_fresh - v_attr, axis=-1) / jnp.linalg.norm(v_attr, axis=-1))):.1e}"
+)
 
 # Where do the default trajectories stop, and why?
 final = jnp.asarray(default_traj["train"][:, -1])
@@ -386,11 +430,15 @@ speed_end = jnp.linalg.norm(default_policy(final), axis=-1)
 print(f"{'start y':>8} {'end x':>7} {'end y':>7} {'f(end)':>7} {'w(end)':>9} {'|u.g/|g||':>9} {'speed':>8}")
 alignment = jnp.abs(jnp.sum(u_end * g_end, -1))
 for s, x, f, w, c, v in zip(TRAIN_STARTS[:, 1], final, f_end, w_end, alignment, speed_end):
-    print(f"{float(s):>8.3f} {float(x[0]):>7.3f} {float(x[1]):>7.3f} {float(f):>7.4f} {float(w):>9.6f} {float(c):>9.4f} {float(v):>8.1e}")
+    print(
+        f"{float(s):>8.3f} {float(x[0]):>7.3f} {float(x[1]):>7.3f} {float(f):>7.4f} {float(w):>9.6f} {float(c):>9.4f} {float(v):>8.1e}"
+    )
 TRAP_W, TRAP_COS = 0.99, 0.99  # "blocked": w above this and |cos(u, base velocity)| above this
 trapped = (final[:, 0] > HALF_THICKNESS) & (w_end > TRAP_W) & (alignment > TRAP_COS)
-print(f"{int(trapped.sum())}/{N_TRAIN} default trajectories end past the exit (x > {HALF_THICKNESS}) with "
-      f"w > {TRAP_W} and the base velocity within {np.degrees(np.arccos(TRAP_COS)):.1f} degrees of ±u")
+print(
+    f"{int(trapped.sum())}/{N_TRAIN} default trajectories end past the exit (x > {HALF_THICKNESS}) with "
+    f"w > {TRAP_W} and the base velocity within {np.degrees(np.arccos(TRAP_COS)):.1f} degrees of ±u"
+)
 
 # %% [markdown]
 # The mechanism behind the table: the metric removes the velocity along $\pm u$, *away from* the
@@ -419,7 +467,9 @@ def gains_sweep(k, beta):
 
 grid_loss, grid_success = (np.asarray(a).reshape(GRID, GRID) for a in jax.vmap(gains_sweep)(grid_k, grid_beta))
 best = np.unravel_index(np.argmax(grid_success), grid_success.shape)
-print(f"best success on the grid: {grid_success[best]:.2f} at k = {float(ks[best[0]]):.3g}, beta = {float(betas[best[1]]):.3g}")
+print(
+    f"best success on the grid: {grid_success[best]:.2f} at k = {float(ks[best[0]]):.3g}, beta = {float(betas[best[1]]):.3g}"
+)
 
 # %% [markdown]
 # ## 6. Gradient descent on the gains, and on the gains plus a learned base DS
@@ -434,8 +484,10 @@ print(f"best success on the grid: {grid_success[best]:.2f} at k = {float(ks[best
 # %%
 OPTIMIZER = optax.chain(
     optax.clip_by_global_norm(1.0),  # a rollout gradient can spike when a trajectory flips sides
-    optax.multi_transform({"gains": optax.adam(LEARNING_RATE_GAINS), "base": optax.adam(LEARNING_RATE_BASE)},
-                          {"log_k": "gains", "log_beta": "gains", "base": "base"}),
+    optax.multi_transform(
+        {"gains": optax.adam(LEARNING_RATE_GAINS), "base": optax.adam(LEARNING_RATE_BASE)},
+        {"log_k": "gains", "log_beta": "gains", "base": "base"},
+    ),
 )
 
 
@@ -468,8 +520,10 @@ for name, train_base in (("gains", False), ("gains + base DS", True)):
     t0 = time.perf_counter()
     runs[name] = optimise(train_base)
     p, hist = runs[name]
-    print(f"{name:>16}: {time.perf_counter() - t0:5.1f} s, loss {hist[0, 0]:.4f} -> {hist[-1, 0]:.4f}, "
-          f"k = {float(p['k']):.3g}, beta = {float(p['beta']):.3g}")
+    print(
+        f"{name:>16}: {time.perf_counter() - t0:5.1f} s, loss {hist[0, 0]:.4f} -> {hist[-1, 0]:.4f}, "
+        f"k = {float(p['k']):.3g}, beta = {float(p['beta']):.3g}"
+    )
 
 # %% [markdown]
 # ## 7. Results
@@ -494,25 +548,35 @@ rate = {name: r["train"].mean() for name, r in results.items()}
 both = {name: np.concatenate([r["train"], r["held-out"]]).mean() for name, r in results.items()}
 assert rate["gains + base DS"] > rate["default"], "gradient descent did not improve on the defaults"
 if rate["gains"] >= rate["gains + base DS"]:
-    verdict = (f"the gains alone do as well as gains + base DS ({rate['gains']:.0%} of the training starts; "
-               f"default {rate['default']:.0%})")
+    verdict = (
+        f"the gains alone do as well as gains + base DS ({rate['gains']:.0%} of the training starts; "
+        f"default {rate['default']:.0%})"
+    )
 elif rate["gains"] > rate["default"]:
-    verdict = (f"the gains alone get {rate['gains']:.0%} of the training starts through (default {rate['default']:.0%}); "
-               f"only with the learned base DS do {rate['gains + base DS']:.0%} get through")
+    verdict = (
+        f"the gains alone get {rate['gains']:.0%} of the training starts through (default {rate['default']:.0%}); "
+        f"only with the learned base DS do {rate['gains + base DS']:.0%} get through"
+    )
 else:
-    verdict = (f"the gains alone cannot do it ({rate['gains']:.0%}, default {rate['default']:.0%}); "
-               f"the learned base DS gets {rate['gains + base DS']:.0%} through")
+    verdict = (
+        f"the gains alone cannot do it ({rate['gains']:.0%}, default {rate['default']:.0%}); "
+        f"the learned base DS gets {rate['gains + base DS']:.0%} through"
+    )
 print("verdict:", verdict)
-print(f"all starts (training + held-out): default {both['default']:.0%}, gains {both['gains']:.0%}, "
-      f"gains + base DS {both['gains + base DS']:.0%}")
+print(
+    f"all starts (training + held-out): default {both['default']:.0%}, gains {both['gains']:.0%}, "
+    f"gains + base DS {both['gains + base DS']:.0%}"
+)
 for name in results:
     tr = np.concatenate([np.asarray(trajs[name]["train"]), np.asarray(trajs[name]["held-out"])])
     failed = ~np.concatenate([results[name]["train"], results[name]["held-out"]])
     if failed.any():
         end = tr[failed, -1]
         passed = end[:, 0] > HALF_THICKNESS
-        print(f"{name}: {failed.sum()} failures; {passed.sum()} of them passed the wall, ending "
-              f"{np.array2string(np.linalg.norm(end - np.asarray(GOAL), axis=-1), precision=3)} from the goal")
+        print(
+            f"{name}: {failed.sum()} failures; {passed.sum()} of them passed the wall, ending "
+            f"{np.array2string(np.linalg.norm(end - np.asarray(GOAL), axis=-1), precision=3)} from the goal"
+        )
 
 # %%
 fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
@@ -522,8 +586,10 @@ for ax, name in zip(axes, results):
         for tr, ok in zip(np.asarray(trajs[name][split]), results[name][split]):
             ax.plot(tr[:, 0], tr[:, 1], style, color="tab:green" if ok else "tab:red", lw=1.2)
             ax.plot(tr[0, 0], tr[0, 1], "o", color="k", ms=3)
-    ax.set_title(f"{name}: {results[name]['train'].sum()}/{N_TRAIN} train, "
-                 f"{results[name]['held-out'].sum()}/{N_HELD_OUT} held-out")
+    ax.set_title(
+        f"{name}: {results[name]['train'].sum()}/{N_TRAIN} train, "
+        f"{results[name]['held-out'].sum()}/{N_HELD_OUT} held-out"
+    )
 fig.suptitle("trajectories (z = 0 projection); green: success, red: failure; dashed: held-out starts")
 plt.show()
 
@@ -534,11 +600,20 @@ for name, (_, hist) in runs.items():
 axes[0].set(xlabel="iteration", ylabel="loss", title="loss on the training starts", yscale="log")
 axes[1].set(xlabel="iteration", ylabel="success rate", title="success on the training starts", ylim=(-0.05, 1.05))
 axes[0].legend()
-im = axes[2].pcolormesh(np.log10(np.asarray(ks)), np.log10(np.asarray(betas)), grid_loss.T, shading="nearest", cmap="magma")
+im = axes[2].pcolormesh(
+    np.log10(np.asarray(ks)), np.log10(np.asarray(betas)), grid_loss.T, shading="nearest", cmap="magma"
+)
 for i in range(GRID):
     for j in range(GRID):
-        axes[2].text(np.log10(float(ks[i])), np.log10(float(betas[j])), f"{grid_success[i, j]:.2f}", ha="center",
-                     va="center", fontsize=7, color="c")
+        axes[2].text(
+            np.log10(float(ks[i])),
+            np.log10(float(betas[j])),
+            f"{grid_success[i, j]:.2f}",
+            ha="center",
+            va="center",
+            fontsize=7,
+            color="c",
+        )
 for name, (_, hist) in runs.items():
     axes[2].plot(np.log10(hist[:, 2]), np.log10(hist[:, 3]), lw=1.5, label=name)
 axes[2].plot(np.log10(defaults.k), np.log10(defaults.beta), "wx", ms=10)
@@ -561,10 +636,13 @@ plt.show()
 # %%
 GUIDE_BOX = ((-0.7, -0.9, -0.7), (0.7, 0.9, 0.7))
 t0 = time.perf_counter()
-GUIDED0 = make_guided_policy(FIELD, GOAL, lower=GUIDE_BOX[0], upper=GUIDE_BOX[1],
-                             guidance=GuidanceConfig(resolution=32 if SMALL else 48))
-print(f"guidance built in {time.perf_counter() - t0:.2f} s: r = {float(GUIDED0.base.clearance):.3f}, "
-      f"grid {GUIDED0.base.distance.shape}")
+GUIDED0 = make_guided_policy(
+    FIELD, GOAL, lower=GUIDE_BOX[0], upper=GUIDE_BOX[1], guidance=GuidanceConfig(resolution=32 if SMALL else 48)
+)
+print(
+    f"guidance built in {time.perf_counter() - t0:.2f} s: r = {float(GUIDED0.base.clearance):.3f}, "
+    f"grid {GUIDED0.base.distance.shape}"
+)
 
 
 def guided_from(p):
@@ -599,12 +677,17 @@ for _ in range(GUIDED_ITERATIONS):
     t = t_next
 guided_hist = np.array(guided_hist)
 guided_opt = {**PARAMS0, "k": jnp.exp(t["log_k"]), "beta": jnp.exp(t["log_beta"])}
-print(f"guided gains: {time.perf_counter() - t0:5.1f} s, loss {guided_hist[0, 0]:.4f} -> {guided_hist[-1, 0]:.4f}, "
-      f"k = {float(guided_opt['k']):.3g}, beta = {float(guided_opt['beta']):.3g}")
+print(
+    f"guided gains: {time.perf_counter() - t0:5.1f} s, loss {guided_hist[0, 0]:.4f} -> {guided_hist[-1, 0]:.4f}, "
+    f"k = {float(guided_opt['k']):.3g}, beta = {float(guided_opt['beta']):.3g}"
+)
 
 compare = {}
-for name, p in (("paper, default", PARAMS0), ("paper, gains", runs["gains"][0]),
-                ("paper, gains + base DS", runs["gains + base DS"][0])):
+for name, p in (
+    ("paper, default", PARAMS0),
+    ("paper, gains", runs["gains"][0]),
+    ("paper, gains + base DS", runs["gains + base DS"][0]),
+):
     tr = rollout(policy_from(p, FIELD), ALL_STARTS, steps=STEPS, dt=DT, goal_tolerance=0.0).trajectories
     compare[name] = (tr, float(batch_loss({**p, "start": TRAIN_STARTS}, FIELD)[0]))
 for name, p in (("guided, default", PARAMS0), ("guided, gains", guided_opt)):
@@ -617,8 +700,10 @@ for name, (tr, loss) in compare.items():
     ok = {"train": ok_all[:N_TRAIN], "held-out": ok_all[N_TRAIN:]}  # (``split`` was reused by a plot loop)
     guided_rates[name] = ok_all.mean()
     length = float(jnp.mean(jnp.sum(jnp.linalg.norm(jnp.diff(tr, axis=1), axis=-1), -1)))
-    print(f"{name:>24} {ok['train'].mean():>6.2f} {ok['held-out'].mean():>8.2f} {loss:>8.4f} "
-          f"{float(jnp.min(FIELD.signed(tr))):>14.4f} {length:>10.3f}")
+    print(
+        f"{name:>24} {ok['train'].mean():>6.2f} {ok['held-out'].mean():>8.2f} {loss:>8.4f} "
+        f"{float(jnp.min(FIELD.signed(tr))):>14.4f} {length:>10.3f}"
+    )
 assert guided_rates["guided, default"] > guided_rates["paper, default"], "guidance did not help the defaults"
 
 fig, axes = plt.subplots(1, 2, figsize=(10, 4.2))

@@ -83,8 +83,9 @@ print(f"fused: {len(recon)} points, {len(kept)} kept ({recon.confidence_kind}); 
 
 fig = plt.figure(figsize=(9, 4))
 rng = np.random.default_rng(0)
-for j, (label, pts, col) in enumerate([("fused, K frames", kept.points, kept.colors),
-                                        ("single view", single.points, single.colors)]):
+for j, (label, pts, col) in enumerate(
+    [("fused, K frames", kept.points, kept.colors), ("single view", single.points, single.colors)]
+):
     idx = rng.choice(len(pts), min(len(pts), 4000), replace=False)
     ax = fig.add_subplot(1, 2, j + 1, projection="3d")
     ax.scatter(*pts[idx].T, c=col[idx] / 255.0, s=0.5)
@@ -138,8 +139,10 @@ exact_run = vj.rollout(vj.make_policy(scene.field, goal), starts, steps=steps, d
 for label, run in (("learned UDF", learned_run), ("exact geometry", exact_run)):
     traj = np.asarray(run.trajectories)
     true_clearance = scene.signed_distance(traj.reshape(-1, 3)).reshape(traj.shape[:2]).min(1)
-    print(f"{label:15s} reached {np.mean(np.asarray(run.reached_step) >= 0):.0%}  "
-          f"collided with the truth {np.mean(true_clearance < 0):.0%}  min clearance {true_clearance.min():+.3f} m")
+    print(
+        f"{label:15s} reached {np.mean(np.asarray(run.reached_step) >= 0):.0%}  "
+        f"collided with the truth {np.mean(true_clearance < 0):.0%}  min clearance {true_clearance.min():+.3f} m"
+    )
 
 ax = plt.figure(figsize=(5, 5)).add_subplot(projection="3d")
 idx = rng.choice(len(kept), min(len(kept), 3000), replace=False)
@@ -157,6 +160,7 @@ plt.show()
 # video and DUSt3R or VGGT for the cloud (see `docs/ADAPTERS.md` for installation and where to
 # get the weights). Weights come from local paths only (here: the adapters' environment
 # variables); nothing is downloaded. Without them, each cell says what is missing and skips.
+
 
 # %%
 def real_backend_ready(*names):
@@ -191,8 +195,11 @@ if ready:
     cameras = video_trajectory(RunSettings(video="seva", fusion="vggt"), 576, 576)
     real_video = generator.generate(image, cameras, seed=0)
     real_recon = vj.filter_by_confidence(reconstructor.reconstruct(vj.subsample_frames(real_video, 10)))
-    real_fit = vj.fit_udf(real_recon.to_point_cloud(), vj.UDFConfig.paper(),
-                           progress_fn=lambda step, total, s: print(f"step {step}/{total}  loss {s['loss']:.2e}"))
+    real_fit = vj.fit_udf(
+        real_recon.to_point_cloud(),
+        vj.UDFConfig.paper(),
+        progress_fn=lambda step, total, s: print(f"step {step}/{total}  loss {s['loss']:.2e}"),
+    )
     print("real pipeline: UDF fitted to", len(real_recon), "points")
 else:
     print("skipped the real-model cells:", reason)

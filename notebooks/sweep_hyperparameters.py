@@ -69,8 +69,9 @@ print("device:", jax.devices()[0], "| small settings" if SMALL else "| full sett
 # %%
 cloud = load_cloud(default_cloud_path())
 if SMALL:
-    base = UDFConfig.quick(n_points=600, surface_batch=300, width=16, hidden_layers=2, steps=60,
-                           learning_rates=(1e-3, 3e-4))
+    base = UDFConfig.quick(
+        n_points=600, surface_batch=300, width=16, hidden_layers=2, steps=60, learning_rates=(1e-3, 3e-4)
+    )
     udf_grid = {"sigma_max": [0.02, 0.05, 0.1], "omega0": [10.0, 25.0, 40.0]}
     udf_seeds, held_out = 2, HeldOut.for_config(base, n_queries=2000)
 else:
@@ -82,8 +83,10 @@ traces_before = udf_sweeps.TRACE_COUNT[0]
 udf_result = udf_sweep(cloud, udf_grid, seeds=udf_seeds, base=base, held_out=held_out, progress=False)
 group = udf_result.groups[0]
 n_runs = len(udf_result.runs)
-print(f"{n_runs} fits ({len(udf_grid['sigma_max'])} sigma_max x {len(udf_grid['omega0'])} omega0 x {udf_seeds} seeds), "
-      f"{base.total_steps} steps each: compile {group.compile_s:.1f} s, train + evaluate {group.run_s:.1f} s")
+print(
+    f"{n_runs} fits ({len(udf_grid['sigma_max'])} sigma_max x {len(udf_grid['omega0'])} omega0 x {udf_seeds} seeds), "
+    f"{base.total_steps} steps each: compile {group.compile_s:.1f} s, train + evaluate {group.run_s:.1f} s"
+)
 assert len(udf_result.groups) == 1 and udf_sweeps.TRACE_COUNT[0] - traces_before == 1, "one compile for the whole grid"
 assert udf_result.n_failed == 0
 
@@ -97,9 +100,11 @@ fig.suptitle(f"UDF held-out field error, mean over {udf_seeds} seeds (synthetic 
 plt.show()
 
 best = udf_result.best()
-print(f"best: sigma_max={best['sigma_max']}, omega0={best['omega0']}: near-surface |f - d| "
-      f"{best['field_mae_mean']:.4f} ± {best['field_mae_std']:.4f} (std over seeds); "
-      f"uniform-box |f - d| {best['field_mae_box_mean']:.4f}")
+print(
+    f"best: sigma_max={best['sigma_max']}, omega0={best['omega0']}: near-surface |f - d| "
+    f"{best['field_mae_mean']:.4f} ± {best['field_mae_std']:.4f} (std over seeds); "
+    f"uniform-box |f - d| {best['field_mae_box_mean']:.4f}"
+)
 
 # %% [markdown]
 # The spread over seeds (initialisation, batches, noise) tells how much of a difference between
@@ -107,8 +112,15 @@ print(f"best: sigma_max={best['sigma_max']}, omega0={best['omega0']}: near-surfa
 
 # %%
 spread = udf_result.mean_array("field_mae", ["sigma_max", "omega0"])
-std = np.array([[next(s for s in udf_result.summary() if s["sigma_max"] == a and s["omega0"] == b)["field_mae_std"]
-                 for b in udf_grid["omega0"]] for a in udf_grid["sigma_max"]])
+std = np.array(
+    [
+        [
+            next(s for s in udf_result.summary() if s["sigma_max"] == a and s["omega0"] == b)["field_mae_std"]
+            for b in udf_grid["omega0"]
+        ]
+        for a in udf_grid["sigma_max"]
+    ]
+)
 for i, a in enumerate(udf_grid["sigma_max"]):
     cells = "  ".join(f"{spread[i, j]:.4f}±{std[i, j]:.4f}" for j in range(len(udf_grid["omega0"])))
     print(f"sigma_max={a:<5g} {cells}")
@@ -138,23 +150,31 @@ problem = scene_problem("table", n_starts=n_starts)
 traces_before = policy_sweeps.TRACE_COUNT[0]
 policy_result = policy_sweep(problem, policy_grid, seeds=policy_seeds, base_rollout=settings, progress=False)
 group = policy_result.groups[0]
-print(f"{len(policy_result.runs)} configurations x {n_starts} starts, {settings.steps} {settings.integrator} steps: "
-      f"compile {group.compile_s:.1f} s, roll out {group.run_s:.2f} s")
+print(
+    f"{len(policy_result.runs)} configurations x {n_starts} starts, {settings.steps} {settings.integrator} steps: "
+    f"compile {group.compile_s:.1f} s, roll out {group.run_s:.2f} s"
+)
 assert len(policy_result.groups) == 1 and policy_sweeps.TRACE_COUNT[0] - traces_before == 1
 
 # %%
 fig, axes = plt.subplots(1, 3, figsize=(14, 4), layout="constrained")
-for ax, metric, cmap in zip(axes, ["success_rate", "collision_rate", "min_clearance"], ["viridis", "magma_r", "viridis"]):
+for ax, metric, cmap in zip(
+    axes, ["success_rate", "collision_rate", "min_clearance"], ["viridis", "magma_r", "viridis"]
+):
     image = plot_heatmap(ax, policy_result, metric, x="beta", y="k", cmap=cmap)
     fig.colorbar(image, ax=ax)
 fig.suptitle(f"metric policy on the synthetic 'table' scene ({n_starts} random starts x {policy_seeds} seed(s))")
 plt.show()
 
 best = policy_result.best()
-print(f"best: k={best['k']:g}, beta={best['beta']:g}: success {best['success_rate_mean']:.2f}, "
-      f"collisions {best['collision_rate_mean']:.2f}, min clearance {best['min_clearance_mean']:.3f} (normalised)")
+print(
+    f"best: k={best['k']:g}, beta={best['beta']:g}: success {best['success_rate_mean']:.2f}, "
+    f"collisions {best['collision_rate_mean']:.2f}, min clearance {best['min_clearance_mean']:.3f} (normalised)"
+)
 paper = next(s for s in policy_result.summary() if s["k"] == 20.0 and s["beta"] == 100.0)
-print(f"paper values k=20, beta=100: success {paper['success_rate_mean']:.2f}, collisions {paper['collision_rate_mean']:.2f}")
+print(
+    f"paper values k=20, beta=100: success {paper['success_rate_mean']:.2f}, collisions {paper['collision_rate_mean']:.2f}"
+)
 
 # %% [markdown]
 # What to read in the maps: $\beta$ sets how far from the surfaces the metric acts (the blow-up

@@ -23,7 +23,11 @@ ARM_STEPS = 40
 
 
 def _max_diff(a, b) -> float:
-    leaves = jax.tree.leaves(jax.tree.map(lambda x, y: float(np.max(np.abs(np.asarray(x, np.float64) - np.asarray(y, np.float64)), initial=0.0)), a, b))
+    leaves = jax.tree.leaves(
+        jax.tree.map(
+            lambda x, y: float(np.max(np.abs(np.asarray(x, np.float64) - np.asarray(y, np.float64)), initial=0.0)), a, b
+        )
+    )
     return max(leaves)
 
 
@@ -32,7 +36,9 @@ def _devices_of(x) -> int:
 
 
 def _policy(goal=(1.0, 0.0, 0.0)):
-    return make_policy(sphere([0.0, 0.0, 0.0], 0.3), jnp.asarray(goal, jnp.float32), config=PolicyConfig(gain=2.0, max_speed=1.0))
+    return make_policy(
+        sphere([0.0, 0.0, 0.0], 0.3), jnp.asarray(goal, jnp.float32), config=PolicyConfig(gain=2.0, max_speed=1.0)
+    )
 
 
 def _starts(n, seed=0):
@@ -42,6 +48,7 @@ def _starts(n, seed=0):
 
 def _row_fn(w, x, *, scale):
     """A batch-vectorised function with a scan inside (carry initialised from constants)."""
+
     def step(c, _):
         s, acc = c
         s = jnp.tanh(s @ w)
@@ -72,7 +79,9 @@ def main() -> dict:
         ref = rollout(policy, starts, steps=STEPS, dt=DT, goal_tolerance=2e-2)
         got = rollout(policy, starts, steps=STEPS, dt=DT, goal_tolerance=2e-2, mesh=mesh)
         out[f"rollout_{b}_diff"] = _max_diff(got, ref)
-        out[f"rollout_{b}_reached_equal"] = bool(np.array_equal(np.asarray(got.reached_step), np.asarray(ref.reached_step)))
+        out[f"rollout_{b}_reached_equal"] = bool(
+            np.array_equal(np.asarray(got.reached_step), np.asarray(ref.reached_step))
+        )
         out[f"rollout_{b}_shape"] = list(got.trajectories.shape)
         out[f"rollout_{b}_devices"] = _devices_of(got.trajectories)
     one = make_mesh(jax.devices()[:1])
@@ -90,8 +99,10 @@ def main() -> dict:
     except ValueError as err:
         out["shard_batch_7_error"] = str(err)
     got = rollout(policy, placed, steps=STEPS, dt=DT, goal_tolerance=2e-2, mesh=mesh)
-    out["rollout_presharded_diff"] = _max_diff(jax.tree.map(lambda a: a[:n] if np.ndim(a) else a, got),
-                                               rollout(policy, _starts(7, seed=17), steps=STEPS, dt=DT, goal_tolerance=2e-2))
+    out["rollout_presharded_diff"] = _max_diff(
+        jax.tree.map(lambda a: a[:n] if np.ndim(a) else a, got),
+        rollout(policy, _starts(7, seed=17), steps=STEPS, dt=DT, goal_tolerance=2e-2),
+    )
 
     # Gradients of a sum over a sharded batch: w.r.t. the starts (batched) and the goal (replicated).
     starts = jnp.asarray(_starts(7, seed=27))
@@ -110,7 +121,9 @@ def main() -> dict:
     # No recompilation for new values under a mesh.
     module = importlib.import_module("vger_jax.policy.rollout")
     before = module._TRACE_COUNT[0]
-    jax.block_until_ready(rollout(_policy((0.9, 0.2, 0.1)), _starts(8, seed=99), steps=STEPS, dt=DT, goal_tolerance=2e-2, mesh=mesh))
+    jax.block_until_ready(
+        rollout(_policy((0.9, 0.2, 0.1)), _starts(8, seed=99), steps=STEPS, dt=DT, goal_tolerance=2e-2, mesh=mesh)
+    )
     out["rollout_retraces"] = module._TRACE_COUNT[0] - before
 
     # Arm (MJX kinematics): a sharded batch of 8 on 4 devices vs unsharded.

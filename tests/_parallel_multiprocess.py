@@ -18,7 +18,9 @@ import jax
 
 
 def main(coordinator_address: str, num_processes: int, process_id: int) -> dict:
-    jax.distributed.initialize(coordinator_address=coordinator_address, num_processes=num_processes, process_id=process_id)
+    jax.distributed.initialize(
+        coordinator_address=coordinator_address, num_processes=num_processes, process_id=process_id
+    )
 
     import jax.numpy as jnp
     import numpy as np
@@ -27,8 +29,11 @@ def main(coordinator_address: str, num_processes: int, process_id: int) -> dict:
     from vger_jax.policy import PolicyConfig, make_policy, rollout, sphere
 
     mesh = make_mesh()  # every process's devices
-    policy = make_policy(sphere([0.0, 0.0, 0.0], 0.3), jnp.asarray([1.0, 0.0, 0.0], jnp.float32),
-                         config=PolicyConfig(gain=2.0, max_speed=1.0))
+    policy = make_policy(
+        sphere([0.0, 0.0, 0.0], 0.3),
+        jnp.asarray([1.0, 0.0, 0.0], jnp.float32),
+        config=PolicyConfig(gain=2.0, max_speed=1.0),
+    )
     rng = np.random.default_rng(0)  # the same starts on every process
     starts = np.concatenate([np.full((7, 1), -1.0), rng.uniform(-0.5, 0.5, (7, 2))], 1).astype(np.float32)
     result = to_host(rollout(policy, starts, steps=30, dt=0.02, mesh=mesh))
@@ -40,8 +45,9 @@ def main(coordinator_address: str, num_processes: int, process_id: int) -> dict:
         "local_devices": jax.local_device_count(),
         "multi_process_mesh": bool(mesh.is_multi_process),
         "shape": list(result.trajectories.shape),
-        "diff": max(float(np.max(np.abs(a - np.asarray(b)))) for a, b in
-                    zip(jax.tree.leaves(result), jax.tree.leaves(local))),
+        "diff": max(
+            float(np.max(np.abs(a - np.asarray(b)))) for a, b in zip(jax.tree.leaves(result), jax.tree.leaves(local))
+        ),
     }
     jax.distributed.shutdown()
     return out

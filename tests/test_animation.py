@@ -25,7 +25,7 @@ def moving_square(n=9, h=40, w=54):
     frames[..., 0] = np.linspace(0, 200, w, dtype=np.uint8)[None, None, :]
     for i in range(n):
         x = 2 + i * 4
-        frames[i, 10:22, x:x + 12] = 255
+        frames[i, 10:22, x : x + 12] = 255
     return frames
 
 
@@ -70,8 +70,16 @@ def test_frame_indices_cover_the_horizon_without_repeats():
 def test_rollout_frames_grow_over_time(tmp_path):
     t = np.linspace(0, 1, 31)
     traj = np.stack([np.stack([t, np.sin(3 * t + k), 0.2 * k + 0 * t], -1) for k in range(3)])  # (3, 31, 3)
-    frames = rollout_frames(traj, goal=traj[0, -1], success=[True, False, True], points=np.zeros((10, 3)),
-                            n_frames=6, size=(160, 120), dt=0.1, title="test")
+    frames = rollout_frames(
+        traj,
+        goal=traj[0, -1],
+        success=[True, False, True],
+        points=np.zeros((10, 3)),
+        n_frames=6,
+        size=(160, 120),
+        dt=0.1,
+        title="test",
+    )
     assert frames.shape == (6, 120, 160, 3) and frames.dtype == np.uint8
     # Later frames draw more of each path: more non-background pixels.
     ink = [(f.astype(int).sum(-1) < 600).sum() for f in frames]
@@ -85,13 +93,22 @@ def test_rollout_frames_grow_over_time(tmp_path):
 def test_arm_frames_colour_spheres_by_clearance(tmp_path):
     n_t, n_s = 12, 4
     s = np.linspace(0, 1, n_t)[:, None]
-    centres = np.stack([0.1 * np.arange(n_s)[None].repeat(n_t, 0), 0.3 * s.repeat(n_s, 1),
-                        0.5 + 0 * s.repeat(n_s, 1)], -1)
+    centres = np.stack(
+        [0.1 * np.arange(n_s)[None].repeat(n_t, 0), 0.3 * s.repeat(n_s, 1), 0.5 + 0 * s.repeat(n_s, 1)], -1
+    )
     radii = np.full(n_s, 0.05)
     clearance = np.linspace(0.2, -0.01, n_t)[:, None].repeat(n_s, 1)  # approaches, then touches
     segments = np.stack([centres[:, :-1], centres[:, 1:]], axis=2)  # (T, S-1, 2, 3)
-    frames = arm_frames(centres, radii, clearance, segments=segments, ee_path=centres[:, -1], goal=(0.3, 0.3, 0.5),
-                        n_frames=4, size=(200, 160))
+    frames = arm_frames(
+        centres,
+        radii,
+        clearance,
+        segments=segments,
+        ee_path=centres[:, -1],
+        goal=(0.3, 0.3, 0.5),
+        n_frames=4,
+        size=(200, 160),
+    )
     assert frames.shape == (4, 160, 200, 3)
 
     def redness(f):

@@ -13,16 +13,20 @@ def test_every_public_name_resolves():
 
 
 def test_import_needs_neither_torch_nor_open3d_and_leaves_the_xla_flags():
-    code = ("import os, sys; os.environ.pop('XLA_FLAGS', None); import vger_jax; "
-            "print('torch' in sys.modules, 'open3d' in sys.modules, 'matplotlib' in sys.modules, 'mujoco' in sys.modules, "
-            "'xla_cpu_use_fusion_emitters' in os.environ.get('XLA_FLAGS', ''))")
+    code = (
+        "import os, sys; os.environ.pop('XLA_FLAGS', None); import vger_jax; "
+        "print('torch' in sys.modules, 'open3d' in sys.modules, 'matplotlib' in sys.modules, 'mujoco' in sys.modules, "
+        "'xla_cpu_use_fusion_emitters' in os.environ.get('XLA_FLAGS', ''))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
     assert out == ["False", "False", "False", "False", "False"]
 
 
 def test_user_xla_flag_choice_is_kept():
-    code = ("import os; os.environ['XLA_FLAGS'] = '--xla_cpu_use_fusion_emitters=true'; import vger_jax; "
-            "print(os.environ['XLA_FLAGS'])")
+    code = (
+        "import os; os.environ['XLA_FLAGS'] = '--xla_cpu_use_fusion_emitters=true'; import vger_jax; "
+        "print(os.environ['XLA_FLAGS'])"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "--xla_cpu_use_fusion_emitters=true"
 

@@ -81,15 +81,20 @@ def test_enforce_limits_respects_velocity_and_position_limits():
     q[32:64] = upper
     qdot = rng.normal(scale=20.0, size=(256, 7))
     dt = 0.05
-    limited = np.asarray(enforce_limits(arm, jnp.asarray(q, jnp.float32), jnp.asarray(qdot, jnp.float32), jnp.float32(dt)))
+    limited = np.asarray(
+        enforce_limits(arm, jnp.asarray(q, jnp.float32), jnp.asarray(qdot, jnp.float32), jnp.float32(dt))
+    )
     assert np.all(np.abs(limited) <= np.asarray(arm.velocity_limit) + 1e-5)
     after = q + dt * limited
     assert np.all(after >= lower - 1e-5) and np.all(after <= upper + 1e-5)
     # Within the limits, a velocity that needs no limiting is left alone.
     small = 0.01 * np.ones((1, 7))
     mid = 0.5 * (lower + upper)[None]
-    np.testing.assert_allclose(enforce_limits(arm, jnp.asarray(mid, jnp.float32), jnp.asarray(small, jnp.float32), jnp.float32(dt)),
-                               small, atol=1e-7)
+    np.testing.assert_allclose(
+        enforce_limits(arm, jnp.asarray(mid, jnp.float32), jnp.asarray(small, jnp.float32), jnp.float32(dt)),
+        small,
+        atol=1e-7,
+    )
 
 
 def test_whole_arm_solve_is_accurate_in_float32_at_contact():

@@ -71,8 +71,15 @@ def test_float64_kinematics_match_c_mujoco(x64):
 def _panda_dh_tcp(q):
     """The Panda's TCP from Franka's modified-DH table (a, d, alpha per joint), flange
     0.107 m, hand rotated -pi/4 about z with the TCP 0.1034 m out: independent of the MJCF."""
-    table = [(0, 0.333, 0), (0, 0, -np.pi / 2), (0, 0.316, np.pi / 2), (0.0825, 0, np.pi / 2),
-             (-0.0825, 0.384, -np.pi / 2), (0, 0, np.pi / 2), (0.088, 0, np.pi / 2)]
+    table = [
+        (0, 0.333, 0),
+        (0, 0, -np.pi / 2),
+        (0, 0.316, np.pi / 2),
+        (0.0825, 0, np.pi / 2),
+        (-0.0825, 0.384, -np.pi / 2),
+        (0, 0, np.pi / 2),
+        (0.088, 0, np.pi / 2),
+    ]
 
     def rot_x(a):
         c, s = np.cos(a), np.sin(a)

@@ -32,8 +32,14 @@ REACH_TOL = 0.01  # m: final end-effector error of the reaching rollout
 HOLD_TOL = 2e-3  # rad: servos holding the home pose under gravity for 1 s (C MuJoCo)
 
 # Universal Robots' published standard DH table of the UR5e: (a m, d m, alpha rad) per joint.
-UR5E_DH = [(0.0, 0.1625, np.pi / 2), (-0.425, 0.0, 0.0), (-0.3922, 0.0, 0.0),
-           (0.0, 0.1333, np.pi / 2), (0.0, 0.0997, -np.pi / 2), (0.0, 0.0996, 0.0)]
+UR5E_DH = [
+    (0.0, 0.1625, np.pi / 2),
+    (-0.425, 0.0, 0.0),
+    (-0.3922, 0.0, 0.0),
+    (0.0, 0.1333, np.pi / 2),
+    (0.0, 0.0997, -np.pi / 2),
+    (0.0, 0.0996, 0.0),
+]
 
 
 def dh_frames(q, table=UR5E_DH) -> np.ndarray:
@@ -42,10 +48,9 @@ def dh_frames(q, table=UR5E_DH) -> np.ndarray:
     frames = [np.eye(4)]
     for (a, d, alpha), theta in zip(table, q):
         ct, st, ca, sa = np.cos(theta), np.sin(theta), np.cos(alpha), np.sin(alpha)
-        step = np.array([[ct, -st * ca, st * sa, a * ct],
-                         [st, ct * ca, -ct * sa, a * st],
-                         [0.0, sa, ca, d],
-                         [0.0, 0.0, 0.0, 1.0]])
+        step = np.array(
+            [[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st], [0.0, sa, ca, d], [0.0, 0.0, 0.0, 1.0]]
+        )
         frames.append(frames[-1] @ step)
     return np.array(frames)
 
@@ -59,8 +64,10 @@ def test_ur5e_mjcf_follows_the_published_dh_table():
     arm = load_arm("ur5e")
     m = arm.spec.mj_model
     d = mujoco.MjData(m)
-    bodies = [m.body(name).id for name in ("shoulder_link", "upper_arm_link", "forearm_link", "wrist_1_link",
-                                           "wrist_2_link", "wrist_3_link")]
+    bodies = [
+        m.body(name).id
+        for name in ("shoulder_link", "upper_arm_link", "forearm_link", "wrist_1_link", "wrist_2_link", "wrist_3_link")
+    ]
     for q in np.concatenate([arm.home[None], _random_configurations(arm, 25, seed=3)]):
         d.qpos[:] = q
         mujoco.mj_kinematics(m, d)
@@ -141,13 +148,15 @@ def test_a_broken_model_file_lists_every_problem(tmp_path):
         load_arm(path)
     message = str(info.value)
     assert str(path) in message and CONVENTIONS_DOC in message and "7 problems" in message
-    for expected in ("joints must all be hinges; these are not: j3 (slide)",
-                     "these have none: j2",
-                     "no site named 'ee'",
-                     'must have type="sphere": sphere_a',
-                     "velocity_limit needs 3 values > 0",
-                     "keyframe 'home' is outside the joint limits: j1 = 2 not in [-1, 1]",
-                     "found 1 actuator(s)"):
+    for expected in (
+        "joints must all be hinges; these are not: j3 (slide)",
+        "these have none: j2",
+        "no site named 'ee'",
+        'must have type="sphere": sphere_a',
+        "velocity_limit needs 3 values > 0",
+        "keyframe 'home' is outside the joint limits: j1 = 2 not in [-1, 1]",
+        "found 1 actuator(s)",
+    ):
         assert expected in message, (expected, message)
     # Nothing at all: every required piece is named.
     empty = tmp_path / "empty.xml"
@@ -172,7 +181,7 @@ def test_optional_home_and_servos(tmp_path):
     """Without a home keyframe the default start is q = 0 clipped into the limits; without
     actuators the kinematic rollout works and dynamics=True is a clear error."""
     text = (MODELS_DIR / MODELS["planar3"]).read_text()
-    text = text[:text.index("<keyframe>")] + text[text.index("</actuator>") + len("</actuator>"):]
+    text = text[: text.index("<keyframe>")] + text[text.index("</actuator>") + len("</actuator>") :]
     text = text.replace('<joint name="joint2" range="-2.6 2.6"/>', '<joint name="joint2" range="0.5 2.6"/>')
     path = tmp_path / "bare.xml"
     path.write_text(text)
@@ -206,14 +215,16 @@ def test_ur5e_from_a_file_path_reaches_a_goal(tmp_path):
     assert float(result.final_ee_error) < REACH_TOL
     assert int(result.reached_step) > 0
     assert float(np.min(result.min_sphere_clearance)) > 0.0
-    counts = limit_violations(np.asarray(result.joints), arm.q_lower, arm.q_upper,
-                              np.asarray(result.joint_velocities), arm.velocity_limit)
+    counts = limit_violations(
+        np.asarray(result.joints), arm.q_lower, arm.q_upper, np.asarray(result.joint_velocities), arm.velocity_limit
+    )
     assert counts["position_violations"] == 0 and counts["velocity_violations"] == 0
     # The rollout's MJX end effector against C MuJoCo at the final configuration.
     d.qpos[:] = np.asarray(result.joints[-1], np.float64)
     mujoco.mj_kinematics(m, d)
-    np.testing.assert_allclose(result.ee_path[-1], d.site_xpos[arm.spec.ee_site_id] + np.array([0.1, -0.2, 0.05]),
-                               atol=KINEMATICS_TOL_F32)
+    np.testing.assert_allclose(
+        result.ee_path[-1], d.site_xpos[arm.spec.ee_site_id] + np.array([0.1, -0.2, 0.05]), atol=KINEMATICS_TOL_F32
+    )
 
 
 @pytest.mark.slow
@@ -236,15 +247,46 @@ def test_vger_arm_takes_a_model_path(tmp_path, capsys):
     model.parent.mkdir()
     shutil.copy(MODELS_DIR / MODELS["planar3"], model)
     out = tmp_path / "arm"
-    code = main(["arm", str(udf_dir), "--goal", "0.5", "-0.3", "0.0", "--out", str(out), "--model", str(model), "--steps", "10",
-                 "--no-compare"])
+    code = main(
+        [
+            "arm",
+            str(udf_dir),
+            "--goal",
+            "0.5",
+            "-0.3",
+            "0.0",
+            "--out",
+            str(out),
+            "--model",
+            str(model),
+            "--steps",
+            "10",
+            "--no-compare",
+        ]
+    )
     assert code == 0, capsys.readouterr().err
     metrics = json.loads((out / "arm_metrics.json").read_text())
     assert metrics["model"] == str(model.resolve())
     assert load_arm(metrics["model"]).n_joints == 3
     broken = tmp_path / "broken.xml"
     broken.write_text(BROKEN)
-    assert main(["arm", str(udf_dir), "--goal", "0.5", "-0.3", "0.0", "--out", str(tmp_path / "bad"), "--model", str(broken)]) == 2
+    assert (
+        main(
+            [
+                "arm",
+                str(udf_dir),
+                "--goal",
+                "0.5",
+                "-0.3",
+                "0.0",
+                "--out",
+                str(tmp_path / "bad"),
+                "--model",
+                str(broken),
+            ]
+        )
+        == 2
+    )
     err = capsys.readouterr().err
     assert "broken.xml does not follow the vger_jax arm conventions" in err and "no site named 'ee'" in err
     assert not (tmp_path / "bad").exists()

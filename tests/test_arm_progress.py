@@ -26,8 +26,11 @@ Q0 = np.array([[1.2, 0.8, 0.6], [0.9, 0.5, 0.4], [0.3, 0.9, 0.9]])
 @pytest.fixture(scope="module")
 def setup():
     arm = load_arm("planar3")
-    policy = make_policy(sphere([0.3, 0.45, 0.0], 0.08), jnp.asarray([0.5, -0.2, 0.0], jnp.float32),
-                         config=PolicyConfig(gain=2.0, max_speed=0.5))
+    policy = make_policy(
+        sphere([0.3, 0.45, 0.0], 0.08),
+        jnp.asarray([0.5, -0.2, 0.0], jnp.float32),
+        config=PolicyConfig(gain=2.0, max_speed=0.5),
+    )
     return arm, make_controller(policy, ArmConfig())
 
 
@@ -37,8 +40,9 @@ def test_reports_from_inside_the_scan_once_per_report_for_a_batch(setup, monkeyp
     report = rollout_module._PROGRESS.report
     monkeypatch.setattr(rollout_module._PROGRESS, "report", lambda *a: (raw.append(a[1]), report(*a)))
     seen = []
-    result = arm_rollout(arm, controller, Q0, steps=STEPS, dt=DT, progress_fn=lambda s, t: seen.append((s, t)),
-                         progress_every=EVERY)
+    result = arm_rollout(
+        arm, controller, Q0, steps=STEPS, dt=DT, progress_fn=lambda s, t: seen.append((s, t)), progress_every=EVERY
+    )
     assert seen == [(step, STEPS) for step in REPORTS]
     assert raw == REPORTS  # one host call per report, not one per start (the step is not batched)
     assert len(rollout_module._PROGRESS) == 0  # released once the result is ready
@@ -52,8 +56,9 @@ def test_a_new_progress_fn_reuses_the_compiled_program(setup):
     first, second = [], []
     arm_rollout(arm, controller, Q0, steps=STEPS, dt=DT, progress_fn=lambda s, t: first.append(s), progress_every=EVERY)
     traces = rollout_module._TRACE_COUNT[0]
-    arm_rollout(arm, controller, Q0 - 0.1, steps=STEPS, dt=DT, progress_fn=lambda s, t: second.append(s),
-                progress_every=EVERY)
+    arm_rollout(
+        arm, controller, Q0 - 0.1, steps=STEPS, dt=DT, progress_fn=lambda s, t: second.append(s), progress_every=EVERY
+    )
     assert rollout_module._TRACE_COUNT[0] == traces
     assert first == second == REPORTS
 
@@ -82,8 +87,16 @@ def test_reports_on_a_mesh_end_on_the_last_step(setup):
     steps: the reports count back from the last step (40 = 1 + 13 x 3)."""
     arm, controller = setup
     on_mesh = []
-    arm_rollout(arm, controller, Q0, steps=STEPS, dt=DT, mesh=make_mesh(jax.devices()[:1]),
-                progress_fn=lambda s, t: on_mesh.append(s), progress_every=3)
+    arm_rollout(
+        arm,
+        controller,
+        Q0,
+        steps=STEPS,
+        dt=DT,
+        mesh=make_mesh(jax.devices()[:1]),
+        progress_fn=lambda s, t: on_mesh.append(s),
+        progress_every=3,
+    )
     assert on_mesh == list(range(4, STEPS + 1, 3))
 
 
@@ -109,9 +122,13 @@ def test_four_devices_report_once():
     the host keeps the first shard's, so each report arrives once."""
     env = dict(os.environ)
     flags = re.sub(r"--xla_force_host_platform_device_count=\S+", "", env.get("XLA_FLAGS", ""))
-    env.update(XLA_FLAGS=f"{flags} --xla_force_host_platform_device_count=4".strip(), JAX_PLATFORMS="cpu",
-               PYTHONPATH=os.pathsep.join(p for p in (str(Path(__file__).resolve().parent.parent),
-                                                      env.get("PYTHONPATH", "")) if p))
+    env.update(
+        XLA_FLAGS=f"{flags} --xla_force_host_platform_device_count=4".strip(),
+        JAX_PLATFORMS="cpu",
+        PYTHONPATH=os.pathsep.join(
+            p for p in (str(Path(__file__).resolve().parent.parent), env.get("PYTHONPATH", "")) if p
+        ),
+    )
     proc = subprocess.run([sys.executable, "-c", FOUR_DEVICES], env=env, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     assert "REPORTS [4, 7, 10]" in proc.stdout

@@ -55,7 +55,9 @@ def test_joint_limits_never_violated_over_random_batches():
     q0[:8] = np.where(rng.random((8, 3)) < 0.5, lower, upper)  # starts exactly at the limits
     obstacle = sphere([0.3, 0.3, 0.0], 0.08)
     for goal in ([1.5, 0.4, 0.2], [-0.2, -0.5, 0.0]):  # out of reach, and reachable
-        result = arm_rollout(arm, _controller(obstacle, goal, max_speed=2.0), q0, steps=STEPS, dt=DT, record_spheres=False)
+        result = arm_rollout(
+            arm, _controller(obstacle, goal, max_speed=2.0), q0, steps=STEPS, dt=DT, record_spheres=False
+        )
         counts = limit_violations(result.joints, arm.q_lower, arm.q_upper, result.joint_velocities, arm.velocity_limit)
         assert counts["position_violations"] == 0 and counts["velocity_violations"] == 0, counts
         assert np.all(np.isfinite(np.asarray(result.joints)))
@@ -64,7 +66,9 @@ def test_joint_limits_never_violated_over_random_batches():
 def _obstacle_case(avoidance):
     arm = load_arm("planar3")
     obstacle = sphere([0.45, 0.3, 0.0], 0.05)  # beside the elbow's sweep, clear of the end effector's path
-    return arm_rollout(arm, _controller(obstacle, GOAL, avoidance=avoidance), Q0, steps=STEPS, dt=DT, clearance_field=obstacle)
+    return arm_rollout(
+        arm, _controller(obstacle, GOAL, avoidance=avoidance), Q0, steps=STEPS, dt=DT, clearance_field=obstacle
+    )
 
 
 def test_whole_arm_avoidance_keeps_links_out_where_end_effector_control_hits():
@@ -103,7 +107,9 @@ def test_second_call_does_not_recompile():
     before = rollout_module._TRACE_COUNT[0]
     moved = load_arm("planar3", base_position=(0.1, 0.0, 0.2))  # a new Arm value, same model
     other = controller.with_goal(jnp.asarray([0.4, 0.4, 0.0], jnp.float32)).replace(damping=jnp.float32(0.1))
-    jax.block_until_ready(arm_rollout(moved, other, Q0 - 0.2, steps=STEPS, dt=0.01, clearance_field=sphere([0.3, 0.3, 0.0], 0.1)))
+    jax.block_until_ready(
+        arm_rollout(moved, other, Q0 - 0.2, steps=STEPS, dt=0.01, clearance_field=sphere([0.3, 0.3, 0.0], 0.1))
+    )
     assert rollout_module._TRACE_COUNT[0] == before
 
 
@@ -118,7 +124,12 @@ def _gradient_problem():
         result = arm_rollout(arm.with_base(base), ctl, q0, steps=25, dt=0.02, record_spheres=False)
         return jnp.sum((result.ee_path[-1] - target) ** 2) + 0.1 * jnp.sum(result.min_sphere_distance)
 
-    args = (jnp.asarray([0.3, 1.2, 0.9]), jnp.asarray([0.1, 0.45, 0.0]), jnp.asarray([0.0, 0.02, 0.0]), jnp.asarray(0.05))
+    args = (
+        jnp.asarray([0.3, 1.2, 0.9]),
+        jnp.asarray([0.1, 0.45, 0.0]),
+        jnp.asarray([0.0, 0.02, 0.0]),
+        jnp.asarray(0.05),
+    )
     return loss, args
 
 

@@ -86,7 +86,8 @@ def test_loss_and_gradients_match(mode):
     points, surface, queries = _batch()
     targets = KDTreeTargets(points)(queries)
     (loss, ours), grads = jax.value_and_grad(udf_loss, has_aux=True)(
-        udf.params, siren_for(config), config, jnp.asarray(surface), jnp.asarray(queries), jnp.asarray(targets))
+        udf.params, siren_for(config), config, jnp.asarray(surface), jnp.asarray(queries), jnp.asarray(targets)
+    )
     s, q, t = (torch.as_tensor(a) for a in (surface, queries, targets))
     if mode == "autograd":
         terms = tudf.loss_terms(model, s, q, t, config.alpha_surf, config.alpha_eik)
@@ -97,7 +98,9 @@ def test_loss_and_gradients_match(mode):
         from torch.func import grad
 
         params = {n: p.detach() for n, p in model.named_parameters()}
-        g, theirs = grad(tudf.functional_loss(model, config.alpha_surf, config.alpha_eik), has_aux=True)(params, s, q, t)
+        g, theirs = grad(tudf.functional_loss(model, config.alpha_surf, config.alpha_eik), has_aux=True)(
+            params, s, q, t
+        )
         tgrads = {n: v.numpy() for n, v in g.items()}
         theirs = theirs.numpy()
     np.testing.assert_allclose(theirs, np.asarray(ours), rtol=LOSS_RTOL)

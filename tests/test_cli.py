@@ -24,8 +24,14 @@ def tiny_cloud(tmp_path):
 def test_fit_writes_udf_metrics_and_figure(tiny_cloud, tmp_path, capsys):
     out = tmp_path / "run"
     assert main(["fit", str(tiny_cloud), "--out", str(out), *TINY_FLAGS]) == 0
-    for name in ("udf.json", "udf_params.msgpack", "training_points.npz", "metrics.json", "fit.png",
-                 "checkpoint/meta.json"):
+    for name in (
+        "udf.json",
+        "udf_params.msgpack",
+        "training_points.npz",
+        "metrics.json",
+        "fit.png",
+        "checkpoint/meta.json",
+    ):
         assert (out / name).is_file(), name
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["steps"] == 20 and len(metrics["loss_curve"]["loss"]) == 20
@@ -85,8 +91,22 @@ def test_rollout_guidance_choice_is_recorded(tiny_cloud, tmp_path, capsys):
     which ran, and the closest approach to the cloud is reported."""
     udf = tmp_path / "udf"
     assert main(["fit", str(tiny_cloud), "--out", str(udf), *TINY_FLAGS]) == 0
-    common = ["rollout", str(udf), "--goal", "1.0", "0.0", "0.0", "--start", "-1.0", "0.1", "0.0",
-              "--steps", "30", "--integrator", "euler"]
+    common = [
+        "rollout",
+        str(udf),
+        "--goal",
+        "1.0",
+        "0.0",
+        "0.0",
+        "--start",
+        "-1.0",
+        "0.1",
+        "0.0",
+        "--steps",
+        "30",
+        "--integrator",
+        "euler",
+    ]
     assert main([*common, "--out", str(tmp_path / "paper"), "--guidance", "none"]) == 0
     assert main([*common, "--out", str(tmp_path / "guided"), "--guidance-resolution", "16"]) == 0
     paper = json.loads((tmp_path / "paper" / "rollout_metrics.json").read_text())
@@ -105,27 +125,75 @@ def test_unreachable_goal_is_a_clean_error(tmp_path, capsys, monkeypatch):
     from vger_jax.policy import sphere
 
     d = np.random.default_rng(0).normal(size=(200, 3))
-    monkeypatch.setattr(command, "_load_udf",
-                        lambda udf_dir: (sphere([0.0, 0.0, 0.0], 0.3), 0.3 * d / np.linalg.norm(d, axis=1, keepdims=True)))
-    argv = ["rollout", str(tmp_path / "udf"), "--goal", "0.0", "0.0", "0.1", "--start", "-1.0", "0.1", "0.0",
-            "--out", str(tmp_path / "run"), "--steps", "10"]
+    monkeypatch.setattr(
+        command,
+        "_load_udf",
+        lambda udf_dir: (sphere([0.0, 0.0, 0.0], 0.3), 0.3 * d / np.linalg.norm(d, axis=1, keepdims=True)),
+    )
+    argv = [
+        "rollout",
+        str(tmp_path / "udf"),
+        "--goal",
+        "0.0",
+        "0.0",
+        "0.1",
+        "--start",
+        "-1.0",
+        "0.1",
+        "0.0",
+        "--out",
+        str(tmp_path / "run"),
+        "--steps",
+        "10",
+    ]
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert err.startswith("vger: error:") and "goal" in err and "Traceback" not in err
     assert not (tmp_path / "run" / "rollout_metrics.json").exists()
 
 
-def test_fit_tensorboard_writes_event_files_and_a_missing_package_is_a_clear_error(tiny_cloud, tmp_path, capsys,
-                                                                                    monkeypatch):
+def test_fit_tensorboard_writes_event_files_and_a_missing_package_is_a_clear_error(
+    tiny_cloud, tmp_path, capsys, monkeypatch
+):
     pytest.importorskip("tensorboardX")
     logdir = tmp_path / "tb"
-    assert main(["fit", str(tiny_cloud), "--out", str(tmp_path / "run"), "--steps", "10", "--n-points", "300",
-                 "--tensorboard", str(logdir)]) == 0
+    assert (
+        main(
+            [
+                "fit",
+                str(tiny_cloud),
+                "--out",
+                str(tmp_path / "run"),
+                "--steps",
+                "10",
+                "--n-points",
+                "300",
+                "--tensorboard",
+                str(logdir),
+            ]
+        )
+        == 0
+    )
     events = list(logdir.glob("events.out.tfevents.*"))
     assert events and b"fit/loss" in events[0].read_bytes()  # the loss terms went through the progress hook
     monkeypatch.setitem(sys.modules, "tensorboardX", None)  # as if not installed
-    assert main(["fit", str(tiny_cloud), "--out", str(tmp_path / "run2"), "--steps", "10", "--n-points", "300",
-                 "--tensorboard", str(logdir)]) == 2
+    assert (
+        main(
+            [
+                "fit",
+                str(tiny_cloud),
+                "--out",
+                str(tmp_path / "run2"),
+                "--steps",
+                "10",
+                "--n-points",
+                "300",
+                "--tensorboard",
+                str(logdir),
+            ]
+        )
+        == 2
+    )
     assert "pip install tensorboardX" in capsys.readouterr().err
 
 

@@ -211,9 +211,7 @@ def test_organised_binary_compressed_pcd_with_nan_pixels(tmp_path, rng):
     o3d = _o3d()
     pts, invalid = _organised_points(rng)
     path = tmp_path / "organised_c.pcd"
-    assert o3d.t.io.write_point_cloud(
-        str(path), o3d.t.geometry.PointCloud(o3d.core.Tensor(pts)), compressed=True
-    )
+    assert o3d.t.io.write_point_cloud(str(path), o3d.t.geometry.PointCloud(o3d.core.Tensor(pts)), compressed=True)
     data = path.read_bytes()
     assert b"DATA binary_compressed" in data[:400]
     # Make it organised: the header is text, the compressed block does not depend on it.
@@ -344,9 +342,7 @@ def test_save_rejects_bad_requests(tmp_path, cloud):
 
 
 def test_point_cloud_coerces_and_validates(rng):
-    pc = PointCloud(
-        points=rng.random((4, 3)), colors=np.full((4, 3), 0.5), confidence=[[1], [2], [3], [4]]
-    )
+    pc = PointCloud(points=rng.random((4, 3)), colors=np.full((4, 3), 0.5), confidence=[[1], [2], [3], [4]])
     assert pc.points.dtype == np.float32 and pc.colors.dtype == np.uint8
     np.testing.assert_array_equal(pc.colors, 128)
     assert pc.confidence.shape == (4,)

@@ -93,7 +93,15 @@ def test_old_modules_know_only_the_new_modules_names():
 def test_the_new_names_import_without_warnings():
     with warnings.catch_warnings():
         warnings.simplefilter("error", DeprecationWarning)
-        for module in ("vger_jax.commands.fit", "vger_jax.commands.rollout", "vger_jax.commands.arm",
-                       "vger_jax.commands.sweep", "vger_jax.commands.view", "vger_jax.host.hallucination",
-                       "vger_jax.evaluation.scene_suite", "vger_jax.policy.starts", "vger_jax.arm.drive"):
+        for module in (
+            "vger_jax.commands.fit",
+            "vger_jax.commands.rollout",
+            "vger_jax.commands.arm",
+            "vger_jax.commands.sweep",
+            "vger_jax.commands.view",
+            "vger_jax.host.hallucination",
+            "vger_jax.evaluation.scene_suite",
+            "vger_jax.policy.starts",
+            "vger_jax.arm.drive",
+        ):
             importlib.import_module(module)

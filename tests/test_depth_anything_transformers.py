@@ -26,7 +26,9 @@ def _gpu_adapters():
 
 @pytest.mark.slow
 def test_tiny_random_model_through_the_adapter_matches_transformers(tmp_path):
-    report = _gpu_adapters().run_depth_anything_transformers(tmp_path, sizes=("tiny",), device="cpu", image_size=(45, 70))
+    report = _gpu_adapters().run_depth_anything_transformers(
+        tmp_path, sizes=("tiny",), device="cpu", image_size=(45, 70)
+    )
     assert json.loads((tmp_path / "depth_anything_transformers.json").read_text()) == report
     for kind in ("relative", "metric"):
         run = report["runs"][f"tiny_{kind}"]

@@ -7,27 +7,36 @@ import pytest
 
 
 def _run(code: str, env_flags: str | None = None) -> list[str]:
-    prefix = "import os; " + (f"os.environ['XLA_FLAGS'] = {env_flags!r}; " if env_flags is not None
-                              else "os.environ.pop('XLA_FLAGS', None); ")
-    done = subprocess.run([sys.executable, "-W", "always", "-c", prefix + code], capture_output=True, text=True, check=True)
+    prefix = "import os; " + (
+        f"os.environ['XLA_FLAGS'] = {env_flags!r}; " if env_flags is not None else "os.environ.pop('XLA_FLAGS', None); "
+    )
+    done = subprocess.run(
+        [sys.executable, "-W", "always", "-c", prefix + code], capture_output=True, text=True, check=True
+    )
     return done.stdout.split() + (["WARNED"] if "comes too late" in done.stderr else [])
 
 
 def test_loading_the_arm_sets_the_flag_before_jax_computes():
-    out = _run("import vger_jax, vger_jax.arm; a = os.environ.get('XLA_FLAGS', ''); "
-               "vger_jax.arm.load_arm('planar3'); "
-               "import jax; jax.numpy.zeros(1).block_until_ready(); "
-               "print(repr(a), os.environ['XLA_FLAGS'])")
+    out = _run(
+        "import vger_jax, vger_jax.arm; a = os.environ.get('XLA_FLAGS', ''); "
+        "vger_jax.arm.load_arm('planar3'); "
+        "import jax; jax.numpy.zeros(1).block_until_ready(); "
+        "print(repr(a), os.environ['XLA_FLAGS'])"
+    )
     assert out == ["''", "--xla_cpu_use_fusion_emitters=false"]
 
 
 def test_too_late_is_said_and_a_user_choice_kept():
-    out = _run("import vger_jax, jax; jax.numpy.zeros(1).block_until_ready(); import vger_jax.arm; "
-               "vger_jax.arm.load_arm('planar3'); "
-               "print('xla_cpu_use_fusion_emitters' in os.environ.get('XLA_FLAGS', ''))")
+    out = _run(
+        "import vger_jax, jax; jax.numpy.zeros(1).block_until_ready(); import vger_jax.arm; "
+        "vger_jax.arm.load_arm('planar3'); "
+        "print('xla_cpu_use_fusion_emitters' in os.environ.get('XLA_FLAGS', ''))"
+    )
     assert out == ["False", "WARNED"]
-    out = _run("import vger_jax.arm; vger_jax.arm.load_arm('planar3'); print(os.environ['XLA_FLAGS'])",
-               env_flags="--xla_cpu_use_fusion_emitters=true")
+    out = _run(
+        "import vger_jax.arm; vger_jax.arm.load_arm('planar3'); print(os.environ['XLA_FLAGS'])",
+        env_flags="--xla_cpu_use_fusion_emitters=true",
+    )
     assert out == ["--xla_cpu_use_fusion_emitters=true"]
 
 

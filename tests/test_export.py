@@ -31,7 +31,7 @@ H = 1.6 / (RESOLUTION - 1)  # grid spacing
 # Marching cubes interpolates linearly along grid edges: for |x| - r, whose second derivative
 # across a shell of radius ρ is at most 1/ρ, the error on an edge of length h is <= h²/(8ρ).
 # The inner shell (ρ = r − level) is the worst; float32 rounding is far below.
-SPHERE_ISO_TOLERANCE = H ** 2 / (8 * (RADIUS - LEVEL))
+SPHERE_ISO_TOLERANCE = H**2 / (8 * (RADIUS - LEVEL))
 
 
 def test_sphere_mesh_vertices_lie_on_the_level_at_the_analytic_radii():
@@ -92,8 +92,15 @@ def fitted(tmp_path_factory):
 
     v = np.random.default_rng(0).normal(size=(600, 3))
     points = (np.array([1.0, 2.0, 3.0]) + RADIUS * v / np.linalg.norm(v, axis=1, keepdims=True)).astype(np.float32)
-    config = UDFConfig(n_points=600, surface_batch=300, width=32, hidden_layers=2, steps=200,
-                       learning_rates=(1e-3, 3e-4), steps_per_chunk=100)
+    config = UDFConfig(
+        n_points=600,
+        surface_batch=300,
+        width=32,
+        hidden_layers=2,
+        steps=200,
+        learning_rates=(1e-3, 3e-4),
+        steps_per_chunk=100,
+    )
     result = fit_udf(PointCloud(points), config)
     folder = tmp_path_factory.mktemp("fit")
     result.udf.save(folder, training_points=result.training_points)
@@ -205,7 +212,7 @@ def _decode_viser(path: Path) -> dict:
     inner = int.from_bytes(blob[:8], "little")
     raw = zstandard.ZstdDecompressor().decompress(blob[8:], max_output_size=inner)
     n = int.from_bytes(raw[:8], "little")
-    return msgspec.msgpack.decode(raw[8:8 + n])
+    return msgspec.msgpack.decode(raw[8 : 8 + n])
 
 
 def test_scene_file_of_a_run_folder_holds_its_parts_and_motion(tmp_path, fitted):
@@ -218,8 +225,14 @@ def test_scene_file_of_a_run_folder_holds_its_parts_and_motion(tmp_path, fitted)
     udf.save(run / "udf", training_points=points)
     t = np.linspace(0.0, 1.0, 21)[None, :, None]
     traj = np.array([1.0, 2.0, 2.2]) + t * np.array([[0.0, 0.0, 1.6], [0.3, 0.0, 1.6]])[:, None, :]  # (2, 21, 3)
-    atomic_save_npz(run / "rollout" / "trajectories.npz", trajectories=traj, starts=traj[:, 0], goal=traj[0, -1],
-                    reached_step=np.array([20, -1]), min_distance=np.array([0.1, 0.1]))
+    atomic_save_npz(
+        run / "rollout" / "trajectories.npz",
+        trajectories=traj,
+        starts=traj[:, 0],
+        goal=traj[0, -1],
+        reached_step=np.array([20, -1]),
+        min_distance=np.array([0.1, 0.1]),
+    )
     report = export_viser_scene(run, frames=5, seconds=1.0, mesh_resolution=24)
     assert Path(report["viser"]).is_file() and Path(report["html"]).is_file()
     assert set(report["parts"]) >= {"fused cloud", "UDF", "rollouts"} and report["frames"] == 5

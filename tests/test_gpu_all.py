@@ -23,15 +23,31 @@ def test_card_detection_and_limit():
     assert gpu_all.detect_card("cpu") is None
     lim = gpu_all.flop_limit(66.9)
     # 66.9 TFLOP/s over ~531 kFLOP per state-step
-    assert lim["state_steps_per_s_limit_excluding_trig"] == pytest.approx(66.9e12 / lim["flops_per_state_step_excluding_trig"])
+    assert lim["state_steps_per_s_limit_excluding_trig"] == pytest.approx(
+        66.9e12 / lim["flops_per_state_step_excluding_trig"]
+    )
     assert 1.2e8 < lim["state_steps_per_s_limit_excluding_trig"] < 1.3e8
     assert lim["state_steps_per_s_limit_with_trig"] < lim["state_steps_per_s_limit_excluding_trig"]
 
 
 def test_failures_are_recorded_and_the_run_goes_on(tmp_path):
     open3d_before = "open3d" in sys.modules  # --inline shares this process with the tests before it
-    records = gpu_all.main(["--quick", "--inline", "--out", str(tmp_path), "--part", "selftest_error", "env",
-                            "guidance", "no_such_part", "env.no_such_flags", "--bundle", str(tmp_path / "b.tar.gz")])
+    records = gpu_all.main(
+        [
+            "--quick",
+            "--inline",
+            "--out",
+            str(tmp_path),
+            "--part",
+            "selftest_error",
+            "env",
+            "guidance",
+            "no_such_part",
+            "env.no_such_flags",
+            "--bundle",
+            str(tmp_path / "b.tar.gz"),
+        ]
+    )
     status = {r["part"]: r["status"] for r in records}
     assert status["selftest_error"] == "error" and status["env"] == "ok"
     assert status["no_such_part"] == "error" and status["env.no_such_flags"] == "error"
@@ -61,10 +77,20 @@ def test_a_part_past_its_timeout_keeps_its_finished_rows(tmp_path):
 
 def test_ratios_from_records():
     records = [
-        {"part": "policy_ours", "rows": [{"variant": "library highest", "batch": 1024, "state_steps_per_s": 3e6},
-                                         {"variant": "fused highest", "batch": 1024, "state_steps_per_s": 4e6}]},
-        {"part": "policy_torch", "rows": [{"variant": "eager highest", "batch": 1024, "state_steps_per_s": 2e6},
-                                          {"variant": "eager TF32", "batch": 1024, "state_steps_per_s": 9e6}]},
+        {
+            "part": "policy_ours",
+            "rows": [
+                {"variant": "library highest", "batch": 1024, "state_steps_per_s": 3e6},
+                {"variant": "fused highest", "batch": 1024, "state_steps_per_s": 4e6},
+            ],
+        },
+        {
+            "part": "policy_torch",
+            "rows": [
+                {"variant": "eager highest", "batch": 1024, "state_steps_per_s": 2e6},
+                {"variant": "eager TF32", "batch": 1024, "state_steps_per_s": 9e6},
+            ],
+        },
         {"part": "udf_torch", "rows": [{"mode": "eager", "steps_per_s": 200.0}]},
         {"part": "udf_ours", "fit_udf": {"steps_per_s": 1000.0}},
     ]

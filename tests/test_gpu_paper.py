@@ -77,8 +77,12 @@ def test_field_metrics_definitions():
         def normalized(self, x):
             return jnp.sqrt(jnp.sum(x * x, -1) + 1e-12) * self.k  # distance to the origin / 4
 
-    held = {"near": np.array([[0.01, 0, 0], [0.3, 0, 0]], np.float32), "d_near": np.array([0.01, 0.3]),
-            "box": np.array([[0.5, 0, 0], [0.04, 0, 0]], np.float32), "d_box": np.array([0.5, 0.04])}
+    held = {
+        "near": np.array([[0.01, 0, 0], [0.3, 0, 0]], np.float32),
+        "d_near": np.array([0.01, 0.3]),
+        "box": np.array([[0.5, 0, 0], [0.04, 0, 0]], np.float32),
+        "d_box": np.array([0.5, 0.04]),
+    }
     gp._VG.clear()
     m = gp.field_metrics(Quarter(0.25), np.zeros((1, 3), np.float32), held)
     assert m["false_obstacle_rate"] == 1.0 and m["false_obstacle_queries"] == 1  # 0.125 < 0.5 / 2
@@ -108,7 +112,9 @@ def test_gpu_parts_quick_without_open3d(tmp_path, monkeypatch):
     paper = gp.part_paper_experiments(out, quick=True, clouds_dir=tmp_path / "clouds", seeds=[0], budget_s=None)
     assert paper["units_done"] == 1 and paper["units_failed"] == 0, paper
     unit = json.loads((out / "paper" / "trajectories_table_s0.json").read_text())
-    assert unit["fields"]["ground_truth/udf"]["dfd_vs_ground_truth_udf"] == pytest.approx([0.0] * unit["n_starts"], abs=1e-6)
+    assert unit["fields"]["ground_truth/udf"]["dfd_vs_ground_truth_udf"] == pytest.approx(
+        [0.0] * unit["n_starts"], abs=1e-6
+    )
     assert "paper: VGER" in (out / "paper" / "trajectories_paper.md").read_text()
     # Called again, nothing is refitted.
     again = gp.part_paper_experiments(out, quick=True, clouds_dir=tmp_path / "clouds", seeds=[0], budget_s=None)

@@ -70,8 +70,14 @@ MARKER_TOL_PX = 1.5
 BICUBIC_PLANE_RTOL = 1e-3
 
 ENV_VARS = [
-    "VGER_SEVA_WEIGHTS", "VGER_SEVA_VAE", "VGER_SEVA_CLIP", "VGER_DUST3R_WEIGHTS", "VGER_DUST3R_REPO",
-    "VGER_VGGT_WEIGHTS", "VGER_DEPTH_ANYTHING_WEIGHTS", "VGER_DEPTH_ANYTHING_REPO",
+    "VGER_SEVA_WEIGHTS",
+    "VGER_SEVA_VAE",
+    "VGER_SEVA_CLIP",
+    "VGER_DUST3R_WEIGHTS",
+    "VGER_DUST3R_REPO",
+    "VGER_VGGT_WEIGHTS",
+    "VGER_DEPTH_ANYTHING_WEIGHTS",
+    "VGER_DEPTH_ANYTHING_REPO",
 ]
 
 
@@ -103,8 +109,10 @@ def _on_plane_residual(points, n):
 
 
 def test_importing_the_adapters_imports_no_torch():
-    code = ("import sys, vger_jax.host.adapters; "
-            "print('torch' in sys.modules, 'PIL' in sys.modules, 'transformers' in sys.modules)")
+    code = (
+        "import sys, vger_jax.host.adapters; "
+        "print('torch' in sys.modules, 'PIL' in sys.modules, 'transformers' in sys.modules)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.split() == ["False", "False", "False"]
@@ -156,8 +164,15 @@ def test_vggt_point_map_mode_and_degenerate_cameras(rng):
     conf = np.full((S, H, W), 2.0)
     colors = np.zeros((S, H, W, 3), np.uint8)
     recon = vggt_to_reconstruction(
-        w2c, K_up, depth, conf, colors, world_points=world, world_points_conf=conf + 1.0,
-        use_point_map=True, source="vggt",
+        w2c,
+        K_up,
+        depth,
+        conf,
+        colors,
+        world_points=world,
+        world_points_conf=conf + 1.0,
+        use_point_map=True,
+        source="vggt",
     )
     np.testing.assert_allclose(recon.points, world.reshape(-1, 3).astype(np.float32))
     assert "point head" in recon.source and recon.confidence.min() == 3.0
@@ -246,7 +261,7 @@ def test_cover_resize_and_crop_keeps_pixels_and_intrinsics_consistent(rng):
     np.testing.assert_allclose(K_new[0], [1.2 * K[0, 0], 0.0, 1.2 * K[0, 2] - 96.0])
     uv_new, _ = Cameras(K_new, c2w, 576, 576).project(world)
     np.testing.assert_allclose(uv_new, uv_old * 1.2 - [96.0, 0.0], atol=EXACT * 1e3)
-    for (x, y) in uv_new:  # each marker is where the new intrinsics project its point
+    for x, y in uv_new:  # each marker is where the new intrinsics project its point
         window = out[int(y) - 3 : int(y) + 4, int(x) - 3 : int(x) + 4, 0].astype(float)
         iy, ix = np.unravel_index(window.argmax(), window.shape)
         assert abs(int(x) - 3 + ix + 0.5 - x) < MARKER_TOL_PX and abs(int(y) - 3 + iy + 0.5 - y) < MARKER_TOL_PX
@@ -342,7 +357,9 @@ def test_metric_depth_and_the_choice_of_intrinsics():
     K = intrinsics_from_fov(70.0, W, H)
     recon = depth_anything_to_reconstruction(depth, np.zeros((H, W, 3), np.uint8), K, kind="metric", source="da")
     assert len(recon) == W * H - 1 and np.allclose(recon.points[:, 2], 3.0)
-    np.testing.assert_allclose(recon.points, unproject_depth(depth[None], K[None], np.eye(4)[None])[0].reshape(-1, 3)[1:])
+    np.testing.assert_allclose(
+        recon.points, unproject_depth(depth[None], K[None], np.eye(4)[None])[0].reshape(-1, 3)[1:]
+    )
     with pytest.raises(ValueError, match="kind must be"):
         depth_anything_to_reconstruction(depth, np.zeros((H, W, 3), np.uint8), K, kind="disparity", source="da")
     cams = Cameras(intrinsics_from_fov(40.0, W, H), np.eye(4), W, H)
@@ -356,9 +373,16 @@ def test_metric_depth_and_the_choice_of_intrinsics():
 
 
 def test_depth_anything_checkpoint_names(tmp_path, clean_env):
-    assert parse_checkpoint_name("depth_anything_v2_vitl.pth") == {"kind": "relative", "encoder": "vitl", "max_depth": None}
+    assert parse_checkpoint_name("depth_anything_v2_vitl.pth") == {
+        "kind": "relative",
+        "encoder": "vitl",
+        "max_depth": None,
+    }
     assert parse_checkpoint_name("x/depth_anything_v2_metric_vkitti_vits.pth") == {
-        "kind": "metric", "encoder": "vits", "max_depth": 80.0}
+        "kind": "metric",
+        "encoder": "vits",
+        "max_depth": 80.0,
+    }
     assert parse_checkpoint_name("depth_anything_v2_metric_hypersim_vitb.pth")["max_depth"] == 20.0
     assert parse_checkpoint_name("model.pth")["kind"] is None
     odd = tmp_path / "model.pth"
@@ -377,8 +401,13 @@ def test_depth_anything_checkpoint_names(tmp_path, clean_env):
 
 def _weight_files(tmp_path):
     files = {}
-    for name in ("modelv1.1.safetensors", "open_clip_pytorch_model.bin", "dust3r.pth", "model.pt",
-                 "depth_anything_v2_vitl.pth"):
+    for name in (
+        "modelv1.1.safetensors",
+        "open_clip_pytorch_model.bin",
+        "dust3r.pth",
+        "model.pt",
+        "depth_anything_v2_vitl.pth",
+    ):
         (tmp_path / name).write_bytes(b"x")
         files[name] = tmp_path / name
     vae = tmp_path / "vae"
@@ -396,7 +425,11 @@ def test_missing_weights_are_reported_before_torch_is_imported(tmp_path, clean_e
         (adapters.Dust3rReconstructor, {}, "VGER_DUST3R_WEIGHTS"),
         (adapters.VGGTReconstructor, {}, "VGER_VGGT_WEIGHTS"),
         (adapters.DepthAnythingV2Reconstructor, {}, "VGER_DEPTH_ANYTHING_WEIGHTS"),
-        (adapters.SevaGenerator, {"vae": files["vae"], "clip": files["open_clip_pytorch_model.bin"]}, "VGER_SEVA_WEIGHTS"),
+        (
+            adapters.SevaGenerator,
+            {"vae": files["vae"], "clip": files["open_clip_pytorch_model.bin"]},
+            "VGER_SEVA_WEIGHTS",
+        ),
     ]
     for cls, extra, env in cases:
         with pytest.raises(adapters.MissingWeightsError, match=f"no path given.*{env}=PATH.*Get them"):
@@ -426,7 +459,9 @@ def _built(files, **over):
         "dust3r": adapters.Dust3rReconstructor(files["dust3r.pth"], device="cpu"),
         "vggt": adapters.VGGTReconstructor(files["model.pt"], device="cpu"),
         "depth-anything": adapters.DepthAnythingV2Reconstructor(files["depth_anything_v2_vitl.pth"], device="cpu"),
-        "seva": adapters.SevaGenerator(files["modelv1.1.safetensors"], files["vae"], files["open_clip_pytorch_model.bin"]),
+        "seva": adapters.SevaGenerator(
+            files["modelv1.1.safetensors"], files["vae"], files["open_clip_pytorch_model.bin"]
+        ),
     }
 
 
@@ -469,8 +504,9 @@ def test_seva_checks_its_inputs_before_loading(tmp_path, clean_env):
     with pytest.raises(ValueError, match="at least 2 cameras"):
         gen.generate(np.zeros((48, 64, 3), np.uint8), traj[0])
     with pytest.raises(ValueError, match="multiples of 64"):
-        adapters.SevaGenerator(files["modelv1.1.safetensors"], files["vae"], files["open_clip_pytorch_model.bin"],
-                               image_size=(500, 576))
+        adapters.SevaGenerator(
+            files["modelv1.1.safetensors"], files["vae"], files["open_clip_pytorch_model.bin"], image_size=(500, 576)
+        )
     # A folder holding modelv1.1.safetensors is accepted as the weights, as seva.utils.load_model does.
     assert adapters.SevaGenerator(tmp_path, files["vae"], files["open_clip_pytorch_model.bin"]).weights_dir == tmp_path
 
@@ -525,8 +561,11 @@ def test_factories_build_the_real_backends_by_name(tmp_path, clean_env):
     da = adapters.make_reconstructor("depth-anything", weights=str(files["depth_anything_v2_vitl.pth"]), fov_deg=60.0)
     assert isinstance(da, Reconstructor) and da.kind == "relative"
     seva = adapters.make_video_generator(
-        "seva", weights=str(files["modelv1.1.safetensors"]), vae=str(files["vae"]),
-        clip=str(files["open_clip_pytorch_model.bin"]), num_steps=4,
+        "seva",
+        weights=str(files["modelv1.1.safetensors"]),
+        vae=str(files["vae"]),
+        clip=str(files["open_clip_pytorch_model.bin"]),
+        num_steps=4,
     )
     assert isinstance(seva, VideoGenerator) and seva.num_steps == 4
     with pytest.raises(TypeError):
@@ -571,7 +610,11 @@ def _hub_folder(tmp_path, name="da_hub", **config):
 
     folder = tmp_path / name
     folder.mkdir()
-    body = {"model_type": "depth_anything", "patch_size": 14, "backbone_config": {"model_type": "dinov2", "hidden_size": 384}}
+    body = {
+        "model_type": "depth_anything",
+        "patch_size": 14,
+        "backbone_config": {"model_type": "dinov2", "hidden_size": 384},
+    }
     body.update(config)
     (folder / "config.json").write_text(json.dumps(body))
     (folder / "model.safetensors").write_bytes(b"x")
@@ -608,7 +651,7 @@ def test_hub_preprocess_resizes_rescales_and_normalises_rgb():
     split = np.zeros((30, 40, 3), np.uint8)
     split[:, :20] = 200
     y = hub_preprocess(split)[0, 1]
-    assert y[:, : y.shape[1] // 2 - 8].min() > y[:, y.shape[1] // 2 + 8:].max()
+    assert y[:, : y.shape[1] // 2 - 8].min() > y[:, y.shape[1] // 2 + 8 :].max()
     with pytest.raises(ValueError, match="uint8 RGB"):
         hub_preprocess(image.astype(np.float32))
 
@@ -657,21 +700,27 @@ def test_hub_prediction_of_a_plane_back_to_the_frame(rng):
     v_model = (np.arange(h) + 0.5) * H / h
     disparity = coef[0] * u_model[None, :] + coef[1] * v_model[:, None] + coef[2]
     prediction = resize_prediction(3.7 * disparity, H, W)  # unknown scale
-    recon = depth_anything_to_reconstruction(prediction, np.zeros((H, W, 3), np.uint8), K, kind="relative", source="hub")
+    recon = depth_anything_to_reconstruction(
+        prediction, np.zeros((H, W, 3), np.uint8), K, kind="relative", source="hub"
+    )
     points = recon.points.astype(np.float64)
     scale = offset / np.median(points @ n)  # the relative depth's unknown scale
     np.testing.assert_allclose((points * scale) @ n, offset, rtol=BICUBIC_PLANE_RTOL)
     # Metric: the same map taken as metres is used as is (sigmoid x max_depth head).
-    metric = depth_anything_to_reconstruction(np.full((H, W), 4.0), np.zeros((H, W, 3), np.uint8), K, kind="metric",
-                                              source="hub")
+    metric = depth_anything_to_reconstruction(
+        np.full((H, W), 4.0), np.zeros((H, W, 3), np.uint8), K, kind="metric", source="hub"
+    )
     np.testing.assert_allclose(metric.points[:, 2], 4.0, atol=FLOAT32_POINT_TOL)
 
 
 def test_hub_config_gives_kind_and_max_depth(tmp_path):
     relative = read_hub_config(_hub_folder(tmp_path, "rel"))
     assert relative == {"kind": "relative", "max_depth": None, "encoder": "vits", "patch_size": 14}
-    metric = read_hub_config(_hub_folder(tmp_path, "met", depth_estimation_type="metric", max_depth=20,
-                                         backbone_config={"hidden_size": 1024}))
+    metric = read_hub_config(
+        _hub_folder(
+            tmp_path, "met", depth_estimation_type="metric", max_depth=20, backbone_config={"hidden_size": 1024}
+        )
+    )
     assert (metric["kind"], metric["max_depth"], metric["encoder"]) == ("metric", 20.0, "vitl")
     with pytest.raises(ValueError, match="config.json: model_type is 'dpt'"):
         read_hub_config(_hub_folder(tmp_path, "dpt", model_type="dpt"))
@@ -684,9 +733,14 @@ def test_hub_config_gives_kind_and_max_depth(tmp_path):
     settings, origin = read_hub_preprocessing(folder)
     assert settings == HUB_PREPROCESSING and "defaults" in origin
     (folder / "preprocessor_config.json").write_text(
-        '{"size": {"height": 364, "width": 364}, "image_mean": [0.5, 0.5, 0.5], "image_std": [0.5, 0.5, 0.5]}')
+        '{"size": {"height": 364, "width": 364}, "image_mean": [0.5, 0.5, 0.5], "image_std": [0.5, 0.5, 0.5]}'
+    )
     settings, origin = read_hub_preprocessing(folder)
-    assert settings["size"] == (364, 364) and settings["image_mean"] == (0.5, 0.5, 0.5) and origin == "preprocessor_config.json"
+    assert (
+        settings["size"] == (364, 364)
+        and settings["image_mean"] == (0.5, 0.5, 0.5)
+        and origin == "preprocessor_config.json"
+    )
     (folder / "preprocessor_config.json").write_text('{"do_pad": true}')
     with pytest.raises(ValueError, match="do_pad=True is not supported"):
         read_hub_preprocessing(folder)
@@ -695,8 +749,9 @@ def test_hub_config_gives_kind_and_max_depth(tmp_path):
 def test_hub_folder_selects_the_transformers_path_without_importing_it(tmp_path, clean_env):
     clean_env.setitem(sys.modules, "torch", None)
     clean_env.setitem(sys.modules, "transformers", None)
-    rec = adapters.DepthAnythingV2Reconstructor(_hub_folder(tmp_path, "m", depth_estimation_type="metric", max_depth=80),
-                                                device="cpu")
+    rec = adapters.DepthAnythingV2Reconstructor(
+        _hub_folder(tmp_path, "m", depth_estimation_type="metric", max_depth=80), device="cpu"
+    )
     assert (rec.backend, rec.kind, rec.max_depth, rec.encoder) == ("transformers", "metric", 80.0, "vits")
     assert adapters.DepthAnythingV2Reconstructor(_hub_folder(tmp_path, "r")).kind == "relative"
     with pytest.raises(ValueError, match="is a metric model .*but kind='relative'"):
@@ -711,7 +766,9 @@ def test_hub_folder_selects_the_transformers_path_without_importing_it(tmp_path,
     with pytest.raises(adapters.MissingPackageError, match="torch could not be imported"):
         rec.load()
     clean_env.setitem(sys.modules, "torch", types.ModuleType("torch"))
-    with pytest.raises(adapters.MissingPackageError, match=r"transformers could not be imported.*vger_jax\[depth-anything\]"):
+    with pytest.raises(
+        adapters.MissingPackageError, match=r"transformers could not be imported.*vger_jax\[depth-anything\]"
+    ):
         rec.load()
     import os
 

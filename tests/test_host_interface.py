@@ -25,8 +25,16 @@ def _cameras(n=3, w=8, h=6):
 def _recon(conf, kind=CONFIDENCE_KIND_DUST3R, points=None):
     conf = np.asarray(conf, np.float32)
     points = np.arange(3 * len(conf), dtype=np.float32).reshape(-1, 3) if points is None else points
-    return Reconstruction(points=points, colors=None, confidence=conf, confidence_kind=kind,
-                          frame_index=np.zeros(len(conf), np.int32), cameras=None, synthetic=True, source="test")
+    return Reconstruction(
+        points=points,
+        colors=None,
+        confidence=conf,
+        confidence_kind=kind,
+        frame_index=np.zeros(len(conf), np.int32),
+        cameras=None,
+        synthetic=True,
+        source="test",
+    )
 
 
 def test_cameras_validate_shapes_and_rotations():
@@ -77,8 +85,12 @@ def test_video_validation():
 
 def test_subsample_frames_uniform_keeps_input_frame():
     n = 21
-    video = Video(np.arange(n, dtype=np.uint8)[:, None, None, None] * np.ones((1, 6, 8, 3), np.uint8),
-                  _cameras(n), synthetic=True, source="test")
+    video = Video(
+        np.arange(n, dtype=np.uint8)[:, None, None, None] * np.ones((1, 6, 8, 3), np.uint8),
+        _cameras(n),
+        synthetic=True,
+        source="test",
+    )
     for k in (1, 3, 5, 7, 10, 15, 21):
         idx = uniform_frame_indices(n, k)
         assert idx[0] == 0 and len(np.unique(idx)) == k and np.all(np.diff(idx) > 0)
@@ -116,8 +128,16 @@ def test_filter_by_confidence_threshold_percentile_and_default():
 
 def test_filter_by_confidence_drops_nonfinite_and_explains_empty():
     points = np.array([[0, 0, 0], [np.nan, 0, 0], [1, 1, 1]], np.float32)
-    r = Reconstruction(points=points, colors=None, confidence=None, confidence_kind=CONFIDENCE_KIND_NONE,
-                       frame_index=np.zeros(3, np.int32), cameras=None, synthetic=True, source="test")
+    r = Reconstruction(
+        points=points,
+        colors=None,
+        confidence=None,
+        confidence_kind=CONFIDENCE_KIND_NONE,
+        frame_index=np.zeros(3, np.int32),
+        cameras=None,
+        synthetic=True,
+        source="test",
+    )
     assert len(filter_by_confidence(r)) == 2
     with pytest.raises(ValueError, match=r"try threshold=.*percentile=50"):
         filter_by_confidence(_recon([1.0, 2.0]), threshold=10.0)
@@ -129,7 +149,9 @@ def test_reconstruction_validation_and_point_cloud():
     with pytest.raises(ValueError, match="refers to frame 3"):
         Reconstruction(np.zeros((2, 3)), None, None, CONFIDENCE_KIND_NONE, np.array([0, 3]), _cameras(2), True, "x")
     colors = np.full((4, 3), 7, np.uint8)
-    r = Reconstruction(np.ones((4, 3)), colors, np.arange(4.0), CONFIDENCE_KIND_DUST3R, np.zeros(4, np.int32), None, True, "src")
+    r = Reconstruction(
+        np.ones((4, 3)), colors, np.arange(4.0), CONFIDENCE_KIND_DUST3R, np.zeros(4, np.int32), None, True, "src"
+    )
     cloud = r.to_point_cloud()
     np.testing.assert_array_equal(cloud.points, r.points)
     np.testing.assert_array_equal(cloud.colors, colors)

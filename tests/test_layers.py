@@ -67,9 +67,13 @@ def test_the_analysis_sees_function_level_and_relative_imports(tmp_path):
 
 
 def test_stage_packages_import_no_presentation_host_commands_or_pipeline():
-    bad = [f"{path.relative_to(ROOT.parent)}:{line}: imports {module}"
-           for path, name, imports in _all_imports() if _unit(name) in STAGES
-           for line, module in imports if module.startswith(BANNED)]
+    bad = [
+        f"{path.relative_to(ROOT.parent)}:{line}: imports {module}"
+        for path, name, imports in _all_imports()
+        if _unit(name) in STAGES
+        for line, module in imports
+        if module.startswith(BANNED)
+    ]
     assert not bad, "stage packages must not import these:\n" + "\n".join(bad)
 
 
@@ -135,8 +139,9 @@ def test_no_import_cycle_between_subpackages():
     assert not cycles, "\n".join(lines)
 
 
-@pytest.mark.parametrize("old, new", sorted(__import__("vger_jax._deprecated", fromlist=["MOVED_MODULES"])
-                                            .MOVED_MODULES.items()))
+@pytest.mark.parametrize(
+    "old, new", sorted(__import__("vger_jax._deprecated", fromlist=["MOVED_MODULES"]).MOVED_MODULES.items())
+)
 def test_moved_modules_leave_no_file_behind(old, new):
     """A moved module's old name is answered by the deprecation finder, not by a file (so git
     sees the move as a rename, and the old name adds no import edge)."""

@@ -23,8 +23,16 @@ def test_folder_paths_compose():
 
 
 def test_stage_folder_names_are_the_pipeline_stages():
-    assert [d for d in layout.STAGE_DIRS] == ["input", "video", "reconstruction", "cloud", "single_view", "udf",
-                                             "rollout", "arm"]
+    assert [d for d in layout.STAGE_DIRS] == [
+        "input",
+        "video",
+        "reconstruction",
+        "cloud",
+        "single_view",
+        "udf",
+        "rollout",
+        "arm",
+    ]
     try:
         layout.RunFolder("r").stage("report")
     except ValueError as err:

@@ -36,12 +36,15 @@ def _hello() -> None:
     log.warning("warning line")
 
 
-@pytest.mark.parametrize("flags, shown, hidden", [
-    ([], ["info line"], ["debug line"]),
-    (["-q"], [], ["info line", "debug line"]),
-    (["--quiet", "AFTER"], [], ["info line", "debug line"]),
-    (["-v"], ["info line", "debug line"], []),
-])
+@pytest.mark.parametrize(
+    "flags, shown, hidden",
+    [
+        ([], ["info line"], ["debug line"]),
+        (["-q"], [], ["info line", "debug line"]),
+        (["--quiet", "AFTER"], [], ["info line", "debug line"]),
+        (["-v"], ["info line", "debug line"], []),
+    ],
+)
 def test_the_cli_attaches_the_handler_and_takes_verbose_and_quiet(monkeypatch, capsys, flags, shown, hidden):
     monkeypatch.setitem(cli.COMMANDS, "hello", _hello)
     before = [f for f in flags if f != "AFTER"] if "AFTER" not in flags else []

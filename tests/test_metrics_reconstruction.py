@@ -41,7 +41,9 @@ def test_one_sided_terms_tell_missing_from_spurious(rng):
 def test_icp_recovers_a_small_rigid_transform():
     ref = get_scene("table").reference_points(5000)
     ref = (ref - ref.mean(0)) / np.abs(ref - ref.mean(0)).max()
-    R = Rotation.from_rotvec(np.deg2rad(3.0) * np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])).as_matrix()
+    R = Rotation.from_rotvec(
+        np.deg2rad(3.0) * np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    ).as_matrix()
     t = np.array([0.02, -0.015, 0.01])
     moved = ref @ R.T + t
     aligned, result = icp_align(moved, ref, max_correspondence_distance=0.1, max_iterations=100)

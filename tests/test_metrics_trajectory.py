@@ -43,7 +43,9 @@ def test_frechet_padded_batch_under_vmap(rng):
     lengths_q = rng.integers(1, m_max + 1, batch)
     P = rng.normal(size=(batch, n_max, 3))
     Q = rng.normal(size=(batch, m_max, 3))
-    values = jax.jit(jax.vmap(discrete_frechet))(jnp.asarray(P, jnp.float32), jnp.asarray(Q, jnp.float32), lengths_p, lengths_q)
+    values = jax.jit(jax.vmap(discrete_frechet))(
+        jnp.asarray(P, jnp.float32), jnp.asarray(Q, jnp.float32), lengths_p, lengths_q
+    )
     expected = [similaritymeasures.frechet_dist(P[b, : lengths_p[b]], Q[b, : lengths_q[b]]) for b in range(batch)]
     np.testing.assert_allclose(values, expected, atol=FRECHET_F32_ATOL)
 
@@ -69,7 +71,9 @@ def test_clearance_collision_success(x64):
     cloud = point_cloud_distance(np.array([[0.0, 0.0, 0.0]]))
     t = jnp.linspace(0.0, 1.0, 101)[:, None]
     through = jnp.array([-1.0, 0.0, 0.0]) + t * jnp.array([2.0, 0.0, 0.0])  # straight through the centre
-    around = jnp.stack([jnp.cos(jnp.pi * (1 - t[:, 0])), jnp.sin(jnp.pi * (1 - t[:, 0])), 0 * t[:, 0]], -1)  # unit half circle
+    around = jnp.stack(
+        [jnp.cos(jnp.pi * (1 - t[:, 0])), jnp.sin(jnp.pi * (1 - t[:, 0])), 0 * t[:, 0]], -1
+    )  # unit half circle
     trajs = jnp.stack([through, around])
     goal = jnp.array([1.0, 0.0, 0.0])
 

@@ -63,8 +63,14 @@ def _last_json_line(stdout: str) -> dict:
 
 @pytest.fixture(scope="module")
 def four_devices() -> dict:
-    proc = subprocess.run([sys.executable, str(ROOT / "tests" / "_parallel_checks.py")], env=_env(4), cwd=ROOT,
-                          capture_output=True, text=True, timeout=SUBPROCESS_TIMEOUT_S)
+    proc = subprocess.run(
+        [sys.executable, str(ROOT / "tests" / "_parallel_checks.py")],
+        env=_env(4),
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=SUBPROCESS_TIMEOUT_S,
+    )
     assert proc.returncode == 0, f"4-device checks failed:\n{proc.stdout}\n{proc.stderr[-4000:]}"
     result = _last_json_line(proc.stdout)
     assert result["n_devices"] == 4, result
@@ -122,8 +128,17 @@ def _free_port() -> int:
 def test_two_processes_through_jax_distributed():
     address = f"localhost:{_free_port()}"
     script = str(ROOT / "tests" / "_parallel_multiprocess.py")
-    procs = [subprocess.Popen([sys.executable, script, address, "2", str(i)], env=_env(2), cwd=ROOT,
-                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) for i in range(2)]
+    procs = [
+        subprocess.Popen(
+            [sys.executable, script, address, "2", str(i)],
+            env=_env(2),
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for i in range(2)
+    ]
     outputs = []
     try:
         for p in procs:
@@ -143,6 +158,7 @@ def test_two_processes_through_jax_distributed():
 
 
 # In this process (however many devices it has): a mesh of one, padding, validation.
+
 
 def _row_fn(w, x, *, scale):
     return {"y": jnp.tanh(x @ w) * scale, "norm": jnp.linalg.norm(x, axis=-1)}

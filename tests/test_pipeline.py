@@ -16,8 +16,15 @@ from vger_jax.pipeline import PipelineError, RunSettings, load_image, resize_ima
 SCENE = "table"
 
 
-def _settings(*, arm: bool = False, rollout_steps: int | None = None, uncertainty_radius: float | None = None,
-              udf_steps: int | None = None, n_starts: int | None = None, **overrides) -> RunSettings:
+def _settings(
+    *,
+    arm: bool = False,
+    rollout_steps: int | None = None,
+    uncertainty_radius: float | None = None,
+    udf_steps: int | None = None,
+    n_starts: int | None = None,
+    **overrides,
+) -> RunSettings:
     base = RunSettings.smoke(scene=SCENE)
     rollout = base.rollout
     if rollout_steps is not None:
@@ -51,7 +58,9 @@ def finished_run(tmp_path_factory):
 
 def test_every_stage_writes_its_output(finished_run):
     out, manifest, log = finished_run
-    assert all(log.status(s) == "running" for s in ("input", "video", "reconstruction", "cloud", "udf", "rollout", "arm"))
+    assert all(
+        log.status(s) == "running" for s in ("input", "video", "reconstruction", "cloud", "udf", "rollout", "arm")
+    )
     frames = sorted((out / "video" / "frames").glob("*.png"))
     assert len(frames) == 6 and np.asarray(Image.open(frames[0])).shape == (64, 64, 3)
     assert json.loads((out / "reconstruction" / "selected.json").read_text())["indices"] == [0, 3, 5]
@@ -60,9 +69,18 @@ def test_every_stage_writes_its_output(finished_run):
     cloud = load_cloud(out / "cloud" / "cloud.ply")
     assert cloud.confidence is not None and cloud.colors is not None
     assert len(cloud) == manifest["stages"]["cloud"]["n_points_kept"] < manifest["stages"]["cloud"]["n_points_raw"]
-    for path in ("single_view/cloud.ply", "udf/udf.json", "udf/fit.png", "rollout/trajectories.npz",
-                 "rollout/summary.json", "arm/arm_trajectories.npz", "report.md", "figures/input.png",
-                 "figures/frames.png", "figures/clouds.png"):
+    for path in (
+        "single_view/cloud.ply",
+        "udf/udf.json",
+        "udf/fit.png",
+        "rollout/trajectories.npz",
+        "rollout/summary.json",
+        "arm/arm_trajectories.npz",
+        "report.md",
+        "figures/input.png",
+        "figures/frames.png",
+        "figures/clouds.png",
+    ):
         assert (out / path).is_file(), path
 
 
@@ -88,8 +106,14 @@ def test_report_is_labelled_synthetic_and_links_existing_figures(finished_run):
     out, _, _ = finished_run
     report = (out / "report.md").read_text()
     assert "**Synthetic run.**" in report
-    for section in ("## Video", "## Point clouds", "## Uncertainty", "## Unsigned distance field", "## Policy rollouts",
-                    "## Arm"):
+    for section in (
+        "## Video",
+        "## Point clouds",
+        "## Uncertainty",
+        "## Unsigned distance field",
+        "## Policy rollouts",
+        "## Arm",
+    ):
         assert section in report
     import re
 
@@ -102,7 +126,9 @@ def test_rerun_reuses_every_stage(finished_run):
     before = {p: p.stat().st_mtime_ns for p in (out / "udf").glob("*") if p.is_file()}
     log = _Log()
     again = run_pipeline(None, out, _settings(arm=True), progress=False, log=log)
-    assert all(log.status(s) == "cached" for s in ("input", "video", "reconstruction", "cloud", "udf", "rollout", "arm"))
+    assert all(
+        log.status(s) == "cached" for s in ("input", "video", "reconstruction", "cloud", "udf", "rollout", "arm")
+    )
     assert {p: p.stat().st_mtime_ns for p in before} == before
     assert {k: v["key"] for k, v in again["stages"].items()} == {k: v["key"] for k, v in manifest["stages"].items()}
 
@@ -227,14 +253,21 @@ def _udf(**changes):
 
 
 def test_settings_round_trip_through_the_manifest_form_and_unknown_keys_are_refused():
-    s = _settings(arm=True, uncertainty_radius=0.05, goal=(0.1, 0.2, 0.3),
-                  weights=(("dust3r", "/m/d.pth"), ("seva.vae", "/m/vae")))
+    s = _settings(
+        arm=True,
+        uncertainty_radius=0.05,
+        goal=(0.1, 0.2, 0.3),
+        weights=(("dust3r", "/m/d.pth"), ("seva.vae", "/m/vae")),
+    )
     d = json.loads(json.dumps(s.to_dict()))  # through JSON, as in manifest.json
     assert d["udf"]["steps"] == 150 and d["rollout"]["uncertainty_radius"] == 0.05 and d["arm"]["policy"]["gain"] == 2.0
     assert d["weights"] == {"dust3r": "/m/d.pth", "seva.vae": "/m/vae"}
     assert RunSettings.from_dict(d) == s
-    for bad, where in (({**d, "udf_steps": 3}, "udf_steps"), ({**d, "udf": {**d["udf"], "widht": 3}}, "widht"),
-                       ({**d, "arm": {**d["arm"], "control": {**d["arm"]["control"], "dampign": 1}}}, "dampign")):
+    for bad, where in (
+        ({**d, "udf_steps": 3}, "udf_steps"),
+        ({**d, "udf": {**d["udf"], "widht": 3}}, "widht"),
+        ({**d, "arm": {**d["arm"], "control": {**d["arm"]["control"], "dampign": 1}}}, "dampign"),
+    ):
         with pytest.raises(PipelineError, match=where):
             RunSettings.from_dict(bad)
 
@@ -290,7 +323,10 @@ def test_uncertainty_radius_reruns_only_the_rollout_and_zero_is_the_paper(finish
     paper = json.loads((finished_run[0] / "rollout" / "rollout_metrics.json").read_text())
     assert paper["uncertainty_radius"] == 0.0
     assert metrics["per_trajectory"]["start"] == paper["per_trajectory"]["start"]
-    with np.load(out / "rollout" / "trajectories.npz") as a, np.load(finished_run[0] / "rollout" / "trajectories.npz") as b:
+    with (
+        np.load(out / "rollout" / "trajectories.npz") as a,
+        np.load(finished_run[0] / "rollout" / "trajectories.npz") as b,
+    ):
         assert not np.array_equal(a["trajectories"], b["trajectories"])  # the policy saw f - r u(x), not f
 
 
@@ -304,16 +340,34 @@ def test_missing_weights_fail_before_anything_is_written(tmp_path, monkeypatch, 
         run_pipeline(None, tmp_path / "run", _settings(fusion=backend), progress=False, log=_Log())
     assert not (tmp_path / "run").exists()
     missing = tmp_path / "nowhere.pth"
-    assert main(["run", "--scene", SCENE, "--fusion", backend, "--weights", f"{backend}={missing}",
-                 "--out", str(tmp_path / "run")]) == 2
+    assert (
+        main(
+            [
+                "run",
+                "--scene",
+                SCENE,
+                "--fusion",
+                backend,
+                "--weights",
+                f"{backend}={missing}",
+                "--out",
+                str(tmp_path / "run"),
+            ]
+        )
+        == 2
+    )
     assert "nowhere.pth" in capsys.readouterr().err and not (tmp_path / "run").exists()
 
 
 def test_backend_options_come_from_dotted_weights_entries():
     from vger_jax.pipeline import backend_settings
 
-    s = RunSettings(video="seva", fusion="dust3r", weights=(("seva", "/m/seva"), ("seva.vae", "/m/vae"),
-                                                            ("dust3r.repo", "/src/dust3r")), torch_device="cuda:1")
+    s = RunSettings(
+        video="seva",
+        fusion="dust3r",
+        weights=(("seva", "/m/seva"), ("seva.vae", "/m/vae"), ("dust3r.repo", "/src/dust3r")),
+        torch_device="cuda:1",
+    )
     assert backend_settings(s, "seva") == {"weights": "/m/seva", "vae": "/m/vae", "device": "cuda:1"}
     assert backend_settings(s, "dust3r") == {"weights": None, "repo": "/src/dust3r", "device": "cuda:1"}
 
@@ -401,7 +455,10 @@ def test_run_folder_holds_the_motion_and_the_exports(finished_run):
     vertices = np.asarray(mesh.vertices, np.float32)
     assert len(vertices) > 0 and len(mesh.faces) > 0
     udf = UDF.load(out / "udf")
-    lo, hi = np.asarray(udf.center) - udf.scale * udf.config.box_margin, np.asarray(udf.center) + udf.scale * udf.config.box_margin
+    lo, hi = (
+        np.asarray(udf.center) - udf.scale * udf.config.box_margin,
+        np.asarray(udf.center) + udf.scale * udf.config.box_margin,
+    )
     spacing = float(np.max(hi - lo)) / (motion.MESH_RESOLUTION - 1)
     error = np.abs(np.asarray(udf(vertices)) - 2 * spacing) / spacing  # default level: two grid steps
     assert error.max() <= RUN_MESH_TOLERANCE_CELLS, error.max()
@@ -409,8 +466,16 @@ def test_run_folder_holds_the_motion_and_the_exports(finished_run):
     report = (out / "report.md").read_text()
     section = report.split("## Motion and exports", 1)[1].split("\n## ", 1)[0]
     assert "synthetic" in section
-    for name in ("video/video.mp4", "video/video.gif", "video/transforms.json", "udf/udf_mesh.ply",
-                 "rollout/rollout.gif", "arm/arm.gif", "scene.viser", "scene.html"):
+    for name in (
+        "video/video.mp4",
+        "video/video.gif",
+        "video/transforms.json",
+        "udf/udf_mesh.ply",
+        "rollout/rollout.gif",
+        "arm/arm.gif",
+        "scene.viser",
+        "scene.html",
+    ):
         assert f"]({name})" in section, name
     for name in ("video/video.gif", "rollout/rollout.gif", "arm/arm.gif"):
         assert re.search(rf"!\[[^\]]*\]\({re.escape(name)}\)", section), name
@@ -490,8 +555,9 @@ def test_compare_policies_runs_the_paper_policy_on_the_same_starts(finished_run,
     shutil.copytree(finished_run[0], out)
     base = _settings(arm=True)
     log = _Log()
-    manifest = run_pipeline(None, out, base.replace(rollout=base.rollout.replace(compare_policies=True)),
-                            progress=False, log=log)
+    manifest = run_pipeline(
+        None, out, base.replace(rollout=base.rollout.replace(compare_policies=True)), progress=False, log=log
+    )
     assert log.status("udf") == "cached" and log.status("rollout") == "running"
     main_m = json.loads((out / "rollout" / "rollout_metrics.json").read_text())
     other_m = json.loads((out / "rollout" / "compare" / "rollout_metrics.json").read_text())

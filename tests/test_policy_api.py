@@ -5,10 +5,27 @@ import vger_jax.metrics.trajectory as trajectory_metrics
 import vger_jax.policy as policy
 
 REQUIRED = {
-    "MetricPolicy", "make_policy", "PolicyConfig", "rollout", "Rollout", "check_problem",
-    "integrate_step", "make_step_function", "goal_attractor", "learned_base_ds", "fit_base_ds",
-    "sphere", "box", "capsule", "cylinder", "plane", "union", "point_cloud_distance",
-    "metric_tensor", "modulate", "qp_velocity",
+    "MetricPolicy",
+    "make_policy",
+    "PolicyConfig",
+    "rollout",
+    "Rollout",
+    "check_problem",
+    "integrate_step",
+    "make_step_function",
+    "goal_attractor",
+    "learned_base_ds",
+    "fit_base_ds",
+    "sphere",
+    "box",
+    "capsule",
+    "cylinder",
+    "plane",
+    "union",
+    "point_cloud_distance",
+    "metric_tensor",
+    "modulate",
+    "qp_velocity",
 }
 
 
@@ -20,6 +37,14 @@ def test_all_names_import():
 
 
 def test_trajectory_metrics_names():
-    for name in ("discrete_frechet", "normalized_frechet", "clearance", "collision", "success", "goal_reached",
-                 "path_length", "mean_squared_jerk"):
+    for name in (
+        "discrete_frechet",
+        "normalized_frechet",
+        "clearance",
+        "collision",
+        "success",
+        "goal_reached",
+        "path_length",
+        "mean_squared_jerk",
+    ):
         assert callable(getattr(trajectory_metrics, name))

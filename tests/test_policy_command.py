@@ -43,7 +43,9 @@ def analytic_udf(monkeypatch):
 
 def test_command_writes_everything(tmp_path, analytic_udf):
     out = tmp_path / "run"
-    metrics = rollout_command(tmp_path / "udf", [0.9, 0.1, 0.0], out=out, random_starts=6, steps=300, dt=0.02, seed=1, integrator="euler")
+    metrics = rollout_command(
+        tmp_path / "udf", [0.9, 0.1, 0.0], out=out, random_starts=6, steps=300, dt=0.02, seed=1, integrator="euler"
+    )
     for name in OUTPUTS:
         assert (out / name).is_file() and (out / name).stat().st_size > 0
     with np.load(out / TRAJECTORIES_FILE) as data:
@@ -58,8 +60,16 @@ def test_command_writes_everything(tmp_path, analytic_udf):
 
 def test_command_reports_problems_and_validates(tmp_path, analytic_udf, no_figures):
     out = tmp_path / "run"
-    metrics = rollout_command(tmp_path / "udf", [0.0, 0.0, 0.1], out=out, start=[-1.0, 0.1, 0.0], steps=20, dt=0.02,
-                              integrator="euler", guidance="none")
+    metrics = rollout_command(
+        tmp_path / "udf",
+        [0.0, 0.0, 0.1],
+        out=out,
+        start=[-1.0, 0.1, 0.0],
+        steps=20,
+        dt=0.02,
+        integrator="euler",
+        guidance="none",
+    )
     assert any("goal" in w and "inside an obstacle" in w for w in metrics["warnings"])
     with pytest.raises(ValueError, match="exactly one"):
         rollout_command(tmp_path / "udf", [0.0, 0.0, 1.0], out=tmp_path / "x")
@@ -79,7 +89,9 @@ def test_nothing_written_when_a_figure_fails(tmp_path, analytic_udf, monkeypatch
     monkeypatch.setattr(figures, "rollout_figure", broken)
     out = tmp_path / "run"
     with pytest.raises(RuntimeError, match="exploded"):
-        rollout_command(tmp_path / "udf", [0.9, 0.1, 0.0], out=out, start=[-1.0, 0.2, 0.0], steps=10, dt=0.02, integrator="euler")
+        rollout_command(
+            tmp_path / "udf", [0.9, 0.1, 0.0], out=out, start=[-1.0, 0.2, 0.0], steps=10, dt=0.02, integrator="euler"
+        )
     assert not out.exists() or not any(out.iterdir())
 
 
@@ -92,8 +104,16 @@ def test_command_on_a_saved_udf(tmp_path, no_figures):
     udf = udf_module.UDF(params=params, center=jnp.zeros(3), scale=jnp.ones(()), config=config)
     points = np.random.default_rng(0).uniform(-0.5, 0.5, (200, 3)).astype(np.float32)
     udf.save(tmp_path / "udf", training_points=points)
-    metrics = rollout_command(tmp_path / "udf", [0.4, 0.4, 0.0], out=tmp_path / "run", start=[[-0.5, -0.5, 0.0], [0.5, -0.5, 0.1]], steps=50, dt=0.02, integrator="euler",
-                              guidance="none")  # a random net has no free space for a geodesic map
+    metrics = rollout_command(
+        tmp_path / "udf",
+        [0.4, 0.4, 0.0],
+        out=tmp_path / "run",
+        start=[[-0.5, -0.5, 0.0], [0.5, -0.5, 0.1]],
+        steps=50,
+        dt=0.02,
+        integrator="euler",
+        guidance="none",
+    )  # a random net has no free space for a geodesic map
     assert metrics["num_starts"] == 2
     assert all((tmp_path / "run" / name).is_file() for name in OUTPUTS)
     assert np.all(np.isfinite(np.asarray(metrics["per_trajectory"]["path_length"])))

@@ -19,14 +19,18 @@ def test_sphere_box_capsule_plane_values(x64):
     b = box([0.0, 0.0, 0.0], [1.0, 1.0, 1.0])
     np.testing.assert_allclose(b.signed(x), [-1.0, 1.0, -0.5, np.hypot(2.0, 3.0)], atol=EXACT_ATOL)
     c = capsule([0.0, 0.0, 0.0], [0.0, 0.0, 2.0], 0.5)
-    np.testing.assert_allclose(c.signed(jnp.array([[1.0, 0.0, 1.0], [0.0, 0.0, 3.0], [0.0, 0.0, 1.0]])), [0.5, 0.5, -0.5], atol=EXACT_ATOL)
+    np.testing.assert_allclose(
+        c.signed(jnp.array([[1.0, 0.0, 1.0], [0.0, 0.0, 3.0], [0.0, 0.0, 1.0]])), [0.5, 0.5, -0.5], atol=EXACT_ATOL
+    )
     p = plane([0.0, 0.0, 2.0], 0.5)  # normal is normalised: z <= 0.5 is solid
     np.testing.assert_allclose(p.signed(jnp.array([[0.0, 0.0, 1.5], [1.0, 2.0, 0.0]])), [1.0, -0.5], atol=EXACT_ATOL)
 
 
 def test_cylinder_matches_closed_form(x64):
     cyl = cylinder([0.0, 0.0, 0.0], [0.0, 0.0, 2.0], 0.5)
-    x = jnp.array([[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [0.0, 0.0, 3.0], [1.0, 0.0, 3.0], [0.2, 0.0, 1.9], [0.0, 0.5, -0.5]])
+    x = jnp.array(
+        [[0.0, 0.0, 1.0], [1.0, 0.0, 1.0], [0.0, 0.0, 3.0], [1.0, 0.0, 3.0], [0.2, 0.0, 1.9], [0.0, 0.5, -0.5]]
+    )
     np.testing.assert_allclose(cyl.signed(x), [-0.5, 0.5, 1.0, np.hypot(0.5, 1.0), -0.1, 0.5], atol=EXACT_ATOL)
     # An oblique axis gives the same distances after rotating the query points with it.
     axis = np.array([1.0, 1.0, 1.0]) / np.sqrt(3.0)
@@ -71,6 +75,8 @@ def test_constructors_are_float32_by_default():
     ids=["sphere", "box", "capsule", "cylinder", "plane"],
 )
 def test_gradients_finite_at_centre_surface_and_corners(field):
-    x = jnp.array([[0.0, 0.0, 0.0], [0.5, 0.0, 0.0], [0.0, 0.0, 0.5], [0.5, 0.5, 0.5], [0.0, 0.0, -0.5], [3.0, 0.0, 0.0]])
+    x = jnp.array(
+        [[0.0, 0.0, 0.0], [0.5, 0.0, 0.0], [0.0, 0.0, 0.5], [0.5, 0.5, 0.5], [0.0, 0.0, -0.5], [3.0, 0.0, 0.0]]
+    )
     g, h = jax.jit(lambda f, x: (jax.vmap(jax.grad(f))(x), jax.vmap(jax.hessian(f))(x)))(field, x)
     assert np.all(np.isfinite(np.asarray(g))) and np.all(np.isfinite(np.asarray(h)))

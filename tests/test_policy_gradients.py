@@ -102,7 +102,9 @@ def _policy(field=None, **config):
 @pytest.mark.parametrize("integrator", ["euler", "rk4"])
 def test_grad_start_goal_k_beta(x64, integrator):
     policy = _policy()
-    fun = lambda p: _run(policy.with_goal(p["goal"]).replace(k=p["k"], beta=p["beta"]), p["start"], integrator=integrator)
+    fun = lambda p: _run(
+        policy.with_goal(p["goal"]).replace(k=p["k"], beta=p["beta"]), p["start"], integrator=integrator
+    )
     params = {"goal": jnp.asarray(GOAL), "k": policy.k, "beta": policy.beta, "start": jnp.asarray(START)}
     # One direction per kind of parameter, so a wrong one cannot hide behind the others.
     for i, name in enumerate(params):
@@ -124,7 +126,9 @@ def test_grad_field_parameters_sphere_and_network(x64):
 def test_grad_learned_base_ds_parameters(x64):
     base = learned_base_ds(jnp.asarray(GOAL), jax.random.PRNGKey(0), hidden=(8,))
     # Non-zero read-out so every layer matters (a fresh correction is exactly zero).
-    base = base.replace(params=jax.tree.map(lambda p: 0.3 * jax.random.normal(jax.random.PRNGKey(5), p.shape, p.dtype), base.params))
+    base = base.replace(
+        params=jax.tree.map(lambda p: 0.3 * jax.random.normal(jax.random.PRNGKey(5), p.shape, p.dtype), base.params)
+    )
     policy = make_policy(sphere([0.0, 0.0, 0.0], 0.3), jnp.asarray(GOAL), base=base)
     start = jnp.asarray(START)
     fun = lambda p: _run(policy.replace(base=policy.base.replace(params=p)), start)

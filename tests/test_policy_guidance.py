@@ -31,9 +31,11 @@ FD_STEP, FD_RTOL, FD_ATOL = 1e-6, 1e-5, 1e-9  # float64 central differences
 
 def _cup():
     """A U (a cup on its side) open towards -x: a start at -x faces its bottom."""
-    return F.union(F.box((0.3, 0.0, 0.0), (0.05, 0.5, 0.5)),
-                   F.box((0.0, 0.45, 0.0), (0.3, 0.05, 0.5)),
-                   F.box((0.0, -0.45, 0.0), (0.3, 0.05, 0.5)))
+    return F.union(
+        F.box((0.3, 0.0, 0.0), (0.05, 0.5, 0.5)),
+        F.box((0.0, 0.45, 0.0), (0.3, 0.05, 0.5)),
+        F.box((0.0, -0.45, 0.0), (0.3, 0.05, 0.5)),
+    )
 
 
 LO, HI = np.full(3, -1.5), np.full(3, 1.5)
@@ -146,8 +148,10 @@ def test_similarity_invariance_scaled_scene():
     for field, s, c in ((base_field, 1.0, np.zeros(3)), (big_field, scale, shift)):
         guided = make_guided_policy(field, c + s * CUP_GOAL, lower=c + s * LO, upper=c + s * HI)
         paper = make_policy(field, jnp.asarray(c + s * CUP_GOAL, jnp.float32))
-        out = [rollout(p, jnp.asarray(c + s * starts_n, jnp.float32), steps=400, dt=0.01, goal_tolerance=0.02)
-               for p in (guided, paper)]
+        out = [
+            rollout(p, jnp.asarray(c + s * starts_n, jnp.float32), steps=400, dt=0.01, goal_tolerance=0.02)
+            for p in (guided, paper)
+        ]
         runs.append([((np.asarray(o.trajectories) - c) / s, np.asarray(o.reached_step)) for o in out])
     for (t1, r1), (t2, r2) in zip(*runs):
         assert np.max(np.abs(t1 - t2)) <= SIMILARITY_TOL, np.max(np.abs(t1 - t2))
@@ -172,8 +176,11 @@ def test_new_goal_rebuilds_map_without_recompiling_and_batches():
         jax.jit(lambda g: policy.base.with_goal(g).goal)(jnp.zeros(3))
     goals = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.5], [0.0, -1.0, -0.5]])
     batch = guidance_batch(policy.base, goals)
-    results = jax.vmap(lambda b: rollout(policy.replace(base=b, relax_radius=b.relax_radius), starts,
-                                         steps=1200, dt=0.01, goal_tolerance=0.02))(batch)
+    results = jax.vmap(
+        lambda b: rollout(
+            policy.replace(base=b, relax_radius=b.relax_radius), starts, steps=1200, dt=0.01, goal_tolerance=0.02
+        )
+    )(batch)
     assert np.asarray(results.reached).all()
     finals = np.asarray(results.trajectories)[:, :, -1]
     assert np.all(np.linalg.norm(finals - goals[:, None], axis=-1) <= 0.021)
@@ -198,8 +205,14 @@ def test_fd_gradients_with_guidance(x64):
 
     # On its way round the cup; close to its side wall (where k and beta act); ending near
     # the goal (where the goal acts through the blend).
-    params = {"start": jnp.array([[-1.0, 0.12, 0.07], [-0.1, 0.58, 0.05], [0.9, 0.5, 0.2]]), "goal": jnp.asarray(CUP_GOAL), "k": policy.k,
-              "beta": policy.beta, "gain": base.attractor.gain, "max_speed": base.attractor.max_speed}
+    params = {
+        "start": jnp.array([[-1.0, 0.12, 0.07], [-0.1, 0.58, 0.05], [0.9, 0.5, 0.2]]),
+        "goal": jnp.asarray(CUP_GOAL),
+        "k": policy.k,
+        "beta": policy.beta,
+        "gain": base.attractor.gain,
+        "max_speed": base.attractor.max_speed,
+    }
     grad = jax.jit(jax.grad(fun))(params)
     f_jit = jax.jit(fun)
     for i, name in enumerate(params):

@@ -83,7 +83,9 @@ def test_grad_matches_finite_differences(x64):
     shifted = jax.jit(lambda s, v: fun(jax.tree.map(lambda p, d: p + s * d, params, v)))  # one compile
     for i, name in enumerate(params):
         key = jax.random.PRNGKey(i)
-        v = {n: (jax.random.normal(key, p.shape, p.dtype) if n == name else jnp.zeros_like(p)) for n, p in params.items()}
+        v = {
+            n: (jax.random.normal(key, p.shape, p.dtype) if n == name else jnp.zeros_like(p)) for n, p in params.items()
+        }
         analytic = float(jnp.vdot(grad[name], v[name]))
         numeric = (float(shifted(FD_STEP, v)) - float(shifted(-FD_STEP, v))) / (2 * FD_STEP)
         assert abs(numeric) > 1e-6, f"{name} does not influence the loss; the check would be empty"

@@ -129,7 +129,9 @@ def test_million_states_including_exact_surface_points_are_finite(rng):
     config = PolicyConfig(max_speed=1.0)
     policy = make_policy(field, [0.8, 0.1, 0.0], config=config)
     evaluate = jax.jit(lambda p, x: p(x))
-    special = np.array([[0.25, 0, 0], [-0.25, 0, 0], [0, 0.25, 0], [0, 0, -0.25], [0, 0, 0], [0.8, 0.1, 0.0]], np.float32)
+    special = np.array(
+        [[0.25, 0, 0], [-0.25, 0, 0], [0, 0.25, 0], [0, 0, -0.25], [0, 0, 0], [0.8, 0.1, 0.0]], np.float32
+    )
     total, worst = 0, 0.0
     chunk = 200_000
     for i in range(5):

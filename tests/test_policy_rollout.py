@@ -58,7 +58,9 @@ def test_every_grid_start_reaches_goal_without_entering_sphere():
     # Bookkeeping agrees with the trajectories.
     seg = np.linalg.norm(np.diff(traj, axis=1), axis=-1).sum(1)
     np.testing.assert_allclose(result.path_length, seg, rtol=1e-5)
-    np.testing.assert_allclose(result.final_goal_error, np.linalg.norm(traj[:, -1] - np.asarray(GOAL), axis=-1), atol=1e-6)
+    np.testing.assert_allclose(
+        result.final_goal_error, np.linalg.norm(traj[:, -1] - np.asarray(GOAL), axis=-1), atol=1e-6
+    )
     np.testing.assert_allclose(result.start_distance, signed[:, 0], atol=1e-6)
     assert float(result.goal_distance) == pytest.approx(1.0 - RADIUS)
 
@@ -147,7 +149,10 @@ def test_starts_inside_on_surface_and_goal_inside_are_reported_and_finite():
     text = "\n".join(warnings)
     assert "inside an obstacle" in text and "indices 0, 2" in text
     assert "within 0.001 of a surface" in text and "indices 1" in text
-    assert "goal" in text and "inside an obstacle" in warnings[[i for i, w in enumerate(warnings) if w.startswith("goal")][0]]
+    assert (
+        "goal" in text
+        and "inside an obstacle" in warnings[[i for i, w in enumerate(warnings) if w.startswith("goal")][0]]
+    )
     assert "already within the goal tolerance" in text
     assert "gradient is zero" in text  # the centre of the sphere
     result = rollout(policy, starts, steps=200, dt=0.01, goal_tolerance=1e-2)
@@ -165,7 +170,9 @@ def test_second_call_with_new_values_does_not_recompile():
     jax.block_until_ready(rollout(policy, starts, steps=20, dt=0.01, goal_tolerance=1e-2))
     before = rollout_module._TRACE_COUNT[0]
     cache_before = rollout_module._rollout_jit._cache_size()
-    other = make_policy(sphere([0.1, 0.2, 0.0], 0.25), [0.9, -0.1, 0.2], config=PolicyConfig(k=5.0, beta=50.0, gain=1.5))
+    other = make_policy(
+        sphere([0.1, 0.2, 0.0], 0.25), [0.9, -0.1, 0.2], config=PolicyConfig(k=5.0, beta=50.0, gain=1.5)
+    )
     jax.block_until_ready(rollout(other, starts + 0.01, steps=20, dt=0.02, goal_tolerance=3e-2))
     jax.block_until_ready(rollout(policy, np.asarray(starts) * 0.9, steps=20, dt=0.005, goal_tolerance=0.0))
     assert rollout_module._TRACE_COUNT[0] == before
@@ -184,7 +191,9 @@ def test_vmap_over_goals_and_gains_matches_separate_calls():
     ks = jnp.array([1.0, 20.0, 400.0])
     by_k = jax.jit(jax.vmap(lambda k: rollout(policy.replace(k=k), starts, steps=50, dt=0.02).min_distance))(ks)
     for i, k in enumerate(ks):
-        np.testing.assert_allclose(by_k[i], rollout(policy.replace(k=k), starts, steps=50, dt=0.02).min_distance, atol=1e-6)
+        np.testing.assert_allclose(
+            by_k[i], rollout(policy.replace(k=k), starts, steps=50, dt=0.02).min_distance, atol=1e-6
+        )
     assert np.all(np.asarray(by_k[2]) >= np.asarray(by_k[0]) - 1e-6)  # a stronger metric keeps farther away
 
 
@@ -222,7 +231,9 @@ def test_step_function_matches_rollout_steps():
     for t in range(5):
         y, f = step(y)
         np.testing.assert_allclose(y, traj[t + 1], atol=1e-6)
-    np.testing.assert_allclose(integrate_step(policy, x, 0.01, "rk4")[0], integrate_step(policy, x, 0.01, "euler")[0], atol=1e-3)
+    np.testing.assert_allclose(
+        integrate_step(policy, x, 0.01, "rk4")[0], integrate_step(policy, x, 0.01, "euler")[0], atol=1e-3
+    )
     with pytest.raises(ValueError, match="dt"):
         make_step_function(policy, dt=0.0)
     with pytest.raises(ValueError, match="integrator"):
@@ -234,12 +245,26 @@ def test_progress_fn_reports_from_inside_the_scan_without_recompiling_per_hook()
     starts = jnp.asarray(_grid_starts()[:4])
     plain = rollout(policy, starts, steps=30, dt=0.01, goal_tolerance=1e-2)
     first, second = [], []
-    with_progress = rollout(policy, starts, steps=30, dt=0.01, goal_tolerance=1e-2, progress_every=10,
-                            progress_fn=lambda done, total: first.append((done, total)))
+    with_progress = rollout(
+        policy,
+        starts,
+        steps=30,
+        dt=0.01,
+        goal_tolerance=1e-2,
+        progress_every=10,
+        progress_fn=lambda done, total: first.append((done, total)),
+    )
     cache = rollout_module._rollout_jit._cache_size()
     traces = rollout_module._TRACE_COUNT[0]
-    rollout(policy, starts * 0.9, steps=30, dt=0.01, goal_tolerance=1e-2, progress_every=10,
-            progress_fn=lambda done, total: second.append(done))
+    rollout(
+        policy,
+        starts * 0.9,
+        steps=30,
+        dt=0.01,
+        goal_tolerance=1e-2,
+        progress_every=10,
+        progress_fn=lambda done, total: second.append(done),
+    )
     assert rollout_module._rollout_jit._cache_size() == cache and rollout_module._TRACE_COUNT[0] == traces
     # One report per chunk of 10 steps, not one per start (the chunk counter is not batched).
     assert sorted(first) == [(10, 30), (20, 30), (30, 30)] and sorted(second) == [10, 20, 30]

@@ -38,7 +38,9 @@ def test_no_progress_fn_traces_the_plain_scan():
     plain = jax.make_jaxpr(lambda c: jax.lax.scan(body, c, jnp.linspace(0.1, 1.0, STEPS)))(c0)
     ours = jax.make_jaxpr(lambda c: progress.scan(body, c, jnp.linspace(0.1, 1.0, STEPS)))(c0)
     assert str(plain) == str(ours)
-    with_fn = jax.make_jaxpr(lambda c: progress.scan(body, c, jnp.linspace(0.1, 1.0, STEPS), progress_fn=Recorder()))(c0)
+    with_fn = jax.make_jaxpr(lambda c: progress.scan(body, c, jnp.linspace(0.1, 1.0, STEPS), progress_fn=Recorder()))(
+        c0
+    )
     assert "debug_callback" in str(with_fn) and "debug_callback" not in str(ours)
 
 
@@ -71,8 +73,11 @@ def test_grad_reports_from_the_forward_pass_and_the_gradient_is_unchanged():
 
 def test_reverse_scan_counts_steps_done_and_ordered_callbacks_work():
     rec = Recorder()
-    jax.block_until_ready(jax.jit(lambda c: progress.scan(body, c, jnp.ones(4), progress_fn=rec, every=2,
-                                                          reverse=True, ordered=True))(jnp.ones(2)))
+    jax.block_until_ready(
+        jax.jit(lambda c: progress.scan(body, c, jnp.ones(4), progress_fn=rec, every=2, reverse=True, ordered=True))(
+            jnp.ones(2)
+        )
+    )
     assert rec.calls == [(2, 4), (4, 4)]
 
 
@@ -179,10 +184,13 @@ def test_chunked_rollout_is_the_same_trajectory(steps, every):
 
     policy = make_policy(sphere((0.0, 0.0, 0.0), SPHERE_RADIUS), GOAL, config=PolicyConfig())
     rec = Recorder()
-    one = lambda s: chunked_trajectories(policy, s, steps=steps, dt=0.05, integrator="rk4", goal_tolerance=0.05,
-                                         progress_fn=rec, every=every)
+    one = lambda s: chunked_trajectories(
+        policy, s, steps=steps, dt=0.05, integrator="rk4", goal_tolerance=0.05, progress_fn=rec, every=every
+    )
     chunked = jax.jit(jax.vmap(one))(jnp.asarray(STARTS))
-    whole = rollout(policy, jnp.asarray(STARTS), steps=steps, dt=0.05, integrator="rk4", goal_tolerance=0.05).trajectories
+    whole = rollout(
+        policy, jnp.asarray(STARTS), steps=steps, dt=0.05, integrator="rk4", goal_tolerance=0.05
+    ).trajectories
     # Same operations in the same order: only XLA's fusion choices may differ.
     assert np.allclose(chunked, whole, atol=1e-6)
     expected = [steps] if steps < every else list(range(steps % every + every, steps + 1, every))
@@ -225,11 +233,31 @@ def test_progress_benchmark_runs_tiny_and_checks_its_variants_agree(tmp_path):
     finally:
         sys.path.remove(str(script.parent))
     out = tmp_path / "bench.json"
-    payload = module.main(["--batch", "3", "--steps", "12", "--repeats", "1", "--width", "8", "--layers", "1",
-                           "--machine", "test", "--out", str(out)])
+    payload = module.main(
+        [
+            "--batch",
+            "3",
+            "--steps",
+            "12",
+            "--repeats",
+            "1",
+            "--width",
+            "8",
+            "--layers",
+            "1",
+            "--machine",
+            "test",
+            "--out",
+            str(out),
+        ]
+    )
     assert json.loads(out.read_text())["steps"] == 12
-    assert payload["same_trajectories"] and set(payload["overhead"]) == {"progress", "progress_every_step", "sweep_chunks",
-                                                                    "rollout_progress"}
+    assert payload["same_trajectories"] and set(payload["overhead"]) == {
+        "progress",
+        "progress_every_step",
+        "sweep_chunks",
+        "rollout_progress",
+    }
     # Calls seen: the default reporting (every step at 12 steps) and every step, each per call
     # (compile + 1 repeat), and the sweep's 1-step chunks (12 // 20 -> 1): one call per reported
     # step, not one per start; and rollout(progress_fn=) reporting every step (12 // 20 -> 1).

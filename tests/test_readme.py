@@ -68,8 +68,14 @@ def test_readme_cli_examples_run(tmp_path):
             continue
         port = _free_port()
         args[args.index("--port") + 1] = str(port)
-        server = subprocess.Popen([sys.executable, "-m", "vger_jax.cli", *args], cwd=tmp_path, env=env,
-                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        server = subprocess.Popen(
+            [sys.executable, "-m", "vger_jax.cli", *args],
+            cwd=tmp_path,
+            env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
         try:
             deadline, page = time.monotonic() + 120, None
             while time.monotonic() < deadline and server.poll() is None:

@@ -25,8 +25,16 @@ def _parse(*argv: str, demo: bool = False):
 
 def test_every_run_settings_field_is_a_flag_of_run_and_demo():
     fields = leaf_fields(RunSettings)
-    assert {"udf.steps", "udf.omega0", "policy.k", "rollout.integrator", "arm.policy.gain", "arm.control.avoidance",
-            "video", "weights"} <= set(fields)
+    assert {
+        "udf.steps",
+        "udf.omega0",
+        "policy.k",
+        "rollout.integrator",
+        "arm.policy.gain",
+        "arm.control.avoidance",
+        "video",
+        "weights",
+    } <= set(fields)
     for command in (RunCommand, DemoCommand):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", DeprecationWarning)  # get_parser: the argparse parser tyro builds
@@ -37,23 +45,62 @@ def test_every_run_settings_field_is_a_flag_of_run_and_demo():
 
 
 def test_nested_flags_reach_the_nested_configs():
-    command, _ = _parse("--scene", "table", "--udf.omega0", "30", "--policy.k", "5", "--rollout.integrator", "euler",
-                        "--arm.control.avoidance", "ee", "--arm", "--weights", "dust3r=/m/d.pth", "--preset", "paper")
+    command, _ = _parse(
+        "--scene",
+        "table",
+        "--udf.omega0",
+        "30",
+        "--policy.k",
+        "5",
+        "--rollout.integrator",
+        "euler",
+        "--arm.control.avoidance",
+        "ee",
+        "--arm",
+        "--weights",
+        "dust3r=/m/d.pth",
+        "--preset",
+        "paper",
+    )
     s = command.settings
     assert isinstance(s, RunSettings) and s.run_arm and s.udf.omega0 == 30.0 and s.policy.k == 5.0
-    assert s.rollout.integrator == "euler" and s.arm.control.avoidance == "ee" and s.weights == (("dust3r", "/m/d.pth"),)
-    assert dataclasses.replace(s.udf, omega0=25.0) == RunSettings.paper(scene="table").udf  # the paper preset's defaults
+    assert (
+        s.rollout.integrator == "euler" and s.arm.control.avoidance == "ee" and s.weights == (("dust3r", "/m/d.pth"),)
+    )
+    assert (
+        dataclasses.replace(s.udf, omega0=25.0) == RunSettings.paper(scene="table").udf
+    )  # the paper preset's defaults
 
 
 def test_earlier_flag_names_still_work_with_a_note():
-    command, notes = _parse("--scene", "stone", "--steps", "100", "--n-starts", "2", "--rollout-steps=90", "--dt", "0.02",
-                            "--n-points", "500", "--arm-steps", "7", "--uncertainty-radius", "0.1", "--far-fraction", "0.5")
+    command, notes = _parse(
+        "--scene",
+        "stone",
+        "--steps",
+        "100",
+        "--n-starts",
+        "2",
+        "--rollout-steps=90",
+        "--dt",
+        "0.02",
+        "--n-points",
+        "500",
+        "--arm-steps",
+        "7",
+        "--uncertainty-radius",
+        "0.1",
+        "--far-fraction",
+        "0.5",
+    )
     s = command.settings
     assert (s.udf.steps, s.udf.n_points, s.udf.far_fraction) == (100, 500, 0.5)
     assert (s.rollout.n_starts, s.rollout.steps, s.rollout.dt, s.rollout.uncertainty_radius) == (2, 90, 0.02, 0.1)
     assert s.arm.steps == 7
-    assert len(notes) == 8 and all("still works" in n for n in notes) and set(RENAMED_FLAGS) == {
-        n.split()[0] for n in notes}
+    assert (
+        len(notes) == 8
+        and all("still works" in n for n in notes)
+        and set(RENAMED_FLAGS) == {n.split()[0] for n in notes}
+    )
 
 
 def test_smoke_and_demo_defaults():

@@ -57,10 +57,11 @@ def test_a_folder_created_for_nothing_is_removed_and_a_file_is_refused(tmp_path)
 
 def test_a_lock_left_by_a_killed_process_does_not_block(tmp_path):
     folder = tmp_path / "run"
-    code = ("import sys, time; from vger_jax.storage import run_folder_lock\n"
-            "with run_folder_lock(sys.argv[1], command='holder'):\n    time.sleep(600)\n")
-    holder = subprocess.Popen([sys.executable, "-c", code, str(folder)], stdout=subprocess.PIPE,
-                              stderr=subprocess.PIPE)
+    code = (
+        "import sys, time; from vger_jax.storage import run_folder_lock\n"
+        "with run_folder_lock(sys.argv[1], command='holder'):\n    time.sleep(600)\n"
+    )
+    holder = subprocess.Popen([sys.executable, "-c", code, str(folder)], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         _wait_for_holder(folder / LOCK_FILE, holder)
         with pytest.raises(RunFolderBusy, match=f"process {holder.pid} \\(holder\\)"), run_folder_lock(folder):
@@ -81,9 +82,26 @@ def test_two_concurrent_fits_into_one_folder(tmp_path):
     out = tmp_path / "run"
 
     def fit(seed: int) -> subprocess.Popen:
-        return subprocess.Popen([sys.executable, "-m", "vger_jax.cli", "fit", str(cloud), "--out", str(out),
-                                 "--steps", "60", "--n-points", "300", "--seed", str(seed)],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        return subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "vger_jax.cli",
+                "fit",
+                str(cloud),
+                "--out",
+                str(out),
+                "--steps",
+                "60",
+                "--n-points",
+                "300",
+                "--seed",
+                str(seed),
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
 
     first = fit(1)
     try:

@@ -34,7 +34,9 @@ def test_depth_matches_sphere_tracing():
     origins, dirs = cam.pixel_rays(0)
     norm = np.linalg.norm(dirs, axis=-1)
     unit = (dirs / norm[..., None]).reshape(-1, 3)
-    t, residual = _sphere_trace(scene.field, jnp.asarray(origins.reshape(-1, 3), jnp.float32), jnp.asarray(unit, jnp.float32))
+    t, residual = _sphere_trace(
+        scene.field, jnp.asarray(origins.reshape(-1, 3), jnp.float32), jnp.asarray(unit, jnp.float32)
+    )
     converged = (residual < TRACE_TOLERANCE) & (t < 10.0)
     valid = views.valid[0].ravel()
     assert valid.mean() > 0.3

@@ -58,15 +58,18 @@ def test_noise_grows_with_range_as_the_model_says():
         depth = np.full((200, 200), z0)
         z, _ = degrade_depth(depth, np.ones_like(depth, bool), model, rng)
         # 40 000 samples: the std estimate is within ~1 % (5 sigma: 1.8 %)
-        assert np.std(z - z0) == pytest.approx(0.01 * z0 ** 2, rel=0.02)
+        assert np.std(z - z0) == pytest.approx(0.01 * z0**2, rel=0.02)
 
 
 def test_random_dropout_share_and_range_limit():
     depth = np.full((100, 100), 1.5)
     depth[:50] = 5.0
-    z, _ = degrade_depth(depth, np.ones_like(depth, bool),
-                         SensorModel(noise_at_1m=0.0, dropout=0.1, flying_share=0.0, edge_dropout=0.0),
-                         np.random.default_rng(2))
+    z, _ = degrade_depth(
+        depth,
+        np.ones_like(depth, bool),
+        SensorModel(noise_at_1m=0.0, dropout=0.1, flying_share=0.0, edge_dropout=0.0),
+        np.random.default_rng(2),
+    )
     assert np.all(np.isnan(z[:50]))  # beyond max_range = 4 m
     assert np.isnan(z[51:]).mean() == pytest.approx(0.1, abs=0.02)
 

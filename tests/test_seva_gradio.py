@@ -11,7 +11,7 @@ from vger_jax.host.adapters import seva as seva_adapter
 
 # seva/sampling.py's use of gradio, as upstream has it: a module-level import and `gr.Progress`
 # in annotations evaluated when the class body runs (no `from __future__ import annotations`).
-FAKE_SAMPLING = '''
+FAKE_SAMPLING = """
 import gradio as gr
 
 class GradioTrackedSampler(object):
@@ -23,7 +23,7 @@ class GradioTrackedSampler(object):
 class DiscreteDenoiser:
     def __init__(self, num_idx=1000, device="cuda"):
         self.num_idx = num_idx
-'''
+"""
 
 
 def _fake_seva(root):

@@ -67,8 +67,10 @@ def test_value_and_grad_float64_matches_autodiff_and_fd(output, layers):
         np.testing.assert_allclose(np.asarray(g), np.asarray(g_ref), atol=X64_ATOL)
         h = 1e-6
         eye = jnp.eye(3, dtype=jnp.float64)
-        fd = jnp.stack([(siren_forward(params, x + h * e, **kw) - siren_forward(params, x - h * e, **kw)) / (2 * h)
-                        for e in eye], -1)
+        fd = jnp.stack(
+            [(siren_forward(params, x + h * e, **kw) - siren_forward(params, x - h * e, **kw)) / (2 * h) for e in eye],
+            -1,
+        )
         np.testing.assert_allclose(np.asarray(g), np.asarray(fd), rtol=FD_RTOL, atol=FD_RTOL * float(jnp.abs(fd).max()))
 
 

@@ -32,8 +32,9 @@ from vger_jax.sweep.grid import expand_runs
 from vger_jax.udf import UDFConfig, fit_udf, udf_accuracy
 
 # A tiny fit: the paper's loss and sampling, a 2x16 SIREN, 30 steps (compiles in seconds).
-TINY = UDFConfig(n_points=300, surface_batch=150, width=16, hidden_layers=2, steps=30,
-                 learning_rates=(1e-3, 3e-4), far_fraction=0.25)
+TINY = UDFConfig(
+    n_points=300, surface_batch=150, width=16, hidden_layers=2, steps=30, learning_rates=(1e-3, 3e-4), far_fraction=0.25
+)
 HELD_OUT = HeldOut.for_config(TINY, n_queries=1000)
 # vmapped vs one-by-one: float32 rounding of batched vs unbatched matmuls, carried through
 # 30 Adam steps (measured: relative differences below 1e-6).
@@ -53,25 +54,36 @@ def sphere_cloud(n=400, radius=0.6, seed=0):
 
 def test_parse_grid_types_values_by_their_config_field():
     grid = parse_grid(["sigma_max=0.05,0.1", "width=16,32", "output=abs", "confidence_percentile=none,10"], UDF_SPACE)
-    assert grid == {"sigma_max": [0.05, 0.1], "width": [16, 32], "output": ["abs"], "confidence_percentile": [None, 10.0]}
+    assert grid == {
+        "sigma_max": [0.05, 0.1],
+        "width": [16, 32],
+        "output": ["abs"],
+        "confidence_percentile": [None, 10.0],
+    }
     assert all(type(v) is int for v in grid["width"])
     assert parse_grid(["k=5,20", "integrator=euler,rk4", "steps=100"], POLICY_SPACE) == {
-        "k": [5.0, 20.0], "integrator": ["euler", "rk4"], "steps": [100]}
+        "k": [5.0, 20.0],
+        "integrator": ["euler", "rk4"],
+        "steps": [100],
+    }
     assert validate_grid({"learning-rate": [1e-3]}, UDF_SPACE) == {"learning_rate": [1e-3]}
 
 
-@pytest.mark.parametrize("entries, space, message", [
-    (["sigmamax=0.1"], UDF_SPACE, "valid names: alpha_eik, alpha_surf"),
-    (["beta=1", "beta=2"], POLICY_SPACE, "twice"),
-    (["width=16,"], UDF_SPACE, "empty value"),
-    (["width"], UDF_SPACE, "name=v1,v2"),
-    (["width=1.5"], UDF_SPACE, "'width': cannot use '1.5'"),
-    (["integrator=midpoint"], POLICY_SPACE, "choose one of ['euler', 'rk4']"),
-    (["seed=1,2"], UDF_SPACE, "--seeds"),
-    (["nn_backend=kdtree"], UDF_SPACE, "brute force"),
-    (["k=abc"], POLICY_SPACE, "'k': cannot use 'abc'"),
-    (["k=1,1"], POLICY_SPACE, "repeats a value"),
-])
+@pytest.mark.parametrize(
+    "entries, space, message",
+    [
+        (["sigmamax=0.1"], UDF_SPACE, "valid names: alpha_eik, alpha_surf"),
+        (["beta=1", "beta=2"], POLICY_SPACE, "twice"),
+        (["width=16,"], UDF_SPACE, "empty value"),
+        (["width"], UDF_SPACE, "name=v1,v2"),
+        (["width=1.5"], UDF_SPACE, "'width': cannot use '1.5'"),
+        (["integrator=midpoint"], POLICY_SPACE, "choose one of ['euler', 'rk4']"),
+        (["seed=1,2"], UDF_SPACE, "--seeds"),
+        (["nn_backend=kdtree"], UDF_SPACE, "brute force"),
+        (["k=abc"], POLICY_SPACE, "'k': cannot use 'abc'"),
+        (["k=1,1"], POLICY_SPACE, "repeats a value"),
+    ],
+)
 def test_bad_grids_are_refused_with_the_problem_named(entries, space, message):
     with pytest.raises(SweepGridError, match=None) as info:
         parse_grid(entries, space)
@@ -84,7 +96,9 @@ def test_every_sweepable_name_is_array_valued_or_static_and_belongs_to_a_config(
         assert set(space.names) <= set(space.types)
     udf_fields = {f.name for f in dataclasses.fields(UDFConfig)}
     assert set(UDF_SPACE.names) | set(UDF_SPACE.not_sweepable) == udf_fields | {"learning_rate"}
-    policy_fields = {f.name for f in dataclasses.fields(PolicyConfig)} | {f.name for f in dataclasses.fields(RolloutSettings)}
+    policy_fields = {f.name for f in dataclasses.fields(PolicyConfig)} | {
+        f.name for f in dataclasses.fields(RolloutSettings)
+    }
     assert set(POLICY_SPACE.names) | set(POLICY_SPACE.not_sweepable) == policy_fields | {"seed"}
 
 
@@ -101,8 +115,14 @@ def udf_result():
     """omega0 x learning rate (one of them diverging) x 2 seeds: 8 runs, one group."""
     cloud = sphere_cloud()
     before = udf_sweeps.TRACE_COUNT[0]
-    result = udf_sweep(cloud, {"omega0": [15.0, 25.0], "learning_rate": [1e-3, DIVERGING_LR]}, seeds=2,
-                       base=TINY, held_out=HELD_OUT, progress=False)
+    result = udf_sweep(
+        cloud,
+        {"omega0": [15.0, 25.0], "learning_rate": [1e-3, DIVERGING_LR]},
+        seeds=2,
+        base=TINY,
+        held_out=HELD_OUT,
+        progress=False,
+    )
     return cloud, result, udf_sweeps.TRACE_COUNT[0] - before
 
 
@@ -120,8 +140,13 @@ def test_vmapped_udf_sweep_equals_fitting_each_configuration_alone(udf_result):
         row = rows[(omega0, 1e-3, seed)]
         config = TINY.replace(omega0=omega0, seed=seed, nn_backend="brute")
         alone = fit_udf(cloud, config)
-        acc = udf_accuracy(alone.udf, alone.training_points, n_queries=HELD_OUT.n_queries,
-                           sigma_min=HELD_OUT.sigma_min, sigma_max=HELD_OUT.sigma_max)
+        acc = udf_accuracy(
+            alone.udf,
+            alone.training_points,
+            n_queries=HELD_OUT.n_queries,
+            sigma_min=HELD_OUT.sigma_min,
+            sigma_max=HELD_OUT.sigma_max,
+        )
         assert row["status"] == OK
         for name, i in (("final_loss", 0), ("final_fit", 1), ("final_surf", 2), ("final_eik", 3)):
             assert row[name] == pytest.approx(float(alone.history[-1, i]), rel=VMAP_VS_ALONE_RTOL)
@@ -175,8 +200,12 @@ def test_a_group_that_raises_fails_its_runs_and_the_next_group_still_runs():
     def run_group(group):
         if group.index == 0:
             raise RuntimeError("RESOURCE_EXHAUSTED: out of memory")
-        return GroupResult(group.index, group.key, [r.index for r in group.runs],
-                           [RunResult(OK, "", {"field_mae": 0.1}) for _ in group.runs])
+        return GroupResult(
+            group.index,
+            group.key,
+            [r.index for r in group.runs],
+            [RunResult(OK, "", {"field_mae": 0.1}) for _ in group.runs],
+        )
 
     results = run_groups(groups, run_group, metric_names=["field_mae"], progress=False)
     assert [r.status for r in results[0].results] == [FAILED, FAILED]
@@ -238,7 +267,9 @@ def test_sweep_command_resumes_after_an_interruption_and_refuses_another_grid(tm
     assert history["step"].tolist() == [0, 1] and history["runs"].tolist() == [4.0, 4.0]
     assert history["ok"].tolist() == [4.0, 4.0] and np.all(history["run_s"] > 0)
 
-    with pytest.raises(SweepMismatchError, match=r"holds a different sweep \(grid.sigma_max: \[0.05, 0.1\] -> \[0.05, 0.2\]"):
+    with pytest.raises(
+        SweepMismatchError, match=r"holds a different sweep \(grid.sigma_max: \[0.05, 0.1\] -> \[0.05, 0.2\]"
+    ):
         sweep_command("udf", [g.replace("0.05,0.1", "0.05,0.2") for g in grid], 2, out, **kwargs)
     with pytest.raises(SweepMismatchError, match="seeds"):
         sweep_command("udf", grid, 3, out, **kwargs)
@@ -262,11 +293,18 @@ SETTINGS = RolloutSettings(steps=150, dt=0.02, integrator="euler", goal_toleranc
 
 @pytest.fixture(scope="module")
 def policy_result():
-    problem = PolicyProblem(field=sphere((0.0, 0.0, 0.0), SPHERE_RADIUS), goals=GOAL[None], lo=-np.ones(3),
-                            hi=np.ones(3), starts=STARTS, source="analytic sphere")
+    problem = PolicyProblem(
+        field=sphere((0.0, 0.0, 0.0), SPHERE_RADIUS),
+        goals=GOAL[None],
+        lo=-np.ones(3),
+        hi=np.ones(3),
+        starts=STARTS,
+        source="analytic sphere",
+    )
     before = policy_sweeps.TRACE_COUNT[0]
-    result = policy_sweep(problem, {"k": [0.05, 20.0, -1.0], "beta": [10.0, 100.0]}, base_rollout=SETTINGS,
-                          progress=False)
+    result = policy_sweep(
+        problem, {"k": [0.05, 20.0, -1.0], "beta": [10.0, 100.0]}, base_rollout=SETTINGS, progress=False
+    )
     return result, policy_sweeps.TRACE_COUNT[0] - before
 
 
@@ -278,8 +316,16 @@ def test_vmapped_policy_sweep_equals_rolling_out_each_configuration_alone(policy
     assert len(rows) == 4
     for row in rows:
         policy = make_policy(field, jnp.asarray(GOAL), config=PolicyConfig(k=row["k"], beta=row["beta"]))
-        traj = np.asarray(rollout(policy, jnp.asarray(STARTS), steps=SETTINGS.steps, dt=SETTINGS.dt,
-                                  integrator=SETTINGS.integrator, goal_tolerance=SETTINGS.goal_tolerance).trajectories)
+        traj = np.asarray(
+            rollout(
+                policy,
+                jnp.asarray(STARTS),
+                steps=SETTINGS.steps,
+                dt=SETTINGS.dt,
+                integrator=SETTINGS.integrator,
+                goal_tolerance=SETTINGS.goal_tolerance,
+            ).trajectories
+        )
         clearance = (np.linalg.norm(traj.astype(np.float64), axis=-1) - SPHERE_RADIUS).min(axis=1)  # analytic, signed
         reached = np.linalg.norm(traj[:, -1] - GOAL, axis=-1) <= SETTINGS.goal_tolerance
         collided = clearance < SETTINGS.robot_radius
@@ -311,19 +357,36 @@ def test_policy_sweep_heatmap_and_lines():
     grid = {"k": [5.0, 20.0], "beta": [50.0, 100.0]}
     runs = expand_runs(grid, [0, 1])
     values = {r.index: 0.1 * r.index for r in runs}
-    results = [RunResult(OK, "", {"success_rate": values[r.index]}) if r.values["k"] == 5.0
-               else RunResult(FAILED, "boom", {"success_rate": None}) for r in runs]
-    result = SweepResult("policy", grid, [0, 1], runs, [GroupResult(0, {}, [r.index for r in runs], results)],
-                         ("success_rate",), ("success_rate", "max"))
+    results = [
+        RunResult(OK, "", {"success_rate": values[r.index]})
+        if r.values["k"] == 5.0
+        else RunResult(FAILED, "boom", {"success_rate": None})
+        for r in runs
+    ]
+    result = SweepResult(
+        "policy",
+        grid,
+        [0, 1],
+        runs,
+        [GroupResult(0, {}, [r.index for r in runs], results)],
+        ("success_rate",),
+        ("success_rate", "max"),
+    )
     arr = result.mean_array("success_rate", ["k", "beta"])
     assert arr[0] == pytest.approx([0.05, 0.25]) and np.all(np.isnan(arr[1]))
     assert result.best()["beta"] == 100.0
     fig = sweep_figure(result, ["success_rate"])
     texts = [t.get_text() for t in fig.axes[0].texts]
     assert texts.count("failed") == 2 and "0.05" in texts
-    line_result = SweepResult("policy", {"k": grid["k"]}, [0], expand_runs({"k": grid["k"]}, [0]),
-                              [GroupResult(0, {}, [0, 1], [RunResult(OK, "", {"success_rate": 0.5})] * 2)],
-                              ("success_rate",), ("success_rate", "max"))
+    line_result = SweepResult(
+        "policy",
+        {"k": grid["k"]},
+        [0],
+        expand_runs({"k": grid["k"]}, [0]),
+        [GroupResult(0, {}, [0, 1], [RunResult(OK, "", {"success_rate": 0.5})] * 2)],
+        ("success_rate",),
+        ("success_rate", "max"),
+    )
     fig = sweep_figure(line_result)
     assert len(fig.axes[0].lines) >= 1 and fig.axes[0].get_xlabel() == "k"
 
@@ -349,8 +412,17 @@ def test_policy_sweep_command_on_a_udf_folder_writes_the_table(tmp_path):
     init_udf(jax.random.key(0), config).save(tmp_path / "fit", training_points=sphere_cloud(50).points)
     out = tmp_path / "sweep"
     grid = ["k=5,20", "steps=40", "integrator=euler", "dt=0.05", "robot_radius=0.0"]
-    report = sweep_command("policy", grid, 2, out, udf_dir=tmp_path / "fit", goal=(0.5, 0.0, 0.0), starts=3,
-                           min_start_clearance=0.0, progress=False)
+    report = sweep_command(
+        "policy",
+        grid,
+        2,
+        out,
+        udf_dir=tmp_path / "fit",
+        goal=(0.5, 0.0, 0.0),
+        starts=3,
+        min_start_clearance=0.0,
+        progress=False,
+    )
     assert report["n_runs"] == 4 and report["n_groups"] == 1 and report["n_failed"] == 0
     assert report["synthetic"] is False and report["data"]["frame"] == "the cloud's units"
     stored = json.loads((out / "sweep.json").read_text())
@@ -369,10 +441,21 @@ def test_a_sweep_sharded_over_a_mesh_equals_the_plain_vmapped_sweep(policy_resul
     from vger_jax.sweep import mesh_sweep_fn
 
     plain, _ = policy_result
-    problem = PolicyProblem(field=sphere((0.0, 0.0, 0.0), SPHERE_RADIUS), goals=GOAL[None], lo=-np.ones(3),
-                            hi=np.ones(3), starts=STARTS, source="analytic sphere")
-    sharded = policy_sweep(problem, {"k": [0.05, 20.0, -1.0], "beta": [10.0, 100.0]}, base_rollout=SETTINGS,
-                           progress=False, sweep_fn=mesh_sweep_fn("policy", make_mesh()))
+    problem = PolicyProblem(
+        field=sphere((0.0, 0.0, 0.0), SPHERE_RADIUS),
+        goals=GOAL[None],
+        lo=-np.ones(3),
+        hi=np.ones(3),
+        starts=STARTS,
+        source="analytic sphere",
+    )
+    sharded = policy_sweep(
+        problem,
+        {"k": [0.05, 20.0, -1.0], "beta": [10.0, 100.0]},
+        base_rollout=SETTINGS,
+        progress=False,
+        sweep_fn=mesh_sweep_fn("policy", make_mesh()),
+    )
     for a, b in zip(plain.rows(), sharded.rows()):
         assert a["status"] == b["status"]
         for key in ("success_rate", "collision_rate", "min_clearance", "mean_path_length"):

@@ -99,8 +99,8 @@ def test_the_history_is_a_progress_fn_and_tensorboard_gets_the_same_scalars(tmp_
     # TFRecord framing: u64 length, u32 crc, payload, u32 crc.
     scalars, offset = [], 0
     while offset < len(data):
-        n = int.from_bytes(data[offset:offset + 8], "little")
-        event = event_pb2.Event.FromString(data[offset + 12:offset + 12 + n])
+        n = int.from_bytes(data[offset : offset + 8], "little")
+        event = event_pb2.Event.FromString(data[offset + 12 : offset + 12 + n])
         offset += 12 + n + 4
         scalars += [(v.tag, event.step, v.simple_value) for v in event.summary.value]
     assert scalars == [("udf/loss", s, pytest.approx(1.0 / s)) for s in (10, 20, 30)]

@@ -28,7 +28,8 @@ def test_reference_init_has_nonzero_biases_and_is_not_odd():
     odd_residual = float(jnp.abs(f(params, x) + f(params, -x)).mean())
     # The trap: flax's default zero biases make every sine layer odd, so f(-x) = -f(x).
     zero_bias = jax.tree_util.tree_map_with_path(
-        lambda path, a: jnp.zeros_like(a) if path[-1].key == "bias" else a, params)
+        lambda path, a: jnp.zeros_like(a) if path[-1].key == "bias" else a, params
+    )
     zero_bias_residual = float(jnp.abs(f(zero_bias, x) + f(zero_bias, -x)).max())
     assert zero_bias_residual < 1e-6
     assert odd_residual > 100 * zero_bias_residual + 1e-3
@@ -40,8 +41,11 @@ def test_exact_targets_match_ckdtree_float64_at_small_distances(backend, rng):
     q = (pts[:3000] + rng.normal(0, 0.0015, (3000, 3))).astype(np.float32)
     ref, _ = cKDTree(pts.astype(np.float64)).query(q.astype(np.float64))
     assert (ref < 0.005).mean() > 0.8
-    got = (np.asarray(nearest_distance_brute(jnp.asarray(q), jnp.asarray(pts), block=256))
-           if backend == "brute" else KDTreeTargets(pts)(q))
+    got = (
+        np.asarray(nearest_distance_brute(jnp.asarray(q), jnp.asarray(pts), block=256))
+        if backend == "brute"
+        else KDTreeTargets(pts)(q)
+    )
     small = ref < 0.005
     np.testing.assert_allclose(got[small], ref[small], atol=SMALL_D_ATOL, rtol=0)
 
@@ -121,8 +125,16 @@ def test_paper_schedule_and_step_counts():
     assert UDFConfig(steps=100).lr_boundaries == (25, 50, 75)
 
 
-@pytest.mark.parametrize("bad", [dict(sigma_min=0.2, sigma_max=0.1), dict(width=0), dict(steps=0),
-                                 dict(learning_rates=()), dict(confidence_threshold=1.0, confidence_percentile=50)])
+@pytest.mark.parametrize(
+    "bad",
+    [
+        dict(sigma_min=0.2, sigma_max=0.1),
+        dict(width=0),
+        dict(steps=0),
+        dict(learning_rates=()),
+        dict(confidence_threshold=1.0, confidence_percentile=50),
+    ],
+)
 def test_invalid_config_is_refused_with_the_reason(bad):
     with pytest.raises(ValueError, match="invalid UDFConfig"):
         UDFConfig(**bad)

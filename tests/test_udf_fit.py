@@ -11,8 +11,16 @@ from vger_jax.cloud import PointCloud
 from vger_jax.udf import UDF, RunMismatchError, UDFConfig, UDFFormatError, fit_udf, udf_accuracy
 
 # A small but real recipe: the paper's loss and sampling, a narrower SIREN, fewer steps.
-TINY = UDFConfig(n_points=1500, surface_batch=750, width=64, hidden_layers=3, omega0=25.0,
-                 steps=400, steps_per_chunk=100, learning_rates=(1e-3, 3e-4, 1e-4, 5e-5))
+TINY = UDFConfig(
+    n_points=1500,
+    surface_batch=750,
+    width=64,
+    hidden_layers=3,
+    omega0=25.0,
+    steps=400,
+    steps_per_chunk=100,
+    learning_rates=(1e-3, 3e-4, 1e-4, 5e-5),
+)
 
 
 def sphere_points(n, radius=0.6, seed=0):
@@ -149,8 +157,7 @@ def test_checkpoint_of_a_different_run_is_refused(tmp_path):
     with pytest.raises(RunMismatchError, match="different run.*seed"):
         fit_udf(cloud, RESUME.replace(steps=10, seed=1), checkpoint_dir=tmp_path / "ck")
     with pytest.raises(RunMismatchError, match="point cloud differs"):
-        fit_udf(PointCloud(sphere_points(400, seed=2)), RESUME.replace(steps=10),
-                checkpoint_dir=tmp_path / "ck")
+        fit_udf(PointCloud(sphere_points(400, seed=2)), RESUME.replace(steps=10), checkpoint_dir=tmp_path / "ck")
 
 
 def test_same_seed_same_field_and_different_seed_different_field():

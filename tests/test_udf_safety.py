@@ -55,7 +55,7 @@ def test_a_constructed_phantom_is_counted_and_located():
         return jnp.where(inside, 0.001, sphere_distance(x))
 
     rep = _report(phantom, true_distance=exact_sphere_np)
-    volume_share = (4 / 3 * math.pi * 0.3 ** 3) / 8.0  # of the [-1, 1]³ box
+    volume_share = (4 / 3 * math.pi * 0.3**3) / 8.0  # of the [-1, 1]³ box
     n_expected = volume_share * SMALL.n_box
     assert abs(rep.n_phantom - n_expected) < 5 * math.sqrt(n_expected)  # binomial, 5 sigma
     assert rep.n_false == rep.n_phantom  # every false obstacle here is a phantom
@@ -97,6 +97,7 @@ def test_udf_safety_uses_world_units_and_drops_nan_rows():
 
 
 # ------------------------------------------------------------------ the distance grid
+
 
 def test_distance_grid_exact_near_and_an_upper_bound_far():
     pts = sphere_cloud(3000, radius=0.5, seed=1)
@@ -187,10 +188,20 @@ def test_folder_without_a_grid_loads_as_a_plain_siren(tmp_path):
 
 # ------------------------------------------------------------------ a fit
 
+
 def test_grid_fit_reports_safety_against_the_full_cloud():
     pts = (sphere_cloud(6000, radius=0.6, seed=6) + [0.2, -0.1, 0.3]).astype(np.float32)
-    cfg = UDFConfig(n_points=800, surface_batch=400, width=32, hidden_layers=2, steps=60, steps_per_chunk=30,
-                    far_field="grid", grid_resolution=48, targets="cloud")
+    cfg = UDFConfig(
+        n_points=800,
+        surface_batch=400,
+        width=32,
+        hidden_layers=2,
+        steps=60,
+        steps_per_chunk=30,
+        far_field="grid",
+        grid_resolution=48,
+        targets="cloud",
+    )
     res = fit_udf(PointCloud(pts), cfg, safety=SafetyThresholds(n_box=5000, n_near=5000))
     assert res.safety.n_reference_points == 6000 and res.report["n_points"] == 800
     assert res.report["safety"]["n_reference_points"] == 6000
@@ -207,14 +218,20 @@ def test_sparse_point_filter_drops_isolated_points_and_keeps_a_surface():
     rng = np.random.default_rng(0)
     flying = np.concatenate([rng.uniform(0, 1, (30, 2)), rng.uniform(0.2, 0.8, (30, 1))], 1)  # in free space
     keep = sparse_point_mask(np.concatenate([plane, flying]), factor=3.0, min_neighbors=3)
-    assert keep[: len(plane)].all() and not keep[len(plane):].any()
+    assert keep[: len(plane)].all() and not keep[len(plane) :].any()
 
 
 @pytest.mark.slow
 def test_tiny_grid_fit_meets_the_targets_on_a_sphere():
     pts = sphere_cloud(20_000, radius=0.6, seed=7).astype(np.float32)
-    cfg = UDFConfig.quick(n_points=1500, surface_batch=750, width=64, steps=600, grid_resolution=96,
-                          learning_rates=(1e-3, 3e-4, 1e-4, 5e-5))
+    cfg = UDFConfig.quick(
+        n_points=1500,
+        surface_batch=750,
+        width=64,
+        steps=600,
+        grid_resolution=96,
+        learning_rates=(1e-3, 3e-4, 1e-4, 5e-5),
+    )
     res = fit_udf(PointCloud(pts), cfg, safety=SafetyThresholds(n_box=20_000, n_near=20_000))
     assert res.safety.meets(), safety_summary(res.safety)
 
@@ -226,5 +243,5 @@ def test_a_signed_truth_leaves_out_queries_inside_solids():
     signed_ball = lambda x: np.linalg.norm(x, axis=-1) - RADIUS  # < 0 inside
     rep = _report(phantom_at_centre, true_distance=signed_ball)
     assert rep.n_phantom == 0 and rep.n_false == 0
-    inside_share = (4 / 3 * math.pi * RADIUS ** 3) / 8.0
+    inside_share = (4 / 3 * math.pi * RADIUS**3) / 8.0
     assert rep.n_false_candidates < (1 - inside_share + 0.02) * SMALL.n_box

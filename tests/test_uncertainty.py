@@ -132,7 +132,9 @@ def test_zero_radius_or_zero_uncertainty_reproduces_the_plain_policy_bit_for_bit
         assert np.array_equal(_rollouts(inflate(field, u_random, 0.0), starts, goal), plain)
         assert np.array_equal(_rollouts(inflate(field, u_zero, 0.1), starts, goal), plain)
     # ... and a nonzero inflation does change them (the check above can fail).
-    assert not np.array_equal(_rollouts(inflate(obstacles, u_random, 0.1), starts, goal), _rollouts(obstacles, starts, goal))
+    assert not np.array_equal(
+        _rollouts(inflate(obstacles, u_random, 0.1), starts, goal), _rollouts(obstacles, starts, goal)
+    )
 
 
 def test_full_uncertainty_inflates_a_sphere_into_a_larger_sphere(x64, rng):
@@ -146,8 +148,11 @@ def test_full_uncertainty_inflates_a_sphere_into_a_larger_sphere(x64, rng):
     np.testing.assert_allclose(np.asarray(inflated(jnp.asarray(x))), np.asarray(bigger(jnp.asarray(x))), atol=1e-12)
     goal = jnp.array([1.0, 0.05, 0.0])
     starts = jnp.array([[-1.0, 0.0, 0.0], [-1.0, 0.2, 0.1]])
-    np.testing.assert_allclose(_rollouts(inflated, starts, goal, steps=400), _rollouts(bigger, starts, goal, steps=400),
-                               atol=INFLATED_SPHERE_TOLERANCE)
+    np.testing.assert_allclose(
+        _rollouts(inflated, starts, goal, steps=400),
+        _rollouts(bigger, starts, goal, steps=400),
+        atol=INFLATED_SPHERE_TOLERANCE,
+    )
 
 
 def test_clearance_grows_monotonically_with_radius_and_with_uncertainty(x64):
@@ -163,8 +168,12 @@ def test_clearance_grows_monotonically_with_radius_and_with_uncertainty(x64):
         tr = _rollouts(field, starts, goal, steps=500)
         return np.min(np.linalg.norm(tr - center, axis=-1) - radius, axis=1)  # exact, per start
 
-    by_radius = [clearance(inflate(obstacle, uncertainty_field(surface, np.ones(400)), r)) for r in (0.0, 0.03, 0.06, 0.12)]
-    by_level = [clearance(inflate(obstacle, uncertainty_field(surface, np.full(400, a)), 0.1)) for a in (0.0, 0.3, 0.6, 1.0)]
+    by_radius = [
+        clearance(inflate(obstacle, uncertainty_field(surface, np.ones(400)), r)) for r in (0.0, 0.03, 0.06, 0.12)
+    ]
+    by_level = [
+        clearance(inflate(obstacle, uncertainty_field(surface, np.full(400, a)), 0.1)) for a in (0.0, 0.3, 0.6, 1.0)
+    ]
     for series in (by_radius, by_level):
         assert np.all(np.diff(np.stack(series), axis=0) > 0), series
     assert np.all(by_radius[0] > 0)  # the plain policy avoids the sphere already; inflation adds margin
@@ -175,8 +184,12 @@ def test_gradients_reach_the_radius_through_a_rollout(x64):
     goal = jnp.array([1.0, 0.1, 0.0])
 
     def loss(r):
-        tr = rollout(make_policy(InflatedField(sphere([0, 0, 0], 0.3), u, r), goal), jnp.array([[-1.0, 0.0, 0.0]]),
-                     steps=200, dt=0.02).trajectories
+        tr = rollout(
+            make_policy(InflatedField(sphere([0, 0, 0], 0.3), u, r), goal),
+            jnp.array([[-1.0, 0.0, 0.0]]),
+            steps=200,
+            dt=0.02,
+        ).trajectories
         return jnp.sum(tr[0, -1])
 
     g = jax.grad(loss)(jnp.asarray(0.05))
@@ -191,8 +204,10 @@ def test_gradients_reach_the_radius_through_a_rollout(x64):
 def _cameras_at_angles(angles_deg):
     """Cameras on a horizontal circle about the origin; optical-axis angles from camera 0
     equal ``angles_deg``."""
-    cams = [look_at_camera([2 * np.sin(np.radians(a)), -2 * np.cos(np.radians(a)), 0.0], [0, 0, 0], 32, 24)
-            for a in angles_deg]
+    cams = [
+        look_at_camera([2 * np.sin(np.radians(a)), -2 * np.cos(np.radians(a)), 0.0], [0, 0, 0], 32, 24)
+        for a in angles_deg
+    ]
     return Cameras(np.concatenate([c.K for c in cams]), np.concatenate([c.c2w for c in cams]), 32, 24)
 
 
@@ -207,10 +222,13 @@ def test_view_angles_and_frame_uncertainty():
 
 
 def test_confidence_uncertainty_by_kind_and_noisy_or():
-    np.testing.assert_allclose(confidence_uncertainty(np.array([0.0, 0.25, 1.0, 1.5]), CONFIDENCE_KIND_SYNTHETIC),
-                               [1.0, 0.75, 0.0, 0.0])
+    np.testing.assert_allclose(
+        confidence_uncertainty(np.array([0.0, 0.25, 1.0, 1.5]), CONFIDENCE_KIND_SYNTHETIC), [1.0, 0.75, 0.0, 0.0]
+    )
     x = np.array([-3.0, 0.0, 4.0])
-    np.testing.assert_allclose(confidence_uncertainty(1 + np.exp(x), CONFIDENCE_KIND_DUST3R), 1 / (1 + np.exp(x)), rtol=1e-6)
+    np.testing.assert_allclose(
+        confidence_uncertainty(1 + np.exp(x), CONFIDENCE_KIND_DUST3R), 1 / (1 + np.exp(x)), rtol=1e-6
+    )
     assert np.all(confidence_uncertainty(np.ones(3), CONFIDENCE_KIND_NONE) == 0)
     with pytest.raises(ValueError, match="no uncertainty mapping"):
         confidence_uncertainty(np.ones(2), "mystery")
@@ -340,7 +358,9 @@ def test_phantoms_are_spheres_in_unseen_free_space(cabinet_video):
     centers = np.asarray(report["phantom_centers"])
     assert len(centers) == model.max_phantoms and report["phantom"] > 0
     assert np.all(scene.signed_distance(centers) > model.phantom_radius)
-    on_phantom = np.min(np.abs(np.linalg.norm(recon.points[:, None] - centers[None], axis=-1) - model.phantom_radius), 1) < 1e-4
+    on_phantom = (
+        np.min(np.abs(np.linalg.norm(recon.points[:, None] - centers[None], axis=-1) - model.phantom_radius), 1) < 1e-4
+    )
     strength = model.frame_strength(video.cameras)
     assert on_phantom.sum() == report["phantom"]
     assert np.all(strength[recon.frame_index[on_phantom]] > 0)  # only corrupted frames see them
@@ -369,8 +389,22 @@ def test_uncertainty_table_quick(tmp_path):
         spec.loader.exec_module(module)
     finally:
         sys.path.remove(str(EXPERIMENTS))
-    payload = module.main(["--quick", "--out", str(tmp_path), "--scenes", "cabinet", "--modes", "displaced",
-                           "--severities", "none", "severe", "--radii", "0.1"])
+    payload = module.main(
+        [
+            "--quick",
+            "--out",
+            str(tmp_path),
+            "--scenes",
+            "cabinet",
+            "--modes",
+            "displaced",
+            "--severities",
+            "none",
+            "severe",
+            "--radii",
+            "0.1",
+        ]
+    )
     saved = json.loads((tmp_path / "uncertainty.json").read_text())
     assert saved["synthetic"] is True and saved["mode"] == "quick"
     markdown = (tmp_path / "uncertainty.md").read_text()

@@ -61,11 +61,19 @@ def _write_rollout(directory, udf_dir=None):
     t = np.linspace(0.0, 1.0, 41)[None, :, None]
     ends = np.array([goal, [0.0, 0.6, 0.8]])
     trajectories = starts[:, None] + t * (ends - starts)[:, None]
-    atomic_save_npz(directory / "trajectories.npz", trajectories=trajectories, starts=starts, goal=goal,
-                    reached_step=np.array([40, -1]), path_length=np.linalg.norm(ends - starts, axis=-1),
-                    min_distance=np.array([0.1, 0.15]), dt=np.asarray(0.02))
-    atomic_write_json(directory / "rollout_metrics.json",
-                      {"udf_dir": str(udf_dir) if udf_dir else None, "robot_radius": ROBOT_RADIUS})
+    atomic_save_npz(
+        directory / "trajectories.npz",
+        trajectories=trajectories,
+        starts=starts,
+        goal=goal,
+        reached_step=np.array([40, -1]),
+        path_length=np.linalg.norm(ends - starts, axis=-1),
+        min_distance=np.array([0.1, 0.15]),
+        dt=np.asarray(0.02),
+    )
+    atomic_write_json(
+        directory / "rollout_metrics.json", {"udf_dir": str(udf_dir) if udf_dir else None, "robot_radius": ROBOT_RADIUS}
+    )
 
 
 def _write_arm(directory, n_spheres, model="planar3"):
@@ -73,13 +81,30 @@ def _write_arm(directory, n_spheres, model="planar3"):
     steps = ARM_STEPS
     angle = np.linspace(0.0, 1.0, steps + 1)
     reach = np.linspace(0.1, 0.6, n_spheres)
-    spheres = np.stack([reach[None] * np.cos(angle)[:, None], reach[None] * np.sin(angle)[:, None],
-                        np.full((steps + 1, n_spheres), 0.3)], axis=-1)[None]
+    spheres = np.stack(
+        [
+            reach[None] * np.cos(angle)[:, None],
+            reach[None] * np.sin(angle)[:, None],
+            np.full((steps + 1, n_spheres), 0.3),
+        ],
+        axis=-1,
+    )[None]
     ee = spheres[:, :, -1]
-    atomic_save_npz(directory / "arm_trajectories.npz", goal=ee[0, -1], starts=np.zeros((1, 3)), dt=np.asarray(0.01),
-                    joints=np.zeros((1, steps + 1, 3)), joint_velocities=np.zeros((1, steps, 3)), ee_path=ee,
-                    sphere_paths=spheres, clearance=np.ones((1, steps + 1, n_spheres)), task_path=ee,
-                    mode=np.asarray("whole_arm"), compare_ee_path=ee + 0.02, compare_mode=np.asarray("ee"))
+    atomic_save_npz(
+        directory / "arm_trajectories.npz",
+        goal=ee[0, -1],
+        starts=np.zeros((1, 3)),
+        dt=np.asarray(0.01),
+        joints=np.zeros((1, steps + 1, 3)),
+        joint_velocities=np.zeros((1, steps, 3)),
+        ee_path=ee,
+        sphere_paths=spheres,
+        clearance=np.ones((1, steps + 1, n_spheres)),
+        task_path=ee,
+        mode=np.asarray("whole_arm"),
+        compare_ee_path=ee + 0.02,
+        compare_mode=np.asarray("ee"),
+    )
     atomic_write_json(directory / "arm_metrics.json", {"model": model, "avoidance": "whole_arm"})
     return spheres
 
@@ -105,12 +130,15 @@ def run_dir(tmp_path_factory):
 
 # --- loading ----------------------------------------------------------------------------
 
+
 def test_importing_the_viewer_loads_no_viewer_library():
     import subprocess
     import sys
 
-    code = ("import sys, vger_jax, vger_jax.viz.viewer; "
-            "print([m for m in ('viser', 'open3d', 'matplotlib', 'playwright', 'mujoco') if m in sys.modules])")
+    code = (
+        "import sys, vger_jax, vger_jax.viz.viewer; "
+        "print([m for m in ('viser', 'open3d', 'matplotlib', 'playwright', 'mujoco') if m in sys.modules])"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "[]"
 
@@ -177,8 +205,11 @@ def test_udf_is_drawn_over_the_box_it_was_fitted_on(tmp_path):
 
     config = UDFConfig(hidden_layers=2, width=16)
     center, scale = np.array([0.1, 0.0, 0.3]), 0.25
-    udf = dataclasses.replace(init_udf(jax.random.key(0), config), center=jnp.asarray(center, jnp.float32),
-                              scale=jnp.asarray(scale, jnp.float32))
+    udf = dataclasses.replace(
+        init_udf(jax.random.key(0), config),
+        center=jnp.asarray(center, jnp.float32),
+        scale=jnp.asarray(scale, jnp.float32),
+    )
     udf.save(tmp_path / "udf", training_points=_sphere_points())
     data = load_view_data(tmp_path)
     lo, hi = data.bounds()
@@ -219,8 +250,10 @@ def test_view_command_serves_until_ctrl_c(run_dir):
     import urllib.request
 
     # The command logs its lines; the CLI's handler (vger_jax.cli.configure_logging) shows them.
-    code = ("from vger_jax.cli import configure_logging; from vger_jax.commands.view import view_command; "
-            f"configure_logging(); view_command({str(run_dir / 'rollout')!r}, port=0)")
+    code = (
+        "from vger_jax.cli import configure_logging; from vger_jax.commands.view import view_command; "
+        f"configure_logging(); view_command({str(run_dir / 'rollout')!r}, port=0)"
+    )
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     lines: queue.Queue = queue.Queue()
     reader = threading.Thread(target=lambda: [lines.put(line) for line in proc.stdout], daemon=True)
@@ -256,6 +289,7 @@ def test_corrupt_files_are_named(tmp_path):
 
 
 # --- the UDF on grids, against an analytic sphere ---------------------------------------
+
 
 def test_isosurface_of_a_sphere_field():
     """The level set {|‖x − c‖ − r| = L} is two spheres of radii r ± L. Box and centre are
@@ -319,9 +353,17 @@ def test_grid_axes_cover_the_box():
 
 # --- the page in a real browser ---------------------------------------------------------
 
-BROWSER_ARGS = ["--headless=new", "--no-sandbox", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-                "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                "--no-first-run", "--disable-quic"]
+BROWSER_ARGS = [
+    "--headless=new",
+    "--no-sandbox",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--disable-quic",
+]
 DRAW_TIMEOUT_S = 20.0
 MIN_CANVAS_COLORS = 50  # distinct colours over the canvas of a drawn scene (a blank one has 1)
 MIN_CLOUD_PIXELS = 200  # pixels of the cloud's colour once the surfaces above it are hidden
@@ -405,8 +447,11 @@ def test_page_draws_in_a_headless_browser(run_dir, tmp_path):
                 # own colour shows through.
                 for label in ("iso-surface", "slice"):
                     page.get_by_label(label, exact=True).uncheck()
-                _wait_for(lambda: _cloud_pixels(_canvas_pixels(page)) >= MIN_CLOUD_PIXELS, DRAW_TIMEOUT_S,
-                          f"the cloud's colour {CLOUD_RGB} on the canvas")
+                _wait_for(
+                    lambda: _cloud_pixels(_canvas_pixels(page)) >= MIN_CLOUD_PIXELS,
+                    DRAW_TIMEOUT_S,
+                    f"the cloud's colour {CLOUD_RGB} on the canvas",
+                )
                 # A new iso level re-runs marching cubes on the server: the count line follows.
                 level = _number(page, "iso level d")
                 page.get_by_text(f"at d = {level:.4g}").wait_for(timeout=DRAW_TIMEOUT_S * 1000)
@@ -418,8 +463,11 @@ def test_page_draws_in_a_headless_browser(run_dir, tmp_path):
                 # The time slider moves the arm's spheres.
                 before = _canvas_pixels(page)
                 _set_number(page, "time step", ARM_STEPS)
-                _wait_for(lambda: (np.abs(_canvas_pixels(page).astype(int) - before).sum(-1) > 0).sum() >= MIN_MOVED_PIXELS,
-                          DRAW_TIMEOUT_S, "the arm to move")
+                _wait_for(
+                    lambda: (np.abs(_canvas_pixels(page).astype(int) - before).sum(-1) > 0).sum() >= MIN_MOVED_PIXELS,
+                    DRAW_TIMEOUT_S,
+                    "the arm to move",
+                )
             finally:
                 browser.close()
     finally:

@@ -46,8 +46,9 @@ def forward(old: str, moved: Mapping[str, Iterable[str] | None]) -> Callable[[st
                     if names is None:
                         continue
                     raise
-                warnings.warn(f"{old}.{name} has moved to {new}.{name}; import it from {new}", DeprecationWarning,
-                              stacklevel=2)
+                warnings.warn(
+                    f"{old}.{name} has moved to {new}.{name}; import it from {new}", DeprecationWarning, stacklevel=2
+                )
                 return value
         raise AttributeError(f"module {old!r} has no attribute {name!r}")
 

@@ -53,11 +53,19 @@ def fit(
     """
     from vger_jax.commands.fit import fit_command, summarize_fit
 
-    overrides: dict[str, Any] = {k: v for k, v in dict(n_points=n_points, confidence_percentile=confidence_percentile,
-                                       confidence_threshold=confidence_threshold,
-                                       far_fraction=far_fraction).items() if v is not None}
-    metrics = fit_command(cloud, out, preset=preset, steps=steps, seed=seed, nn_backend=nn_backend,
-                          tensorboard=tensorboard, **overrides)
+    overrides: dict[str, Any] = {
+        k: v
+        for k, v in dict(
+            n_points=n_points,
+            confidence_percentile=confidence_percentile,
+            confidence_threshold=confidence_threshold,
+            far_fraction=far_fraction,
+        ).items()
+        if v is not None
+    }
+    metrics = fit_command(
+        cloud, out, preset=preset, steps=steps, seed=seed, nn_backend=nn_backend, tensorboard=tensorboard, **overrides
+    )
     print(summarize_fit(metrics, out))
 
 
@@ -110,12 +118,23 @@ def rollout(
     from vger_jax.commands.rollout import rollout_command, summarize_rollout
     from vger_jax.policy.guidance import GuidanceConfig
 
-    metrics = rollout_command(udf_dir, goal, out=out, start=start, random_starts=random_starts, steps=steps,
-                              dt=dt, integrator=integrator, goal_tolerance=goal_tolerance, seed=seed,
-                              uncertainty_radius=uncertainty_radius, uncertainty_dir=uncertainty_dir,
-                              guidance=guidance, cloud=cloud,
-                              guidance_config=GuidanceConfig(resolution=guidance_resolution,
-                                                             clearance=guidance_clearance))
+    metrics = rollout_command(
+        udf_dir,
+        goal,
+        out=out,
+        start=start,
+        random_starts=random_starts,
+        steps=steps,
+        dt=dt,
+        integrator=integrator,
+        goal_tolerance=goal_tolerance,
+        seed=seed,
+        uncertainty_radius=uncertainty_radius,
+        uncertainty_dir=uncertainty_dir,
+        guidance=guidance,
+        cloud=cloud,
+        guidance_config=GuidanceConfig(resolution=guidance_resolution, clearance=guidance_clearance),
+    )
     print(summarize_rollout(metrics, out))
 
 
@@ -168,10 +187,24 @@ def arm(
     from vger_jax.commands.arm import arm_command, summarize_arm
     from vger_jax.policy.guidance import GuidanceConfig
 
-    metrics = arm_command(udf_dir, goal, out=out, q0=q0, batch=batch, model=model, base_position=base_position,
-                          base_yaw=base_yaw, steps=steps, dt=dt, avoidance=avoidance, compare=compare,
-                          dynamics=dynamics, seed=seed, guidance=guidance,
-                          guidance_config=GuidanceConfig(resolution=guidance_resolution))
+    metrics = arm_command(
+        udf_dir,
+        goal,
+        out=out,
+        q0=q0,
+        batch=batch,
+        model=model,
+        base_position=base_position,
+        base_yaw=base_yaw,
+        steps=steps,
+        dt=dt,
+        avoidance=avoidance,
+        compare=compare,
+        dynamics=dynamics,
+        seed=seed,
+        guidance=guidance,
+        guidance_config=GuidanceConfig(resolution=guidance_resolution),
+    )
     print(summarize_arm(metrics, out))
 
 
@@ -226,9 +259,22 @@ def sweep(
         from vger_jax.parallel import make_mesh
 
         mesh = make_mesh()
-    report = sweep_command(kind, [g for gs in grid for g in gs], seeds, out, seed=seed, steps=steps, cloud=cloud,
-                           preset=preset, udf_dir=udf_dir, scene=scene, goal=goal, starts=starts,
-                           retry_failed=retry_failed, mesh=mesh)
+    report = sweep_command(
+        kind,
+        [g for gs in grid for g in gs],
+        seeds,
+        out,
+        seed=seed,
+        steps=steps,
+        cloud=cloud,
+        preset=preset,
+        udf_dir=udf_dir,
+        scene=scene,
+        goal=goal,
+        starts=starts,
+        retry_failed=retry_failed,
+        mesh=mesh,
+    )
     print(summarize_sweep(report, out))
 
 
@@ -298,13 +344,24 @@ def export(
         print(f"transforms: {export_transforms_command(source, out)}")
     else:
         info = export_scene_command(source, out, html=html, mesh_resolution=resolution or 64)
-        print(f"scene: {info['viser']}" + (f"  page: {info['html']}" if info["html"] else "")
-              + ("  (synthetic)" if info.get("synthetic") else ""))
+        print(
+            f"scene: {info['viser']}"
+            + (f"  page: {info['html']}" if info["html"] else "")
+            + ("  (synthetic)" if info.get("synthetic") else "")
+        )
 
 
 # run and demo are dataclasses built from RunSettings, parsed by vger_jax.pipeline.command.
-COMMANDS = {"demo": DemoCommand, "run": RunCommand, "fit": fit, "rollout": rollout, "arm": arm, "sweep": sweep, "view": view,
-            "export": export}
+COMMANDS = {
+    "demo": DemoCommand,
+    "run": RunCommand,
+    "fit": fit,
+    "rollout": rollout,
+    "arm": arm,
+    "sweep": sweep,
+    "view": view,
+    "export": export,
+}
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:
@@ -315,8 +372,20 @@ def _user_errors() -> tuple[type[BaseException], ...]:
     from vger_jax.storage import RunFolderBusy
     from vger_jax.udf import RunMismatchError, UDFFormatError
 
-    return (ArmModelError, JointLimitError, CloudError, MissingPackageError, PipelineError, RunFolderBusy, RunMismatchError, UDFFormatError, FileNotFoundError, FileExistsError, ValueError,
-            FloatingPointError)
+    return (
+        ArmModelError,
+        JointLimitError,
+        CloudError,
+        MissingPackageError,
+        PipelineError,
+        RunFolderBusy,
+        RunMismatchError,
+        UDFFormatError,
+        FileNotFoundError,
+        FileExistsError,
+        ValueError,
+        FloatingPointError,
+    )
 
 
 class _ConsoleHandler(logging.Handler):
@@ -380,8 +449,9 @@ def main(argv: list[str] | None = None) -> int:
 
             print(run_main(argv[1:], demo=argv[0] == "demo"))
         else:
-            tyro.extras.subcommand_cli_from_dict(COMMANDS, prog="vger", args=argv,
-                                                 description="VGER in JAX: one image to a collision-avoiding policy.")
+            tyro.extras.subcommand_cli_from_dict(
+                COMMANDS, prog="vger", args=argv, description="VGER in JAX: one image to a collision-avoiding policy."
+            )
     except SystemExit as exc:
         return int(exc.code or 0)
     except KeyboardInterrupt:

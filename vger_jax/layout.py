@@ -230,8 +230,16 @@ class FitFolder(_Folder):
     def mesh(self) -> Path:
         return self.root / UDF_MESH_FILE
 
-    FILES = (UDF_META_FILE, UDF_PARAMS_FILE, UDF_GRID_FILE, TRAINING_POINTS_FILE, FIT_METRICS_FILE, FIT_FIGURE_FILE,
-             CHECKPOINT_DIR + "/", HISTORY_FILE)
+    FILES = (
+        UDF_META_FILE,
+        UDF_PARAMS_FILE,
+        UDF_GRID_FILE,
+        TRAINING_POINTS_FILE,
+        FIT_METRICS_FILE,
+        FIT_FIGURE_FILE,
+        CHECKPOINT_DIR + "/",
+        HISTORY_FILE,
+    )
 
 
 @dataclasses.dataclass(frozen=True, init=False)
@@ -524,4 +532,7 @@ class RunFolder(_Folder):
         return self.root / SCENE_HTML_FILE
 
 
-__all__ = [name for name in dir() if not name.startswith("_") and (name.isupper() or name.endswith("Folder"))] + ["frame_name", "group_file_name"]
+__all__ = [name for name in dir() if not name.startswith("_") and (name.isupper() or name.endswith("Folder"))] + [
+    "frame_name",
+    "group_file_name",
+]

@@ -44,8 +44,13 @@ _PI_A = 3.140625
 _PI_B = 0.0009670257568359375
 _PI_C = 6.278329571784980e-07
 _INV_PI = 0.3183098861837907
-_S3, _S5, _S7, _S9, _S11 = (-1.6666666641626524e-01, 8.333329385889463e-03,
-                            -1.9840874255086768e-04, 2.7525562205981906e-06, -2.3889859e-08)
+_S3, _S5, _S7, _S9, _S11 = (
+    -1.6666666641626524e-01,
+    8.333329385889463e-03,
+    -1.9840874255086768e-04,
+    2.7525562205981906e-06,
+    -2.3889859e-08,
+)
 
 
 def _sin_reduced(r: jax.Array) -> jax.Array:
@@ -102,4 +107,3 @@ def concrete(x) -> np.ndarray | None:
         return np.asarray(x)
     except (jax.errors.TracerArrayConversionError, jax.errors.ConcretizationTypeError):
         return None
-

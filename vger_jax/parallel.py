@@ -54,7 +54,11 @@ def _axis(mesh: Mesh, axis_name: str | tuple[str, ...] | None) -> tuple[str, ...
     """The mesh axes the batch is split over (default: all of them), checked."""
     if not isinstance(mesh, Mesh):
         raise TypeError(f"mesh must be a jax.sharding.Mesh (see make_mesh), got {type(mesh).__name__}")
-    names = tuple(mesh.axis_names) if axis_name is None else ((axis_name,) if isinstance(axis_name, str) else tuple(axis_name))
+    names = (
+        tuple(mesh.axis_names)
+        if axis_name is None
+        else ((axis_name,) if isinstance(axis_name, str) else tuple(axis_name))
+    )
     unknown = [n for n in names if n not in mesh.axis_names]
     if unknown or not names:
         raise ValueError(f"axis_name {axis_name!r} is not an axis of the mesh (axes {mesh.axis_names})")
@@ -83,7 +87,9 @@ def _leading_size(tree: Any, what: str) -> int:
             raise ValueError(f"{what} has a scalar leaf; every batched leaf needs a leading batch axis")
         sizes.add(shape[0])
     if len(sizes) != 1:
-        raise ValueError(f"{what} has leaves with different leading sizes {sorted(sizes)}; they must share the batch size")
+        raise ValueError(
+            f"{what} has leaves with different leading sizes {sorted(sizes)}; they must share the batch size"
+        )
     (n,) = sizes
     if n == 0:
         raise ValueError(f"{what} has an empty batch (leading size 0)")
@@ -131,8 +137,10 @@ def shard_batch(tree: Any, mesh: Mesh, axis_name: str | tuple[str, ...] | None =
     count = shard_count(mesh, axis_name)
     n = _leading_size(tree, "shard_batch's tree")
     if n % count:
-        raise ValueError(f"batch size {n} is not a multiple of the {count} shards of the mesh; "
-                         f"pad it first: pad_batch(tree, {count})")
+        raise ValueError(
+            f"batch size {n} is not a multiple of the {count} shards of the mesh; "
+            f"pad it first: pad_batch(tree, {count})"
+        )
     sharding = NamedSharding(mesh, spec)
     return jax.tree.map(lambda x: _global_array(x, sharding), tree)
 
@@ -173,8 +181,13 @@ def _check_in_axes(in_axes: Any, n_args: int) -> tuple[int | None, ...]:
 
 
 @functools.lru_cache(maxsize=256)
-def _compiled(fn: Callable, mesh: Mesh, axis: tuple[str, ...], in_axes: tuple[int | None, ...],
-              static_items: tuple[tuple[str, Any], ...]) -> Callable:
+def _compiled(
+    fn: Callable,
+    mesh: Mesh,
+    axis: tuple[str, ...],
+    in_axes: tuple[int | None, ...],
+    static_items: tuple[tuple[str, Any], ...],
+) -> Callable:
     """The jitted, sharded program for one (fn, mesh, axis, in_axes, statics)."""
     statics = dict(static_items)
     spec = PartitionSpec(axis[0] if len(axis) == 1 else axis)
@@ -205,8 +218,10 @@ def _compiled(fn: Callable, mesh: Mesh, axis: tuple[str, ...], in_axes: tuple[in
         except ValueError as err:
             if "out_specs" not in str(err) and "rank" not in str(err):
                 raise
-            raise ValueError("batch_map: every output leaf of fn must have the batch axis first "
-                             f"(fn returned a leaf without it): {err}") from err
+            raise ValueError(
+                "batch_map: every output leaf of fn must have the batch axis first "
+                f"(fn returned a leaf without it): {err}"
+            ) from err
         if n % count:  # pyright: ignore[reportOptionalOperand]  (_check_in_axes requires a batched argument, so n is set)
             out = jax.tree.map(lambda o: o[:n], out)
         return out
@@ -214,8 +229,14 @@ def _compiled(fn: Callable, mesh: Mesh, axis: tuple[str, ...], in_axes: tuple[in
     return jax.jit(run)
 
 
-def batch_map(fn: Callable, *args: Any, mesh: Mesh | None = None, in_axes: Any = 0,
-              axis_name: str | tuple[str, ...] | None = None, static: dict[str, Any] | None = None) -> Any:
+def batch_map(
+    fn: Callable,
+    *args: Any,
+    mesh: Mesh | None = None,
+    in_axes: Any = 0,
+    axis_name: str | tuple[str, ...] | None = None,
+    static: dict[str, Any] | None = None,
+) -> Any:
     """Runs ``fn(*args, **static)`` with the leading axis of the batched args split over ``mesh``.
 
     fn: vectorised over the leading axis (row i of each output from row i of the batched
@@ -266,7 +287,9 @@ def _place_host_data(args, in_axes, mesh, axis):
         elif all(_is_global(x) for x in leaves):
             placed.append(arg)
         elif any(_is_global(x) for x in leaves):
-            raise ValueError(f"batch_map argument {i} mixes global arrays with host data; place it all with shard_batch")
+            raise ValueError(
+                f"batch_map argument {i} mixes global arrays with host data; place it all with shard_batch"
+            )
         else:
             padded, n = pad_batch(jax.tree.map(np.asarray, arg), count)
             cut = n if n % count else cut

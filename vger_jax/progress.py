@@ -65,8 +65,15 @@ def _host_call(progress_fn: ProgressFn, total: int, with_scalars: bool):
     return call
 
 
-def report(progress_fn: ProgressFn | None, done, total: int, *, every: int | None = None,
-           scalars: Mapping[str, Any] | None = None, ordered: bool = False) -> None:
+def report(
+    progress_fn: ProgressFn | None,
+    done,
+    total: int,
+    *,
+    every: int | None = None,
+    scalars: Mapping[str, Any] | None = None,
+    ordered: bool = False,
+) -> None:
     """Inside traced code: calls ``progress_fn(done, total)`` on the host when ``done`` is a
     multiple of ``every`` or equals ``total``.
 
@@ -88,8 +95,18 @@ def report(progress_fn: ProgressFn | None, done, total: int, *, every: int | Non
     jax.lax.cond(due, lambda *ops: jax.debug.callback(call, *ops, ordered=ordered), lambda *ops: None, *operands)
 
 
-def scan(f: Callable, init, xs=None, length: int | None = None, *, progress_fn: ProgressFn | None = None,
-         every: int | None = None, ordered: bool = False, reverse: bool = False, **scan_kwargs):
+def scan(
+    f: Callable,
+    init,
+    xs=None,
+    length: int | None = None,
+    *,
+    progress_fn: ProgressFn | None = None,
+    every: int | None = None,
+    ordered: bool = False,
+    reverse: bool = False,
+    **scan_kwargs,
+):
     """``jax.lax.scan(f, init, xs, length, reverse=reverse, **scan_kwargs)`` that reports its
     progress.
 
@@ -171,7 +188,7 @@ class HookRegistry:
     def register(self, progress_fn: ProgressFn, total: int) -> int:
         with self._lock:
             token = self._next
-            self._next = self._next % (2 ** 31 - 2) + 1
+            self._next = self._next % (2**31 - 2) + 1
             self._entries[token] = (progress_fn, int(total))
             return token
 
@@ -245,8 +262,10 @@ def _call(fn: ProgressFn, done: int, total: int, scalars) -> None:
         import inspect
 
         params = inspect.signature(fn).parameters.values()
-        takes_three = any(p.kind == p.VAR_POSITIONAL for p in params) or sum(
-            p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD) for p in params) >= 3
+        takes_three = (
+            any(p.kind == p.VAR_POSITIONAL for p in params)
+            or sum(p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD) for p in params) >= 3
+        )
     except (TypeError, ValueError):
         takes_three = True
     if takes_three:
@@ -269,9 +288,19 @@ class ProgressBar:
     loop). Thread-safe: callbacks may arrive from XLA's threads. Usable as a context manager.
     """
 
-    def __init__(self, desc: str = "", *, unit: str = "step", total: int | None = None, disable: bool | None = None,
-                 writer: Any = None, tag_prefix: str = "", postfix: tuple[str, ...] | None = None, leave: bool = True,
-                 file=None):
+    def __init__(
+        self,
+        desc: str = "",
+        *,
+        unit: str = "step",
+        total: int | None = None,
+        disable: bool | None = None,
+        writer: Any = None,
+        tag_prefix: str = "",
+        postfix: tuple[str, ...] | None = None,
+        leave: bool = True,
+        file=None,
+    ):
         self.desc, self.unit, self.total = desc, unit, total
         self.disable, self.leave, self.file = disable, leave, file
         self.writer, self.tag_prefix, self.postfix = writer, tag_prefix, postfix
@@ -283,8 +312,15 @@ class ProgressBar:
     def _make(self, total: int):
         from tqdm.auto import tqdm
 
-        return tqdm(total=total, desc=self.desc, unit=self.unit, disable=self.disable, leave=self.leave,
-                    dynamic_ncols=True, file=self.file)
+        return tqdm(
+            total=total,
+            desc=self.desc,
+            unit=self.unit,
+            disable=self.disable,
+            leave=self.leave,
+            dynamic_ncols=True,
+            file=self.file,
+        )
 
     def __call__(self, done: int, total: int, scalars: Mapping[str, float] | None = None) -> None:
         with self._lock:

@@ -26,8 +26,10 @@ def _umask() -> int:
     os.umask(mask)
     return mask
 
+
 # mkstemp creates files readable by the owner only; a result file gets the usual mode instead.
 _FILE_MODE = 0o666 & ~_umask()
+
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     """Writes ``data`` to ``path`` through a temporary file in the same folder and a rename."""
@@ -47,8 +49,10 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
         raise
     return path
 
+
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     return atomic_write_bytes(path, text.encode("utf-8"))
+
 
 def _json_default(obj: Any):
     if isinstance(obj, np.ndarray):
@@ -61,17 +65,21 @@ def _json_default(obj: Any):
         return np.asarray(obj).tolist()
     raise TypeError(f"not JSON serialisable: {type(obj).__name__}")
 
+
 def to_json(obj: Any) -> str:
     return json.dumps(obj, indent=2, default=_json_default, allow_nan=True) + "\n"
 
+
 def atomic_write_json(path: str | os.PathLike, obj: Any) -> Path:
     return atomic_write_text(path, to_json(obj))
+
 
 def atomic_save_npz(path: str | os.PathLike, **arrays: np.ndarray) -> Path:
     """``np.savez_compressed`` through a temporary file and a rename."""
     buf = io.BytesIO()
     np.savez_compressed(buf, **arrays)  # pyright: ignore[reportArgumentType]  (numpy's stub types **arrays as its keyword options)
     return atomic_write_bytes(path, buf.getvalue())
+
 
 @contextlib.contextmanager
 def atomic_output_path(path: str | os.PathLike) -> Iterator[Path]:
@@ -117,6 +125,7 @@ def atomic_directory(path: str | os.PathLike) -> Iterator[Path]:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
 
+
 def png_bytes(rgb: np.ndarray) -> bytes:
     """PNG bytes of an (H, W, 3) uint8 RGB image."""
     from PIL import Image  # Pillow: only where images are written
@@ -125,6 +134,7 @@ def png_bytes(rgb: np.ndarray) -> bytes:
     Image.fromarray(np.asarray(rgb, np.uint8)).save(buf, format="PNG")
     return buf.getvalue()
 
+
 def read_png(path: str | os.PathLike) -> np.ndarray:
     """(H, W, 3) uint8 RGB of an image file (converted to RGB when it is not)."""
     from PIL import Image
@@ -132,15 +142,20 @@ def read_png(path: str | os.PathLike) -> np.ndarray:
     with Image.open(path) as img:
         return np.array(img.convert("RGB"), np.uint8)
 
+
 # ---------------------------------------------------------------------------- one process per run folder
+
 
 class RunFolderBusy(FileExistsError):
     """Another live process holds the run folder's lock (the CLI exits 2 on it)."""
 
     def __init__(self, folder: Path, holder: str):
         self.folder, self.holder = Path(folder), holder
-        super().__init__(f"{folder} is in use by {holder}; wait for it to finish (or stop it) and run again, "
-                         "or choose another output folder")
+        super().__init__(
+            f"{folder} is in use by {holder}; wait for it to finish (or stop it) and run again, "
+            "or choose another output folder"
+        )
+
 
 def _holder(path: Path) -> str:
     """Who holds the lock at ``path``, as written into it (the write may not have happened yet)."""
@@ -154,13 +169,16 @@ def _holder(path: Path) -> str:
     command = f" ({lines['command']})" if lines.get("command") else ""
     return f"process {lines['pid']}{command}"
 
+
 def _command_line() -> str:
     return " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]) if sys.argv and sys.argv[0] else "python"
+
 
 def holds_files(folder: str | os.PathLike) -> bool:
     """Whether ``folder`` holds anything besides the run-folder lock file."""
     folder = Path(folder)
     return folder.is_dir() and any(entry.name != LOCK_FILE for entry in folder.iterdir())
+
 
 @contextlib.contextmanager
 def run_folder_lock(folder: str | os.PathLike, command: str | None = None) -> Iterator[Path]:

@@ -55,8 +55,10 @@ def _parse_rows(path: Path, text: str, columns: Sequence[str]) -> list[list[str]
         return []
     header = next(csv.reader([lines[0]]))
     if tuple(header) != tuple(columns):
-        raise HistoryError(f"{path}: its columns {header} are not this run's {list(columns)}; "
-                           "write the history elsewhere or delete the file")
+        raise HistoryError(
+            f"{path}: its columns {header} are not this run's {list(columns)}; "
+            "write the history elsewhere or delete the file"
+        )
     body = lines[1:]
     if body and not body[-1].endswith("\n"):
         body = body[:-1]  # an interrupted append
@@ -112,8 +114,9 @@ class HistoryWriter:
         w.writerows(rows)
         return buf.getvalue()
 
-    def append(self, step: int, scalars: Mapping[str, float] | None = None, *, wall_time: float | None = None,
-               **named: float) -> bool:
+    def append(
+        self, step: int, scalars: Mapping[str, float] | None = None, *, wall_time: float | None = None, **named: float
+    ) -> bool:
         """Adds the row of ``step`` (scalars by name; a missing one is left empty). Returns
         False (and writes nothing) when that step is already recorded."""
         if self.closed:

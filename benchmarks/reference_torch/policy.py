@@ -38,8 +38,18 @@ def base_velocity(x: torch.Tensor, goal: torch.Tensor, gain: float = 1.0, max_sp
     return v * _tanh_ratio(_safe_norm(v) / max_speed)[..., None]
 
 
-def modulated_velocity(x: torch.Tensor, f: torch.Tensor, df: torch.Tensor, goal: torch.Tensor, *, k: float = 20.0,
-                       beta: float = 100.0, eps: float = 1e-8, gain: float = 1.0, max_speed: float = 1.0) -> torch.Tensor:
+def modulated_velocity(
+    x: torch.Tensor,
+    f: torch.Tensor,
+    df: torch.Tensor,
+    goal: torch.Tensor,
+    *,
+    k: float = 20.0,
+    beta: float = 100.0,
+    eps: float = 1e-8,
+    gain: float = 1.0,
+    max_speed: float = 1.0,
+) -> torch.Tensor:
     n = _safe_norm(df)[..., None]
     ok = n > 1e-12
     u = torch.where(ok, df / torch.where(ok, n, torch.ones_like(n)), torch.zeros_like(df))
@@ -52,12 +62,14 @@ def modulated_velocity(x: torch.Tensor, f: torch.Tensor, df: torch.Tensor, goal:
 def value_and_grad_fn(field: Callable, grad_mode: str = "autograd") -> Callable:
     """(x (B, 3)) -> (f (B,), ∇f (B, 3)) for a batched field f: (B, 3) -> (B,)."""
     if grad_mode == "autograd":
+
         def vg(x):
             with torch.enable_grad():
                 xr = x.detach().requires_grad_(True)
                 f = field(xr)
                 (df,) = torch.autograd.grad(f.sum(), xr)
             return f.detach(), df
+
         return vg
     if grad_mode == "func":
         from torch.func import grad_and_value, vmap
@@ -67,12 +79,22 @@ def value_and_grad_fn(field: Callable, grad_mode: str = "autograd") -> Callable:
         def vg(x):
             df, f = vmap(single)(x)
             return f, df
+
         return vg
     raise ValueError(f"grad_mode must be 'autograd' or 'func', got {grad_mode!r}")
 
 
-def make_step(field: Callable, goal: torch.Tensor, *, dt: float = 0.01, goal_tolerance: float = 0.0,
-              grad_mode: str = "autograd", compile: bool = False, compile_mode: str | None = None, **policy) -> Callable:
+def make_step(
+    field: Callable,
+    goal: torch.Tensor,
+    *,
+    dt: float = 0.01,
+    goal_tolerance: float = 0.0,
+    grad_mode: str = "autograd",
+    compile: bool = False,
+    compile_mode: str | None = None,
+    **policy,
+) -> Callable:
     """step(x (B, 3), done (B,) bool) -> (x_next, done_next, f(x)): one Euler step."""
     vg = value_and_grad_fn(field, grad_mode)
 
@@ -90,8 +112,14 @@ def make_step(field: Callable, goal: torch.Tensor, *, dt: float = 0.01, goal_tol
 
 
 @torch.no_grad()
-def rollout(step: Callable, start: torch.Tensor, steps: int, goal: torch.Tensor, goal_tolerance: float = 0.0,
-            record: bool = True) -> dict:
+def rollout(
+    step: Callable,
+    start: torch.Tensor,
+    steps: int,
+    goal: torch.Tensor,
+    goal_tolerance: float = 0.0,
+    record: bool = True,
+) -> dict:
     """Integrates ``steps`` Euler steps from start (B, 3); trajectories (B, T+1, 3) when
     ``record``, else only the final state (the benchmark's batched form keeps them)."""
     x = start

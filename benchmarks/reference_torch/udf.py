@@ -36,8 +36,15 @@ import torch
 class Siren(torch.nn.Module):
     """f: (N, 3) -> (N,). Parameter names mirror flax's: sine_{i}.weight (out, in) = kernel.T."""
 
-    def __init__(self, hidden_layers: int = 3, width: int = 256, omega0: float = 25.0, output: str = "abs",
-                 in_dim: int = 3, generator: torch.Generator | None = None):
+    def __init__(
+        self,
+        hidden_layers: int = 3,
+        width: int = 256,
+        omega0: float = 25.0,
+        output: str = "abs",
+        in_dim: int = 3,
+        generator: torch.Generator | None = None,
+    ):
         super().__init__()
         if output not in ("abs", "linear"):
             raise ValueError(f"output must be 'abs' or 'linear', got {output!r}")
@@ -51,8 +58,9 @@ class Siren(torch.nn.Module):
                 bound = 1.0 / n_in if i == 0 else math.sqrt(6.0 / n_in) / omega0
                 layer.weight.uniform_(-bound, bound, generator=generator)
                 layer.bias.uniform_(-1 / math.sqrt(n_in), 1 / math.sqrt(n_in), generator=generator)
-            self.readout.weight.uniform_(-math.sqrt(6.0 / width) / omega0, math.sqrt(6.0 / width) / omega0,
-                                         generator=generator)
+            self.readout.weight.uniform_(
+                -math.sqrt(6.0 / width) / omega0, math.sqrt(6.0 / width) / omega0, generator=generator
+            )
             self.readout.bias.uniform_(-1 / math.sqrt(width), 1 / math.sqrt(width), generator=generator)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
@@ -77,10 +85,17 @@ class Siren(torch.nn.Module):
 
     def to_flax(self) -> dict:
         """The parameters as a flax SIREN params dict of NumPy arrays."""
-        out = {f"sine_{i}": {"kernel": layer.weight.detach().cpu().numpy().T.copy(),
-                             "bias": layer.bias.detach().cpu().numpy().copy()} for i, layer in enumerate(self.sines)}
-        out["readout"] = {"kernel": self.readout.weight.detach().cpu().numpy().T.copy(),
-                          "bias": self.readout.bias.detach().cpu().numpy().copy()}
+        out = {
+            f"sine_{i}": {
+                "kernel": layer.weight.detach().cpu().numpy().T.copy(),
+                "bias": layer.bias.detach().cpu().numpy().copy(),
+            }
+            for i, layer in enumerate(self.sines)
+        }
+        out["readout"] = {
+            "kernel": self.readout.weight.detach().cpu().numpy().T.copy(),
+            "bias": self.readout.bias.detach().cpu().numpy().copy(),
+        }
         return out
 
 
@@ -88,7 +103,7 @@ def nearest_distance(queries: torch.Tensor, points: torch.Tensor, block: int = 8
     """min_p |q − p| (Q,) by torch.cdist with direct differences, in blocks of queries."""
     out = []
     for i in range(0, queries.shape[0], block):
-        d = torch.cdist(queries[i:i + block], points, compute_mode="donot_use_mm_for_euclid_dist")
+        d = torch.cdist(queries[i : i + block], points, compute_mode="donot_use_mm_for_euclid_dist")
         out.append(d.min(dim=1).values)
     return torch.cat(out)
 
@@ -96,8 +111,14 @@ def nearest_distance(queries: torch.Tensor, points: torch.Tensor, block: int = 8
 class Sampler:
     """The recipe's batches: per-epoch permutation slices of P and log-uniform noisy queries."""
 
-    def __init__(self, points: torch.Tensor, surface_batch: int = 5000, sigma_min: float = 0.0025,
-                 sigma_max: float = 0.1, seed: int = 0):
+    def __init__(
+        self,
+        points: torch.Tensor,
+        surface_batch: int = 5000,
+        sigma_min: float = 0.0025,
+        sigma_max: float = 0.1,
+        seed: int = 0,
+    ):
         self.points, self.batch = points, surface_batch
         self.steps_per_epoch = max(1, points.shape[0] // surface_batch)
         self.log_lo, self.log_hi = math.log(sigma_min), math.log(sigma_max)
@@ -112,7 +133,7 @@ class Sampler:
             within = step % self.steps_per_epoch
             if within == 0 or self.perm is None:
                 self.perm = torch.randperm(n, generator=self.gen, device=self.points.device)
-            idx = self.perm[within * self.batch:(within + 1) * self.batch]
+            idx = self.perm[within * self.batch : (within + 1) * self.batch]
         surface = self.points[idx]
         u = torch.rand((surface.shape[0], 1), generator=self.gen, device=surface.device, dtype=surface.dtype)
         sigma = torch.exp(self.log_lo + (self.log_hi - self.log_lo) * u)
@@ -127,8 +148,15 @@ def _safe_norm(g: torch.Tensor) -> torch.Tensor:
     return torch.where(pos, torch.sqrt(torch.where(pos, sq, torch.ones_like(sq))), torch.zeros_like(sq))
 
 
-def loss_terms(model: Siren, surface: torch.Tensor, queries: torch.Tensor, targets: torch.Tensor,
-               alpha_surf: float = 0.5, alpha_eik: float = 0.1, create_graph: bool = True) -> torch.Tensor:
+def loss_terms(
+    model: Siren,
+    surface: torch.Tensor,
+    queries: torch.Tensor,
+    targets: torch.Tensor,
+    alpha_surf: float = 0.5,
+    alpha_eik: float = 0.1,
+    create_graph: bool = True,
+) -> torch.Tensor:
     """(L, L_fit, L_surf, L_eik) as a (4,) tensor, autograd route (∇f with create_graph)."""
     q = queries.detach().requires_grad_(True)
     f_q = model(q)
@@ -170,11 +198,12 @@ def lr_at(step: int, total: int, lrs=(3e-4, 1e-4, 5e-5, 1e-5)) -> float:
     return lrs[sum(step >= b for b in bounds)]
 
 
-def make_step(model: Siren, optimizer: torch.optim.Optimizer, mode: str, alpha_surf: float = 0.5,
-              alpha_eik: float = 0.1) -> Callable:
+def make_step(
+    model: Siren, optimizer: torch.optim.Optimizer, mode: str, alpha_surf: float = 0.5, alpha_eik: float = 0.1
+) -> Callable:
     """step(surface, queries, targets) -> losses (4,) tensor, one Adam step; see the module doc."""
     if mode in ("eager", "compile"):
-        terms = (lambda s, q, t: loss_terms(model, s, q, t, alpha_surf, alpha_eik))
+        terms = lambda s, q, t: loss_terms(model, s, q, t, alpha_surf, alpha_eik)
         if mode == "compile":
             terms = torch.compile(terms)
 
@@ -212,9 +241,21 @@ def sync(device) -> None:
         torch.cuda.synchronize()
 
 
-def train(points: torch.Tensor, *, mode: str = "eager", steps: int = 16000, surface_batch: int = 5000,
-          hidden_layers: int = 3, width: int = 256, omega0: float = 25.0, output: str = "abs", seed: int = 0,
-          warmup_steps: int = 3, time_budget_s: float | None = None, progress_every: int = 0) -> dict:
+def train(
+    points: torch.Tensor,
+    *,
+    mode: str = "eager",
+    steps: int = 16000,
+    surface_batch: int = 5000,
+    hidden_layers: int = 3,
+    width: int = 256,
+    omega0: float = 25.0,
+    output: str = "abs",
+    seed: int = 0,
+    warmup_steps: int = 3,
+    time_budget_s: float | None = None,
+    progress_every: int = 0,
+) -> dict:
     """Runs the recipe on normalised points (N, 3) (their device and dtype). Returns the model,
     the loss history, and timings: ``first_steps_s`` (the first ``warmup_steps`` steps, where
     torch.compile compiles), ``train_s`` and ``steps_per_s`` over the steps after them.
@@ -258,6 +299,12 @@ def train(points: torch.Tensor, *, mode: str = "eager", steps: int = 16000, surf
     timed_steps = run - min(warmup_steps, run)
     train_s = end - timed_from
     hist = torch.stack(history).cpu().numpy() if history else None
-    return {"model": model, "history": hist, "steps_run": run, "first_steps_s": first_s,
-            "warmup_steps": min(warmup_steps, run), "train_s": train_s,
-            "steps_per_s": timed_steps / train_s if train_s > 0 and timed_steps else None}
+    return {
+        "model": model,
+        "history": hist,
+        "steps_run": run,
+        "first_steps_s": first_s,
+        "warmup_steps": min(warmup_steps, run),
+        "train_s": train_s,
+        "steps_per_s": timed_steps / train_s if train_s > 0 and timed_steps else None,
+    }

@@ -129,10 +129,17 @@ def make_controller(policy: MetricPolicy, config: ArmConfig | None = None) -> Ar
             raise ValueError(f"ArmConfig.{name} must be >= 0, got {getattr(config, name)}")
     dtype = jnp.asarray(policy.goal).dtype
     as_array = lambda v: jnp.asarray(v, dtype)
-    return ArmController(policy=policy, damping=as_array(config.damping), limit_gain=as_array(config.limit_gain),
-                         link_weight=as_array(config.link_weight), metric_cap=as_array(config.metric_cap),
-                         approach_speed=as_array(config.approach_speed), avoidance=config.avoidance,
-                         gate_iterations=config.gate_iterations, saturation_passes=config.saturation_passes)
+    return ArmController(
+        policy=policy,
+        damping=as_array(config.damping),
+        limit_gain=as_array(config.limit_gain),
+        link_weight=as_array(config.link_weight),
+        metric_cap=as_array(config.metric_cap),
+        approach_speed=as_array(config.approach_speed),
+        avoidance=config.avoidance,
+        gate_iterations=config.gate_iterations,
+        saturation_passes=config.saturation_passes,
+    )
 
 
 def solve_spd(matrix: jax.Array, rhs: jax.Array) -> jax.Array:
@@ -183,8 +190,15 @@ def limit_avoidance_velocity(arm: Arm, q: jax.Array, gain: jax.Array) -> jax.Arr
     return -gain * z**3 * half
 
 
-def solve_saturated(arm: Arm, q: jax.Array, matrix: jax.Array, rhs: jax.Array, dt: jax.Array, passes: int,
-                    solution: jax.Array | None = None) -> jax.Array:
+def solve_saturated(
+    arm: Arm,
+    q: jax.Array,
+    matrix: jax.Array,
+    rhs: jax.Array,
+    dt: jax.Array,
+    passes: int,
+    solution: jax.Array | None = None,
+) -> jax.Array:
     """Solves A q' = b (or takes its given ``solution``), then re-solves ``passes`` times
     with every joint whose rate would carry it past a position limit within dt held at its
     largest admissible rate, so the free joints take over its share of the tasks (joint
@@ -280,8 +294,14 @@ def joint_velocity(arm: Arm, controller: ArmController, q: jax.Array, dt: jax.Ar
     if controller.saturation_passes:
         qdot_free = solve_saturated(arm, q, matrix, rhs, dt, controller.saturation_passes, solution=qdot_free)
     qdot = enforce_limits(arm, q, qdot_free, dt)
-    return ControlStep(kinematics=kin, qdot=qdot, qdot_unlimited=qdot_free, ee_velocity=ee_velocity,
-                       ee_distance=f_e, sphere_distance=sphere_distance)
+    return ControlStep(
+        kinematics=kin,
+        qdot=qdot,
+        qdot_unlimited=qdot_free,
+        ee_velocity=ee_velocity,
+        ee_distance=f_e,
+        sphere_distance=sphere_distance,
+    )
 
 
 __all__ = [

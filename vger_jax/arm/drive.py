@@ -69,26 +69,37 @@ def run_metrics(result: ArmRollout, arm: Arm, clearance: np.ndarray, reference: 
     rows = []
     for b in range(ee.shape[0]):
         deviation = path_deviation(ee[b], reference[b], ee[b, 0], goal)
-        limits = limit_violations(np.asarray(result.joints[b]), arm.q_lower, arm.q_upper,
-                                  np.asarray(result.joint_velocities[b]), arm.velocity_limit)
-        rows.append({
-            "reached_step": int(result.reached_step[b]),
-            "final_ee_error": float(result.final_ee_error[b]),
-            "final_ee_position": ee[b, -1].tolist(),
-            "min_sphere_clearance": clearance[b].min(0).tolist(),
-            "min_clearance": float(clearance[b].min()),
-            "min_ee_field_distance": float(result.min_ee_distance[b]),
-            "path_vs_task_space": deviation,
-            **limits,
-        })
-    tracking = tracking_summary(None if result.tracking_error is None else np.asarray(result.tracking_error),
-                                None if result.velocity_tracking_error is None else np.asarray(result.velocity_tracking_error))
+        limits = limit_violations(
+            np.asarray(result.joints[b]),
+            arm.q_lower,
+            arm.q_upper,
+            np.asarray(result.joint_velocities[b]),
+            arm.velocity_limit,
+        )
+        rows.append(
+            {
+                "reached_step": int(result.reached_step[b]),
+                "final_ee_error": float(result.final_ee_error[b]),
+                "final_ee_position": ee[b, -1].tolist(),
+                "min_sphere_clearance": clearance[b].min(0).tolist(),
+                "min_clearance": float(clearance[b].min()),
+                "min_ee_field_distance": float(result.min_ee_distance[b]),
+                "path_vs_task_space": deviation,
+                **limits,
+            }
+        )
+    tracking = tracking_summary(
+        None if result.tracking_error is None else np.asarray(result.tracking_error),
+        None if result.velocity_tracking_error is None else np.asarray(result.velocity_tracking_error),
+    )
     summary = {
         "reached_fraction": float(np.mean([r["reached_step"] >= 0 for r in rows])),
         "collision_fraction": float(np.mean([r["min_clearance"] < 0 for r in rows])),
         "min_clearance": float(min(r["min_clearance"] for r in rows)),
         "mean_final_ee_error": float(np.mean([r["final_ee_error"] for r in rows])),
-        "mean_normalized_frechet_vs_task_space": float(np.mean([r["path_vs_task_space"]["normalized_frechet"] for r in rows])),
+        "mean_normalized_frechet_vs_task_space": float(
+            np.mean([r["path_vs_task_space"]["normalized_frechet"] for r in rows])
+        ),
         "position_limit_violations": int(sum(r["position_violations"] for r in rows)),
         "velocity_limit_violations": int(sum(r["velocity_violations"] for r in rows)),
         "tracking": tracking,
@@ -136,9 +147,13 @@ class ArmOutcome:
     def policy_record(self) -> dict:
         """Which task-space policy the end effector followed (as ``RolloutOutcome.policy_record``)."""
         guided = self.guidance == "geodesic"
-        return {"name": "geodesic-guided metric policy" if guided else "paper metric policy (attractor base)",
-                "guidance": self.guidance, "base": "geodesic" if guided else "attractor",
-                "frame": self.policy_config.frame, **self.guidance_info}
+        return {
+            "name": "geodesic-guided metric policy" if guided else "paper metric policy (attractor base)",
+            "guidance": self.guidance,
+            "base": "geodesic" if guided else "attractor",
+            "frame": self.policy_config.frame,
+            **self.guidance_info,
+        }
 
     @property
     def main(self) -> ArmRun:
@@ -154,22 +169,32 @@ class ArmOutcome:
         for i, (mode, run) in enumerate(self.runs.items()):
             prefix = "" if i == 0 else "compare_"
             res = run.result
-            arrays.update({
-                f"{prefix}joints": np.asarray(res.joints),
-                f"{prefix}joint_velocities": np.asarray(res.joint_velocities),
-                f"{prefix}ee_path": np.asarray(res.ee_path),
-                f"{prefix}sphere_paths": np.asarray(res.sphere_paths),
-                f"{prefix}clearance": run.clearance,
-                f"{prefix}task_path": run.reference,
-            })
+            arrays.update(
+                {
+                    f"{prefix}joints": np.asarray(res.joints),
+                    f"{prefix}joint_velocities": np.asarray(res.joint_velocities),
+                    f"{prefix}ee_path": np.asarray(res.ee_path),
+                    f"{prefix}sphere_paths": np.asarray(res.sphere_paths),
+                    f"{prefix}clearance": run.clearance,
+                    f"{prefix}task_path": run.reference,
+                }
+            )
             if res.tracking_error is not None:
                 arrays[f"{prefix}tracking_error"] = np.asarray(res.tracking_error)
             arrays[f"{prefix}mode"] = np.asarray(mode)
         return arrays
 
 
-def check_arm_problem(arm: Arm, starts: np.ndarray, goal: np.ndarray, *, points=None, field=None,
-                      goal_tolerance: float = 0.01, name: str = "the arm") -> tuple[list[str], np.ndarray, float]:
+def check_arm_problem(
+    arm: Arm,
+    starts: np.ndarray,
+    goal: np.ndarray,
+    *,
+    points=None,
+    field=None,
+    goal_tolerance: float = 0.01,
+    name: str = "the arm",
+) -> tuple[list[str], np.ndarray, float]:
     """(warnings, closest reachable point, its distance to the goal): a goal out of reach, or
     starts with a link sphere already inside the geometry."""
     warnings: list[str] = []
@@ -178,21 +203,40 @@ def check_arm_problem(arm: Arm, starts: np.ndarray, goal: np.ndarray, *, points=
         warnings.append(
             f"goal {goal.tolist()} is out of reach of {name} at base {np.round(np.asarray(arm.base_position, np.float64), 4).tolist()}: the "
             f"closest reachable point found is {np.round(reachable_point, 4).tolist()} ({reachable_distance:.4g} m away); "
-            "the arm stops near it")
+            "the arm stops near it"
+        )
     start_spheres = np.asarray(_kinematics(arm, jnp.asarray(starts, jnp.float32)).sphere_positions)
     start_clearance = _clearance(arm, start_spheres, points, field)
     colliding = np.flatnonzero(start_clearance.min(-1) < 0)
     if len(colliding):
-        warnings.append(f"{len(colliding)} of {len(starts)} start(s) already have a link sphere inside the geometry "
-                        f"(clearance down to {start_clearance.min():.4g} m); the metric cannot pull them out")
+        warnings.append(
+            f"{len(colliding)} of {len(starts)} start(s) already have a link sphere inside the geometry "
+            f"(clearance down to {start_clearance.min():.4g} m); the metric cannot pull them out"
+        )
     return warnings, reachable_point, reachable_distance
 
 
-def compute_arm_rollouts(arm: Arm, field: Any, goal, starts, *, points=None, avoidance: str = "whole_arm",
-                         compare: bool = True, steps: int = 600, dt: float = 0.01, dynamics: bool = False,
-                         goal_tolerance: float = 0.01, policy_config: PolicyConfig | None = None,
-                         arm_config: ArmConfig | None = None, name: str | None = None, guidance: str = "geodesic",
-                         guidance_config: GuidanceConfig | None = None, box=None, progress_fn=None) -> ArmOutcome:
+def compute_arm_rollouts(
+    arm: Arm,
+    field: Any,
+    goal,
+    starts,
+    *,
+    points=None,
+    avoidance: str = "whole_arm",
+    compare: bool = True,
+    steps: int = 600,
+    dt: float = 0.01,
+    dynamics: bool = False,
+    goal_tolerance: float = 0.01,
+    policy_config: PolicyConfig | None = None,
+    arm_config: ArmConfig | None = None,
+    name: str | None = None,
+    guidance: str = "geodesic",
+    guidance_config: GuidanceConfig | None = None,
+    box=None,
+    progress_fn=None,
+) -> ArmOutcome:
     """Drives ``arm`` from ``starts`` (B, n) rad with the metric policy of ``field`` towards
     ``goal`` (3,) m (see the module docstring). ``points`` (N, 3): the geometry clearance is
     measured against (default: the field itself). guidance: the task-space policy's base DS,
@@ -225,17 +269,24 @@ def compute_arm_rollouts(arm: Arm, field: Any, goal, starts, *, points=None, avo
             lo, hi = pts.min(0), pts.max(0)
             pad = ARM_GUIDANCE_PAD * float(np.max(hi - lo))
             box = (lo - pad, hi + pad)
-        policy = make_guided_policy(field, goal, lower=box[0], upper=box[1], config=policy_config,
-                                    guidance=guidance_config, starts=ee_starts)
+        policy = make_guided_policy(
+            field, goal, lower=box[0], upper=box[1], config=policy_config, guidance=guidance_config, starts=ee_starts
+        )
         r = float(np.asarray(policy.base.clearance))
         grid = policy.base.source.grid
-        info = {"guidance_config": guidance_config.to_dict(), "r_world": r, "r_policy": r / grid.frame_scale,
-                "grid_resolution": list(grid.values.shape), "grid_build_s": float(grid.seconds),
-                "map_build_s": time.perf_counter() - t0 - float(grid.seconds)}
+        info = {
+            "guidance_config": guidance_config.to_dict(),
+            "r_world": r,
+            "r_policy": r / grid.frame_scale,
+            "grid_resolution": list(grid.values.shape),
+            "grid_build_s": float(grid.seconds),
+            "map_build_s": time.perf_counter() - t0 - float(grid.seconds),
+        }
     else:
         policy = make_policy(field, jnp.asarray(goal, jnp.float32), config=policy_config)
     warnings, reachable_point, reachable_distance = check_arm_problem(
-        arm, starts, goal, points=points, field=field, goal_tolerance=goal_tolerance, name=name or arm.spec.name)
+        arm, starts, goal, points=points, field=field, goal_tolerance=goal_tolerance, name=name or arm.spec.name
+    )
     check_s = time.perf_counter() - t0
 
     modes = [avoidance] + ([m for m in AVOIDANCE if m != avoidance] if compare else [])
@@ -253,9 +304,18 @@ def compute_arm_rollouts(arm: Arm, field: Any, goal, starts, *, points=None, avo
         config = arm_config if mode == arm_config.avoidance else dataclasses.replace(arm_config, avoidance=mode)
         controller = make_controller(policy, config)
         t = time.perf_counter()
-        result = jax.block_until_ready(arm_rollout(arm, controller, jnp.asarray(starts, jnp.float32), steps=steps, dt=dt,
-                                                   dynamics=dynamics, goal_tolerance=goal_tolerance,
-                                                   progress_fn=hook))
+        result = jax.block_until_ready(
+            arm_rollout(
+                arm,
+                controller,
+                jnp.asarray(starts, jnp.float32),
+                steps=steps,
+                dt=dt,
+                dynamics=dynamics,
+                goal_tolerance=goal_tolerance,
+                progress_fn=hook,
+            )
+        )
         seconds = time.perf_counter() - t
         if not np.all(np.isfinite(np.asarray(result.joints))):
             raise FloatingPointError("the arm rollout produced non-finite joints; the UDF may be corrupt")
@@ -263,12 +323,34 @@ def compute_arm_rollouts(arm: Arm, field: Any, goal, starts, *, points=None, avo
         reference = task_space_reference(controller, np.asarray(result.ee_path)[:, 0], steps=steps, dt=dt)
         return ArmRun(mode, result, clearance, reference, seconds, run_metrics(result, arm, clearance, reference, goal))
 
-    return ArmOutcome(arm=arm, goal=goal, starts=starts, runs={mode: run(mode) for mode in modes}, avoidance=avoidance,
-                      steps=int(steps), dt=float(dt), dynamics=bool(dynamics), policy_config=policy_config,
-                      arm_config=arm_config, reachable_point=np.asarray(reachable_point),
-                      reachable_distance=float(reachable_distance), warnings=tuple(warnings), points=points,
-                      check_seconds=check_s, guidance=guidance, guidance_info=info)
+    return ArmOutcome(
+        arm=arm,
+        goal=goal,
+        starts=starts,
+        runs={mode: run(mode) for mode in modes},
+        avoidance=avoidance,
+        steps=int(steps),
+        dt=float(dt),
+        dynamics=bool(dynamics),
+        policy_config=policy_config,
+        arm_config=arm_config,
+        reachable_point=np.asarray(reachable_point),
+        reachable_distance=float(reachable_distance),
+        warnings=tuple(warnings),
+        points=points,
+        check_seconds=check_s,
+        guidance=guidance,
+        guidance_info=info,
+    )
 
 
-__all__ = ["ARM_GUIDANCE_PAD", "ArmOutcome", "ArmRun", "DEFAULT_ARM_POLICY", "arm_starts", "check_arm_problem", "compute_arm_rollouts",
-           "run_metrics"]
+__all__ = [
+    "ARM_GUIDANCE_PAD",
+    "ArmOutcome",
+    "ArmRun",
+    "DEFAULT_ARM_POLICY",
+    "arm_starts",
+    "check_arm_problem",
+    "compute_arm_rollouts",
+    "run_metrics",
+]

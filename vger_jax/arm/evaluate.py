@@ -23,8 +23,17 @@ from vger_jax.arm.rollout import arm_rollout
 _kinematics = jax.jit(forward_kinematics)
 
 
-def place_base(arm: Arm, geometry: Any, goal, *, floor_height: float = 0.0, radii=(0.45, 0.55, 0.65),
-               directions: int = 16, min_clearance: float = 0.03, goal_tolerance: float = 0.01) -> Arm:
+def place_base(
+    arm: Arm,
+    geometry: Any,
+    goal,
+    *,
+    floor_height: float = 0.0,
+    radii=(0.45, 0.55, 0.65),
+    directions: int = 16,
+    min_clearance: float = 0.03,
+    goal_tolerance: float = 0.01,
+) -> Arm:
     """The arm with its base on the floor (z = floor_height, m) facing ``goal`` (3,), at the
     first candidate around the goal (rings of ``radii`` m, ``directions`` bearings each)
     where every link sphere of the home configuration is at least ``min_clearance`` m from
@@ -49,8 +58,17 @@ def place_base(arm: Arm, geometry: Any, goal, *, floor_height: float = 0.0, radi
     raise ValueError(f"no base position around the goal {goal.tolist()} leaves the home configuration clear")
 
 
-def compare_avoidance(arm: Arm, policy, q0, *, geometry: Any, steps: int = 600, dt: float = 0.01,
-                      goal_tolerance: float = 0.01, config: ArmConfig | None = None) -> dict:
+def compare_avoidance(
+    arm: Arm,
+    policy,
+    q0,
+    *,
+    geometry: Any,
+    steps: int = 600,
+    dt: float = 0.01,
+    goal_tolerance: float = 0.01,
+    config: ArmConfig | None = None,
+) -> dict:
     """Both controllers ("whole_arm", "ee") from the starts q0 (n,) or (B, n) rad with the
     task-space ``policy``; link clearance against ``geometry`` (signed where it has
     ``.signed``). Returns {mode: {"min_clearance": (B,) m over every sphere and step,
@@ -61,8 +79,16 @@ def compare_avoidance(arm: Arm, policy, q0, *, geometry: Any, steps: int = 600, 
     out = {}
     for mode in AVOIDANCE:
         controller = make_controller(policy, _with_mode(config, mode))
-        result = arm_rollout(arm, controller, jnp.asarray(q0, jnp.float32), steps=steps, dt=dt,
-                             goal_tolerance=goal_tolerance, clearance_field=geometry, record_spheres=False)
+        result = arm_rollout(
+            arm,
+            controller,
+            jnp.asarray(q0, jnp.float32),
+            steps=steps,
+            dt=dt,
+            goal_tolerance=goal_tolerance,
+            clearance_field=geometry,
+            record_spheres=False,
+        )
         counts = limit_violations(result.joints, arm.q_lower, arm.q_upper, result.joint_velocities, arm.velocity_limit)
         out[mode] = {
             "min_clearance": np.asarray(result.min_sphere_clearance).min(-1),

@@ -53,7 +53,9 @@ def path_deviation(ee_path: np.ndarray, reference: np.ndarray, start, goal) -> d
     }
 
 
-def sphere_clearance_series(sphere_paths: ArrayLike, radius: ArrayLike, field: Any = None, points: ArrayLike | None = None) -> np.ndarray:
+def sphere_clearance_series(
+    sphere_paths: ArrayLike, radius: ArrayLike, field: Any = None, points: ArrayLike | None = None
+) -> np.ndarray:
     """Clearance (..., S) m of every sphere at every recorded step: distance from the sphere
     centres (..., S, 3) to the exact geometry minus the radius (S,). Negative = penetration.
 
@@ -76,7 +78,9 @@ def sphere_clearance_series(sphere_paths: ArrayLike, radius: ArrayLike, field: A
     return distance.reshape(paths.shape[:-1]) - radius
 
 
-def limit_violations(joints: ArrayLike, lower, upper, joint_velocities: ArrayLike | None = None, velocity_limit=None) -> dict:
+def limit_violations(
+    joints: ArrayLike, lower, upper, joint_velocities: ArrayLike | None = None, velocity_limit=None
+) -> dict:
     """Counts of (step, joint) entries past the position limits (joints (..., T+1, n) rad)
     and, when given, the velocity limits (joint_velocities (..., T, n) rad/s), with the
     largest excess of each, beyond ``LIMIT_TOLERANCE``."""

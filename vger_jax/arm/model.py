@@ -90,36 +90,47 @@ def _convention_problems(m) -> list[str]:
     if n == 0:
         problems.append("it has no joints (vger_jax arms are chains of hinge joints)")
     joint_type = mujoco.mjtJoint  # pyright: ignore[reportAttributeAccessIssue]  (mujoco's compiled bindings ship no stubs)
-    not_hinge = [f"{names[i]} ({joint_type(int(m.jnt_type[i])).name.removeprefix('mjJNT_').lower()})"
-                 for i in range(n) if m.jnt_type[i] != joint_type.mjJNT_HINGE]
+    not_hinge = [
+        f"{names[i]} ({joint_type(int(m.jnt_type[i])).name.removeprefix('mjJNT_').lower()})"
+        for i in range(n)
+        if m.jnt_type[i] != joint_type.mjJNT_HINGE
+    ]
     if not_hinge:
         problems.append(f"joints must all be hinges; these are not: {', '.join(not_hinge)}")
     unlimited = [names[i] for i in range(n) if not m.jnt_limited[i]]
     if unlimited:
-        problems.append(f"every joint needs a position range (range=\"lower upper\", rad); these have none: "
-                        f"{', '.join(unlimited)}")
-    empty = [f"{names[i]} [{m.jnt_range[i, 0]:g}, {m.jnt_range[i, 1]:g}]" for i in range(n)
-             if m.jnt_limited[i] and not m.jnt_range[i, 0] < m.jnt_range[i, 1]]
+        problems.append(
+            f'every joint needs a position range (range="lower upper", rad); these have none: {", ".join(unlimited)}'
+        )
+    empty = [
+        f"{names[i]} [{m.jnt_range[i, 0]:g}, {m.jnt_range[i, 1]:g}]"
+        for i in range(n)
+        if m.jnt_limited[i] and not m.jnt_range[i, 0] < m.jnt_range[i, 1]
+    ]
     if empty:
         problems.append(f"joint ranges need lower < upper: {', '.join(empty)}")
     sites = [m.site(i).name for i in range(m.nsite)]
     if EE_SITE not in sites:
-        problems.append(f"no site named {EE_SITE!r} (the end effector, e.g. <site name=\"{EE_SITE}\" pos=\"0 0 0.1\"/> "
-                        "in the last link)")
+        problems.append(
+            f'no site named {EE_SITE!r} (the end effector, e.g. <site name="{EE_SITE}" pos="0 0 0.1"/> '
+            "in the last link)"
+        )
     spheres = [i for i, s in enumerate(sites) if s.startswith(SPHERE_PREFIX)]
     if not spheres:
         problems.append(f"no collision spheres: sites named {SPHERE_PREFIX}* (type sphere, size = radius in m)")
     wrong_type = [sites[i] for i in spheres if m.site_type[i] != mujoco.mjtGeom.mjGEOM_SPHERE]  # pyright: ignore[reportAttributeAccessIssue]  (mujoco's compiled bindings ship no stubs)
     if wrong_type:
-        problems.append(f"collision-sphere sites must have type=\"sphere\": {', '.join(wrong_type)}")
+        problems.append(f'collision-sphere sites must have type="sphere": {", ".join(wrong_type)}')
     no_radius = [sites[i] for i in spheres if not m.site_size[i, 0] > 0]
     if no_radius:
         problems.append(f"collision-sphere sites need a radius size > 0: {', '.join(no_radius)}")
     try:
         velocity = np.asarray(m.numeric(VELOCITY_LIMIT).data, np.float64)
     except KeyError:
-        problems.append(f"no joint speed limits: a custom numeric {VELOCITY_LIMIT!r} with one value > 0 (rad/s) per "
-                        f"joint, <custom><numeric name=\"{VELOCITY_LIMIT}\" data=\"...\"/></custom>")
+        problems.append(
+            f"no joint speed limits: a custom numeric {VELOCITY_LIMIT!r} with one value > 0 (rad/s) per "
+            f'joint, <custom><numeric name="{VELOCITY_LIMIT}" data="..."/></custom>'
+        )
     else:
         if velocity.shape != (n,) or not np.all(velocity > 0):
             problems.append(f"{VELOCITY_LIMIT} needs {n} values > 0 (one per joint), got {velocity.tolist()}")
@@ -128,8 +139,11 @@ def _convention_problems(m) -> list[str]:
     except KeyError:
         home = None
     if home is not None and m.nq == n:
-        outside = [f"{names[i]} = {home[i]:g} not in [{m.jnt_range[i, 0]:g}, {m.jnt_range[i, 1]:g}]"
-                   for i in range(n) if m.jnt_limited[i] and not m.jnt_range[i, 0] <= home[i] <= m.jnt_range[i, 1]]
+        outside = [
+            f"{names[i]} = {home[i]:g} not in [{m.jnt_range[i, 0]:g}, {m.jnt_range[i, 1]:g}]"
+            for i in range(n)
+            if m.jnt_limited[i] and not m.jnt_range[i, 0] <= home[i] <= m.jnt_range[i, 1]
+        ]
         if outside:
             problems.append(f"keyframe {HOME_KEY!r} is outside the joint limits: {'; '.join(outside)}")
     if m.nu:
@@ -188,7 +202,8 @@ class ArmSpec:
             listed = "\n".join(f"  - {p}" for p in problems)
             raise ArmModelError(
                 f"{path} does not follow the vger_jax arm conventions ({len(problems)} problem"
-                f"{'s' if len(problems) > 1 else ''}; see {CONVENTIONS_DOC}):\n{listed}")
+                f"{'s' if len(problems) > 1 else ''}; see {CONVENTIONS_DOC}):\n{listed}"
+            )
         self.n_joints = int(m.nq)
         self.joint_names = tuple(m.joint(i).name or f"joint {i}" for i in range(m.njnt))
         sites = [(i, m.site(i).name) for i in range(m.nsite)]
@@ -270,8 +285,10 @@ def arm_spec(model: str | os.PathLike) -> ArmSpec:
         if looks_like_path:
             what = "is a folder, not an MJCF file" if path.is_dir() else "does not exist"
             raise ArmModelError(f"arm model file {path} {what}")
-        raise ArmModelError(f"unknown arm model {text!r}; valid models: {', '.join(sorted(MODELS))}, "
-                            f"or the path of an MJCF file that follows {CONVENTIONS_DOC}")
+        raise ArmModelError(
+            f"unknown arm model {text!r}; valid models: {', '.join(sorted(MODELS))}, "
+            f"or the path of an MJCF file that follows {CONVENTIONS_DOC}"
+        )
     path = path.resolve()
     shipped = {(MODELS_DIR / file).resolve(): name for name, file in MODELS.items()}
     if path in shipped:  # a shipped model by its path: the same spec, the same compiled programs
@@ -334,11 +351,13 @@ def quat_to_matrix(quat, dtype=None) -> jax.Array:
     """Unit quaternion (w, x, y, z) (4,) -> rotation matrix (3, 3); normalises first."""
     q = jnp.asarray(quat, dtype or jnp.result_type(float))
     w, x, y, z = q / jnp.sqrt(jnp.sum(q * q))
-    return jnp.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return jnp.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
 def yaw_quat(yaw: float) -> np.ndarray:
@@ -346,8 +365,9 @@ def yaw_quat(yaw: float) -> np.ndarray:
     return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
 
 
-def load_arm(name: str | os.PathLike = "panda", base_position=(0.0, 0.0, 0.0), base_quat=(1.0, 0.0, 0.0, 0.0),
-             dtype=None) -> Arm:
+def load_arm(
+    name: str | os.PathLike = "panda", base_position=(0.0, 0.0, 0.0), base_quat=(1.0, 0.0, 0.0, 0.0), dtype=None
+) -> Arm:
     """The arm ``name`` with its base at ``base_position`` (3,) m, oriented by ``base_quat``
     (4,) (w, x, y, z). name: a shipped model (see ``MODELS``) or the path of your own MJCF
     file that follows the conventions of docs/ROBOTS.md. dtype: float type of the leaves
@@ -428,8 +448,10 @@ def closest_reachable(arm: Arm, goal, *, seeds: int = 8) -> tuple[np.ndarray, fl
         return float(error @ error), 2.0 * jac.T @ error
 
     bounds = list(zip(spec.q_lower, spec.q_upper))
-    best = min((minimize(objective, q, jac=True, method="L-BFGS-B", bounds=bounds, options={"maxiter": 200})
-                for q in starts), key=lambda r: r.fun)
+    best = min(
+        (minimize(objective, q, jac=True, method="L-BFGS-B", bounds=bounds, options={"maxiter": 200}) for q in starts),
+        key=lambda r: r.fun,
+    )
     d.qpos[:] = best.x
     mujoco.mj_kinematics(m, d)  # pyright: ignore[reportAttributeAccessIssue]  (mujoco's compiled bindings ship no stubs)
     point = d.site_xpos[spec.ee_site_id].copy()

@@ -102,7 +102,7 @@ class _ProgressRegistry:
         """A new token for ``progress_fn``, whose program reports ``first_step`` first and
         ``total`` last."""
         with self._lock:
-            token = next(self._tokens) % (2 ** 31 - 1)
+            token = next(self._tokens) % (2**31 - 1)
             self._entries[token] = [progress_fn, int(first_step), int(total), 0]
             return token
 
@@ -176,9 +176,22 @@ def _scan_with_reports(step, carry0, steps: int, every: int, token, axes: tuple 
     return carry, outs
 
 
-def _rollout_one(arm: Arm, controller: ArmController, q0, dt, goal_tolerance, clearance_field, progress_token, *,
-                 steps: int, dynamics: bool, substeps: int, record_spheres: bool, progress_every: int,
-                 progress_axes: tuple = ()) -> dict:
+def _rollout_one(
+    arm: Arm,
+    controller: ArmController,
+    q0,
+    dt,
+    goal_tolerance,
+    clearance_field,
+    progress_token,
+    *,
+    steps: int,
+    dynamics: bool,
+    substeps: int,
+    record_spheres: bool,
+    progress_every: int,
+    progress_axes: tuple = (),
+) -> dict:
     goal = controller.policy.goal.astype(q0.dtype)
     lower, upper = arm.q_lower.astype(q0.dtype), arm.q_upper.astype(q0.dtype)
     n_spheres = arm.n_spheres
@@ -251,8 +264,9 @@ def _rollout_one(arm: Arm, controller: ArmController, q0, dt, goal_tolerance, cl
         "sphere_paths": jnp.concatenate([outs["spheres"], kin.sphere_positions[None]], 0) if record_spheres else None,
         "min_sphere_distance": min_sphere,
         "min_ee_distance": min_ee,
-        "min_sphere_clearance": (jnp.minimum(min_clear, clearance(kin.sphere_positions))
-                                 if clearance_field is not None else None),
+        "min_sphere_clearance": (
+            jnp.minimum(min_clear, clearance(kin.sphere_positions)) if clearance_field is not None else None
+        ),
         "reached_step": reached,
         "final_ee_error": final_error,
         "tracking_error": outs["tracking"] if dynamics else None,
@@ -261,19 +275,46 @@ def _rollout_one(arm: Arm, controller: ArmController, q0, dt, goal_tolerance, cl
     return result
 
 
-def _rollout_impl(arm, controller, q0, dt, goal_tolerance, clearance_field, progress_token, *, steps, dynamics,
-                  substeps, record_spheres, progress_every, progress_axes=()):
+def _rollout_impl(
+    arm,
+    controller,
+    q0,
+    dt,
+    goal_tolerance,
+    clearance_field,
+    progress_token,
+    *,
+    steps,
+    dynamics,
+    substeps,
+    record_spheres,
+    progress_every,
+    progress_axes=(),
+):
     _TRACE_COUNT[0] += 1  # trace-time side effect: lets tests assert there is no recompilation
-    one = lambda q: _rollout_one(arm, controller, q, dt, goal_tolerance, clearance_field, progress_token, steps=steps,
-                                 dynamics=dynamics, substeps=substeps, record_spheres=record_spheres,
-                                 progress_every=progress_every, progress_axes=progress_axes)
+    one = lambda q: _rollout_one(
+        arm,
+        controller,
+        q,
+        dt,
+        goal_tolerance,
+        clearance_field,
+        progress_token,
+        steps=steps,
+        dynamics=dynamics,
+        substeps=substeps,
+        record_spheres=record_spheres,
+        progress_every=progress_every,
+        progress_axes=progress_axes,
+    )
     per_start = one(q0) if q0.ndim == 1 else jax.vmap(one)(q0)
     return ArmRollout(**per_start)
 
 
 _TRACE_COUNT = [0]
-_rollout_jit = jax.jit(_rollout_impl,
-                       static_argnames=("steps", "dynamics", "substeps", "record_spheres", "progress_every"))
+_rollout_jit = jax.jit(
+    _rollout_impl, static_argnames=("steps", "dynamics", "substeps", "record_spheres", "progress_every")
+)
 
 
 def arm_rollout(
@@ -348,7 +389,8 @@ def arm_rollout(
 
             raise ArmModelError(
                 f"dynamics=True needs the model's servos ({arm.n_joints} position then {arm.n_joints} velocity "
-                f"actuators, {CONVENTIONS_DOC}); {arm.spec.path} has none")
+                f"actuators, {CONVENTIONS_DOC}); {arm.spec.path} has none"
+            )
         c = _concrete(dt)
         if c is None:
             raise ValueError("dynamics=True needs a concrete dt (it sets the number of physics steps)")
@@ -360,8 +402,13 @@ def arm_rollout(
     goal_tolerance = jnp.asarray(goal_tolerance, q0.dtype)
     if mesh is not None and q0.ndim != 2:
         raise ValueError(f"arm_rollout with a mesh needs a batch of starts (B, {arm.n_joints}), got shape {q0.shape}")
-    static = {"steps": int(steps), "dynamics": bool(dynamics), "substeps": substeps,
-              "record_spheres": bool(record_spheres), "progress_every": every}
+    static = {
+        "steps": int(steps),
+        "dynamics": bool(dynamics),
+        "substeps": substeps,
+        "record_spheres": bool(record_spheres),
+        "progress_every": every,
+    }
     token = 0
     if progress_fn is not None:
         chunk = min(every, int(steps))
@@ -371,9 +418,19 @@ def arm_rollout(
         token_array = jnp.asarray(token, jnp.int32)
         if mesh is not None:
             axes = tuple(mesh.axis_names) if every else ()  # batch_map splits over all of them
-            result = batch_map(_rollout_impl, arm, controller, q0, dt, goal_tolerance, clearance_field, token_array,
-                               mesh=mesh, in_axes=(None, None, 0, None, None, None, None),
-                               static={**static, "progress_axes": axes})
+            result = batch_map(
+                _rollout_impl,
+                arm,
+                controller,
+                q0,
+                dt,
+                goal_tolerance,
+                clearance_field,
+                token_array,
+                mesh=mesh,
+                in_axes=(None, None, 0, None, None, None, None),
+                static={**static, "progress_axes": axes},
+            )
         else:
             result = _rollout_jit(arm, controller, q0, dt, goal_tolerance, clearance_field, token_array, **static)
         if progress_fn is not None:

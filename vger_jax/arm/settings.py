@@ -32,8 +32,12 @@ class ArmSettings:
     batch: int = 1  # rollouts: the home pose, then perturbations of it
     q0_spread: float = 0.3  # half-width of the uniform joint perturbation of the extra starts, rad
     policy: PolicyConfig = dataclasses.field(default_factory=_arm_policy)  # the task-space policy
-    guidance: Literal["geodesic", "none"] = "geodesic"  # the task-space policy's base DS: geodesic (beyond the paper) or none (the paper's attractor)
-    guidance_config: GuidanceConfig = dataclasses.field(default_factory=GuidanceConfig)  # the geodesic guidance's grid and clearance
+    guidance: Literal["geodesic", "none"] = (
+        "geodesic"  # the task-space policy's base DS: geodesic (beyond the paper) or none (the paper's attractor)
+    )
+    guidance_config: GuidanceConfig = dataclasses.field(
+        default_factory=GuidanceConfig
+    )  # the geodesic guidance's grid and clearance
     control: ArmConfig = dataclasses.field(default_factory=ArmConfig)  # the joint-space controller
 
     def __post_init__(self):

@@ -143,9 +143,7 @@ def _read_ply(path: Path):
         before = sum(e[1] for e in elements[:k])
         rows = lines[before : before + count]
         if len(rows) < count:
-            raise _fail(
-                path, f"truncated: header declares {count} vertices, file has {len(rows)} rows"
-            )
+            raise _fail(path, f"truncated: header declares {count} vertices, file has {len(rows)} rows")
         try:
             if count:
                 table = np.loadtxt(rows, dtype=np.float64, ndmin=2)
@@ -155,8 +153,8 @@ def _read_ply(path: Path):
             raise _fail(path, f"corrupt ascii PLY vertex rows ({err})") from err
         if table.shape != (count, len(props)):
             raise _fail(
-                path, f"corrupt ascii PLY: vertex rows have {table.shape[1]} values, "
-                f"header declares {len(props)} properties"
+                path,
+                f"corrupt ascii PLY: vertex rows have {table.shape[1]} values, header declares {len(props)} properties",
             )
         columns = {name: table[:, i] for i, name in enumerate(prop_names)}
         types = {name: code for name, code in props}
@@ -164,9 +162,7 @@ def _read_ply(path: Path):
         endian = "<" if fmt == "binary_little_endian" else ">"
         for name, n, eprops in elements[:k]:
             if any(code is None for _, code in eprops):
-                raise _fail(
-                    path, f"unsupported binary PLY: list element {name!r} precedes vertices"
-                )
+                raise _fail(path, f"unsupported binary PLY: list element {name!r} precedes vertices")
             offset += n * sum(np.dtype(code).itemsize for _, code in eprops)
         try:
             dtype = np.dtype([(name, endian + code) for name, code in props])
@@ -175,8 +171,8 @@ def _read_ply(path: Path):
         need, have = count * dtype.itemsize, max(len(data) - offset, 0)
         if have < need:
             raise _fail(
-                path, f"truncated: header declares {count} vertices ({need} bytes), "
-                f"file holds {have} bytes of vertex data"
+                path,
+                f"truncated: header declares {count} vertices ({need} bytes), file holds {have} bytes of vertex data",
             )
         table = np.frombuffer(data, dtype=dtype, count=count, offset=offset)
         columns = {name: table[name] for name in prop_names}
@@ -267,8 +263,9 @@ def _check_pcd(path: Path, data: bytes) -> int:
     elif kind == "binary":
         if len(body) < n_points * point_bytes:
             raise _fail(
-                path, f"truncated: header declares {n_points} points "
-                f"({n_points * point_bytes} bytes), file holds {len(body)} bytes"
+                path,
+                f"truncated: header declares {n_points} points "
+                f"({n_points * point_bytes} bytes), file holds {len(body)} bytes",
             )
     elif kind == "binary_compressed":
         if len(body) < 8:
@@ -276,14 +273,12 @@ def _check_pcd(path: Path, data: bytes) -> int:
         compressed, uncompressed = struct.unpack("<II", body[:8])
         if uncompressed != n_points * point_bytes:
             raise _fail(
-                path, f"corrupt binary_compressed PCD: {uncompressed} uncompressed bytes "
-                f"for {n_points} points of {point_bytes} bytes"
+                path,
+                f"corrupt binary_compressed PCD: {uncompressed} uncompressed bytes "
+                f"for {n_points} points of {point_bytes} bytes",
             )
         if len(body) - 8 < compressed:
-            raise _fail(
-                path, f"truncated: {compressed} compressed bytes declared, "
-                f"{len(body) - 8} present"
-            )
+            raise _fail(path, f"truncated: {compressed} compressed bytes declared, {len(body) - 8} present")
     else:
         raise _fail(path, f"unsupported PCD DATA kind {kind!r}")
     return n_points
@@ -343,9 +338,7 @@ def _read_xyz(path: Path):
             warnings.simplefilter("ignore")  # "input contained no data": reported below instead
             table = np.loadtxt(path, dtype=np.float64, comments="#", usecols=(0, 1, 2), ndmin=2)
     except (ValueError, IndexError) as err:
-        raise _fail(
-            path, f"corrupt text cloud, expected 3+ numeric columns per line ({err})"
-        ) from err
+        raise _fail(path, f"corrupt text cloud, expected 3+ numeric columns per line ({err})") from err
     return table.reshape(-1, 3), None, None
 
 
@@ -397,8 +390,9 @@ def load_cloud(path: str | os.PathLike, *, confidence=None) -> PointCloud:
     if confidence is not None:
         confidence = np.asarray(confidence)
         if confidence.reshape(-1).shape != (n,):
-            raise _fail(path, f"confidence has {confidence.size} values (shape {confidence.shape}) "
-                        f"but the cloud has {n} points")
+            raise _fail(
+                path, f"confidence has {confidence.size} values (shape {confidence.shape}) but the cloud has {n} points"
+            )
         file_confidence = confidence.reshape(-1)
     cloud = PointCloud(points=points, colors=colors, confidence=file_confidence, source=str(path))
     if n == 0:

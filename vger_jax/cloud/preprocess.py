@@ -36,9 +36,7 @@ def drop_nonfinite(cloud: PointCloud) -> PointCloud:
     return cloud.select(keep)
 
 
-def _confidence_threshold(
-    cloud: PointCloud, threshold: float | None, percentile: float | None
-) -> float:
+def _confidence_threshold(cloud: PointCloud, threshold: float | None, percentile: float | None) -> float:
     where = describe_source(cloud.source)
     if (threshold is None) == (percentile is None):
         raise CloudError(
@@ -46,9 +44,7 @@ def _confidence_threshold(
             f"(got threshold={threshold}, percentile={percentile})"
         )
     if cloud.confidence is None:
-        raise CloudError(
-            f"{where}: filter_confidence needs per-point confidence; this cloud has none"
-        )
+        raise CloudError(f"{where}: filter_confidence needs per-point confidence; this cloud has none")
     if threshold is not None:
         return float(threshold)
     assert percentile is not None  # exactly one of the two, checked above
@@ -92,9 +88,7 @@ def normalize_cloud(cloud: PointCloud, *, margin: float = 1.0) -> tuple[PointClo
     if not 0.0 < margin <= 1.0:
         raise CloudError(f"{where}: normalize_cloud margin must lie in (0, 1], got {margin}")
     if not np.isfinite(cloud.points).all():
-        raise CloudError(
-            f"{where}: normalize_cloud got non-finite points; apply drop_nonfinite first"
-        )
+        raise CloudError(f"{where}: normalize_cloud got non-finite points; apply drop_nonfinite first")
     points = cloud.points.astype(np.float64)
     lo, hi = points.min(axis=0), points.max(axis=0)
     half = float(np.max(hi - lo)) / 2.0
@@ -169,10 +163,7 @@ def subsample_cloud(
     if method == "uniform":
         return cloud.select(np.sort(rng.choice(len(cloud), size=n, replace=False)))
     if not np.isfinite(cloud.points).all():
-        raise CloudError(
-            f"{where}: farthest-point sampling got non-finite points; "
-            "apply drop_nonfinite first"
-        )
+        raise CloudError(f"{where}: farthest-point sampling got non-finite points; apply drop_nonfinite first")
     start = int(rng.integers(len(cloud)))
     return cloud.select(farthest_point_indices(cloud.points, n, start))
 

@@ -52,9 +52,7 @@ def _coerce_colors(colors: Any, n: int, where: str) -> np.ndarray:
         return _frozen(np.rint(c * 255.0).astype(np.uint8))
     if np.issubdtype(c.dtype, np.integer) or c.dtype == np.bool_:
         if c.size and (c.min() < 0 or c.max() > 255):
-            raise CloudError(
-                f"{where}: integer colors must lie in [0, 255] (got [{c.min()}, {c.max()}])"
-            )
+            raise CloudError(f"{where}: integer colors must lie in [0, 255] (got [{c.min()}, {c.max()}])")
         return _frozen(c.astype(np.uint8))
     raise CloudError(f"{where}: colors have unsupported dtype {c.dtype}")
 
@@ -99,10 +97,7 @@ class PointCloud:
             if conf.ndim == 2 and conf.shape[1] == 1:
                 conf = conf[:, 0].copy()
             if conf.shape != (n,):
-                raise CloudError(
-                    f"{where}: confidence must have one value per point, shape ({n},), "
-                    f"got {conf.shape}"
-                )
+                raise CloudError(f"{where}: confidence must have one value per point, shape ({n},), got {conf.shape}")
             object.__setattr__(self, "confidence", _frozen(conf))
         if self.source is not None:
             object.__setattr__(self, "source", str(self.source))
@@ -112,10 +107,7 @@ class PointCloud:
 
     def __repr__(self) -> str:
         extras = [name for name in ("colors", "confidence") if getattr(self, name) is not None]
-        return (
-            f"PointCloud(n={len(self)}, with={extras or 'positions only'}, "
-            f"source={self.source!r})"
-        )
+        return f"PointCloud(n={len(self)}, with={extras or 'positions only'}, source={self.source!r})"
 
     def select(self, mask_or_index) -> PointCloud:
         """The subset picked by a boolean mask of shape (N,) or an integer index array;
@@ -124,20 +116,15 @@ class PointCloud:
         index = np.asarray(mask_or_index)
         if index.dtype == np.bool_:
             if index.shape != (len(self),):
-                raise CloudError(
-                    f"{where}: a selection mask must have shape ({len(self)},), got {index.shape}"
-                )
+                raise CloudError(f"{where}: a selection mask must have shape ({len(self)},), got {index.shape}")
         elif np.issubdtype(index.dtype, np.integer) or index.size == 0:
             index = index.astype(np.intp).reshape(-1)
             if index.size and (index.max() >= len(self) or index.min() < -len(self)):
                 raise CloudError(
-                    f"{where}: selection index out of range for {len(self)} points "
-                    f"(got [{index.min()}, {index.max()}])"
+                    f"{where}: selection index out of range for {len(self)} points (got [{index.min()}, {index.max()}])"
                 )
         else:
-            raise CloudError(
-                f"{where}: select needs a bool mask or integer indices, got {index.dtype}"
-            )
+            raise CloudError(f"{where}: select needs a bool mask or integer indices, got {index.dtype}")
         return PointCloud(
             points=self.points[index],
             colors=None if self.colors is None else self.colors[index],
@@ -207,6 +194,4 @@ class Similarity:
         try:
             return cls(center=d["center"], scale=d["scale"])
         except (KeyError, TypeError) as err:
-            raise CloudError(
-                f"Similarity.from_dict needs keys 'center' and 'scale', got {d!r}"
-            ) from err
+            raise CloudError(f"Similarity.from_dict needs keys 'center' and 'scale', got {d!r}") from err

@@ -49,10 +49,12 @@ def arm_metrics(outcome, *, udf_dir, model: str, base_position, base_yaw: float)
         "arm_config": {k: getattr(outcome.arm_config, k) for k in outcome.arm_config.__dataclass_fields__},
         "warnings": list(outcome.warnings),
         "modes": {mode: run.metrics for mode, run in outcome.runs.items()},
-        "timings_s": {"load_and_check": outcome.check_seconds,
-                      "guidance_grid": outcome.guidance_info.get("grid_build_s"),
-                      "guidance_map": outcome.guidance_info.get("map_build_s"),
-                      **{f"rollout_{m}_incl_compile": run.seconds for m, run in outcome.runs.items()}},
+        "timings_s": {
+            "load_and_check": outcome.check_seconds,
+            "guidance_grid": outcome.guidance_info.get("grid_build_s"),
+            "guidance_map": outcome.guidance_info.get("map_build_s"),
+            **{f"rollout_{m}_incl_compile": run.seconds for m, run in outcome.runs.items()},
+        },
         "device": str(jax.devices()[0]),
         "host": platform.node(),
     }
@@ -74,14 +76,28 @@ def render_arm_figure(outcome, *, title: str):
     others = [run for mode, run in outcome.runs.items() if mode != outcome.avoidance]
     if others:
         other = others[0]
-        comparison = {"label": other.mode.replace("_", "-") + " control", "clearance": other.clearance[0],
-                      "ee_path": np.asarray(other.result.ee_path[0])}
+        comparison = {
+            "label": other.mode.replace("_", "-") + " control",
+            "clearance": other.clearance[0],
+            "ee_path": np.asarray(other.result.ee_path[0]),
+        }
     return arm_path_figure(
-        link_positions(arm, np.asarray(result.joints[0])), np.asarray(result.sphere_paths[0]),
-        np.asarray(arm.sphere_radius), np.asarray(result.ee_path[0]), goal=outcome.goal,
-        joints=np.asarray(result.joints[0]), q_lower=np.asarray(arm.q_lower), q_upper=np.asarray(arm.q_upper),
-        dt=outcome.dt, clearance=main.clearance[0], task_path=main.reference[0], obstacle_points=outcome.points,
-        comparison=comparison, joint_names=arm.spec.joint_names, title=title)
+        link_positions(arm, np.asarray(result.joints[0])),
+        np.asarray(result.sphere_paths[0]),
+        np.asarray(arm.sphere_radius),
+        np.asarray(result.ee_path[0]),
+        goal=outcome.goal,
+        joints=np.asarray(result.joints[0]),
+        q_lower=np.asarray(arm.q_lower),
+        q_upper=np.asarray(arm.q_upper),
+        dt=outcome.dt,
+        clearance=main.clearance[0],
+        task_path=main.reference[0],
+        obstacle_points=outcome.points,
+        comparison=comparison,
+        joint_names=arm.spec.joint_names,
+        title=title,
+    )
 
 
 def write_arm_folder(out, outcome, figure, metrics: Mapping) -> Path:
@@ -160,36 +176,65 @@ def arm_command(
     starts = arm_starts(arm, q0, int(batch), float(q0_spread), seed)
     with run_folder_lock(out):
         field, points = load_udf_and_points(udf_dir)
-        outcome = compute_arm_rollouts(arm, field, goal, starts, points=points, avoidance=avoidance, compare=compare,
-                                       steps=steps, dt=dt, dynamics=dynamics, goal_tolerance=goal_tolerance,
-                                       policy_config=policy_config, arm_config=arm_config, name=model,
-                                       guidance=guidance, guidance_config=guidance_config,
-                                       progress_fn=ProgressBar("vger arm") if progress else None)
+        outcome = compute_arm_rollouts(
+            arm,
+            field,
+            goal,
+            starts,
+            points=points,
+            avoidance=avoidance,
+            compare=compare,
+            steps=steps,
+            dt=dt,
+            dynamics=dynamics,
+            goal_tolerance=goal_tolerance,
+            policy_config=policy_config,
+            arm_config=arm_config,
+            name=model,
+            guidance=guidance,
+            guidance_config=guidance_config,
+            progress_fn=ProgressBar("vger arm") if progress else None,
+        )
         # a shipped name, or the absolute path of the user's MJCF file (the viewer reloads it)
-        metrics = arm_metrics(outcome, udf_dir=udf_dir, model=arm.spec.model_id, base_position=base_position,
-                              base_yaw=base_yaw)
-        title = (f"{Path(str(model)).stem} on {udf_dir.name}: {avoidance.replace('_', '-')} control, start 0 of "
-                 f"{len(outcome.starts)}")
+        metrics = arm_metrics(
+            outcome, udf_dir=udf_dir, model=arm.spec.model_id, base_position=base_position, base_yaw=base_yaw
+        )
+        title = (
+            f"{Path(str(model)).stem} on {udf_dir.name}: {avoidance.replace('_', '-')} control, start 0 of "
+            f"{len(outcome.starts)}"
+        )
         write_arm_folder(out, outcome, render_arm_figure(outcome, title=title), metrics)
     return metrics
 
 
 def summarize_arm(metrics: dict, out) -> str:
     """A few lines for the terminal."""
-    lines = [f"arm: {out}  ({metrics['model']}, {metrics['num_starts']} start(s), {metrics['steps']} steps of "
-             f"{metrics['dt']:g} s, {metrics['integration']})"]
+    lines = [
+        f"arm: {out}  ({metrics['model']}, {metrics['num_starts']} start(s), {metrics['steps']} steps of "
+        f"{metrics['dt']:g} s, {metrics['integration']})"
+    ]
     if metrics.get("policy"):
         from vger_jax.commands.rollout import policy_line
 
         lines.append(f"  task-space policy: {policy_line(metrics['policy'])}")
     for mode, m in metrics["modes"].items():
         s = m["summary"]
-        lines.append(f"  {mode:9s} reached {100 * s['reached_fraction']:.0f}%  colliding {100 * s['collision_fraction']:.0f}%  "
-                     f"min clearance {s['min_clearance']:+.4f} m  final error {s['mean_final_ee_error']:.4f} m  "
-                     f"limit violations {s['position_limit_violations'] + s['velocity_limit_violations']}")
+        lines.append(
+            f"  {mode:9s} reached {100 * s['reached_fraction']:.0f}%  colliding {100 * s['collision_fraction']:.0f}%  "
+            f"min clearance {s['min_clearance']:+.4f} m  final error {s['mean_final_ee_error']:.4f} m  "
+            f"limit violations {s['position_limit_violations'] + s['velocity_limit_violations']}"
+        )
     lines += [f"  warning: {w}" for w in metrics["warnings"]]
     return "\n".join(lines)
 
 
-__all__ = ["FIGURE_FILE", "METRICS_FILE", "TRAJECTORIES_FILE", "arm_command", "arm_metrics", "render_arm_figure",
-           "summarize_arm", "write_arm_folder"]
+__all__ = [
+    "FIGURE_FILE",
+    "METRICS_FILE",
+    "TRAJECTORIES_FILE",
+    "arm_command",
+    "arm_metrics",
+    "render_arm_figure",
+    "summarize_arm",
+    "write_arm_folder",
+]

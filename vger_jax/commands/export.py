@@ -53,8 +53,12 @@ def export_mesh_command(fit_dir, out, *, level: float | None = None, resolution:
     """The UDF of ``fit_dir`` (a ``vger fit`` folder or a run's ``udf/``) as a mesh file ``out``."""
     from vger_jax.exports.mesh import MESH_FORMATS, export_udf_mesh
 
-    fit_dir = _folder(fit_dir, "a `vger fit` folder (or a run folder's udf/)", layout.UDF_META_FILE,
-                      "a run folder's field is in its udf/ subfolder")
+    fit_dir = _folder(
+        fit_dir,
+        "a `vger fit` folder (or a run folder's udf/)",
+        layout.UDF_META_FILE,
+        "a run folder's field is in its udf/ subfolder",
+    )
     out = Path(out)
     if out.suffix.lower() not in MESH_FORMATS:
         raise ValueError(f"{out}: a mesh is written as {', '.join(MESH_FORMATS)}, not {out.suffix or 'no extension'!r}")
@@ -66,8 +70,12 @@ def export_transforms_command(video_dir, out=None) -> Path:
     """nerfstudio ``transforms.json`` of ``video_dir`` (a run folder's video/; default out: inside it)."""
     from vger_jax.exports.nerfstudio import export_video_transforms
 
-    video_dir = _folder(video_dir, "a run folder's video/ folder", layout.VIDEO_INFO_FILE,
-                        "give RUN/video, the folder with video.json and frames/")
+    video_dir = _folder(
+        video_dir,
+        "a run folder's video/ folder",
+        layout.VIDEO_INFO_FILE,
+        "give RUN/video, the folder with video.json and frames/",
+    )
     target = Path(out) if out is not None else layout.VideoFolder(video_dir).transforms
     if target.is_dir():
         target = target / layout.TRANSFORMS_FILE

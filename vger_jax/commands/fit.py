@@ -32,8 +32,9 @@ from vger_jax.udf.train import LOSS_NAMES
 from vger_jax.viz.figures import figure_png
 from vger_jax.viz.udf_figures import FIT_FIGURE_DPI, fit_figure
 
-SYNTHETIC_NOTE = ("synthetic: the embedded default cloud is sampled from analytic primitives, "
-                  "not reconstructed by a real model")
+SYNTHETIC_NOTE = (
+    "synthetic: the embedded default cloud is sampled from analytic primitives, not reconstructed by a real model"
+)
 
 
 def fit_progress(writer=None) -> ProgressBar:
@@ -59,11 +60,13 @@ def _check_out_dir(out: Path) -> None:
     only_history = all(p.name in (folder.history.name, LOCK_FILE) for p in out.iterdir())  # stopped before a checkpoint
     if not ours and not only_history and holds_files(out):
         raise FileExistsError(
-            f"{out} already holds files that are not a `vger fit` run; choose an empty or new --out folder")
+            f"{out} already holds files that are not a `vger fit` run; choose an empty or new --out folder"
+        )
 
 
-def fit_metrics(result: FitResult, config: UDFConfig, *, cloud: str, preset: str, synthetic: bool,
-                wall_s: float) -> dict:
+def fit_metrics(
+    result: FitResult, config: UDFConfig, *, cloud: str, preset: str, synthetic: bool, wall_s: float
+) -> dict:
     """The ``metrics.json`` record of a fit: settings, loss curve, held-out accuracy, timings."""
     history = result.history
     return {
@@ -97,8 +100,11 @@ def safety_report_of(metrics: dict) -> SafetyReport | None:
         return None
     names = {f.name for f in dataclasses.fields(SafetyReport)}
     kwargs = {k: v for k, v in record.items() if k in names}
-    kwargs.update(thresholds=SafetyThresholds(**record["thresholds"]), false_points=np.zeros((0, 3)),
-                  missed_points=np.zeros((0, 3)))
+    kwargs.update(
+        thresholds=SafetyThresholds(**record["thresholds"]),
+        false_points=np.zeros((0, 3)),
+        missed_points=np.zeros((0, 3)),
+    )
     for k in ("worst_under_read_at", "worst_over_read_at"):
         kwargs[k] = tuple(kwargs[k])
     return SafetyReport(**kwargs)
@@ -115,8 +121,17 @@ def write_fit_folder(out, result: FitResult, figure, metrics: dict) -> Path:
     return folder.root
 
 
-def fit_command(cloud: Path, out: Path, *, preset: str = "quick", steps: int | None = None, seed: int = 0,
-                progress: bool = True, tensorboard=None, **config_overrides) -> dict:
+def fit_command(
+    cloud: Path,
+    out: Path,
+    *,
+    preset: str = "quick",
+    steps: int | None = None,
+    seed: int = 0,
+    progress: bool = True,
+    tensorboard=None,
+    **config_overrides,
+) -> dict:
     """Fits a UDF to ``cloud`` and writes into ``out``: the UDF (udf.json, udf_params.msgpack,
     training_points.npz), checkpoint/ (resume state), metrics.json and fit.png.
 
@@ -150,13 +165,19 @@ def fit_command(cloud: Path, out: Path, *, preset: str = "quick", steps: int | N
             bar.disable = True
         with fit_history(out) as history:
             try:
-                result = fit_udf(pc, config, checkpoint_dir=FitFolder(out).checkpoint.root, progress_fn=bar,
-                                 on_chunk=history.on_chunk)
+                result = fit_udf(
+                    pc,
+                    config,
+                    checkpoint_dir=FitFolder(out).checkpoint.root,
+                    progress_fn=bar,
+                    on_chunk=history.on_chunk,
+                )
             finally:
                 if writer is not None:
                     writer.close()
-        metrics = fit_metrics(result, config, cloud=str(cloud_path), preset=preset, synthetic=synthetic,
-                              wall_s=time.perf_counter() - t0)
+        metrics = fit_metrics(
+            result, config, cloud=str(cloud_path), preset=preset, synthetic=synthetic, wall_s=time.perf_counter() - t0
+        )
         title = f"UDF of {cloud_path.name}" + (" (synthetic default cloud)" if synthetic else "")
         write_fit_folder(out, result, render_fit_figure(result, title), metrics)
     return metrics
@@ -181,4 +202,12 @@ def summarize_fit(metrics: dict, out: Path) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["SYNTHETIC_NOTE", "fit_command", "fit_metrics", "render_fit_figure", "safety_report_of", "summarize_fit", "write_fit_folder"]
+__all__ = [
+    "SYNTHETIC_NOTE",
+    "fit_command",
+    "fit_metrics",
+    "render_fit_figure",
+    "safety_report_of",
+    "summarize_fit",
+    "write_fit_folder",
+]

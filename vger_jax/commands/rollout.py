@@ -49,21 +49,32 @@ def _load_udf(udf_dir: Path):
     return load_udf_and_points(udf_dir)
 
 
-def load_rollout_field(udf_dir, *, uncertainty_radius: float = 0.0, uncertainty_dir=None) -> tuple[Any, np.ndarray | None]:
+def load_rollout_field(
+    udf_dir, *, uncertainty_radius: float = 0.0, uncertainty_dir=None
+) -> tuple[Any, np.ndarray | None]:
     """The field the policy avoids and the UDF's training points (or None), from a ``vger fit``
     folder. ``uncertainty_radius`` r > 0 gives f − r·u(x), u from ``point_uncertainty.npz`` in
     ``uncertainty_dir`` (default ``udf_dir``)."""
     field, points = _load_udf(Path(udf_dir))
     if uncertainty_radius:
         u_points, u, _ = load_point_uncertainty(uncertainty_dir or udf_dir)
-        field = uncertainty_aware_field(field, u_points, u, UncertaintyConfig(radius=float(uncertainty_radius)),
-                                        scale=float(field.scale))
+        field = uncertainty_aware_field(
+            field, u_points, u, UncertaintyConfig(radius=float(uncertainty_radius)), scale=float(field.scale)
+        )
     return field, points
 
 
-def choose_starts(field, points, goal, *, start=None, random_starts: int | None = None, seed: int = 0,
-                  goal_tolerance: float = DEFAULT_GOAL_TOLERANCE,
-                  min_start_clearance: float = DEFAULT_MIN_START_CLEARANCE) -> tuple[np.ndarray, str]:
+def choose_starts(
+    field,
+    points,
+    goal,
+    *,
+    start=None,
+    random_starts: int | None = None,
+    seed: int = 0,
+    goal_tolerance: float = DEFAULT_GOAL_TOLERANCE,
+    min_start_clearance: float = DEFAULT_MIN_START_CLEARANCE,
+) -> tuple[np.ndarray, str]:
     """(starts (B, 3), how they were chosen): ``start`` ((3,) or (B, 3)) as given, or
     ``random_starts`` N in ``start_box(points, goal)`` clear of the surface and the goal."""
     if (start is None) == (random_starts is None):
@@ -72,13 +83,22 @@ def choose_starts(field, points, goal, *, start=None, random_starts: int | None 
         return np.atleast_2d(np.asarray(start, np.float64)), "given"
     assert random_starts is not None  # exactly one of the two, checked above
     lo, hi = start_box(points, goal)
-    starts = sample_starts(field, int(random_starts), lo, hi, goal=goal, min_clearance=min_start_clearance,
-                           min_goal_distance=START_GOAL_DISTANCE_TOLERANCES * goal_tolerance, seed=seed)
+    starts = sample_starts(
+        field,
+        int(random_starts),
+        lo,
+        hi,
+        goal=goal,
+        min_clearance=min_start_clearance,
+        min_goal_distance=START_GOAL_DISTANCE_TOLERANCES * goal_tolerance,
+        seed=seed,
+    )
     return starts, f"random ({random_starts}, seed {seed})"
 
 
-def rollout_metrics(outcome: RolloutOutcome, *, udf_dir, start_source: str, uncertainty_radius: float = 0.0,
-                    load_s: float | None = None) -> dict:
+def rollout_metrics(
+    outcome: RolloutOutcome, *, udf_dir, start_source: str, uncertainty_radius: float = 0.0, load_s: float | None = None
+) -> dict:
     """The ``rollout_metrics.json`` record: settings, warnings, summary, per trajectory, where it ran."""
     settings = outcome.settings()
     return {
@@ -93,9 +113,12 @@ def rollout_metrics(outcome: RolloutOutcome, *, udf_dir, start_source: str, unce
         "warnings": list(outcome.warnings),
         "summary": outcome.summary(),
         "per_trajectory": outcome.per_trajectory(),
-        "timings_s": {"load_and_check": load_s, "rollout_incl_compile": outcome.seconds,
-                      "guidance_grid": outcome.guidance_info.get("grid_build_s"),
-                      "guidance_map": outcome.guidance_info.get("map_build_s")},
+        "timings_s": {
+            "load_and_check": load_s,
+            "rollout_incl_compile": outcome.seconds,
+            "guidance_grid": outcome.guidance_info.get("grid_build_s"),
+            "guidance_map": outcome.guidance_info.get("map_build_s"),
+        },
         "device": str(jax.devices()[0]),
         "host": platform.node(),
     }
@@ -110,8 +133,9 @@ def render_rollout_figures(outcome: RolloutOutcome, *, points=None, title: str =
     pad = FIGURE_PAD * float(np.max(figure_hi - figure_lo))
     field = outcome.policy.field
     return {
-        ROLLOUT_FIGURE: policy_figures.rollout_figure(outcome.trajectories, field, goal=outcome.goal, points=points,
-                                                      title=title),
+        ROLLOUT_FIGURE: policy_figures.rollout_figure(
+            outcome.trajectories, field, goal=outcome.goal, points=points, title=title
+        ),
         VECTOR_FIELD_FIGURE: policy_figures.vector_field_figure(outcome.policy, lo=figure_lo - pad, hi=figure_hi + pad),
     }
 
@@ -194,22 +218,43 @@ def rollout_command(
         raise ValueError(f"goal must be 3 finite numbers, got {goal.tolist()}")
     with run_folder_lock(out):
         t0 = time.perf_counter()
-        field, points = load_rollout_field(udf_dir, uncertainty_radius=uncertainty_radius,
-                                           uncertainty_dir=uncertainty_dir)
-        starts, start_source = choose_starts(field, points, goal, start=start, random_starts=random_starts, seed=seed,
-                                             goal_tolerance=goal_tolerance, min_start_clearance=min_start_clearance)
+        field, points = load_rollout_field(
+            udf_dir, uncertainty_radius=uncertainty_radius, uncertainty_dir=uncertainty_dir
+        )
+        starts, start_source = choose_starts(
+            field,
+            points,
+            goal,
+            start=start,
+            random_starts=random_starts,
+            seed=seed,
+            goal_tolerance=goal_tolerance,
+            min_start_clearance=min_start_clearance,
+        )
         if isinstance(cloud, (str, Path)):
             from vger_jax.cloud import load_cloud
 
             cloud = load_cloud(Path(cloud)).points
         load_s = time.perf_counter() - t0
-        outcome = compute_rollouts(field, goal, starts, config=config, steps=steps, dt=dt, integrator=integrator,
-                                   goal_tolerance=goal_tolerance, robot_radius=robot_radius, guidance=guidance,
-                                   guidance_config=guidance_config, box=guidance_box(points, goal, starts),
-                                   cloud=points if cloud is None else cloud,
-                                   progress_fn=ProgressBar("vger rollout") if progress else None)
-        metrics = rollout_metrics(outcome, udf_dir=udf_dir, start_source=start_source,
-                                  uncertainty_radius=uncertainty_radius, load_s=load_s)
+        outcome = compute_rollouts(
+            field,
+            goal,
+            starts,
+            config=config,
+            steps=steps,
+            dt=dt,
+            integrator=integrator,
+            goal_tolerance=goal_tolerance,
+            robot_radius=robot_radius,
+            guidance=guidance,
+            guidance_config=guidance_config,
+            box=guidance_box(points, goal, starts),
+            cloud=points if cloud is None else cloud,
+            progress_fn=ProgressBar("vger rollout") if progress else None,
+        )
+        metrics = rollout_metrics(
+            outcome, udf_dir=udf_dir, start_source=start_source, uncertainty_radius=uncertainty_radius, load_s=load_s
+        )
         figures = render_rollout_figures(outcome, points=points, title=f"Rollouts on {udf_dir.name}")
         write_rollout_folder(out, outcome, figures, metrics)
     return metrics
@@ -236,11 +281,27 @@ def policy_line(record: Mapping | None) -> str:
         return "paper metric policy (attractor base)"
     line = f"{record['name']}, {record['frame']} frame"
     if record.get("guidance") == "geodesic":
-        line += (f", r = {record['r_world']:.4g} (world units), grid {'x'.join(map(str, record['grid_resolution']))}"
-                 f" built in {record['grid_build_s']:.2f} s + map {record['map_build_s']:.2f} s")
+        line += (
+            f", r = {record['r_world']:.4g} (world units), grid {'x'.join(map(str, record['grid_resolution']))}"
+            f" built in {record['grid_build_s']:.2f} s + map {record['map_build_s']:.2f} s"
+        )
     return line
 
 
-__all__ = ["METRICS_FILE", "ROLLOUT_FIGURE", "TRAJECTORIES_FILE", "VECTOR_FIELD_FIGURE", "choose_starts",
-           "guidance_box", "load_rollout_field", "policy_line", "render_rollout_figures", "rollout_command", "rollout_metrics", "sample_starts",
-           "start_box", "summarize_rollout", "write_rollout_folder"]
+__all__ = [
+    "METRICS_FILE",
+    "ROLLOUT_FIGURE",
+    "TRAJECTORIES_FILE",
+    "VECTOR_FIELD_FIGURE",
+    "choose_starts",
+    "guidance_box",
+    "load_rollout_field",
+    "policy_line",
+    "render_rollout_figures",
+    "rollout_command",
+    "rollout_metrics",
+    "sample_starts",
+    "start_box",
+    "summarize_rollout",
+    "write_rollout_folder",
+]

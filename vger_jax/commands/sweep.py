@@ -58,11 +58,15 @@ FORMAT_VERSION = 1
 HISTORY_COLUMNS = ("runs", "ok", "failed", "compile_s", "run_s")  # history.csv, one row per finished group
 FIGURE_DPI = 110
 
-SYNTHETIC_NOTE = ("synthetic: the data are the embedded default cloud or a synthetic scene (analytic primitives), "
-                  "not a reconstruction by a real model")
+SYNTHETIC_NOTE = (
+    "synthetic: the data are the embedded default cloud or a synthetic scene (analytic primitives), "
+    "not a reconstruction by a real model"
+)
 # Metrics shown in the figure, per kind.
-FIGURE_METRICS = {"udf": ("field_mae", "field_mae_box", "final_loss"),
-                  "policy": ("success_rate", "collision_rate", "min_clearance", "mean_path_ratio")}
+FIGURE_METRICS = {
+    "udf": ("field_mae", "field_mae_box", "final_loss"),
+    "policy": ("success_rate", "collision_rate", "min_clearance", "mean_path_ratio"),
+}
 
 
 class SweepMismatchError(ValueError):
@@ -124,11 +128,13 @@ class SweepStore:
             if old != self.spec:
                 diff = "; ".join(_differences(old, self.spec)) or "unknown difference"
                 raise SweepMismatchError(
-                    f"{out} holds a different sweep ({diff}); choose another --out folder or delete this one")
+                    f"{out} holds a different sweep ({diff}); choose another --out folder or delete this one"
+                )
             return
         if holds_files(out):
-            raise FileExistsError(f"{out} already holds files that are not a `vger sweep`; "
-                                  "choose an empty or new --out folder")
+            raise FileExistsError(
+                f"{out} already holds files that are not a `vger sweep`; choose an empty or new --out folder"
+            )
         atomic_write_json(self.spec_path, self.spec)
 
     def finished(self, group: Group) -> GroupResult | None:
@@ -155,8 +161,14 @@ class SweepStore:
         # skips the groups it already holds, so rows are never duplicated)
         ok = sum(r.status == OK for r in result.results)
         with HistoryWriter(layout.SweepFolder(self.out).history, HISTORY_COLUMNS) as history:
-            history.append(group.index, runs=len(result.results), ok=ok, failed=len(result.results) - ok,
-                           compile_s=float(result.compile_s or 0.0), run_s=float(result.run_s or 0.0))
+            history.append(
+                group.index,
+                runs=len(result.results),
+                ok=ok,
+                failed=len(result.results) - ok,
+                compile_s=float(result.compile_s or 0.0),
+                run_s=float(result.run_s or 0.0),
+            )
 
 
 def _file_sha256(path: Path) -> str:
@@ -179,22 +191,50 @@ class SweepPlan:
     title: str
 
 
-def plan_udf_sweep(grid: dict, seeds: int, *, seed: int = 0, cloud=None, preset: str = "quick",
-                   held_out_queries: int = 20_000, progress: bool = True, sweep_fn=None) -> SweepPlan:
+def plan_udf_sweep(
+    grid: dict,
+    seeds: int,
+    *,
+    seed: int = 0,
+    cloud=None,
+    preset: str = "quick",
+    held_out_queries: int = 20_000,
+    progress: bool = True,
+    sweep_fn=None,
+) -> SweepPlan:
     """A udf sweep of ``cloud`` (a file; default the embedded default cloud) from ``preset``."""
     cloud_path = Path(cloud) if cloud is not None else default_cloud_path()
     base = UDFConfig.preset(preset)
     pc = load_cloud(cloud_path)
     held_out = HeldOut.for_config(base, n_queries=held_out_queries)
     synthetic = cloud_path.resolve() == default_cloud_path().resolve()
-    data = {"cloud": str(cloud_path) if cloud is not None else "embedded default cloud",
-            "cloud_sha256": _file_sha256(cloud_path), "synthetic": synthetic}
-    spec = {"kind": "udf", "grid": grid, "seeds": seed_list(seeds, seed), "preset": preset, "base": base.to_dict(),
-            "held_out": dataclasses.asdict(held_out), "data": data}
+    data = {
+        "cloud": str(cloud_path) if cloud is not None else "embedded default cloud",
+        "cloud_sha256": _file_sha256(cloud_path),
+        "synthetic": synthetic,
+    }
+    spec = {
+        "kind": "udf",
+        "grid": grid,
+        "seeds": seed_list(seeds, seed),
+        "preset": preset,
+        "base": base.to_dict(),
+        "held_out": dataclasses.asdict(held_out),
+        "data": data,
+    }
 
     def run(store: SweepStore) -> SweepResult:
-        result = udf_sweep(pc, grid, seeds, base=base, base_seed=seed, held_out=held_out, progress=progress,
-                           store=store, sweep_fn=sweep_fn)
+        result = udf_sweep(
+            pc,
+            grid,
+            seeds,
+            base=base,
+            base_seed=seed,
+            held_out=held_out,
+            progress=progress,
+            store=store,
+            sweep_fn=sweep_fn,
+        )
         result.meta.update(data=data, preset=preset)
         return result
 
@@ -202,13 +242,24 @@ def plan_udf_sweep(grid: dict, seeds: int, *, seed: int = 0, cloud=None, preset:
     return SweepPlan("udf", spec, run, synthetic, title)
 
 
-def plan_policy_sweep(grid: dict, seeds: int, *, seed: int = 0, udf_dir=None, scene: str | None = None, goal=None,
-                      starts: int = 32, min_start_clearance: float = 0.05, progress: bool = True,
-                      sweep_fn=None) -> SweepPlan:
+def plan_policy_sweep(
+    grid: dict,
+    seeds: int,
+    *,
+    seed: int = 0,
+    udf_dir=None,
+    scene: str | None = None,
+    goal=None,
+    starts: int = 32,
+    min_start_clearance: float = 0.05,
+    progress: bool = True,
+    sweep_fn=None,
+) -> SweepPlan:
     """A policy sweep on a ``vger fit`` folder ``udf_dir`` or a synthetic ``scene``'s exact geometry."""
     if (udf_dir is None) == (scene is None):
-        raise ValueError("a policy sweep needs exactly one of udf_dir (a `vger fit` folder) or scene "
-                         "(a synthetic scene name)")
+        raise ValueError(
+            "a policy sweep needs exactly one of udf_dir (a `vger fit` folder) or scene (a synthetic scene name)"
+        )
     if udf_dir is not None:
         problem = udf_problem(udf_dir, goal=goal, n_starts=starts, min_start_clearance=min_start_clearance)
         identity = {"udf_dir": str(udf_dir), "udf_json_sha256": _file_sha256(layout.FitFolder(udf_dir).udf_meta)}
@@ -234,10 +285,17 @@ def render_sweep_figure(result: SweepResult, title: str, synthetic: bool):
 def sweep_report(result: SweepResult, *, synthetic: bool, resumed_groups: int, wall_s: float) -> dict:
     """The ``sweep.json`` record: the result's table and summary, and where and how it ran."""
     report = result.to_json()
-    report.update({"synthetic": synthetic, **({"note": SYNTHETIC_NOTE} if synthetic else {}),
-                   "resumed_groups": resumed_groups, "wall_s": wall_s,
-                   "device": str(jax.devices()[0]), "host": platform.node(),
-                   "files": list(layout.SweepFolder.FILES)})
+    report.update(
+        {
+            "synthetic": synthetic,
+            **({"note": SYNTHETIC_NOTE} if synthetic else {}),
+            "resumed_groups": resumed_groups,
+            "wall_s": wall_s,
+            "device": str(jax.devices()[0]),
+            "host": platform.node(),
+            "files": list(layout.SweepFolder.FILES),
+        }
+    )
     return report
 
 
@@ -251,11 +309,27 @@ def write_sweep_folder(out, result: SweepResult, figure, report: Mapping) -> Pat
     return folder.root
 
 
-def sweep_command(kind: str, grid: Mapping[str, Sequence[Any]] | Sequence[str], seeds: int, out, *, seed: int = 0,
-                  steps: int | None = None, cloud=None, preset: str = "quick", udf_dir=None, scene: str | None = None,
-                  goal=None,
-                  starts: int = 32, min_start_clearance: float = 0.05, held_out_queries: int = 20_000,
-                  retry_failed: bool = False, progress: bool = True, sweep_fn=None, mesh=None) -> dict:
+def sweep_command(
+    kind: str,
+    grid: Mapping[str, Sequence[Any]] | Sequence[str],
+    seeds: int,
+    out,
+    *,
+    seed: int = 0,
+    steps: int | None = None,
+    cloud=None,
+    preset: str = "quick",
+    udf_dir=None,
+    scene: str | None = None,
+    goal=None,
+    starts: int = 32,
+    min_start_clearance: float = 0.05,
+    held_out_queries: int = 20_000,
+    retry_failed: bool = False,
+    progress: bool = True,
+    sweep_fn=None,
+    mesh=None,
+) -> dict:
     """Runs a sweep into ``out`` (see the module docstring) and returns the ``sweep.json`` dict.
 
     kind: "udf" (fit a UDF to ``cloud``, default the embedded default cloud, from the
@@ -282,20 +356,39 @@ def sweep_command(kind: str, grid: Mapping[str, Sequence[Any]] | Sequence[str], 
     if kind == "udf":
         if udf_dir is not None or scene is not None or goal is not None:
             raise ValueError("udf_dir, scene and goal belong to a policy sweep; a udf sweep takes cloud")
-        plan = plan_udf_sweep(grid, seeds, seed=seed, cloud=cloud, preset=preset, held_out_queries=held_out_queries,
-                              progress=progress, sweep_fn=sweep_fn)
+        plan = plan_udf_sweep(
+            grid,
+            seeds,
+            seed=seed,
+            cloud=cloud,
+            preset=preset,
+            held_out_queries=held_out_queries,
+            progress=progress,
+            sweep_fn=sweep_fn,
+        )
     else:
         if cloud is not None:
             raise ValueError("cloud belongs to a udf sweep; a policy sweep takes udf_dir or scene")
-        plan = plan_policy_sweep(grid, seeds, seed=seed, udf_dir=udf_dir, scene=scene, goal=goal, starts=starts,
-                                 min_start_clearance=min_start_clearance, progress=progress, sweep_fn=sweep_fn)
+        plan = plan_policy_sweep(
+            grid,
+            seeds,
+            seed=seed,
+            udf_dir=udf_dir,
+            scene=scene,
+            goal=goal,
+            starts=starts,
+            min_start_clearance=min_start_clearance,
+            progress=progress,
+            sweep_fn=sweep_fn,
+        )
     with run_folder_lock(out):
         store = SweepStore(out, plan.spec, retry_failed=retry_failed)
         store.open()
         result = plan.run(store)
         figure = render_sweep_figure(result, plan.title, plan.synthetic)
-        report = sweep_report(result, synthetic=plan.synthetic, resumed_groups=store.resumed_groups,
-                              wall_s=time.perf_counter() - t0)
+        report = sweep_report(
+            result, synthetic=plan.synthetic, resumed_groups=store.resumed_groups, wall_s=time.perf_counter() - t0
+        )
         write_sweep_folder(out, result, figure, report)
     return report
 
@@ -305,18 +398,22 @@ def summarize_sweep(report: Mapping, out) -> str:
     kind = report["kind"]
     grid = ", ".join(f"{k}={','.join(map(str, v))}" for k, v in report["grid"].items()) or "(no grid)"
     compiles = report["n_groups"] - report.get("resumed_groups", 0)
-    lines = [f"{kind} sweep: {out}",
-             f"  grid {grid}; seeds {report['seeds']}",
-             f"  {report['n_runs']} runs in {report['n_groups']} group(s) "
-             f"({compiles} compiled now, {report.get('resumed_groups', 0)} resumed); {report['n_failed']} failed; "
-             f"{report['wall_s']:.1f} s on {report['device']}"]
+    lines = [
+        f"{kind} sweep: {out}",
+        f"  grid {grid}; seeds {report['seeds']}",
+        f"  {report['n_runs']} runs in {report['n_groups']} group(s) "
+        f"({compiles} compiled now, {report.get('resumed_groups', 0)} resumed); {report['n_failed']} failed; "
+        f"{report['wall_s']:.1f} s on {report['device']}",
+    ]
     metric, sense = report["primary_metric"]["name"], report["primary_metric"]["best"]
     best = report.get("best")
     if best is not None:
         varying = [k for k, v in report["grid"].items() if len(v) > 1]
         values = ", ".join(f"{k}={best[k]}" for k in varying) or "the only grid point"
-        lines.append(f"  best ({sense} {metric}): {values}: {best[f'{metric}_mean']:.4g}"
-                     + (f" ± {best[f'{metric}_std']:.2g} over {best['n_ok']} seeds" if best["n_ok"] > 1 else ""))
+        lines.append(
+            f"  best ({sense} {metric}): {values}: {best[f'{metric}_mean']:.4g}"
+            + (f" ± {best[f'{metric}_std']:.2g} over {best['n_ok']} seeds" if best["n_ok"] > 1 else "")
+        )
     else:
         lines.append("  every run failed")
     failures = sorted({r["reason"] for r in report["runs"] if r["status"] != "ok"})
@@ -328,6 +425,20 @@ def summarize_sweep(report: Mapping, out) -> str:
     return "\n".join(lines)
 
 
-__all__ = ["FIGURE_METRICS", "SYNTHETIC_NOTE", "SweepMismatchError", "SweepPlan", "SweepStore", "mesh_sweep_fn",
-           "plan_policy_sweep", "plan_udf_sweep", "policy_sweep", "render_sweep_figure", "summarize_sweep",
-           "sweep_command", "sweep_report", "udf_sweep", "write_sweep_folder"]
+__all__ = [
+    "FIGURE_METRICS",
+    "SYNTHETIC_NOTE",
+    "SweepMismatchError",
+    "SweepPlan",
+    "SweepStore",
+    "mesh_sweep_fn",
+    "plan_policy_sweep",
+    "plan_udf_sweep",
+    "policy_sweep",
+    "render_sweep_figure",
+    "summarize_sweep",
+    "sweep_command",
+    "sweep_report",
+    "udf_sweep",
+    "write_sweep_folder",
+]

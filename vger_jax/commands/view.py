@@ -10,8 +10,9 @@ from vger_jax.viz.viewer import GRID_RESOLUTION, load_view_data, serve_viewer, v
 _LOG = logging.getLogger(__name__)
 
 
-def view_command(run_dir, host: str = "127.0.0.1", port: int = 8080, open_browser: bool = False, *,
-                 resolution: int = GRID_RESOLUTION) -> None:
+def view_command(
+    run_dir, host: str = "127.0.0.1", port: int = 8080, open_browser: bool = False, *, resolution: int = GRID_RESOLUTION
+) -> None:
     """Reads ``run_dir`` (a run folder, or a bare fit/rollout/arm folder), prints what it shows,
     and serves the page until Ctrl-C. Reads only: takes no lock, writes nothing."""
     data = load_view_data(run_dir)

@@ -104,7 +104,9 @@ def prepare_case(scene: Scene | str, settings: BenchmarkSettings) -> SceneCase:
     return SceneCase(scene=scene, image=image, video=video, reference=reference, similarity=similarity)
 
 
-def reconstruct(case: SceneCase, method: str, settings: BenchmarkSettings, k_frames: int | None = None) -> Reconstruction:
+def reconstruct(
+    case: SceneCase, method: str, settings: BenchmarkSettings, k_frames: int | None = None
+) -> Reconstruction:
     """The reconstruction of ``case`` by ``method`` (a key of ``METHODS``), confidence-filtered
     with its kind's default. ``k_frames`` overrides ``settings.k_frames`` for "fusion"."""
     scene = case.scene
@@ -189,8 +191,13 @@ def rollout_field(field_n, starts: np.ndarray, goals: np.ndarray, settings: Traj
     for g in np.unique(goals, axis=0):
         rows = np.nonzero(np.all(goals == g, axis=1))[0]
         policy = make_policy(field_n, jnp.asarray(g))
-        r = rollout(policy, jnp.asarray(starts[rows]), steps=settings.steps, dt=settings.dt,
-                    goal_tolerance=settings.goal_tolerance)
+        r = rollout(
+            policy,
+            jnp.asarray(starts[rows]),
+            steps=settings.steps,
+            dt=settings.dt,
+            goal_tolerance=settings.goal_tolerance,
+        )
         out.append((rows, np.asarray(r.trajectories)))
     trajectories = np.empty((len(starts), settings.steps + 1, 3), np.float32)
     for rows, tr in out:
@@ -198,13 +205,22 @@ def rollout_field(field_n, starts: np.ndarray, goals: np.ndarray, settings: Traj
     return trajectories
 
 
-def trajectory_metrics(case: SceneCase, trajectories: np.ndarray, reference: np.ndarray, starts: np.ndarray,
-                       goals: np.ndarray, settings: TrajectorySettings) -> dict:
+def trajectory_metrics(
+    case: SceneCase,
+    trajectories: np.ndarray,
+    reference: np.ndarray,
+    starts: np.ndarray,
+    goals: np.ndarray,
+    settings: TrajectorySettings,
+) -> dict:
     """Per-start metrics of ``trajectories`` against the exact-geometry ``reference`` ones
     (both (B, T+1, 3) normalised): normalised DFD, reached, collided (true solid), success,
     clearance (normalised units)."""
-    dfd = np.asarray(jax.jit(jax.vmap(normalized_frechet))(
-        jnp.asarray(trajectories), jnp.asarray(reference), jnp.asarray(starts), jnp.asarray(goals)))
+    dfd = np.asarray(
+        jax.jit(jax.vmap(normalized_frechet))(
+            jnp.asarray(trajectories), jnp.asarray(reference), jnp.asarray(starts), jnp.asarray(goals)
+        )
+    )
     world = case.similarity.to_world(trajectories.reshape(-1, 3))
     signed = case.scene.signed_distance(world).reshape(trajectories.shape[:2]) / case.similarity.scale
     clearance = signed.min(axis=1)
@@ -254,6 +270,9 @@ def evaluate_trajectories(case: SceneCase, fields: dict, settings: TrajectorySet
     for label, field_n in fields.items():
         t0 = time.perf_counter()
         tr = rollout_field(field_n, starts, goals, settings)
-        out[label] = {"trajectories": tr, "rollout_s": time.perf_counter() - t0,
-                      **trajectory_metrics(case, tr, exact, starts, goals, settings)}
+        out[label] = {
+            "trajectories": tr,
+            "rollout_s": time.perf_counter() - t0,
+            **trajectory_metrics(case, tr, exact, starts, goals, settings),
+        }
     return out

@@ -17,7 +17,10 @@ from pathlib import Path
 from typing import Any
 
 MANIFEST_FILE = "manifest.json"
-SUPPORTED_FORMATS = (1, 2)  # the pipeline's FORMAT_VERSION (vger_jax.pipeline.cache); 2: the stage keys changed, the settings did not
+SUPPORTED_FORMATS = (
+    1,
+    2,
+)  # the pipeline's FORMAT_VERSION (vger_jax.pipeline.cache); 2: the stage keys changed, the settings did not
 # Settings recorded as JSON lists that the settings hold as tuples.
 TUPLE_SETTINGS = ("goal",)
 # Settings recorded as {name: value} objects (RunSettings keeps them as sorted pairs).

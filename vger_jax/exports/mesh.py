@@ -76,16 +76,17 @@ def evaluate_field(field: Any, points: np.ndarray, *, batch: int = DEFAULT_BATCH
     out = np.empty(len(flat), np.float32)
     batch = max(1, min(int(batch), len(flat)))
     for start in range(0, len(flat), batch):
-        block = flat[start:start + batch]
+        block = flat[start : start + batch]
         if len(block) < batch:
             block = np.concatenate([block, np.repeat(block[-1:], batch - len(block), 0)])
         values = np.asarray(call(field, jnp.asarray(block)))
-        out[start:start + batch] = values[: min(batch, len(flat) - start)]
+        out[start : start + batch] = values[: min(batch, len(flat) - start)]
     return out.reshape(np.shape(points)[:-1])
 
 
-def field_on_grid(field: Any, lo, hi, resolution: int = DEFAULT_RESOLUTION, *, batch: int = DEFAULT_BATCH
-                  ) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+def field_on_grid(
+    field: Any, lo, hi, resolution: int = DEFAULT_RESOLUTION, *, batch: int = DEFAULT_BATCH
+) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
     """(values (nx, ny, nz) float32 indexed [ix, iy, iz], (xs, ys, zs)) of ``field`` on the
     grid ``grid_axes(lo, hi, resolution)``."""
     axes = grid_axes(lo, hi, resolution)
@@ -112,8 +113,13 @@ def isosurface_mesh(values: np.ndarray, axes, level: float) -> Mesh:
     # sphere's distance), so they are flipped to match the faces.
     verts, faces, normals, _ = marching_cubes(values, level=float(level), spacing=(spacing,) * 3)
     origin = np.array([a[0] for a in axes])
-    return Mesh(vertices=(verts + origin).astype(np.float32), faces=faces.astype(np.int32),
-                normals=(-normals).astype(np.float32), level=float(level), spacing=spacing)
+    return Mesh(
+        vertices=(verts + origin).astype(np.float32),
+        faces=faces.astype(np.int32),
+        normals=(-normals).astype(np.float32),
+        level=float(level),
+        spacing=spacing,
+    )
 
 
 def default_box(field: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -126,8 +132,15 @@ def default_box(field: Any) -> tuple[np.ndarray, np.ndarray]:
     return center - scale * margin, center + scale * margin
 
 
-def udf_mesh(field: Any, *, level: float | None = None, lo=None, hi=None, resolution: int = DEFAULT_RESOLUTION,
-             batch: int = DEFAULT_BATCH) -> Mesh:
+def udf_mesh(
+    field: Any,
+    *,
+    level: float | None = None,
+    lo=None,
+    hi=None,
+    resolution: int = DEFAULT_RESOLUTION,
+    batch: int = DEFAULT_BATCH,
+) -> Mesh:
     """The iso-surface {field = level} of a distance field in the box [lo, hi] (default:
     ``default_box``), sampled at ``resolution`` points along its longest side. level: in the
     field's units; default ``LEVEL_IN_CELLS`` grid spacings."""
@@ -159,13 +172,23 @@ def write_mesh(path: str | os.PathLike, mesh: Mesh) -> Path:
     if suffix not in MESH_FORMATS:
         raise ValueError(f"{path}: a mesh is written as {', '.join(MESH_FORMATS)}, not {suffix or 'no extension'!r}")
     if len(mesh.faces) == 0:
-        raise ValueError(f"{path}: the iso-surface at level {mesh.level:g} is empty (the field never crosses it "
-                         "in the box); choose a level between the field's smallest and largest values there")
+        raise ValueError(
+            f"{path}: the iso-surface at level {mesh.level:g} is empty (the field never crosses it "
+            "in the box); choose a level between the field's smallest and largest values there"
+        )
     return atomic_write_bytes(path, mesh_bytes(mesh, suffix[1:]))
 
 
-def export_udf_mesh(source: Any, path: str | os.PathLike, *, level: float | None = None, lo=None, hi=None,
-                    resolution: int = DEFAULT_RESOLUTION, batch: int = DEFAULT_BATCH) -> dict:
+def export_udf_mesh(
+    source: Any,
+    path: str | os.PathLike,
+    *,
+    level: float | None = None,
+    lo=None,
+    hi=None,
+    resolution: int = DEFAULT_RESOLUTION,
+    batch: int = DEFAULT_BATCH,
+) -> dict:
     """The UDF's iso-surface written to ``path`` (.ply/.obj/.glb).
 
     source: a ``vger fit`` folder (``udf.json`` ...), or a field value (a ``UDF``, or any
@@ -183,9 +206,15 @@ def export_udf_mesh(source: Any, path: str | os.PathLike, *, level: float | None
     if lo is None:
         lo, hi = default_box(field)
     written = write_mesh(path, mesh)
-    return {"path": str(written), "source": origin, "level": mesh.level, "spacing": mesh.spacing,
-            "vertices": int(len(mesh.vertices)), "faces": int(len(mesh.faces)),
-            "box": [np.asarray(lo, float).tolist(), np.asarray(hi, float).tolist()],
-            "units": "the cloud's units (the field's own)",
-            "note": f"the level set f = {mesh.level:.4g}: the obstacle grown by that distance (an unsigned field has "
-                    "no sign change at the surface itself)"}
+    return {
+        "path": str(written),
+        "source": origin,
+        "level": mesh.level,
+        "spacing": mesh.spacing,
+        "vertices": int(len(mesh.vertices)),
+        "faces": int(len(mesh.faces)),
+        "box": [np.asarray(lo, float).tolist(), np.asarray(hi, float).tolist()],
+        "units": "the cloud's units (the field's own)",
+        "note": f"the level set f = {mesh.level:.4g}: the obstacle grown by that distance (an unsigned field has "
+        "no sign change at the surface itself)",
+    }

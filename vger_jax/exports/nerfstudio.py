@@ -34,8 +34,9 @@ def opencv_to_opengl(c2w: np.ndarray) -> np.ndarray:
     return np.asarray(c2w, np.float64) @ OPENCV_TO_OPENGL
 
 
-def nerfstudio_transforms(cameras: Any, file_paths: Sequence[str], *, synthetic: bool | None = None,
-                          source: str | None = None) -> dict:
+def nerfstudio_transforms(
+    cameras: Any, file_paths: Sequence[str], *, synthetic: bool | None = None, source: str | None = None
+) -> dict:
     """The ``transforms.json`` dict of ``cameras`` (a ``vger_jax.host.Cameras``: K (N, 3, 3),
     c2w (N, 4, 4) OpenCV, width, height) with one image path per camera. ``synthetic`` and
     ``source`` are recorded under ``vger_jax`` (nerfstudio ignores unknown keys)."""
@@ -59,8 +60,11 @@ def nerfstudio_transforms(cameras: Any, file_paths: Sequence[str], *, synthetic:
             frame.update({n: float(v) for n, v in zip(names, intrinsics[i])})
         frames.append(frame)
     out["frames"] = frames
-    out["vger_jax"] = {"convention": "transform_matrix: camera-to-world, OpenGL axes (x right, y up, z back)",
-                       "synthetic": synthetic, "source": source}
+    out["vger_jax"] = {
+        "convention": "transform_matrix: camera-to-world, OpenGL axes (x right, y up, z back)",
+        "synthetic": synthetic,
+        "source": source,
+    }
     return out
 
 
@@ -98,8 +102,9 @@ def export_video_transforms(video_dir: str | os.PathLike, out: str | os.PathLike
     meta = json.loads(meta_path.read_text())
     cameras_path = video_dir / "cameras.npz"
     if not cameras_path.is_file():
-        raise ValueError(f"{video_dir}: the video has no cameras.npz (frames without known poses); "
-                         "nerfstudio needs a pose per frame")
+        raise ValueError(
+            f"{video_dir}: the video has no cameras.npz (frames without known poses); nerfstudio needs a pose per frame"
+        )
     cameras = load_cameras_npz(cameras_path)
     names = list(meta.get("frames") or [])
     if len(names) != len(cameras):
@@ -109,5 +114,6 @@ def export_video_transforms(video_dir: str | os.PathLike, out: str | os.PathLike
         out = out / TRANSFORMS_FILE
     frames_dir = (video_dir / "frames").resolve()
     rel = Path(os.path.relpath(frames_dir, out.parent.resolve()))
-    return write_transforms_json(out, cameras, [(rel / n).as_posix() for n in names],
-                                 synthetic=meta.get("synthetic"), source=meta.get("source"))
+    return write_transforms_json(
+        out, cameras, [(rel / n).as_posix() for n in names], synthetic=meta.get("synthetic"), source=meta.get("source")
+    )

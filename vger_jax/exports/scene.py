@@ -48,7 +48,11 @@ MESH_RESOLUTION = 64  # grid samples along the box's longest side for the UDF is
 SUCCESS_COLOR = (40, 170, 70)
 FAILURE_COLOR = (220, 50, 40)
 GOAL_COLOR = (250, 190, 20)
-CLOUD_COLORS = {"fused cloud": (70, 110, 220), "single-view cloud": (230, 120, 30), "UDF training points": (120, 120, 120)}
+CLOUD_COLORS = {
+    "fused cloud": (70, 110, 220),
+    "single-view cloud": (230, 120, 30),
+    "UDF training points": (120, 120, 120),
+}
 SURFACE_COLOR = (150, 200, 240)
 EE_COLOR = (30, 90, 230)
 
@@ -89,16 +93,18 @@ def build_scene(server: Any, data: Any, *, mesh_resolution: int = MESH_RESOLUTIO
     for name, cloud in data.clouds.items():
         points, colors = _subsample(np.asarray(cloud.points, np.float32), cloud.colors, MAX_CLOUD_POINTS)
         color = colors if colors is not None else np.asarray(CLOUD_COLORS.get(name, (120, 120, 120)), np.uint8)
-        scene.add_point_cloud(f"/clouds/{name.replace(' ', '_')}", points, color, point_size=0.004 * span,
-                              point_shape="circle")
+        scene.add_point_cloud(
+            f"/clouds/{name.replace(' ', '_')}", points, color, point_size=0.004 * span, point_shape="circle"
+        )
     if data.udf is not None:
         from vger_jax.exports.mesh import udf_mesh
 
         box_lo, box_hi = data.udf_box()
         mesh = udf_mesh(data.udf, lo=box_lo, hi=box_hi, resolution=mesh_resolution)
         if len(mesh.faces):
-            scene.add_mesh_simple("/udf/isosurface", mesh.vertices, mesh.faces, color=SURFACE_COLOR, opacity=0.5,
-                                  side="double")
+            scene.add_mesh_simple(
+                "/udf/isosurface", mesh.vertices, mesh.faces, color=SURFACE_COLOR, opacity=0.5, side="double"
+            )
     updates = []
     if data.rollout is not None:
         r = data.rollout
@@ -110,7 +116,9 @@ def build_scene(server: Any, data: Any, *, mesh_resolution: int = MESH_RESOLUTIO
         scene.add_line_segments("/rollout/paths", seg, seg_colors, thickness=0.003 * span)
         scene.add_point_cloud("/rollout/starts", traj[:, 0], per_path, point_size=0.012 * span, point_shape="circle")
         scene.add_icosphere("/rollout/goal", radius=0.012 * span, color=GOAL_COLOR, position=tuple(map(float, r.goal)))
-        heads = scene.add_point_cloud("/rollout/now", traj[:, 0], per_path, point_size=0.02 * span, point_shape="circle")
+        heads = scene.add_point_cloud(
+            "/rollout/now", traj[:, 0], per_path, point_size=0.02 * span, point_shape="circle"
+        )
 
         def move_heads(fraction: float, heads=heads, traj=traj) -> None:
             heads.points = traj[:, int(round(fraction * (traj.shape[1] - 1)))]
@@ -122,8 +130,9 @@ def build_scene(server: Any, data: Any, *, mesh_resolution: int = MESH_RESOLUTIO
         scene.add_line_segments("/arm/ee_path", _segments(ee), np.asarray(EE_COLOR, np.uint8), thickness=0.003 * span)
         scene.add_icosphere("/arm/goal", radius=0.012 * span, color=GOAL_COLOR, position=tuple(map(float, a.goal)))
         spheres = np.asarray(a.sphere_paths[0], np.float32)  # (T+1, S, 3): the first arm run
-        radius = np.asarray(a.sphere_radius if a.sphere_radius is not None else np.full(spheres.shape[1], 0.04),
-                            np.float32)
+        radius = np.asarray(
+            a.sphere_radius if a.sphere_radius is not None else np.full(spheres.shape[1], 0.04), np.float32
+        )
         if data.udf is not None:
             from vger_jax.exports.mesh import evaluate_field
 
@@ -136,8 +145,15 @@ def build_scene(server: Any, data: Any, *, mesh_resolution: int = MESH_RESOLUTIO
         unit = trimesh.creation.icosphere(subdivisions=2, radius=1.0)
         ident = np.tile(np.array([1.0, 0.0, 0.0, 0.0], np.float32), (spheres.shape[1], 1))
         balls = scene.add_batched_meshes_simple(
-            "/arm/spheres", np.asarray(unit.vertices, np.float32), np.asarray(unit.faces, np.int32), ident, spheres[0],
-            batched_scales=radius, batched_colors=_clearance_colors(clearance[0], top), opacity=0.8)
+            "/arm/spheres",
+            np.asarray(unit.vertices, np.float32),
+            np.asarray(unit.faces, np.int32),
+            ident,
+            spheres[0],
+            batched_scales=radius,
+            batched_colors=_clearance_colors(clearance[0], top),
+            opacity=0.8,
+        )
 
         def move_arm(fraction: float, balls=balls, spheres=spheres, clearance=clearance, top=top) -> None:
             t = int(round(fraction * (spheres.shape[0] - 1)))
@@ -148,9 +164,15 @@ def build_scene(server: Any, data: Any, *, mesh_resolution: int = MESH_RESOLUTIO
     return updates
 
 
-def export_viser_scene(run_dir: str | os.PathLike, path: str | os.PathLike | None = None, *,
-                       html: str | os.PathLike | bool | None = True, frames: int = MOTION_FRAMES,
-                       seconds: float = MOTION_SECONDS, mesh_resolution: int = MESH_RESOLUTION) -> dict:
+def export_viser_scene(
+    run_dir: str | os.PathLike,
+    path: str | os.PathLike | None = None,
+    *,
+    html: str | os.PathLike | bool | None = True,
+    frames: int = MOTION_FRAMES,
+    seconds: float = MOTION_SECONDS,
+    mesh_resolution: int = MESH_RESOLUTION,
+) -> dict:
     """Writes ``run_dir``'s scene as a viser recording (and, with ``html``, a self-contained
     HTML page); see the module docstring for how to open them.
 
@@ -188,5 +210,11 @@ def export_viser_scene(run_dir: str | os.PathLike, path: str | os.PathLike | Non
     atomic_write_bytes(path, blob)
     if html_path is not None:
         atomic_write_text(html_path, page)  # pyright: ignore[reportArgumentType]  (page is made when html_path is)
-    return {"viser": str(path), "html": None if html_path is None else str(html_path), "parts": data.parts(),
-            "frames": n, "bytes": len(blob), "synthetic": data.synthetic}
+    return {
+        "viser": str(path),
+        "html": None if html_path is None else str(html_path),
+        "parts": data.parts(),
+        "frames": n,
+        "bytes": len(blob),
+        "synthetic": data.synthetic,
+    }

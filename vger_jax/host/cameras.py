@@ -89,7 +89,9 @@ def look_at_c2w(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.n
     return c2w
 
 
-def look_at_camera(eye, target, width: int, height: int, fov_deg: float = DEFAULT_FOV_DEG, up=(0.0, 0.0, 1.0)) -> Cameras:
+def look_at_camera(
+    eye, target, width: int, height: int, fov_deg: float = DEFAULT_FOV_DEG, up=(0.0, 0.0, 1.0)
+) -> Cameras:
     """One camera at ``eye`` looking at ``target`` with a centred pinhole of ``fov_deg``."""
     return Cameras(
         K=intrinsics_from_fov(fov_deg, width, height)[None],
@@ -179,17 +181,19 @@ def camera_path(
         a = distance * np.tan(np.deg2rad(lemniscate_degrees) / 2.0)
         theta = 2.0 * np.pi * _fractions(n_frames, endpoint=False) + np.pi / 2.0
         denom = 1.0 + np.sin(theta) ** 2
-        offsets_cam = np.stack([a * np.cos(theta) / denom, a * np.cos(theta) * np.sin(theta) / denom,
-                                np.zeros_like(theta)], axis=-1)
+        offsets_cam = np.stack(
+            [a * np.cos(theta) / denom, a * np.cos(theta) * np.sin(theta) / denom, np.zeros_like(theta)], axis=-1
+        )
         eyes = eye0 + offsets_cam @ c2w0[:3, :3].T
         targets = np.broadcast_to(look_at, eyes.shape)
     elif preset == "spiral":
         # Seva's generate_spiral_path in OpenCV axes: offsets in the input camera's frame,
         # looking at a focus point on the input's optical axis at the look-at distance.
-        rx, ry, rz = (np.asarray(spiral_radii, np.float64) * distance)
+        rx, ry, rz = np.asarray(spiral_radii, np.float64) * distance
         theta = 2.0 * np.pi * spiral_rotations * _fractions(n_frames, endpoint=False)
-        offsets_cam = np.stack([rx * (np.cos(theta) - 1.0), ry * np.sin(theta),
-                                rz * np.sin(theta * spiral_z_rate)], axis=-1)
+        offsets_cam = np.stack(
+            [rx * (np.cos(theta) - 1.0), ry * np.sin(theta), rz * np.sin(theta * spiral_z_rate)], axis=-1
+        )
         eyes = eye0 + offsets_cam @ c2w0[:3, :3].T
         focus = eye0 + distance * c2w0[:3, 2]
         targets = np.broadcast_to(focus, eyes.shape)

@@ -251,8 +251,10 @@ class HallucinatingFusion:
             frame_index=np.concatenate(frame_index),
             cameras=cameras,
             synthetic=True,
-            source=(f"depth fusion of rendered depth with a hallucination model (mode {self.mode}, severity "
-                    f"{self.severity:g}, seed {self.seed}), known cameras, {len(cameras)} frames (synthetic)"),
+            source=(
+                f"depth fusion of rendered depth with a hallucination model (mode {self.mode}, severity "
+                f"{self.severity:g}, seed {self.seed}), known cameras, {len(cameras)} frames (synthetic)"
+            ),
         )
         return recon, counts
 

@@ -207,7 +207,9 @@ class Video:
                 )
         numbers = np.arange(len(frames)) if self.frame_numbers is None else np.asarray(self.frame_numbers)
         if numbers.shape != (len(frames),) or not np.issubdtype(numbers.dtype, np.integer):
-            raise ValueError(f"Video.frame_numbers must be ({len(frames)},) integers, got {numbers.shape} {numbers.dtype}")
+            raise ValueError(
+                f"Video.frame_numbers must be ({len(frames)},) integers, got {numbers.shape} {numbers.dtype}"
+            )
         object.__setattr__(self, "frames", _readonly(frames))
         object.__setattr__(self, "frame_numbers", _readonly(numbers.astype(np.int64)))
         object.__setattr__(self, "synthetic", bool(self.synthetic))
@@ -274,7 +276,9 @@ class Reconstruction:
                 raise ValueError(f"Reconstruction.confidence must have shape ({m},), got {confidence.shape}")
         frame_index = np.asarray(self.frame_index)
         if frame_index.shape != (m,) or not np.issubdtype(frame_index.dtype, np.integer):
-            raise ValueError(f"Reconstruction.frame_index must be ({m},) integers, got {frame_index.shape} {frame_index.dtype}")
+            raise ValueError(
+                f"Reconstruction.frame_index must be ({m},) integers, got {frame_index.shape} {frame_index.dtype}"
+            )
         if m and frame_index.min() < 0:
             raise ValueError("Reconstruction.frame_index must be >= 0")
         if self.cameras is not None and m and frame_index.max() >= len(self.cameras):

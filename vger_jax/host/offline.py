@@ -252,9 +252,7 @@ class SingleViewDepth:
         cameras = require_cameras(video, "SingleViewDepth")
         depth, valid, views = self.estimate_depth(cameras)
         points = _unproject(views, 0, depth, valid)
-        model = (
-            "exact depth" if self.blur_sigma == 0 else f"boundary blur {self.blur_sigma:g} x width"
-        )
+        model = "exact depth" if self.blur_sigma == 0 else f"boundary blur {self.blur_sigma:g} x width"
         if self.depth_scale != 1.0 or self.depth_shift != 0.0:
             model += f", depth x{self.depth_scale:g} + {self.depth_shift:g} m"
         if self.depth_noise_std > 0:

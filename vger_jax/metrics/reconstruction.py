@@ -172,7 +172,9 @@ def reconstruction_error(
     reference = np.asarray(reference, np.float64)
     estimate = estimate[np.all(np.isfinite(estimate), axis=1)]
     if len(estimate) == 0 or len(reference) == 0:
-        raise ValueError(f"reconstruction_error needs non-empty clouds, got {len(estimate)} and {len(reference)} points")
+        raise ValueError(
+            f"reconstruction_error needs non-empty clouds, got {len(estimate)} and {len(reference)} points"
+        )
     rng = np.random.default_rng(seed)
     estimate = _subsample(estimate, max_points, rng)
     reference = _subsample(reference, max_points, rng)

@@ -38,7 +38,9 @@ def _frechet_row(previous: jax.Array, d_row: jax.Array) -> jax.Array:
     return c
 
 
-def discrete_frechet(p: jax.Array, q: jax.Array, p_length: jax.Array | int | None = None, q_length: jax.Array | int | None = None) -> jax.Array:
+def discrete_frechet(
+    p: jax.Array, q: jax.Array, p_length: jax.Array | int | None = None, q_length: jax.Array | int | None = None
+) -> jax.Array:
     """Discrete Fréchet distance between polylines p (n, D) and q (m, D); scalar, same units.
 
     n and m may differ. For padded batches pass the true lengths ``p_length`` <= n and
@@ -106,7 +108,9 @@ def goal_reached(trajectory: jax.Array, goal: jax.Array, tolerance: float) -> ja
     return safe_norm(trajectory[..., -1, :] - goal) <= tolerance
 
 
-def success(trajectory: jax.Array, goal: jax.Array, field: Any, *, tolerance: float, robot_radius: float = 0.0) -> jax.Array:
+def success(
+    trajectory: jax.Array, goal: jax.Array, field: Any, *, tolerance: float, robot_radius: float = 0.0
+) -> jax.Array:
     """(...) bool: reached the goal and never collided."""
     return goal_reached(trajectory, goal, tolerance) & ~collision(trajectory, field, robot_radius)
 

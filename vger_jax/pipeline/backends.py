@@ -44,7 +44,7 @@ def backend_settings(settings: RunSettings, backend: str) -> dict:
     ``dust3r.repo=DIR``), and the torch device."""
     out = {"weights": weights_of(settings, backend), "device": settings.torch_device}
     prefix = backend + "."
-    out.update({key[len(prefix):]: value for key, value in settings.weights if key.startswith(prefix)})
+    out.update({key[len(prefix) :]: value for key, value in settings.weights if key.startswith(prefix)})
     return out
 
 
@@ -68,8 +68,11 @@ def real_backends(settings: RunSettings) -> list[str]:
     """The real (model-backed) backends the run uses."""
     assert settings.single_view is not None  # __post_init__ replaces a None by a name
     names = [settings.video] if VIDEO_BACKENDS[settings.video] == "real" else []
-    return names + [n for n in (settings.fusion, settings.single_view)
-                    if {**FUSION_BACKENDS, **SINGLE_VIEW_BACKENDS}.get(n) == "real"]
+    return names + [
+        n
+        for n in (settings.fusion, settings.single_view)
+        if {**FUSION_BACKENDS, **SINGLE_VIEW_BACKENDS}.get(n) == "real"
+    ]
 
 
 def check_real_backends(settings: RunSettings) -> None:
@@ -88,8 +91,14 @@ def input_camera(settings: RunSettings, width: int, height: int):
     if scene is not None:
         return scene.input_camera(width, height)
     # OpenCV convention: the camera at the origin looking down +z, image up = -y.
-    return look_at_camera(np.zeros(3), np.array([0.0, 0.0, DEFAULT_REAL_LOOK_AT_DEPTH]), width, height,
-                          DEFAULT_REAL_FOV_DEG, up=(0.0, -1.0, 0.0))
+    return look_at_camera(
+        np.zeros(3),
+        np.array([0.0, 0.0, DEFAULT_REAL_LOOK_AT_DEPTH]),
+        width,
+        height,
+        DEFAULT_REAL_FOV_DEG,
+        up=(0.0, -1.0, 0.0),
+    )
 
 
 def video_trajectory(settings: RunSettings, width: int, height: int):
@@ -98,5 +107,10 @@ def video_trajectory(settings: RunSettings, width: int, height: int):
     first = input_camera(settings, width, height)
     if scene is not None:
         return scene.video_cameras(settings.n_frames, width, height, preset=settings.camera_preset)
-    return camera_path(settings.camera_preset or "orbit", settings.n_frames, first,
-                       np.array([0.0, 0.0, DEFAULT_REAL_LOOK_AT_DEPTH]), up=(0.0, -1.0, 0.0))
+    return camera_path(
+        settings.camera_preset or "orbit",
+        settings.n_frames,
+        first,
+        np.array([0.0, 0.0, DEFAULT_REAL_LOOK_AT_DEPTH]),
+        up=(0.0, -1.0, 0.0),
+    )

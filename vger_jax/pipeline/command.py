@@ -58,11 +58,19 @@ class RunCommand:
     labelled synthetic everywhere; without IMAGE they render the scene's input view.
     """
 
-    image: Annotated[Path | None, tyro.conf.Positional, tyro.conf.arg(metavar="IMAGE")] = None  # input photo (PNG/JPEG/...; grayscale and RGBA are converted); optional with --video rendered
+    image: Annotated[Path | None, tyro.conf.Positional, tyro.conf.arg(metavar="IMAGE")] = (
+        None  # input photo (PNG/JPEG/...; grayscale and RGBA are converted); optional with --video rendered
+    )
     out: Path = Path("runs/run")  # run folder
-    from_manifest: Path | None = None  # re-run a run from its manifest.json: its settings and its input image (give no other settings)
-    preset: UDFPreset | None = None  # the UDF recipe the --udf.* defaults come from: quick, quick_siren, paper or paper_grid (default: quick on a CPU, paper_grid on a GPU; paper is the paper's phantom-prone recipe)
-    smoke: bool = False  # a seconds-scale version (tiny frames, few steps) to check an install; its numbers mean nothing
+    from_manifest: Path | None = (
+        None  # re-run a run from its manifest.json: its settings and its input image (give no other settings)
+    )
+    preset: UDFPreset | None = (
+        None  # the UDF recipe the --udf.* defaults come from: quick, quick_siren, paper or paper_grid (default: quick on a CPU, paper_grid on a GPU; paper is the paper's phantom-prone recipe)
+    )
+    smoke: bool = (
+        False  # a seconds-scale version (tiny frames, few steps) to check an install; its numbers mean nothing
+    )
     settings: Annotated[RunSettings, tyro.conf.arg(name="")] = dataclasses.field(default_factory=RunSettings.template)
 
 
@@ -79,8 +87,12 @@ class DemoCommand:
     """
 
     out: Path = Path("runs/demo")  # run folder (a re-run with the same settings reuses finished stages)
-    preset: UDFPreset | None = None  # the UDF recipe the --udf.* defaults come from: quick, quick_siren, paper or paper_grid (default: quick on a CPU, paper_grid on a GPU; paper is the paper's phantom-prone recipe)
-    smoke: bool = False  # a seconds-scale version (tiny frames, few steps) to check an install; its numbers mean nothing
+    preset: UDFPreset | None = (
+        None  # the UDF recipe the --udf.* defaults come from: quick, quick_siren, paper or paper_grid (default: quick on a CPU, paper_grid on a GPU; paper is the paper's phantom-prone recipe)
+    )
+    smoke: bool = (
+        False  # a seconds-scale version (tiny frames, few steps) to check an install; its numbers mean nothing
+    )
     settings: Annotated[RunSettings, tyro.conf.arg(name="")] = dataclasses.field(default_factory=RunSettings.template)
 
 
@@ -107,7 +119,11 @@ def _early_flags(argv: list[str]) -> tuple[str | None, bool]:
 
 
 def _renamed_note() -> str:
-    return "Earlier flag names, still accepted: " + ", ".join(f"{old} (now {new})" for old, new in RENAMED_FLAGS.items()) + "."
+    return (
+        "Earlier flag names, still accepted: "
+        + ", ".join(f"{old} (now {new})" for old, new in RENAMED_FLAGS.items())
+        + "."
+    )
 
 
 def parse(argv: list[str], *, demo: bool = False, warn: Callable[[str], None] | None = None):
@@ -158,8 +174,10 @@ def main(argv: list[str], *, demo: bool = False) -> str:
     settings = command.settings
     if demo:
         recipe = "smoke" if command.smoke else (command.preset or default_preset())
-        _LOG.info(f"vger demo: synthetic scene '{settings.scene}' -> rendered video -> depth fusion -> UDF ({recipe}) -> "
-              "policy -> arm" + ("  [smoke settings]" if command.smoke else ""))
+        _LOG.info(
+            f"vger demo: synthetic scene '{settings.scene}' -> rendered video -> depth fusion -> UDF ({recipe}) -> "
+            "policy -> arm" + ("  [smoke settings]" if command.smoke else "")
+        )
     manifest = run_pipeline(getattr(command, "image", None), command.out, settings)
     return summarize_run(manifest, command.out)
 

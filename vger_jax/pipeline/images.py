@@ -41,7 +41,9 @@ def _to_rgb(img) -> tuple[object, list[str]]:
         notes.append(f"converted {mode} ({'16' if '16' in mode else '32'}-bit grayscale) to 8-bit RGB")
     elif mode != "RGB":
         img = img.convert("RGB")
-        notes.append(f"converted {mode} to RGB" + (" (grayscale: the three channels are equal)" if mode in ("L", "1") else ""))
+        notes.append(
+            f"converted {mode} to RGB" + (" (grayscale: the three channels are equal)" if mode in ("L", "1") else "")
+        )
     return img, notes
 
 
@@ -87,10 +89,10 @@ def resize_image(rgb: np.ndarray, width: int, height: int) -> tuple[np.ndarray, 
         if w / h > target:
             new_w = int(round(h * target))
             x0 = (w - new_w) // 2
-            rgb = rgb[:, x0:x0 + new_w]
+            rgb = rgb[:, x0 : x0 + new_w]
         else:
             new_h = int(round(w / target))
             y0 = (h - new_h) // 2
-            rgb = rgb[y0:y0 + new_h]
+            rgb = rgb[y0 : y0 + new_h]
     out = np.array(Image.fromarray(rgb).resize((width, height), Image.Resampling.LANCZOS), np.uint8)
     return out, f"centre-cropped and resized {w}x{h} to {width}x{height}"

@@ -40,8 +40,10 @@ def write_video_motion(run: RunFolder, synthetic: bool | None = None) -> list[Pa
 
     folder = run.video
     video = load_video(folder)
-    out = [write_animation(folder.mp4, video.frames, fps=VIDEO_FPS),
-           write_animation(folder.gif, video.frames, fps=VIDEO_FPS)]
+    out = [
+        write_animation(folder.mp4, video.frames, fps=VIDEO_FPS),
+        write_animation(folder.gif, video.frames, fps=VIDEO_FPS),
+    ]
     if video.cameras is not None:
         out.append(export_video_transforms(folder.root, folder.transforms))
     return out
@@ -63,9 +65,19 @@ def write_rollout_motion(run: RunFolder, synthetic: bool | None = None, value=No
 
     r = _load_rollout(run.rollout.root) if value is None else _outcome_view(value)
     points = _training_points(run)
-    return [save_rollout_animation(run.rollout.animation, r.trajectories, goal=r.goal, success=r.success,
-                                   points=points, n_frames=ANIMATION_FRAMES, size=ANIMATION_SIZE,
-                                   fps=ANIMATION_FPS, title="Rollouts" + _synthetic_tag(synthetic))]
+    return [
+        save_rollout_animation(
+            run.rollout.animation,
+            r.trajectories,
+            goal=r.goal,
+            success=r.success,
+            points=points,
+            n_frames=ANIMATION_FRAMES,
+            size=ANIMATION_SIZE,
+            fps=ANIMATION_FPS,
+            title="Rollouts" + _synthetic_tag(synthetic),
+        )
+    ]
 
 
 def _outcome_view(outcome):
@@ -76,8 +88,9 @@ def _outcome_view(outcome):
     radius = float(getattr(outcome, "robot_radius", DEFAULT_ROBOT_RADIUS) or DEFAULT_ROBOT_RADIUS)
     reached = np.asarray(outcome.reached_step) >= 0
     success = reached & (np.asarray(outcome.min_distance) >= radius)
-    return types.SimpleNamespace(trajectories=np.asarray(outcome.trajectories), goal=np.asarray(outcome.goal),
-                                 success=success)
+    return types.SimpleNamespace(
+        trajectories=np.asarray(outcome.trajectories), goal=np.asarray(outcome.goal), success=success
+    )
 
 
 def write_arm_motion(run: RunFolder, synthetic: bool | None = None) -> list[Path]:
@@ -94,9 +107,22 @@ def write_arm_motion(run: RunFolder, synthetic: bool | None = None) -> list[Path
     centres = a.sphere_paths[0]  # (T+1, S, 3)
     radii = a.sphere_radius if a.sphere_radius is not None else np.full(centres.shape[1], 0.04)
     clearance = evaluate_field(UDF.load(run.udf.root), centres).astype(np.float64) - radii[None]
-    return [save_arm_animation(run.arm.animation, centres, radii, clearance, ee_path=a.ee_path[0], goal=a.goal,
-                               points=_training_points(run), n_frames=ANIMATION_FRAMES, size=ANIMATION_SIZE,
-                               fps=ANIMATION_FPS, dt=a.dt, title=f"{a.model or 'arm'}" + _synthetic_tag(synthetic))]
+    return [
+        save_arm_animation(
+            run.arm.animation,
+            centres,
+            radii,
+            clearance,
+            ee_path=a.ee_path[0],
+            goal=a.goal,
+            points=_training_points(run),
+            n_frames=ANIMATION_FRAMES,
+            size=ANIMATION_SIZE,
+            fps=ANIMATION_FPS,
+            dt=a.dt,
+            title=f"{a.model or 'arm'}" + _synthetic_tag(synthetic),
+        )
+    ]
 
 
 def _training_points(run: RunFolder):
@@ -113,15 +139,18 @@ def write_scene(run: RunFolder, synthetic: bool | None = None) -> list[Path]:
 
     with warnings.catch_warnings():  # the arm model is loaded for its sphere radii only
         warnings.filterwarnings("ignore", message="jax initialised its backend", category=RuntimeWarning)
-        written = export_viser_scene(run.root, run.scene, html=run.scene_html, frames=SCENE_FRAMES,
-                                     mesh_resolution=SCENE_MESH_RESOLUTION)
+        written = export_viser_scene(
+            run.root, run.scene, html=run.scene_html, frames=SCENE_FRAMES, mesh_resolution=SCENE_MESH_RESOLUTION
+        )
     return [Path(written["viser"]), Path(written["html"])]
 
 
 # stage -> (its files, the writer)
 STAGE_FILES: dict[str, tuple[Callable[[RunFolder], list[Path]], Callable[..., list[Path]]]] = {
-    "video": (lambda r: [r.video.mp4, r.video.gif] + ([r.video.transforms] if r.video.cameras.is_file() else []),
-              write_video_motion),
+    "video": (
+        lambda r: [r.video.mp4, r.video.gif] + ([r.video.transforms] if r.video.cameras.is_file() else []),
+        write_video_motion,
+    ),
     "udf": (lambda r: [r.udf.mesh], write_udf_mesh),
     "rollout": (lambda r: [r.rollout.animation], write_rollout_motion),
     "arm": (lambda r: [r.arm.animation], write_arm_motion),
@@ -134,8 +163,9 @@ def stage_motion_files(run: RunFolder, stage: str) -> list[Path]:
     return STAGE_FILES[stage][0](run) if stage in STAGE_FILES else []
 
 
-def write_stage_motion(run: RunFolder, stage: str, *, only_missing: bool, synthetic: bool | None = None,
-                       value=None) -> list[Path]:
+def write_stage_motion(
+    run: RunFolder, stage: str, *, only_missing: bool, synthetic: bool | None = None, value=None
+) -> list[Path]:
     """Writes ``stage``'s motion/export files (all, or with ``only_missing`` those not there);
     returns what it wrote."""
     if stage not in STAGE_FILES:

@@ -29,38 +29,80 @@ from vger_jax.viz.report import write_report
 _LOG = logging.getLogger(__name__)
 
 STAGES = ("input", "video", "reconstruction", "cloud", "single_view", "udf", "rollout", "arm", "report")
-SYNTHETIC_NOTE = ("synthetic: the offline backends render and fuse a known scene; no number here is a result of "
-                  "Seva, DUSt3R, VGGT or DepthAnything")
+SYNTHETIC_NOTE = (
+    "synthetic: the offline backends render and fuse a known scene; no number here is a result of "
+    "Seva, DUSt3R, VGGT or DepthAnything"
+)
 
 
 def stage_specs(s: RunSettings, image_sha256: str | None) -> dict[str, dict]:
     """What each stage's key hashes: its own settings (its parents' keys are added by the driver)."""
     return {
         "input": {"image_sha256": image_sha256, "size": s.image_size, "scene": s.scene, "video": s.video},
-        "video": {"backend": s.video, "n_frames": s.n_frames, "preset": s.camera_preset, "seed": s.seed,
-                  "scene": s.scene, "weights": weights_of(s, s.video)},
-        "reconstruction": {"backend": s.fusion, "k": s.k_frames, "seed": s.seed, "scene": s.scene,
-                           "weights": weights_of(s, s.fusion)},
+        "video": {
+            "backend": s.video,
+            "n_frames": s.n_frames,
+            "preset": s.camera_preset,
+            "seed": s.seed,
+            "scene": s.scene,
+            "weights": weights_of(s, s.video),
+        },
+        "reconstruction": {
+            "backend": s.fusion,
+            "k": s.k_frames,
+            "seed": s.seed,
+            "scene": s.scene,
+            "weights": weights_of(s, s.fusion),
+        },
         "cloud": {"threshold": s.confidence_threshold, "percentile": s.confidence_percentile},
-        "single_view": {"backend": s.single_view, "seed": s.seed, "scene": s.scene,
-                        "weights": weights_of(s, s.single_view)},
+        "single_view": {
+            "backend": s.single_view,
+            "seed": s.seed,
+            "scene": s.scene,
+            "weights": weights_of(s, s.single_view),
+        },
         "udf": {"config": s.udf.to_dict()},
-        "rollout": {"goal": s.goal, "seed": s.seed, "scene": s.scene, "policy": s.to_dict()["policy"],
-                    "rollout": s.to_dict()["rollout"]},
+        "rollout": {
+            "goal": s.goal,
+            "seed": s.seed,
+            "scene": s.scene,
+            "policy": s.to_dict()["policy"],
+            "rollout": s.to_dict()["rollout"],
+        },
         "arm": {"goal": s.goal, "seed": s.seed, "scene": s.scene, "arm": s.to_dict()["arm"]},
     }
 
 
-PARENTS = {"input": (), "video": ("input",), "reconstruction": ("video",), "cloud": ("reconstruction",),
-           "single_view": ("video",), "udf": ("cloud",), "rollout": ("udf",), "arm": ("udf",)}
+PARENTS = {
+    "input": (),
+    "video": ("input",),
+    "reconstruction": ("video",),
+    "cloud": ("reconstruction",),
+    "single_view": ("video",),
+    "udf": ("cloud",),
+    "rollout": ("udf",),
+    "arm": ("udf",),
+}
 
 
 def _versions() -> dict:
     from importlib import metadata
 
     out = {"python": sys.version.split()[0]}
-    for package in ("vger_jax", "jax", "jaxlib", "flax", "optax", "numpy", "scipy", "open3d", "open3d-cpu", "mujoco",
-                    "mujoco-mjx", "torch"):
+    for package in (
+        "vger_jax",
+        "jax",
+        "jaxlib",
+        "flax",
+        "optax",
+        "numpy",
+        "scipy",
+        "open3d",
+        "open3d-cpu",
+        "mujoco",
+        "mujoco-mjx",
+        "torch",
+    ):
         try:
             out[package] = metadata.version(package)
         except metadata.PackageNotFoundError:
@@ -72,8 +114,14 @@ class Pipeline:
     """Runs the stages of one run directory: each stage's value passes in memory to the next;
     a cached stage's value is read from its folder only when a later stage needs it."""
 
-    def __init__(self, out: str | os.PathLike, settings: RunSettings, image: str | os.PathLike | None = None,
-                 progress: bool = True, log: Callable[[str], None] | None = None):
+    def __init__(
+        self,
+        out: str | os.PathLike,
+        settings: RunSettings,
+        image: str | os.PathLike | None = None,
+        progress: bool = True,
+        log: Callable[[str], None] | None = None,
+    ):
         self.run = RunDirectory(out)
         self.folder: RunFolder = self.run.folder
         self.settings = settings
@@ -135,18 +183,26 @@ class Pipeline:
         self.manifest["updated"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
         self.manifest["stages"] = {
             name: {"key": o.key, "status": o.status, "seconds": round(o.seconds, 3), **o.info.get("manifest", {})}
-            for name, o in self.outcomes.items()}
+            for name, o in self.outcomes.items()
+        }
         atomic_write_json(self.folder.manifest, self.manifest)
 
     def _header(self, name: str) -> str:
         return f"[{STAGES.index(name) + 1}/{len(STAGES)}] {name}"
 
-    def stage(self, name: str, spec: dict, compute: Callable[[], tuple[Any, dict]], *,
-              resumable: bool = False) -> StageOutcome:
+    def stage(
+        self, name: str, spec: dict, compute: Callable[[], tuple[Any, dict]], *, resumable: bool = False
+    ) -> StageOutcome:
         """Runs ``compute() -> (value, info)`` unless a record with the same key exists (or
         previous/ holds that key's output, which comes back)."""
-        key = stage_key({"stage": name, "format": FORMAT_VERSION, "spec": spec,
-                         "parents": {p: self.outcomes[p].key for p in PARENTS[name] if p in self.outcomes}})
+        key = stage_key(
+            {
+                "stage": name,
+                "format": FORMAT_VERSION,
+                "spec": spec,
+                "parents": {p: self.outcomes[p].key for p in PARENTS[name] if p in self.outcomes},
+            }
+        )
         record = self.run.record(name)
         folder = self.folder.stage(name)
         t0 = time.perf_counter()
@@ -181,9 +237,13 @@ class Pipeline:
     def _motion(self, name: str, *, only_missing: bool) -> None:
         """The stage's motion and export files (``pipeline.motion``): all after it ran, the
         missing ones when it was cached or restored."""
-        written = motion.write_stage_motion(self.folder, name, only_missing=only_missing,
-                                            synthetic=self.settings.synthetic,
-                                            value=None if only_missing else self.values.get(name))
+        written = motion.write_stage_motion(
+            self.folder,
+            name,
+            only_missing=only_missing,
+            synthetic=self.settings.synthetic,
+            value=None if only_missing else self.values.get(name),
+        )
         if written:
             self.log(f"    wrote {', '.join(p.relative_to(self.folder.root).as_posix() for p in written)}")
 
@@ -215,22 +275,34 @@ class Pipeline:
         self._write_manifest()
         self.stage("input", specs["input"], lambda: stages.input_stage(s, self.image, f.input))
         self.stage("video", specs["video"], lambda: stages.video_stage(s, v("input"), f.video, progress=self.progress))
-        self.stage("reconstruction", specs["reconstruction"],
-                   lambda: stages.reconstruction_stage(s, v("video"), f.reconstruction))
-        self.stage("cloud", specs["cloud"], lambda: stages.cloud_stage(s, v("reconstruction"), f.cloud,
-                                                                       source=f.reconstruction.raw))
+        self.stage(
+            "reconstruction",
+            specs["reconstruction"],
+            lambda: stages.reconstruction_stage(s, v("video"), f.reconstruction),
+        )
+        self.stage(
+            "cloud",
+            specs["cloud"],
+            lambda: stages.cloud_stage(s, v("reconstruction"), f.cloud, source=f.reconstruction.raw),
+        )
         if s.single_view != "none":
-            self.stage("single_view", specs["single_view"], lambda: stages.single_view_stage(s, v("video"), f.single_view))
+            self.stage(
+                "single_view", specs["single_view"], lambda: stages.single_view_stage(s, v("video"), f.single_view)
+            )
         else:
             self.skip("single_view", "no single-view baseline asked for")
-        self.stage("udf", specs["udf"], lambda: stages.udf_stage(s, v("cloud"), f.udf, progress=self.progress),
-                   resumable=True)
-        self.stage("rollout", specs["rollout"],
-                   lambda: stages.rollout_stage(s, v("udf"), v("cloud"), self.goal(), f.rollout,
-                                                progress=self.progress))
+        self.stage(
+            "udf", specs["udf"], lambda: stages.udf_stage(s, v("cloud"), f.udf, progress=self.progress), resumable=True
+        )
+        self.stage(
+            "rollout",
+            specs["rollout"],
+            lambda: stages.rollout_stage(s, v("udf"), v("cloud"), self.goal(), f.rollout, progress=self.progress),
+        )
         if s.run_arm:
-            self.stage("arm", specs["arm"], lambda: stages.arm_stage(s, v("udf"), self.goal(), f.arm,
-                                                                     progress=self.progress))
+            self.stage(
+                "arm", specs["arm"], lambda: stages.arm_stage(s, v("udf"), self.goal(), f.arm, progress=self.progress)
+            )
         else:
             self.skip("arm", "not asked for (--arm)")
         self._report()
@@ -242,13 +314,20 @@ class Pipeline:
         self.log(f"{self._header('report')}: writing")
         self._motion("scene", only_missing=all(o.status in ("cached", "skipped") for o in self.outcomes.values()))
         write_report(self.run.root, self.manifest)
-        self.outcomes["report"] = StageOutcome("report", stage_key({k: o.key for k, o in self.outcomes.items()}), "ran",
-                                               time.perf_counter() - t0, {})
+        self.outcomes["report"] = StageOutcome(
+            "report", stage_key({k: o.key for k, o in self.outcomes.items()}), "ran", time.perf_counter() - t0, {}
+        )
         self._write_manifest()
 
 
-def run_pipeline(image: str | os.PathLike | None, out: str | os.PathLike, settings: RunSettings | None = None, *,
-                 progress: bool = True, log: Callable[[str], None] | None = None) -> dict:
+def run_pipeline(
+    image: str | os.PathLike | None,
+    out: str | os.PathLike,
+    settings: RunSettings | None = None,
+    *,
+    progress: bool = True,
+    log: Callable[[str], None] | None = None,
+) -> dict:
     """Runs (or resumes) the whole pipeline into ``out``; returns the manifest.
 
     ``settings`` default: ``RunSettings()`` (which needs a scene for the offline backends).
@@ -270,18 +349,27 @@ def summarize_run(manifest: dict, out: str | os.PathLike) -> str:
     for name in STAGES:
         if name in stages_:
             st = stages_[name]
-            where = ("" if st["status"] == "skipped" else f"  {folder.report}" if name == "report"
-                     else f"  {folder.stage(name)}")
+            where = (
+                ""
+                if st["status"] == "skipped"
+                else f"  {folder.report}"
+                if name == "report"
+                else f"  {folder.stage(name)}"
+            )
             lines.append(f"  {name:<15} {st['status']:<9} {st['seconds']:7.1f} s{where}")
     roll = stages_.get("rollout", {})
     if "reached_fraction" in roll:
         name = roll.get("policy", {}).get("name", "paper metric policy")
-        lines.append(f"  rollouts ({name}): reached {100 * roll['reached_fraction']:.0f}%, collided (UDF) "
-                     f"{100 * roll['collision_fraction']:.0f}%")
+        lines.append(
+            f"  rollouts ({name}): reached {100 * roll['reached_fraction']:.0f}%, collided (UDF) "
+            f"{100 * roll['collision_fraction']:.0f}%"
+        )
         other = roll.get("compare")
         if other:
-            lines.append(f"  rollouts ({other['policy']['name']}, same starts): reached "
-                         f"{100 * other['reached_fraction']:.0f}%, collided (UDF) {100 * other['collision_fraction']:.0f}%")
+            lines.append(
+                f"  rollouts ({other['policy']['name']}, same starts): reached "
+                f"{100 * other['reached_fraction']:.0f}%, collided (UDF) {100 * other['collision_fraction']:.0f}%"
+            )
     if manifest.get("synthetic_note"):
         lines.append(f"  ({manifest['synthetic_note']})")
     lines.append(f"  manifest: {folder.manifest}")

@@ -29,8 +29,13 @@ class PipelineError(ValueError):
 
 # Backends by name, and whether each is an offline (synthetic) one.
 VIDEO_BACKENDS = {"rendered": "synthetic", "seva": "real"}
-FUSION_BACKENDS = {"depth-fusion": "synthetic", "single-view-depth": "synthetic", "dust3r": "real", "vggt": "real",
-                   "depth-anything": "real"}
+FUSION_BACKENDS = {
+    "depth-fusion": "synthetic",
+    "single-view-depth": "synthetic",
+    "dust3r": "real",
+    "vggt": "real",
+    "depth-anything": "real",
+}
 SINGLE_VIEW_BACKENDS = {"single-view-depth": "synthetic", "depth-anything": "real", "none": None}
 VideoBackend = Literal["rendered", "seva"]
 FusionBackend = Literal["depth-fusion", "single-view-depth", "dust3r", "vggt", "depth-anything"]
@@ -59,8 +64,12 @@ def _weights_from_cli(items: list[str]) -> tuple[tuple[str, str], ...]:
 
 # On the command line: NAME=PATH entries; in Python: (name, path) pairs or a dict.
 _WeightsCLI = tyro.constructors.PrimitiveConstructorSpec(
-    nargs="*", metavar="NAME=PATH [NAME=PATH ...]", instance_from_str=_weights_from_cli,
-    is_instance=lambda value: isinstance(value, tuple), str_from_instance=lambda pairs: [f"{k}={v}" for k, v in pairs])
+    nargs="*",
+    metavar="NAME=PATH [NAME=PATH ...]",
+    instance_from_str=_weights_from_cli,
+    is_instance=lambda value: isinstance(value, tuple),
+    str_from_instance=lambda pairs: [f"{k}={v}" for k, v in pairs],
+)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -75,22 +84,34 @@ class RunSettings:
 
     video: VideoBackend = "rendered"  # video backend: seva (Stable Virtual Camera) or rendered (synthetic)
     fusion: FusionBackend = "depth-fusion"  # reconstructor: dust3r, vggt, depth-anything, or an offline one (synthetic)
-    single_view: SingleViewBackend | None = None  # single-view baseline cloud (default: single-view-depth when synthetic, else none)
-    scene: SceneName | None = None  # synthetic scene the offline backends render (their geometry, and the report's truth)
+    single_view: SingleViewBackend | None = (
+        None  # single-view baseline cloud (default: single-view-depth when synthetic, else none)
+    )
+    scene: SceneName | None = (
+        None  # synthetic scene the offline backends render (their geometry, and the report's truth)
+    )
     image_size: int = 256  # frame side of the offline renderer, pixels (the real models resize to their own sizes)
     n_frames: int = 21  # frames of the generated video (Seva: 21 per pass)
     camera_preset: CameraPreset | None = None  # camera path (default: the scene's, or orbit for a real image)
     k_frames: int = 10  # frames given to the reconstructor, spread uniformly, frame 0 kept (paper: 10)
-    confidence_threshold: float | None = None  # cloud stage: keep points with at least this confidence (the model's units)
+    confidence_threshold: float | None = (
+        None  # cloud stage: keep points with at least this confidence (the model's units)
+    )
     confidence_percentile: float | None = None  # cloud stage: keep points above this percentile of confidence
-    goal: tuple[float, float, float] | None = None  # policy goal X Y Z in the cloud's units (default: the scene's first task, else the freest point)
+    goal: tuple[float, float, float] | None = (
+        None  # policy goal X Y Z in the cloud's units (default: the scene's first task, else the freest point)
+    )
     seed: int = 0  # seed of every random choice of every stage
     udf: UDFConfig = dataclasses.field(default_factory=UDFConfig.quick)  # the UDF fit (the preset's recipe)
     policy: PolicyConfig = dataclasses.field(default_factory=PolicyConfig)  # the metric policy of the rollouts
     rollout: RolloutSettings = dataclasses.field(default_factory=RolloutSettings)  # the policy rollouts
-    run_arm: Annotated[bool, tyro.conf.arg(aliases=("--arm",))] = False  # also drive the arm (synthetic scenes only: needs metres)
+    run_arm: Annotated[bool, tyro.conf.arg(aliases=("--arm",))] = (
+        False  # also drive the arm (synthetic scenes only: needs metres)
+    )
     arm: ArmSettings = dataclasses.field(default_factory=ArmSettings)  # the arm stage
-    weights: Annotated[tuple[tuple[str, str], ...], _WeightsCLI] = ()  # local model files NAME=PATH (and NAME.OPTION=PATH); unset: the backend's environment variable
+    weights: Annotated[
+        tuple[tuple[str, str], ...], _WeightsCLI
+    ] = ()  # local model files NAME=PATH (and NAME.OPTION=PATH); unset: the backend's environment variable
     torch_device: str = "cuda"  # PyTorch device of the real backends
 
     def __post_init__(self):
@@ -104,8 +125,11 @@ class RunSettings:
         if isinstance(self.arm, bool):  # the earlier form: arm=True switched the arm stage on
             import warnings
 
-            warnings.warn("RunSettings(arm=True/False) is now run_arm=...; arm holds the ArmSettings",
-                          DeprecationWarning, stacklevel=4)
+            warnings.warn(
+                "RunSettings(arm=True/False) is now run_arm=...; arm holds the ArmSettings",
+                DeprecationWarning,
+                stacklevel=4,
+            )
             object.__setattr__(self, "run_arm", self.run_arm or self.arm)
             object.__setattr__(self, "arm", ArmSettings())
         if self.video not in VIDEO_BACKENDS:
@@ -115,12 +139,16 @@ class RunSettings:
         if self.single_view is None:
             object.__setattr__(self, "single_view", "single-view-depth" if self.synthetic else "none")
         if self.single_view not in SINGLE_VIEW_BACKENDS:
-            errors.append(f"unknown single-view backend {self.single_view!r}; choose one of {sorted(SINGLE_VIEW_BACKENDS)}")
+            errors.append(
+                f"unknown single-view backend {self.single_view!r}; choose one of {sorted(SINGLE_VIEW_BACKENDS)}"
+            )
         backends = {**VIDEO_BACKENDS, **FUSION_BACKENDS, **SINGLE_VIEW_BACKENDS}
         synthetic = [b for b in (self.video, self.fusion, self.single_view) if backends.get(b) == "synthetic"]  # pyright: ignore[reportArgumentType]  (__post_init__ replaces a None single_view by a name)
         if self.scene is None and synthetic:
-            errors.append(f"the synthetic backend(s) {synthetic} render a known scene: pass --scene "
-                          "(one of the synthetic scenes, e.g. table)")
+            errors.append(
+                f"the synthetic backend(s) {synthetic} render a known scene: pass --scene "
+                "(one of the synthetic scenes, e.g. table)"
+            )
         if self.scene is not None and self.scene not in SCENE_NAMES:
             errors.append(f"unknown scene {self.scene!r}; choose one of {list(SCENE_NAMES)}")
         if self.camera_preset is not None and self.camera_preset not in CAMERA_PRESETS:
@@ -135,14 +163,18 @@ class RunSettings:
         if self.goal is not None and (len(self.goal) != 3 or not all(math.isfinite(float(v)) for v in self.goal)):
             errors.append(f"goal must be 3 finite numbers, got {self.goal}")
         if self.run_arm and self.scene is None:
-            errors.append("the arm needs geometry in metres; real reconstructions have arbitrary scale. "
-                          "Use --arm with a synthetic --scene only")
+            errors.append(
+                "the arm needs geometry in metres; real reconstructions have arbitrary scale. "
+                "Use --arm with a synthetic --scene only"
+            )
         if self.confidence_threshold is not None and self.confidence_percentile is not None:
             errors.append("give confidence_threshold or confidence_percentile, not both")
         if self.udf.seed != self.seed:
             if self.udf.seed != UDFConfig().seed:
-                errors.append(f"udf.seed = {self.udf.seed} differs from seed = {self.seed}: the run's seed seeds every "
-                              "stage; give --seed")
+                errors.append(
+                    f"udf.seed = {self.udf.seed} differs from seed = {self.seed}: the run's seed seeds every "
+                    "stage; give --seed"
+                )
             else:
                 object.__setattr__(self, "udf", self.udf.replace(seed=self.seed))
         weights = self.weights.items() if isinstance(self.weights, dict) else self.weights
@@ -226,8 +258,10 @@ class RunSettings:
         """Defaults for the CLI parser, not validated (e.g. no scene chosen yet): tyro reads the
         fields of this instance as the flags' defaults and builds the real settings through
         ``RunSettings(...)``, which validates them."""
-        values = {f.name: f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
-                  for f in dataclasses.fields(cls)}
+        values = {
+            f.name: f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+            for f in dataclasses.fields(cls)
+        }
         unknown = set(fields) - set(values)
         if unknown:
             raise PipelineError(f"unknown RunSettings fields: {sorted(unknown)}")
@@ -239,10 +273,16 @@ class RunSettings:
 
 
 def _smoke_fields(udf_preset: str = "quick") -> dict[str, Any]:
-    return dict(image_size=64, n_frames=6, k_frames=3,
-                udf=UDFConfig.preset(udf_preset, n_points=2000, steps=150, steps_per_chunk=50, checkpoint_every=1,
-                                     surface_batch=1000),
-                rollout=RolloutSettings(n_starts=3, steps=150), arm=ArmSettings(steps=60))
+    return dict(
+        image_size=64,
+        n_frames=6,
+        k_frames=3,
+        udf=UDFConfig.preset(
+            udf_preset, n_points=2000, steps=150, steps_per_chunk=50, checkpoint_every=1, surface_batch=1000
+        ),
+        rollout=RolloutSettings(n_starts=3, steps=150),
+        arm=ArmSettings(steps=60),
+    )
 
 
 def preset_fields(name: str, udf_preset: str | None = None) -> dict[str, Any]:

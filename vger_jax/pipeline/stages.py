@@ -124,11 +124,17 @@ def video_stage(settings: RunSettings, image: np.ndarray, folder: VideoFolder, *
     height, width = image.shape[:2]
     video = make_video_generator(s).generate(image, video_trajectory(s, width, height), seed=s.seed)
     names = write_video(folder, video, progress=progress)
-    info = {"source": video.source, "synthetic": bool(video.synthetic), "frames": names,
-            "size": [video.width, video.height]}
+    info = {
+        "source": video.source,
+        "synthetic": bool(video.synthetic),
+        "frames": names,
+        "size": [video.width, video.height],
+    }
     atomic_write_json(folder.info, info)
-    return video, {**info, "manifest": {"source": video.source, "synthetic": bool(video.synthetic),
-                                        "frames": len(names)}}
+    return video, {
+        **info,
+        "manifest": {"source": video.source, "synthetic": bool(video.synthetic), "frames": len(names)},
+    }
 
 
 def write_video(folder: VideoFolder, video, *, progress: bool = False) -> list[str]:
@@ -136,8 +142,9 @@ def write_video(folder: VideoFolder, video, *, progress: bool = False) -> list[s
 
     names = [frame_name(i) for i in range(len(video))]
     with atomic_directory(folder.frames) as tmp:
-        for name, frame in tqdm(list(zip(names, video.frames)), desc="    writing frames", disable=not progress,
-                                leave=False):
+        for name, frame in tqdm(
+            list(zip(names, video.frames)), desc="    writing frames", disable=not progress, leave=False
+        ):
             (Path(tmp) / name).write_bytes(png_bytes(frame))
     if video.cameras is not None:
         save_cameras(folder.cameras, video.cameras)
@@ -153,8 +160,13 @@ def load_video(folder: VideoFolder):
 
 
 def save_cameras(path: Path, cameras) -> None:
-    atomic_save_npz(path, K=np.asarray(cameras.K), c2w=np.asarray(cameras.c2w), width=np.asarray(cameras.width),
-                    height=np.asarray(cameras.height))
+    atomic_save_npz(
+        path,
+        K=np.asarray(cameras.K),
+        c2w=np.asarray(cameras.c2w),
+        width=np.asarray(cameras.width),
+        height=np.asarray(cameras.height),
+    )
 
 
 def load_cameras(path: Path):
@@ -175,16 +187,27 @@ def reconstruction_stage(settings: RunSettings, video, folder: ReconstructionFol
     if recon.cameras is not None:
         save_cameras(folder.cameras, recon.cameras)
     atomic_save_npz(folder.raw, **_reconstruction_arrays(recon))
-    info = {"source": recon.source, "synthetic": bool(recon.synthetic), "n_points": len(recon),
-            "confidence_kind": recon.confidence_kind, "frames": indices.tolist()}
+    info = {
+        "source": recon.source,
+        "synthetic": bool(recon.synthetic),
+        "n_points": len(recon),
+        "confidence_kind": recon.confidence_kind,
+        "frames": indices.tolist(),
+    }
     atomic_write_json(folder.info, info)
-    return recon, {**info, "manifest": {"source": recon.source, "synthetic": bool(recon.synthetic),
-                                        "n_points": len(recon)}}
+    return recon, {
+        **info,
+        "manifest": {"source": recon.source, "synthetic": bool(recon.synthetic), "n_points": len(recon)},
+    }
 
 
 def _reconstruction_arrays(recon) -> dict:
-    arrays = {"points": np.asarray(recon.points, np.float32), "confidence": np.asarray(recon.confidence, np.float32),
-              "frame_index": np.asarray(recon.frame_index), "confidence_kind": np.asarray(recon.confidence_kind)}
+    arrays = {
+        "points": np.asarray(recon.points, np.float32),
+        "confidence": np.asarray(recon.confidence, np.float32),
+        "frame_index": np.asarray(recon.frame_index),
+        "confidence_kind": np.asarray(recon.confidence_kind),
+    }
     if recon.colors is not None:
         arrays["colors"] = np.asarray(recon.colors, np.uint8)
     return arrays
@@ -196,9 +219,16 @@ def load_reconstruction(folder: ReconstructionFolder):
     with np.load(folder.raw) as z:
         arrays = {k: z[k] for k in z.files}
     cameras = load_cameras(folder.cameras) if folder.cameras.is_file() else None
-    return Reconstruction(points=arrays["points"], colors=arrays.get("colors"), confidence=arrays["confidence"],
-                          confidence_kind=str(arrays["confidence_kind"]), frame_index=arrays["frame_index"],
-                          cameras=cameras, synthetic=meta["synthetic"], source=meta["source"])
+    return Reconstruction(
+        points=arrays["points"],
+        colors=arrays.get("colors"),
+        confidence=arrays["confidence"],
+        confidence_kind=str(arrays["confidence_kind"]),
+        frame_index=arrays["frame_index"],
+        cameras=cameras,
+        synthetic=meta["synthetic"],
+        source=meta["source"],
+    )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -216,10 +246,16 @@ def filter_cloud(settings: RunSettings, recon) -> tuple[FilteredCloud, dict]:
     kept = filter_by_confidence(recon, threshold=s.confidence_threshold, percentile=s.confidence_percentile)
     cloud = kept.to_point_cloud()
     u = point_uncertainty(kept)
-    info = {"n_points_raw": len(recon), "n_points_kept": len(kept), "confidence_kind": recon.confidence_kind,
-            "threshold": s.confidence_threshold, "percentile": s.confidence_percentile,
-            "bounds": [cloud.points.min(0).tolist(), cloud.points.max(0).tolist()], "synthetic": bool(recon.synthetic),
-            "uncertainty": {"mean": float(u.mean()), "p90": float(np.percentile(u, 90)), "max": float(u.max())}}
+    info = {
+        "n_points_raw": len(recon),
+        "n_points_kept": len(kept),
+        "confidence_kind": recon.confidence_kind,
+        "threshold": s.confidence_threshold,
+        "percentile": s.confidence_percentile,
+        "bounds": [cloud.points.min(0).tolist(), cloud.points.max(0).tolist()],
+        "synthetic": bool(recon.synthetic),
+        "uncertainty": {"mean": float(u.mean()), "p90": float(np.percentile(u, 90)), "max": float(u.max())},
+    }
     return FilteredCloud(cloud=cloud, uncertainty=u, synthetic=bool(recon.synthetic)), info
 
 
@@ -230,8 +266,9 @@ def cloud_stage(settings: RunSettings, recon, folder: CloudFolder, source: Path)
         value, info = filter_cloud(settings, recon)
     except ValueError as err:
         raise PipelineError(f"{source}: {err} (pass --confidence-threshold or --confidence-percentile)") from err
-    save_point_uncertainty(folder.root, value.cloud.points, value.uncertainty, synthetic=value.synthetic,
-                           source=recon.source)
+    save_point_uncertainty(
+        folder.root, value.cloud.points, value.uncertainty, synthetic=value.synthetic, source=recon.source
+    )
     comment = "synthetic (offline backend)" if recon.synthetic else f"reconstructed by {recon.source}"
     save_cloud(folder.cloud, value.cloud, comments=(f"vger_jax cloud: {comment}",))
     atomic_write_json(folder.info, info)
@@ -245,8 +282,9 @@ def load_filtered_cloud(folder: CloudFolder) -> FilteredCloud:
 
 def single_view_stage(settings: RunSettings, video, folder: CloudFolder):
     """The single-view baseline: the backend's cloud of frame 0 alone. Writes cloud.ply and single_view.json."""
-    first = dataclasses.replace(video, frames=video.frames[:1],
-                                cameras=None if video.cameras is None else video.cameras[:1], frame_numbers=None)
+    first = dataclasses.replace(
+        video, frames=video.frames[:1], cameras=None if video.cameras is None else video.cameras[:1], frame_numbers=None
+    )
     recon = make_reconstructor(settings.single_view, settings).reconstruct(first)  # pyright: ignore[reportArgumentType]  (__post_init__ replaces a None single_view by a name)
     save_cloud(folder.cloud, recon.to_point_cloud(), comments=(f"vger_jax single-view baseline: {recon.source}",))
     info = {"source": recon.source, "synthetic": bool(recon.synthetic), "n_points": len(recon)}
@@ -271,10 +309,21 @@ def udf_stage(settings: RunSettings, cloud: FilteredCloud, folder: FitFolder, *,
     config = settings.udf
     t0 = time.perf_counter()
     with fit_history(folder.root) as history:
-        result = fit_udf(cloud.cloud, config, checkpoint_dir=folder.checkpoint.root,
-                         progress_fn=fit_progress() if progress else None, on_chunk=history.on_chunk)
-    metrics = fit_metrics(result, config, cloud=str(folder.root.parent / CLOUD_DIR / CLOUD_FILE),
-                          preset=settings.udf_preset, synthetic=cloud.synthetic, wall_s=time.perf_counter() - t0)
+        result = fit_udf(
+            cloud.cloud,
+            config,
+            checkpoint_dir=folder.checkpoint.root,
+            progress_fn=fit_progress() if progress else None,
+            on_chunk=history.on_chunk,
+        )
+    metrics = fit_metrics(
+        result,
+        config,
+        cloud=str(folder.root.parent / CLOUD_DIR / CLOUD_FILE),
+        preset=settings.udf_preset,
+        synthetic=cloud.synthetic,
+        wall_s=time.perf_counter() - t0,
+    )
     write_fit_folder(folder.root, result, render_fit_figure(result, "UDF of the run's cloud"), metrics)
     acc = metrics["accuracy"]["training_distribution"]["all"]
     value = FittedField(udf=result.udf, points=np.asarray(result.training_points))
@@ -324,8 +373,18 @@ def rollout_starts(settings: RunSettings, field, points: np.ndarray, goal: np.nd
         # unsigned field cannot tell the inside of the solid from free space.
         lo, hi = np.minimum(points.min(0), goal), np.maximum(points.max(0), goal)
         size = float(np.max(hi - lo))
-        starts.extend(sample_starts(field, n, lo, hi, goal=goal, min_clearance=START_CLEARANCE_FRACTION * size,
-                                    min_goal_distance=START_GOAL_FRACTION * size, seed=settings.seed))
+        starts.extend(
+            sample_starts(
+                field,
+                n,
+                lo,
+                hi,
+                goal=goal,
+                min_clearance=START_CLEARANCE_FRACTION * size,
+                min_goal_distance=START_GOAL_FRACTION * size,
+                seed=settings.seed,
+            )
+        )
     if not starts:
         raise PipelineError("no rollout starts: set --rollout.n-starts > 0 or give a goal of a scene task")
     return np.stack(starts)
@@ -338,16 +397,29 @@ def policy_field(settings: RunSettings, fitted: FittedField, cloud: FilteredClou
         return fitted.udf
     assert cloud is not None  # the run passes the cloud whenever the radius is > 0
 
-    return uncertainty_aware_field(fitted.udf, cloud.cloud.points, cloud.uncertainty,
-                                   UncertaintyConfig(radius=float(radius)), scale=float(fitted.udf.scale))
+    return uncertainty_aware_field(
+        fitted.udf,
+        cloud.cloud.points,
+        cloud.uncertainty,
+        UncertaintyConfig(radius=float(radius)),
+        scale=float(fitted.udf.scale),
+    )
 
 
 OTHER_POLICY = {"geodesic": "none", "none": "geodesic"}
 
 
-def compute_run_rollouts(settings: RunSettings, fitted: FittedField, cloud: FilteredCloud | None,
-                         goal: np.ndarray, *, guidance: str | None = None, starts: np.ndarray | None = None,
-                         grid=None, progress_fn=None) -> RolloutOutcome:
+def compute_run_rollouts(
+    settings: RunSettings,
+    fitted: FittedField,
+    cloud: FilteredCloud | None,
+    goal: np.ndarray,
+    *,
+    guidance: str | None = None,
+    starts: np.ndarray | None = None,
+    grid=None,
+    progress_fn=None,
+) -> RolloutOutcome:
     """Compute only: the ``RolloutOutcome`` of the run's starts (or ``starts``) towards ``goal``
     (3,) with ``rollout.guidance`` (or ``guidance``): the guided policy's grid covers the
     cloud, the goal and the starts (``grid``: reuse one of this field); closest approach
@@ -357,37 +429,64 @@ def compute_run_rollouts(settings: RunSettings, fitted: FittedField, cloud: Filt
     if starts is None:
         starts = rollout_starts(settings, fitted.udf, fitted.points, goal)
     full = cloud.cloud.points if cloud is not None else fitted.points
-    return compute_rollouts(policy_field(settings, fitted, cloud), goal, starts, config=settings.policy, steps=r.steps,
-                            dt=r.dt, integrator=r.integrator, goal_tolerance=r.goal_tolerance,
-                            robot_radius=r.robot_radius, guidance=guidance or r.guidance,
-                            guidance_config=r.guidance_config, grid=grid,
-                            box=guidance_box(fitted.points, goal, starts), cloud=full,
-                            progress_fn=progress_fn)
+    return compute_rollouts(
+        policy_field(settings, fitted, cloud),
+        goal,
+        starts,
+        config=settings.policy,
+        steps=r.steps,
+        dt=r.dt,
+        integrator=r.integrator,
+        goal_tolerance=r.goal_tolerance,
+        robot_radius=r.robot_radius,
+        guidance=guidance or r.guidance,
+        guidance_config=r.guidance_config,
+        grid=grid,
+        box=guidance_box(fitted.points, goal, starts),
+        cloud=full,
+        progress_fn=progress_fn,
+    )
 
 
 def true_clearance(trajectories: np.ndarray, scene) -> dict:
     """Clearance of the rollouts (B, T+1, 3) against the scene's exact geometry (synthetic runs only)."""
     signed = scene.signed_distance(trajectories.reshape(-1, 3)).reshape(trajectories.shape[:2])
     clearance = signed.min(axis=1)
-    return {"true_min_clearance": float(clearance.min()), "true_collision_fraction": float(np.mean(clearance < 0.0)),
-            "true_clearance_per_trajectory": clearance.tolist()}
+    return {
+        "true_min_clearance": float(clearance.min()),
+        "true_collision_fraction": float(np.mean(clearance < 0.0)),
+        "true_clearance_per_trajectory": clearance.tolist(),
+    }
 
 
-def rollout_stage(settings: RunSettings, fitted: FittedField, cloud: FilteredCloud | None, goal: np.ndarray,
-                  folder: RolloutFolder, *, progress: bool = False):
+def rollout_stage(
+    settings: RunSettings,
+    fitted: FittedField,
+    cloud: FilteredCloud | None,
+    goal: np.ndarray,
+    folder: RolloutFolder,
+    *,
+    progress: bool = False,
+):
     """Starts, rollouts and their clearance to the true scene (synthetic runs); writes the
     ``vger rollout`` files with the rollout command's writer, and summary.json. Returns the
     ``RolloutOutcome`` (the arm and the report take the values from it, not from the files)."""
     r = settings.rollout
-    outcome = compute_run_rollouts(settings, fitted, cloud, goal,
-                                   progress_fn=ProgressBar("    rollouts", leave=False) if progress else None)
+    outcome = compute_run_rollouts(
+        settings, fitted, cloud, goal, progress_fn=ProgressBar("    rollouts", leave=False) if progress else None
+    )
     start_source = ("the scene task's start and " if settings.goal is None and settings.scene else "") + (
-        f"random ({r.n_starts}, seed {settings.seed})")
+        f"random ({r.n_starts}, seed {settings.seed})"
+    )
     scene = scene_of(settings)
 
     def write(out: RolloutOutcome, where: RolloutFolder, title: str) -> dict:
-        metrics = rollout_metrics(out, udf_dir=folder.root.parent / UDF_DIR, start_source=start_source,
-                                  uncertainty_radius=r.uncertainty_radius)
+        metrics = rollout_metrics(
+            out,
+            udf_dir=folder.root.parent / UDF_DIR,
+            start_source=start_source,
+            uncertainty_radius=r.uncertainty_radius,
+        )
         summary = dict(metrics["summary"], policy=out.policy_record())
         if scene is not None:
             summary.update(true_clearance(out.trajectories, scene))
@@ -396,16 +495,25 @@ def rollout_stage(settings: RunSettings, fitted: FittedField, cloud: FilteredClo
         return summary
 
     def record(summary: dict) -> dict:
-        return {k: summary.get(k) for k in ("policy", "reached_fraction", "collision_fraction",
-                                             "closest_cloud_approach", "true_collision_fraction")
-                if k in summary}
+        return {
+            k: summary.get(k)
+            for k in (
+                "policy",
+                "reached_fraction",
+                "collision_fraction",
+                "closest_cloud_approach",
+                "true_collision_fraction",
+            )
+            if k in summary
+        }
 
     other = None
     if r.compare_policies:
         # The other policy on the same starts, written first: rollout_metrics.json of the main
         # policy (written last) marks the stage complete.
-        other = compute_run_rollouts(settings, fitted, cloud, goal, guidance=OTHER_POLICY[r.guidance],
-                                     starts=outcome.starts)
+        other = compute_run_rollouts(
+            settings, fitted, cloud, goal, guidance=OTHER_POLICY[r.guidance], starts=outcome.starts
+        )
         other_summary = write(other, folder.compare, f"Rollouts on the run's UDF: {other.policy_record()['name']}")
     summary = write(outcome, folder, f"Rollouts on the run's UDF: {outcome.policy_record()['name']}")
     manifest = record(summary)
@@ -426,25 +534,49 @@ def arm_placement(settings: RunSettings, goal: np.ndarray) -> tuple[np.ndarray, 
     return np.asarray(placed.base_position, np.float64), float(np.arctan2(rotation[1, 0], rotation[0, 0]))
 
 
-def arm_stage(settings: RunSettings, fitted: FittedField, goal: np.ndarray, folder: ArmFolder, *,
-              progress: bool = False):
+def arm_stage(
+    settings: RunSettings, fitted: FittedField, goal: np.ndarray, folder: ArmFolder, *, progress: bool = False
+):
     """Drives the arm towards the rollouts' goal on the fitted field (in memory); writes the
     ``vger arm`` files with the arm command's writer, and placement.json."""
     a = settings.arm
     base, yaw = arm_placement(settings, goal)
     arm = load_arm(a.model, base_position=tuple(base.tolist()), base_quat=yaw_quat(yaw))
     starts = arm_starts(arm, check_configuration(arm, arm.home), a.batch, a.q0_spread, settings.seed)
-    outcome = compute_arm_rollouts(arm, fitted.udf, goal, starts, points=fitted.points,
-                                   avoidance=a.control.avoidance, compare=a.compare, steps=a.steps, dt=a.dt,
-                                   dynamics=a.dynamics, goal_tolerance=a.goal_tolerance, policy_config=a.policy,
-                                   arm_config=a.control, name=a.model, guidance=a.guidance,
-                                   guidance_config=a.guidance_config,
-                                   progress_fn=ProgressBar("    arm", leave=False) if progress else None)
-    metrics = arm_metrics(outcome, udf_dir=folder.root.parent / UDF_DIR, model=a.model, base_position=base.tolist(),
-                          base_yaw=yaw)
+    outcome = compute_arm_rollouts(
+        arm,
+        fitted.udf,
+        goal,
+        starts,
+        points=fitted.points,
+        avoidance=a.control.avoidance,
+        compare=a.compare,
+        steps=a.steps,
+        dt=a.dt,
+        dynamics=a.dynamics,
+        goal_tolerance=a.goal_tolerance,
+        policy_config=a.policy,
+        arm_config=a.control,
+        name=a.model,
+        guidance=a.guidance,
+        guidance_config=a.guidance_config,
+        progress_fn=ProgressBar("    arm", leave=False) if progress else None,
+    )
+    metrics = arm_metrics(
+        outcome, udf_dir=folder.root.parent / UDF_DIR, model=a.model, base_position=base.tolist(), base_yaw=yaw
+    )
     title = f"{a.model} on the run's UDF: {a.control.avoidance.replace('_', '-')} control, start 0 of {len(starts)}"
     write_arm_folder(folder.root, outcome, render_arm_figure(outcome, title=title), metrics)
-    atomic_write_json(folder.placement, {"base_position": base.tolist(), "base_yaw": yaw,
-                                         "rule": "vger_jax.arm.evaluate.place_base on the scene's exact geometry"})
-    return None, {"base_position": base.tolist(), "base_yaw": yaw,
-                  "manifest": {"base_position": base.tolist(), "base_yaw": yaw, "policy": outcome.policy_record()}}
+    atomic_write_json(
+        folder.placement,
+        {
+            "base_position": base.tolist(),
+            "base_yaw": yaw,
+            "rule": "vger_jax.arm.evaluate.place_base on the scene's exact geometry",
+        },
+    )
+    return None, {
+        "base_position": base.tolist(),
+        "base_yaw": yaw,
+        "manifest": {"base_position": base.tolist(), "base_yaw": yaw, "policy": outcome.policy_record()},
+    }

@@ -91,7 +91,11 @@ def init_mlp(key: jax.Array, sizes: Sequence[int], dtype=None) -> list[tuple[jax
     for i, (n_in, n_out) in enumerate(zip(sizes[:-1], sizes[1:])):
         last = i == len(sizes) - 2
         limit = np.sqrt(6.0 / (n_in + n_out))
-        w = jnp.zeros((n_in, n_out), dtype) if last else jax.random.uniform(keys[i], (n_in, n_out), dtype, -limit, limit)
+        w = (
+            jnp.zeros((n_in, n_out), dtype)
+            if last
+            else jax.random.uniform(keys[i], (n_in, n_out), dtype, -limit, limit)
+        )
         params.append((w, jnp.zeros((n_out,), dtype)))
     return params
 
@@ -240,13 +244,22 @@ def fit_base_ds(
         gain = gain if np.isfinite(gain) and gain > 0 else 1.0
     dtype = goal.dtype if jnp.issubdtype(goal.dtype, jnp.floating) else jnp.result_type(float)
     ds0 = learned_base_ds(
-        goal.astype(dtype), jax.random.PRNGKey(seed), hidden=hidden, gain=gain, max_speed=max_speed,
-        length_scale=length_scale, min_approach=min_approach,
+        goal.astype(dtype),
+        jax.random.PRNGKey(seed),
+        hidden=hidden,
+        gain=gain,
+        max_speed=max_speed,
+        length_scale=length_scale,
+        min_approach=min_approach,
     )
     x = jnp.asarray(x_np, dtype)
     v = jnp.asarray(v_np, dtype)
 
-    trainable = {"params": ds0.params, "log_gain": jnp.log(ds0.attractor.gain), "log_max_speed": jnp.log(ds0.attractor.max_speed)}
+    trainable = {
+        "params": ds0.params,
+        "log_gain": jnp.log(ds0.attractor.gain),
+        "log_max_speed": jnp.log(ds0.attractor.max_speed),
+    }
 
     def build(t) -> LearnedBaseDS:
         attractor = ds0.attractor.replace(gain=jnp.exp(t["log_gain"]), max_speed=jnp.exp(t["log_max_speed"]))  # pyright: ignore[reportAttributeAccessIssue]  (flax.struct.dataclass adds replace at runtime)

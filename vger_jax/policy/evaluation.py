@@ -87,8 +87,9 @@ class RolloutOutcome:
             "mean_path_ratio": float(np.mean(self.path_length / np.maximum(straight, 1e-12))),
             "mean_time_to_goal": float(np.mean(reached[reached >= 0]) * dt) if np.any(reached >= 0) else None,
             "mean_squared_jerk": float(np.nanmean(self.mean_squared_jerk)),
-            "closest_cloud_approach": (None if self.closest_cloud_approach is None
-                                       else float(self.closest_cloud_approach.min())),
+            "closest_cloud_approach": (
+                None if self.closest_cloud_approach is None else float(self.closest_cloud_approach.min())
+            ),
         }
 
     def per_trajectory(self) -> dict:
@@ -99,42 +100,63 @@ class RolloutOutcome:
             "min_distance": self.min_distance.tolist(),
             "final_goal_error": self.final_goal_error.tolist(),
             "mean_squared_jerk": self.mean_squared_jerk.tolist(),
-            "closest_cloud_approach": (None if self.closest_cloud_approach is None
-                                       else self.closest_cloud_approach.tolist()),
+            "closest_cloud_approach": (
+                None if self.closest_cloud_approach is None else self.closest_cloud_approach.tolist()
+            ),
         }
 
     def settings(self) -> dict:
         """The settings the rollouts ran with (JSON-ready)."""
-        return {"steps": int(self.steps), "dt": float(self.dt), "integrator": self.integrator,
-                "goal_tolerance": float(self.goal_tolerance), "robot_radius": float(self.robot_radius),
-                "policy_config": {k: getattr(self.config, k) for k in self.config.__dataclass_fields__},
-                "policy": self.policy_record()}
+        return {
+            "steps": int(self.steps),
+            "dt": float(self.dt),
+            "integrator": self.integrator,
+            "goal_tolerance": float(self.goal_tolerance),
+            "robot_radius": float(self.robot_radius),
+            "policy_config": {k: getattr(self.config, k) for k in self.config.__dataclass_fields__},
+            "policy": self.policy_record(),
+        }
 
     def policy_record(self) -> dict:
         """Which policy ran: its name, base DS, frame and (guided) the guidance's r and build times."""
         guided = self.guidance == "geodesic"
-        return {"name": "geodesic-guided metric policy" if guided else "paper metric policy (attractor base)",
-                "guidance": self.guidance, "base": "geodesic" if guided else "attractor",
-                "frame": self.config.frame, **self.guidance_info}
+        return {
+            "name": "geodesic-guided metric policy" if guided else "paper metric policy (attractor base)",
+            "guidance": self.guidance,
+            "base": "geodesic" if guided else "attractor",
+            "frame": self.config.frame,
+            **self.guidance_info,
+        }
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The arrays of ``trajectories.npz``."""
-        return {"trajectories": self.trajectories, "starts": self.starts, "goal": self.goal,
-                "reached_step": self.reached_step, "path_length": self.path_length,
-                "min_distance": self.min_distance, "dt": np.asarray(self.dt)}
+        return {
+            "trajectories": self.trajectories,
+            "starts": self.starts,
+            "goal": self.goal,
+            "reached_step": self.reached_step,
+            "path_length": self.path_length,
+            "min_distance": self.min_distance,
+            "dt": np.asarray(self.dt),
+        }
 
 
-def policy_grid(field: Any, lower, upper, *, config: PolicyConfig | None = None,
-                guidance_config: GuidanceConfig | None = None) -> GuidanceGrid:
+def policy_grid(
+    field: Any, lower, upper, *, config: PolicyConfig | None = None, guidance_config: GuidanceConfig | None = None
+) -> GuidanceGrid:
     """The ``GuidanceGrid`` of ``field`` over the box [lower, upper] (world units), in the frame
     of ``config`` (``PolicyConfig.frame``): build it once per field and pass it to every
     ``compute_rollouts`` call of that field (one grid serves every goal)."""
     config = config or PolicyConfig()
     guidance_config = guidance_config or GuidanceConfig()
     scale = field_frame_scale(field) if config.frame == "field" else None
-    return guidance_grid(field, np.asarray(lower, np.float64), np.asarray(upper, np.float64),
-                         resolution=guidance_config.resolution,
-                         frame_scale=1.0 if scale is None else float(np.asarray(scale)))
+    return guidance_grid(
+        field,
+        np.asarray(lower, np.float64),
+        np.asarray(upper, np.float64),
+        resolution=guidance_config.resolution,
+        frame_scale=1.0 if scale is None else float(np.asarray(scale)),
+    )
 
 
 def _default_box(starts: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -144,11 +166,24 @@ def _default_box(starts: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, np.n
     return lo - pad, hi + pad
 
 
-def compute_rollouts(field: Any, goal, starts, *, config: PolicyConfig | None = None, steps: int = 1000,
-                     dt: float = 0.01, integrator: str = "rk4", goal_tolerance: float = DEFAULT_GOAL_TOLERANCE,
-                     robot_radius: float = DEFAULT_ROBOT_RADIUS, guidance: str = "geodesic",
-                     guidance_config: GuidanceConfig | None = None, grid: GuidanceGrid | None = None,
-                     box=None, cloud=None, progress_fn=None) -> RolloutOutcome:
+def compute_rollouts(
+    field: Any,
+    goal,
+    starts,
+    *,
+    config: PolicyConfig | None = None,
+    steps: int = 1000,
+    dt: float = 0.01,
+    integrator: str = "rk4",
+    goal_tolerance: float = DEFAULT_GOAL_TOLERANCE,
+    robot_radius: float = DEFAULT_ROBOT_RADIUS,
+    guidance: str = "geodesic",
+    guidance_config: GuidanceConfig | None = None,
+    grid: GuidanceGrid | None = None,
+    box=None,
+    cloud=None,
+    progress_fn=None,
+) -> RolloutOutcome:
     """Rolls the metric-modulated policy of ``field`` out from ``starts`` ((3,) or (B, 3))
     towards ``goal`` (3,) and evaluates the trajectories (see ``RolloutOutcome``).
 
@@ -180,29 +215,65 @@ def compute_rollouts(field: Any, goal, starts, *, config: PolicyConfig | None = 
         t0 = time.perf_counter()
         policy = make_guided_policy(field, goal, grid=grid, config=config, guidance=guidance_config, starts=starts)
         r = float(np.asarray(policy.base.clearance))
-        info = {"guidance_config": guidance_config.to_dict(), "r_world": r, "r_policy": r / grid.frame_scale,
-                "grid_resolution": list(grid.values.shape), "grid_build_s": float(grid.seconds),
-                "map_build_s": time.perf_counter() - t0}
+        info = {
+            "guidance_config": guidance_config.to_dict(),
+            "r_world": r,
+            "r_policy": r / grid.frame_scale,
+            "grid_resolution": list(grid.values.shape),
+            "grid_build_s": float(grid.seconds),
+            "map_build_s": time.perf_counter() - t0,
+        }
     else:
         policy = make_policy(field, jnp.asarray(goal, jnp.float32), config=config)
     warnings = check_problem(policy, starts, goal_tolerance=goal_tolerance)
     t0 = time.perf_counter()
-    result = jax.block_until_ready(rollout(policy, jnp.asarray(starts, jnp.float32), steps=steps, dt=dt,
-                                           integrator=integrator, goal_tolerance=goal_tolerance,
-                                           progress_fn=progress_fn))
+    result = jax.block_until_ready(
+        rollout(
+            policy,
+            jnp.asarray(starts, jnp.float32),
+            steps=steps,
+            dt=dt,
+            integrator=integrator,
+            goal_tolerance=goal_tolerance,
+            progress_fn=progress_fn,
+        )
+    )
     seconds = time.perf_counter() - t0
     traj = np.asarray(result.trajectories)
     if not np.all(np.isfinite(traj)):
         raise FloatingPointError("the rollout produced non-finite states; the UDF may be corrupt")
     jerk = np.asarray(mean_squared_jerk(result.trajectories, dt)) if steps >= 3 else np.full(len(starts), np.nan)
     return RolloutOutcome(
-        trajectories=traj, starts=starts, goal=goal, reached_step=np.asarray(result.reached_step),
-        path_length=np.asarray(result.path_length), min_distance=np.asarray(result.min_distance),
-        final_goal_error=np.asarray(result.final_goal_error), mean_squared_jerk=jerk, steps=int(steps), dt=float(dt),
-        integrator=integrator, goal_tolerance=float(goal_tolerance), robot_radius=float(robot_radius), config=config,
-        warnings=tuple(warnings), policy=policy, seconds=seconds, guidance=guidance, guidance_info=info,
-        closest_cloud_approach=None if cloud is None else closest_approach(traj, cloud))
+        trajectories=traj,
+        starts=starts,
+        goal=goal,
+        reached_step=np.asarray(result.reached_step),
+        path_length=np.asarray(result.path_length),
+        min_distance=np.asarray(result.min_distance),
+        final_goal_error=np.asarray(result.final_goal_error),
+        mean_squared_jerk=jerk,
+        steps=int(steps),
+        dt=float(dt),
+        integrator=integrator,
+        goal_tolerance=float(goal_tolerance),
+        robot_radius=float(robot_radius),
+        config=config,
+        warnings=tuple(warnings),
+        policy=policy,
+        seconds=seconds,
+        guidance=guidance,
+        guidance_info=info,
+        closest_cloud_approach=None if cloud is None else closest_approach(traj, cloud),
+    )
 
 
-__all__ = ["DEFAULT_GOAL_TOLERANCE", "DEFAULT_MIN_START_CLEARANCE", "DEFAULT_ROBOT_RADIUS", "GUIDANCE_CHOICES",
-           "RolloutOutcome", "START_GOAL_DISTANCE_TOLERANCES", "compute_rollouts", "policy_grid"]
+__all__ = [
+    "DEFAULT_GOAL_TOLERANCE",
+    "DEFAULT_MIN_START_CLEARANCE",
+    "DEFAULT_ROBOT_RADIUS",
+    "GUIDANCE_CHOICES",
+    "RolloutOutcome",
+    "START_GOAL_DISTANCE_TOLERANCES",
+    "compute_rollouts",
+    "policy_grid",
+]

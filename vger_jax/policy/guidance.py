@@ -130,6 +130,7 @@ def goal_relax_radius(goal_clearance: float, r: float) -> float:
 
 # ------------------------------------------------------------------------------- the grid
 
+
 def _sample(field, x):
     """The field's signed distance where it has one (inside a solid is then blocked, not a
     far-from-surface free cell), else its unsigned value."""
@@ -173,8 +174,16 @@ class GuidanceGrid:
         return np.stack(np.meshgrid(*axes, indexing="ij"), -1)
 
 
-def guidance_grid(field: Any, lower, upper, *, resolution: int | Sequence[int] = 64, frame_scale: float = 1.0,
-                  dtype=jnp.float32, progress_fn: Callable[[int, int], None] | None = None) -> GuidanceGrid:
+def guidance_grid(
+    field: Any,
+    lower,
+    upper,
+    *,
+    resolution: int | Sequence[int] = 64,
+    frame_scale: float = 1.0,
+    dtype=jnp.float32,
+    progress_fn: Callable[[int, int], None] | None = None,
+) -> GuidanceGrid:
     """Samples ``field`` on a grid over the box [lower, upper] (3,) world units (its
     ``signed`` distance when it has one, so the inside of a solid counts as blocked).
 
@@ -236,7 +245,8 @@ def _distance_map(grid: GuidanceGrid, goal: np.ndarray, r: float, config: Guidan
     if not np.isfinite(goal_clearance) or goal_clearance <= config.min_goal_clearance:
         raise GoalUnreachableError(
             f"goal {goal.tolist()} is on or inside an obstacle (field {goal_clearance:.4g} policy units "
-            f"<= min_goal_clearance {config.min_goal_clearance:g}); no trajectory can reach it")
+            f"<= min_goal_clearance {config.min_goal_clearance:g}); no trajectory can reach it"
+        )
     # Lengths in units of the largest spacing h, from integer indices: the marching then sees
     # bitwise the same input for a scene and a scaled, shifted copy of it (scikit-fmm and the
     # EDT's tie-breaking amplify 1e-16 differences into ~0.1 of D in places).
@@ -263,7 +273,8 @@ def _distance_map(grid: GuidanceGrid, goal: np.ndarray, r: float, config: Guidan
     if not seed.any():
         raise GoalUnreachableError(
             f"goal {goal.tolist()} has no free grid node within {r0:.4g} (clearance {goal_clearance:.4g} policy "
-            f"units, r = {r:.4g}{'' if config.relax_goal else ', relax_goal off'}); refine the grid or move the goal")
+            f"units, r = {r:.4g}{'' if config.relax_goal else ', relax_goal off'}); refine the grid or move the goal"
+        )
     phi = np.ma.MaskedArray(dist_units - 1.0, mask=~free)
     d = skfmm.distance(phi, dx=tuple(float(q) for q in ratio))  # pyright: ignore[reportArgumentType]  (scikit-fmm takes one spacing per axis)
     reach_mask = ~np.ma.getmaskarray(d) & free
@@ -271,7 +282,8 @@ def _distance_map(grid: GuidanceGrid, goal: np.ndarray, r: float, config: Guidan
     D = np.where(seed, np.minimum(np.nan_to_num(D, nan=np.inf), dist_goal), D)  # exact inside the seed ball
     if reach_mask.sum() <= seed.sum():
         raise GoalUnreachableError(
-            f"goal {goal.tolist()} is enclosed: only {int(reach_mask.sum())} free grid cells connect to it")
+            f"goal {goal.tolist()} is enclosed: only {int(reach_mask.sum())} free grid cells connect to it"
+        )
     # Blocked and unreachable cells: D of the nearest reachable cell + the distance to it.
     edt, idx = ndimage.distance_transform_edt(~reach_mask, sampling=ratio, return_indices=True)  # pyright: ignore[reportGeneralTypeIssues]  (return_indices=True: (distances, indices))
     nearest = D[tuple(idx)]
@@ -282,8 +294,12 @@ def _distance_map(grid: GuidanceGrid, goal: np.ndarray, r: float, config: Guidan
     blocked_ok = ~free & reach_mask[tuple(idx_free)]
     answer = (reach_mask | blocked_ok).astype(np.float64)
     answer[0, :, :] = answer[-1, :, :] = answer[:, 0, :] = answer[:, -1, :] = answer[:, :, 0] = answer[:, :, -1] = 0.0
-    stats = {"free_fraction": float(free.mean()), "reachable_fraction": float(reach_mask.mean()),
-             "goal_clearance": goal_clearance, "relax_radius": rho}
+    stats = {
+        "free_fraction": float(free.mean()),
+        "reachable_fraction": float(reach_mask.mean()),
+        "goal_clearance": goal_clearance,
+        "relax_radius": rho,
+    }
     return filled, answer, rho, goal_clearance, stats
 
 
@@ -328,13 +344,16 @@ class GeodesicGuidance:
             raise TypeError(
                 "GeodesicGuidance.with_goal got a traced goal: the distance map is built on the host. "
                 "Use guidance_batch(...) for a batch of goals under vmap, or with_goal_fixed_map(goal) "
-                "to differentiate w.r.t. the goal with the map held constant")
+                "to differentiate w.r.t. the goal with the map held constant"
+            )
         map_goal = _concrete(self.map_goal)
         goal = np.asarray(concrete, np.float64)
         if map_goal is not None and np.array_equal(goal, np.asarray(map_goal, np.float64)):
             return self.with_goal_fixed_map(jnp.asarray(concrete, self.attractor.goal.dtype))
         if self.source is None:
-            raise ValueError("this GeodesicGuidance has no grid to rebuild its map from; build it with geodesic_guidance")
+            raise ValueError(
+                "this GeodesicGuidance has no grid to rebuild its map from; build it with geodesic_guidance"
+            )
         src = self.source
         return _build(src.grid, goal, src.r, src.config, src.attractor, dtype=self.distance.dtype, source=src)
 
@@ -395,8 +414,15 @@ class GeodesicGuidance:
         return np.flatnonzero(answer < 0.5)
 
 
-def _build(grid: GuidanceGrid, goal: np.ndarray, r: float, config: GuidanceConfig, attractor: GoalAttractor,
-           dtype=jnp.float32, source: _Source | None = None) -> GeodesicGuidance:
+def _build(
+    grid: GuidanceGrid,
+    goal: np.ndarray,
+    r: float,
+    config: GuidanceConfig,
+    attractor: GoalAttractor,
+    dtype=jnp.float32,
+    source: _Source | None = None,
+) -> GeodesicGuidance:
     filled, answer, rho, _, _ = _distance_map(grid, goal, r, config)
     s = grid.frame_scale
     blend = (config.blend_radius * s) if config.blend_radius is not None else 3.0 * float(grid.spacing.max())
@@ -418,9 +444,19 @@ def _build(grid: GuidanceGrid, goal: np.ndarray, r: float, config: GuidanceConfi
     )
 
 
-def geodesic_guidance(grid: GuidanceGrid, goal, *, r: float | None = None, config: GuidanceConfig | None = None,
-                      k: float = 20.0, beta: float = 100.0, eps: float = 1e-8, gain: float = 1.0,
-                      max_speed: float = 1.0, dtype=jnp.float32) -> GeodesicGuidance:
+def geodesic_guidance(
+    grid: GuidanceGrid,
+    goal,
+    *,
+    r: float | None = None,
+    config: GuidanceConfig | None = None,
+    k: float = 20.0,
+    beta: float = 100.0,
+    eps: float = 1e-8,
+    gain: float = 1.0,
+    max_speed: float = 1.0,
+    dtype=jnp.float32,
+) -> GeodesicGuidance:
     """The guidance towards ``goal`` (3,) world units over ``grid``.
 
     r: the clearance in policy units (default: ``guidance_clearance(k, beta, eps, config)``);
@@ -445,7 +481,9 @@ def stack_guidance(guidances: Sequence[GeodesicGuidance]) -> GeodesicGuidance:
         raise ValueError("stack_guidance needs at least one guidance")
     first = guidances[0]
     for g in guidances[1:]:
-        if g.source is not first.source and (g.source is None or first.source is None or g.source.grid is not first.source.grid):
+        if g.source is not first.source and (
+            g.source is None or first.source is None or g.source.grid is not first.source.grid
+        ):
             raise ValueError("stack_guidance: every guidance must come from the same GuidanceGrid")
     stripped = [g.replace(source=first.source) for g in guidances]  # pyright: ignore[reportAttributeAccessIssue]  (flax.struct.dataclass adds replace at runtime)
     return jax.tree.map(lambda *xs: jnp.stack(xs), *stripped)
@@ -468,7 +506,8 @@ def require_reachable(guidance: GeodesicGuidance, starts) -> np.ndarray:
     if len(bad) == len(starts):
         raise GoalUnreachableError(
             f"no start can reach goal {np.asarray(guidance.goal).tolist()}: all {len(starts)} start(s) lie where "
-            "the free space does not connect to it (the goal is enclosed, or the starts are)")
+            "the free space does not connect to it (the goal is enclosed, or the starts are)"
+        )
     return bad
 
 
@@ -491,8 +530,18 @@ __all__ = [
 ]
 
 
-def make_guided_policy(field: Any, goal, *, lower=None, upper=None, grid: GuidanceGrid | None = None,
-                       config=None, guidance: GuidanceConfig | None = None, starts=None, dtype=jnp.float32):
+def make_guided_policy(
+    field: Any,
+    goal,
+    *,
+    lower=None,
+    upper=None,
+    grid: GuidanceGrid | None = None,
+    config=None,
+    guidance: GuidanceConfig | None = None,
+    starts=None,
+    dtype=jnp.float32,
+):
     """The paper's metric policy over ``field`` with ``GeodesicGuidance`` as its base DS.
 
     grid: a ``GuidanceGrid`` of this field (reuse one across goals), or lower/upper (3,) world
@@ -514,8 +563,17 @@ def make_guided_policy(field: Any, goal, *, lower=None, upper=None, grid: Guidan
         grid = guidance_grid(field, lower, upper, resolution=guidance.resolution, frame_scale=frame_scale, dtype=dtype)
     elif not np.isclose(grid.frame_scale, frame_scale):
         raise ValueError(f"the grid's frame_scale {grid.frame_scale} differs from the policy's {frame_scale}")
-    base = geodesic_guidance(grid, goal, config=guidance, k=config.k, beta=config.beta, eps=config.eps,
-                             gain=config.gain, max_speed=config.max_speed, dtype=dtype)
+    base = geodesic_guidance(
+        grid,
+        goal,
+        config=guidance,
+        k=config.k,
+        beta=config.beta,
+        eps=config.eps,
+        gain=config.gain,
+        max_speed=config.max_speed,
+        dtype=dtype,
+    )
     policy = make_policy(field, jnp.asarray(np.asarray(goal), dtype), config=config, base=base)
     policy = policy.replace(relax_radius=base.relax_radius)  # pyright: ignore[reportAttributeAccessIssue]  (flax.struct.dataclass adds replace at runtime); 0: off (an array, so goals share one compile)
     if starts is not None:
@@ -523,8 +581,16 @@ def make_guided_policy(field: Any, goal, *, lower=None, upper=None, grid: Guidan
     return policy
 
 
-def field_error_margin(field: Any, points, *, band: float, n_queries: int = 20_000, quantile: float = 0.95,
-                       seed: int = 0, dtype=jnp.float32) -> dict:
+def field_error_margin(
+    field: Any,
+    points,
+    *,
+    band: float,
+    n_queries: int = 20_000,
+    quantile: float = 0.95,
+    seed: int = 0,
+    dtype=jnp.float32,
+) -> dict:
     """How much ``field`` over-reads the distance near the surface, against ``points`` (N, 3).
 
     Queries are cloud points displaced by |N(0, band/2)| along random directions, kept where
@@ -554,12 +620,21 @@ def field_error_margin(field: Any, points, *, band: float, n_queries: int = 20_0
         chunk = np.zeros((GRID_BATCH, 3), np.dtype(dtype))
         part = q[i : i + GRID_BATCH]
         chunk[: len(part)] = part
-        values = jax.jit(field)(jnp.asarray(chunk)) if isinstance(field, types.FunctionType) else \
-            _field_unsigned(field, jnp.asarray(chunk))
+        values = (
+            jax.jit(field)(jnp.asarray(chunk))
+            if isinstance(field, types.FunctionType)
+            else _field_unsigned(field, jnp.asarray(chunk))
+        )
         f[i : i + len(part)] = np.asarray(values)[: len(part)]
     err = f - d
-    return {"margin": float(np.quantile(np.maximum(err, 0.0), quantile)), "over_read_max": float(err.max()),
-            "under_read_max": float(-err.min()), "n_queries": int(len(q)), "band": float(band), "quantile": quantile}
+    return {
+        "margin": float(np.quantile(np.maximum(err, 0.0), quantile)),
+        "over_read_max": float(err.max()),
+        "under_read_max": float(-err.min()),
+        "n_queries": int(len(q)),
+        "band": float(band),
+        "quantile": quantile,
+    }
 
 
 _field_unsigned = jax.jit(lambda field, x: field(x))

@@ -44,8 +44,11 @@ class RolloutLossConfig:
     margin: float = 0.02  # m: clearance below which the hinge acts, world units
 
     def __post_init__(self):
-        errors = [f"{name} must be finite and >= 0 (got {getattr(self, name)})" for name in TERMS
-                  if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0)]
+        errors = [
+            f"{name} must be finite and >= 0 (got {getattr(self, name)})"
+            for name in TERMS
+            if not (np.isfinite(getattr(self, name)) and getattr(self, name) >= 0)
+        ]
         if not (np.isfinite(self.margin) and self.margin > 0):
             errors.append(f"margin must be finite and > 0 (got {self.margin})")
         if errors:
@@ -101,8 +104,9 @@ def rollout_loss(
     goal ball. The other arguments are ``rollout``'s.
     """
     config = config or RolloutLossConfig()
-    result = rollout(policy, start, steps=steps, dt=dt, integrator=integrator, goal_tolerance=goal_tolerance,
-                     remat_chunk=remat_chunk)
+    result = rollout(
+        policy, start, steps=steps, dt=dt, integrator=integrator, goal_tolerance=goal_tolerance, remat_chunk=remat_chunk
+    )
     terms = rollout_loss_terms(result, policy.goal, policy.field if field is None else field, margin=config.margin)
     return combine_terms(terms, config), (terms, result)
 

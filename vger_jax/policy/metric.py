@@ -194,7 +194,9 @@ def make_policy(field: Any, goal, *, config: PolicyConfig | None = None, base: A
             base = goal_attractor(goal, config.gain, config.max_speed)
         else:
             if not (config.gain > 0 and config.max_speed > 0):
-                raise ValueError(f"gain and max_speed must be > 0, got gain={config.gain}, max_speed={config.max_speed}")
+                raise ValueError(
+                    f"gain and max_speed must be > 0, got gain={config.gain}, max_speed={config.max_speed}"
+                )
             base = GoalAttractor(goal, jnp.asarray(config.gain, dtype), config.max_speed * frame_scale)  # pyright: ignore[reportArgumentType]  (a Python float leaf acts as a scalar array)
     else:
         base = base.with_goal(goal)

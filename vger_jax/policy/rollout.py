@@ -103,8 +103,18 @@ def make_step_function(policy, *, dt: float, integrator: str = "euler"):
     return jax.jit(lambda x: integrate_step(policy, x, dt, integrator))
 
 
-def _rollout_one(policy, start, dt, goal_tolerance, token=None, *, steps: int, integrator: str,
-                 remat_chunk: int | None, progress_every: int = 0) -> dict:
+def _rollout_one(
+    policy,
+    start,
+    dt,
+    goal_tolerance,
+    token=None,
+    *,
+    steps: int,
+    integrator: str,
+    remat_chunk: int | None,
+    progress_every: int = 0,
+) -> dict:
     """One start (3,) -> the per-start fields of a ``Rollout``, without batch axis."""
     goal = policy.goal
     # The tolerance is in the policy's frame (``MetricPolicy.frame_scale`` world units each).
@@ -157,19 +167,41 @@ def _rollout_one(policy, start, dt, goal_tolerance, token=None, *, steps: int, i
     }
 
 
-def _rollout_impl(policy, start, dt, goal_tolerance, token, *, steps, integrator, remat_chunk, progress_every=0) -> Rollout:
+def _rollout_impl(
+    policy, start, dt, goal_tolerance, token, *, steps, integrator, remat_chunk, progress_every=0
+) -> Rollout:
     _TRACE_COUNT[0] += 1  # trace-time side effect: lets tests assert there is no recompilation
-    one = lambda s: _rollout_one(policy, s, dt, goal_tolerance, token, steps=steps, integrator=integrator,
-                                 remat_chunk=remat_chunk, progress_every=progress_every)
+    one = lambda s: _rollout_one(
+        policy,
+        s,
+        dt,
+        goal_tolerance,
+        token,
+        steps=steps,
+        integrator=integrator,
+        remat_chunk=remat_chunk,
+        progress_every=progress_every,
+    )
     per_start = one(start) if start.ndim == 1 else jax.vmap(one)(start)
     return Rollout(goal_distance=_clearance(policy.field, policy.goal), **per_start)
 
 
-def _rollout_rows(policy, start, dt, goal_tolerance, token, *, steps, integrator, remat_chunk, progress_every=0) -> dict:
+def _rollout_rows(
+    policy, start, dt, goal_tolerance, token, *, steps, integrator, remat_chunk, progress_every=0
+) -> dict:
     """The per-start fields for a batch of starts (B, 3): what ``batch_map`` shards."""
     _TRACE_COUNT[0] += 1
-    one = lambda s: _rollout_one(policy, s, dt, goal_tolerance, token, steps=steps, integrator=integrator,
-                                 remat_chunk=remat_chunk, progress_every=progress_every)
+    one = lambda s: _rollout_one(
+        policy,
+        s,
+        dt,
+        goal_tolerance,
+        token,
+        steps=steps,
+        integrator=integrator,
+        remat_chunk=remat_chunk,
+        progress_every=progress_every,
+    )
     return jax.vmap(one)(start)
 
 
@@ -231,8 +263,11 @@ def rollout(
     if goal.shape != (3,):
         raise ValueError(f"policy.goal must have shape (3,), got {goal.shape}")
     # The state takes the wider of the start's and the goal's float types.
-    start = start.astype(jnp.result_type(start.dtype, goal.dtype, float) if not jnp.issubdtype(start.dtype, jnp.floating)
-                         else jnp.result_type(start.dtype, goal.dtype))
+    start = start.astype(
+        jnp.result_type(start.dtype, goal.dtype, float)
+        if not jnp.issubdtype(start.dtype, jnp.floating)
+        else jnp.result_type(start.dtype, goal.dtype)
+    )
     for name, value in (("start", start), ("policy.goal", goal)):
         concrete = _concrete(value)
         if concrete is not None and not np.all(np.isfinite(concrete)):
@@ -245,8 +280,11 @@ def rollout(
             raise ValueError(f"{name} must be finite and {'>= 0' if lower_ok else '> 0'}, got {concrete}")
     dt = jnp.asarray(dt, start.dtype)
     goal_tolerance = jnp.asarray(goal_tolerance, start.dtype)
-    if hasattr(getattr(policy, "base", None), "unreachable_starts") and _concrete(start) is not None \
-            and _concrete(goal) is not None:
+    if (
+        hasattr(getattr(policy, "base", None), "unreachable_starts")
+        and _concrete(start) is not None
+        and _concrete(goal) is not None
+    ):
         # Geodesic guidance knows which starts connect to the goal: none is a clear error.
         # Skipped under a trace whose values are not known (they are checked outside it).
         from vger_jax.policy.guidance import require_reachable
@@ -261,8 +299,12 @@ def rollout(
     if not isinstance(progress_every, (int, np.integer)) or isinstance(progress_every, bool) or progress_every < 0:
         raise ValueError(f"progress_every must be an int >= 0, got {progress_every!r}")
     every = 0 if progress_fn is None else min(int(steps), int(progress_every) or _progress.default_every(int(steps)))
-    static = {"steps": int(steps), "integrator": integrator,
-              "remat_chunk": None if remat_chunk is None else int(remat_chunk), "progress_every": every}
+    static = {
+        "steps": int(steps),
+        "integrator": integrator,
+        "remat_chunk": None if remat_chunk is None else int(remat_chunk),
+        "progress_every": every,
+    }
     token = _progress.HOOKS.register(progress_fn, int(steps)) if progress_fn is not None else 0
     traced = False
     try:
@@ -270,8 +312,17 @@ def rollout(
         if mesh is not None:
             if start.ndim != 2:
                 raise ValueError(f"rollout with a mesh needs a batch of starts (B, 3), got shape {start.shape}")
-            rows = batch_map(_rollout_rows, policy, start, dt, goal_tolerance, token_array, mesh=mesh,
-                             in_axes=(None, 0, None, None, None), static=static)
+            rows = batch_map(
+                _rollout_rows,
+                policy,
+                start,
+                dt,
+                goal_tolerance,
+                token_array,
+                mesh=mesh,
+                in_axes=(None, 0, None, None, None),
+                static=static,
+            )
             result = Rollout(goal_distance=_goal_distance_jit(policy.field, policy.goal), **rows)
         else:
             result = _rollout_jit(policy, start, dt, goal_tolerance, token_array, **static)
@@ -316,20 +367,34 @@ def check_problem(policy, start, *, goal_tolerance: float = 1e-2, contact_tolera
     d_start, d_goal, grad = _problem_values(field, jnp.asarray(starts, dtype), jnp.asarray(goal, dtype))
     d_start, d_goal, grad = np.asarray(d_start, np.float64), float(d_goal), np.asarray(grad)
     inside = np.flatnonzero(d_start < -contact_tolerance) if has_sign else np.array([], int)
-    touching = np.flatnonzero(np.abs(d_start) <= contact_tolerance) if has_sign else np.flatnonzero(d_start <= contact_tolerance)
+    touching = (
+        np.flatnonzero(np.abs(d_start) <= contact_tolerance)
+        if has_sign
+        else np.flatnonzero(d_start <= contact_tolerance)
+    )
     if len(inside):
-        warnings.append(f"{where(inside)} inside an obstacle (signed distance down to {d_start[inside].min():.4g}); the metric cannot push them out")
+        warnings.append(
+            f"{where(inside)} inside an obstacle (signed distance down to {d_start[inside].min():.4g}); the metric cannot push them out"
+        )
     if len(touching):
-        warnings.append(f"{where(touching)} within {contact_tolerance:g} of a surface; motion along the normal is blocked there, they may stay stuck")
+        warnings.append(
+            f"{where(touching)} within {contact_tolerance:g} of a surface; motion along the normal is blocked there, they may stay stuck"
+        )
     if not np.all(np.isfinite(d_start)):
         warnings.append(f"{where(np.flatnonzero(~np.isfinite(d_start)))} where the field is not finite")
     if has_sign and d_goal < -contact_tolerance:
-        warnings.append(f"goal {goal.tolist()} is inside an obstacle (signed distance {d_goal:.4g}); trajectories stop at the surface and cannot reach it")
+        warnings.append(
+            f"goal {goal.tolist()} is inside an obstacle (signed distance {d_goal:.4g}); trajectories stop at the surface and cannot reach it"
+        )
     elif abs(d_goal) <= contact_tolerance or (not has_sign and d_goal <= contact_tolerance):
-        warnings.append(f"goal {goal.tolist()} is on a surface (distance {d_goal:.4g}); the final approach is blocked along the normal")
+        warnings.append(
+            f"goal {goal.tolist()} is on a surface (distance {d_goal:.4g}); the final approach is blocked along the normal"
+        )
     at_goal = np.flatnonzero(np.linalg.norm(starts - goal, axis=-1) <= goal_tolerance)
     if len(at_goal):
-        warnings.append(f"{where(at_goal)} already within the goal tolerance {goal_tolerance:g}; they hold still from step 0")
+        warnings.append(
+            f"{where(at_goal)} already within the goal tolerance {goal_tolerance:g}; they hold still from step 0"
+        )
     flat = np.flatnonzero(np.linalg.norm(grad, axis=-1) <= 1e-12)
     if len(flat):
         warnings.append(f"{where(flat)} where the field's gradient is zero; no avoidance acts there")

@@ -29,8 +29,12 @@ class RolloutSettings:
     goal_tolerance: float = DEFAULT_GOAL_TOLERANCE  # distance at which a trajectory counts as arrived and holds still
     robot_radius: float = DEFAULT_ROBOT_RADIUS  # a trajectory collides when its minimum field value falls below this
     uncertainty_radius: float = 0.0  # beyond the paper: avoid f - r*u(x), r in normalised units; 0 = the paper
-    guidance: Guidance = "geodesic"  # base DS: geodesic (around obstacles, beyond the paper) or none (the paper's attractor)
-    guidance_config: GuidanceConfig = dataclasses.field(default_factory=GuidanceConfig)  # the geodesic guidance's grid and clearance
+    guidance: Guidance = (
+        "geodesic"  # base DS: geodesic (around obstacles, beyond the paper) or none (the paper's attractor)
+    )
+    guidance_config: GuidanceConfig = dataclasses.field(
+        default_factory=GuidanceConfig
+    )  # the geodesic guidance's grid and clearance
     compare_policies: bool = False  # also roll the other policy out on the same starts (written under compare/)
 
     def __post_init__(self):

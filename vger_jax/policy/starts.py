@@ -14,8 +14,9 @@ MAX_SAMPLING_ROUNDS = 50
 START_BOX_PAD = 0.1
 
 
-def sample_starts(field: Any, n: int, lo, hi, *, goal, min_clearance: float, min_goal_distance: float,
-                  seed: int = 0) -> np.ndarray:
+def sample_starts(
+    field: Any, n: int, lo, hi, *, goal, min_clearance: float, min_goal_distance: float, seed: int = 0
+) -> np.ndarray:
     """``n`` starts (n, 3) uniform in the box [lo, hi] (3,), at least ``min_clearance`` from
     the surfaces (by the field) and ``min_goal_distance`` from the goal. Raises ValueError
     when the box has too little free space to find them."""
@@ -32,7 +33,8 @@ def sample_starts(field: Any, n: int, lo, hi, *, goal, min_clearance: float, min
         if tries > MAX_SAMPLING_ROUNDS:
             raise ValueError(
                 f"found only {count} of {n} starts with clearance >= {min_clearance} in the box {lo.tolist()}..{hi.tolist()}; "
-                "lower min_clearance or give --start")
+                "lower min_clearance or give --start"
+            )
         candidates = rng.uniform(lo, hi, (max(4 * n, 256), 3))
         distance = np.asarray(evaluate(field, jnp.asarray(candidates, jnp.float32)))
         ok = (distance >= min_clearance) & (np.linalg.norm(candidates - goal, axis=-1) >= min_goal_distance)

@@ -81,7 +81,9 @@ class Scene:
         starts = np.array(self.starts, np.float64).reshape(-1, 3)
         goals = np.array(self.goals, np.float64).reshape(-1, 3)
         if starts.shape != goals.shape or len(starts) != len(self.task_names):
-            raise ValueError(f"Scene {self.name}: {len(self.task_names)} task names, {len(starts)} starts, {len(goals)} goals")
+            raise ValueError(
+                f"Scene {self.name}: {len(self.task_names)} task names, {len(starts)} starts, {len(goals)} goals"
+            )
         for arr in (starts, goals):
             arr.setflags(write=False)
         object.__setattr__(self, "starts", starts)
@@ -152,10 +154,11 @@ class Scene:
             t = rng.choice(len(tris), size=batch, p=prob)
             r1, r2 = rng.random(batch), rng.random(batch)
             s = np.sqrt(r1)
-            pts = ((1 - s)[:, None] * tris[t, 0] + (s * (1 - r2))[:, None] * tris[t, 1]
-                   + (s * r2)[:, None] * tris[t, 2])
+            pts = (1 - s)[:, None] * tris[t, 0] + (s * (1 - r2))[:, None] * tris[t, 1] + (s * r2)[:, None] * tris[t, 2]
             probe = self.signed_distance(pts + EXPOSED_PROBE * normal[t])
-            inside_roi = np.all((pts >= self.bounds_min - MESH_TOLERANCE) & (pts <= self.bounds_max + MESH_TOLERANCE), axis=1)
+            inside_roi = np.all(
+                (pts >= self.bounds_min - MESH_TOLERANCE) & (pts <= self.bounds_max + MESH_TOLERANCE), axis=1
+            )
             keep = (probe > 0.5 * EXPOSED_PROBE) & inside_roi
             collected.append(pts[keep])
             have += int(keep.sum())
@@ -180,7 +183,12 @@ class Scene:
         (default ``video_preset``) about ``look_at`` with world up +z; frame 0 is the input
         camera. ``options`` go to ``vger_jax.host.cameras.camera_path``."""
         return camera_path(
-            preset or self.video_preset, n_frames, self.input_camera(width, height), self.look_at, up=(0.0, 0.0, 1.0), **options
+            preset or self.video_preset,
+            n_frames,
+            self.input_camera(width, height),
+            self.look_at,
+            up=(0.0, 0.0, 1.0),
+            **options,
         )
 
     def check(self) -> None:

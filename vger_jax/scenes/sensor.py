@@ -45,8 +45,11 @@ class SensorModel:
     seed: int = 0
 
     def __post_init__(self):
-        errors = [f"{name} must be in [0, 1] (got {getattr(self, name)})"
-                  for name in ("dropout", "flying_share", "edge_dropout") if not 0.0 <= getattr(self, name) <= 1.0]
+        errors = [
+            f"{name} must be in [0, 1] (got {getattr(self, name)})"
+            for name in ("dropout", "flying_share", "edge_dropout")
+            if not 0.0 <= getattr(self, name) <= 1.0
+        ]
         for name in ("noise_at_1m", "edge_jump", "flying_max_offset", "max_range"):
             if getattr(self, name) < 0:
                 errors.append(f"{name} must be >= 0 (got {getattr(self, name)})")
@@ -98,8 +101,9 @@ def depth_edges(depth: np.ndarray, valid: np.ndarray, jump: float) -> tuple[np.n
     return edge, far
 
 
-def degrade_depth(depth: np.ndarray, valid: np.ndarray, model: SensorModel,
-                  rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+def degrade_depth(
+    depth: np.ndarray, valid: np.ndarray, model: SensorModel, rng: np.random.Generator
+) -> tuple[np.ndarray, np.ndarray]:
     """Applies ``model`` to exact z-depth (H, W) with its valid mask: (depth with NaN, flying mask)."""
     z = np.where(valid, depth, np.nan).astype(np.float64)
     edge, far = depth_edges(depth, valid, model.edge_jump)
@@ -136,8 +140,9 @@ def sensor_scan(scene, camera: Cameras, model: SensorModel | None = None) -> Sen
     return sensor_scans(scene, camera, model)[0]
 
 
-def sensor_cloud(scene, *, n_views: int = 1, width: int = 160, height: int = 120,
-                 model: SensorModel | None = None) -> tuple[np.ndarray, list[SensorScan]]:
+def sensor_cloud(
+    scene, *, n_views: int = 1, width: int = 160, height: int = 120, model: SensorModel | None = None
+) -> tuple[np.ndarray, list[SensorScan]]:
     """(points (M, 3) float32, scans): ``n_views`` sensor-like scans of ``scene`` along its
     video path (view 0 the input camera; ``n_views`` = 1: the input view alone), fused by
     concatenation, as a multi-view scan of a static scene is."""

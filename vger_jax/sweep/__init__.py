@@ -49,7 +49,10 @@ __all__ = [
 
 # Moved out of the stage package (the command writes files, the figures draw): old names still
 # resolve, with a DeprecationWarning naming the new place.
-__getattr__ = forward(__name__, {
-    "vger_jax.commands.sweep": ("SweepMismatchError", "SweepStore", "summarize_sweep", "sweep_command"),
-    "vger_jax.viz.sweep_figures": ("plot_heatmap", "plot_lines", "sweep_figure"),
-})
+__getattr__ = forward(
+    __name__,
+    {
+        "vger_jax.commands.sweep": ("SweepMismatchError", "SweepStore", "summarize_sweep", "sweep_command"),
+        "vger_jax.viz.sweep_figures": ("plot_heatmap", "plot_lines", "sweep_figure"),
+    },
+)

@@ -73,15 +73,29 @@ class GroupResult:
     info: dict = dataclasses.field(default_factory=dict)
 
     def to_dict(self) -> dict:
-        return {"index": self.index, "key": self.key, "run_indices": self.run_indices,
-                "results": [r.to_dict() for r in self.results], "compile_s": self.compile_s,
-                "run_s": self.run_s, "error": self.error, "info": self.info}
+        return {
+            "index": self.index,
+            "key": self.key,
+            "run_indices": self.run_indices,
+            "results": [r.to_dict() for r in self.results],
+            "compile_s": self.compile_s,
+            "run_s": self.run_s,
+            "error": self.error,
+            "info": self.info,
+        }
 
     @classmethod
     def from_dict(cls, d: Mapping) -> GroupResult:
-        return cls(index=d["index"], key=dict(d["key"]), run_indices=list(d["run_indices"]),
-                   results=[RunResult.from_dict(r) for r in d["results"]], compile_s=d.get("compile_s"),
-                   run_s=d.get("run_s"), error=d.get("error"), info=dict(d.get("info") or {}))
+        return cls(
+            index=d["index"],
+            key=dict(d["key"]),
+            run_indices=list(d["run_indices"]),
+            results=[RunResult.from_dict(r) for r in d["results"]],
+            compile_s=d.get("compile_s"),
+            run_s=d.get("run_s"),
+            error=d.get("error"),
+            info=dict(d.get("info") or {}),
+        )
 
 
 def plan_groups(runs: Sequence[Run], space: SweepSpace, make_config: Callable[[Run], Any]) -> list[Group]:
@@ -99,9 +113,16 @@ def plan_groups(runs: Sequence[Run], space: SweepSpace, make_config: Callable[[R
     def key_of(run: Run):
         return tuple((k, v) for k, v in run.values.items() if k in space.static_names)
 
-    return [Group(index=i, key=dict(key), runs=members, configs=[configs[r.index] for r in members],
-                  errors=[errors[r.index] for r in members])
-            for i, (key, members) in enumerate(group_runs(runs, key_of))]
+    return [
+        Group(
+            index=i,
+            key=dict(key),
+            runs=members,
+            configs=[configs[r.index] for r in members],
+            errors=[errors[r.index] for r in members],
+        )
+        for i, (key, members) in enumerate(group_runs(runs, key_of))
+    ]
 
 
 def failed_group(group: Group, reason: str, metric_names: Sequence[str]) -> GroupResult:
@@ -111,11 +132,19 @@ def failed_group(group: Group, reason: str, metric_names: Sequence[str]) -> Grou
     return GroupResult(group.index, group.key, [r.index for r in group.runs], results, error=reason)
 
 
-def run_groups(groups: Sequence[Group], run_group: Callable[..., GroupResult], *, metric_names: Sequence[str],
-               finished: Callable[[Group], GroupResult | None] | None = None,
-               on_done: Callable[[Group, GroupResult], None] | None = None, progress: bool = True,
-               desc: str = "sweep", progress_fn: ProgressFn | None = None, step_progress: bool = False,
-               step_progress_fn: Callable[[Group], ProgressFn | None] | None = None) -> list[GroupResult]:
+def run_groups(
+    groups: Sequence[Group],
+    run_group: Callable[..., GroupResult],
+    *,
+    metric_names: Sequence[str],
+    finished: Callable[[Group], GroupResult | None] | None = None,
+    on_done: Callable[[Group, GroupResult], None] | None = None,
+    progress: bool = True,
+    desc: str = "sweep",
+    progress_fn: ProgressFn | None = None,
+    step_progress: bool = False,
+    step_progress_fn: Callable[[Group], ProgressFn | None] | None = None,
+) -> list[GroupResult]:
     """Evaluates each group with ``run_group`` (skipping those ``finished`` returns a result for).
 
     An ``Exception`` from ``run_group`` fails that group's runs with the error as the reason;

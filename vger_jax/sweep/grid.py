@@ -43,8 +43,10 @@ class SweepSpace:
         return self.array_names + self.static_names
 
     def describe(self) -> str:
-        return (f"array-valued (one compile): {', '.join(self.array_names)}; "
-                f"shape-changing (one compile per value): {', '.join(self.static_names)}")
+        return (
+            f"array-valued (one compile): {', '.join(self.array_names)}; "
+            f"shape-changing (one compile per value): {', '.join(self.static_names)}"
+        )
 
 
 def field_types(*classes: type) -> dict[str, Any]:
@@ -68,8 +70,10 @@ def parse_grid(entries: Iterable[str], space: SweepSpace) -> dict[str, list]:
     raw: dict[str, list] = {}
     for entry in entries:
         if not isinstance(entry, str) or "=" not in entry:
-            raise SweepGridError(f"grid entry {entry!r} is not of the form name=v1,v2,... "
-                                 f"(valid names for a {space.kind} sweep: {', '.join(space.names)})")
+            raise SweepGridError(
+                f"grid entry {entry!r} is not of the form name=v1,v2,... "
+                f"(valid names for a {space.kind} sweep: {', '.join(space.names)})"
+            )
         name, _, values = entry.partition("=")
         name = name.strip().replace("-", "_")
         if name in raw:
@@ -93,8 +97,10 @@ def validate_grid(grid: Mapping[str, Sequence[Any]], space: SweepSpace) -> dict[
         if key in space.not_sweepable:
             raise SweepGridError(f"{key!r} cannot be swept: {space.not_sweepable[key]}")
         if key not in space.types or key not in space.names:
-            raise SweepGridError(f"unknown {space.kind} sweep setting {name!r}; valid names: "
-                                 f"{', '.join(sorted(space.names))} ({space.describe()})")
+            raise SweepGridError(
+                f"unknown {space.kind} sweep setting {name!r}; valid names: "
+                f"{', '.join(sorted(space.names))} ({space.describe()})"
+            )
         if key in out:
             raise SweepGridError(f"grid names {key!r} twice")
         if isinstance(values, (str, bytes)) or not isinstance(values, Sequence):

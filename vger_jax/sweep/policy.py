@@ -64,9 +64,11 @@ class RolloutSettings:
 def check_policy_config(config: PolicyConfig) -> None:
     """ValueError unless every gain of ``config`` is finite and > 0 (``make_policy``'s and
     ``goal_attractor``'s checks, without building a policy)."""
-    bad = [f"{name} must be finite and > 0 (got {getattr(config, name)})"
-           for name in ("k", "beta", "eps", "gain", "max_speed")
-           if not (math.isfinite(getattr(config, name)) and getattr(config, name) > 0)]
+    bad = [
+        f"{name} must be finite and > 0 (got {getattr(config, name)})"
+        for name in ("k", "beta", "eps", "gain", "max_speed")
+        if not (math.isfinite(getattr(config, name)) and getattr(config, name) > 0)
+    ]
     if bad:
         raise ValueError("invalid PolicyConfig: " + "; ".join(bad))
 
@@ -74,14 +76,24 @@ def check_policy_config(config: PolicyConfig) -> None:
 POLICY_ARRAY_SETTINGS = ("k", "beta", "eps", "gain", "max_speed", "dt", "goal_tolerance", "robot_radius")
 POLICY_STATIC_SETTINGS = ("steps", "integrator")
 POLICY_SPACE = SweepSpace(
-    kind="policy", array_names=POLICY_ARRAY_SETTINGS, static_names=POLICY_STATIC_SETTINGS,
+    kind="policy",
+    array_names=POLICY_ARRAY_SETTINGS,
+    static_names=POLICY_STATIC_SETTINGS,
     types=field_types(PolicyConfig, RolloutSettings),
     not_sweepable={
         "seed": "give the number of start sets with --seeds N (each seed draws new random starts)",
         "frame": "a policy sweep runs the problem's field in its own units (no normalisation to change)",
-    })
-POLICY_METRICS = ("success_rate", "collision_rate", "reached_rate", "min_clearance", "mean_clearance",
-                  "mean_path_length", "mean_path_ratio")
+    },
+)
+POLICY_METRICS = (
+    "success_rate",
+    "collision_rate",
+    "reached_rate",
+    "min_clearance",
+    "mean_clearance",
+    "mean_path_length",
+    "mean_path_ratio",
+)
 PRIMARY_METRIC = ("success_rate", "max")
 
 TRACE_COUNT = [0]  # incremented when the evaluation is traced: lets tests count compiles
@@ -139,7 +151,9 @@ class PolicyProblem:
             if len(goals) == 1:
                 goals = np.repeat(goals, len(starts), 0)
             if goals.shape != starts.shape:
-                raise ValueError(f"fixed starts {starts.shape} need one goal or one goal per start, got goals {goals.shape}")
+                raise ValueError(
+                    f"fixed starts {starts.shape} need one goal or one goal per start, got goals {goals.shape}"
+                )
             return starts.astype(np.float32), goals.astype(np.float32)
         from vger_jax.policy.starts import sample_starts
 
@@ -149,23 +163,38 @@ class PolicyProblem:
             if n == 0:
                 continue
             sub_seed = int(np.random.SeedSequence([int(seed), i]).generate_state(1)[0])
-            s = sample_starts(self.field, n, self.lo, self.hi, goal=goal, min_clearance=self.min_start_clearance,
-                              min_goal_distance=self.min_goal_distance, seed=sub_seed)
+            s = sample_starts(
+                self.field,
+                n,
+                self.lo,
+                self.hi,
+                goal=goal,
+                min_clearance=self.min_start_clearance,
+                min_goal_distance=self.min_goal_distance,
+                seed=sub_seed,
+            )
             starts.append(s)
             paired.append(np.repeat(goal[None], n, 0))
         return np.concatenate(starts).astype(np.float32), np.concatenate(paired).astype(np.float32)
 
     def describe(self) -> dict:
-        return {"source": self.source, "frame": self.frame, "synthetic": self.synthetic,
-                "goals": np.asarray(self.goals).tolist(), "box": [np.asarray(self.lo).tolist(), np.asarray(self.hi).tolist()],
-                "n_starts": int(self.n_starts) if self.starts is None else len(np.atleast_2d(self.starts)),
-                "min_start_clearance": self.min_start_clearance, "min_goal_distance": self.min_goal_distance,
-                "fixed_starts": None if self.starts is None else np.asarray(self.starts).tolist(),
-                "signed_clearance": hasattr(self.field, "signed")}
+        return {
+            "source": self.source,
+            "frame": self.frame,
+            "synthetic": self.synthetic,
+            "goals": np.asarray(self.goals).tolist(),
+            "box": [np.asarray(self.lo).tolist(), np.asarray(self.hi).tolist()],
+            "n_starts": int(self.n_starts) if self.starts is None else len(np.atleast_2d(self.starts)),
+            "min_start_clearance": self.min_start_clearance,
+            "min_goal_distance": self.min_goal_distance,
+            "fixed_starts": None if self.starts is None else np.asarray(self.starts).tolist(),
+            "signed_clearance": hasattr(self.field, "signed"),
+        }
 
 
-def scene_problem(name: str, *, goal=None, n_starts: int = 32, min_start_clearance: float = 0.05,
-                  min_goal_distance: float = 0.08) -> PolicyProblem:
+def scene_problem(
+    name: str, *, goal=None, n_starts: int = 32, min_start_clearance: float = 0.05, min_goal_distance: float = 0.08
+) -> PolicyProblem:
     """A problem on the exact geometry of the synthetic scene ``name``, in its normalised
     frame: the region of interest centred and scaled so its longest side spans [-1, 1] (where
     the paper's k = 20, β = 100 apply). goal: (3,) world metres, or None for the scene's task
@@ -177,15 +206,22 @@ def scene_problem(name: str, *, goal=None, n_starts: int = 32, min_start_clearan
     sim = Similarity(center=(scene.bounds_min + scene.bounds_max) / 2.0, scale=scene.extent / 2.0)
     goals = scene.goals if goal is None else np.asarray(goal, np.float64).reshape(1, 3)
     return PolicyProblem(
-        field=field_in_normalized_frame(scene.field, sim), goals=sim.to_normalized(goals),
-        lo=sim.to_normalized(scene.bounds_min), hi=sim.to_normalized(scene.bounds_max), n_starts=n_starts,
-        min_start_clearance=min_start_clearance, min_goal_distance=min_goal_distance,
+        field=field_in_normalized_frame(scene.field, sim),
+        goals=sim.to_normalized(goals),
+        lo=sim.to_normalized(scene.bounds_min),
+        hi=sim.to_normalized(scene.bounds_max),
+        n_starts=n_starts,
+        min_start_clearance=min_start_clearance,
+        min_goal_distance=min_goal_distance,
         source=f"scene {name} (exact geometry)",
-        frame=f"scene {name} normalised: x_n = (x - {sim.center.tolist()}) / {sim.scale:g} m", synthetic=True)
+        frame=f"scene {name} normalised: x_n = (x - {sim.center.tolist()}) / {sim.scale:g} m",
+        synthetic=True,
+    )
 
 
-def udf_problem(udf_dir, *, goal, n_starts: int = 32, min_start_clearance: float = 0.05,
-                min_goal_distance: float = 0.08) -> PolicyProblem:
+def udf_problem(
+    udf_dir, *, goal, n_starts: int = 32, min_start_clearance: float = 0.05, min_goal_distance: float = 0.08
+) -> PolicyProblem:
     """A problem on the trained UDF of a ``vger fit`` folder, in the cloud's units (as
     ``vger rollout``): starts in the training points' bounding box with the goal, 10% larger
     ([-1, 1]³ without points)."""
@@ -201,10 +237,18 @@ def udf_problem(udf_dir, *, goal, n_starts: int = 32, min_start_clearance: float
     field, points = load_udf_and_points(udf_dir)
     lo, hi = start_box(points, goal)  # the box `vger rollout` draws its random starts in
     synthetic = _fit_is_synthetic(Path(udf_dir))
-    return PolicyProblem(field=field, goals=goal[None], lo=lo, hi=hi, n_starts=n_starts,
-                         min_start_clearance=min_start_clearance, min_goal_distance=min_goal_distance,
-                         source=f"UDF folder {Path(udf_dir).name}",
-                         frame="the cloud's units", synthetic=synthetic)
+    return PolicyProblem(
+        field=field,
+        goals=goal[None],
+        lo=lo,
+        hi=hi,
+        n_starts=n_starts,
+        min_start_clearance=min_start_clearance,
+        min_goal_distance=min_goal_distance,
+        source=f"UDF folder {Path(udf_dir).name}",
+        frame="the cloud's units",
+        synthetic=synthetic,
+    )
 
 
 def _fit_is_synthetic(udf_dir: Path) -> bool:
@@ -234,8 +278,12 @@ class PolicyHyper(NamedTuple):
     @classmethod
     def of(cls, c: PolicyConfiguration) -> PolicyHyper:
         p, r = c.policy, c.rollout
-        return cls(*(np.asarray(v, np.float32) for v in
-                     (p.k, p.beta, p.eps, p.gain, p.max_speed, r.dt, r.goal_tolerance, r.robot_radius)))
+        return cls(
+            *(
+                np.asarray(v, np.float32)
+                for v in (p.k, p.beta, p.eps, p.gain, p.max_speed, r.dt, r.goal_tolerance, r.robot_radius)
+            )
+        )
 
 
 class PolicySweepInputs(NamedTuple):
@@ -246,8 +294,17 @@ class PolicySweepInputs(NamedTuple):
     goals: Any
 
 
-def chunked_trajectories(policy, start, *, steps: int, dt, integrator: str, goal_tolerance,
-                         progress_fn: progress.ProgressFn | None = None, every: int | None = None):
+def chunked_trajectories(
+    policy,
+    start,
+    *,
+    steps: int,
+    dt,
+    integrator: str,
+    goal_tolerance,
+    progress_fn: progress.ProgressFn | None = None,
+    every: int | None = None,
+):
     """``rollout(policy, start, ...).trajectories`` (T+1, 3), reporting ``progress_fn(step,
     steps)`` every ``every`` steps from inside the compiled loop.
 
@@ -260,12 +317,14 @@ def chunked_trajectories(policy, start, *, steps: int, dt, integrator: str, goal
     field evaluations, about 1.5 % more with RK4 at 20 chunks).
     """
     if progress_fn is None:
-        return rollout(policy, start, steps=steps, dt=dt, integrator=integrator,
-                       goal_tolerance=goal_tolerance).trajectories
+        return rollout(
+            policy, start, steps=steps, dt=dt, integrator=integrator, goal_tolerance=goal_tolerance
+        ).trajectories
     every = progress.default_every(steps) if every is None else int(every)
     n_chunks, remainder = divmod(steps, every)
-    run = lambda x, n: rollout(policy, x, steps=n, dt=dt, integrator=integrator,
-                               goal_tolerance=goal_tolerance).trajectories[1:]
+    run = lambda x, n: rollout(
+        policy, x, steps=n, dt=dt, integrator=integrator, goal_tolerance=goal_tolerance
+    ).trajectories[1:]
     pieces, x = [start[None]], start
     if remainder:  # first, so the last report comes from the last step of the loop (callbacks are unordered)
         head = run(start, remainder)
@@ -274,6 +333,7 @@ def chunked_trajectories(policy, start, *, steps: int, dt, integrator: str, goal
         if not n_chunks:
             progress.report(progress_fn, jnp.asarray(steps), steps, every=steps)
     if n_chunks:
+
         def chunk(x, _):
             xs = run(x, every)
             return xs[-1], xs
@@ -285,8 +345,9 @@ def chunked_trajectories(policy, start, *, steps: int, dt, integrator: str, goal
     return jnp.concatenate(pieces, 0)
 
 
-def make_policy_evaluation(steps: int, integrator: str, *, progress_fn: progress.ProgressFn | None = None,
-                           every: int | None = None):
+def make_policy_evaluation(
+    steps: int, integrator: str, *, progress_fn: progress.ProgressFn | None = None, every: int | None = None
+):
     """``evaluate(field, inputs: PolicySweepInputs) -> metrics`` for one configuration: the
     metric policy around ``field`` with the configuration's gains, rolled out from every start
     towards its goal for ``steps`` steps. Pure: ``jax.vmap`` it over ``inputs``.
@@ -298,12 +359,25 @@ def make_policy_evaluation(steps: int, integrator: str, *, progress_fn: progress
         h = inputs.hyper
         dtype = inputs.starts.dtype
         cast = lambda v: jnp.asarray(v, dtype)
-        policy = MetricPolicy(field=field, base=GoalAttractor(inputs.goals[0], cast(h.gain), cast(h.max_speed)),
-                              k=cast(h.k), beta=cast(h.beta), eps=cast(h.eps))
+        policy = MetricPolicy(
+            field=field,
+            base=GoalAttractor(inputs.goals[0], cast(h.gain), cast(h.max_speed)),
+            k=cast(h.k),
+            beta=cast(h.beta),
+            eps=cast(h.eps),
+        )
 
         def one(start, goal):
-            return chunked_trajectories(policy.with_goal(goal), start, steps=steps, dt=h.dt, integrator=integrator,
-                                        goal_tolerance=h.goal_tolerance, progress_fn=progress_fn, every=every)
+            return chunked_trajectories(
+                policy.with_goal(goal),
+                start,
+                steps=steps,
+                dt=h.dt,
+                integrator=integrator,
+                goal_tolerance=h.goal_tolerance,
+                progress_fn=progress_fn,
+                every=every,
+            )
 
         traj = jax.vmap(one)(inputs.starts, inputs.goals)  # (B, T+1, 3)
         finite = jnp.all(jnp.isfinite(traj), axis=(1, 2))
@@ -327,8 +401,9 @@ def make_policy_evaluation(steps: int, integrator: str, *, progress_fn: progress
     return evaluate
 
 
-def policy_sweep_function(steps: int, integrator: str, *, progress_fn: progress.ProgressFn | None = None,
-                          every: int | None = None):
+def policy_sweep_function(
+    steps: int, integrator: str, *, progress_fn: progress.ProgressFn | None = None, every: int | None = None
+):
     """The sweep core ``f(field, inputs) -> metrics``: ``jax.jit(jax.vmap(evaluate))`` over a
     leading configuration axis of ``inputs``, the field shared. Row i of the output depends
     only on row i of the inputs, so the axis can be sharded (``vger_jax.parallel.batch_map``,
@@ -357,8 +432,9 @@ def interpret_policy_metrics(raw: dict, i: int) -> RunResult:
     return RunResult(FAILED, f"{n} trajectories with non-finite states", {m: None for m in POLICY_METRICS})
 
 
-def run_policy_group(group: Group, problem: PolicyProblem, *, sweep_fn=None,
-                     progress_fn: progress.ProgressFn | None = None) -> GroupResult:
+def run_policy_group(
+    group: Group, problem: PolicyProblem, *, sweep_fn=None, progress_fn: progress.ProgressFn | None = None
+) -> GroupResult:
     """Rolls out every valid configuration of ``group`` in one ``jit(vmap(...))`` call.
     sweep_fn: a replacement for ``policy_sweep_function`` (same arguments; passed
     ``progress_fn`` only when one is given). progress_fn: ``progress_fn(step, steps)`` from
@@ -376,7 +452,18 @@ def run_policy_group(group: Group, problem: PolicyProblem, *, sweep_fn=None,
     for i, err in enumerate(group.errors):
         if err is not None:
             results[i] = RunResult(FAILED, err, {m: None for m in POLICY_METRICS})
-    info = {"steps": settings.steps, "integrator": settings.integrator, "configurations_vmapped": len(configs),
-            "starts_per_configuration": int(inputs.starts.shape[1])}
-    return GroupResult(group.index, group.key, [r.index for r in group.runs], results,  # pyright: ignore[reportArgumentType]  (every slot is filled above)
-                       compile_s=compile_s, run_s=run_s, info=info)
+    info = {
+        "steps": settings.steps,
+        "integrator": settings.integrator,
+        "configurations_vmapped": len(configs),
+        "starts_per_configuration": int(inputs.starts.shape[1]),
+    }
+    return GroupResult(
+        group.index,
+        group.key,
+        [r.index for r in group.runs],
+        results,  # pyright: ignore[reportArgumentType]  (every slot is filled above)
+        compile_s=compile_s,
+        run_s=run_s,
+        info=info,
+    )

@@ -55,8 +55,18 @@ def as_grid(kind: str, grid: Mapping[str, Sequence[Any]] | Sequence[str] | None)
 # ---------------------------------------------------------------------------- in-memory sweeps
 
 
-def udf_sweep(cloud, grid, seeds: int = 1, *, base=None, base_seed: int = 0, held_out=None, progress: bool = True,
-              store: GroupStore | None = None, sweep_fn=None) -> SweepResult:
+def udf_sweep(
+    cloud,
+    grid,
+    seeds: int = 1,
+    *,
+    base=None,
+    base_seed: int = 0,
+    held_out=None,
+    progress: bool = True,
+    store: GroupStore | None = None,
+    sweep_fn=None,
+) -> SweepResult:
     """Fits a UDF to ``cloud`` (a ``PointCloud``) for every grid point × seed.
 
     grid: {name: values} or ``name=v1,v2`` strings (``vger_jax.sweep.udf.UDF_SPACE`` lists the
@@ -69,17 +79,38 @@ def udf_sweep(cloud, grid, seeds: int = 1, *, base=None, base_seed: int = 0, hel
     held_out = held_out or udf_sweeps.HeldOut.for_config(base)
     runs = expand_runs(grid, seed_list(seeds, base_seed))
     groups = plan_groups(runs, udf_sweeps.UDF_SPACE, lambda run: udf_sweeps.udf_config_for(base, run))
-    results = _run(groups, lambda g, progress_fn=None: udf_sweeps.run_udf_group(g, cloud, held_out, sweep_fn=sweep_fn,
-                                                                              progress_fn=progress_fn),
-                   udf_sweeps.UDF_METRICS, store, progress, "sweep udf")
-    meta = {"base": base.to_dict(), "held_out": dataclasses.asdict(held_out),
-            "data": {"source": getattr(cloud, "source", None) or "in-memory cloud", "points": len(cloud)}}
-    return SweepResult("udf", grid, seed_list(seeds, base_seed), runs, results, udf_sweeps.UDF_METRICS,
-                       udf_sweeps.PRIMARY_METRIC, meta)
+    results = _run(
+        groups,
+        lambda g, progress_fn=None: udf_sweeps.run_udf_group(
+            g, cloud, held_out, sweep_fn=sweep_fn, progress_fn=progress_fn
+        ),
+        udf_sweeps.UDF_METRICS,
+        store,
+        progress,
+        "sweep udf",
+    )
+    meta = {
+        "base": base.to_dict(),
+        "held_out": dataclasses.asdict(held_out),
+        "data": {"source": getattr(cloud, "source", None) or "in-memory cloud", "points": len(cloud)},
+    }
+    return SweepResult(
+        "udf", grid, seed_list(seeds, base_seed), runs, results, udf_sweeps.UDF_METRICS, udf_sweeps.PRIMARY_METRIC, meta
+    )
 
 
-def policy_sweep(problem, grid, seeds: int = 1, *, base_policy=None, base_rollout=None, base_seed: int = 0,
-                 progress: bool = True, store: GroupStore | None = None, sweep_fn=None) -> SweepResult:
+def policy_sweep(
+    problem,
+    grid,
+    seeds: int = 1,
+    *,
+    base_policy=None,
+    base_rollout=None,
+    base_seed: int = 0,
+    progress: bool = True,
+    store: GroupStore | None = None,
+    sweep_fn=None,
+) -> SweepResult:
     """Rolls the metric policy out on ``problem`` (a ``PolicyProblem``) for every grid point ×
     seed (each seed draws its own starts).
 
@@ -91,23 +122,47 @@ def policy_sweep(problem, grid, seeds: int = 1, *, base_policy=None, base_rollou
     base_rollout = base_rollout or policy_sweeps.RolloutSettings()
     grid = as_grid("policy", grid)
     runs = expand_runs(grid, seed_list(seeds, base_seed))
-    groups = plan_groups(runs, policy_sweeps.POLICY_SPACE,
-                         lambda run: policy_sweeps.policy_config_for(base_policy, base_rollout, run))
-    results = _run(groups, lambda g, progress_fn=None: policy_sweeps.run_policy_group(g, problem, sweep_fn=sweep_fn,
-                                                                                    progress_fn=progress_fn),
-                   policy_sweeps.POLICY_METRICS, store, progress, "sweep policy")
-    meta = {"base": {"policy": dataclasses.asdict(base_policy), "rollout": dataclasses.asdict(base_rollout)},
-            "data": problem.describe()}
-    return SweepResult("policy", grid, seed_list(seeds, base_seed), runs, results, policy_sweeps.POLICY_METRICS,
-                       policy_sweeps.PRIMARY_METRIC, meta)
+    groups = plan_groups(
+        runs, policy_sweeps.POLICY_SPACE, lambda run: policy_sweeps.policy_config_for(base_policy, base_rollout, run)
+    )
+    results = _run(
+        groups,
+        lambda g, progress_fn=None: policy_sweeps.run_policy_group(
+            g, problem, sweep_fn=sweep_fn, progress_fn=progress_fn
+        ),
+        policy_sweeps.POLICY_METRICS,
+        store,
+        progress,
+        "sweep policy",
+    )
+    meta = {
+        "base": {"policy": dataclasses.asdict(base_policy), "rollout": dataclasses.asdict(base_rollout)},
+        "data": problem.describe(),
+    }
+    return SweepResult(
+        "policy",
+        grid,
+        seed_list(seeds, base_seed),
+        runs,
+        results,
+        policy_sweeps.POLICY_METRICS,
+        policy_sweeps.PRIMARY_METRIC,
+        meta,
+    )
 
 
 def _run(groups: list[Group], run_group, metric_names, store, progress: bool, desc: str) -> list[GroupResult]:
     # With progress, a second bar moves within each group, from inside its compiled loop.
-    return run_groups(groups, run_group, metric_names=metric_names, progress=progress, desc=desc,
-                      step_progress=progress,
-                      finished=store.finished if store is not None else None,
-                      on_done=store.save if store is not None else None)
+    return run_groups(
+        groups,
+        run_group,
+        metric_names=metric_names,
+        progress=progress,
+        desc=desc,
+        step_progress=progress,
+        finished=store.finished if store is not None else None,
+        on_done=store.save if store is not None else None,
+    )
 
 
 def mesh_sweep_fn(kind: str, mesh):
@@ -115,15 +170,18 @@ def mesh_sweep_fn(kind: str, mesh):
     (``vger_jax.parallel.batch_map``; a batch the device count does not divide is padded).
     A mesh of one gives the same numbers as the default vmapped call."""
     if kind == "udf":
+
         def sharded_udf(template, *, eval_batch, progress_fn=None):
             fn = jax.vmap(udf_sweeps.make_udf_train(template, eval_batch=eval_batch, progress_fn=progress_fn))
             return lambda inputs: batch_map(fn, inputs, mesh=mesh)
 
         return sharded_udf
     if kind == "policy":
+
         def sharded_policy(steps, integrator, progress_fn=None):
-            fn = jax.vmap(policy_sweeps.make_policy_evaluation(steps, integrator, progress_fn=progress_fn),
-                          in_axes=(None, 0))
+            fn = jax.vmap(
+                policy_sweeps.make_policy_evaluation(steps, integrator, progress_fn=progress_fn), in_axes=(None, 0)
+            )
             return lambda field, inputs: batch_map(fn, field, inputs, mesh=mesh, in_axes=(None, 0))
 
         return sharded_policy

@@ -68,8 +68,14 @@ class SweepResult:
         rows = []
         for run in self.runs:
             group, result = by_run.get(run.index, (None, RunResult(FAILED, "not run", {})))
-            row = {"run": run.index, "group": group, "seed": run.seed, **run.values,
-                   "status": result.status, "reason": result.reason}
+            row = {
+                "run": run.index,
+                "group": group,
+                "seed": run.seed,
+                **run.values,
+                "status": result.status,
+                "reason": result.reason,
+            }
             row.update({m: result.metrics.get(m) for m in self.metric_names})
             rows.append(row)
         return rows
@@ -88,8 +94,12 @@ class SweepResult:
         out = []
         for values, rows in points.items():
             ok = [r for r in rows if r["status"] == OK]
-            entry = {**dict(zip(self.grid, values)), "n_runs": len(rows), "n_ok": len(ok),
-                     "failures": sorted({r["reason"] for r in rows if r["status"] != OK})}
+            entry = {
+                **dict(zip(self.grid, values)),
+                "n_runs": len(rows),
+                "n_ok": len(ok),
+                "failures": sorted({r["reason"] for r in rows if r["status"] != OK}),
+            }
             for m in self.metric_names:
                 vals = [r[m] for r in ok if r[m] is not None]
                 entry[f"{m}_mean"] = float(np.mean(vals)) if vals else None
@@ -134,10 +144,31 @@ class SweepResult:
 
     def to_json(self) -> dict:
         best = self.best()
-        timings = [{"group": g.index, "key": g.key, "runs": len(g.run_indices), "compile_s": g.compile_s,
-                    "run_s": g.run_s, "error": g.error, "info": g.info} for g in self.groups]
-        return {"kind": self.kind, "grid": self.grid, "seeds": self.seeds, "metrics": list(self.metric_names),
-                "metric_labels": {m: METRIC_LABELS.get(m, m) for m in self.metric_names},
-                "primary_metric": {"name": self.primary[0], "best": self.primary[1]},
-                "n_runs": len(self.runs), "n_failed": self.n_failed, "n_groups": len(self.groups),
-                "best": best, "groups": timings, "summary": self.summary(), "runs": self.rows(), **self.meta}
+        timings = [
+            {
+                "group": g.index,
+                "key": g.key,
+                "runs": len(g.run_indices),
+                "compile_s": g.compile_s,
+                "run_s": g.run_s,
+                "error": g.error,
+                "info": g.info,
+            }
+            for g in self.groups
+        ]
+        return {
+            "kind": self.kind,
+            "grid": self.grid,
+            "seeds": self.seeds,
+            "metrics": list(self.metric_names),
+            "metric_labels": {m: METRIC_LABELS.get(m, m) for m in self.metric_names},
+            "primary_metric": {"name": self.primary[0], "best": self.primary[1]},
+            "n_runs": len(self.runs),
+            "n_failed": self.n_failed,
+            "n_groups": len(self.groups),
+            "best": best,
+            "groups": timings,
+            "summary": self.summary(),
+            "runs": self.rows(),
+            **self.meta,
+        }

@@ -48,9 +48,21 @@ from vger_jax.udf.train import TrainState, make_train_step
 # Traced through one compile.
 UDF_ARRAY_SETTINGS = ("sigma_min", "sigma_max", "box_margin", "omega0", "alpha_surf", "alpha_eik", "learning_rate")
 # Change shapes or the program: one compile per distinct combination.
-UDF_STATIC_SETTINGS = ("n_points", "subsample", "confidence_threshold", "confidence_percentile", "surface_batch",
-                       "queries_per_point", "far_fraction", "hidden_layers", "width", "output", "matmul_precision",
-                       "epochs_per_lr", "steps")
+UDF_STATIC_SETTINGS = (
+    "n_points",
+    "subsample",
+    "confidence_threshold",
+    "confidence_percentile",
+    "surface_batch",
+    "queries_per_point",
+    "far_fraction",
+    "hidden_layers",
+    "width",
+    "output",
+    "matmul_precision",
+    "epochs_per_lr",
+    "steps",
+)
 UDF_NOT_SWEEPABLE = {
     "seed": "give the number of seeds with --seeds N (seeds are base_seed .. base_seed + N - 1)",
     "learning_rates": "sweep learning_rate instead (the first rate; the later ones keep their ratios to it)",
@@ -59,18 +71,41 @@ UDF_NOT_SWEEPABLE = {
     "checkpoint_every": "a sweep stores finished groups, not checkpoints",
     # The trusted field's far-field grid and full-cloud targets are built around one fit
     # (vger_jax.udf.grid); a sweep trains and compares the SIREN alone.
-    **{name: "a sweep trains the SIREN alone (the distance grid and full-cloud targets belong to vger fit)"
-       for name in ("far_field", "grid_resolution", "grid_half_width", "blend_inner", "blend_outer", "grid_guard",
-                    "targets")},
-    **{name: "a sweep takes the cloud's points as given (sparse-point filtering belongs to vger fit)"
-       for name in ("outlier_factor", "outlier_min_neighbors")},
+    **{
+        name: "a sweep trains the SIREN alone (the distance grid and full-cloud targets belong to vger fit)"
+        for name in (
+            "far_field",
+            "grid_resolution",
+            "grid_half_width",
+            "blend_inner",
+            "blend_outer",
+            "grid_guard",
+            "targets",
+        )
+    },
+    **{
+        name: "a sweep takes the cloud's points as given (sparse-point filtering belongs to vger fit)"
+        for name in ("outlier_factor", "outlier_min_neighbors")
+    },
 }
 UDF_SPACE = SweepSpace(
-    kind="udf", array_names=UDF_ARRAY_SETTINGS, static_names=UDF_STATIC_SETTINGS,
-    types={**field_types(UDFConfig), "learning_rate": float}, not_sweepable=UDF_NOT_SWEEPABLE)
+    kind="udf",
+    array_names=UDF_ARRAY_SETTINGS,
+    static_names=UDF_STATIC_SETTINGS,
+    types={**field_types(UDFConfig), "learning_rate": float},
+    not_sweepable=UDF_NOT_SWEEPABLE,
+)
 
-UDF_METRICS = ("field_mae", "field_mae_box", "eikonal_abs", "final_loss", "final_fit", "final_surf", "final_eik",
-               "first_nonfinite_step")
+UDF_METRICS = (
+    "field_mae",
+    "field_mae_box",
+    "eikonal_abs",
+    "final_loss",
+    "final_fit",
+    "final_surf",
+    "final_eik",
+    "first_nonfinite_step",
+)
 PRIMARY_METRIC = ("field_mae", "min")  # what "best" means in a UDF sweep
 
 TRACE_COUNT = [0]  # incremented when ``train`` is traced: lets tests count compiles
@@ -107,8 +142,16 @@ class UDFHyper(NamedTuple):
     @classmethod
     def of(cls, config: UDFConfig) -> UDFHyper:
         f = lambda v: np.asarray(v, np.float32)
-        return cls(np.asarray(config.seed, np.int32), f(config.sigma_min), f(config.sigma_max), f(config.box_margin),
-                   f(config.omega0), f(config.alpha_surf), f(config.alpha_eik), f(config.learning_rates))
+        return cls(
+            np.asarray(config.seed, np.int32),
+            f(config.sigma_min),
+            f(config.sigma_max),
+            f(config.box_margin),
+            f(config.omega0),
+            f(config.alpha_surf),
+            f(config.alpha_eik),
+            f(config.learning_rates),
+        )
 
 
 class UDFSweepInputs(NamedTuple):
@@ -195,9 +238,13 @@ def udf_inputs(cloud: PointCloud, configs: Sequence[UDFConfig], held_out: HeldOu
     n = sizes.pop()
     warnings = []
     if n < configs[0].n_points:
-        warnings.append(f"the cloud has {n} points after preprocessing; |P| = {configs[0].n_points} was asked, using all {n}")
+        warnings.append(
+            f"the cloud has {n} points after preprocessing; |P| = {configs[0].n_points} was asked, using all {n}"
+        )
     if n < configs[0].surface_batch:
-        warnings.append(f"{n} points, fewer than |B_s| = {configs[0].surface_batch}: surface batches drawn with replacement")
+        warnings.append(
+            f"{n} points, fewer than |B_s| = {configs[0].surface_batch}: surface batches drawn with replacement"
+        )
     report["warnings"] = warnings
     stack = lambda i: np.stack([per_seed[c.seed][i] for c in configs])
     hyper = UDFHyper(*(np.stack(v) for v in zip(*(UDFHyper.of(c) for c in configs))))
@@ -214,8 +261,13 @@ def piecewise_constant(learning_rates: jax.Array, boundaries: Sequence[int]):
     return lambda count: learning_rates[jnp.sum(count >= bounds)]
 
 
-def make_udf_train(template: UDFConfig, *, eval_batch: int = 4096, progress_fn: progress.ProgressFn | None = None,
-                   every: int | None = None):
+def make_udf_train(
+    template: UDFConfig,
+    *,
+    eval_batch: int = 4096,
+    progress_fn: progress.ProgressFn | None = None,
+    every: int | None = None,
+):
     """``train(inputs: UDFSweepInputs) -> metrics`` for one configuration whose static settings
     are ``template``'s (its array-valued settings are ignored: they come from ``inputs``).
 
@@ -230,15 +282,24 @@ def make_udf_train(template: UDFConfig, *, eval_batch: int = 4096, progress_fn: 
     """
     total = template.total_steps
     boundaries = template.lr_boundaries
-    sampling: dict[str, Any] = dict(surface_batch=template.surface_batch, steps_per_epoch=template.steps_per_epoch,
-                    queries_per_point=template.queries_per_point, far_fraction=template.far_fraction)
+    sampling: dict[str, Any] = dict(
+        surface_batch=template.surface_batch,
+        steps_per_epoch=template.steps_per_epoch,
+        queries_per_point=template.queries_per_point,
+        far_fraction=template.far_fraction,
+    )
 
     def train(inputs: UDFSweepInputs) -> dict:
         TRACE_COUNT[0] += 1  # trace-time side effect
         h = inputs.hyper
         key_init, key_surface, key_noise = stream_keys(h.seed)
-        module = Siren(hidden_layers=template.hidden_layers, width=template.width, omega0=h.omega0,
-                       output=template.output, precision=template.matmul_precision)
+        module = Siren(
+            hidden_layers=template.hidden_layers,
+            width=template.width,
+            omega0=h.omega0,
+            output=template.output,
+            precision=template.matmul_precision,
+        )
         params = module.init(key_init, jnp.zeros((1, 3), jnp.float32))["params"]
         optimizer = optax.adam(piecewise_constant(h.learning_rates, boundaries))
         state = TrainState(step=jnp.zeros((), jnp.int32), params=params, opt_state=optimizer.init(params))
@@ -246,33 +307,53 @@ def make_udf_train(template: UDFConfig, *, eval_batch: int = 4096, progress_fn: 
         points = inputs.points
 
         def body(state, t):
-            batch = sample_step(points, t, key_surface, key_noise, sigma_min=h.sigma_min, sigma_max=h.sigma_max,
-                                box_margin=h.box_margin, **sampling)
+            batch = sample_step(
+                points,
+                t,
+                key_surface,
+                key_noise,
+                sigma_min=h.sigma_min,
+                sigma_max=h.sigma_max,
+                box_margin=h.box_margin,
+                **sampling,
+            )
             targets = nearest_distance_brute(batch.queries, points)
             return step(state, (batch.surface, batch.queries, targets))
 
-        state, losses = progress.scan(body, state, jnp.arange(total, dtype=jnp.int32), progress_fn=progress_fn,
-                                      every=every)
+        state, losses = progress.scan(
+            body, state, jnp.arange(total, dtype=jnp.int32), progress_fn=progress_fn, every=every
+        )
         f = lambda x: module.apply({"params": state.params}, x)
-        f_near, g_near = jax.lax.map(jax.value_and_grad(f), inputs.near_queries, batch_size=min(eval_batch, inputs.near_queries.shape[0]))
+        f_near, g_near = jax.lax.map(
+            jax.value_and_grad(f), inputs.near_queries, batch_size=min(eval_batch, inputs.near_queries.shape[0])
+        )
         f_box = jax.lax.map(f, inputs.box_queries, batch_size=min(eval_batch, inputs.near_queries.shape[0]))
         row_ok = jnp.all(jnp.isfinite(losses), axis=1)
         metrics = {
             "field_mae": jnp.mean(jnp.abs(f_near - inputs.near_distances)),
             "field_mae_box": jnp.mean(jnp.abs(f_box - inputs.box_distances)),
             "eikonal_abs": jnp.mean(jnp.abs(safe_norm(g_near) - 1.0)),
-            "final_loss": losses[-1, 0], "final_fit": losses[-1, 1],
-            "final_surf": losses[-1, 2], "final_eik": losses[-1, 3],
+            "final_loss": losses[-1, 0],
+            "final_fit": losses[-1, 1],
+            "final_surf": losses[-1, 2],
+            "final_eik": losses[-1, 3],
             "first_nonfinite_step": jnp.where(jnp.all(row_ok), -1, jnp.argmin(row_ok)).astype(jnp.int32),
         }
-        metrics["finite"] = jnp.all(row_ok) & jnp.isfinite(metrics["field_mae"]) & jnp.isfinite(metrics["field_mae_box"])
+        metrics["finite"] = (
+            jnp.all(row_ok) & jnp.isfinite(metrics["field_mae"]) & jnp.isfinite(metrics["field_mae_box"])
+        )
         return metrics
 
     return train
 
 
-def udf_sweep_function(template: UDFConfig, *, eval_batch: int = 4096, progress_fn: progress.ProgressFn | None = None,
-                       every: int | None = None):
+def udf_sweep_function(
+    template: UDFConfig,
+    *,
+    eval_batch: int = 4096,
+    progress_fn: progress.ProgressFn | None = None,
+    every: int | None = None,
+):
     """The sweep core: ``f(inputs) -> metrics`` over a leading configuration axis (C, ...),
     i.e. ``jax.jit(jax.vmap(train))``. Row i of the output depends only on row i of the
     inputs, so the axis can be sharded over devices (``vger_jax.parallel.batch_map``).
@@ -305,8 +386,9 @@ def _num(v) -> float | None:
     return v if math.isfinite(v) else None
 
 
-def run_udf_group(group: Group, cloud: PointCloud, held_out: HeldOut, *, sweep_fn=None,
-                  progress_fn: progress.ProgressFn | None = None) -> GroupResult:
+def run_udf_group(
+    group: Group, cloud: PointCloud, held_out: HeldOut, *, sweep_fn=None, progress_fn: progress.ProgressFn | None = None
+) -> GroupResult:
     """Fits every valid configuration of ``group`` in one ``jit(vmap(train))`` call.
 
     sweep_fn: a replacement for ``udf_sweep_function`` (same arguments; returns the batched
@@ -329,5 +411,12 @@ def run_udf_group(group: Group, cloud: PointCloud, held_out: HeldOut, *, sweep_f
             results[i] = RunResult(FAILED, err, dict(empty))
     report["steps"] = configs[0].total_steps
     report["configurations_vmapped"] = len(configs)
-    return GroupResult(group.index, group.key, [r.index for r in group.runs], results,  # pyright: ignore[reportArgumentType]  (every slot is filled above)
-                       compile_s=compile_s, run_s=run_s, info=report)
+    return GroupResult(
+        group.index,
+        group.key,
+        [r.index for r in group.runs],
+        results,  # pyright: ignore[reportArgumentType]  (every slot is filled above)
+        compile_s=compile_s,
+        run_s=run_s,
+        info=report,
+    )

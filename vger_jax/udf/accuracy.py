@@ -29,7 +29,7 @@ def evaluate_normalized(udf: UDF, xn: np.ndarray, chunk: int = 8192) -> tuple[np
     fs, gs = [], []
     xn = np.asarray(xn, np.float32)
     for i in range(0, len(xn), chunk):
-        block = xn[i:i + chunk]
+        block = xn[i : i + chunk]
         pad = chunk - len(block) if len(xn) > chunk else 0  # fixed shapes: one compile
         if pad:
             block = np.concatenate([block, np.repeat(block[:1], pad, 0)])
@@ -42,8 +42,12 @@ def evaluate_normalized(udf: UDF, xn: np.ndarray, chunk: int = 8192) -> tuple[np
 def _error_stats(err: np.ndarray) -> dict:
     if err.size == 0:
         return {"count": 0, "mean": None, "median": None, "p90": None}
-    return {"count": int(err.size), "mean": float(err.mean()), "median": float(np.median(err)),
-            "p90": float(np.percentile(err, 90))}
+    return {
+        "count": int(err.size),
+        "mean": float(err.mean()),
+        "median": float(np.median(err)),
+        "p90": float(np.percentile(err, 90)),
+    }
 
 
 def _query_report(f, g, q, tree: cKDTree, points: np.ndarray) -> dict:
@@ -62,8 +66,15 @@ def _query_report(f, g, q, tree: cKDTree, points: np.ndarray) -> dict:
     return report
 
 
-def udf_accuracy(udf: UDF, points: np.ndarray, *, n_queries: int = 20_000, seed: int = 12345,
-                 sigma_min: float | None = None, sigma_max: float | None = None) -> dict:
+def udf_accuracy(
+    udf: UDF,
+    points: np.ndarray,
+    *,
+    n_queries: int = 20_000,
+    seed: int = 12345,
+    sigma_min: float | None = None,
+    sigma_max: float | None = None,
+) -> dict:
     """Accuracy report of ``udf`` against the points (N, 3, user units) it should fit.
 
     Held-out queries are drawn two ways, with a seed the training never uses:
@@ -84,8 +95,13 @@ def udf_accuracy(udf: UDF, points: np.ndarray, *, n_queries: int = 20_000, seed:
     q_train = centres + sigma * rng.standard_normal((n_queries, 3))
     q_box = rng.uniform(-1.0, 1.0, (n_queries, 3))
 
-    report = {"frame": "normalised [-1, 1]", "scale_to_user_units": float(udf.scale),
-              "n_queries": n_queries, "seed": seed, "n_reference_points": len(pts)}
+    report = {
+        "frame": "normalised [-1, 1]",
+        "scale_to_user_units": float(udf.scale),
+        "n_queries": n_queries,
+        "seed": seed,
+        "n_reference_points": len(pts),
+    }
     for name, q in (("training_distribution", q_train), ("uniform_box", q_box)):
         f, g = evaluate_normalized(udf, q)
         report[name] = _query_report(f, g, q, tree, pts)

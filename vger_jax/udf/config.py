@@ -22,7 +22,9 @@ class UDFConfig:
     subsample: Literal["uniform", "farthest"] = "uniform"  # how |P| is drawn from the cloud
     confidence_threshold: float | None = None  # drop points with confidence below this
     confidence_percentile: float | None = None  # or below this percentile of confidence
-    outlier_factor: float | None = None  # drop points with < outlier_min_neighbors others within this × median NN spacing (not in the paper)
+    outlier_factor: float | None = (
+        None  # drop points with < outlier_min_neighbors others within this × median NN spacing (not in the paper)
+    )
     outlier_min_neighbors: int = 3
     # --- queries (multi-scale noise) ---
     surface_batch: int = 5_000  # |B_s|: surface points per step
@@ -38,13 +40,17 @@ class UDFConfig:
     output: Literal["abs", "linear"] = "abs"  # f = |readout| (non-negative; see siren.py) or the raw readout
     matmul_precision: Literal["highest", "high", "default"] = "highest"  # SIREN matmuls; GPU "default" is TF32
     # --- the far field (not in the paper; see grid.py) ---
-    far_field: Literal["none", "grid"] = "none"  # "grid": exact distances to the full cloud on a grid, blended with the SIREN
+    far_field: Literal["none", "grid"] = (
+        "none"  # "grid": exact distances to the full cloud on a grid, blended with the SIREN
+    )
     grid_resolution: int = 128  # G: nodes per axis of the distance grid
     grid_half_width: float = 1.1  # the grid spans [-this, this]³, normalised units
     blend_inner: float = 0.04  # grid distance below which the SIREN alone answers
     blend_outer: float = 0.08  # grid distance above which the grid alone answers
     grid_guard: bool = True  # clip the SIREN to [g − h·√3/2, g] (bounds over- and under-reads; grid.py)
-    targets: Literal["subsample", "cloud"] = "subsample"  # L_fit targets: distance to the |P| points or to the full cloud
+    targets: Literal["subsample", "cloud"] = (
+        "subsample"  # L_fit targets: distance to the |P| points or to the full cloud
+    )
     # --- the loss ---
     alpha_surf: float = 0.5  # weight of L_surf = mean |f(p)|
     alpha_eik: float = 0.1  # weight of L_eik = mean (|∇f(q)| − 1)²
@@ -60,8 +66,17 @@ class UDFConfig:
 
     def __post_init__(self):
         errors = []
-        for name in ("n_points", "surface_batch", "queries_per_point", "hidden_layers", "width",
-                     "epochs_per_lr", "steps_per_chunk", "checkpoint_every", "outlier_min_neighbors"):
+        for name in (
+            "n_points",
+            "surface_batch",
+            "queries_per_point",
+            "hidden_layers",
+            "width",
+            "epochs_per_lr",
+            "steps_per_chunk",
+            "checkpoint_every",
+            "outlier_min_neighbors",
+        ):
             if getattr(self, name) < 1:
                 errors.append(f"{name} must be >= 1 (got {getattr(self, name)})")
         if not 0 < self.sigma_min <= self.sigma_max:
@@ -163,8 +178,15 @@ class UDFConfig:
         With the grid answering far away, no queries are spent in free space (``far_fraction``
         = 0). ``quick_siren`` is the former SIREN-only preset.
         """
-        base: dict[str, Any] = dict(n_points=4000, surface_batch=2000, epochs_per_lr=150, steps_per_chunk=100,
-                    far_fraction=0.0, far_field="grid", targets="cloud")
+        base: dict[str, Any] = dict(
+            n_points=4000,
+            surface_batch=2000,
+            epochs_per_lr=150,
+            steps_per_chunk=100,
+            far_fraction=0.0,
+            far_field="grid",
+            targets="cloud",
+        )
         base.update(overrides)
         return cls(**base)
 
@@ -179,7 +201,9 @@ class UDFConfig:
         still leave phantoms: cabinet fused cloud, 10⁵ box queries: 7.5 % false obstacles,
         1283 phantoms, 1.6 % missed obstacles (2-core machine, see EXPERIMENTS.md).
         """
-        base: dict[str, Any] = dict(n_points=4000, surface_batch=2000, epochs_per_lr=150, steps_per_chunk=100, far_fraction=0.25)
+        base: dict[str, Any] = dict(
+            n_points=4000, surface_batch=2000, epochs_per_lr=150, steps_per_chunk=100, far_fraction=0.25
+        )
         base.update(overrides)
         return cls(**base)
 
@@ -193,8 +217,7 @@ class UDFConfig:
 
     @classmethod
     def preset(cls, name: str, **overrides) -> UDFConfig:
-        presets = {"paper": cls.paper, "quick": cls.quick, "quick_siren": cls.quick_siren,
-                   "paper_grid": cls.paper_grid}
+        presets = {"paper": cls.paper, "quick": cls.quick, "quick_siren": cls.quick_siren, "paper_grid": cls.paper_grid}
         if name not in presets:
             raise ValueError(f"unknown UDF preset {name!r}; choose one of {sorted(presets)}")
         return presets[name](**overrides)

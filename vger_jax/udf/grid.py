@@ -53,8 +53,9 @@ def grid_error_bound(resolution: int, half_width: float) -> float:
     return grid_spacing(resolution, half_width) * math.sqrt(3.0) / 2.0
 
 
-def distance_grid(points_n: np.ndarray, resolution: int, half_width: float, *, exact_radius: float = 0.12,
-                  workers: int = -1) -> np.ndarray:
+def distance_grid(
+    points_n: np.ndarray, resolution: int, half_width: float, *, exact_radius: float = 0.12, workers: int = -1
+) -> np.ndarray:
     """(G, G, G) float32 distances from each grid node to the nearest of ``points_n`` (N, 3),
     normalised frame. Index [i, j, k] is node (x_i, y_j, z_k) of ``grid_axis``.
 
@@ -78,15 +79,16 @@ def distance_grid(points_n: np.ndarray, resolution: int, half_width: float, *, e
     nodes = np.stack(np.meshgrid(ax, ax, ax, indexing="ij"), -1).reshape(-1, 3)
     d_seed, i_seed = tree.query(nodes, k=1, distance_upper_bound=h, workers=workers)
     seed = np.isfinite(d_seed)
-    nearest_seed = ndimage.distance_transform_edt(~seed.reshape(g, g, g), return_distances=False,
-                                                  return_indices=True)
+    nearest_seed = ndimage.distance_transform_edt(~seed.reshape(g, g, g), return_distances=False, return_indices=True)
     flat = np.ravel_multi_index(tuple(nearest_seed.reshape(3, -1)), (g, g, g))  # pyright: ignore[reportAttributeAccessIssue,reportOptionalMemberAccess]  (return_distances=False: an index array)
     out = np.linalg.norm(nodes - pts[i_seed[flat]], axis=1)  # upper bound everywhere
     out[seed] = d_seed[seed]
     # Exact where it matters; the known upper bound keeps each query's search ball small.
     todo = ~seed & (out <= exact_radius + h * (1.0 + math.sqrt(3.0) / 2.0))
     lo = 0.0
-    for hi in np.unique(np.minimum(np.array([2 * h, 3 * h, 4 * h, 0.06, 0.08, 0.1, np.inf]), out[todo].max(initial=0.0))):
+    for hi in np.unique(
+        np.minimum(np.array([2 * h, 3 * h, 4 * h, 0.06, 0.08, 0.1, np.inf]), out[todo].max(initial=0.0))
+    ):
         sel = todo & (out > lo) & (out <= hi)
         if sel.any():
             out[sel] = tree.query(nodes[sel], k=1, distance_upper_bound=hi * (1 + 1e-9) + 1e-12, workers=workers)[0]
@@ -125,8 +127,9 @@ def smoothstep(t: jax.Array) -> jax.Array:
     return t * t * (3.0 - 2.0 * t)
 
 
-def blend_with_grid(f_network: jax.Array, xn: jax.Array, grid: jax.Array, *, half_width: float,
-                    inner: float, outer: float, guard: bool) -> jax.Array:
+def blend_with_grid(
+    f_network: jax.Array, xn: jax.Array, grid: jax.Array, *, half_width: float, inner: float, outer: float, guard: bool
+) -> jax.Array:
     """The blended field (...) at normalised points xn (..., 3), from the network's value
     f_network (...) there and the distance grid (see the module docstring)."""
     grid = jax.lax.stop_gradient(grid)

@@ -60,8 +60,9 @@ class UDF:
         if self.grid is None:
             return f
         c = self.config
-        return blend_with_grid(f, xn, self.grid, half_width=c.grid_half_width, inner=c.blend_inner,
-                               outer=c.blend_outer, guard=c.grid_guard)
+        return blend_with_grid(
+            f, xn, self.grid, half_width=c.grid_half_width, inner=c.blend_inner, outer=c.blend_outer, guard=c.grid_guard
+        )
 
     def network(self, xn: jax.Array) -> jax.Array:
         """The SIREN alone (no grid), normalised units at normalised points (..., 3)."""
@@ -117,7 +118,8 @@ class UDF:
             raise UDFFormatError(f"{meta_path}: not a vger_jax UDF file")
         if meta.get("format_version") != FORMAT_VERSION:
             raise UDFFormatError(
-                f"{meta_path}: format version {meta.get('format_version')} is not the supported {FORMAT_VERSION}")
+                f"{meta_path}: format version {meta.get('format_version')} is not the supported {FORMAT_VERSION}"
+            )
         if not params_path.is_file():
             raise UDFFormatError(f"{directory}: {PARAMS_FILE} is missing")
         blob = params_path.read_bytes()
@@ -135,9 +137,13 @@ class UDF:
                 raise UDFFormatError(f"{grid_path}: contents do not match {META_FILE} (interrupted or altered save)")
             with np.load(grid_path) as data:
                 grid = jnp.asarray(data["grid"], jnp.float32)
-        return cls(params=jax.tree.map(jnp.asarray, params),
-                   center=jnp.asarray(meta["center"], jnp.float32),
-                   scale=jnp.asarray(meta["scale"], jnp.float32), config=config, grid=grid)
+        return cls(
+            params=jax.tree.map(jnp.asarray, params),
+            center=jnp.asarray(meta["center"], jnp.float32),
+            scale=jnp.asarray(meta["scale"], jnp.float32),
+            config=config,
+            grid=grid,
+        )
 
 
 def init_udf(key: jax.Array, config: UDFConfig | None = None) -> UDF:

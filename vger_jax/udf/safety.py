@@ -99,12 +99,18 @@ class SafetyReport:
 
     def meets(self, max_false_rate: float = 1e-3, max_phantoms: int = 0, max_missed_rate: float = 1e-3) -> bool:
         """The issue-14 targets: <= 0.1 % false, no phantom, <= 0.1 % missed."""
-        return (self.false_obstacle_rate <= max_false_rate and self.n_phantom <= max_phantoms
-                and self.missed_obstacle_rate <= max_missed_rate)
+        return (
+            self.false_obstacle_rate <= max_false_rate
+            and self.n_phantom <= max_phantoms
+            and self.missed_obstacle_rate <= max_missed_rate
+        )
 
     def to_dict(self) -> dict:
-        out = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
-               if f.name not in ("false_points", "missed_points", "thresholds")}
+        out = {
+            f.name: getattr(self, f.name)
+            for f in dataclasses.fields(self)
+            if f.name not in ("false_points", "missed_points", "thresholds")
+        }
         out["thresholds"] = self.thresholds.to_dict()
         out["false_obstacle_rate"] = self.false_obstacle_rate
         out["missed_obstacle_rate"] = self.missed_obstacle_rate
@@ -121,11 +127,11 @@ def evaluate_field(field_n: FieldFn, xn: np.ndarray, chunk: int = 8192) -> np.nd
     xn = np.asarray(xn, np.float32)
     out = np.empty(len(xn), np.float64)
     for i in range(0, len(xn), chunk):
-        block = xn[i:i + chunk]
+        block = xn[i : i + chunk]
         n = len(block)
         if n < chunk and len(xn) > chunk:
             block = np.concatenate([block, np.repeat(block[:1], chunk - n, 0)])
-        out[i:i + n] = np.asarray(fn(jnp.asarray(block)), np.float64)[:n]
+        out[i : i + n] = np.asarray(fn(jnp.asarray(block)), np.float64)[:n]
     return out
 
 
@@ -148,9 +154,14 @@ class SafetyQueries:
 TRUTH_LEAFSIZE = 256
 
 
-def safety_queries(reference_n: np.ndarray, *, center=None, scale: float = 1.0,
-                   true_distance: Callable[[np.ndarray], np.ndarray] | None = None,
-                   thresholds: SafetyThresholds | None = None) -> SafetyQueries:
+def safety_queries(
+    reference_n: np.ndarray,
+    *,
+    center=None,
+    scale: float = 1.0,
+    true_distance: Callable[[np.ndarray], np.ndarray] | None = None,
+    thresholds: SafetyThresholds | None = None,
+) -> SafetyQueries:
     """Draws the box and near queries around ``reference_n`` (N, 3, normalised) and takes their
     true distances: to ``reference_n`` (cKDTree, float64) or ``true_distance`` (world points
     (M, 3) -> world distances (M,), optionally signed: negative ones, inside solids, are left
@@ -175,14 +186,27 @@ def safety_queries(reference_n: np.ndarray, *, center=None, scale: float = 1.0,
     # A signed truth marks the inside of solids (< 0): no robot is there, and no camera sees
     # the faces it is near (a slab's underside), so those queries are left out.
     free_box, free_near = d_box >= 0, d_near >= 0
-    return SafetyQueries(box=box[free_box], near=near[free_near], d_box=d_box[free_box], d_near=d_near[free_near],
-                         truth="cloud" if true_distance is None else "exact",
-                         n_reference_points=len(reference_n), thresholds=th)
+    return SafetyQueries(
+        box=box[free_box],
+        near=near[free_near],
+        d_box=d_box[free_box],
+        d_near=d_near[free_near],
+        truth="cloud" if true_distance is None else "exact",
+        n_reference_points=len(reference_n),
+        thresholds=th,
+    )
 
 
-def field_safety(field_n: FieldFn, reference_n: np.ndarray | None = None, *, center, scale: float,
-                 true_distance: Callable[[np.ndarray], np.ndarray] | None = None,
-                 thresholds: SafetyThresholds | None = None, queries: SafetyQueries | None = None) -> SafetyReport:
+def field_safety(
+    field_n: FieldFn,
+    reference_n: np.ndarray | None = None,
+    *,
+    center,
+    scale: float,
+    true_distance: Callable[[np.ndarray], np.ndarray] | None = None,
+    thresholds: SafetyThresholds | None = None,
+    queries: SafetyQueries | None = None,
+) -> SafetyReport:
     """The safety report of a field given in the normalised frame.
 
     Args:
@@ -201,8 +225,9 @@ def field_safety(field_n: FieldFn, reference_n: np.ndarray | None = None, *, cen
     if queries is None:
         if reference_n is None:
             raise ValueError("field_safety: give reference_n or queries")
-        queries = safety_queries(reference_n, center=center, scale=scale, true_distance=true_distance,
-                                 thresholds=thresholds)
+        queries = safety_queries(
+            reference_n, center=center, scale=scale, true_distance=true_distance, thresholds=thresholds
+        )
     th = queries.thresholds
     box, near, d_box, d_near = queries.box, queries.near, queries.d_box, queries.d_near
     f_box, f_near = evaluate_field(field_n, box), evaluate_field(field_n, near)
@@ -219,10 +244,16 @@ def field_safety(field_n: FieldFn, reference_n: np.ndarray | None = None, *, cen
     under, over = int(np.argmax(d_all - f_all)), int(np.argmax(f_all - d_all))
     world = lambda q: center + scale * q
     return SafetyReport(
-        truth=queries.truth, n_reference_points=queries.n_reference_points, scale=scale, thresholds=th,
-        n_false_candidates=int(false_cand.sum()), n_false=int(false_hit.sum()),
-        n_phantom_candidates=int(phantom_cand.sum()), n_phantom=int(phantom_hit.sum()),
-        n_missed_candidates=int(missed_cand.sum()), n_missed=int(missed_hit.sum()),
+        truth=queries.truth,
+        n_reference_points=queries.n_reference_points,
+        scale=scale,
+        thresholds=th,
+        n_false_candidates=int(false_cand.sum()),
+        n_false=int(false_hit.sum()),
+        n_phantom_candidates=int(phantom_cand.sum()),
+        n_phantom=int(phantom_hit.sum()),
+        n_missed_candidates=int(missed_cand.sum()),
+        n_missed=int(missed_hit.sum()),
         worst_under_read=float(d_all[under] - f_all[under]),
         worst_under_read_at=tuple(float(v) for v in world(q_all[under])),  # pyright: ignore[reportArgumentType]  (world() gives (3,) coordinates)
         worst_under_read_d=float(d_all[under]),
@@ -236,8 +267,13 @@ def field_safety(field_n: FieldFn, reference_n: np.ndarray | None = None, *, cen
     )
 
 
-def udf_safety(udf, points: np.ndarray, *, true_distance: Callable[[np.ndarray], np.ndarray] | None = None,
-               thresholds: SafetyThresholds | None = None) -> SafetyReport:
+def udf_safety(
+    udf,
+    points: np.ndarray,
+    *,
+    true_distance: Callable[[np.ndarray], np.ndarray] | None = None,
+    thresholds: SafetyThresholds | None = None,
+) -> SafetyReport:
     """The safety report of a ``UDF`` against ``points`` (N, 3), user units: the FULL cloud
     the fit was given (non-finite rows are dropped), or, with ``true_distance`` (world points
     (M, 3) -> world distances (M,)), against that exact geometry with queries drawn around
@@ -245,16 +281,25 @@ def udf_safety(udf, points: np.ndarray, *, true_distance: Callable[[np.ndarray],
     pts = np.asarray(points, np.float64).reshape(-1, 3)
     pts = pts[np.all(np.isfinite(pts), axis=1)]
     center, scale = np.asarray(udf.center, np.float64), float(udf.scale)
-    return field_safety(udf.normalized, (pts - center) / scale, center=center, scale=scale,
-                        true_distance=true_distance, thresholds=thresholds)
+    return field_safety(
+        udf.normalized,
+        (pts - center) / scale,
+        center=center,
+        scale=scale,
+        true_distance=true_distance,
+        thresholds=thresholds,
+    )
 
 
 def safety_summary(report: SafetyReport) -> str:
     """One paragraph for ``vger fit`` to print."""
     th = report.thresholds
-    against = (f"the full cloud ({report.n_reference_points} points)" if report.truth == "cloud"
-               else "the exact geometry")
-    verdict = "meets the targets" if report.meets() else "MISSES the targets (<= 0.1 % false, no phantom, <= 0.1 % missed)"
+    against = (
+        f"the full cloud ({report.n_reference_points} points)" if report.truth == "cloud" else "the exact geometry"
+    )
+    verdict = (
+        "meets the targets" if report.meets() else "MISSES the targets (<= 0.1 % false, no phantom, <= 0.1 % missed)"
+    )
     fmt = lambda p: "(" + ", ".join(f"{v:.3f}" for v in p) + ")"
     return (
         f"field safety against {against}, normalised units: false obstacles {100 * report.false_obstacle_rate:.2f} % "
@@ -263,7 +308,8 @@ def safety_summary(report: SafetyReport) -> str:
         f"{100 * report.missed_obstacle_rate:.2f} % of {report.n_missed_candidates} near-surface queries with "
         f"d <= {th.missed_max_distance} read f > d + {th.missed_margin}; worst under-read {report.worst_under_read:.3f} "
         f"at {fmt(report.worst_under_read_at)} (d {report.worst_under_read_d:.3f}), worst over-read "
-        f"{report.worst_over_read:.3f} at {fmt(report.worst_over_read_at)} (d {report.worst_over_read_d:.3f}): {verdict}.")
+        f"{report.worst_over_read:.3f} at {fmt(report.worst_over_read_at)} (d {report.worst_over_read_d:.3f}): {verdict}."
+    )
 
 
 def safety_markers(report: SafetyReport) -> dict[str, np.ndarray]:

@@ -69,8 +69,7 @@ class Siren(nn.Module):
         return jnp.abs(out) if self.output == "abs" else out
 
 
-def init_siren(key: jax.Array, hidden_layers: int = 3, width: int = 256, omega0: float = 25.0,
-               output: str = "abs"):
+def init_siren(key: jax.Array, hidden_layers: int = 3, width: int = 256, omega0: float = 25.0, output: str = "abs"):
     """Returns (module, params) for a SIREN on 3-D inputs."""
     if output not in ("abs", "linear"):
         raise ValueError(f"SIREN output must be 'abs' or 'linear' (got {output!r})")
@@ -81,5 +80,10 @@ def init_siren(key: jax.Array, hidden_layers: int = 3, width: int = 256, omega0:
 
 def siren_for(config) -> Siren:
     """The SIREN a ``UDFConfig`` describes."""
-    return Siren(hidden_layers=config.hidden_layers, width=config.width, omega0=config.omega0,
-                 output=config.output, precision=config.matmul_precision)
+    return Siren(
+        hidden_layers=config.hidden_layers,
+        width=config.width,
+        omega0=config.omega0,
+        output=config.output,
+        precision=config.matmul_precision,
+    )

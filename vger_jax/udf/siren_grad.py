@@ -42,8 +42,15 @@ from flax import struct
 from vger_jax.numerics import _INV_PI, _parity_sign, _reduce, _sin_reduced, safe_norm
 
 # cos on [-π/2, π/2]: even minimax-style polynomial (Taylor to x^12 is enough for 2e-7 there).
-_C = (1.0, -0.5, 4.1666666666666664e-02, -1.3888888888888889e-03, 2.4801587301587302e-05,
-      -2.7557319223985893e-07, 2.0876756987868100e-09)
+_C = (
+    1.0,
+    -0.5,
+    4.1666666666666664e-02,
+    -1.3888888888888889e-03,
+    2.4801587301587302e-05,
+    -2.7557319223985893e-07,
+    2.0876756987868100e-09,
+)
 
 
 def _cos_reduced(r: jax.Array) -> jax.Array:
@@ -89,8 +96,9 @@ def _dot(a, b, precision):
     return jnp.matmul(a, b, precision=precision)
 
 
-def siren_forward(params: dict, x: jax.Array, *, omega0: float = 25.0, output: str = "abs",
-                  precision: str | None = "highest") -> jax.Array:
+def siren_forward(
+    params: dict, x: jax.Array, *, omega0: float = 25.0, output: str = "abs", precision: str | None = "highest"
+) -> jax.Array:
     """f (...) at x (..., 3): the same function as ``Siren`` (``sincos`` in place of fast_sin)."""
     hidden, (w, b) = siren_layers(params)
     h = x
@@ -100,8 +108,9 @@ def siren_forward(params: dict, x: jax.Array, *, omega0: float = 25.0, output: s
     return jnp.abs(o) if output == "abs" else o
 
 
-def siren_value_and_grad(params: dict, x: jax.Array, *, omega0: float = 25.0, output: str = "abs",
-                         precision: str | None = "highest") -> tuple[jax.Array, jax.Array]:
+def siren_value_and_grad(
+    params: dict, x: jax.Array, *, omega0: float = 25.0, output: str = "abs", precision: str | None = "highest"
+) -> tuple[jax.Array, jax.Array]:
     """(f (...), ∇ₓf (..., 3)) at x (..., 3) in one forward and one backward sweep.
 
     At o = 0 (the read-out's zero set) the "abs" gradient is 0, as jax's ``abs`` gives.
@@ -133,21 +142,27 @@ def siren_flops(in_dim: int = 3, width: int = 256, hidden_layers: int = 3, *, wi
     macs = sum(a * b for a, b in zip(dims[:-1], dims[1:])) + width  # sine layers + read-out
     units = width * hidden_layers
     fwd_matmul, fwd_elem = 2 * macs, 2 * units + 1
-    out = {"forward_matmul_flops": fwd_matmul, "forward_elementwise_flops": fwd_elem,
-           "trig_evaluations": units}
+    out = {"forward_matmul_flops": fwd_matmul, "forward_elementwise_flops": fwd_elem, "trig_evaluations": units}
     if with_gradient:
         # backward: read-out weight into layer L (units), then (L-1) width×width and the
         # width×in_dim product; two elementwise products per unit.
         bwd_macs = sum(a * b for a, b in zip(dims[:-1], dims[1:]))
-        out.update({"backward_matmul_flops": 2 * bwd_macs, "backward_elementwise_flops": 2 * units + in_dim,
-                    "trig_evaluations": 2 * units})
+        out.update(
+            {
+                "backward_matmul_flops": 2 * bwd_macs,
+                "backward_elementwise_flops": 2 * units + in_dim,
+                "trig_evaluations": 2 * units,
+            }
+        )
     out["matmul_flops"] = out["forward_matmul_flops"] + out.get("backward_matmul_flops", 0)
-    out["total_flops_excluding_trig"] = (out["matmul_flops"] + out["forward_elementwise_flops"]
-                                         + out.get("backward_elementwise_flops", 0))
+    out["total_flops_excluding_trig"] = (
+        out["matmul_flops"] + out["forward_elementwise_flops"] + out.get("backward_elementwise_flops", 0)
+    )
     return out
 
 
 # --- the field with the explicit pass behind its JVP ------------------------------------
+
 
 def _fused_normalized_impl(omega0: float, output: str, precision, params, xn):
     return siren_forward(params, xn, omega0=omega0, output=output, precision=precision)
@@ -162,15 +177,21 @@ def _fused_normalized_jvp(omega0, output, precision, primals, tangents):
     f, grad = siren_value_and_grad(params, xn, omega0=omega0, output=output, precision=precision)
     zero = jax.custom_derivatives.SymbolicZero
     t_out = jnp.zeros_like(f) if isinstance(t_x, zero) else jnp.sum(grad * t_x, -1)
-    if any(not isinstance(t, jax.custom_derivatives.SymbolicZero) for t in jax.tree.leaves(
-            t_params, is_leaf=lambda t: isinstance(t, jax.custom_derivatives.SymbolicZero))):
+    if any(
+        not isinstance(t, jax.custom_derivatives.SymbolicZero)
+        for t in jax.tree.leaves(t_params, is_leaf=lambda t: isinstance(t, jax.custom_derivatives.SymbolicZero))
+    ):
         # Differentiating with respect to the parameters too (e.g. a loss of a rollout):
         # the plain JVP of the forward in the parameters, x held fixed.
         t_params = jax.tree.map(
             lambda p, t: jnp.zeros_like(p) if isinstance(t, jax.custom_derivatives.SymbolicZero) else t,
-            params, t_params, is_leaf=lambda t: isinstance(t, jax.custom_derivatives.SymbolicZero))
-        _, t_p_out = jax.jvp(lambda p: siren_forward(p, xn, omega0=omega0, output=output, precision=precision),
-                             (params,), (t_params,))
+            params,
+            t_params,
+            is_leaf=lambda t: isinstance(t, jax.custom_derivatives.SymbolicZero),
+        )
+        _, t_p_out = jax.jvp(
+            lambda p: siren_forward(p, xn, omega0=omega0, output=output, precision=precision), (params,), (t_params,)
+        )
         t_out = t_out + t_p_out
     return f, t_out
 
@@ -212,8 +233,8 @@ def fused_udf(udf) -> FusedUDF:
 
 # --- the fit on the explicit pass ----------------------------------------------------------
 
-def fused_udf_loss(params, config, surface: jax.Array, queries: jax.Array, targets: jax.Array,
-                   layout: str = "concat"):
+
+def fused_udf_loss(params, config, surface: jax.Array, queries: jax.Array, targets: jax.Array, layout: str = "concat"):
     """Same value as ``vger_jax.udf.train.udf_loss``: (L, (L, L_fit, L_surf, L_eik)).
 
     config: a ``UDFConfig`` (network settings, alpha_surf, alpha_eik). layout "concat": one
@@ -268,9 +289,24 @@ def policy_flops_per_state_step(width: int = 256, hidden_layers: int = 3) -> dic
     # projection: dot 5, mul 1, 3 mul, 3 sub = 12; Euler 6; goal test 9.
     policy_elementwise = 9 + 8 + 4 + 19 + 12 + 6 + 9
     total = siren["total_flops_excluding_trig"] + policy_elementwise
-    return {"siren": siren, "policy_elementwise_flops": policy_elementwise,
-            "flops_per_state_step_excluding_trig": total, "trig_evaluations_per_state_step": siren["trig_evaluations"]}
+    return {
+        "siren": siren,
+        "policy_elementwise_flops": policy_elementwise,
+        "flops_per_state_step_excluding_trig": total,
+        "trig_evaluations_per_state_step": siren["trig_evaluations"],
+    }
 
 
-__all__ = ["FusedUDF", "fused_siren_apply", "fused_udf", "fused_udf_loss", "make_fused_train_chunk", "policy_flops_per_state_step",
-           "sincos", "siren_flops", "siren_forward", "siren_layers", "siren_value_and_grad"]
+__all__ = [
+    "FusedUDF",
+    "fused_siren_apply",
+    "fused_udf",
+    "fused_udf_loss",
+    "make_fused_train_chunk",
+    "policy_flops_per_state_step",
+    "sincos",
+    "siren_flops",
+    "siren_forward",
+    "siren_layers",
+    "siren_value_and_grad",
+]

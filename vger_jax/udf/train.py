@@ -56,7 +56,8 @@ class TrainState(struct.PyTreeNode):
 def make_lr_schedule(config: UDFConfig) -> optax.Schedule:
     """The paper's piecewise-constant learning rates (each for an equal share of the steps)."""
     return optax.join_schedules(
-        [optax.constant_schedule(lr) for lr in config.learning_rates], list(config.lr_boundaries))
+        [optax.constant_schedule(lr) for lr in config.learning_rates], list(config.lr_boundaries)
+    )
 
 
 def make_optimizer(config: UDFConfig) -> optax.GradientTransformation:
@@ -64,8 +65,7 @@ def make_optimizer(config: UDFConfig) -> optax.GradientTransformation:
     return optax.adam(make_lr_schedule(config))
 
 
-def udf_loss(params, module: Siren, config: UDFConfig, surface: jax.Array, queries: jax.Array,
-             targets: jax.Array):
+def udf_loss(params, module: Siren, config: UDFConfig, surface: jax.Array, queries: jax.Array, targets: jax.Array):
     """Returns (L, (L, L_fit, L_surf, L_eik)). surface (B_s,3), queries (B_q,3), targets (B_q,).
 
     Only ``config.alpha_surf`` and ``config.alpha_eik`` are read: any object with those two
@@ -85,8 +85,7 @@ def udf_loss(params, module: Siren, config: UDFConfig, surface: jax.Array, queri
 def init_state(config: UDFConfig) -> TrainState:
     key_init, _, _ = stream_keys(config.seed)
     _, params = init_siren(key_init, config.hidden_layers, config.width, config.omega0, config.output)
-    return TrainState(step=jnp.zeros((), jnp.int32), params=params,
-                      opt_state=make_optimizer(config).init(params))
+    return TrainState(step=jnp.zeros((), jnp.int32), params=params, opt_state=make_optimizer(config).init(params))
 
 
 def make_train_step(module: Siren, optimizer: optax.GradientTransformation, weights) -> Callable:
@@ -142,8 +141,7 @@ def _fingerprint(config: UDFConfig, points: np.ndarray) -> dict:
 
 
 def _describe_difference(old: dict, new: dict) -> str:
-    diffs = [f"{k}: {old['config'].get(k)!r} -> {v!r}" for k, v in new["config"].items()
-             if old["config"].get(k) != v]
+    diffs = [f"{k}: {old['config'].get(k)!r} -> {v!r}" for k, v in new["config"].items() if old["config"].get(k) != v]
     if old.get("points_sha256") != new["points_sha256"]:
         diffs.append("the point cloud differs")
     return "; ".join(diffs) or "unknown difference"
@@ -168,17 +166,24 @@ class Checkpointer:
         if old.get("fingerprint") != self.fingerprint:
             raise RunMismatchError(
                 f"{self.directory} holds a checkpoint of a different run ({_describe_difference(old.get('fingerprint', {'config': {}}), self.fingerprint)}); "
-                "choose another output folder or delete it")
+                "choose another output folder or delete it"
+            )
 
     def save(self, state: TrainState, history: np.ndarray) -> None:
         blob = serialization.to_bytes(jax.device_get(state))
         atomic_write_bytes(self.directory / layout.CHECKPOINT_STATE_FILE, blob)
         atomic_save_npz(self.directory / layout.CHECKPOINT_HISTORY_FILE, history=history)
         hist_blob = (self.directory / layout.CHECKPOINT_HISTORY_FILE).read_bytes()
-        atomic_write_json(self.meta_path, {
-            "format_version": CHECKPOINT_FORMAT, "fingerprint": self.fingerprint,
-            "step": int(state.step), "state_sha256": hashlib.sha256(blob).hexdigest(),
-            "history_sha256": hashlib.sha256(hist_blob).hexdigest()})
+        atomic_write_json(
+            self.meta_path,
+            {
+                "format_version": CHECKPOINT_FORMAT,
+                "fingerprint": self.fingerprint,
+                "step": int(state.step),
+                "state_sha256": hashlib.sha256(blob).hexdigest(),
+                "history_sha256": hashlib.sha256(hist_blob).hexdigest(),
+            },
+        )
 
     def restore(self, template: TrainState) -> tuple[TrainState, np.ndarray] | None:
         if not self.meta_path.is_file():
@@ -187,8 +192,10 @@ class Checkpointer:
         meta = json.loads(self.meta_path.read_text())
         blob = (self.directory / layout.CHECKPOINT_STATE_FILE).read_bytes()
         hist_blob = (self.directory / layout.CHECKPOINT_HISTORY_FILE).read_bytes()
-        if (hashlib.sha256(blob).hexdigest() != meta["state_sha256"]
-                or hashlib.sha256(hist_blob).hexdigest() != meta["history_sha256"]):
+        if (
+            hashlib.sha256(blob).hexdigest() != meta["state_sha256"]
+            or hashlib.sha256(hist_blob).hexdigest() != meta["history_sha256"]
+        ):
             raise RunMismatchError(f"{self.directory}: checkpoint files do not match meta.json (corrupt)")
         state = serialization.from_bytes(jax.device_get(template), blob)
         with np.load(self.directory / layout.CHECKPOINT_HISTORY_FILE) as data:
@@ -227,8 +234,13 @@ def prepare_points(cloud: PointCloud, config: UDFConfig) -> PreparedPoints:
         warnings.warn(msg, stacklevel=4)
 
     full, transform, prep = prepare_cloud(
-        cloud, n_points=max(len(cloud), 1), confidence_threshold=config.confidence_threshold,
-        confidence_percentile=config.confidence_percentile, method="uniform", seed=config.seed)
+        cloud,
+        n_points=max(len(cloud), 1),
+        confidence_threshold=config.confidence_threshold,
+        confidence_percentile=config.confidence_percentile,
+        method="uniform",
+        seed=config.seed,
+    )
     given = full
     if config.outlier_factor is not None:
         keep = sparse_point_mask(np.asarray(full.points), config.outlier_factor, config.outlier_min_neighbors)
@@ -245,18 +257,26 @@ def prepare_points(cloud: PointCloud, config: UDFConfig) -> PreparedPoints:
     if n < config.n_points:
         warn(f"cloud{where} has {n} points after preprocessing; |P| = {config.n_points} was asked, using all {n}")
     if n < config.surface_batch:
-        warn(f"cloud{where} has {n} points, fewer than the surface batch |B_s| = {config.surface_batch}: "
-             "surface batches are drawn with replacement")
+        warn(
+            f"cloud{where} has {n} points, fewer than the surface batch |B_s| = {config.surface_batch}: "
+            "surface batches are drawn with replacement"
+        )
     report["n_points"] = n
     report["surface_batch_with_replacement"] = n < config.surface_batch
     report["n_full_cloud"] = len(full_np)
     return PreparedPoints(points_np, full_np, given_np, transform, report)
 
 
-def train_udf(state: TrainState, history: np.ndarray, points_np: np.ndarray, config: UDFConfig, *,
-              backend: str, target_points: np.ndarray | None = None,
-              after_chunk: Callable[[TrainState, np.ndarray, np.ndarray], None] | None = None,
-              ) -> tuple[TrainState, np.ndarray, dict]:
+def train_udf(
+    state: TrainState,
+    history: np.ndarray,
+    points_np: np.ndarray,
+    config: UDFConfig,
+    *,
+    backend: str,
+    target_points: np.ndarray | None = None,
+    after_chunk: Callable[[TrainState, np.ndarray, np.ndarray], None] | None = None,
+) -> tuple[TrainState, np.ndarray, dict]:
     """The training core: runs ``state`` from its step to ``config.total_steps``.
 
     points_np (N, 3) normalised: the surface points batches are drawn from; target_points
@@ -310,15 +330,23 @@ def train_udf(state: TrainState, history: np.ndarray, points_np: np.ndarray, con
             after_chunk(state, history, losses)
         if next_step < total:
             batches, targets, size = next_batches, next_targets, next_size
-    timings = {"compile_s": compile_s, "train_s": train_s,
-               "steps_per_s": (total - start) / train_s if train_s > 0 else None}
+    timings = {
+        "compile_s": compile_s,
+        "train_s": train_s,
+        "steps_per_s": (total - start) / train_s if train_s > 0 else None,
+    }
     return state, history, timings
 
 
-def fit_udf(cloud: PointCloud, config: UDFConfig | None = None, *, checkpoint_dir: str | Path | None = None,
-            progress_fn: ProgressFn | None = None,
-            on_chunk: Callable[[int, np.ndarray], None] | None = None,
-            safety: SafetyThresholds | None = SafetyThresholds()) -> FitResult:
+def fit_udf(
+    cloud: PointCloud,
+    config: UDFConfig | None = None,
+    *,
+    checkpoint_dir: str | Path | None = None,
+    progress_fn: ProgressFn | None = None,
+    on_chunk: Callable[[int, np.ndarray], None] | None = None,
+    safety: SafetyThresholds | None = SafetyThresholds(),
+) -> FitResult:
     """Fits a SIREN UDF to ``cloud`` (user units) and returns it with its loss history.
 
     Preprocessing: ``prepare_points``. With ``checkpoint_dir`` the train state is saved every
@@ -358,8 +386,11 @@ def fit_udf(cloud: PointCloud, config: UDFConfig | None = None, *, checkpoint_di
         nonlocal chunks_done, last_save
         chunks_done += 1
         step = int(state.step)
-        if ckpt is not None and (chunks_done % config.checkpoint_every == 0 or step >= total
-                                 or time.perf_counter() - last_save > CHECKPOINT_SECONDS):
+        if ckpt is not None and (
+            chunks_done % config.checkpoint_every == 0
+            or step >= total
+            or time.perf_counter() - last_save > CHECKPOINT_SECONDS
+        ):
             ckpt.save(state, history)
             last_save = time.perf_counter()
         if progress_fn is not None:
@@ -372,20 +403,38 @@ def fit_udf(cloud: PointCloud, config: UDFConfig | None = None, *, checkpoint_di
         t0 = time.perf_counter()
         grid = jnp.asarray(distance_grid(full_np, config.grid_resolution, config.grid_half_width))
         grid_s = time.perf_counter() - t0
-    state, history, timings = train_udf(state, history, points_np, config, backend=backend,
-                                        target_points=full_np if config.targets == "cloud" else None,
-                                        after_chunk=after_chunk)
+    state, history, timings = train_udf(
+        state,
+        history,
+        points_np,
+        config,
+        backend=backend,
+        target_points=full_np if config.targets == "cloud" else None,
+        after_chunk=after_chunk,
+    )
     report["timings"] = {**timings, "grid_s": grid_s}
     report["steps"] = total
     report["epochs"] = total / config.steps_per_epoch
-    udf = UDF(params=state.params, center=jnp.asarray(transform.center, jnp.float32),
-              scale=jnp.asarray(transform.scale, jnp.float32), config=config, grid=grid)
+    udf = UDF(
+        params=state.params,
+        center=jnp.asarray(transform.center, jnp.float32),
+        scale=jnp.asarray(transform.scale, jnp.float32),
+        config=config,
+        grid=grid,
+    )
     safety_report = None
     if safety is not None:
         t0 = time.perf_counter()
-        safety_report = field_safety(udf.normalized, given_np, center=transform.center, scale=transform.scale,
-                                     thresholds=safety)
+        safety_report = field_safety(
+            udf.normalized, given_np, center=transform.center, scale=transform.scale, thresholds=safety
+        )
         report["safety"] = safety_report.to_dict()
         report["timings"]["safety_s"] = time.perf_counter() - t0
-    return FitResult(udf=udf, history=history, training_points=transform.to_world(points_np).astype(np.float32),
-                     transform=transform, report=report, safety=safety_report)
+    return FitResult(
+        udf=udf,
+        history=history,
+        training_points=transform.to_world(points_np).astype(np.float32),
+        transform=transform,
+        report=report,
+        safety=safety_report,
+    )

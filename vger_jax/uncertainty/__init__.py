@@ -59,5 +59,6 @@ __all__ = [
 
 # The hallucination model is a reconstructor and moved to the host side; its names still
 # resolve here, with a DeprecationWarning.
-__getattr__ = forward(__name__, {"vger_jax.host.hallucination": ("HALLUCINATION_MODES", "SEVERITIES",
-                                                                 "HallucinatingFusion")})
+__getattr__ = forward(
+    __name__, {"vger_jax.host.hallucination": ("HALLUCINATION_MODES", "SEVERITIES", "HallucinatingFusion")}
+)

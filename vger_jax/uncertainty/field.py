@@ -164,8 +164,9 @@ def inflate(field: Any, u_field: Any, radius) -> InflatedField:
     return InflatedField(field=field, uncertainty=u_field, radius=r)
 
 
-def uncertainty_aware_field(field: Any, points, u, config=None, *, scale: float = 1.0, max_points: int | None = 2000,
-                            seed: int = 0) -> Any:
+def uncertainty_aware_field(
+    field: Any, points, u, config=None, *, scale: float = 1.0, max_points: int | None = 2000, seed: int = 0
+) -> Any:
     """The pipeline hook: the field the policy should use, given per-point uncertainty.
 
     field: the distance field (e.g. a loaded ``UDF``, in its user units); points (N, 3) and

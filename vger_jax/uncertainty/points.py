@@ -154,9 +154,13 @@ def frame_uncertainty(
     raise ValueError(f"frame_uncertainty: unknown measure {measure!r} (angle or index)")
 
 
-def combine_uncertainty(u_conf: np.ndarray, u_frame: np.ndarray, confidence_weight: float, frame_weight: float) -> np.ndarray:
+def combine_uncertainty(
+    u_conf: np.ndarray, u_frame: np.ndarray, confidence_weight: float, frame_weight: float
+) -> np.ndarray:
     """Noisy-or: 1 - (1 - a u_conf)(1 - b u_frame), float32 in [0, 1]."""
-    u = 1.0 - (1.0 - confidence_weight * np.asarray(u_conf, np.float64)) * (1.0 - frame_weight * np.asarray(u_frame, np.float64))
+    u = 1.0 - (1.0 - confidence_weight * np.asarray(u_conf, np.float64)) * (
+        1.0 - frame_weight * np.asarray(u_frame, np.float64)
+    )
     return np.clip(u, 0.0, 1.0).astype(np.float32)
 
 
@@ -167,8 +171,9 @@ def point_uncertainty(recon: Reconstruction, config: UncertaintyConfig | None = 
     if config.frame_weight == 0.0:
         u_frame = np.zeros(len(recon), np.float32)
     else:
-        u_frame = frame_uncertainty(recon.frame_index, recon.cameras, full_angle_deg=config.full_angle_deg,
-                                    measure=config.frame_measure)
+        u_frame = frame_uncertainty(
+            recon.frame_index, recon.cameras, full_angle_deg=config.full_angle_deg, measure=config.frame_measure
+        )
     return combine_uncertainty(u_conf, u_frame, config.confidence_weight, config.frame_weight)
 
 
@@ -180,8 +185,10 @@ def _check_u(points: np.ndarray, u: np.ndarray, where: str) -> tuple[np.ndarray,
     if u.shape != (len(points),):
         raise ValueError(f"{where}: need one uncertainty per point, shape ({len(points)},), got {u.shape}")
     if not np.all(np.isfinite(u)) or (u.size and (u.min() < 0.0 or u.max() > 1.0)):
-        raise ValueError(f"{where}: uncertainties must be finite and in [0, 1] "
-                         f"(got [{np.nanmin(u) if u.size else 0:.4g}, {np.nanmax(u) if u.size else 0:.4g}])")
+        raise ValueError(
+            f"{where}: uncertainties must be finite and in [0, 1] "
+            f"(got [{np.nanmin(u) if u.size else 0:.4g}, {np.nanmax(u) if u.size else 0:.4g}])"
+        )
     return points, u
 
 
@@ -207,7 +214,9 @@ def prepare_uncertain_cloud(
     return np.asarray(prepared.points), u_out, similarity, report
 
 
-def training_point_uncertainty(points: np.ndarray, u: np.ndarray, udf_config, fit_result=None) -> tuple[np.ndarray, np.ndarray]:
+def training_point_uncertainty(
+    points: np.ndarray, u: np.ndarray, udf_config, fit_result=None
+) -> tuple[np.ndarray, np.ndarray]:
     """The uncertainty of the |P| points a UDF is (or was) fitted to.
 
     points (M, 3), u (M,): the cloud given to ``fit_udf(PointCloud(points), udf_config)``.
@@ -223,8 +232,9 @@ def training_point_uncertainty(points: np.ndarray, u: np.ndarray, udf_config, fi
             "training_point_uncertainty: the UDF config filters by confidence, so its points cannot be matched "
             "to their uncertainties; filter the Reconstruction first (filter_by_confidence) and fit without a threshold"
         )
-    pts_n, u_n, similarity, _ = prepare_uncertain_cloud(points, u, n_points=udf_config.n_points,
-                                                       method=udf_config.subsample, seed=udf_config.seed)
+    pts_n, u_n, similarity, _ = prepare_uncertain_cloud(
+        points, u, n_points=udf_config.n_points, method=udf_config.subsample, seed=udf_config.seed
+    )
     world = similarity.to_world(pts_n).astype(np.float32)
     if fit_result is not None:
         train = np.asarray(fit_result.training_points, np.float32)
@@ -236,8 +246,15 @@ def training_point_uncertainty(points: np.ndarray, u: np.ndarray, udf_config, fi
     return world, u_n
 
 
-def save_point_uncertainty(directory: str | Path, points: np.ndarray, u: np.ndarray, config: UncertaintyConfig | None = None,
-                           *, synthetic: bool, source: str = "") -> Path:
+def save_point_uncertainty(
+    directory: str | Path,
+    points: np.ndarray,
+    u: np.ndarray,
+    config: UncertaintyConfig | None = None,
+    *,
+    synthetic: bool,
+    source: str = "",
+) -> Path:
     """Writes ``point_uncertainty.npz`` (points (N, 3) user units, u (N,), the config and
     provenance) into ``directory`` atomically; a fit folder is the intended place."""
     points, u = _check_u(points, u, str(directory))

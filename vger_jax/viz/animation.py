@@ -82,9 +82,17 @@ def _write_mp4(path: Path, frames: np.ndarray, fps: float) -> None:
     if pad_h or pad_w:
         frames = np.pad(frames, ((0, 0), (0, pad_h), (0, pad_w), (0, 0)), mode="edge")
     try:
-        writer = imageio.get_writer(path, format="FFMPEG", mode="I", fps=float(fps), codec="libx264",
-                                    pixelformat="yuv420p", macro_block_size=1, quality=MP4_QUALITY,
-                                    ffmpeg_log_level="error")
+        writer = imageio.get_writer(
+            path,
+            format="FFMPEG",
+            mode="I",
+            fps=float(fps),
+            codec="libx264",
+            pixelformat="yuv420p",
+            macro_block_size=1,
+            quality=MP4_QUALITY,
+            ffmpeg_log_level="error",
+        )
     except (ImportError, RuntimeError) as err:  # no imageio-ffmpeg (its wheel ships the binary)
         raise RuntimeError(f"{path.name}: MP4 needs imageio-ffmpeg (pip install imageio-ffmpeg): {err}") from err
     try:
@@ -161,9 +169,19 @@ def _context_points(ax, points, limit: int = 4000, color: str = CLOUD_COLOR) -> 
     ax.scatter(pts[:, 0], pts[:, 1], pts[:, 2], s=1.0, c=color, alpha=0.25, depthshade=False, linewidths=0)
 
 
-def rollout_frames(trajectories: np.ndarray, *, goal=None, success=None, points=None, n_frames: int = 60,
-                   size: tuple[int, int] = DEFAULT_SIZE, title: str = "", elev: float = 25.0,
-                   azim: float = -60.0, dt: float | None = None) -> np.ndarray:
+def rollout_frames(
+    trajectories: np.ndarray,
+    *,
+    goal=None,
+    success=None,
+    points=None,
+    n_frames: int = 60,
+    size: tuple[int, int] = DEFAULT_SIZE,
+    title: str = "",
+    elev: float = 25.0,
+    azim: float = -60.0,
+    dt: float | None = None,
+) -> np.ndarray:
     """Frames (F, H, W, 3) uint8 of rollouts growing over time.
 
     trajectories: (B, T+1, 3) (or (T+1, 3)); goal: (3,) drawn as a star; success: (B,) bool
@@ -208,10 +226,24 @@ def rollout_frames(trajectories: np.ndarray, *, goal=None, success=None, points=
     return np.stack(out)
 
 
-def arm_frames(centres: np.ndarray, radii: np.ndarray, clearance: np.ndarray, *, segments: np.ndarray | None = None,
-               segment_radii: np.ndarray | None = None, ee_path: np.ndarray | None = None, goal=None, points=None,
-               n_frames: int = 60, size: tuple[int, int] = DEFAULT_SIZE, title: str = "", vmax: float | None = None,
-               elev: float = 20.0, azim: float = -50.0, dt: float | None = None) -> np.ndarray:
+def arm_frames(
+    centres: np.ndarray,
+    radii: np.ndarray,
+    clearance: np.ndarray,
+    *,
+    segments: np.ndarray | None = None,
+    segment_radii: np.ndarray | None = None,
+    ee_path: np.ndarray | None = None,
+    goal=None,
+    points=None,
+    n_frames: int = 60,
+    size: tuple[int, int] = DEFAULT_SIZE,
+    title: str = "",
+    vmax: float | None = None,
+    elev: float = 20.0,
+    azim: float = -50.0,
+    dt: float | None = None,
+) -> np.ndarray:
     """Frames (F, H, W, 3) uint8 of the arm moving, its link spheres coloured by clearance.
 
     centres: (T, S, 3) link-sphere centres (m); radii: (S,) m; clearance: (T, S) each
@@ -237,8 +269,9 @@ def arm_frames(centres: np.ndarray, radii: np.ndarray, clearance: np.ndarray, *,
         segments = np.asarray(segments, np.float64)
         if segments.ndim != 4 or segments.shape[0] != n_t or segments.shape[2:] != (2, 3):
             raise ValueError(f"segments must have shape (T, C, 2, 3) with T = {n_t}, got {segments.shape}")
-        segment_radii = np.broadcast_to(np.asarray(0.02 if segment_radii is None else segment_radii, np.float64),
-                                        (segments.shape[1],))
+        segment_radii = np.broadcast_to(
+            np.asarray(0.02 if segment_radii is None else segment_radii, np.float64), (segments.shape[1],)
+        )
     if ee_path is not None:
         ee_path = np.asarray(ee_path, np.float64)
         if ee_path.shape != (n_t, 3):
@@ -249,16 +282,33 @@ def arm_frames(centres: np.ndarray, radii: np.ndarray, clearance: np.ndarray, *,
 
     fig, ax = _figure(size)
     ax.view_init(elev=elev, azim=azim)
-    span = _box(ax, [centres, None if segments is None else segments, ee_path,
-                     None if goal is None else np.asarray(goal)[None], points])
+    span = _box(
+        ax,
+        [
+            centres,
+            None if segments is None else segments,
+            ee_path,
+            None if goal is None else np.asarray(goal)[None],
+            points,
+        ],
+    )
     _context_points(ax, points)
     if goal is not None:
         g = np.asarray(goal, np.float64).reshape(3)
         ax.scatter([g[0]], [g[1]], [g[2]], marker="*", s=180, c=GOAL_COLOR, edgecolors="k", depthshade=False)
     width_points = size[0] * 0.72  # the 3-D box fills about this share of the frame's width
     sizes = (2.0 * radii / span * width_points) ** 2
-    spheres = ax.scatter(centres[0, :, 0], centres[0, :, 1], centres[0, :, 2], s=sizes, c=cmap(norm(clearance[0])),
-                         alpha=0.85, edgecolors="k", linewidths=0.3, depthshade=False)
+    spheres = ax.scatter(
+        centres[0, :, 0],
+        centres[0, :, 1],
+        centres[0, :, 2],
+        s=sizes,
+        c=cmap(norm(clearance[0])),
+        alpha=0.85,
+        edgecolors="k",
+        linewidths=0.3,
+        depthshade=False,
+    )
     capsules = []
     if segments is not None:
         widths = np.maximum(2.0 * segment_radii / span * width_points, 1.0)  # pyright: ignore[reportOperatorIssue]  (segment_radii comes with segments)
@@ -279,8 +329,11 @@ def arm_frames(centres: np.ndarray, radii: np.ndarray, clearance: np.ndarray, *,
             trace.set_data_3d(ee_path[: t + 1, 0], ee_path[: t + 1, 1], ee_path[: t + 1, 2])  # pyright: ignore[reportOptionalSubscript]  (trace exists only with an ee_path)
         clock = f"t = {t * dt:.2f} s" if dt is not None else f"step {t}/{n_t - 1}"
         low = np.nanmin(clearance[t])
-        text.set_text(f"{title}  {clock}  min clearance {low * 100:.1f} cm" if title else
-                      f"{clock}  min clearance {low * 100:.1f} cm")
+        text.set_text(
+            f"{title}  {clock}  min clearance {low * 100:.1f} cm"
+            if title
+            else f"{clock}  min clearance {low * 100:.1f} cm"
+        )
         out.append(_grab(fig))
     return np.stack(out)
 
@@ -293,13 +346,21 @@ def save_video_animation(path: str | os.PathLike, video: Any, *, fps: float = DE
     return write_animation(path, video, fps=fps)
 
 
-def save_rollout_animation(path: str | os.PathLike, trajectories: np.ndarray, *, fps: float = DEFAULT_FPS,
-                           **kwargs) -> Path:
+def save_rollout_animation(
+    path: str | os.PathLike, trajectories: np.ndarray, *, fps: float = DEFAULT_FPS, **kwargs
+) -> Path:
     """``rollout_frames(trajectories, **kwargs)`` written to ``path`` (.gif or .mp4)."""
     return write_animation(path, rollout_frames(trajectories, **kwargs), fps=fps)
 
 
-def save_arm_animation(path: str | os.PathLike, centres: np.ndarray, radii: np.ndarray, clearance: np.ndarray, *,
-                       fps: float = DEFAULT_FPS, **kwargs) -> Path:
+def save_arm_animation(
+    path: str | os.PathLike,
+    centres: np.ndarray,
+    radii: np.ndarray,
+    clearance: np.ndarray,
+    *,
+    fps: float = DEFAULT_FPS,
+    **kwargs,
+) -> Path:
     """``arm_frames(centres, radii, clearance, **kwargs)`` written to ``path`` (.gif or .mp4)."""
     return write_animation(path, arm_frames(centres, radii, clearance, **kwargs), fps=fps)

@@ -16,7 +16,9 @@ import jax.numpy as jnp
 import numpy as np
 
 
-def surface_samples(field: Any, lo, hi, *, resolution: int = 48, band: float | None = None, max_points: int = 4000) -> np.ndarray:
+def surface_samples(
+    field: Any, lo, hi, *, resolution: int = 48, band: float | None = None, max_points: int = 4000
+) -> np.ndarray:
     """Points (N, 3) within ``band`` of an analytic field's surface inside the box [lo, hi],
     for drawing exact obstacles the way a point cloud is drawn. Uses ``field.signed`` when
     present (only the outer surface), else the unsigned field. band: default one grid cell."""
@@ -108,16 +110,31 @@ def arm_path_figure(
         ax3.plot(skeleton[:, 0], skeleton[:, 1], skeleton[:, 2], "-o", color=color, lw=2.5, ms=3)
     span = float(np.max(hi - lo))
     last = sphere_paths[-1]
-    ax3.scatter(last[:, 0], last[:, 1], last[:, 2], s=_sphere_marker_sizes(ax3, np.asarray(sphere_radius), span),  # pyright: ignore[reportArgumentType]  (a 3-D axes; the stubs type it as 2-D)
-                color="tab:orange", alpha=0.25, edgecolor="tab:orange", depthshade=False)
+    ax3.scatter(
+        last[:, 0],
+        last[:, 1],
+        last[:, 2],
+        s=_sphere_marker_sizes(ax3, np.asarray(sphere_radius), span),  # pyright: ignore[reportArgumentType]  (a 3-D axes; the stubs type it as 2-D)
+        color="tab:orange",
+        alpha=0.25,
+        edgecolor="tab:orange",
+        depthshade=False,
+    )
     ax3.plot(ee_path[:, 0], ee_path[:, 1], ee_path[:, 2], color="tab:green", lw=1.6, label="end effector")
     if task_path is not None:
         task_path = np.asarray(task_path, np.float64)
         ax3.plot(task_path[:, 0], task_path[:, 1], task_path[:, 2], "--", color="k", lw=1.0, label="task-space policy")
     if comparison is not None and "ee_path" in comparison:
         other = np.asarray(comparison["ee_path"], np.float64)
-        ax3.plot(other[:, 0], other[:, 1], other[:, 2], ":", color="tab:red", lw=1.4,
-                 label=f"end effector ({comparison.get('label', 'comparison')})")
+        ax3.plot(
+            other[:, 0],
+            other[:, 1],
+            other[:, 2],
+            ":",
+            color="tab:red",
+            lw=1.4,
+            label=f"end effector ({comparison.get('label', 'comparison')})",
+        )
     ax3.scatter(*goal, marker="*", s=160, color="red", edgecolor="k", zorder=5)
     ax3.set_xlim(lo[0], hi[0]), ax3.set_ylim(lo[1], hi[1]), ax3.set_zlim(lo[2], hi[2])
     ax3.set_box_aspect(np.maximum(hi - lo, 1e-3))
@@ -132,8 +149,13 @@ def arm_path_figure(
         ax.plot(time, clearance.min(-1), color="tab:blue", lw=2.0, label="this controller (min over spheres)")
         if comparison is not None and "clearance" in comparison:
             other = np.asarray(comparison["clearance"], np.float64)
-            ax.plot(np.arange(len(other)) * dt, other.min(-1), color="tab:red", lw=1.6,
-                    label=f"{comparison.get('label', 'comparison')} (min over spheres)")
+            ax.plot(
+                np.arange(len(other)) * dt,
+                other.min(-1),
+                color="tab:red",
+                lw=1.6,
+                label=f"{comparison.get('label', 'comparison')} (min over spheres)",
+            )
         ax.axhline(0.0, color="k", lw=0.8)
         ax.legend(fontsize=7)
     ax.set_xlabel("time (s)"), ax.set_ylabel("sphere clearance (m)")

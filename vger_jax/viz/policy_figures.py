@@ -146,7 +146,10 @@ def vector_field_figure(
     values = _evaluate(policy.field, fine)
     band = 0.02 * float(np.max(hi - lo)) if surface_band is None else surface_band
     solid = _obstacle_mask(policy.field, fine, values, band).astype(float)
-    flows = {"base DS  $g_{base}(x)$": _evaluate(policy.base, grid), "modulated  $G(x)^{-1} g_{base}(x)$": _evaluate(policy, grid)}
+    flows = {
+        "base DS  $g_{base}(x)$": _evaluate(policy.base, grid),
+        "modulated  $G(x)^{-1} g_{base}(x)$": _evaluate(policy, grid),
+    }
     u_axis = np.linspace(extent[0], extent[1], resolution)
     v_axis = np.linspace(extent[2], extent[3], resolution)
 
@@ -157,8 +160,25 @@ def vector_field_figure(
         ax = fig.add_subplot(1, 2, i + 1)
         vel = np.nan_to_num(vel)
         speed = np.linalg.norm(vel, axis=-1)
-        ax.streamplot(u_axis, v_axis, vel[..., iu], vel[..., iv], color=speed, cmap="viridis", density=1.0, linewidth=0.9, arrowsize=0.8)
-        ax.imshow(np.ma.masked_where(solid < 0.5, solid), origin="lower", extent=extent, cmap=ListedColormap(["black"]), aspect="equal", zorder=3)
+        ax.streamplot(
+            u_axis,
+            v_axis,
+            vel[..., iu],
+            vel[..., iv],
+            color=speed,
+            cmap="viridis",
+            density=1.0,
+            linewidth=0.9,
+            arrowsize=0.8,
+        )
+        ax.imshow(
+            np.ma.masked_where(solid < 0.5, solid),
+            origin="lower",
+            extent=extent,
+            cmap=ListedColormap(["black"]),
+            aspect="equal",
+            zorder=3,
+        )
         ax.plot(goal[iu], goal[iv], "*", color="red", mec="k", ms=14, zorder=4)
         ax.set_xlim(extent[0], extent[1]), ax.set_ylim(extent[2], extent[3])
         ax.set_xlabel(names[iu]), ax.set_ylabel(names[iv])

@@ -86,8 +86,10 @@ def _figures(root: Path, manifest: dict) -> dict[str, str]:
             show = np.unique(np.concatenate([show, selected["indices"]]))[:15]
         frames = np.stack([read_png(run.video.frame(names[i])) for i in show])
         label = f"{'rendered' if video['synthetic'] else 'generated'} frames ({video['source']}); * = given to the reconstructor"
-        save_figure(frames_figure(frames, show, "Video", note=label,
-                                  highlight=() if selected is None else selected["indices"]), figures.frames)
+        save_figure(
+            frames_figure(frames, show, "Video", note=label, highlight=() if selected is None else selected["indices"]),
+            figures.frames,
+        )
         out["frames"] = relative(figures.frames)
     clouds = {}
     if run.cloud.cloud.is_file():
@@ -123,9 +125,15 @@ def write_report(root: str | Path, manifest: dict) -> Path:
     run = RunFolder(root)
     figs = _figures(root, manifest)
     lines = _header(manifest)
-    for section in (_input_section, _cloud_sections, _udf_section, _rollout_section, _policy_comparison_section,
-                    _arm_section,
-                    _motion_section):
+    for section in (
+        _input_section,
+        _cloud_sections,
+        _udf_section,
+        _rollout_section,
+        _policy_comparison_section,
+        _arm_section,
+        _motion_section,
+    ):
         lines += section(run, manifest["settings"], figs)
     lines += ["## Settings", "", "```json", json.dumps(manifest["settings"], indent=2), "```", ""]
     atomic_write_text(run.report, "\n".join(lines))
@@ -137,11 +145,13 @@ def _header(manifest: dict) -> list[str]:
     lines = ["# VGER run report", ""]
     if manifest["synthetic"]:
         lines += [f"> **Synthetic run.** {manifest['synthetic_note']}.", ""]
-    lines += [f"- input: {manifest.get('image') or 'rendered input view of scene ' + str(s['scene'])}",
-              f"- backends: video `{s['video']}`, fusion `{s['fusion']}`, single view `{s['single_view']}`",
-              f"- device: {manifest['device']}; vger_jax {manifest['versions'].get('vger_jax', '?')}, "
-              f"jax {manifest['versions'].get('jax', '?')}; updated {manifest.get('updated') or manifest['created']}",
-              ""]
+    lines += [
+        f"- input: {manifest.get('image') or 'rendered input view of scene ' + str(s['scene'])}",
+        f"- backends: video `{s['video']}`, fusion `{s['fusion']}`, single view `{s['single_view']}`",
+        f"- device: {manifest['device']}; vger_jax {manifest['versions'].get('vger_jax', '?')}, "
+        f"jax {manifest['versions'].get('jax', '?')}; updated {manifest.get('updated') or manifest['created']}",
+        "",
+    ]
     stage_rows = [(name, st["status"], round(st["seconds"], 1)) for name, st in manifest["stages"].items()]
     return lines + ["## Stages", ""] + _table(stage_rows, ("stage", "status", "seconds"))
 
@@ -156,9 +166,14 @@ def _input_section(run: RunFolder, s: dict, figs: dict) -> list[str]:
             lines += [f"![input view]({figs['input']})", ""]
     video = _json(run.video.info)
     if video is not None:
-        lines += ["## Video", "", f"{len(video['frames'])} frames of {video['size'][0]}×{video['size'][1]} from "
-                  f"{video['source']} (camera path `{s['camera_preset'] or 'default'}`); K = {s['k_frames']} given "
-                  "to the reconstructor (frame 0, the input view, always).", ""]
+        lines += [
+            "## Video",
+            "",
+            f"{len(video['frames'])} frames of {video['size'][0]}×{video['size'][1]} from "
+            f"{video['source']} (camera path `{s['camera_preset'] or 'default'}`); K = {s['k_frames']} given "
+            "to the reconstructor (frame 0, the input view, always).",
+            "",
+        ]
         if "frames" in figs:
             lines += [f"![frames]({figs['frames']})", ""]
     return lines
@@ -175,21 +190,33 @@ def _cloud_sections(run: RunFolder, s: dict, figs: dict) -> list[str]:
             rows.append(("single view", single["source"], single["n_points"], single["n_points"]))
         lines += ["## Point clouds", ""] + _table(rows, ("cloud", "from", "points", "kept after filter"))
         if cloud is not None:
-            rule = (f"threshold {cloud['threshold']}" if cloud["threshold"] is not None else
-                    f"percentile {cloud['percentile']}" if cloud["percentile"] is not None else "the kind's default")
+            rule = (
+                f"threshold {cloud['threshold']}"
+                if cloud["threshold"] is not None
+                else f"percentile {cloud['percentile']}"
+                if cloud["percentile"] is not None
+                else "the kind's default"
+            )
             lines += [f"Confidence filter: {rule} (kind `{cloud['confidence_kind']}`).", ""]
         if "clouds" in figs:
             lines += [f"![clouds]({figs['clouds']})", ""]
     if cloud is not None and "uncertainty" in cloud:
         un = cloud["uncertainty"]
         radius = s.get("rollout", {}).get("uncertainty_radius", s.get("uncertainty_radius", 0.0))
-        lines += ["## Uncertainty (beyond the paper)", "",
-                  f"Per-point uncertainty u from the model's confidence and the distance of each point's frame "
-                  f"from the input view (`vger_jax.uncertainty`): mean {un['mean']:.3f}, p90 {un['p90']:.3f}, "
-                  f"max {un['max']:.3f}. "
-                  + (f"The policy avoided f − r·u(x) with r = {radius:g} (normalised units)." if radius else
-                     "The policy used f itself (r = 0, the paper's policy); `--rollout.uncertainty-radius` turns the "
-                     "inflation on."), ""]
+        lines += [
+            "## Uncertainty (beyond the paper)",
+            "",
+            f"Per-point uncertainty u from the model's confidence and the distance of each point's frame "
+            f"from the input view (`vger_jax.uncertainty`): mean {un['mean']:.3f}, p90 {un['p90']:.3f}, "
+            f"max {un['max']:.3f}. "
+            + (
+                f"The policy avoided f − r·u(x) with r = {radius:g} (normalised units)."
+                if radius
+                else "The policy used f itself (r = 0, the paper's policy); `--rollout.uncertainty-radius` turns the "
+                "inflation on."
+            ),
+            "",
+        ]
         if "uncertainty" in figs:
             lines += [f"![uncertainty]({figs['uncertainty']})", ""]
     return lines
@@ -205,12 +232,20 @@ def _udf_section(run: RunFolder, s: dict, figs: dict) -> list[str]:
     if fit is not None:
         acc = fit["accuracy"]
         td, box = acc["training_distribution"]["all"], acc.get("uniform_box", {}).get("all", {})
-        lines += ["## Unsigned distance field", "",
-                  f"SIREN, preset `{fit['preset']}`, {fit['steps']} steps, {fit['report']['n_points']} points, "
-                  f"{fit['wall_s']:.1f} s. Held-out |f − d| in normalised units (d by an exact KD-tree):", ""]
-        lines += _table([("training distribution", td.get("mean"), td.get("median"), td.get("p90")),
-                         ("uniform in the box", box.get("mean"), box.get("median"), box.get("p90"))],
-                        ("queries", "mean", "median", "p90"))
+        lines += [
+            "## Unsigned distance field",
+            "",
+            f"SIREN, preset `{fit['preset']}`, {fit['steps']} steps, {fit['report']['n_points']} points, "
+            f"{fit['wall_s']:.1f} s. Held-out |f − d| in normalised units (d by an exact KD-tree):",
+            "",
+        ]
+        lines += _table(
+            [
+                ("training distribution", td.get("mean"), td.get("median"), td.get("p90")),
+                ("uniform in the box", box.get("mean"), box.get("median"), box.get("p90")),
+            ],
+            ("queries", "mean", "median", "p90"),
+        )
         lines += _safety_table(fit["report"].get("safety"))
         lines += [f"![UDF slices and loss]({_link(run, run.udf.figure)})", ""]
     return lines
@@ -221,19 +256,33 @@ def _safety_table(safety: dict | None) -> list[str]:
     if not safety:
         return []
     th = safety["thresholds"]
-    against = (f"the full cloud ({safety['n_reference_points']} points)" if safety["truth"] == "cloud"
-               else "the exact geometry")
-    rows = [(f"false obstacles (d ≥ {th['false_min_distance']} reads f < {th['false_ratio']}·d)",
-             f"{100 * safety['false_obstacle_rate']:.2f} % of {safety['n_false_candidates']}"),
-            (f"phantoms (d ≥ {th['phantom_min_distance']} reads f < {th['phantom_max_value']})",
-             f"{safety['n_phantom']} of {safety['n_phantom_candidates']}"),
-            (f"missed obstacles (d ≤ {th['missed_max_distance']} reads f > d + {th['missed_margin']})",
-             f"{100 * safety['missed_obstacle_rate']:.2f} % of {safety['n_missed_candidates']}"),
-            ("worst under-read / over-read", f"{safety['worst_under_read']:.3f} / {safety['worst_over_read']:.3f}")]
+    against = (
+        f"the full cloud ({safety['n_reference_points']} points)"
+        if safety["truth"] == "cloud"
+        else "the exact geometry"
+    )
+    rows = [
+        (
+            f"false obstacles (d ≥ {th['false_min_distance']} reads f < {th['false_ratio']}·d)",
+            f"{100 * safety['false_obstacle_rate']:.2f} % of {safety['n_false_candidates']}",
+        ),
+        (
+            f"phantoms (d ≥ {th['phantom_min_distance']} reads f < {th['phantom_max_value']})",
+            f"{safety['n_phantom']} of {safety['n_phantom_candidates']}",
+        ),
+        (
+            f"missed obstacles (d ≤ {th['missed_max_distance']} reads f > d + {th['missed_margin']})",
+            f"{100 * safety['missed_obstacle_rate']:.2f} % of {safety['n_missed_candidates']}",
+        ),
+        ("worst under-read / over-read", f"{safety['worst_under_read']:.3f} / {safety['worst_over_read']:.3f}"),
+    ]
     verdict = "meets" if safety["meets_targets"] else "**misses**"
-    return ["", f"Field safety against {against}, normalised units; the field {verdict} the targets "
-            "(≤ 0.1 % false, no phantom, ≤ 0.1 % missed). Marked on the slices below.", ""] + _table(
-        rows, ("check", "rate"))
+    return [
+        "",
+        f"Field safety against {against}, normalised units; the field {verdict} the targets "
+        "(≤ 0.1 % false, no phantom, ≤ 0.1 % missed). Marked on the slices below.",
+        "",
+    ] + _table(rows, ("check", "rate"))
 
 
 def _rollout_section(run: RunFolder, s: dict, figs: dict) -> list[str]:
@@ -242,23 +291,43 @@ def _rollout_section(run: RunFolder, s: dict, figs: dict) -> list[str]:
     summary = _json(run.rollout.summary)
     if roll is not None:
         sm = summary or roll["summary"]
-        rows = [("reached goal", sm["reached_fraction"]), ("collided (UDF < robot radius)", sm["collision_fraction"]),
-                ("min UDF value", sm["min_distance"]), ("mean path / straight line", sm["mean_path_ratio"]),
-                ("mean time to goal (s)", sm["mean_time_to_goal"])]
+        rows = [
+            ("reached goal", sm["reached_fraction"]),
+            ("collided (UDF < robot radius)", sm["collision_fraction"]),
+            ("min UDF value", sm["min_distance"]),
+            ("mean path / straight line", sm["mean_path_ratio"]),
+            ("mean time to goal (s)", sm["mean_time_to_goal"]),
+        ]
         if "true_collision_fraction" in sm:
-            rows += [("collided with the true geometry", sm["true_collision_fraction"]),
-                     ("min clearance to the true geometry (m)", sm["true_min_clearance"])]
-        lines += ["## Policy rollouts", "",
-                  f"{roll['num_starts']} starts to goal {np.round(roll['goal'], 3).tolist()}, {roll['steps']} "
-                  f"{roll['integrator']} steps of {roll['dt']:g}.", ""] + _table(rows, ("metric", "value"))
-        lines += [f"![trajectories]({_link(run, run.rollout.figure)})", "",
-                  f"![vector field]({_link(run, run.rollout.vector_field_figure)})", ""]
+            rows += [
+                ("collided with the true geometry", sm["true_collision_fraction"]),
+                ("min clearance to the true geometry (m)", sm["true_min_clearance"]),
+            ]
+        lines += [
+            "## Policy rollouts",
+            "",
+            f"{roll['num_starts']} starts to goal {np.round(roll['goal'], 3).tolist()}, {roll['steps']} "
+            f"{roll['integrator']} steps of {roll['dt']:g}.",
+            "",
+        ] + _table(rows, ("metric", "value"))
+        lines += [
+            f"![trajectories]({_link(run, run.rollout.figure)})",
+            "",
+            f"![vector field]({_link(run, run.rollout.vector_field_figure)})",
+            "",
+        ]
     return lines
 
 
 def _policy_row(name: str, sm: dict) -> tuple:
-    return (name, sm["reached_fraction"], sm["collision_fraction"], sm.get("true_collision_fraction"),
-            sm.get("closest_cloud_approach"), sm["mean_path_ratio"])
+    return (
+        name,
+        sm["reached_fraction"],
+        sm["collision_fraction"],
+        sm.get("true_collision_fraction"),
+        sm.get("closest_cloud_approach"),
+        sm["mean_path_ratio"],
+    )
 
 
 def _policy_comparison_section(run: RunFolder, s: dict, figs: dict) -> list[str]:
@@ -267,13 +336,30 @@ def _policy_comparison_section(run: RunFolder, s: dict, figs: dict) -> list[str]
     if main is None or other is None or "policy" not in main:
         return []
     rows = [_policy_row(sm["policy"]["name"], sm) for sm in (main, other)]
-    lines = ["## The paper's policy and the guided one", "",
-             "The same starts and goal under both base DS: the paper's straight-line attractor and the geodesic "
-             "guidance (around obstacles, beyond the paper).", ""]
-    lines += _table(rows, ("policy", "reached", "collided (UDF)", "collided (true geometry)",
-                           "closest approach to the cloud", "path / straight line"))
-    lines += [f"| ![{main['policy']['name']}]({_link(run, run.rollout.figure)}) "
-              f"| ![{other['policy']['name']}]({_link(run, run.rollout.compare.figure)}) |", "|---|---|", ""]
+    lines = [
+        "## The paper's policy and the guided one",
+        "",
+        "The same starts and goal under both base DS: the paper's straight-line attractor and the geodesic "
+        "guidance (around obstacles, beyond the paper).",
+        "",
+    ]
+    lines += _table(
+        rows,
+        (
+            "policy",
+            "reached",
+            "collided (UDF)",
+            "collided (true geometry)",
+            "closest approach to the cloud",
+            "path / straight line",
+        ),
+    )
+    lines += [
+        f"| ![{main['policy']['name']}]({_link(run, run.rollout.figure)}) "
+        f"| ![{other['policy']['name']}]({_link(run, run.rollout.compare.figure)}) |",
+        "|---|---|",
+        "",
+    ]
     return lines
 
 
@@ -284,12 +370,26 @@ def _arm_section(run: RunFolder, s: dict, figs: dict) -> list[str]:
         rows = []
         for mode, m in arm["modes"].items():
             sm = m["summary"]
-            rows.append((mode, sm["reached_fraction"], sm["collision_fraction"], sm["min_clearance"],
-                         sm["mean_final_ee_error"], sm["position_limit_violations"] + sm["velocity_limit_violations"]))
-        lines += ["## Arm", "", f"{arm['model']} at base {np.round(arm['base_position'], 3).tolist()} "
-                  f"(yaw {arm['base_yaw']:.2f} rad), {arm['steps']} steps of {arm['dt']:g} s, {arm['integration']}.", ""]
-        lines += _table(rows, ("avoidance", "reached", "colliding", "min clearance (m)", "final EE error (m)",
-                               "limit violations"))
+            rows.append(
+                (
+                    mode,
+                    sm["reached_fraction"],
+                    sm["collision_fraction"],
+                    sm["min_clearance"],
+                    sm["mean_final_ee_error"],
+                    sm["position_limit_violations"] + sm["velocity_limit_violations"],
+                )
+            )
+        lines += [
+            "## Arm",
+            "",
+            f"{arm['model']} at base {np.round(arm['base_position'], 3).tolist()} "
+            f"(yaw {arm['base_yaw']:.2f} rad), {arm['steps']} steps of {arm['dt']:g} s, {arm['integration']}.",
+            "",
+        ]
+        lines += _table(
+            rows, ("avoidance", "reached", "colliding", "min clearance (m)", "final EE error (m)", "limit violations")
+        )
         lines += [f"- warning: {w}" for w in arm["warnings"]]
         lines += ["", f"![arm]({_link(run, run.arm.figure)})", ""]
     return lines
@@ -300,13 +400,18 @@ def _motion_section(run: RunFolder, s: dict, figs: dict) -> list[str]:
     the GIFs embedded as images."""
     offline = s.get("video") == "rendered" or s.get("fusion") in ("depth-fusion", "single-view-depth")
     synthetic = "synthetic " if offline else ""
-    gifs = [(run.video.gif, f"the {synthetic}video"), (run.rollout.animation, f"{synthetic}rollouts over time"),
-            (run.arm.animation, f"the {synthetic}arm moving, link spheres coloured by clearance (UDF − radius)")]
-    files = [(run.video.mp4, "the generated frames as MP4"),
-             (run.video.transforms, "the frames' cameras for nerfstudio (`ns-train ... --data video/`)"),
-             (run.udf.mesh, "the UDF's iso-surface (MeshLab, Blender, trimesh; `vger export mesh` for other levels)"),
-             (run.scene_html, "the whole run as a viser scene: open in any browser, no server"),
-             (run.scene, "the same as a viser recording (see `vger_jax.exports.scene`)")]
+    gifs = [
+        (run.video.gif, f"the {synthetic}video"),
+        (run.rollout.animation, f"{synthetic}rollouts over time"),
+        (run.arm.animation, f"the {synthetic}arm moving, link spheres coloured by clearance (UDF − radius)"),
+    ]
+    files = [
+        (run.video.mp4, "the generated frames as MP4"),
+        (run.video.transforms, "the frames' cameras for nerfstudio (`ns-train ... --data video/`)"),
+        (run.udf.mesh, "the UDF's iso-surface (MeshLab, Blender, trimesh; `vger export mesh` for other levels)"),
+        (run.scene_html, "the whole run as a viser scene: open in any browser, no server"),
+        (run.scene, "the same as a viser recording (see `vger_jax.exports.scene`)"),
+    ]
     present = [(p, t) for p, t in gifs + files if p.is_file()]
     if not present:
         return []

@@ -17,7 +17,16 @@ from vger_jax.storage import atomic_write_bytes
 from vger_jax.viz.figures import figure_png
 
 SYNTHETIC_NOTE = "synthetic scene"
-_TRAJECTORY_COLORS = ("tab:red", "tab:blue", "tab:orange", "tab:purple", "tab:brown", "tab:pink", "tab:olive", "tab:cyan")
+_TRAJECTORY_COLORS = (
+    "tab:red",
+    "tab:blue",
+    "tab:orange",
+    "tab:purple",
+    "tab:brown",
+    "tab:pink",
+    "tab:olive",
+    "tab:cyan",
+)
 
 
 def save_figure(fig: Figure, path: str | Path, dpi: int = 100) -> Path:
@@ -36,8 +45,14 @@ def input_view_figure(image: np.ndarray, title: str, note: str = SYNTHETIC_NOTE)
     return fig
 
 
-def frames_figure(frames: np.ndarray, frame_numbers: Sequence[int] | np.ndarray, title: str, columns: int = 5,
-                  note: str = f"{SYNTHETIC_NOTE}: rendered frames", highlight: Sequence[int] = ()) -> Figure:
+def frames_figure(
+    frames: np.ndarray,
+    frame_numbers: Sequence[int] | np.ndarray,
+    title: str,
+    columns: int = 5,
+    note: str = f"{SYNTHETIC_NOTE}: rendered frames",
+    highlight: Sequence[int] = (),
+) -> Figure:
     """A grid of video frames (K, H, W, 3) uint8, each labelled with its frame number; frames
     whose number is in ``highlight`` get a red border (e.g. the K given to the reconstructor)."""
     k = len(frames)
@@ -51,8 +66,11 @@ def frames_figure(frames: np.ndarray, frame_numbers: Sequence[int] | np.ndarray,
         if i < k:
             ax.imshow(frames[i])
             picked = int(frame_numbers[i]) in set(map(int, highlight))
-            ax.set_title(f"frame {int(frame_numbers[i])}" + (" *" if picked else ""), fontsize=8,
-                         color="tab:red" if picked else "black")
+            ax.set_title(
+                f"frame {int(frame_numbers[i])}" + (" *" if picked else ""),
+                fontsize=8,
+                color="tab:red" if picked else "black",
+            )
             if picked:
                 ax.axis("on")
                 ax.set_xticks([])

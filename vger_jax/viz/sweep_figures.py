@@ -29,8 +29,15 @@ def _tick(v: Any) -> str:
     return f"{v:g}" if isinstance(v, float) else str(v)
 
 
-def plot_heatmap(ax, result: SweepResult, metric: str, x: str | None = None, y: str | None = None,
-                 cmap: str = "viridis", annotate: bool = True):
+def plot_heatmap(
+    ax,
+    result: SweepResult,
+    metric: str,
+    x: str | None = None,
+    y: str | None = None,
+    cmap: str = "viridis",
+    annotate: bool = True,
+):
     """Heatmap of the seed-mean ``metric`` over grid names ``x`` (columns) and ``y`` (rows)
     (default: the two varying names). Cells where every seed failed are grey with "failed".
     Returns the image (for a colour bar)."""

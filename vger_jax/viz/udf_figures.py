@@ -14,8 +14,14 @@ _AXES = {"xy": (0, 1, 2), "xz": (0, 2, 1), "yz": (1, 2, 0)}
 FIT_FIGURE_DPI = 110
 
 
-def field_slice(field, points: np.ndarray, plane: str = "xy", resolution: int = 128,
-                offset: float | None = None, margin: float = 0.1):
+def field_slice(
+    field,
+    points: np.ndarray,
+    plane: str = "xy",
+    resolution: int = 128,
+    offset: float | None = None,
+    margin: float = 0.1,
+):
     """Evaluates ``field`` on a grid in an axis-aligned plane through the cloud.
 
     Returns (values (R, R), extent (u0, u1, v0, v1), (u-axis, v-axis, normal axis), offset).
@@ -36,12 +42,20 @@ def field_slice(field, points: np.ndarray, plane: str = "xy", resolution: int = 
 
 
 # How the safety report's offending queries are drawn on the slices.
-SAFETY_MARKER_STYLE = {"false": dict(marker="x", c="magenta", s=18, label="false obstacles (f < d/2)"),
-                       "missed": dict(marker="+", c="orange", s=22, label="missed obstacles (f > d + margin)")}
+SAFETY_MARKER_STYLE = {
+    "false": dict(marker="x", c="magenta", s=18, label="false obstacles (f < d/2)"),
+    "missed": dict(marker="+", c="orange", s=22, label="missed obstacles (f > d + margin)"),
+}
 
 
-def fit_figure(field, points: np.ndarray, history: np.ndarray | None, title: str = "UDF fit",
-               slab: float | None = None, markers: dict[str, np.ndarray] | None = None):
+def fit_figure(
+    field,
+    points: np.ndarray,
+    history: np.ndarray | None,
+    title: str = "UDF fit",
+    slab: float | None = None,
+    markers: dict[str, np.ndarray] | None = None,
+):
     """Three field slices (xy, xz, yz) with the points within ``slab`` of each, plus the loss
     curve (``history`` (steps, 4): total, L_fit, L_surf, L_eik); a matplotlib Figure.
 
@@ -66,8 +80,12 @@ def fit_figure(field, points: np.ndarray, history: np.ndarray | None, title: str
         for kind, style in SAFETY_MARKER_STYLE.items():
             marks = np.asarray((markers or {}).get(kind, np.zeros((0, 3)))).reshape(-1, 3)
             if len(marks):
-                ax.scatter(marks[:, iu], marks[:, iv], linewidths=0.8,
-                           **{**style, "label": f"{style['label']}: {len(marks)}, projected"})
+                ax.scatter(
+                    marks[:, iu],
+                    marks[:, iv],
+                    linewidths=0.8,
+                    **{**style, "label": f"{style['label']}: {len(marks)}, projected"},
+                )
         ax.set_xlabel(names[iu])
         ax.set_ylabel(names[iv])
         ax.set_title(f"f on {plane} at {names[iw]} = {offset:.3g}")
@@ -86,7 +104,13 @@ def fit_figure(field, points: np.ndarray, history: np.ndarray | None, title: str
     return fig
 
 
-def plot_fit(field, points: np.ndarray, history: np.ndarray | None, path: str | Path,
-             title: str = "UDF fit", slab: float | None = None) -> Path:
+def plot_fit(
+    field,
+    points: np.ndarray,
+    history: np.ndarray | None,
+    path: str | Path,
+    title: str = "UDF fit",
+    slab: float | None = None,
+) -> Path:
     """``fit_figure`` written as a PNG at ``path`` (atomically)."""
     return atomic_write_bytes(path, figure_png(fit_figure(field, points, history, title, slab), dpi=FIT_FIGURE_DPI))

@@ -39,8 +39,11 @@ BOX_PAD = 0.08  # the viewed box: the content's bounding box grown by this share
 SUCCESS_COLOR = (40, 170, 70)
 FAILURE_COLOR = (220, 50, 40)
 GOAL_COLOR = (250, 190, 20)
-DEFAULT_CLOUD_COLORS = {"fused cloud": (70, 110, 220), "single-view cloud": (230, 120, 30),
-                        "UDF training points": (120, 120, 120)}
+DEFAULT_CLOUD_COLORS = {
+    "fused cloud": (70, 110, 220),
+    "single-view cloud": (230, 120, 30),
+    "UDF training points": (120, 120, 120),
+}
 SURFACE_COLOR = (150, 200, 240)
 EE_COLOR = (30, 90, 230)
 COMPARE_COLOR = (240, 140, 20)
@@ -136,7 +139,6 @@ class ViewData:
         pad = BOX_PAD * max(float(np.max(hi - lo)), 1e-6)
         return lo - pad, hi + pad
 
-
     def udf_box(self) -> tuple[np.ndarray, np.ndarray]:
         """(lo, hi) (3,) where the UDF is drawn: ``bounds()`` cut to the box the fit taught
         it on (its normalisation box grown by the config's ``box_margin``); outside that box
@@ -211,10 +213,16 @@ def _load_rollout(directory: Path) -> RolloutView:
     min_distance = np.asarray(a["min_distance"], np.float64).reshape(-1)
     if reached.shape != (len(traj),) or min_distance.shape != (len(traj),):
         raise ValueError(f"{path}: reached_step and min_distance must have one value per trajectory ({len(traj)})")
-    return RolloutView(trajectories=traj, starts=np.asarray(a["starts"], np.float64).reshape(-1, 3),
-                       goal=np.asarray(a["goal"], np.float64).reshape(3), reached_step=reached,
-                       min_distance=min_distance, success=(reached >= 0) & (min_distance >= robot_radius),
-                       robot_radius=robot_radius, source=path)
+    return RolloutView(
+        trajectories=traj,
+        starts=np.asarray(a["starts"], np.float64).reshape(-1, 3),
+        goal=np.asarray(a["goal"], np.float64).reshape(3),
+        reached_step=reached,
+        min_distance=min_distance,
+        success=(reached >= 0) & (min_distance >= robot_radius),
+        robot_radius=robot_radius,
+        source=path,
+    )
 
 
 def _load_arm(directory: Path, notes: list[str]) -> ArmView:
@@ -234,16 +242,25 @@ def _load_arm(directory: Path, notes: list[str]) -> ArmView:
         except ArmModelError as err:
             notes.append(f"arm model {model!r} not found ({err}); link spheres drawn at a nominal size")
         if radius is not None and radius.shape != spheres.shape[2:3]:
-            notes.append(f"arm model {model!r} has {radius.size} spheres, the file {spheres.shape[2]}; nominal size used")
+            notes.append(
+                f"arm model {model!r} has {radius.size} spheres, the file {spheres.shape[2]}; nominal size used"
+            )
             radius = None
     else:
         notes.append(f"no {layout.ARM_METRICS_FILE} beside {path.name}: link spheres drawn at a nominal size")
     compare = a.get("compare_ee_path")
-    return ArmView(sphere_paths=spheres, sphere_radius=radius, ee_path=np.asarray(a["ee_path"], np.float64),
-                   goal=np.asarray(a["goal"], np.float64).reshape(3), dt=float(a["dt"]),
-                   mode=str(a["mode"]) if "mode" in a else str(metrics.get("avoidance", "")), model=model,
-                   compare_ee_path=None if compare is None else np.asarray(compare, np.float64),
-                   compare_mode=str(a["compare_mode"]) if "compare_mode" in a else None, source=path)
+    return ArmView(
+        sphere_paths=spheres,
+        sphere_radius=radius,
+        ee_path=np.asarray(a["ee_path"], np.float64),
+        goal=np.asarray(a["goal"], np.float64).reshape(3),
+        dt=float(a["dt"]),
+        mode=str(a["mode"]) if "mode" in a else str(metrics.get("avoidance", "")),
+        model=model,
+        compare_ee_path=None if compare is None else np.asarray(compare, np.float64),
+        compare_mode=str(a["compare_mode"]) if "compare_mode" in a else None,
+        source=path,
+    )
 
 
 def load_view_data(path) -> ViewData:
@@ -288,8 +305,9 @@ def load_view_data(path) -> ViewData:
 
         udf, points = load_udf_and_points(udf_dir)
         if points is not None and len(points):
-            clouds["UDF training points"] = CloudView(points=np.asarray(points, np.float32), colors=None,
-                                                      source=layout.FitFolder(udf_dir).points)
+            clouds["UDF training points"] = CloudView(
+                points=np.asarray(points, np.float32), colors=None, source=layout.FitFolder(udf_dir).points
+            )
         fit_metrics = layout.FitFolder(udf_dir).metrics
         if synthetic is None and fit_metrics.is_file():
             recorded = _read_json(fit_metrics)
@@ -301,17 +319,33 @@ def load_view_data(path) -> ViewData:
         raise NothingToViewError(
             f"{root}: nothing to view: no cloud/cloud.ply, single_view/cloud.ply, udf/udf.json, "
             "rollout/trajectories.npz or arm/arm_trajectories.npz (nor a bare `vger fit`, `vger rollout` "
-            "or `vger arm` folder)")
-    for label, present in (("point cloud", "fused cloud" in clouds), ("single-view cloud", "single-view cloud" in clouds),
-                           ("UDF", udf is not None), ("rollouts", rollout is not None), ("arm", arm is not None)):
+            "or `vger arm` folder)"
+        )
+    for label, present in (
+        ("point cloud", "fused cloud" in clouds),
+        ("single-view cloud", "single-view cloud" in clouds),
+        ("UDF", udf is not None),
+        ("rollouts", rollout is not None),
+        ("arm", arm is not None),
+    ):
         if not present:
             notes.append(f"no {label}")
-    return ViewData(root=root, synthetic=synthetic, synthetic_note=synthetic_note if synthetic else None,
-                    manifest=manifest, clouds=clouds, udf=udf, udf_dir=udf_dir,
-                    rollout=rollout, arm=arm, notes=tuple(notes))
+    return ViewData(
+        root=root,
+        synthetic=synthetic,
+        synthetic_note=synthetic_note if synthetic else None,
+        manifest=manifest,
+        clouds=clouds,
+        udf=udf,
+        udf_dir=udf_dir,
+        rollout=rollout,
+        arm=arm,
+        notes=tuple(notes),
+    )
 
 
 # --- the UDF on grids (JAX) --------------------------------------------------------------
+
 
 def _evaluate(field, points: np.ndarray, chunk: int = 32_768) -> np.ndarray:
     """field(points) for points (..., 3), in jitted chunks of one shape (one compile per
@@ -323,10 +357,10 @@ def _evaluate(field, points: np.ndarray, chunk: int = 32_768) -> np.ndarray:
     out = np.empty(len(flat), np.float32)
     chunk = min(chunk, max(len(flat), 1))
     for start in range(0, len(flat), chunk):
-        block = flat[start:start + chunk]
+        block = flat[start : start + chunk]
         padded = np.zeros((chunk, 3), np.float32)
-        padded[:len(block)] = block
-        out[start:start + len(block)] = np.asarray(evaluate(field, jnp.asarray(padded)))[:len(block)]
+        padded[: len(block)] = block
+        out[start : start + len(block)] = np.asarray(evaluate(field, jnp.asarray(padded)))[: len(block)]
     return out.reshape(np.shape(points)[:-1])
 
 
@@ -419,6 +453,7 @@ def slice_rgb(values: np.ndarray, vmax: float, level: float, line_width: float) 
 
 # --- the page (viser) -------------------------------------------------------------------
 
+
 def _subsample(points: np.ndarray, colors, limit: int, seed: int = 0):
     if len(points) <= limit:
         return points, colors
@@ -458,7 +493,7 @@ def _synthetic_line(data: ViewData) -> str:
     detail = f" Backends: {', '.join(named)}." if named else ""
     if data.synthetic is True:
         note = (data.synthetic_note or "made from synthetic data, not a real image").strip().rstrip(".")
-        note = note[len("synthetic:"):].strip() if note.lower().startswith("synthetic:") else note
+        note = note[len("synthetic:") :].strip() if note.lower().startswith("synthetic:") else note
         return f"**SYNTHETIC run**: {note}.{detail}"
     if data.synthetic is False:
         return f"Real run (not synthetic).{detail}"
@@ -479,14 +514,17 @@ class _Page:
         # HDRI costs a software-rendered browser (no GPU, e.g. a remote or headless machine)
         # some 15 s before the first frame; the scene reads as well without it.
         server.scene.configure_environment_map(None)
-        server.scene.add_light_hemisphere("/light", sky_color=(255, 255, 255), ground_color=(120, 120, 130),
-                                          intensity=1.5)
+        server.scene.add_light_hemisphere(
+            "/light", sky_color=(255, 255, 255), ground_color=(120, 120, 130), intensity=1.5
+        )
         center = 0.5 * (self.lo + self.hi)
         server.initial_camera.look_at = tuple(center)
         server.initial_camera.position = tuple(center + self.extent * np.array([0.55, -0.85, 0.5]))
         gui = server.gui
-        gui.add_markdown(f"### vger view: {data.root.name or data.root}\n{_synthetic_line(data)}\n\n"
-                         f"Showing: {', '.join(data.parts())}.")
+        gui.add_markdown(
+            f"### vger view: {data.root.name or data.root}\n{_synthetic_line(data)}\n\n"
+            f"Showing: {', '.join(data.parts())}."
+        )
         if data.notes:
             gui.add_markdown("<small>" + "; ".join(data.notes) + "</small>")
         self._clouds()
@@ -510,13 +548,14 @@ class _Page:
                 # One cloud at a time by default: the fused cloud, else the first there is.
                 visible = i == 0
                 slug = name.replace(" ", "_").replace("-", "_")
-                handles[name] = self.server.scene.add_point_cloud(f"/clouds/{slug}", points, color, point_size=size,
-                                                                  point_shape="rounded", visible=visible)
-                box = self.server.gui.add_checkbox(f"{name} ({len(cloud.points)} pts)", visible,
-                                                   hint=str(cloud.source))
+                handles[name] = self.server.scene.add_point_cloud(
+                    f"/clouds/{slug}", points, color, point_size=size, point_shape="rounded", visible=visible
+                )
+                box = self.server.gui.add_checkbox(f"{name} ({len(cloud.points)} pts)", visible, hint=str(cloud.source))
                 box.on_update(lambda event, h=handles[name]: setattr(h, "visible", event.target.value))
-            slider = self.server.gui.add_slider("point size", 0.0005 * self.extent, 0.02 * self.extent,
-                                                0.0005 * self.extent, size)
+            slider = self.server.gui.add_slider(
+                "point size", 0.0005 * self.extent, 0.02 * self.extent, 0.0005 * self.extent, size
+            )
 
             @slider.on_update
             def _(event):
@@ -534,16 +573,26 @@ class _Page:
         level_lo, level_hi = 0.5 * h, max(float(np.quantile(finite, 0.5)), h)
         level0 = float(np.clip(max(2 * h, float(np.quantile(finite, 0.01))), level_lo, level_hi))
         # The slice starts through the goal (as rollout.png's), else through the middle.
-        goal = self.data.rollout.goal if self.data.rollout is not None else (
-            self.data.arm.goal if self.data.arm is not None else 0.5 * (lo + hi))
+        goal = (
+            self.data.rollout.goal
+            if self.data.rollout is not None
+            else (self.data.arm.goal if self.data.arm is not None else 0.5 * (lo + hi))
+        )
         state = {"level": level0, "axis": "z", "position": float(np.clip(goal[2], lo[2], hi[2]))}
         self.surface = None
 
         def draw_surface():
             vertices, faces = isosurface(volume, axes, state["level"])
             if len(faces):  # the same name replaces the node
-                self.surface = scene.add_mesh_simple("/udf/isosurface", vertices, faces, color=SURFACE_COLOR,
-                                                     opacity=0.6, side="double", visible=iso_box.value)
+                self.surface = scene.add_mesh_simple(
+                    "/udf/isosurface",
+                    vertices,
+                    faces,
+                    color=SURFACE_COLOR,
+                    opacity=0.6,
+                    side="double",
+                    visible=iso_box.value,
+                )
             elif self.surface is not None:
                 self.surface.remove()
                 self.surface = None
@@ -553,28 +602,46 @@ class _Page:
             axis = state["axis"]
             (u, v), rotation = SLICE_PLANES[axis]
             values = slice_values(field, axis, state["position"], lo, hi)
-            rgb = slice_rgb(values, vmax, state["level"], line_width=0.6 * float(np.max(hi - lo)) / (SLICE_RESOLUTION - 1))
+            rgb = slice_rgb(
+                values, vmax, state["level"], line_width=0.6 * float(np.max(hi - lo)) / (SLICE_RESOLUTION - 1)
+            )
             center = 0.5 * (lo + hi)
             center["xyz".index(axis)] = state["position"]
             from viser import transforms
 
-            self.slice = scene.add_image("/udf/slice", rgb, render_width=float(hi[u] - lo[u]),
-                                         render_height=float(hi[v] - lo[v]), format="png",
-                                         wxyz=transforms.SO3.from_matrix(rotation).wxyz, position=tuple(center),
-                                         visible=slice_box.value)
+            self.slice = scene.add_image(
+                "/udf/slice",
+                rgb,
+                render_width=float(hi[u] - lo[u]),
+                render_height=float(hi[v] - lo[v]),
+                format="png",
+                wxyz=transforms.SO3.from_matrix(rotation).wxyz,
+                position=tuple(center),
+                visible=slice_box.value,
+            )
 
         with gui.add_folder("UDF"):
             iso_box = gui.add_checkbox("iso-surface", True, hint="marching cubes of the UDF grid")
-            level = gui.add_slider("iso level d", level_lo, level_hi, (level_hi - level_lo) / 200, level0,
-                                   hint="distance of the surface shown (scene units)")
+            level = gui.add_slider(
+                "iso level d",
+                level_lo,
+                level_hi,
+                (level_hi - level_lo) / 200,
+                level0,
+                hint="distance of the surface shown (scene units)",
+            )
             surface_note = gui.add_markdown("")
-            slice_box = gui.add_checkbox("slice", True, hint="a plane coloured by distance (viridis, 0..99th "
-                                         "percentile); white: the iso level")
+            slice_box = gui.add_checkbox(
+                "slice", True, hint="a plane coloured by distance (viridis, 0..99th percentile); white: the iso level"
+            )
             axis = gui.add_dropdown("slice axis", ("z", "y", "x"), initial_value="z")
-            position = gui.add_slider("slice position", float(lo[2]), float(hi[2]),
-                                      float(hi[2] - lo[2]) / 200, state["position"])
-            gui.add_markdown(f"<small>grid {volume.shape[0]}×{volume.shape[1]}×{volume.shape[2]}, "
-                             f"spacing {h:.3g}, over the box the fit covered; from {self.data.udf_dir}</small>")
+            position = gui.add_slider(
+                "slice position", float(lo[2]), float(hi[2]), float(hi[2] - lo[2]) / 200, state["position"]
+            )
+            gui.add_markdown(
+                f"<small>grid {volume.shape[0]}×{volume.shape[1]}×{volume.shape[2]}, "
+                f"spacing {h:.3g}, over the box the fit covered; from {self.data.udf_dir}</small>"
+            )
         draw_surface()
         draw_slice()
 
@@ -613,15 +680,22 @@ class _Page:
         assert r is not None  # called only when the run folder has rollouts
         segments, colors = _trajectory_segments(r)
         marker = 0.01 * self.extent
-        lines = scene.add_line_segments("/rollout/trajectories", segments, colors, thickness=2.0,
-                                        thickness_units="screen")
-        starts = scene.add_point_cloud("/rollout/starts", r.starts.astype(np.float32),
-                                       np.where(r.success[:, None], SUCCESS_COLOR, FAILURE_COLOR).astype(np.uint8),
-                                       point_size=2 * marker, point_shape="circle")
+        lines = scene.add_line_segments(
+            "/rollout/trajectories", segments, colors, thickness=2.0, thickness_units="screen"
+        )
+        starts = scene.add_point_cloud(
+            "/rollout/starts",
+            r.starts.astype(np.float32),
+            np.where(r.success[:, None], SUCCESS_COLOR, FAILURE_COLOR).astype(np.uint8),
+            point_size=2 * marker,
+            point_shape="circle",
+        )
         goal = scene.add_icosphere("/rollout/goal", radius=2 * marker, color=GOAL_COLOR, position=tuple(r.goal))
         with gui.add_folder("Rollouts"):
-            gui.add_markdown(f"{int(r.success.sum())} of {len(r.success)} succeeded (green; red: not reached or "
-                             f"closer than {r.robot_radius:g} to the surface). Dots: starts; gold: goal.")
+            gui.add_markdown(
+                f"{int(r.success.sum())} of {len(r.success)} succeeded (green; red: not reached or "
+                f"closer than {r.robot_radius:g} to the surface). Dots: starts; gold: goal."
+            )
             box = gui.add_checkbox("trajectories", True, hint=str(r.source))
             marks = gui.add_checkbox("start and goal markers", True)
         box.on_update(lambda event: setattr(lines, "visible", event.target.value))
@@ -637,9 +711,17 @@ class _Page:
         nominal = a.sphere_radius is None
         radius: np.ndarray = np.full(n_spheres, 0.01 * self.extent) if nominal else a.sphere_radius  # pyright: ignore[reportAssignmentType]  (nominal: sphere_radius is None)
         state = {"b": 0, "t": 0, "playing": False}
-        spheres = [scene.add_icosphere(f"/arm/spheres/{s}", radius=float(radius[s]), color=SPHERE_COLOR,
-                                       subdivisions=2, opacity=0.85, position=tuple(a.sphere_paths[0, 0, s]))
-                   for s in range(n_spheres)]
+        spheres = [
+            scene.add_icosphere(
+                f"/arm/spheres/{s}",
+                radius=float(radius[s]),
+                color=SPHERE_COLOR,
+                subdivisions=2,
+                opacity=0.85,
+                position=tuple(a.sphere_paths[0, 0, s]),
+            )
+            for s in range(n_spheres)
+        ]
         capsule_radius = np.minimum(radius[:-1], radius[1:])
         capsules: dict[int, Any] = {}
 
@@ -649,24 +731,44 @@ class _Page:
             # re-added (same name: replaced) at its length.
             b, t = state["b"], state["t"]
             for s, (mid, wxyz, length) in enumerate(capsule_poses(a.sphere_paths[b, t])):
-                capsules[s] = scene.add_cylinder(f"/arm/capsules/{s}", radius=float(capsule_radius[s]),
-                                                 height=max(float(length), 1e-9), color=SPHERE_COLOR,
-                                                 radial_segments=16, opacity=0.85, wxyz=tuple(wxyz),
-                                                 position=tuple(mid), visible=capsule_box.value)
-        ee = scene.add_icosphere("/arm/ee", radius=0.5 * float(radius.min()), color=EE_COLOR,
-                                 position=tuple(a.ee_path[0, 0]))
+                capsules[s] = scene.add_cylinder(
+                    f"/arm/capsules/{s}",
+                    radius=float(capsule_radius[s]),
+                    height=max(float(length), 1e-9),
+                    color=SPHERE_COLOR,
+                    radial_segments=16,
+                    opacity=0.85,
+                    wxyz=tuple(wxyz),
+                    position=tuple(mid),
+                    visible=capsule_box.value,
+                )
+
+        ee = scene.add_icosphere(
+            "/arm/ee", radius=0.5 * float(radius.min()), color=EE_COLOR, position=tuple(a.ee_path[0, 0])
+        )
         scene.add_icosphere("/arm/goal", radius=0.01 * self.extent, color=GOAL_COLOR, position=tuple(a.goal))
         paths = {}
 
         def draw_paths():
             b = state["b"]
-            paths["ee"] = scene.add_line_segments("/arm/ee_path", _path_segments(a.ee_path[b]), EE_COLOR,
-                                                  thickness=3.0, thickness_units="screen", visible=path_box.value)
+            paths["ee"] = scene.add_line_segments(
+                "/arm/ee_path",
+                _path_segments(a.ee_path[b]),
+                EE_COLOR,
+                thickness=3.0,
+                thickness_units="screen",
+                visible=path_box.value,
+            )
             if a.compare_ee_path is not None:
                 assert compare_box is not None  # made when compare_ee_path is
-                paths["compare"] = scene.add_line_segments("/arm/compare_ee_path", _path_segments(a.compare_ee_path[b]),
-                                                           COMPARE_COLOR, thickness=2.0, thickness_units="screen",
-                                                           visible=compare_box.value)
+                paths["compare"] = scene.add_line_segments(
+                    "/arm/compare_ee_path",
+                    _path_segments(a.compare_ee_path[b]),
+                    COMPARE_COLOR,
+                    thickness=2.0,
+                    thickness_units="screen",
+                    visible=compare_box.value,
+                )
 
         def place():
             b, t = state["b"], state["t"]
@@ -677,16 +779,21 @@ class _Page:
                 draw_capsules()
 
         with gui.add_folder("Arm"):
-            gui.add_markdown(f"{a.model or 'arm'}, {a.mode.replace('_', '-')} control: {batch} rollout(s) of "
-                             f"{steps - 1} steps of {a.dt:g} s" + (" (sphere radii nominal)" if nominal else ""))
+            gui.add_markdown(
+                f"{a.model or 'arm'}, {a.mode.replace('_', '-')} control: {batch} rollout(s) of "
+                f"{steps - 1} steps of {a.dt:g} s" + (" (sphere radii nominal)" if nominal else "")
+            )
             time_slider = gui.add_slider("time step", 0, steps - 1, 1, 0, hint="control step (× dt s)")
             play_button = gui.add_button("play", hint="play / pause the time slider (loops)")
             rollout_slider = gui.add_slider("rollout", 0, batch - 1, 1, 0) if batch > 1 else None
             sphere_box = gui.add_checkbox("link spheres", True)
             capsule_box = gui.add_checkbox("link capsules", True)
             path_box = gui.add_checkbox(f"end-effector path ({a.mode.replace('_', '-')})", True)
-            compare_box = (gui.add_checkbox(f"end-effector path ({(a.compare_mode or 'other').replace('_', '-')})", True)
-                           if a.compare_ee_path is not None else None)
+            compare_box = (
+                gui.add_checkbox(f"end-effector path ({(a.compare_mode or 'other').replace('_', '-')})", True)
+                if a.compare_ee_path is not None
+                else None
+            )
         draw_paths()
         draw_capsules()
 
@@ -717,6 +824,7 @@ class _Page:
                 handle.visible = event.target.value
 
         if rollout_slider is not None:
+
             @rollout_slider.on_update
             def _(event):
                 state["b"] = int(event.target.value)
@@ -752,8 +860,15 @@ def capsule_poses(centers: np.ndarray) -> list[tuple[np.ndarray, np.ndarray, flo
     return out
 
 
-def serve_viewer(path, host: str = "127.0.0.1", port: int = 8080, open_browser: bool = False, *,
-                 resolution: int = GRID_RESOLUTION, data: ViewData | None = None):
+def serve_viewer(
+    path,
+    host: str = "127.0.0.1",
+    port: int = 8080,
+    open_browser: bool = False,
+    *,
+    resolution: int = GRID_RESOLUTION,
+    data: ViewData | None = None,
+):
     """Starts the page for ``path`` (see ``load_view_data``) and returns the running
     ``viser.ViserServer`` at once (its ``get_port()`` is the port bound: viser moves to the
     next free one when ``port`` is taken; port 0 takes any free port). ``resolution``: UDF
@@ -780,8 +895,22 @@ def viewer_url(server) -> str:
     return f"http://{'127.0.0.1' if host in ('0.0.0.0', '') else host}:{server.get_port()}"
 
 
-__all__ = ["ArmView", "CloudView", "NothingToViewError", "RolloutView", "ViewData", "capsule_poses", "grid_axes", "isosurface",
-           "load_view_data", "serve_viewer", "slice_rgb", "slice_values", "udf_volume", "viewer_url"]
+__all__ = [
+    "ArmView",
+    "CloudView",
+    "NothingToViewError",
+    "RolloutView",
+    "ViewData",
+    "capsule_poses",
+    "grid_axes",
+    "isosurface",
+    "load_view_data",
+    "serve_viewer",
+    "slice_rgb",
+    "slice_values",
+    "udf_volume",
+    "viewer_url",
+]
 
 # ``view_command`` (serve until Ctrl-C) is the command's, in vger_jax.commands.view; the old name
 # still resolves here, with a DeprecationWarning.

@@ -69,9 +69,7 @@ def make_reconstructor(name: str, **settings):
     ``make_reconstructor("dust3r", weights="DUSt3R_ViTLarge_BaseDecoder_512_dpt.pth")``.
     Unset weights are read from VGER_DUST3R_WEIGHTS / VGER_VGGT_WEIGHTS /
     VGER_DEPTH_ANYTHING_WEIGHTS. Raises ValueError for an unknown name."""
-    return _make(
-        "reconstructor", RECONSTRUCTORS, name, "'depth-fusion' (DepthFusion) / SingleViewDepth", settings
-    )
+    return _make("reconstructor", RECONSTRUCTORS, name, "'depth-fusion' (DepthFusion) / SingleViewDepth", settings)
 
 
 def check_backend(name: str, **settings) -> str:

@@ -140,8 +140,10 @@ def read_hub_config(folder: str | os.PathLike) -> dict:
     except (OSError, json.JSONDecodeError) as err:
         raise ValueError(f"{path}: cannot read it as JSON ({err})") from err
     if config.get("model_type") != HUB_MODEL_TYPE:
-        raise ValueError(f"{path}: model_type is {config.get('model_type')!r}, not {HUB_MODEL_TYPE!r} "
-                         "(a DepthAnythingForDepthEstimation checkpoint)")
+        raise ValueError(
+            f"{path}: model_type is {config.get('model_type')!r}, not {HUB_MODEL_TYPE!r} "
+            "(a DepthAnythingForDepthEstimation checkpoint)"
+        )
     kind = config.get("depth_estimation_type") or "relative"
     if kind not in DEPTH_KINDS:
         raise ValueError(f"{path}: depth_estimation_type is {kind!r}, expected one of {DEPTH_KINDS}")
@@ -152,8 +154,12 @@ def read_hub_config(folder: str | os.PathLike) -> dict:
             raise ValueError(f"{path}: a metric model needs max_depth > 0 (20 indoor, 80 outdoor), got {max_depth!r}")
         max_depth = float(max_depth)
     backbone = config.get("backbone_config") or {}
-    return {"kind": kind, "max_depth": max_depth, "encoder": HUB_ENCODERS.get(backbone.get("hidden_size")),  # pyright: ignore[reportArgumentType]  (get(None) gives None, as meant)
-            "patch_size": int(config.get("patch_size", 14))}
+    return {
+        "kind": kind,
+        "max_depth": max_depth,
+        "encoder": HUB_ENCODERS.get(backbone.get("hidden_size")),  # pyright: ignore[reportArgumentType]  (get(None) gives None, as meant)
+        "patch_size": int(config.get("patch_size", 14)),
+    }
 
 
 def read_hub_preprocessing(folder: str | os.PathLike) -> tuple[dict, str]:
@@ -168,11 +174,16 @@ def read_hub_preprocessing(folder: str | os.PathLike) -> tuple[dict, str]:
         raw = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as err:
         raise ValueError(f"{path}: cannot read it as JSON ({err})") from err
-    unsupported = [k for k, bad in (("do_resize", False), ("do_rescale", False), ("do_normalize", False), ("do_pad", True))
-                   if raw.get(k, not bad) == bad]
+    unsupported = [
+        k
+        for k, bad in (("do_resize", False), ("do_rescale", False), ("do_normalize", False), ("do_pad", True))
+        if raw.get(k, not bad) == bad
+    ]
     if unsupported:
-        raise ValueError(f"{path}: {', '.join(f'{k}={raw[k]}' for k in unsupported)} is not supported "
-                         "(vger_jax resizes, rescales and normalises as Depth-Anything-V2 does, without padding)")
+        raise ValueError(
+            f"{path}: {', '.join(f'{k}={raw[k]}' for k in unsupported)} is not supported "
+            "(vger_jax resizes, rescales and normalises as Depth-Anything-V2 does, without padding)"
+        )
     size = raw.get("size", {})
     settings = {
         "size": (int(size.get("height", 518)), int(size.get("width", 518))),
@@ -188,8 +199,9 @@ def read_hub_preprocessing(folder: str | os.PathLike) -> tuple[dict, str]:
     return settings, str(path.name)
 
 
-def hub_input_shape(height: int, width: int, size: tuple[int, int] = (518, 518), keep_aspect_ratio: bool = True,
-                    multiple: int = 14) -> tuple[int, int]:
+def hub_input_shape(
+    height: int, width: int, size: tuple[int, int] = (518, 518), keep_aspect_ratio: bool = True, multiple: int = 14
+) -> tuple[int, int]:
     """(height, width) transformers' DPT preprocessing resizes an image of ``height`` x
     ``width`` to (``get_resize_output_image_size``): with ``keep_aspect_ratio``, the one scale
     of the two (to size's height or width) closer to 1, then each side rounded to a multiple
@@ -209,8 +221,10 @@ def hub_input_shape(height: int, width: int, size: tuple[int, int] = (518, 518),
             scale_w = scale_h
     out = constrain(scale_h * height), constrain(scale_w * width)
     if min(out) < multiple:
-        raise ValueError(f"a {width}x{height} px image resizes to {out[1]}x{out[0]} px, less than one "
-                         f"{multiple} px patch; crop it to a less elongated shape")
+        raise ValueError(
+            f"a {width}x{height} px image resizes to {out[1]}x{out[0]} px, less than one "
+            f"{multiple} px patch; crop it to a less elongated shape"
+        )
     return out
 
 
@@ -224,8 +238,9 @@ def hub_preprocess(image: np.ndarray, settings: dict | None = None) -> np.ndarra
     image = np.asarray(image)
     if image.ndim != 3 or image.shape[-1] != 3 or image.dtype != np.uint8:
         raise ValueError(f"expected an (H, W, 3) uint8 RGB image, got {image.shape} {image.dtype}")
-    h, w = hub_input_shape(image.shape[0], image.shape[1], settings["size"], settings["keep_aspect_ratio"],
-                           settings["ensure_multiple_of"])
+    h, w = hub_input_shape(
+        image.shape[0], image.shape[1], settings["size"], settings["keep_aspect_ratio"], settings["ensure_multiple_of"]
+    )
     resized = np.asarray(Image.fromarray(image).resize((w, h), Image.Resampling(settings["resample"])), np.float64)
     mean, std = np.asarray(settings["image_mean"]), np.asarray(settings["image_std"])
     out = (resized * settings["rescale_factor"] - mean) / std
@@ -321,7 +336,9 @@ def resolve_intrinsics(
             raise ValueError(f"K must be (3, 3), got {K.shape}")
         return K, "given intrinsics"
     if fov_deg is not None:
-        return intrinsics_from_fov(float(fov_deg), width, height), f"assumed centred pinhole, FOV {float(fov_deg):g} deg"
+        return intrinsics_from_fov(
+            float(fov_deg), width, height
+        ), f"assumed centred pinhole, FOV {float(fov_deg):g} deg"
     if video_cameras is not None:
         if (video_cameras.width, video_cameras.height) != (width, height):
             raise ValueError(
@@ -365,8 +382,14 @@ def depth_anything_to_reconstruction(
     cameras = Cameras(K=np.asarray(K, np.float64)[None], c2w=np.eye(4)[None], width=W, height=H)
     points = unproject_depth(depth[None], cameras.K, cameras.c2w)
     return maps_to_reconstruction(
-        points, image[None], None, valid[None], confidence_kind=CONFIDENCE_KIND_NONE, cameras=cameras,
-        source=f"{source}, {how}", who="Depth Anything V2",
+        points,
+        image[None],
+        None,
+        valid[None],
+        confidence_kind=CONFIDENCE_KIND_NONE,
+        cameras=cameras,
+        source=f"{source}, {how}",
+        who="Depth Anything V2",
     )
 
 
@@ -427,10 +450,13 @@ class DepthAnythingV2Reconstructor:
         repo: str | os.PathLike | None = None,
     ):
         self.weights = resolve_weights(
-            weights, ENV_DEPTH_ANYTHING_WEIGHTS, what="Depth Anything V2 weights",
+            weights,
+            ENV_DEPTH_ANYTHING_WEIGHTS,
+            what="Depth Anything V2 weights",
             option="--weights depth-anything=PATH (vger run) or weights=PATH",
             how_to_get=f"{DEPTH_ANYTHING_HOW_TO_GET}; or a hub-format folder: {DEPTH_ANYTHING_HUB_HOW_TO_GET}",
-            kind="file-or-dir", required=(HUB_CONFIG, HUB_WEIGHT_FILES),
+            kind="file-or-dir",
+            required=(HUB_CONFIG, HUB_WEIGHT_FILES),
         )
         self.backend = "transformers" if self.weights.is_dir() else "depth_anything_v2"
         self.preprocessing, self.preprocessing_source = None, None
@@ -490,8 +516,9 @@ class DepthAnythingV2Reconstructor:
             if config["kind"] != "metric":
                 raise ValueError("max_depth applies to metric models only")
             if float(max_depth) != config["max_depth"]:
-                raise ValueError(f"{where} has max_depth {config['max_depth']:g} (its head's range), "
-                                 f"but max_depth={max_depth}")
+                raise ValueError(
+                    f"{where} has max_depth {config['max_depth']:g} (its head's range), but max_depth={max_depth}"
+                )
         return config["kind"], config["encoder"] or "custom", config["max_depth"]
 
     @classmethod
@@ -534,8 +561,10 @@ class DepthAnythingV2Reconstructor:
         torch = import_torch()
         transformers = import_module("transformers", install=TRANSFORMERS_INSTALL)
         if not hasattr(transformers, "DepthAnythingForDepthEstimation"):
-            raise MissingPackageError(f"transformers {transformers.__version__} has no DepthAnythingForDepthEstimation; "
-                                      f"{TRANSFORMERS_INSTALL} (4.45 or later)")
+            raise MissingPackageError(
+                f"transformers {transformers.__version__} has no DepthAnythingForDepthEstimation; "
+                f"{TRANSFORMERS_INSTALL} (4.45 or later)"
+            )
         model = transformers.DepthAnythingForDepthEstimation.from_pretrained(str(self.weights), local_files_only=True)
         head = model.config.depth_estimation_type or "relative"
         if head != self.kind:  # config.json was read above; the loaded model must agree
@@ -572,6 +601,11 @@ class DepthAnythingV2Reconstructor:
         via = " via transformers" if self.backend == "transformers" else ""
         source = f"depth anything v2{via} {self.encoder} {what} {self.weights.name}, input frame only, {origin}"
         return depth_anything_to_reconstruction(
-            prediction, image, K, kind=self.kind, disparity_shift=self.disparity_shift,
-            median_depth=self.median_depth, source=source,
+            prediction,
+            image,
+            K,
+            kind=self.kind,
+            disparity_shift=self.disparity_shift,
+            median_depth=self.median_depth,
+            source=source,
         )

@@ -119,8 +119,14 @@ def dust3r_to_reconstruction(
         )
     cameras = Cameras(K=intrinsics_from_integer_pixel_centres(K[v]), c2w=c2w[v], width=W, height=H)
     return maps_to_reconstruction(
-        pts3d[v], colors[v], conf[v], np.ones((n_frames, H, W), bool),
-        confidence_kind=CONFIDENCE_KIND_DUST3R, cameras=cameras, source=source, who="DUSt3R",
+        pts3d[v],
+        colors[v],
+        conf[v],
+        np.ones((n_frames, H, W), bool),
+        confidence_kind=CONFIDENCE_KIND_DUST3R,
+        cameras=cameras,
+        source=source,
+        who="DUSt3R",
     )
 
 
@@ -156,8 +162,13 @@ class Dust3rReconstructor:
         repo: str | os.PathLike | None = None,
     ):
         self.weights = resolve_weights(
-            weights, ENV_DUST3R_WEIGHTS, what="DUSt3R weights", option="--weights dust3r=PATH (vger run) or weights=PATH",
-            how_to_get=DUST3R_HOW_TO_GET, kind="file-or-dir", required=("config.json", "model.safetensors|pytorch_model.bin"),
+            weights,
+            ENV_DUST3R_WEIGHTS,
+            what="DUSt3R weights",
+            option="--weights dust3r=PATH (vger run) or weights=PATH",
+            how_to_get=DUST3R_HOW_TO_GET,
+            kind="file-or-dir",
+            required=("config.json", "model.safetensors|pytorch_model.bin"),
         )
         if int(niter) < 0 or int(batch_size) < 1:
             raise ValueError(f"need niter >= 0 and batch_size >= 1, got {niter}, {batch_size}")
@@ -189,11 +200,15 @@ class Dust3rReconstructor:
             "inference": "dust3r.inference",
             "cloud_opt": "dust3r.cloud_opt",
         }
-        m = types.SimpleNamespace(**{k: import_module(v, install=DUST3R_INSTALL, repo=self.repo) for k, v in names.items()})
+        m = types.SimpleNamespace(
+            **{k: import_module(v, install=DUST3R_INSTALL, repo=self.repo) for k, v in names.items()}
+        )
         # A .pth checkpoint pickles its training arguments (argparse.Namespace), which torch >= 2.6
         # refuses under torch.load's default weights_only=True (naver/mast3r#114): allow that one class.
         safe = getattr(torch.serialization, "safe_globals", None)
-        context = safe([argparse.Namespace]) if (safe is not None and self.weights.is_file()) else contextlib.nullcontext()
+        context = (
+            safe([argparse.Namespace]) if (safe is not None and self.weights.is_file()) else contextlib.nullcontext()
+        )
         with context, torch.device(self.device):  # the network is built in place, then loaded
             model = m.model.AsymmetricCroCo3DStereo.from_pretrained(str(self.weights))
         model = model.to(self.device).eval()

@@ -99,9 +99,7 @@ def pixels_to_seva_intrinsics(K: np.ndarray, width: int, height: int) -> np.ndar
     return scale_intrinsics(K, 1.0 / width, 1.0 / height)
 
 
-def cover_resize_and_crop(
-    image: np.ndarray, K: np.ndarray, width: int, height: int
-) -> tuple[np.ndarray, np.ndarray]:
+def cover_resize_and_crop(image: np.ndarray, K: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
     """Brings an image and its intrinsics to Seva's working size the way
     ``seva.eval.transform_img_and_K(mode="crop")`` does: scale so the image covers
     ``width`` x ``height`` (factor max(W/w, H/h), sizes rounded up), then crop the centre.
@@ -261,21 +259,34 @@ class SevaGenerator:
         repo: str | os.PathLike | None = None,
     ):
         path = resolve_weights(
-            weights, ENV_SEVA_WEIGHTS, what="Seva weights", option="--weights seva=PATH (vger run) or weights=PATH",
-            how_to_get=SEVA_HOW_TO_GET, kind="file-or-dir", required=(SEVA_WEIGHT_NAME,),
+            weights,
+            ENV_SEVA_WEIGHTS,
+            what="Seva weights",
+            option="--weights seva=PATH (vger run) or weights=PATH",
+            how_to_get=SEVA_HOW_TO_GET,
+            kind="file-or-dir",
+            required=(SEVA_WEIGHT_NAME,),
         )
         if path.is_dir():
             self.weights_dir, self.weight_name = path, SEVA_WEIGHT_NAME
         else:
             self.weights_dir, self.weight_name = path.parent, path.name
         self.vae = resolve_weights(
-            vae, ENV_SEVA_VAE, what="Seva's VAE (SD 2.1)", option="--weights seva.vae=DIR (vger run) or vae=DIR",
-            how_to_get=VAE_HOW_TO_GET, kind="dir",
+            vae,
+            ENV_SEVA_VAE,
+            what="Seva's VAE (SD 2.1)",
+            option="--weights seva.vae=DIR (vger run) or vae=DIR",
+            how_to_get=VAE_HOW_TO_GET,
+            kind="dir",
             required=("config.json", "diffusion_pytorch_model.safetensors|diffusion_pytorch_model.bin"),
         )
         self.clip = resolve_weights(
-            clip, ENV_SEVA_CLIP, what="Seva's CLIP image encoder (open_clip ViT-H-14)",
-            option="--weights seva.clip=FILE (vger run) or clip=FILE", how_to_get=CLIP_HOW_TO_GET, kind="file",
+            clip,
+            ENV_SEVA_CLIP,
+            what="Seva's CLIP image encoder (open_clip ViT-H-14)",
+            option="--weights seva.clip=FILE (vger run) or clip=FILE",
+            how_to_get=CLIP_HOW_TO_GET,
+            kind="file",
         )
         width, height = (int(s) for s in image_size)
         if width % SEVA_SIZE_MULTIPLE or height % SEVA_SIZE_MULTIPLE or width < 64 or height < 64:
@@ -427,7 +438,8 @@ class SevaGenerator:
         if min(image.shape[:2]) < min(width, height) // 2:
             warnings.warn(
                 f"SevaGenerator: the {image.shape[1]}x{image.shape[0]} px input is upsampled to Seva's "
-                f"{width}x{height}; expect a blurry video", stacklevel=2,
+                f"{width}x{height}; expect a blurry video",
+                stacklevel=2,
             )
         prepared, K = cover_resize_and_crop(image, trajectory.K, width, height)
         cameras = Cameras(K=K, c2w=trajectory.c2w, width=width, height=height)

@@ -126,7 +126,9 @@ def vggt_to_reconstruction(
         points = np.asarray(world_points, np.float64)
         conf = np.asarray(world_points_conf, np.float64)
         if points.shape != (S, H, W, 3) or conf.shape != (S, H, W):
-            raise ValueError(f"VGGT point map must be {(S, H, W, 3)} with conf {(S, H, W)}, got {points.shape}, {conf.shape}")
+            raise ValueError(
+                f"VGGT point map must be {(S, H, W, 3)} with conf {(S, H, W)}, got {points.shape}, {conf.shape}"
+            )
         valid = np.ones((S, H, W), bool)
         head = "point head"
     else:
@@ -137,8 +139,14 @@ def vggt_to_reconstruction(
         valid = depth > VGGT_MIN_DEPTH
         head = "depth head + cameras"
     return maps_to_reconstruction(
-        points, colors, conf, valid, confidence_kind=CONFIDENCE_KIND_VGGT, cameras=cameras,
-        source=f"{source} ({head})", who="VGGT",
+        points,
+        colors,
+        conf,
+        valid,
+        confidence_kind=CONFIDENCE_KIND_VGGT,
+        cameras=cameras,
+        source=f"{source} ({head})",
+        who="VGGT",
     )
 
 
@@ -168,8 +176,13 @@ class VGGTReconstructor:
         repo: str | os.PathLike | None = None,
     ):
         self.weights = resolve_weights(
-            weights, ENV_VGGT_WEIGHTS, what="VGGT weights", option="--weights vggt=PATH (vger run) or weights=PATH",
-            how_to_get=VGGT_HOW_TO_GET, kind="file-or-dir", required=("config.json", "model.safetensors|pytorch_model.bin"),
+            weights,
+            ENV_VGGT_WEIGHTS,
+            what="VGGT weights",
+            option="--weights vggt=PATH (vger run) or weights=PATH",
+            how_to_get=VGGT_HOW_TO_GET,
+            kind="file-or-dir",
+            required=("config.json", "model.safetensors|pytorch_model.bin"),
         )
         if dtype not in (None, "bfloat16", "float16", "float32"):
             raise ValueError(f"dtype must be bfloat16, float16, float32 or None, got {dtype!r}")
@@ -193,7 +206,9 @@ class VGGTReconstructor:
         torch = import_torch()
         use_local_files_only()
         names = {"model": "vggt.models.vggt", "load_fn": "vggt.utils.load_fn", "pose_enc": "vggt.utils.pose_enc"}
-        m = types.SimpleNamespace(**{k: import_module(v, install=VGGT_INSTALL, repo=self.repo) for k, v in names.items()})
+        m = types.SimpleNamespace(
+            **{k: import_module(v, install=VGGT_INSTALL, repo=self.repo) for k, v in names.items()}
+        )
         if self.weights.is_dir():
             model = m.model.VGGT.from_pretrained(str(self.weights))
         else:
@@ -219,8 +234,9 @@ class VGGTReconstructor:
             paths = write_png_frames(frames, tmp)
             images = m.load_fn.load_and_preprocess_images(paths, mode=self.preprocess_mode).to(self.device)
         device_type = torch.device(self.device).type
-        with torch.no_grad(), torch.autocast(
-            device_type=device_type, dtype=loaded.dtype, enabled=loaded.dtype != torch.float32
+        with (
+            torch.no_grad(),
+            torch.autocast(device_type=device_type, dtype=loaded.dtype, enabled=loaded.dtype != torch.float32),
         ):
             preds = model(images)
         extrinsic, intrinsic = m.pose_enc.pose_encoding_to_extri_intri(preds["pose_enc"], images.shape[-2:])
@@ -230,8 +246,13 @@ class VGGTReconstructor:
 
         source = f"vggt {Path(self.weights).name}, {len(frames)} frame{'s' if len(frames) > 1 else ''}"
         return vggt_to_reconstruction(
-            host(extrinsic), host(intrinsic), host(preds["depth"]), host(preds["depth_conf"]),
+            host(extrinsic),
+            host(intrinsic),
+            host(preds["depth"]),
+            host(preds["depth_conf"]),
             float_images_to_uint8(images.detach().float().cpu().numpy(), (0.0, 1.0)),
-            world_points=host(preds["world_points"]), world_points_conf=host(preds["world_points_conf"]),
-            use_point_map=self.use_point_map, source=source,
+            world_points=host(preds["world_points"]),
+            world_points_conf=host(preds["world_points_conf"]),
+            use_point_map=self.use_point_map,
+            source=source,
         )
