@@ -257,9 +257,9 @@ def test_settings_from_the_smoke_demo_manifest_rebuild_the_same_settings():
 
     manifest = read_manifest(DATA / "smoke_manifest.json")
     settings = settings_from_manifest(manifest)
-    again = RunSettings(**settings)
-    assert again.to_dict() == manifest["settings"]
-    assert again == RunSettings(**settings_from_manifest(json.loads(json.dumps(manifest))))
+    again = RunSettings.from_dict(settings)  # nested: the stage configs are dicts in the manifest
+    assert json.loads(json.dumps(again.to_dict())) == manifest["settings"]  # as the manifest writes it
+    assert again == RunSettings.from_dict(settings_from_manifest(json.loads(json.dumps(manifest))))
     assert image_from_manifest(manifest) is None and settings["scene"] == "cabinet"
 
 
