@@ -262,6 +262,8 @@ def test_vger_arm_takes_a_model_path(tmp_path, capsys):
             "--steps",
             "10",
             "--no-compare",
+            "--guidance",
+            "none",  # an untrained random field: the paper's attractor (guidance would find no free path)
         ]
     )
     assert code == 0, capsys.readouterr().err

@@ -132,7 +132,7 @@ class Pipeline:
         if self.image_path is None and settings.video != "rendered":
             raise PipelineError(f"the {settings.video} video backend needs an IMAGE")
         self.progress = progress
-        self.log = log or _LOG.info  # one line per stage; the CLI shows info lines (-q hides them)
+        self.log = _LOG.info if log is None else log  # one line per stage; the CLI shows info lines (-q hides them)
         self.outcomes: dict[str, StageOutcome] = {}
         self.values: dict[str, Any] = {}
         self.manifest = self._initial_manifest()
