@@ -60,6 +60,10 @@ REPO = HERE.parent
 FLAG_SETS = {
     "triton_any": "--xla_gpu_triton_gemm_any=true",  # every dot through XLA's Triton GEMM (fusible epilogues)
     "autotune0": "--xla_gpu_autotune_level=0",  # no GEMM autotuning: shorter compiles
+    # cuBLAS for every GEMM: no Triton GEMM candidates to compile and autotune. The first
+    # H100 run compiled the highest-precision programs in 10-25 s against 1.8-2.7 s with TF32,
+    # a sign that the float32 GEMMs' autotuning is most of it.
+    "cublas": "--xla_gpu_enable_triton_gemm=false",
 }
 
 
@@ -133,6 +137,11 @@ GROUPS = {
     "call1": ["env", "policy_ours", "policy_torch", "udf_ours", "udf_fused"],
     "call2": ["udf_torch", "arm", "policy_torch_compile"],
     "call3": ["policy_ours.triton_any", "udf_fused.autotune0", "arm.autotune0", "guidance"],
+    # 2026-12-18 session: the fair torch UDF reference, in-step targets, the default (grid) field;
+    # most important first (the run budget cuts the tail, recorded as skipped).
+    "s2": ["env", "udf_fused", "udf_torch", "udf_ours", "policy_grid", "arm", "policy_torch_compile"],
+    # the compile-time flag sets on the UDF chunks and the arm; the full policy rows
+    "s2b": ["udf_fused.cublas", "arm.cublas", "policy_ours", "policy_torch", "udf_fused.autotune0"],
 }
 
 
@@ -252,6 +261,32 @@ def _paper_udf(ctx: Context, precision: str = "highest"):
     return init_udf(jax.random.key(ctx.seed), config)
 
 
+def _grid_udf(ctx: Context, precision: str = "highest"):
+    """The project's default field class (``UDFConfig.quick``: the SIREN blended with a 128³
+    distance grid of the full default cloud, ``grid.py``), with the paper network at random
+    init: the SIREN's cost plus the grid's trilinear read and blend. Returns (udf, grid s)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from vger_jax.cloud import default_cloud_path, load_cloud, prepare_cloud
+    from vger_jax.udf import UDFConfig, init_udf
+    from vger_jax.udf.grid import distance_grid
+
+    config = UDFConfig.quick(
+        width=32 if ctx.quick else 256,
+        grid_resolution=16 if ctx.quick else 128,
+        matmul_precision=matmul_precision(precision),
+    )
+    cloud = load_cloud(default_cloud_path())
+    full, _, _ = prepare_cloud(cloud, n_points=len(cloud), method="uniform", seed=config.seed)
+    t0 = time.perf_counter()
+    grid = distance_grid(np.asarray(full.points, np.float64), config.grid_resolution, config.grid_half_width)
+    grid_s = time.perf_counter() - t0
+    udf = init_udf(jax.random.key(ctx.seed), config)
+    return udf.replace(grid=jnp.asarray(grid, jnp.float32)), grid_s
+
+
 def _precision_error(field, reference, n: int = 4096) -> dict:
     """max |f − f_ref| and max |∇f − ∇f_ref| / max |∇f_ref| at n points uniform in [-1, 1]³."""
     import jax
@@ -312,6 +347,22 @@ def _accuracy(params, config, points_np) -> dict:
         "heldout_mae_uniform_box": acc["uniform_box"]["all"]["mean"],
         "accuracy": acc,
     }
+
+
+# What computes the exact targets d(q) = min_p |q − p| in each UDF row (the JSON says which).
+TARGET_ALGORITHMS = {
+    "brute": "vger_jax.udf.targets.brute_targets: brute force, direct differences, lax.map over 512-query "
+    "blocks, one dispatch per chunk between chunks (fit_udf on a GPU); exact",
+    "kdtree": "scipy cKDTree on the host, float64 (fit_udf on a CPU); exact",
+    "in_step_direct": "siren_grad.nearest_distance_fused inside each scan step: brute force, direct differences, "
+    "one fused reduction over (B_q, N); exact",
+    "in_step_mm": "siren_grad.nearest_distance_mm inside each scan step: 4 candidates by the |p|^2 - 2 q.p matmul "
+    "(float32 highest), distances recomputed by direct differences; the class of the torch 'fast' targets",
+    "torch_fast": "reference_torch.udf.nearest_distance_fast: 4 candidates by addmm (|p|^2 - 2 q.p, TF32 off) per "
+    "8192-query block, distances recomputed by direct differences; exact to float32 (tested vs float64)",
+    "torch_cdist_direct": "reference_torch.udf.nearest_distance: torch.cdist(compute_mode="
+    "'donot_use_mm_for_euclid_dist'); exact, unfused in PyTorch 2.11",
+}
 
 
 # --- parts ---------------------------------------------------------------------------------
@@ -386,9 +437,12 @@ def part_env(ctx: Context) -> dict:
     return info
 
 
-def _chunk_loop(points_np, config, chunk_fn, ctx: Context, label: str) -> dict:
+def _chunk_loop(points_np, config, chunk_fn, ctx: Context, label: str, in_step_targets: str | None = None) -> dict:
     """fit_udf's loop (sample and targets of the next chunk while this one trains) around any
-    jitted chunk; returns timings, the final parameters and the accuracy."""
+    jitted chunk; returns timings, the final parameters and the accuracy.
+
+    ``in_step_targets``: the chunk computes its targets inside each step (``siren_grad.
+    make_fast_train_chunk``) and gets the target points in their place; the value names how."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -403,6 +457,8 @@ def _chunk_loop(points_np, config, chunk_fn, ctx: Context, label: str) -> dict:
     targets_for = (
         (lambda b: jnp.asarray(tree(np.asarray(b.queries)))) if tree else (lambda b: brute_targets(b.queries, points))
     )
+    if in_step_targets:
+        targets_for = lambda b: points  # noqa: E731  (the chunk takes the target points)
     sample = jax.jit(sample_chunk, static_argnums=(1, 3))
     total, size = config.total_steps, config.steps_per_chunk
     state = init_state(config)
@@ -444,7 +500,8 @@ def _chunk_loop(points_np, config, chunk_fn, ctx: Context, label: str) -> dict:
         "train_s": train_s,
         "steps_per_s": total / train_s,
         "final_losses": hist[-1].tolist(),
-        "nn_backend": backend,
+        "nn_backend": "in the step" if in_step_targets else backend,
+        "targets": TARGET_ALGORITHMS["in_step_" + in_step_targets] if in_step_targets else TARGET_ALGORITHMS[backend],
     }
     try:
         row.update(_accuracy(state.params, config, points_np))
@@ -503,20 +560,48 @@ def part_udf_ours(ctx: Context) -> dict:
     }
 
 
-@part("udf_fused", 100, "explicit value-and-gradient chunks (concat, separate, concat tf32x3) in fit_udf's loop")
+@part(
+    "udf_fused",
+    170,
+    "fit chunks with in-step targets (fused concat/separate, library loss, mm targets) and the explicit pass, in fit_udf's loop",
+)
 def part_udf_fused(ctx: Context) -> dict:
-    from vger_jax.udf.siren_grad import make_fused_train_chunk
+    from vger_jax.udf.siren_grad import make_fast_train_chunk, make_fused_train_chunk
 
     config = _paper_config(ctx)
     points = _prepared_points(config)
     x3 = config.replace(matmul_precision=matmul_precision("tf32x3"))
+    # Most important first: the part's budget cuts the tail. None: targets per chunk as fit_udf.
     variants = {
-        "fused_concat": (config, lambda: make_fused_train_chunk(config, "concat")),
-        "fused_separate": (config, lambda: make_fused_train_chunk(config, "separate")),
-        "fused_concat tf32x3 (not highest)": (x3, lambda: make_fused_train_chunk(x3, "concat")),
+        "fast fused_concat, in-step direct targets": (
+            config,
+            lambda: make_fast_train_chunk(config, loss="fused", layout="concat", targets="direct"),
+            "direct",
+        ),
+        "fast library loss, in-step direct targets": (
+            config,
+            lambda: make_fast_train_chunk(config, loss="library", targets="direct"),
+            "direct",
+        ),
+        "fast fused_separate, in-step direct targets": (
+            config,
+            lambda: make_fast_train_chunk(config, loss="fused", layout="separate", targets="direct"),
+            "direct",
+        ),
+        "fast fused_concat, in-step mm+exact targets": (
+            config,
+            lambda: make_fast_train_chunk(config, loss="fused", layout="concat", targets="mm"),
+            "mm",
+        ),
+        "fused_concat (targets per chunk, as fit_udf)": (
+            config,
+            lambda: make_fused_train_chunk(config, "concat"),
+            None,
+        ),
+        "fused_concat tf32x3 (not highest)": (x3, lambda: make_fused_train_chunk(x3, "concat"), None),
     }
     rows, errors, summary = [], {}, []
-    for label, (cfg, make) in variants.items():
+    for label, (cfg, make, in_step) in variants.items():
         if ctx.left() < 20:
             errors[label] = "skipped: part time budget spent"
             continue
@@ -524,7 +609,7 @@ def part_udf_fused(ctx: Context) -> dict:
             errors[label] = "skipped: TF32 algorithms are not supported by XLA:CPU"
             continue
         try:
-            row = _chunk_loop(points, cfg, make(), ctx, label)
+            row = _chunk_loop(points, cfg, make(), ctx, label, in_step_targets=in_step)
             rows.append(row)
             for metric in ("steps_per_s", "train_s", "compile_s", "heldout_mae_training_distribution"):
                 summary.append([f"udf {label}", metric, row[metric], ""])
@@ -532,10 +617,17 @@ def part_udf_fused(ctx: Context) -> dict:
         except Exception as err:  # noqa: BLE001
             errors[label] = f"{type(err).__name__}: {err}"[:2000]
             ctx.log(f"  {label} failed: {errors[label][:300]}")
-    return {"env": _jax_env(), "config": config.to_dict(), "rows": rows, "errors": errors, "summary": summary}
+    return {
+        "env": _jax_env(),
+        "config": config.to_dict(),
+        "rows": rows,
+        "errors": errors,
+        "summary": summary,
+        "target_algorithms": TARGET_ALGORITHMS,
+    }
 
 
-@part("udf_torch", 300, "PyTorch reference of the recipe: eager, compile, func (grad of grad), func_compile")
+@part("udf_torch", 150, "PyTorch reference of the recipe: eager, compile, func (grad of grad), func_compile")
 def part_udf_torch(ctx: Context) -> dict:
     import jax.numpy as jnp
     import numpy as np
@@ -548,12 +640,28 @@ def part_udf_torch(ctx: Context) -> dict:
     points_np = _prepared_points(config)
     device = _torch_device()
     points = torch.as_tensor(np.array(points_np), device=device)
-    budgets = {"eager": 30.0, "compile": 30.0, "func": 30.0, "func_compile": 40.0}
+    # (mode, targets, seconds of timed steps). "fast" targets are the headline reference; the
+    # cdist-direct row is the 2026-12-15 reference, kept labelled. The eager row runs the whole
+    # recipe when it fits its window (then its MAE is comparable with ours).
+    runs = [
+        ("eager", "fast", 20.0),
+        ("func_compile", "fast", 10.0),
+        ("func_compile_cudagraphs", "fast", 10.0),
+        ("func", "fast", 6.0),
+        ("compile", "fast", 6.0),
+        ("eager", "cdist_direct", 6.0),
+    ]
     if ctx.quick:
-        budgets = {k: 20.0 for k in budgets}
+        runs = [(m, t, 6.0) for m, t, _ in runs]
     rows, summary = [], []
-    for mode, budget in budgets.items():
-        row = {"mode": mode, "time_budget_s": budget, "precision": "float32 highest (TF32 off)"}
+    for mode, targets, budget in runs:
+        row = {
+            "mode": mode,
+            "targets": targets,
+            "target_algorithm": TARGET_ALGORITHMS["torch_" + targets],
+            "time_budget_s": budget,
+            "precision": "float32 highest (TF32 off)",
+        }
         if ctx.left() < 25:
             row["status"] = "skipped: part time budget spent"
             rows.append(row)
@@ -571,24 +679,39 @@ def part_udf_torch(ctx: Context) -> dict:
                 output=config.output,
                 seed=ctx.seed,
                 time_budget_s=min(budget, max(ctx.left() - 20, 5)),
+                targets=targets,
             )
-            row.update({k: r[k] for k in ("steps_run", "first_steps_s", "warmup_steps", "train_s", "steps_per_s")})
+            row.update(
+                {
+                    k: r[k]
+                    for k in ("steps_run", "first_steps_s", "warmup_steps", "train_s", "steps_per_s", "adam_fused")
+                }
+            )
             row["status"] = "ok"
             row["train_s_full_recipe_estimate"] = config.total_steps / r["steps_per_s"] if r["steps_per_s"] else None
             if r["steps_run"] == config.total_steps:
                 params = {k: {kk: jnp.asarray(vv) for kk, vv in v.items()} for k, v in r["model"].to_flax().items()}
                 row.update(_accuracy(params, config, points_np))
             ctx.log(
-                f"  torch {mode}: {row['steps_per_s']:.0f} steps/s ({row['steps_run']} steps, first "
-                f"{row['warmup_steps']} in {row['first_steps_s']:.1f} s)"
+                f"  torch {mode} ({targets} targets): {row['steps_per_s']:.0f} steps/s ({row['steps_run']} steps, "
+                f"first {row['warmup_steps']} in {row['first_steps_s']:.1f} s)"
             )
-            summary.append([f"udf torch {mode}", "steps/s", row["steps_per_s"], ""])
+            summary.append([f"udf torch {mode} ({targets} targets)", "steps/s", row["steps_per_s"], ""])
+            if row.get("heldout_mae_training_distribution") is not None:
+                summary.append(
+                    [
+                        f"udf torch {mode} ({targets} targets)",
+                        "held-out MAE",
+                        row["heldout_mae_training_distribution"],
+                        "",
+                    ]
+                )
         except Exception as err:  # noqa: BLE001
             row["status"] = "error"
             row["error"] = f"{type(err).__name__}: {err}"[:3000]
             row["traceback_tail"] = traceback.format_exc()[-3000:]
-            ctx.log(f"  torch {mode} failed: {row['error'][:300]}")
-            summary.append([f"udf torch {mode}", "error", row["error"][:80], ""])
+            ctx.log(f"  torch {mode} ({targets} targets) failed: {row['error'][:300]}")
+            summary.append([f"udf torch {mode} ({targets} targets)", "error", row["error"][:80], ""])
         row["wall_s"] = time.perf_counter() - t0
         rows.append(row)
         ctx.save_partial({"rows": rows, "summary": summary})
@@ -601,7 +724,9 @@ def part_udf_torch(ctx: Context) -> dict:
         "config": config.to_dict(),
         "rows": rows,
         "summary": summary,
-        "note": "targets by torch.cdist with direct differences; batches from torch's RNG (same distribution)",
+        "note": "targets per row (target_algorithm); batches from torch's RNG (same distribution); "
+        "Adam fused=True on CUDA (one kernel for all parameters)",
+        "target_algorithms": {k: v for k, v in TARGET_ALGORITHMS.items() if k.startswith("torch_")},
     }
 
 
@@ -661,8 +786,21 @@ def _in_scan_jax(policy, ctx: Context, label: str) -> dict:
     return row
 
 
-@part("policy_ours", 120, "rollouts at B = 1024..65536 and the in-scan step: library vs fused field; TF32 rows")
+@part(
+    "policy_ours",
+    180,
+    "rollouts at B = 1024..65536 and the in-scan step: library vs fused field; grid field; TF32 rows",
+)
 def part_policy_ours(ctx: Context) -> dict:
+    return _policy_ours(ctx)
+
+
+@part("policy_grid", 90, "policy_ours's rows at the two largest B only: plain SIREN and the grid-blended default field")
+def part_policy_grid(ctx: Context) -> dict:
+    return _policy_ours(ctx, largest_only=True)
+
+
+def _policy_ours(ctx: Context, largest_only: bool = False) -> dict:
     import jax.numpy as jnp
 
     from vger_jax.policy import PolicyConfig, make_policy
@@ -671,9 +809,22 @@ def part_policy_ours(ctx: Context) -> dict:
     goal = jnp.array([0.5, 0.5, 0.5])
     sizes = _policy_sizes(ctx)
     rows, in_scan, errors, summary = [], [], {}, []
+    grid_info: dict = {}
+
+    def grid_field(fused: bool):
+        udf, grid_s = _grid_udf(ctx)
+        grid_info.update(
+            grid_s=grid_s,
+            grid_resolution=udf.config.grid_resolution,
+            preset="quick (far_field=grid; the CPU default and the blend of paper_grid)",
+        )
+        return fused_udf(udf) if fused else udf
+
     variants = [
         ("library highest", lambda: _paper_udf(ctx), sizes),
         ("fused highest", lambda: fused_udf(_paper_udf(ctx)), sizes),
+        ("library highest, grid-blended field (default)", lambda: grid_field(False), sizes[-2:]),
+        ("fused highest, grid-blended field (default)", lambda: grid_field(True), sizes[-2:]),
         ("library TF32 (precision=default)", lambda: _paper_udf(ctx, "default"), sizes[-1:]),
         ("fused TF32 (precision=default)", lambda: fused_udf(_paper_udf(ctx, "default")), sizes[-1:]),
         ("fused tf32x3 (3-pass TF32, not highest)", lambda: fused_udf(_paper_udf(ctx, "tf32x3")), sizes[-1:]),
@@ -681,6 +832,8 @@ def part_policy_ours(ctx: Context) -> dict:
     ]
     precision_errors = {}
     reference = _paper_udf(ctx)
+    if largest_only:  # the library and fused rows beside the grid ones, same B; no TF32 rows, no in-scan step
+        variants = [(label, make, sizes[-2:]) for label, make, _ in variants if "highest" in label]
     for label, make_field, bs in variants:
         if ctx.left() < 15:
             errors[label] = "skipped: part time budget spent"
@@ -701,7 +854,7 @@ def part_policy_ours(ctx: Context) -> dict:
             summary += [
                 [f"policy ours {label}", f"B={r['batch']}", r["state_steps_per_s"], "state-steps/s"] for r in got
             ]
-            if "highest" in label:
+            if "highest" in label and "grid" not in label and not largest_only:
                 s = _in_scan_jax(policy, ctx, label)
                 in_scan.append(s)
                 summary.append([f"policy ours {label}", "in-scan step", s["best_us"], "us"])
@@ -713,6 +866,10 @@ def part_policy_ours(ctx: Context) -> dict:
         "env": _jax_env(),
         "policy": "MetricPolicy(k=20, beta=100, eps=1e-8) over GoalAttractor(1, 1), Euler, dt 0.01, "
         "float32, SIREN 3x256 omega0 25 random reference init",
+        "fields": "rows without 'grid-blended': the plain paper SIREN (comparable with 2026-12-15); "
+        "'grid-blended field (default)': the same SIREN blended with a distance grid of the default cloud "
+        "(UDFConfig.quick's field class, what vger fit/run give users)",
+        "grid": grid_info,
         "rows": rows,
         "in_scan": in_scan,
         "precision_errors_vs_highest": precision_errors,
@@ -872,7 +1029,7 @@ def part_policy_torch_compile(ctx: Context) -> dict:
     }
 
 
-@part("arm", 200, "Panda whole-arm arm-steps/s at B >= 16384, compile s, one compile per power-of-two bucket")
+@part("arm", 140, "Panda whole-arm arm-steps/s at B >= 16384, compile s, one compile per power-of-two bucket")
 def part_arm(ctx: Context) -> dict:
     import jax.numpy as jnp
     import numpy as np
@@ -889,7 +1046,7 @@ def part_arm(ctx: Context) -> dict:
     rows, errors, summary = [], {}, []
     variants = (
         ("library field", lambda: _paper_udf(ctx), sizes),
-        ("fused field", lambda: fused_udf(_paper_udf(ctx)), sizes),
+        ("fused field", lambda: fused_udf(_paper_udf(ctx)), sizes[:2]),
         ("fused field tf32x3 (not highest)", lambda: fused_udf(_paper_udf(ctx, "tf32x3")), sizes[:1]),
     )
     for label, make_field, batches in variants:
@@ -1193,15 +1350,23 @@ def ratios(records: list[dict]) -> list[str]:
                 f"{best_ref['variant']} {best_ref['state_steps_per_s'] / 1e6:.2f} M = "
                 f"{best_ours['state_steps_per_s'] / best_ref['state_steps_per_s']:.2f}x"
             )
-    eager = [x for x in by.get("udf_torch", {}).get("rows", []) if x.get("mode") == "eager" and x.get("steps_per_s")]
+    torch_udf = [x for x in by.get("udf_torch", {}).get("rows", []) if x.get("steps_per_s")]
+    eager = [x for x in torch_udf if x.get("mode") == "eager" and x.get("targets", "cdist_direct") == "fast"]
+    eager = eager or [x for x in torch_udf if x.get("mode") == "eager"]
+    best_ref = max(torch_udf, key=lambda x: x["steps_per_s"]) if torch_udf else None
     if eager:
         ref = eager[0]["steps_per_s"]
+        ref_name = f"torch eager ({eager[0].get('targets', 'cdist_direct')} targets)"
         cands = []
         if by.get("udf_ours", {}).get("fit_udf"):
             cands.append(("fit_udf", by["udf_ours"]["fit_udf"]["steps_per_s"]))
         cands += [(x["variant"], x["steps_per_s"]) for x in by.get("udf_fused", {}).get("rows", [])]
         for label, v in cands:
-            lines.append(f"udf {label}: {v:.0f} steps/s / torch eager {ref:.0f} = {v / ref:.2f}x")
+            line = f"udf {label}: {v:.0f} steps/s / {ref_name} {ref:.0f} = {v / ref:.2f}x"
+            if best_ref is not None and best_ref is not eager[0]:
+                b = best_ref["steps_per_s"]
+                line += f"; / best torch ({best_ref['mode']}, {best_ref.get('targets')} targets) {b:.0f} = {v / b:.2f}x"
+            lines.append(line)
     return lines
 
 

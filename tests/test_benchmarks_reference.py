@@ -4,7 +4,10 @@ Skipped where torch is not installed (CI). Tolerances, float32 both sides:
 * FORWARD_ATOL 2e-5: f of the same SIREN weights (ω0 = 25 amplifies rounding per layer);
 * LOSS_RTOL 1e-4: the four loss terms on the same batch;
 * GRAD_RTOL 2e-3 (relative to the largest entry of each tensor): parameter gradients;
-* ROLLOUT_ATOL 1e-5: states of a 60-step rollout, step by step.
+* ROLLOUT_ATOL 1e-5: states of a 60-step rollout, step by step;
+* TARGET_ATOL 3e-7: exact nearest distances (float32, coordinates in [-1, 1]) against float64
+  brute force and across implementations: the rounding of one float32 direct difference,
+  square, sum and root, a few ulp of distances below ~2.
 """
 
 from __future__ import annotations
@@ -26,13 +29,15 @@ from benchmarks.reference_torch import udf as tudf  # noqa: E402
 from vger_jax.policy import make_policy, rollout, sphere  # noqa: E402
 from vger_jax.udf import UDFConfig, init_udf  # noqa: E402
 from vger_jax.udf.siren import siren_for  # noqa: E402
-from vger_jax.udf.targets import KDTreeTargets  # noqa: E402
+from vger_jax.udf.siren_grad import nearest_distance_fused, nearest_distance_mm  # noqa: E402
+from vger_jax.udf.targets import KDTreeTargets, brute_targets  # noqa: E402
 from vger_jax.udf.train import udf_loss  # noqa: E402
 
 FORWARD_ATOL = 2e-5
 LOSS_RTOL = 1e-4
 GRAD_RTOL = 2e-3
 ROLLOUT_ATOL = 1e-5
+TARGET_ATOL = 3e-7
 
 
 def _small(width=32, output="abs"):
@@ -80,6 +85,63 @@ def test_targets_match_kdtree():
     np.testing.assert_allclose(theirs, ours, rtol=1e-5, atol=1e-7)
 
 
+def _hard_target_case(seed=0):
+    """Points with near-duplicates (pairs 1e-4 apart, where the expansion's ranking errs) and
+    queries on points, 1e-5 off them, at the recipe's noise scales and far away."""
+    rng = np.random.default_rng(seed)
+    base = rng.uniform(-1, 1, (300, 3))
+    points = np.concatenate([base, base[:100] + 1e-4 * rng.standard_normal((100, 3))]).astype(np.float32)
+    on = points[rng.choice(len(points), 100)]
+    queries = np.concatenate(
+        [
+            on,
+            on + 1e-5 * rng.standard_normal(on.shape),
+            on + 0.0025 * rng.standard_normal(on.shape),
+            on + 0.1 * rng.standard_normal(on.shape),
+            rng.uniform(-1.5, 1.5, (100, 3)),
+        ]
+    ).astype(np.float32)
+    d64 = np.sqrt(((queries[:, None, :].astype(np.float64) - points[None].astype(np.float64)) ** 2).sum(-1))
+    return points, queries, d64
+
+
+def test_fast_targets_are_exact_against_float64():
+    points, queries, d64 = _hard_target_case()
+    q, p = torch.as_tensor(queries), torch.as_tensor(points)
+    fast = tudf.nearest_distance_fast(q, p, block=97)  # the default, 4 candidates
+    # the value is the float32 distance to the float64 nearest point (or to one as near)
+    np.testing.assert_allclose(fast.numpy(), d64.min(1), rtol=0, atol=TARGET_ATOL)
+    direct = tudf.nearest_distance(q, p, block=97)
+    np.testing.assert_allclose(fast.numpy(), direct.numpy(), rtol=0, atol=TARGET_ATOL)
+    # one candidate (a plain argmin of the expansion) picks the wrong one of a near-duplicate
+    # pair here, 2.6e-4 off on this case: the reason for recomputing several candidates
+    one = tudf.nearest_distance_fast(q, p, block=97, candidates=1).numpy()
+    assert np.abs(one - d64.min(1)).max() > 100 * TARGET_ATOL
+
+
+def test_expansion_alone_would_not_be_exact():
+    """Why the candidates' distances are recomputed: the |q|² − 2q·p + |p|² value itself is off
+    by far more than TARGET_ATOL at small distances (this test fails if that ever stops being so,
+    and then the recomputation would be unnecessary)."""
+    points, queries, d64 = _hard_target_case()
+    q, p = torch.as_tensor(queries), torch.as_tensor(points)
+    mm = torch.cdist(q, p, compute_mode="use_mm_for_euclid_dist").min(1).values.numpy()
+    assert np.abs(mm - d64.min(1)).max() > 10 * TARGET_ATOL
+
+
+def test_fast_targets_match_vger_jax():
+    points, queries, d64 = _hard_target_case(1)
+    theirs = tudf.nearest_distance_fast(torch.as_tensor(queries), torch.as_tensor(points)).numpy()
+    q, p = jnp.asarray(queries), jnp.asarray(points)
+    for name, ours in (
+        ("brute_targets", brute_targets(q, p)),
+        ("nearest_distance_fused", jax.jit(nearest_distance_fused)(q, p)),
+        ("nearest_distance_mm", jax.jit(nearest_distance_mm)(q, p)),
+    ):
+        np.testing.assert_allclose(np.asarray(ours), theirs, rtol=0, atol=TARGET_ATOL, err_msg=name)
+        np.testing.assert_allclose(np.asarray(ours), d64.min(1), rtol=0, atol=TARGET_ATOL, err_msg=name)
+
+
 @pytest.mark.parametrize("mode", ["autograd", "func"])
 def test_loss_and_gradients_match(mode):
     config, udf, model = _small()
@@ -115,11 +177,19 @@ def test_train_step_modes_run_and_agree_on_cpu():
     points, _, _ = _batch()
     pts = torch.as_tensor(points)
     out = {m: tudf.train(pts, mode=m, steps=6, surface_batch=50, width=16, warmup_steps=2) for m in ("eager", "func")}
+    out["eager cdist_direct"] = tudf.train(
+        pts, mode="eager", steps=6, surface_batch=50, width=16, warmup_steps=2, targets="cdist_direct"
+    )
     for m, r in out.items():
         assert r["steps_run"] == 6 and np.all(np.isfinite(r["history"])), m
         assert r["steps_per_s"] > 0
-    # same seed, same batches, same maths: the two gradient routes give the same run
+    assert out["eager"]["targets"] == "fast" and out["eager cdist_direct"]["targets"] == "cdist_direct"
+    # same seed, same batches, same maths: the two gradient routes give the same run, and so
+    # do the two exact target computations
     np.testing.assert_allclose(out["func"]["history"], out["eager"]["history"], rtol=1e-4)
+    np.testing.assert_allclose(out["eager cdist_direct"]["history"], out["eager"]["history"], rtol=1e-4)
+    with pytest.raises(ValueError, match="targets"):
+        tudf.train(pts, steps=1, surface_batch=50, width=16, targets="kdtree")
 
 
 def test_lr_schedule_matches():

@@ -20,7 +20,10 @@ from vger_jax.udf.siren import siren_for
 from vger_jax.udf.siren_grad import (
     fused_udf,
     fused_udf_loss,
+    make_fast_train_chunk,
     make_fused_train_chunk,
+    nearest_distance_fused,
+    nearest_distance_mm,
     policy_flops_per_state_step,
     sincos,
     siren_flops,
@@ -136,6 +139,62 @@ def test_fused_train_chunk_follows_the_library_chunk():
     _, ref = make_train_chunk(config)(init_state(config), batches, targets)
     _, new = make_fused_train_chunk(config)(init_state(config), batches, targets)
     np.testing.assert_allclose(np.asarray(new), np.asarray(ref), rtol=1e-4)
+
+
+@pytest.mark.parametrize(
+    "loss, layout, targets", [("fused", "concat", "direct"), ("library", "concat", "direct"), ("fused", "separate", "mm")]
+)
+def test_fast_train_chunk_follows_the_library_chunk(loss, layout, targets):
+    """In-step targets: the same run as the library chunk given brute_targets per chunk
+    (losses rtol 1e-4, as above; parameters to 1e-4 of their largest entry)."""
+    from vger_jax.udf.sampling import sample_chunk
+    from vger_jax.udf.targets import brute_targets
+
+    config = UDFConfig(n_points=64, surface_batch=32, width=32, steps=6, steps_per_chunk=6)
+    points = _points(64, 7)
+    batches = sample_chunk(points, config, jnp.int32(0), 6)
+    s_ref, ref = make_train_chunk(config)(init_state(config), batches, brute_targets(batches.queries, points))
+    s_new, new = make_fast_train_chunk(config, loss=loss, layout=layout, targets=targets)(
+        init_state(config), batches, points
+    )
+    np.testing.assert_allclose(np.asarray(new), np.asarray(ref), rtol=1e-4)
+    for a, b in zip(jax.tree.leaves(s_new.params), jax.tree.leaves(s_ref.params)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=1e-4 * float(jnp.abs(b).max()))
+    assert int(s_new.step) == 6
+    with pytest.raises(ValueError, match="targets"):
+        make_fast_train_chunk(config, targets="kdtree")
+
+
+def test_in_step_targets_are_exact():
+    """Both in-step target functions against float64 brute force (float32 rounding: 3e-7),
+    near-duplicate points included (where a single matmul-ranked candidate would err)."""
+    rng = np.random.default_rng(3)
+    base = rng.uniform(-1, 1, (200, 3))
+    points = np.concatenate([base, base[:80] + 1e-4 * rng.standard_normal((80, 3))]).astype(np.float32)
+    queries = np.concatenate(
+        [points[:60], points[:60] + 0.003 * rng.standard_normal((60, 3)), rng.uniform(-1.5, 1.5, (60, 3))]
+    ).astype(np.float32)
+    d64 = np.sqrt(((queries[:, None].astype(np.float64) - points[None].astype(np.float64)) ** 2).sum(-1)).min(1)
+    q, p = jnp.asarray(queries), jnp.asarray(points)
+    for fn in (nearest_distance_fused, nearest_distance_mm):
+        np.testing.assert_allclose(np.asarray(jax.jit(fn)(q, p)), d64, rtol=0, atol=3e-7, err_msg=fn.__name__)
+
+
+def test_fused_field_keeps_the_distance_grid():
+    from vger_jax.udf.grid import distance_grid
+
+    rng = np.random.default_rng(5)
+    cloud = rng.uniform(-0.5, 0.5, (300, 3))
+    config = UDFConfig(width=32, far_field="grid", grid_resolution=16)
+    udf = init_udf(jax.random.key(0), config)
+    udf = udf.replace(grid=jnp.asarray(distance_grid(cloud, 16, config.grid_half_width), jnp.float32))
+    x = _points(64, 8) * 1.05
+    f0, g0 = distance_and_gradient(udf, x)
+    f1, g1 = distance_and_gradient(fused_udf(udf), x)
+    np.testing.assert_allclose(np.asarray(f1), np.asarray(f0), atol=F32_ATOL)
+    np.testing.assert_allclose(np.asarray(g1), np.asarray(g0), atol=F32_ATOL * float(jnp.abs(g0).max()))
+    # the grid matters at these points: the SIREN alone reads otherwise
+    assert float(jnp.abs(f0 - udf.network(x)).max()) > 1e-2
 
 
 def test_flop_counts():

@@ -7,9 +7,12 @@ Same maths as ``vger_jax/udf/{siren,sampling,targets,train,config}.py``:
   W ~ U(±√(6/n_in)/ω0), biases U(±1/√n_in)), read-out ``abs`` (vger_jax's default) or ``linear``;
 * per step: surface batch B_s from a per-epoch permutation of P (|P| = 10 000, |B_s| = 5000),
   one query per surface point q = p + σ ε, log σ ~ U(log 0.0025, log 0.1);
-* exact targets d(q) = min_p |q − p| by ``torch.cdist`` with direct differences
-  (``compute_mode="donot_use_mm_for_euclid_dist"``: the |q|² − 2q·p + |p|² expansion loses the
-  small distances, PAPER_NOTES §5);
+* exact targets d(q) = min_p |q − p|, two ways (``train(targets=...)``): ``"fast"`` (the
+  headline), candidates ranked by the |p|² − 2q·p expansion on the matmul units and their
+  distances recomputed by direct differences (``nearest_distance_fast``: the expansion's own
+  values lose the small distances, PAPER_NOTES §5, so they only choose); ``"cdist_direct"``,
+  ``torch.cdist`` with direct differences (``compute_mode="donot_use_mm_for_euclid_dist"``),
+  exact too but unfused in PyTorch 2.11, where it took most of the step (the 2026-12-15 run);
 * L = MSE(f(q), d) + 0.5 mean |f(p)| + 0.1 mean (|∇f(q)| − 1)², Adam, learning rates
   3e-4, 1e-4, 5e-5, 1e-5 for equal shares of 16 000 steps.
 
@@ -21,7 +24,9 @@ Modes (``make_step``):
   a graph that already contains a backward: "double backward" — expected to fail, recorded);
 * ``func``: ∇f by ``torch.func.vmap(torch.func.grad(f))`` and the parameter gradient by
   ``torch.func.grad`` of the whole loss (grad of grad, no autograd tape), eager;
-* ``func_compile``: the ``func`` step's gradient function under ``torch.compile``.
+* ``func_compile``: the ``func`` step's gradient function under ``torch.compile``;
+* ``func_compile_cudagraphs``: the same with ``mode="reduce-overhead"`` (CUDA graphs: one
+  launch for the whole gradient, the launch overhead an eager step pays per kernel gone).
 """
 
 from __future__ import annotations
@@ -100,12 +105,47 @@ class Siren(torch.nn.Module):
 
 
 def nearest_distance(queries: torch.Tensor, points: torch.Tensor, block: int = 8192) -> torch.Tensor:
-    """min_p |q − p| (Q,) by torch.cdist with direct differences, in blocks of queries."""
+    """min_p |q − p| (Q,) by torch.cdist with direct differences, in blocks of queries.
+
+    Exact, but in PyTorch 2.11 this path is unfused (and took most of the recipe's step on an
+    H100); ``nearest_distance_fast`` is the reference's headline target computation."""
     out = []
     for i in range(0, queries.shape[0], block):
         d = torch.cdist(queries[i : i + block], points, compute_mode="donot_use_mm_for_euclid_dist")
         out.append(d.min(dim=1).values)
     return torch.cat(out)
+
+
+def nearest_distance_fast(
+    queries: torch.Tensor, points: torch.Tensor, block: int = 8192, candidates: int = 4
+) -> torch.Tensor:
+    """min_p |q − p| (Q,): candidates by the matmul expansion, the distance by direct differences.
+
+    Per block of queries, s_j = |p_j|² − 2 q·p_j (one ``addmm``; |q|² is the same for every j of
+    a row, so it does not change the ranking) ranks the points; the ``candidates`` smallest are
+    gathered and their distances recomputed exactly as |q − p_j| (direct differences), and the
+    least of those is returned. The expansion only chooses: its float32 rounding (~1e-6 in s
+    for points in [-1, 1]³, with TF32 off) can swap points whose squared distances differ by
+    less than that, and the true nearest point is among the candidates unless ``candidates``
+    others lie that close, so the value is the exact float32 distance to the nearest point
+    (checked against a float64 brute force in tests/test_benchmarks_reference.py). Same class
+    as a blocked brute force: O(Q·N) work, but on the matmul units.
+    """
+    if candidates < 1:
+        raise ValueError(f"candidates must be >= 1, got {candidates}")
+    k = min(candidates, points.shape[0])
+    p_sq = (points * points).sum(-1)
+    out = []
+    for i in range(0, queries.shape[0], block):
+        q = queries[i : i + block]
+        score = torch.addmm(p_sq[None, :], q, points.T, alpha=-2.0)  # (b, N): |p|² − 2 q·p
+        idx = score.argmin(dim=1, keepdim=True) if k == 1 else score.topk(k, dim=1, largest=False).indices
+        diff = q[:, None, :] - points[idx]  # (b, k, 3)
+        out.append((diff * diff).sum(-1).min(dim=1).values.sqrt())
+    return torch.cat(out)
+
+
+TARGETS = {"fast": nearest_distance_fast, "cdist_direct": nearest_distance}
 
 
 class Sampler:
@@ -215,25 +255,28 @@ def make_step(
             return losses.detach()
 
         return step
-    if mode in ("func", "func_compile"):
+    if mode in ("func", "func_compile", "func_compile_cudagraphs"):
         from torch.func import grad
 
         names = [n for n, _ in model.named_parameters()]
         params = dict(model.named_parameters())
         grad_fn = grad(functional_loss(model, alpha_surf, alpha_eik), has_aux=True)
+        graphs = mode == "func_compile_cudagraphs"
         if mode == "func_compile":
             grad_fn = torch.compile(grad_fn)
+        elif mode == "func_compile_cudagraphs":
+            grad_fn = torch.compile(grad_fn, mode="reduce-overhead")
 
         def step(surface, queries, targets):
             detached = {n: p.detach() for n, p in params.items()}
             grads, losses = grad_fn(detached, surface, queries, targets)
-            for n in names:
-                params[n].grad = grads[n]
+            for n in names:  # CUDA graphs reuse their output buffers at the next replay: copy
+                params[n].grad = grads[n].clone() if graphs else grads[n]
             optimizer.step()
-            return losses
+            return losses.clone()
 
         return step
-    raise ValueError(f"mode must be eager, compile, func or func_compile, got {mode!r}")
+    raise ValueError(f"mode must be eager, compile, func, func_compile or func_compile_cudagraphs, got {mode!r}")
 
 
 def sync(device) -> None:
@@ -255,10 +298,17 @@ def train(
     warmup_steps: int = 3,
     time_budget_s: float | None = None,
     progress_every: int = 0,
+    targets: str = "fast",
+    candidates: int = 4,
+    adam_fused: bool | None = None,
 ) -> dict:
     """Runs the recipe on normalised points (N, 3) (their device and dtype). Returns the model,
     the loss history, and timings: ``first_steps_s`` (the first ``warmup_steps`` steps, where
     torch.compile compiles), ``train_s`` and ``steps_per_s`` over the steps after them.
+
+    ``targets``: ``"fast"`` (``nearest_distance_fast`` with ``candidates``) or
+    ``"cdist_direct"`` (``nearest_distance``). ``adam_fused``: ``torch.optim.Adam(fused=...)``
+    (one kernel for every parameter's update); default on for CUDA tensors.
 
     ``time_budget_s``: stop early (recorded as ``steps_run`` < ``steps``) once the timed part
     has run this long; the rate is then over the steps run.
@@ -266,8 +316,17 @@ def train(
     device = points.device
     gen = torch.Generator(device="cpu").manual_seed(seed)
     model = Siren(hidden_layers, width, omega0, output, generator=gen).to(device=device, dtype=points.dtype)
-    optimizer = torch.optim.Adam(model.parameters(), lr=lr_at(0, steps))
+    if targets not in TARGETS:
+        raise ValueError(f"targets must be one of {sorted(TARGETS)}, got {targets!r}")
+    if adam_fused is None:
+        adam_fused = device.type == "cuda"
+    optimizer = torch.optim.Adam(model.parameters(), lr=lr_at(0, steps), fused=bool(adam_fused))
     step_fn = make_step(model, optimizer, mode)
+    target_fn = (
+        (lambda q: nearest_distance_fast(q, points, candidates=candidates))
+        if targets == "fast"
+        else (lambda q: nearest_distance(q, points))
+    )
     sampler = Sampler(points, surface_batch, seed=seed)
     history = []
     sync(device)
@@ -279,8 +338,7 @@ def train(
         for g in optimizer.param_groups:
             g["lr"] = lr_at(step, steps)
         surface, queries = sampler(step)
-        targets = nearest_distance(queries, points)
-        history.append(step_fn(surface, queries, targets))
+        history.append(step_fn(surface, queries, target_fn(queries)))
         run = step + 1
         if step + 1 == warmup_steps:
             sync(device)
@@ -307,4 +365,7 @@ def train(
         "warmup_steps": min(warmup_steps, run),
         "train_s": train_s,
         "steps_per_s": timed_steps / train_s if train_s > 0 and timed_steps else None,
+        "targets": targets,
+        "candidates": candidates if targets == "fast" else None,
+        "adam_fused": bool(adam_fused),
     }

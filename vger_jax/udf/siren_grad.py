@@ -25,6 +25,10 @@ cosine and scaling next to them, one sine-cosine pair per layer from a shared ra
 * ``fused_udf_loss`` / ``make_fused_train_chunk``: the fit's loss and jitted chunk on the same
   pass; ``layout="concat"`` evaluates the surface and query batches as one batch of
   |B_s| + |B_q| rows (fewer, larger kernels), ``"separate"`` as two.
+* ``make_fast_train_chunk``: a chunk that also computes the exact targets inside each step
+  (``nearest_distance_fused``: one fused reduction; or ``nearest_distance_mm``: matmul-ranked
+  candidates, exact recomputation), with the fused or the library loss; measured by
+  ``experiments/gpu_all.py --part udf_fused`` before ``fit_udf`` uses it.
 
 Numbers (float64 autodiff and finite differences as the reference): tests/test_siren_grad.py.
 """
@@ -218,7 +222,18 @@ class FusedUDF:
         return self.udf.config
 
     def normalized(self, xn: jax.Array) -> jax.Array:
-        return fused_siren_apply(self.udf.config, self.udf.params, xn)
+        """The field in the normalised frame, as ``UDF.normalized``: the SIREN (explicit pass),
+        blended with the UDF's distance grid when it has one (``grid.blend_with_grid``)."""
+        f = fused_siren_apply(self.udf.config, self.udf.params, xn)
+        grid = getattr(self.udf, "grid", None)
+        if grid is None:
+            return f
+        from vger_jax.udf.grid import blend_with_grid
+
+        c = self.udf.config
+        return blend_with_grid(
+            f, xn, grid, half_width=c.grid_half_width, inner=c.blend_inner, outer=c.blend_outer, guard=c.grid_guard
+        )
 
     def __call__(self, x: jax.Array) -> jax.Array:
         x = jnp.asarray(x)
@@ -279,6 +294,84 @@ def make_fused_train_chunk(config, layout: str = "concat"):
     return jax.jit(train_chunk, donate_argnums=0)
 
 
+# --- exact targets inside the step ----------------------------------------------------------
+
+
+def nearest_distance_fused(queries: jax.Array, points: jax.Array) -> jax.Array:
+    """min_p |q − p| (Q,) for queries (Q, 3), points (N, 3): direct differences, exact.
+
+    Written per component (dx² + dy² + dz², no reduction over the size-3 axis) so that the
+    whole search is one elementwise producer into one min-reduction: XLA emits it as a single
+    reduction kernel and never materialises the (Q, N) matrix. Same arithmetic as
+    ``targets.nearest_distance_brute`` without its ``lax.map`` over blocks (a loop of
+    Q/512 small kernels per call)."""
+    dx, dy, dz = (queries[:, None, axis] - points[None, :, axis] for axis in range(3))
+    return jnp.sqrt(jnp.min(dx * dx + dy * dy + dz * dz, axis=1))
+
+
+def nearest_distance_mm(
+    queries: jax.Array, points: jax.Array, candidates: int = 4, precision: str | None = "highest"
+) -> jax.Array:
+    """min_p |q − p| (Q,): candidates ranked by |p|² − 2 q·p (one matmul), their distances by
+    direct differences (the PyTorch reference's ``nearest_distance_fast``, same class)."""
+    score = jnp.sum(points * points, -1)[None, :] - 2.0 * jnp.matmul(queries, points.T, precision=precision)
+    k = min(candidates, points.shape[0])
+    idx = jnp.argmin(score, axis=1)[:, None] if k == 1 else jax.lax.top_k(-score, k)[1]
+    diff = queries[:, None, :] - points[idx]  # (Q, k, 3)
+    return jnp.sqrt(jnp.min(jnp.sum(diff * diff, -1), axis=1))
+
+
+IN_STEP_TARGETS = ("direct", "mm")
+
+
+def make_fast_train_chunk(
+    config, *, loss: str = "fused", layout: str = "concat", targets: str = "direct", candidates: int = 4
+):
+    """Jitted ``train_chunk(state, batches, target_points) -> (state, losses (S, 4))``: the
+    fit's chunk with its exact targets computed inside each step of the scan, from the points
+    (M, 3) they are distances to, instead of by a separate dispatch per chunk (``fit_udf``:
+    ``targets.brute_targets``, a ``lax.map`` of 512-query blocks, ~2000 small kernels per
+    200-step chunk at the paper batch).
+
+    loss: ``"fused"`` (``fused_udf_loss`` with ``layout``) or ``"library"``
+    (``train.udf_loss``); targets: ``"direct"`` (``nearest_distance_fused``) or ``"mm"``
+    (``nearest_distance_mm`` with ``candidates``). Same state, optimiser and batches as
+    ``train.make_train_chunk``: a drop-in for it where the caller passes the target points in
+    place of the targets."""
+    from vger_jax.udf.siren import siren_for
+    from vger_jax.udf.train import TrainState, make_optimizer, udf_loss
+
+    if targets not in IN_STEP_TARGETS:
+        raise ValueError(f"targets must be one of {IN_STEP_TARGETS}, got {targets!r}")
+    optimizer = make_optimizer(config)
+    if loss == "fused":
+        loss_fn = functools.partial(fused_udf_loss, config=config, layout=layout)
+    elif loss == "library":
+        loss_fn = functools.partial(udf_loss, module=siren_for(config), config=config)
+    else:
+        raise ValueError(f"loss must be 'fused' or 'library', got {loss!r}")
+    grad_fn = jax.grad(loss_fn, has_aux=True)
+    precision = config.matmul_precision if targets == "mm" else None
+
+    def target_fn(queries, points):
+        if targets == "direct":
+            return nearest_distance_fused(queries, points)
+        return nearest_distance_mm(queries, points, candidates, precision=precision)
+
+    def train_chunk(state, batches, target_points):
+        def step(state, batch):
+            surface, queries = batch
+            distance = jax.lax.stop_gradient(target_fn(queries, target_points))
+            grads, losses = grad_fn(state.params, surface=surface, queries=queries, targets=distance)
+            updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
+            params = optax.apply_updates(state.params, updates)
+            return TrainState(step=state.step + 1, params=params, opt_state=opt_state), losses
+
+        return jax.lax.scan(step, state, (batches.surface, batches.queries))
+
+    return jax.jit(train_chunk, donate_argnums=0)
+
+
 def policy_flops_per_state_step(width: int = 256, hidden_layers: int = 3) -> dict:
     """FLOPs of one Euler state-step of the metric policy: the SIREN's value and gradient plus
     the policy's own arithmetic (normalisation, weight, attractor, projection, update), counted
@@ -302,7 +395,10 @@ __all__ = [
     "fused_siren_apply",
     "fused_udf",
     "fused_udf_loss",
+    "make_fast_train_chunk",
     "make_fused_train_chunk",
+    "nearest_distance_fused",
+    "nearest_distance_mm",
     "policy_flops_per_state_step",
     "sincos",
     "siren_flops",
