@@ -142,7 +142,8 @@ def test_fused_train_chunk_follows_the_library_chunk():
 
 
 @pytest.mark.parametrize(
-    "loss, layout, targets", [("fused", "concat", "direct"), ("library", "concat", "direct"), ("fused", "separate", "mm")]
+    "loss, layout, targets",
+    [("fused", "concat", "direct"), ("library", "concat", "direct"), ("fused", "separate", "mm")],
 )
 def test_fast_train_chunk_follows_the_library_chunk(loss, layout, targets):
     """In-step targets: the same run as the library chunk given brute_targets per chunk
