@@ -56,7 +56,7 @@ import dataclasses
 import time
 import types
 from collections.abc import Callable, Sequence
-from typing import Any
+from typing import Any, Literal
 
 import jax
 import jax.numpy as jnp
@@ -86,9 +86,38 @@ class GuidanceConfig:
     blend_radius: float | None = None  # attractor blend near the goal; None: 3 grid spacings
     relax_goal: bool = True  # declare a goal closer than r to a surface free (relax r and the metric)
     min_goal_clearance: float = 1e-3  # a goal with f <= this is on or in an obstacle: an error
+    solver: Literal["auto", "fmm", "jax"] = "auto"  # the distance map's eikonal solver (see resolve_solver)
+
+    def __post_init__(self):
+        if self.solver not in SOLVERS:
+            raise ValueError(f"GuidanceConfig.solver must be one of {', '.join(SOLVERS)}, got {self.solver!r}")
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        """The fields, and ``solver_used``: what ``solver`` resolves to in this process (the
+        solver that built, or would build, the maps here)."""
+        return {**dataclasses.asdict(self), "solver_used": resolve_solver(self.solver)}
+
+
+SOLVERS = ("auto", "fmm", "jax")
+
+
+def resolve_solver(solver: str = "auto") -> str:
+    """The solver a ``GuidanceConfig.solver`` names, "fmm" or "jax". "fmm": scikit-fmm's fast marching
+    (second order, host CPU); "jax": ``vger_jax.policy.eikonal`` (the same initialisation and
+    second-order stencil, a jitted parallel iteration on jax's device); "auto": fmm when
+    scikit-fmm imports and jax's default backend is the CPU (there it is the faster), else jax
+    (on a GPU, and where scikit-fmm is not installed)."""
+    if solver not in SOLVERS:
+        raise ValueError(f"solver must be one of {', '.join(SOLVERS)}, got {solver!r}")
+    if solver != "auto":
+        return solver
+    if jax.default_backend() != "cpu":
+        return "jax"
+    try:
+        import skfmm  # noqa: F401
+    except ImportError:
+        return "jax"
+    return "fmm"
 
 
 # ------------------------------------------------------------------------------- helpers
@@ -235,9 +264,33 @@ class _Source:
     attractor: GoalAttractor
 
 
+def _marching_distance(phi: np.ma.MaskedArray, dx: np.ndarray, solver: str) -> tuple[np.ma.MaskedArray, dict]:
+    """skfmm.distance(phi, dx) (second order) by the resolved ``solver``: the signed distance,
+    masked where phi is masked or unreachable, and {"solver": "fmm" | "jax", ...its info}."""
+    used = resolve_solver(solver)
+    if used == "fmm":
+        try:
+            import skfmm  # host-only dependency, imported where it is used
+        except ImportError as err:
+            raise ImportError(
+                "GuidanceConfig(solver='fmm') needs scikit-fmm (pip install scikit-fmm); solver='jax' or 'auto' do not"
+            ) from err
+        d = skfmm.distance(phi, dx=tuple(float(q) for q in dx))  # pyright: ignore[reportArgumentType]  (scikit-fmm takes one spacing per axis)
+        return d, {"solver": "fmm"}
+    from vger_jax.policy.eikonal import masked_distance
+
+    d, info = masked_distance(phi, tuple(float(q) for q in dx), order=2)
+    if not info["converged"]:
+        import logging
+
+        logging.getLogger("vger_jax").warning(
+            "the jax eikonal solve stopped after %d updates (change %.3g)", info["iterations"], info["change"]
+        )
+    return d, {"solver": "jax", **info}
+
+
 def _distance_map(grid: GuidanceGrid, goal: np.ndarray, r: float, config: GuidanceConfig):
     """(D filled (n,), answer (n,), rho, goal clearance, stats) in world units."""
-    import skfmm  # host-only dependency, imported where it is used
     from scipy import ndimage
 
     s = grid.frame_scale
@@ -276,7 +329,7 @@ def _distance_map(grid: GuidanceGrid, goal: np.ndarray, r: float, config: Guidan
             f"units, r = {r:.4g}{'' if config.relax_goal else ', relax_goal off'}); refine the grid or move the goal"
         )
     phi = np.ma.MaskedArray(dist_units - 1.0, mask=~free)
-    d = skfmm.distance(phi, dx=tuple(float(q) for q in ratio))  # pyright: ignore[reportArgumentType]  (scikit-fmm takes one spacing per axis)
+    d, solve_info = _marching_distance(phi, ratio, config.solver)
     reach_mask = ~np.ma.getmaskarray(d) & free
     D = np.where(reach_mask, h * (np.ma.getdata(d) + 1.0), np.nan)
     D = np.where(seed, np.minimum(np.nan_to_num(D, nan=np.inf), dist_goal), D)  # exact inside the seed ball
@@ -299,6 +352,7 @@ def _distance_map(grid: GuidanceGrid, goal: np.ndarray, r: float, config: Guidan
         "reachable_fraction": float(reach_mask.mean()),
         "goal_clearance": goal_clearance,
         "relax_radius": rho,
+        "solve": solve_info,
     }
     return filled, answer, rho, goal_clearance, stats
 
