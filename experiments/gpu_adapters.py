@@ -7,7 +7,13 @@ croco/ submodule), vggt/, Depth-Anything-V2/. Needs a CUDA GPU, torch, and the u
 packages' pip dependencies (``--extra-site`` is appended to sys.path for wheels installed with
 ``pip install --target``) — except gradio, which ``seva/sampling.py`` imports only for its GUI's
 progress-bar annotations: the Seva adapter stands in for it (docs/ADAPTERS.md). A small Seva
-config: ``--only seva --seva-steps 4``.
+config: ``--only seva --seva-steps 4``. What Seva needs on a machine without network (the
+``.seva_carry/`` folder: upstream source and wheels) and the exact device command are in
+docs/ADAPTERS.md, "Carrying Seva to the GPU machine".
+
+CPU smoke test of the Seva stage (no GPU): ``--only seva --device cpu --tiny`` — the same
+adapter calls and upstream code at REDUCED WIDTH (SEVA_TINY, VAE_TINY, CLIP_TINY, 64x64), with
+upstream's hard-coded "cuda" redirected to the CPU (``cuda_on_cpu``); labelled so in the JSON.
 
 For each model the script builds the upstream network with random weights, writes it in
 the file layout of the released checkpoint (Seva: modelv1.1.safetensors + a diffusers VAE
@@ -32,14 +38,102 @@ Writes OUT/gpu_adapters.json (after every stage) and prints a table.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import functools
+import json
 import math
 import sys
 import tempfile
 import time
 import traceback
 from pathlib import Path
+from unittest import mock
 
 ROOT = Path(__file__).resolve().parent.parent
+
+# The SD 2.1 VAE's architecture (stabilityai/stable-diffusion-2-1-base, vae/config.json).
+VAE_SD21 = {
+    "in_channels": 3,
+    "out_channels": 3,
+    "down_block_types": ["DownEncoderBlock2D"] * 4,
+    "up_block_types": ["UpDecoderBlock2D"] * 4,
+    "block_out_channels": [128, 256, 512, 512],
+    "layers_per_block": 2,
+    "act_fn": "silu",
+    "latent_channels": 4,
+    "norm_num_groups": 32,
+    "sample_size": 768,
+    "scaling_factor": 0.18215,
+}
+# --tiny (a CPU smoke test, NOT the released architecture): the same module types at reduced
+# width, so that the whole call chain runs on a 2-core CPU in about a minute. Seva's CLIP
+# embedding width is its cross-attention width (context_dim), so CLIP_TINY's embed_dim matches it;
+# the VAE keeps its 4 levels (8x down-sampling) and 4 latent channels, which Seva's shapes need.
+SEVA_TINY = {"model_channels": 32, "channel_mult": [1, 2, 2, 2], "num_head_channels": 16, "context_dim": 64}
+VAE_TINY = {**VAE_SD21, "block_out_channels": [16, 16, 16, 16], "layers_per_block": 1, "norm_num_groups": 8}
+CLIP_TINY = {
+    "embed_dim": 64,
+    "vision_cfg": {"image_size": 224, "layers": 2, "width": 64, "head_width": 32, "patch_size": 32},
+    "text_cfg": {"context_length": 77, "vocab_size": 49408, "width": 64, "heads": 2, "layers": 1},
+}
+SEVA_TINY_IMAGE = (64, 64)
+CUDA_ON_CPU_NOTE = (
+    "CPU SMOKE TEST: seva/eval.py hard-codes 'cuda' (.to('cuda'), load_model(device='cuda'), torch.autocast('cuda')); "
+    "a TorchFunctionMode rewrote every CUDA device argument to the CPU, torch.cuda.is_available() answered True while "
+    "the adapter loaded, and the bf16 Seva network was cast to float32 (autocast('cuda') is off without CUDA). "
+    "Upstream code not edited."
+)
+
+
+@contextlib.contextmanager
+def seva_tiny_architectures(work: Path):
+    """--tiny: while active, ``seva.utils.load_model`` (which builds ``Seva(SevaParams())``)
+    builds ``SevaParams(**SEVA_TINY)``, and open_clip's ``"ViT-H-14"`` (the name
+    ``seva.modules.conditioner.CLIPConditioner`` asks for) is ``CLIP_TINY``, registered
+    through ``open_clip.add_model_config`` from ``work/open_clip_tiny/ViT-H-14.json``. Both are
+    put back afterwards. Upstream code is not edited."""
+    import open_clip
+    import seva.model
+    import seva.utils
+    from open_clip import factory
+
+    folder = work / "open_clip_tiny"
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "ViT-H-14.json").write_text(json.dumps(CLIP_TINY))
+    saved_clip = open_clip.get_model_config("ViT-H-14")
+    saved_params = seva.utils.SevaParams
+    open_clip.add_model_config(folder)
+    seva.utils.SevaParams = functools.partial(seva.model.SevaParams, **SEVA_TINY)
+    try:
+        yield
+    finally:
+        seva.utils.SevaParams = saved_params
+        factory._MODEL_CONFIG_PATHS.remove(folder)
+        factory._MODEL_CONFIGS["ViT-H-14"] = saved_clip
+
+
+@contextlib.contextmanager
+def cuda_on_cpu(torch):
+    """--device cpu (smoke test): Seva's sampling hard-codes the device "cuda"; while active,
+    every device argument naming CUDA that reaches a torch function or tensor method
+    (``.to("cuda")``, ``device=...``, ``Module.to`` through ``Tensor.to``) is rewritten to
+    the CPU by a ``TorchFunctionMode``. ``torch.autocast("cuda")`` is not a torch function:
+    without CUDA torch turns it off (with a warning). Upstream code is not edited."""
+    from torch.overrides import TorchFunctionMode
+
+    def to_cpu(x):
+        if isinstance(x, str) and x.startswith("cuda"):
+            return "cpu"
+        if isinstance(x, torch.device) and x.type == "cuda":
+            return torch.device("cpu")
+        return x
+
+    class CudaToCpu(TorchFunctionMode):
+        def __torch_function__(self, func, types, args=(), kwargs=None):
+            return func(*map(to_cpu, args), **{k: to_cpu(v) for k, v in (kwargs or {}).items()})
+
+    with CudaToCpu():
+        yield
 
 
 def main(argv=None) -> dict:
@@ -63,7 +157,21 @@ def main(argv=None) -> dict:
         help="stages, run in this order; the reconstructors take Seva's video when Seva ran first",
     )
     parser.add_argument("--deadline-s", type=float, default=None, help="start no stage after this many seconds")
+    parser.add_argument(
+        "--device",
+        default="cuda",
+        choices=("cuda", "cpu"),
+        help="cpu: a smoke test of the Seva stage only (with --tiny), upstream's hard-coded 'cuda' redirected",
+    )
+    parser.add_argument(
+        "--tiny",
+        action="store_true",
+        help="Seva at REDUCED WIDTH, 64x64 (a CPU smoke test; not the released architecture)",
+    )
     args = parser.parse_args(argv)
+    cuda = args.device == "cuda"
+    if not cuda and (not args.tiny or set(args.only.split(",")) - {"seva", ""}):
+        raise SystemExit("--device cpu runs only --only seva --tiny (a smoke test)")
     if args.extra_site is not None:
         sys.path.append(str(args.extra_site))  # after the machine's own packages
     sys.path.insert(0, str(ROOT))
@@ -81,7 +189,7 @@ def main(argv=None) -> dict:
     args.work.mkdir(parents=True, exist_ok=True)
     report = {
         "what": "adapters end to end with RANDOMLY INITIALISED weights (outputs meaningless; calls, shapes, memory, time proven)",
-        "device": torch.cuda.get_device_name(0),
+        "device": torch.cuda.get_device_name(0) if cuda else "cpu (smoke test)",
         "torch": torch.__version__,
         "cuda": torch.version.cuda,
         "stages": {},
@@ -92,23 +200,34 @@ def main(argv=None) -> dict:
 
     t_start = time.perf_counter()
 
+    def sync():
+        if cuda:
+            torch.cuda.synchronize()
+
+    def reset_peak():
+        if cuda:
+            torch.cuda.empty_cache()
+            torch.cuda.reset_peak_memory_stats()
+
+    def peak_gib():
+        return round(torch.cuda.max_memory_allocated() / 2**30, 2) if cuda else None
+
     def stage(name, fn):
         if args.deadline_s is not None and time.perf_counter() - t_start > args.deadline_s:
             report["stages"][name] = {"ok": False, "error": f"not started: past the {args.deadline_s:g} s deadline"}
             save()
             return report["stages"][name]
-        torch.cuda.synchronize()
-        torch.cuda.empty_cache()
-        torch.cuda.reset_peak_memory_stats()
+        sync()
+        reset_peak()
         t0 = time.perf_counter()
         try:
             result = fn()
             result["ok"] = True
         except Exception as err:  # recorded, and the next stage still runs
             result = {"ok": False, "error": f"{type(err).__name__}: {err}", "traceback": traceback.format_exc()[-3000:]}
-        torch.cuda.synchronize()
+        sync()
         result["stage_s"] = round(time.perf_counter() - t0, 2)
-        result["peak_gpu_gib"] = round(torch.cuda.max_memory_allocated() / 2**30, 2)
+        result["peak_gpu_gib"] = peak_gib()
         report["stages"][name] = result
         save()
         print(f"[{name}] {'ok' if result['ok'] else 'FAILED: ' + result['error']} ({result['stage_s']} s)", flush=True)
@@ -122,10 +241,10 @@ def main(argv=None) -> dict:
             return {"error": f"{type(err).__name__}: {err}", "traceback": traceback.format_exc()[-2000:]}
 
     def timed(fn):
-        torch.cuda.synchronize()
+        sync()
         t0 = time.perf_counter()
         out = fn()
-        torch.cuda.synchronize()
+        sync()
         return out, round(time.perf_counter() - t0, 3)
 
     def reprojection_error(recon, n_views=None):
@@ -189,57 +308,62 @@ def main(argv=None) -> dict:
 
         from vger_jax.host.adapters.seva import cover_resize_and_crop
 
-        d = args.work / "seva"
+        d = args.work / ("seva_tiny" if args.tiny else "seva")
         (d / "vae").mkdir(parents=True, exist_ok=True)
-        t0 = time.perf_counter()
-        with torch.device("cuda"):
-            model = Seva(SevaParams()).to(torch.bfloat16)
-        safetensors.torch.save_file(
-            {k: v.contiguous() for k, v in model.state_dict().items()}, str(d / "modelv1.1.safetensors")
-        )
-        n_params = sum(p.numel() for p in model.parameters())
-        del model
-        # The SD 2.1 VAE's architecture (stabilityai/stable-diffusion-2-1-base, vae/config.json).
-        vae = AutoencoderKL(
-            in_channels=3,
-            out_channels=3,
-            down_block_types=["DownEncoderBlock2D"] * 4,
-            up_block_types=["UpDecoderBlock2D"] * 4,
-            block_out_channels=[128, 256, 512, 512],
-            layers_per_block=2,
-            act_fn="silu",
-            latent_channels=4,
-            norm_num_groups=32,
-            sample_size=768,
-            scaling_factor=0.18215,
-        )
-        vae.save_pretrained(str(d / "vae"))
-        del vae
-        with torch.device("cuda"):
-            clip = open_clip.create_model("ViT-H-14", pretrained=None)
-        torch.save(clip.state_dict(), str(d / "open_clip_pytorch_model.bin"))
-        del clip
-        torch.cuda.empty_cache()
-        build_s = round(time.perf_counter() - t0, 2)
-        gen = adapters.make_video_generator(
-            "seva",
-            weights=str(d / "modelv1.1.safetensors"),
-            vae=str(d / "vae"),
-            clip=str(d / "open_clip_pytorch_model.bin"),
-            device="cuda",
-            num_steps=args.seva_steps,
-        )
-        _, load_s = timed(gen.load)
-        torch.cuda.reset_peak_memory_stats()
-        video, run_s = timed(lambda: gen.generate(image, trajectory, seed=0))
-        preset = gen.preset_trajectory("orbit", 5)
-        prepared, _ = cover_resize_and_crop(image, trajectory.K[0], 576, 576)
+        shapes = seva_tiny_architectures(d) if args.tiny else contextlib.nullcontext()
+        on_cpu = contextlib.nullcontext() if cuda else cuda_on_cpu(torch)
+        with shapes, on_cpu:
+            t0 = time.perf_counter()
+            with torch.device(args.device):
+                model = Seva(SevaParams(**(SEVA_TINY if args.tiny else {}))).to(torch.bfloat16)
+            safetensors.torch.save_file(
+                {k: v.contiguous() for k, v in model.state_dict().items()}, str(d / "modelv1.1.safetensors")
+            )
+            n_params = sum(p.numel() for p in model.parameters())
+            del model
+            AutoencoderKL(**(VAE_TINY if args.tiny else VAE_SD21)).save_pretrained(str(d / "vae"))
+            with torch.device(args.device):
+                clip = open_clip.create_model("ViT-H-14", pretrained=None)
+            torch.save(clip.state_dict(), str(d / "open_clip_pytorch_model.bin"))
+            del clip
+            reset_peak()
+            build_s = round(time.perf_counter() - t0, 2)
+            gen = adapters.make_video_generator(
+                "seva",
+                weights=str(d / "modelv1.1.safetensors"),
+                vae=str(d / "vae"),
+                clip=str(d / "open_clip_pytorch_model.bin"),
+                device="cuda",
+                num_steps=args.seva_steps,
+                image_size=SEVA_TINY_IMAGE if args.tiny else (576, 576),
+            )
+            if cuda:
+                _, load_s = timed(gen.load)
+            else:  # the adapter refuses a machine without CUDA; the smoke test says it has one while it loads
+                with mock.patch.object(torch.cuda, "is_available", lambda: True):
+                    loaded, load_s = timed(gen.load)
+                loaded.model.float()  # bf16 as released; CPU matmuls get no autocast("cuda") to cast them
+            reset_peak()
+            cpu0 = time.process_time()
+            video, run_s = timed(lambda: gen.generate(image, trajectory, seed=0))
+            generate_cpu_s = round(time.process_time() - cpu0, 2)
+            generate_peak = peak_gib()
+            preset = gen.preset_trajectory("orbit", 5)
+        prepared, _ = cover_resize_and_crop(image, trajectory.K[0], *gen.image_size)
         state["video"] = video
         return {
+            "architecture": (
+                f"TINY, REDUCED WIDTH (smoke test, not the released model): Seva {SEVA_TINY}, VAE {VAE_TINY}, "
+                f"open_clip ViT-H-14 replaced by {CLIP_TINY}, {SEVA_TINY_IMAGE[0]}x{SEVA_TINY_IMAGE[1]} px"
+                if args.tiny
+                else "released: SevaParams() defaults (Seva 1.1), SD 2.1 VAE, open_clip ViT-H-14, 576x576 px"
+            ),
+            "cpu_shim": None if cuda else CUDA_ON_CPU_NOTE,
             "seva_params": n_params,
             "random_checkpoints_s": build_s,
             "load_s": load_s,
             "generate_s": run_s,
+            "generate_process_cpu_s": generate_cpu_s,
             "num_steps": args.seva_steps,
             "frames": list(video.frames.shape),
             "frames_dtype": str(video.frames.dtype),
@@ -249,7 +373,7 @@ def main(argv=None) -> dict:
             "frame_std": float(video.frames[1:].std()),
             "source": video.source,
             "preset_orbit_5_centres": np.round(preset.centers, 3).tolist(),
-            "generate_peak_gpu_gib": round(torch.cuda.max_memory_allocated() / 2**30, 2),
+            "generate_peak_gpu_gib": generate_peak,
         }
 
     order = [name for name in args.only.split(",") if name]
@@ -432,6 +556,7 @@ def main(argv=None) -> dict:
                 continue
             run = v.get("generate_s", v.get("reconstruct_s"))
             peak = v.get("generate_peak_gpu_gib", v.get("peak_gpu_gib"))
+            peak = float("nan") if peak is None else peak  # None: no GPU (the CPU smoke test)
             what = (
                 f"frames {v['frames']}"
                 if name == "seva"

@@ -1,5 +1,5 @@
 """Seva's module-level `import gradio` is met by a stand-in only while the adapter imports seva,
-tested against a fake upstream package laid out like stable-virtual-camera's."""
+tested against a fake upstream package laid out like stable-virtual-camera's; and its MP4 copies skipped."""
 
 import sys
 import types
@@ -96,3 +96,22 @@ def test_seva_without_upstream_still_names_the_install(tmp_path, isolated):
     gen = adapters.SevaGenerator(*_weights(tmp_path))
     with pytest.raises(adapters.MissingPackageError, match="stable-virtual-camera.*gradio.*stands in"):
         gen._modules()
+
+
+def test_seva_mp4_copies_are_skipped_and_pngs_written(tmp_path):
+    """seva.eval.save_output writes an MP4 (imageio's ffmpeg plugin) and one PNG per frame; under
+    without_mp4_writes only the PNGs reach imageio, and seva.eval's `iio` is put back after."""
+    calls = []
+    iio = types.SimpleNamespace(imwrite=lambda uri, image, **kw: calls.append((str(uri), kw)), imread=lambda u: u)
+    eval_module = types.SimpleNamespace(iio=iio)
+    with seva_adapter.without_mp4_writes(eval_module) as proxy:
+        eval_module.iio.imwrite(tmp_path / "samples-rgb.mp4", [0], fps=2, macro_block_size=1, ffmpeg_log_level="error")
+        eval_module.iio.imwrite(str(tmp_path / "samples-rgb" / "000.png"), [0])
+        eval_module.iio.imwrite(str(tmp_path / "CLIP.MP4"), [0], fps=5)
+        assert eval_module.iio.imread("x.png") == "x.png"  # everything else passes through
+    assert calls == [(str(tmp_path / "samples-rgb" / "000.png"), {})]
+    assert proxy.skipped == [str(tmp_path / "samples-rgb.mp4"), str(tmp_path / "CLIP.MP4")]
+    assert eval_module.iio is iio
+    with pytest.raises(ZeroDivisionError), seva_adapter.without_mp4_writes(eval_module):
+        1 / 0
+    assert eval_module.iio is iio

@@ -216,6 +216,49 @@ def gradio_stand_in():
 _MISSING = object()
 
 
+# --------------------------------------------------------------------------- Seva's MP4 copies
+
+
+class _ImageioWithoutVideo:
+    """``imageio.v3`` as ``seva.eval`` sees it while the adapter runs ``run_one_scene``: every
+    call passes through, except ``imwrite`` to a ``.mp4`` file, which is skipped.
+
+    ``seva.eval.save_output`` writes each output twice, as an MP4 (``iio.imwrite(...mp4,
+    fps=..., macro_block_size=1, ffmpeg_log_level=...)``, imageio's ffmpeg plugin, i.e. the
+    imageio-ffmpeg package and its ~30 MB ffmpeg binary) and, for images, as one PNG per frame.
+    The adapter reads only the PNGs, from a temporary folder that is deleted afterwards, so the
+    MP4s are never used; without imageio-ffmpeg imageio would pick another plugin by extension
+    and fail on ``fps``. Skipping them keeps ffmpeg out of Seva's requirements here."""
+
+    def __init__(self, iio):
+        self._iio = iio
+        self.skipped: list[str] = []
+
+    def __getattr__(self, name):
+        return getattr(self._iio, name)
+
+    def imwrite(self, uri, image, *args, **kwargs):
+        if isinstance(uri, (str, os.PathLike)) and os.fspath(uri).lower().endswith(".mp4"):
+            self.skipped.append(os.fspath(uri))
+            return None
+        return self._iio.imwrite(uri, image, *args, **kwargs)
+
+
+@contextlib.contextmanager
+def without_mp4_writes(module):
+    """While active, ``module.iio`` (``seva.eval``'s ``import imageio.v3 as iio``) is an
+    ``_ImageioWithoutVideo`` around it; put back afterwards. Upstream code is not edited."""
+    real = module.iio
+    proxy = _ImageioWithoutVideo(real)
+    module.iio = proxy
+    try:
+        yield proxy
+    finally:
+        module.iio = real
+        if proxy.skipped:
+            log.debug("skipped Seva's %d MP4 copies (the adapter reads the PNG frames)", len(proxy.skipped))
+
+
 # --------------------------------------------------------------------------- model
 
 
@@ -480,22 +523,23 @@ class SevaGenerator:
                 "input_indices": list(range(n)),
             }
             save_path = Path(tmp) / "scene"
-            for _ in m.eval.run_one_scene(
-                SEVA_TASK,
-                version_dict,
-                model=loaded.model,
-                ae=loaded.ae,
-                conditioner=loaded.conditioner,
-                denoiser=loaded.denoiser,
-                image_cond=image_cond,
-                camera_cond=camera_cond,
-                save_path=str(save_path),
-                use_traj_prior=True,
-                traj_prior_Ks=torch.from_numpy(cond["anchor_K"]),
-                traj_prior_c2ws=torch.from_numpy(cond["anchor_c2w"]),
-                seed=int(seed),
-            ):
-                pass
+            with without_mp4_writes(m.eval):
+                for _ in m.eval.run_one_scene(
+                    SEVA_TASK,
+                    version_dict,
+                    model=loaded.model,
+                    ae=loaded.ae,
+                    conditioner=loaded.conditioner,
+                    denoiser=loaded.denoiser,
+                    image_cond=image_cond,
+                    camera_cond=camera_cond,
+                    save_path=str(save_path),
+                    use_traj_prior=True,
+                    traj_prior_Ks=torch.from_numpy(cond["anchor_K"]),
+                    traj_prior_c2ws=torch.from_numpy(cond["anchor_c2w"]),
+                    seed=int(seed),
+                ):
+                    pass
             frames = read_png_frames(save_path / "samples-rgb", expected=n)
         source = (
             f"seva {self.model_version:g} ({SEVA_TASK}, {self.num_steps} steps, cfg {self.cfg[0]:g}/{self.cfg[1]:g}, "
