@@ -42,6 +42,7 @@ import contextlib
 import functools
 import json
 import math
+import os
 import sys
 import tempfile
 import time
@@ -83,6 +84,19 @@ CUDA_ON_CPU_NOTE = (
     "the adapter loaded, and the bf16 Seva network was cast to float32 (autocast('cuda') is off without CUDA). "
     "Upstream code not edited."
 )
+
+
+def cpu_name() -> str:
+    """The processor's model name (Linux /proc/cpuinfo), else platform.machine()."""
+    import platform
+
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.machine()
 
 
 @contextlib.contextmanager
@@ -189,7 +203,7 @@ def main(argv=None) -> dict:
     args.work.mkdir(parents=True, exist_ok=True)
     report = {
         "what": "adapters end to end with RANDOMLY INITIALISED weights (outputs meaningless; calls, shapes, memory, time proven)",
-        "device": torch.cuda.get_device_name(0) if cuda else "cpu (smoke test)",
+        "device": torch.cuda.get_device_name(0) if cuda else f"cpu (smoke test), {os.cpu_count()} cores, {cpu_name()}",
         "torch": torch.__version__,
         "cuda": torch.version.cuda,
         "stages": {},
