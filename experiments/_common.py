@@ -121,11 +121,15 @@ def bucket_size(batch: int, minimum: int = 1) -> int:
     return 1 << (max(batch, minimum) - 1).bit_length()
 
 
-def bucketed_arm_rollout(arm, controller, q0, *, minimum: int = 1, **kwargs):
+def bucketed_arm_rollout(arm, controller, q0, *, minimum: int = 1, maximum: int | None = None, **kwargs):
     """``vger_jax.arm.arm_rollout`` on q0 (B, n) padded to ``bucket_size(B)`` rows (copies of
     the first start), cut back to B: every batch size of a bucket shares one compile. The
     padded rows are independent rollouts (vmap), so the first B rows are those of an unpadded
-    call."""
+    call.
+
+    ``maximum`` (a power of two): batches larger than it run as consecutive calls of
+    ``maximum`` rows (the last one padded), so every B >= maximum shares that one compile
+    (the arm's rate at 16 384 is within a few per cent of 65 536's on an H100, BENCHMARKS.md)."""
     import jax
     import jax.numpy as jnp
 
@@ -135,6 +139,15 @@ def bucketed_arm_rollout(arm, controller, q0, *, minimum: int = 1, **kwargs):
     if q0.ndim != 2:
         raise ValueError(f"bucketed_arm_rollout needs starts (B, n), got shape {q0.shape}")
     batch = q0.shape[0]
+    if maximum is not None:
+        if maximum < 1 or maximum & (maximum - 1):
+            raise ValueError(f"maximum must be a power of two, got {maximum}")
+        if batch > maximum:
+            parts = [
+                bucketed_arm_rollout(arm, controller, q0[i : i + maximum], minimum=maximum, **kwargs)
+                for i in range(0, batch, maximum)
+            ]
+            return jax.tree.map(lambda *a: jnp.concatenate(a), *parts)
     size = bucket_size(batch, minimum)
     padded = jnp.concatenate([q0, jnp.broadcast_to(q0[:1], (size - batch, q0.shape[1]))]) if size > batch else q0
     result = arm_rollout(arm, controller, padded, **kwargs)

@@ -12,19 +12,27 @@ Parts (``--part NAME ...``; a group name expands to its parts; default: every pa
   the policy they give.
 * ``udf_ours``: ``fit_udf`` at the paper recipe (16 000 steps, |P| 10 000, |B_s| 5000, brute
   targets): steps/s, train s after compile, compile s, held-out MAE.
-* ``udf_fused``: the same batches and targets as ``fit_udf`` (its loop, ``_chunk_loop``) through
-  the explicit value-and-gradient pass (``make_fused_train_chunk``) in two layouts (concat,
-  separate), and concat with 3-pass TF32 matmuls (labelled: not float32 highest).
-* ``udf_torch``: the PyTorch reference (benchmarks/reference_torch/udf.py), modes eager,
-  compile, func (torch.func grad of grad), func_compile; each failure recorded with its error.
+* ``udf_fused``: ``fit_udf``'s loop (``_chunk_loop``) and batches through other chunks: the exact
+  targets computed inside each step (``siren_grad.make_fast_train_chunk``: fused concat,
+  library loss, fused separate, matmul-ranked candidates), the explicit value-and-gradient
+  chunk with targets per chunk as ``fit_udf`` (``make_fused_train_chunk``), and concat with
+  3-pass TF32 matmuls (labelled: not float32 highest). Each row names its target algorithm.
+* ``udf_torch``: the PyTorch reference (benchmarks/reference_torch/udf.py) with exact ``fast``
+  targets (matmul-ranked candidates recomputed by direct differences; the headline), modes
+  eager, func_compile, func_compile_cudagraphs, func, compile; and eager with the
+  ``torch.cdist`` direct-difference targets of the 2026-12-15 run (labelled); each failure
+  recorded with its error.
 * ``policy_ours``: rollouts at B = 1024, 4096, 16384, 65536 (state-steps/s) and the in-scan
   single-state step, library field vs fused field, float32 highest; TF32 rows labelled.
+* ``policy_grid``: policy_ours's library and fused rows at the two largest B beside the
+  grid-blended default field (``UDFConfig.quick``'s class: the SIREN and a 128³ distance grid).
 * ``policy_torch``: the PyTorch batched rollout (benchmarks/reference_torch/policy.py), eager,
   same B, same in-scan step; TF32 rows labelled. ``policy_torch_compile``: the torch.func step
   under torch.compile, per B.
 * ``arm``: Panda, 16 link spheres, whole-arm avoidance, arm-steps/s at B = 16384 and 65536,
   compile s; batch sizes padded to a power of two (``_common.bucketed_arm_rollout``), so one
-  compile serves 12 000 and 16 384; library field vs fused field.
+  compile serves 12 000 and 16 384, and 65 536 run as 4 calls of 16 384 rows shares it too
+  (``maximum``) beside its own compile; library field vs fused field.
 * ``guidance``: experiments/bench_guidance.py if it exists (``gpu_part(ctx)`` or ``main``).
 * parts of experiments/gpu_paper.py if it exists: its ``PARTS = {name: fn(ctx) -> dict}``.
 * ``NAME.FLAGSET``: part NAME with extra XLA flags (``FLAG_SETS``: triton_any, autotune0),
@@ -627,7 +635,11 @@ def part_udf_fused(ctx: Context) -> dict:
     }
 
 
-@part("udf_torch", 150, "PyTorch reference of the recipe: eager, compile, func (grad of grad), func_compile")
+@part(
+    "udf_torch",
+    150,
+    "PyTorch reference of the recipe, exact fast targets: eager, func(+compile, +CUDA graphs), compile; cdist row",
+)
 def part_udf_torch(ctx: Context) -> dict:
     import jax.numpy as jnp
     import numpy as np
@@ -1044,8 +1056,11 @@ def part_arm(ctx: Context) -> dict:
     sizes = [8, 6, 32] if ctx.quick else [16384, 12000, 65536]  # 12000 shares 16384's compile
     steps = 3 if ctx.quick else 100
     rows, errors, summary = [], {}, []
+    # (batch, max bucket): B = 65536 first in calls of 16384 rows (16384's compile serves it),
+    # then in one call with its own compile, as on 2026-12-15
+    chunked = (sizes[-1], sizes[0])
     variants = (
-        ("library field", lambda: _paper_udf(ctx), sizes),
+        ("library field", lambda: _paper_udf(ctx), [sizes[0], sizes[1], chunked, sizes[2]]),
         ("fused field", lambda: fused_udf(_paper_udf(ctx)), sizes[:2]),
         ("fused field tf32x3 (not highest)", lambda: fused_udf(_paper_udf(ctx, "tf32x3")), sizes[:1]),
     )
@@ -1055,9 +1070,11 @@ def part_arm(ctx: Context) -> dict:
             continue
         policy = make_policy(make_field(), jnp.array([0.4, 0.2, 0.4]), config=PolicyConfig(gain=2.0, max_speed=0.5))
         controller = make_controller(policy, ArmConfig(avoidance="whole_arm"))
-        for batch in batches:
+        for item in batches:
+            batch, maximum = item if isinstance(item, tuple) else (item, None)
+            tag = f"B={batch}" + (f" in calls of {maximum}" if maximum else "")
             if ctx.left() < 40:
-                errors[f"{label} B={batch}"] = "skipped: part time budget spent"
+                errors[f"{label} {tag}"] = "skipped: part time budget spent"
                 continue
             try:
                 rng = np.random.default_rng(0)
@@ -1067,14 +1084,17 @@ def part_arm(ctx: Context) -> dict:
                 )
                 traces = arm_rollout_module._TRACE_COUNT[0]
                 run = lambda: (
-                    bucketed_arm_rollout(arm, controller, q0, steps=steps, dt=0.01, record_spheres=False).joints
+                    bucketed_arm_rollout(
+                        arm, controller, q0, maximum=maximum, steps=steps, dt=0.01, record_spheres=False
+                    ).joints
                 )
                 first, best, median = time_calls(run, 2 if ctx.quick else 3)
                 row = {
                     "variant": label,
                     "avoidance": "whole_arm",
                     "batch": batch,
-                    "bucket": int(2 ** math.ceil(math.log2(batch))),
+                    "bucket": int(maximum or 2 ** math.ceil(math.log2(batch))),
+                    "calls": -(-batch // maximum) if maximum else 1,
                     "steps": steps,
                     "first_call_s": first,
                     "compile_s": max(first - median, 0.0),
@@ -1086,17 +1106,17 @@ def part_arm(ctx: Context) -> dict:
                 }
                 rows.append(row)
                 ctx.log(
-                    f"  arm {label} B={batch} (bucket {row['bucket']}): {row['arm_steps_per_s'] / 1e6:.2f} M arm-steps/s, "
+                    f"  arm {label} {tag} (bucket {row['bucket']}): {row['arm_steps_per_s'] / 1e6:.2f} M arm-steps/s, "
                     f"first call {first:.1f} s, compile {row['compile_s']:.1f} s, new traces {row['new_traces']}"
                 )
                 summary += [
-                    [f"arm {label}", f"B={batch} arm-steps/s", row["arm_steps_per_s"], ""],
-                    [f"arm {label}", f"B={batch} compile s", row["compile_s"], "s"],
+                    [f"arm {label}", f"{tag} arm-steps/s", row["arm_steps_per_s"], ""],
+                    [f"arm {label}", f"{tag} compile s", row["compile_s"], "s"],
                 ]
                 ctx.save_partial({"rows": rows, "errors": errors, "summary": summary})
             except Exception as err:  # noqa: BLE001
-                errors[f"{label} B={batch}"] = f"{type(err).__name__}: {err}"[:2000]
-                ctx.log(f"  arm {label} B={batch} failed: {errors[f'{label} B={batch}'][:300]}")
+                errors[f"{label} {tag}"] = f"{type(err).__name__}: {err}"[:2000]
+                ctx.log(f"  arm {label} {tag} failed: {errors[f'{label} {tag}'][:300]}")
     return {
         "env": _jax_env(),
         "arm": {"model": "panda", "joints": arm.n_joints, "spheres": arm.n_spheres},

@@ -9,6 +9,7 @@ import sys
 import tarfile
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "experiments"))
@@ -91,12 +92,21 @@ def test_ratios_from_records():
                 {"variant": "eager TF32", "batch": 1024, "state_steps_per_s": 9e6},
             ],
         },
-        {"part": "udf_torch", "rows": [{"mode": "eager", "steps_per_s": 200.0}]},
+        {
+            "part": "udf_torch",
+            "rows": [
+                {"mode": "eager", "targets": "cdist_direct", "steps_per_s": 20.0},
+                {"mode": "eager", "targets": "fast", "steps_per_s": 200.0},
+                {"mode": "func_compile_cudagraphs", "targets": "fast", "steps_per_s": 400.0},
+            ],
+        },
         {"part": "udf_ours", "fit_udf": {"steps_per_s": 1000.0}},
     ]
     lines = gpu_all.ratios(records)
     assert any("B=1024" in l and "2.00x" in l and "fused highest" in l for l in lines)  # TF32 is not the reference
-    assert any("fit_udf" in l and "5.00x" in l for l in lines)
+    # the eager reference is the fast-target one, and the best torch mode is named beside it
+    (udf_line,) = [l for l in lines if "fit_udf" in l]
+    assert "fast targets) 200 = 5.00x" in udf_line and "func_compile_cudagraphs" in udf_line and "2.50x" in udf_line
 
 
 @pytest.mark.slow
@@ -111,7 +121,51 @@ def test_jax_parts_run_on_the_cpu(tmp_path):
     # XLA:CPU runs precision "default" as float32: no error against "highest" there
     err = policy["precision_errors_vs_highest"]["library TF32 (precision=default)"]
     assert err["max_abs_f_error"] < 1e-6
+    assert {row["variant"] for row in policy["rows"]} >= {
+        "library highest, grid-blended field (default)",
+        "fused highest, grid-blended field (default)",
+    }
+    assert policy["grid"]["grid_resolution"] == 16  # --quick
     udf = json.loads((tmp_path / "udf_fused.json").read_text())
-    assert {row["variant"] for row in udf["rows"]} == {"fused_concat", "fused_separate"}
+    assert {row["variant"] for row in udf["rows"]} == {
+        "fast fused_concat, in-step direct targets",
+        "fast library loss, in-step direct targets",
+        "fast fused_separate, in-step direct targets",
+        "fast fused_concat, in-step mm+exact targets",
+        "fused_concat (targets per chunk, as fit_udf)",
+    }
     for row in udf["rows"]:
         assert row["steps"] == 40 and row["heldout_mae_training_distribution"] > 0
+        assert row["targets"] in udf["target_algorithms"].values()
+    # same batches, exact targets either way: the in-step runs end where the per-chunk one does
+    final = {row["variant"]: np.asarray(row["final_losses"]) for row in udf["rows"]}
+    ref = final["fused_concat (targets per chunk, as fit_udf)"]
+    for name, losses in final.items():
+        np.testing.assert_allclose(losses, ref, rtol=1e-3, err_msg=name)
+
+
+@pytest.mark.slow
+def test_bucketed_arm_rollout_chunks_match_one_call():
+    """Padding to a bucket and splitting past ``maximum`` change nothing in the real rows
+    (vmap keeps the rollouts independent): planar arm, analytic sphere field, 1e-6 rad."""
+    import jax.numpy as jnp
+
+    from _common import bucketed_arm_rollout
+    from vger_jax.arm import ArmConfig, arm_rollout, load_arm, make_controller
+    from vger_jax.policy import make_policy, sphere
+
+    arm = load_arm("planar3")
+    policy = make_policy(sphere(jnp.array([0.4, 0.3, 0.0]), 0.1), jnp.array([0.5, -0.3, 0.0]))
+    controller = make_controller(policy, ArmConfig(avoidance="whole_arm"))
+    lo, hi = np.asarray(arm.q_lower), np.asarray(arm.q_upper)
+    q0 = jnp.asarray(np.random.default_rng(0).uniform(lo + 0.2 * (hi - lo), hi - 0.2 * (hi - lo), (5, arm.n_joints)))
+    kw = dict(steps=4, dt=0.02, record_spheres=False)
+    ref = arm_rollout(arm, controller, q0, **kw).joints
+    padded = bucketed_arm_rollout(arm, controller, q0, **kw).joints  # 5 -> bucket 8
+    chunked = bucketed_arm_rollout(arm, controller, q0, maximum=2, **kw).joints  # 2 + 2 + 1 (padded to 2)
+    assert padded.shape == chunked.shape == ref.shape
+    np.testing.assert_allclose(np.asarray(padded), np.asarray(ref), atol=1e-6)
+    np.testing.assert_allclose(np.asarray(chunked), np.asarray(ref), atol=1e-6)
+    assert float(jnp.abs(ref[:, -1] - ref[:, 0]).max()) > 1e-3  # it moved
+    with pytest.raises(ValueError, match="power of two"):
+        bucketed_arm_rollout(arm, controller, q0, maximum=3, **kw)
