@@ -2,17 +2,25 @@
 
     python experiments/bench_guidance.py --out benchmarks/bench_guidance_cpu.json
     python experiments/bench_guidance.py --quick --out /tmp/bg.json          # tests
+    python experiments/bench_guidance.py --solver jax --out /tmp/bg_jax.json # one eikonal solver only
 
 Runs on whatever device jax sees (CPU or one GPU; nothing in it names a device): the field
-evaluation on the grid is jitted JAX on that device, the fast marching (scikit-fmm) and the
-distance transform run on the host CPU. The field is the paper's SIREN (3 x 256, omega0 25,
-random reference initialisation: the cost does not depend on the weights) made to look like a
-scene by adding the exact distance of a box, so that part of the grid is blocked; and, for
+evaluation on the grid is jitted JAX on that device; the map's eikonal solve is scikit-fmm
+(host CPU) or the jitted solver (``vger_jax.policy.eikonal``, on jax's device), chosen by
+``--solver`` (default ``all``: each one that runs here, scikit-fmm only where it imports; the
+first is the one ``GuidanceConfig(solver="auto")`` picks); the distance transform and the node
+gradients run on the host CPU. The field is the paper's SIREN (3 x 256, omega0 25, random
+reference initialisation: the cost does not depend on the weights) made to look like a scene
+by adding the exact distance of a box, so that part of the grid is blocked; and, for
 comparison, the analytic box alone. Reported: grid evaluation seconds (compile excluded: the
-first call is a warm-up, best of --repeats), map seconds (FMM + EDT, best of --repeats),
-total = grid + map, and the count of non-finite velocities and Jacobians of the guided
-policy over --states random states (uniform in a box 20 % larger than the grid, a tenth of
-them on the box's surface, a tenth inside it).
+first call is a warm-up, best of --repeats), map seconds (solve + EDT + gradients, best of
+--repeats) and total = grid + map, for the first solver; per solver (``by_solver``): the
+map's seconds split into the solve (``_marching_distance``), the node gradients (np.gradient)
+and the rest (mask, EDT), each wall and process CPU time (best of --repeats; on a shared CPU
+the wall times are contended), the solve's compile (first call minus best) and its
+iteration count; then the count of non-finite velocities and Jacobians of the guided policy
+(first solver) over --states random states (uniform in a box 20 % larger than the grid, a
+tenth of them on the box's surface, a tenth inside it).
 """
 
 from __future__ import annotations
@@ -35,6 +43,8 @@ import numpy as np  # noqa: E402
 from flax import struct  # noqa: E402
 
 from vger_jax.policy import box, geodesic_guidance, guidance_grid, make_policy  # noqa: E402
+from vger_jax.policy import guidance as guidance_module  # noqa: E402
+from vger_jax.policy.guidance import SOLVERS, GuidanceConfig, resolve_solver  # noqa: E402
 from vger_jax.storage import atomic_write_json  # noqa: E402
 from vger_jax.udf import init_udf  # noqa: E402
 
@@ -60,6 +70,67 @@ def _best(fn, repeats):
     return min(times), float(np.median(times))
 
 
+def _solvers(choice: str) -> list[str]:
+    """The eikonal solvers to time: ``choice`` resolved, or for "all" the one "auto" picks
+    here first, then the other where it runs (scikit-fmm only where it imports)."""
+    if choice != "all":
+        return [resolve_solver(choice)]
+    first = resolve_solver("auto")
+    if first == "fmm":
+        return ["fmm", "jax"]
+    try:
+        import skfmm  # noqa: F401
+    except ImportError:
+        return ["jax"]
+    return ["jax", "fmm"]
+
+
+def _map_timing(grid, goal, solver: str, repeats: int) -> dict:
+    """The map built by ``solver``: its seconds split into the solve (``_marching_distance``,
+    wrapped for the timing), the node gradients and the rest; wall and process CPU, best of
+    ``repeats`` after a first call (compile)."""
+    inner = guidance_module._marching_distance
+    solves: list = []
+
+    def timed(*a, **k):
+        t0, c0 = time.perf_counter(), time.process_time()
+        out = inner(*a, **k)
+        solves.append((time.perf_counter() - t0, time.process_time() - c0, out[1]))
+        return out
+
+    config = GuidanceConfig(solver=solver)
+    runs = []
+    guidance_module._marching_distance = timed
+    try:
+        for _ in range(repeats + 1):
+            t0, c0 = time.perf_counter(), time.process_time()
+            g = geodesic_guidance(grid, goal, config=config)
+            jax.block_until_ready(g.distance)
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+            filled = np.asarray(g.distance, np.float64)
+            t1, c1 = time.perf_counter(), time.process_time()
+            np.gradient(filled, *grid.spacing, edge_order=2)  # the build's node gradients, timed alone
+            runs.append((wall, cpu, time.perf_counter() - t1, time.process_time() - c1))
+    finally:
+        guidance_module._marching_distance = inner
+    first, rest = (runs[0], solves[0]), list(zip(runs[1:], solves[1:]))
+    best = min(rest, key=lambda r: r[0][0])
+    (wall, cpu, g_wall, g_cpu), (s_wall, s_cpu, info) = best
+    return {
+        "map_s_best": wall,
+        "map_cpu_s": cpu,
+        "map_s_median": float(np.median([r[0][0] for r in rest])),
+        "solve_s": s_wall,
+        "solve_cpu_s": s_cpu,
+        "solve_first_call_s": first[1][0],
+        "solve_compile_s": max(first[1][0] - s_wall, 0.0),
+        "gradient_s": g_wall,
+        "gradient_cpu_s": g_cpu,
+        "rest_s": wall - s_wall - g_wall,
+        "solve_info": {k: v for k, v in info.items() if k != "solver"},
+    }
+
+
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True)
@@ -68,9 +139,16 @@ def main(argv=None) -> dict:
     parser.add_argument("--states", type=int, default=1_000_000)
     parser.add_argument("--quick", action="store_true", help="16^3 grid, 1e4 states, one repeat")
     parser.add_argument("--label", default="", help="free text recorded with the numbers (machine, contention)")
+    parser.add_argument(
+        "--solver",
+        choices=("all", *SOLVERS),
+        default="all",
+        help="the map's eikonal solver (GuidanceConfig.solver); all: each one that runs here, auto's pick first",
+    )
     args = parser.parse_args(argv)
     if args.quick:
         args.resolution, args.states, args.repeats = 16, 10_000, 1
+    solvers = _solvers(args.solver)
     lower, upper = np.full(3, -1.0), np.full(3, 1.0)
     solid = box((0.2, 0.0, 0.0), (0.1, 0.5, 0.5))
     fields = {"siren_3x256_plus_box": SirenScene(init_udf(jax.random.key(0)), solid), "analytic_box": solid}
@@ -81,19 +159,28 @@ def main(argv=None) -> dict:
             lambda: guidance_grid(field, lower, upper, resolution=args.resolution), args.repeats
         )
         grid = guidance_grid(field, lower, upper, resolution=args.resolution)
-        map_best, map_median = _best(lambda: geodesic_guidance(grid, goal), args.repeats)
+        by_solver = {solver: _map_timing(grid, goal, solver, args.repeats) for solver in solvers}
+        main_row = by_solver[solvers[0]]
         rows[name] = {
             "grid_s_best": grid_best,
             "grid_s_median": grid_median,
-            "map_s_best": map_best,
-            "map_s_median": map_median,
-            "total_s_best": grid_best + map_best,
+            "map_s_best": main_row["map_s_best"],
+            "map_s_median": main_row["map_s_median"],
+            "total_s_best": grid_best + main_row["map_s_best"],
+            "solver": solvers[0],
+            "by_solver": by_solver,
         }
-        print(name, rows[name], flush=True)
+        parts = [
+            f"{k}: map {r['map_s_best']:.3f} s (solve {r['solve_s']:.3f} s, cpu {r['solve_cpu_s']:.3f}, "
+            f"compile {r['solve_compile_s']:.2f}; gradients {r['gradient_s']:.3f}; rest {r['rest_s']:.3f})"
+            for k, r in by_solver.items()
+        ]
+        print(f"{name}: grid {grid_best:.3f} s; " + "; ".join(parts), flush=True)
     # No NaN / inf: velocities and Jacobians of the guided policy over random states.
     field = fields["analytic_box"]
     grid = guidance_grid(field, lower, upper, resolution=args.resolution)
-    policy = make_policy(field, jnp.asarray(goal, jnp.float32), base=geodesic_guidance(grid, goal))
+    base = geodesic_guidance(grid, goal, config=GuidanceConfig(solver=solvers[0]))
+    policy = make_policy(field, jnp.asarray(goal, jnp.float32), base=base)
     rng = np.random.default_rng(0)
     x = rng.uniform(-1.2, 1.2, (args.states, 3)).astype(np.float32)
     m = args.states // 10
@@ -116,6 +203,8 @@ def main(argv=None) -> dict:
         "backend": jax.default_backend(),
         "platform": platform.platform(),
         "resolution": args.resolution,
+        "solver_choice": args.solver,
+        "solvers": solvers,
         "repeats": args.repeats,
         "rows": rows,
         "states": args.states,

@@ -950,8 +950,11 @@ def part_arm(ctx: Context) -> dict:
     }
 
 
-@part("guidance", 90, "experiments/bench_guidance.py (guidance build on a 64^3 grid), if present")
+@part("guidance", 150, "experiments/bench_guidance.py: guidance build on a 64^3 grid, each eikonal solver that runs")
 def part_guidance(ctx: Context) -> dict:
+    """bench_guidance's main with ``--solver all``: the jitted solver (the only one on a machine
+    without scikit-fmm, and auto's pick on a GPU) and scikit-fmm (host) where it imports; grid
+    evaluation, solve, node gradients timed apart."""
     path = HERE / "bench_guidance.py"
     if not path.is_file():
         return {"status": "skipped", "reason": "experiments/bench_guidance.py is not in this checkout"}
@@ -960,9 +963,24 @@ def part_guidance(ctx: Context) -> dict:
     if hasattr(bench_guidance, "gpu_part"):
         return bench_guidance.gpu_part(ctx)
     out = ctx.out / f"guidance_raw{'.' + ctx.tag if ctx.tag else ''}.json"
-    args = ["--out", str(out)] + (["--quick"] if ctx.quick else [])
-    result = bench_guidance.main(args)
-    return {"env": _jax_env(), "result": result if isinstance(result, dict) else None, "raw_json": str(out)}
+    args = ["--out", str(out), "--solver", "all", "--label", os.environ.get("GPU_ALL_LABEL", "")]
+    result = bench_guidance.main(args + (["--quick"] if ctx.quick else []))
+    summary = []
+    for name, row in (result.get("rows", {}) if isinstance(result, dict) else {}).items():
+        summary.append([f"guidance {name}", "grid s", row["grid_s_best"], "s"])
+        for solver, r in row.get("by_solver", {}).items():
+            what = f"guidance {name} {solver}"
+            summary.append([what, "solve s", r["solve_s"], "s"])
+            summary.append([what, "gradients s", r["gradient_s"], "s"])
+            summary.append([what, "map s", r["map_s_best"], "s"])
+            summary.append([what, "grid + map s", row["grid_s_best"] + r["map_s_best"], "s"])
+            summary.append([what, "solve compile s", r["solve_compile_s"], "s"])
+    return {
+        "env": _jax_env(),
+        "result": result if isinstance(result, dict) else None,
+        "raw_json": str(out),
+        "summary": summary,
+    }
 
 
 def _paper_parts() -> dict:

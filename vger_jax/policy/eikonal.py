@@ -18,28 +18,35 @@ It is a drop-in for ``skfmm.distance(phi, dx, order)`` on a masked ``phi`` (what
   repeats, ``unroll`` updates per loop test, in ``lax.while_loop`` until the largest change
   of a sweep is <= ``tol`` (in units of the smallest spacing) or ``max_iter`` updates.
 * ``order=1``: that update, whose fixed point is the fast-marching solution of first order
-  (the same discrete equations as scikit-fmm ``order=1``; the iteration from +inf, each value
-  the minimum of its old one and the update, decreases monotonically and stops when no value
-  changes). ``order=2`` (scikit-fmm's default): scikit-fmm's second-order upwind stencil
-  where the next cell along the axis is known and not larger (t_a = (4 d_1 - d_2) / 3,
-  c_a = 9 / (4 dx_a^2); a second neighbour across the interface counts with the sign of its
-  side, as in scikit-fmm's signed values), iterated straight from the initialisation until
-  the change is <= tol. That iteration is not monotone; measured on 64^3 with a wall, it
-  converges in about the first-order count plus 20 %, where refining a converged first-order
-  solution took twice as many updates (the second-order corrections travel the whole grid
-  again) and the monotone (min) form locked some values low.
+  (the same discrete equations as scikit-fmm ``order=1``). ``order=2`` (scikit-fmm's
+  default): scikit-fmm's second-order upwind stencil where the next cell along the axis is
+  known and not larger (t_a = (4 d_1 - d_2) / 3, c_a = 9 / (4 dx_a^2); a second neighbour
+  across the interface counts with the sign of its side, as in scikit-fmm's signed values),
+  and where d_1 - d_2 <= dx_a (a distance changes by at most one spacing per cell).
+* Both orders iterate from +inf with each value the minimum of its old one and the update:
+  the values decrease monotonically and are bounded below (t_a >= d_1 >= 0), so the loop
+  ends at a fixed point (float rounding included: it stops when no value changes by more
+  than tol). Measured (64^3, a wall): the second order takes about as many updates as the
+  first. Iterating the second-order update without the minimum does not converge: on a 40^3
+  cup grid an oscillation along the grid's edge grew to 180 cells' worth (the Jacobi form of
+  the stencil amplifies an alternating mode by 5/3 per update); with the Lipschitz bound it
+  stayed at 1.3 cells. Refining a converged first-order solution took twice the updates.
 
-Differences from scikit-fmm, by construction: the Jacobi update uses every known neighbour
-that is upwind (smaller), where fast marching uses the frozen ones (the same set at the fixed
-point); scikit-fmm's second-order stencil keeps the second neighbour of the other direction
-when the nearer neighbour is on the opposite side (a quirk at ridges, not reproduced); where
-its quadratic has no real root scikit-fmm leaves the value unchanged, here the axis set is
-reduced until it has one. Differences are measured in tests/test_policy_eikonal.py.
+Differences from scikit-fmm, by construction (measured in tests/test_policy_eikonal.py):
+the Jacobi update uses every known neighbour that is upwind (smaller), where fast marching
+uses the frozen ones (the same set at the fixed point); scikit-fmm's second-order stencil
+keeps the second neighbour of the other direction when the nearer neighbour is on the
+opposite side (a quirk at ridges, not reproduced); where its quadratic has no real root
+scikit-fmm leaves the value unchanged, here the axis set is reduced until it has one;
+scikit-fmm's quadratic counts every frozen neighbour, also an interface cell that holds more
+than the result (with anisotropic spacing), which the upwind update drops; the monotone
+iteration can keep a value that a later, larger second-order update would have replaced
+(fast marching computes each value once, from final ones).
 
 Blocked cells (``blocked`` True, skfmm's mask) are never values and never neighbours; cells
 that cannot be reached from the interface stay +inf (skfmm masks them). ``reached`` says
 which cells have a distance. Cost per update: O(cells); updates needed: about the longest
-shortest path in cells (a geodesic around obstacles), plus the second-order refinement.
+shortest path in cells (a geodesic around obstacles), for either order.
 """
 
 from __future__ import annotations
@@ -66,7 +73,7 @@ def _shift(x: jax.Array, axis: int, offset: int, fill) -> jax.Array:
     return jax.lax.slice_in_dim(padded, start, start + n, axis=axis)
 
 
-def _initial(phi: jax.Array, blocked: jax.Array, dx: Sequence[float]):
+def _initial(phi: jax.Array, blocked: jax.Array, dx: Sequence):
     """scikit-fmm's frozen set: (magnitude (inf where unknown), frozen) from phi."""
     inf = jnp.asarray(jnp.inf, phi.dtype)
     zero = (phi == 0) & ~blocked
@@ -100,22 +107,25 @@ def _godunov(t: list[jax.Array], c: list[jax.Array]) -> jax.Array:
             swap = t[j] > t[j + 1]
             t[j], t[j + 1] = jnp.where(swap, t[j + 1], t[j]), jnp.where(swap, t[j], t[j + 1])
             c[j], c[j + 1] = jnp.where(swap, c[j + 1], c[j]), jnp.where(swap, c[j], c[j + 1])
+    # Relative to the smallest t (u = t_0 + w): the sums stay of the order of a spacing, so
+    # float32 loses no digits to cancellation in b^2 - a (q - 1) at distances of 100 cells.
     inf = jnp.asarray(jnp.inf, t[0].dtype)
+    base = jnp.where(jnp.isfinite(t[0]), t[0], 0.0)
     a = b = q = jnp.zeros_like(t[0])
-    u = jnp.full_like(t[0], inf)
+    w = jnp.full_like(t[0], inf)
     done = ~jnp.isfinite(t[0])  # no known neighbour: stays inf
     for k in range(n):
         finite = jnp.isfinite(t[k])
-        tk = jnp.where(finite, t[k], 0.0)
+        tk = jnp.where(finite, t[k] - base, 0.0)
         ck = jnp.where(finite, c[k], 0.0)
         a, b, q = a + ck, b + ck * tk, q + ck * tk * tk
         disc = jnp.maximum(b * b - a * (q - 1.0), 0.0)
         root = (b + jnp.sqrt(disc)) / jnp.where(a > 0, a, 1.0)
-        nxt = t[k + 1] if k + 1 < n else inf
+        nxt = (t[k + 1] - base) if k + 1 < n else inf
         accept = ~done & finite & (root <= nxt)
-        u = jnp.where(accept, root, u)
+        w = jnp.where(accept, root, w)
         done = done | accept | ~finite
-    return u
+    return base + w
 
 
 def _update(value, side, frozen, blocked, dx, order: int):
@@ -133,7 +143,10 @@ def _update(value, side, frozen, blocked, dx, order: int):
                 v2 = _shift(value, axis, 2 * offset, jnp.inf)
                 s2 = _shift(side, axis, 2 * offset, True)
                 v2 = jnp.where(s2 == side, v2, -v2)  # across the interface: negative in this side's frame
-                second = jnp.isfinite(v1) & jnp.isfinite(v2) & (v2 <= v1)
+                # v1 - v2 <= dx: a distance changes by at most a spacing per cell (Lipschitz 1);
+                # without it the Jacobi iteration of this stencil has an unstable mode (an
+                # oscillation along an axis grows by 5/3 per update), seen on a 40^3 cup grid.
+                second = jnp.isfinite(v1) & jnp.isfinite(v2) & (v2 <= v1) & (v1 - v2 <= dx[axis])
                 t = jnp.where(second, (4.0 * v1 - v2) / 3.0, v1)
                 c = jnp.where(second, SECOND_ORDER_COEF * h2, h2)
             else:
@@ -172,15 +185,16 @@ def _iterate(value, side, frozen, blocked, dx, order, tol, max_iter, unroll, mon
     return jax.lax.while_loop(cond, body, init)
 
 
-@functools.partial(jax.jit, static_argnames=("dx", "order", "max_iter", "unroll"))
-def _solve(phi, blocked, tol, *, dx, order, max_iter, unroll):
+@functools.partial(jax.jit, static_argnames=("order", "unroll"))
+def _solve(phi, blocked, dx, tol, max_iter, *, order, unroll):
+    """dx (ndim,), tol and max_iter are traced: one compile per shape, dtype, order, unroll."""
+    dx = [dx[i] for i in range(phi.ndim)]
     value, frozen = _initial(phi, blocked, dx)
     value = jnp.where(blocked, jnp.inf, value)
     side = phi >= 0
-    tol_abs = tol * min(dx)
-    # order 1: monotone from +inf (min with the old value), stops at its exact fixed point;
-    # order 2: the second-order update straight from the initialisation (not monotone).
-    value, change, iterations = _iterate(value, side, frozen, blocked, dx, order, tol_abs, max_iter, unroll, order == 1)
+    tol_abs = tol * jnp.min(jnp.stack(dx))
+    # Both orders: from +inf, each value the minimum of its old one and the update (monotone).
+    value, change, iterations = _iterate(value, side, frozen, blocked, dx, order, tol_abs, max_iter, unroll, True)
     reached = jnp.isfinite(value) & ~blocked
     signed = jnp.where(reached, jnp.where(side, value, -value), jnp.inf)
     return signed, reached, {"iterations": iterations, "change": change}
@@ -194,7 +208,7 @@ def eikonal_distance(
     order: int = 2,
     tol: float | None = None,
     max_iter: int | None = None,
-    unroll: int = 8,
+    unroll: int = 4,
     dtype=None,
 ):
     """The signed distance to the zero level set of ``phi`` (N-D), a jitted JAX solve.
@@ -234,7 +248,13 @@ def eikonal_distance(
         tol = 1e-6 if np.dtype(dtype) == np.float64 else 1e-4
     max_iter = int(np.prod(phi.shape)) if max_iter is None else int(max_iter)
     d, reached, info = _solve(
-        phi, blocked, jnp.asarray(tol, dtype), dx=dx_t, order=order, max_iter=max_iter, unroll=unroll
+        phi,
+        blocked,
+        jnp.asarray(dx_t, dtype),
+        jnp.asarray(tol, dtype),
+        jnp.asarray(max_iter, jnp.int32),
+        order=order,
+        unroll=unroll,
     )
     info = {k: v.item() for k, v in info.items()}
     if not bool(jnp.any(reached)):
