@@ -40,7 +40,11 @@ ORDER2_VS_FMM_P99_H = 0.02
 ANISO_ORDER1_VS_FMM_H = 0.01
 ANISO_ORDER2_VS_FMM_H = 0.4  # order 2, the same case: 0.30 h measured (both 0.48 h from the analytic distance)
 ACCURACY_CLASS_RATIO = 1.1  # the solver's max and mean error vs the analytic distance, over scikit-fmm's
-F32_VS_F64_TOL_H = 2e-3  # float32 vs float64 solve of the same problem (distances of ~40 h)
+# float32 vs float64 solve of the same problem (distances up to ~40 h): 2e-5 h typically; in a
+# few cells the second-order stencil's choices (d_2 <= d_1, d_1 - d_2 <= dx) flip on rounding
+# (4.6e-3 h measured): a max and a 99th percentile.
+F32_VS_F64_MAX_H = 1e-2
+F32_VS_F64_P99_H = 1e-4
 # D of the guidance map (blocked cells filled by the EDT included), jax vs fmm solver, in grid
 # spacings; the solve alone differs by up to 0.25 h on this cup grid (40^3, 99 % below 1e-4 h).
 GUIDANCE_MAP_TOL = 0.5
@@ -149,7 +153,11 @@ def test_float32_agrees_with_float64(x64):
     d32 = np.asarray(d32)
     np.testing.assert_array_equal(np.isinf(d32), np.isinf(d64))
     ok = np.isfinite(d64)
-    assert np.abs(d32[ok] - d64[ok]).max() <= F32_VS_F64_TOL_H
+    diff = np.abs(d32[ok] - d64[ok])
+    assert diff.max() <= F32_VS_F64_MAX_H and np.quantile(diff, 0.99) <= F32_VS_F64_P99_H, (
+        diff.max(),
+        np.quantile(diff, 0.99),
+    )
 
 
 def _cup():
