@@ -15,8 +15,9 @@ processes hits them alike):
 * ``rollout_progress``: ``rollout(..., progress_fn=bar)`` (what ``vger rollout`` runs: the hook
   reached through a registered token, reporting every ``T // 20`` steps) against ``rollout``.
 
-Overhead = median(variant) / median(plain) − 1 of the process's CPU seconds per call (steadier
-than wall time where other processes share the cores; wall-time overheads are kept as well).
+Overhead = the median over rounds of (variant / its baseline in the same round) − 1 of the
+process's CPU seconds per call (steadier than wall time where other processes share the cores;
+wall-time overheads are kept as well). Every round runs all variants, the order rotated.
 Target: <= 3 % for the default reporting.
 Also checks that every variant gives the same trajectories as ``plain``.
 
@@ -124,8 +125,10 @@ def run(
         compile_s[name] = time.perf_counter() - t0
     times: dict[str, list[float]] = {name: [] for name in variants}
     cpu: dict[str, list[float]] = {name: [] for name in variants}
-    for _ in range(repeats):  # alternate, so load changes hit every variant alike
-        for name, fn in variants.items():
+    names = list(variants)
+    for i in range(repeats):  # interleaved, the order rotated each round: load drift favours none
+        for name in names[i % len(names) :] + names[: i % len(names)]:
+            fn = variants[name]
             t0, c0 = time.perf_counter(), time.process_time()
             jax.block_until_ready(fn(starts))
             times[name].append(time.perf_counter() - t0)
@@ -139,17 +142,21 @@ def run(
         "rollout_progress": float(np.abs(outputs["rollout_progress"] - outputs["rollout"]).max()),
     }
 
-    def overheads(m):
-        return {
-            "progress": m["progress"] / m["plain"] - 1.0,
-            "progress_every_step": m["progress_every_step"] / m["plain"] - 1.0,
-            "sweep_chunks": m["sweep_chunks"] / m["rollout"] - 1.0,
-            "rollout_progress": m["rollout_progress"] / m["rollout"] - 1.0,
-        }
+    pairs = {
+        "progress": "plain",
+        "progress_every_step": "plain",
+        "sweep_chunks": "rollout",
+        "rollout_progress": "rollout",
+    }
+
+    def overheads(t):
+        # The median over rounds of (variant / its baseline in the same round) - 1: each ratio
+        # pairs two calls made moments apart, so a load change between rounds cancels.
+        return {v: float(np.median(np.asarray(t[v]) / np.asarray(t[b])) - 1.0) for v, b in pairs.items()}
 
     # CPU seconds of this process (all its threads) leave out the time other processes hold
     # the cores, so on a shared machine they are the steadier measure; wall time is kept too.
-    overhead, overhead_wall = overheads(median_cpu), overheads(median)
+    overhead, overhead_wall = overheads(cpu), overheads(times)
     return {
         "batch": batch,
         "steps": steps,
@@ -164,7 +171,9 @@ def run(
         "first_call_s": compile_s,
         "overhead": overhead,
         "overhead_wall": overhead_wall,
-        "overhead_measure": "median process CPU seconds (all threads) per call, variant / baseline - 1",
+        "overhead_measure": "median over interleaved rounds (order rotated) of process CPU seconds (all threads) "
+        "per call, variant / baseline in the same round - 1",
+        "overhead_of_medians": {v: median_cpu[v] / median_cpu[b] - 1.0 for v, b in pairs.items()},
         "max_abs_difference": same,
         "same_trajectories": all(v <= SAME_TRAJECTORY_ATOL for v in same.values()),
         "within_target": overhead["progress"] <= TARGET_OVERHEAD and overhead["rollout_progress"] <= TARGET_OVERHEAD,

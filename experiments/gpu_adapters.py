@@ -480,6 +480,20 @@ HUB_ARCHITECTURES = {
 }
 
 
+def reprojection_px(recon) -> float:
+    """Max |projection of each point - its pixel centre| over the views of a Reconstruction
+    (pixels): the points of a depth-unprojecting model must land on (u + 0.5, v + 0.5)."""
+    import numpy as np
+
+    worst = 0.0
+    for i in range(len(recon.cameras)):
+        uv, z = recon.cameras.project(recon.points[recon.frame_index == i].astype(np.float64), i)
+        ok = z > 1e-6
+        frac = uv[ok] - np.floor(uv[ok])
+        worst = max(worst, float(np.abs(frac - 0.5).max()) if ok.any() else 0.0)
+    return worst
+
+
 def run_depth_anything_transformers(out_dir, sizes=("tiny", "small"), device=None, image_size=(60, 80)) -> dict:
     """The transformers path of DepthAnythingV2Reconstructor with RANDOMLY INITIALISED weights:
     for each architecture in ``sizes`` and each kind (relative; metric, max_depth 20), builds
@@ -541,6 +555,9 @@ def run_depth_anything_transformers(out_dir, sizes=("tiny", "small"), device=Non
         if cuda:
             torch.cuda.synchronize()
 
+    def peak_gib():
+        return round(torch.cuda.max_memory_allocated() / 2**30, 4) if cuda else None
+
     with tempfile.TemporaryDirectory() as tmp:
         for size in sizes:
             arch = HUB_ARCHITECTURES[size]
@@ -594,6 +611,9 @@ def run_depth_anything_transformers(out_dir, sizes=("tiny", "small"), device=Non
                     files = sorted(os.listdir(folder))
                     rec = DepthAnythingV2Reconstructor(folder, device=device)
                     sync()
+                    if cuda:
+                        torch.cuda.empty_cache()
+                        torch.cuda.reset_peak_memory_stats()
                     t0 = time.perf_counter()
                     rec.load()
                     sync()
@@ -602,9 +622,13 @@ def run_depth_anything_transformers(out_dir, sizes=("tiny", "small"), device=Non
                     prediction = rec.predict(image)
                     sync()
                     predict_s = time.perf_counter() - t0
+                    t0 = time.perf_counter()
                     recon = rec.reconstruct(
                         Video(frames=image[None], cameras=None, synthetic=True, source="test image")
                     )
+                    sync()
+                    reconstruct_s = time.perf_counter() - t0
+                    peak = peak_gib()
                     # transformers' own pipeline on the same model.
                     inputs = processor(images=image, return_tensors="pt")
                     ref_pixels = inputs["pixel_values"].numpy()
@@ -631,6 +655,10 @@ def run_depth_anything_transformers(out_dir, sizes=("tiny", "small"), device=Non
                             else None
                         ),
                         "prediction_shape": list(prediction.shape),
+                        "prediction_dtype": str(prediction.dtype),
+                        "points_dtype": str(recon.points.dtype),
+                        "model_dtype": str(next(rec.load().model.parameters()).dtype),
+                        "reprojection_px": reprojection_px(recon),
                         "prediction_range": [float(prediction.min()), float(prediction.max())],
                         "prediction_max_rel_diff_vs_transformers": float(
                             np.abs(prediction - reference).max() / max(scale, 1e-12)
@@ -639,6 +667,8 @@ def run_depth_anything_transformers(out_dir, sizes=("tiny", "small"), device=Non
                         "source": recon.source,
                         "load_s": round(load_s, 3),
                         "predict_s": round(predict_s, 3),
+                        "reconstruct_s": round(reconstruct_s, 3),
+                        "peak_gpu_gib": peak,
                     }
                 except Exception as err:  # recorded; the next run still goes
                     import traceback

@@ -15,6 +15,7 @@ pytest.importorskip("transformers")
 EXPERIMENTS = Path(__file__).resolve().parent.parent / "experiments"
 PREPROCESS_TOL = 1e-6  # normalised pixel values: the same PIL resize, float32 rounding only
 POSTPROCESS_RTOL = 1e-4  # of the map's largest value: torch's float32 bicubic vs numpy float64 (seen 7e-6)
+REPROJECTION_TOL_PX = 1e-3  # float32 points projected back onto their pixel centres (seen 4e-6 px)
 
 
 def _gpu_adapters():
@@ -42,6 +43,8 @@ def test_tiny_random_model_through_the_adapter_matches_transformers(tmp_path):
         low, high = run["prediction_range"]
         assert high - low > 0.1  # the rescaled head gives a map that varies
         assert run["points"] > 0
+        assert run["reprojection_px"] <= REPROJECTION_TOL_PX
+        assert run["prediction_dtype"] == run["points_dtype"] == run["model_dtype"].removeprefix("torch.") == "float32"
     metric = report["runs"]["tiny_metric"]
     assert metric["max_depth"] == 20.0 and metric["prediction_range"][0] > 0.0 and metric["prediction_range"][1] < 20.0
     assert report["runs"]["tiny_relative"]["max_depth"] is None

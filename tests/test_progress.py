@@ -215,7 +215,67 @@ def test_run_groups_gives_each_group_a_step_progress_and_reports_groups():
     run_groups(groups, run_group, metric_names=[], progress_fn=outer, step_progress=True, step_progress_fn=step_fn)
     assert seen == [(0, 5, 5), (1, 5, 5), (2, 5, 5)]
     assert outer.calls == [(0, 3), (1, 3), (2, 3), (3, 3)]
-    run_groups(groups, run_group, metric_names=[], progress=True, step_progress=True)  # default bars, quiet here
+    # The default step bar, off a terminal (pytest captures stderr): no bar at all, so the
+    # group's compiled loop gets progress_fn=None and has no callback.
+    given = []
+    run_groups(
+        groups,
+        lambda g, progress_fn=None: given.append(progress_fn) or run_group(g, lambda d, t: None),
+        metric_names=[],
+        progress=True,
+        step_progress=True,
+    )
+    assert given == [None, None, None]
+
+
+class _Terminal(io.StringIO):
+    def isatty(self):
+        return True
+
+
+def test_progress_bar_is_none_where_it_would_draw_nothing(monkeypatch):
+    import logging
+    import sys
+
+    monkeypatch.setattr(sys, "stderr", io.StringIO())  # not a terminal
+    assert progress.progress_bar("x") is None and not progress.bar_shows()
+    assert isinstance(progress.progress_bar("x", disable=False), ProgressBar)  # forced
+    writer = type("W", (), {"add_scalar": lambda self, *a: None})()
+    assert isinstance(progress.progress_bar("x", writer=writer), ProgressBar)  # the scalars still go somewhere
+    monkeypatch.setattr(sys, "stderr", _Terminal())
+    assert isinstance(progress.progress_bar("x"), ProgressBar) and progress.bar_shows()
+    assert progress.progress_bar("x", enabled=False) is None
+    logger = logging.getLogger("vger_jax")
+    monkeypatch.setattr(logger, "level", logging.WARNING)  # what the CLI's -q sets
+    assert progress.progress_bar("x") is None
+
+
+def test_rollout_without_progress_compiles_no_host_callback():
+    import importlib
+
+    from vger_jax.policy import PolicyConfig, make_policy, sphere
+
+    rollout_module = importlib.import_module("vger_jax.policy.rollout")  # the package's `rollout` is the function
+
+    policy = make_policy(sphere((0.0, 0.0, 0.0), SPHERE_RADIUS), GOAL, config=PolicyConfig())
+    args = (policy, jnp.asarray(STARTS), jnp.float32(0.05), jnp.float32(0.05), jnp.int32(0))
+    static = {"steps": 40, "integrator": "rk4", "remat_chunk": None}
+    lowered = lambda every: rollout_module._rollout_jit.lower(*args, **static, progress_every=every).as_text().lower()
+    assert "callback" not in lowered(0)
+    assert "callback" in lowered(10)  # the check can fail: with reports, the custom call is there
+
+
+def test_a_report_reads_its_operand_through_numpy():
+    # The host side turns the callback's jax.Array into ints at once (iterating it would
+    # dispatch one indexing op per element, most of a report's cost).
+    assert progress._ints(jnp.array([7, 30], jnp.int32)) == [7, 30]
+    seen = []
+    token = progress.HOOKS.register(lambda d, t: seen.append((d, t)), 30)
+    try:
+        progress.HOOKS.dispatch(jnp.array([token, 12], jnp.int32))
+    finally:
+        progress.HOOKS.release(token)
+    assert seen == [(12, 30)] and all(type(v) is int for v in seen[0])
 
 
 def test_progress_benchmark_runs_tiny_and_checks_its_variants_agree(tmp_path):

@@ -52,6 +52,7 @@ def test_readme_cli_examples_run(tmp_path):
     `vger view` is started, its page fetched, and stopped with Ctrl-C."""
     import os
     import shlex
+    import shutil
     import signal
     import subprocess
     import sys
@@ -59,6 +60,8 @@ def test_readme_cli_examples_run(tmp_path):
     import urllib.request
 
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    # `vger arm --model my_arm.xml`: a user's MJCF by path; here a copy of the shipped UR5e.
+    shutil.copy(ROOT / "vger_jax" / "arm" / "models" / "ur5e.xml", tmp_path / "my_arm.xml")
     for line in readme_cli_examples():
         args = shlex.split(line)[1:]
         command = [sys.executable, "-m", "vger_jax.cli", *args]

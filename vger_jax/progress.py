@@ -23,7 +23,13 @@ refused by some multi-device programs); ``ordered=True`` makes them follow progr
 ``ProgressBar`` (the faces layer's adapter): a tqdm bar that is quiet when stderr is not a
 terminal (tqdm's ``disable=None``), and forwards scalars to a TensorBoard-style writer (any
 object with ``add_scalar(tag, value, step)``, e.g. ``vger_jax.tracking.tensorboard_writer``).
-tqdm is imported when a bar is made, so this module stays light.
+tqdm is imported when a bar is made, so this module stays light. ``progress_bar(desc, enabled=...)``
+gives None instead of a bar that would draw nothing (not a terminal, or the CLI's -q): the
+commands pass that, so a quiet run compiles the program without progress and pays nothing.
+
+Cost (experiments/bench_progress.py, bench_arm_progress.py; BENCHMARKS.md): a report is one
+host round trip, ~0.1 ms of CPU, so by default a loop reports about ``DEFAULT_UPDATES`` times
+whatever its length; the chunked loop itself costs nothing measurable.
 """
 
 from __future__ import annotations
@@ -33,11 +39,20 @@ import threading
 from collections.abc import Callable, Mapping
 from typing import Any
 
+import numpy as np
+
 ProgressFn = Callable[..., None]  # progress_fn(done: int, total: int[, scalars: dict[str, float]])
 
 # Reports per loop when ``every`` is not given: enough for a bar to move smoothly; each report
 # is a host round trip (about 0.5 ms of CPU on a 2-core machine, experiments/bench_progress.py).
 DEFAULT_UPDATES = 20
+
+
+def _ints(values) -> list[int]:
+    """A callback's operand (a CPU jax.Array) as Python ints, through one NumPy view: iterating
+    the jax.Array itself dispatches an indexing op per element (~200 us of CPU each on the dev
+    machine, over half the cost of a report; experiments/bench_progress.py)."""
+    return np.asarray(values).reshape(-1).tolist()
 
 
 def default_every(total: int, updates: int = DEFAULT_UPDATES) -> int:
@@ -56,9 +71,9 @@ def _check(total: int, every: int | None) -> int:
 
 def _host_call(progress_fn: ProgressFn, total: int, with_scalars: bool):
     def call(done, scalars=None):
-        done = int(done)
+        done = _ints(done)[0]
         if with_scalars:
-            progress_fn(done, total, {k: float(v) for k, v in scalars.items()})  # pyright: ignore[reportOptionalMemberAccess]  (with_scalars: the callback passes them)
+            progress_fn(done, total, {k: float(np.asarray(v)) for k, v in scalars.items()})  # pyright: ignore[reportOptionalMemberAccess]  (with_scalars: the callback passes them)
         else:
             progress_fn(done, total)
 
@@ -197,7 +212,7 @@ class HookRegistry:
             self._entries.pop(int(token), None)
 
     def dispatch(self, packed) -> None:
-        token, done = (int(v) for v in packed)
+        token, done = _ints(packed)
         with self._lock:
             entry = self._entries.get(token)
         if entry is not None:
@@ -377,6 +392,36 @@ class ProgressBar:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def bar_shows(file=None) -> bool:
+    """Whether a ``ProgressBar`` with ``disable=None`` would draw: ``file`` (default stderr) is a
+    terminal (tqdm's rule) and the ``vger_jax`` logger was not set above INFO (the CLI's -q sets
+    WARNING; a logger left at NOTSET, as in library use, does not hide bars)."""
+    import logging
+    import sys
+
+    stream = sys.stderr if file is None else file
+    try:
+        tty = bool(stream.isatty())
+    except (AttributeError, ValueError):  # no isatty, or a closed stream
+        tty = False
+    return tty and logging.getLogger("vger_jax").level <= logging.INFO
+
+
+def progress_bar(desc: str = "", *, enabled: bool = True, **kwargs) -> ProgressBar | None:
+    """A ``ProgressBar(desc, **kwargs)`` where it would show something, else None.
+
+    None when ``enabled`` is False, or when nothing would be drawn (``bar_shows``: stderr is not
+    a terminal, or -q) and no ``writer`` takes the scalars: passed as ``progress_fn``, None keeps
+    the callback out of the compiled loop, so the program is the one without progress (no cost
+    at all), rather than a quiet bar called from inside it. ``disable=False`` forces a bar."""
+    writer = kwargs.get("writer")
+    if not enabled and writer is None:
+        return None
+    if kwargs.get("disable") is None and writer is None and not bar_shows(kwargs.get("file")):
+        return None
+    return ProgressBar(desc, **kwargs)
 
 
 def _short(v: float) -> str:

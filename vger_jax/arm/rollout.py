@@ -131,7 +131,7 @@ _PROGRESS = _ProgressRegistry()
 
 
 def _report_progress(report) -> None:
-    token, step, shard = (int(v) for v in report)
+    token, step, shard = np.asarray(report).tolist()  # not iterating the jax.Array: one op per element
     if shard == 0:  # under a mesh every device reports; the first one speaks for all
         _PROGRESS.report(token, step)
 

@@ -17,7 +17,7 @@ import jax
 import numpy as np
 
 from vger_jax import layout
-from vger_jax.progress import ProgressBar
+from vger_jax.progress import progress_bar
 from vger_jax.storage import atomic_save_npz, atomic_write_bytes, atomic_write_json, run_folder_lock
 from vger_jax.udf.model import load_udf_and_points
 from vger_jax.viz.figures import figure_png
@@ -193,7 +193,7 @@ def arm_command(
             name=model,
             guidance=guidance,
             guidance_config=guidance_config,
-            progress_fn=ProgressBar("vger arm") if progress else None,
+            progress_fn=progress_bar("vger arm", enabled=progress),
         )
         # a shipped name, or the absolute path of the user's MJCF file (the viewer reloads it)
         metrics = arm_metrics(

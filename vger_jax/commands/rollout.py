@@ -29,7 +29,7 @@ from vger_jax.policy.evaluation import (
 )
 from vger_jax.policy.guidance import GuidanceConfig
 from vger_jax.policy.starts import sample_starts, start_box
-from vger_jax.progress import ProgressBar
+from vger_jax.progress import progress_bar
 from vger_jax.storage import atomic_save_npz, atomic_write_bytes, atomic_write_json, run_folder_lock
 from vger_jax.udf.model import load_udf_and_points
 from vger_jax.uncertainty import UncertaintyConfig, load_point_uncertainty, uncertainty_aware_field
@@ -250,7 +250,7 @@ def rollout_command(
             guidance_config=guidance_config,
             box=guidance_box(points, goal, starts),
             cloud=points if cloud is None else cloud,
-            progress_fn=ProgressBar("vger rollout") if progress else None,
+            progress_fn=progress_bar("vger rollout", enabled=progress),
         )
         metrics = rollout_metrics(
             outcome, udf_dir=udf_dir, start_source=start_source, uncertainty_radius=uncertainty_radius, load_s=load_s

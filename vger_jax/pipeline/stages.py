@@ -62,7 +62,7 @@ from vger_jax.pipeline.images import InputImage, resize_image
 from vger_jax.pipeline.settings import PipelineError, RunSettings
 from vger_jax.policy.evaluation import RolloutOutcome, compute_rollouts
 from vger_jax.policy.starts import sample_starts
-from vger_jax.progress import ProgressBar
+from vger_jax.progress import progress_bar
 from vger_jax.scenes import render_views
 from vger_jax.storage import (
     atomic_directory,
@@ -473,7 +473,7 @@ def rollout_stage(
     ``RolloutOutcome`` (the arm and the report take the values from it, not from the files)."""
     r = settings.rollout
     outcome = compute_run_rollouts(
-        settings, fitted, cloud, goal, progress_fn=ProgressBar("    rollouts", leave=False) if progress else None
+        settings, fitted, cloud, goal, progress_fn=progress_bar("    rollouts", enabled=progress, leave=False)
     )
     start_source = ("the scene task's start and " if settings.goal is None and settings.scene else "") + (
         f"random ({r.n_starts}, seed {settings.seed})"
@@ -560,7 +560,7 @@ def arm_stage(
         name=a.model,
         guidance=a.guidance,
         guidance_config=a.guidance_config,
-        progress_fn=ProgressBar("    arm", leave=False) if progress else None,
+        progress_fn=progress_bar("    arm", enabled=progress, leave=False),
     )
     metrics = arm_metrics(
         outcome, udf_dir=folder.root.parent / UDF_DIR, model=a.model, base_position=base.tolist(), base_yaw=yaw

@@ -157,17 +157,20 @@ def run_groups(
     progress, reported from inside its compiled loop: ``step_progress_fn(group)``, or a second
     bar (``progress`` only) that starts over for every group.
     """
-    from vger_jax.progress import ProgressBar
+    from vger_jax.progress import ProgressBar, progress_bar
 
     owned = []
     if progress_fn is None and progress:
         progress_fn = ProgressBar(desc, unit="group")
         owned.append(progress_fn)
-    if step_progress and step_progress_fn is None and progress:
-        steps_bar = ProgressBar(f"{desc}: steps", leave=False)
+    # None where it would draw nothing: the groups' compiled loops then have no callback.
+    steps_bar = None
+    if step_progress and step_progress_fn is None:
+        steps_bar = progress_bar(f"{desc}: steps", enabled=progress, leave=False)
+    if steps_bar is not None:
         owned.append(steps_bar)
 
-        def steps_bar_for(group: Group) -> ProgressFn:
+        def steps_bar_for(group: Group, steps_bar: ProgressBar = steps_bar) -> ProgressFn:
             steps_bar.reset()
             steps_bar.set_description(f"{desc}: group {group.index} steps")
             return steps_bar
