@@ -20,6 +20,7 @@ import vger_jax  # noqa: F401  (sets the XLA flags before jax starts)
 # isort: split
 
 import argparse
+import os
 import platform
 import sys
 import time
@@ -118,17 +119,29 @@ def main(argv=None) -> dict:
     parser.add_argument("--steps", type=int, default=600)
     parser.add_argument("--progress-every", type=int, default=0)
     parser.add_argument("--pairs", type=int, default=None)
+    parser.add_argument(
+        "--cases",
+        default=None,
+        help="model:field:batch,... (default: planar3:sphere:1,planar3:sphere:64 and, "
+        "without --quick, panda:siren:1,panda:siren:16)",
+    )
+    parser.add_argument("--machine", default="", help="where this runs, e.g. '2-core dev machine, shared, contended'")
     args = parser.parse_args(argv)
     pairs = args.pairs or (6 if args.quick else 15)
     cases = [("planar3", "sphere", 1), ("planar3", "sphere", 64)]
     if not args.quick:
         cases += [("panda", "siren", 1), ("panda", "siren", 16)]
+    if args.cases:
+        cases = [(m, f, int(b)) for m, f, b in (c.split(":") for c in args.cases.split(","))]
     rows = [overhead(m, f, b, steps=args.steps, progress_every=args.progress_every, pairs=pairs) for m, f, b in cases]
     result = {
         "benchmark": "arm_rollout progress_fn overhead",
         "rows": rows,
         "device": str(jax.devices()[0]),
         "host": platform.node(),
+        "machine": args.machine,
+        "cpu_affinity": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
+        "argv": sys.argv if argv is None else ["experiments/bench_arm_progress.py", *argv],
         "jax": jax.__version__,
         "note": (
             "median over rounds of (time with / time without) - 1; wall and process CPU time. On a shared "

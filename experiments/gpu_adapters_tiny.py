@@ -33,6 +33,8 @@ import sys
 import time
 from pathlib import Path
 
+# jax is imported with vger_jax (the adapters use none of it): keep it from taking the card's memory.
+os.environ.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "experiments"))

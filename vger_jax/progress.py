@@ -27,9 +27,11 @@ tqdm is imported when a bar is made, so this module stays light. ``progress_bar(
 gives None instead of a bar that would draw nothing (not a terminal, or the CLI's -q): the
 commands pass that, so a quiet run compiles the program without progress and pays nothing.
 
-Cost (experiments/bench_progress.py, bench_arm_progress.py; BENCHMARKS.md): a report is one
-host round trip, ~0.1 ms of CPU, so by default a loop reports about ``DEFAULT_UPDATES`` times
-whatever its length; the chunked loop itself costs nothing measurable.
+Cost (experiments/bench_progress.py, bench_arm_progress.py; BENCHMARKS.md, progress overhead):
+a report is one synchronous host round trip, 0.3 to 1.3 ms of CPU on the 2-core dev machine
+(more for a loop with a larger working set: it has to come back into the caches), so a loop
+reports about ``DEFAULT_UPDATES`` times whatever its length: about 1-3 % of a 0.4 s (CPU) rollout,
+more of a shorter loop. The chunked loop without the callback costs nothing measurable.
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ import numpy as np
 ProgressFn = Callable[..., None]  # progress_fn(done: int, total: int[, scalars: dict[str, float]])
 
 # Reports per loop when ``every`` is not given: enough for a bar to move smoothly; each report
-# is a host round trip (about 0.5 ms of CPU on a 2-core machine, experiments/bench_progress.py).
+# is a host round trip (0.3-1.3 ms of CPU on the 2-core dev machine, experiments/bench_progress.py).
 DEFAULT_UPDATES = 20
 
 

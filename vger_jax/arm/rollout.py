@@ -84,9 +84,9 @@ class ArmRollout:
         return self.reached_step >= 0
 
 
-# progress_every=0: about this many reports over the run. One host callback costs ~55 us of
-# CPU (more wall time on a loaded machine); the chunked scan itself also costs a few percent
-# (experiments/bench_arm_progress.py measures both).
+# progress_every=0: about this many reports over the run. One host callback costs 0.3-1.3 ms of
+# CPU on the 2-core dev machine (more for a larger batch); the chunked scan itself ~0-4 %
+# (experiments/bench_arm_progress.py measures both; BENCHMARKS.md, progress overhead).
 PROGRESS_REPORTS = 20
 
 
