@@ -449,7 +449,7 @@ if __name__ == "__main__":
 # Called on its own, not by main():
 #   python -c "import sys; sys.path.insert(0, 'experiments'); import gpu_adapters as g; g.run_depth_anything_transformers('OUT')"
 HUB_ARCHITECTURES = {
-    # Tiny: a few thousand parameters, seconds on a CPU (the CI-free test runs this one).
+    # Tiny: 0.21 M parameters (its DPT neck and head), seconds on a CPU (the CI-free test runs this one).
     "tiny": {
         "backbone": {
             "hidden_size": 32,

@@ -5,7 +5,7 @@ progress overhead on whatever device jax sees. No upstream checkouts, no weights
     python experiments/gpu_adapters_tiny.py --out OUT --sizes tiny --device cpu --progress-quick   # CPU smoke
 
 Depth Anything (``gpu_adapters.run_depth_anything_transformers``): for each architecture in
---sizes (``tiny``: a few thousand parameters; ``small``: the architecture of
+--sizes (``tiny``: 0.21 M parameters; ``small``: the architecture of
 Depth-Anything-V2-Small-hf) and each kind (relative; metric, max_depth 20) it builds
 ``transformers.DepthAnythingForDepthEstimation`` from a config with random weights, saves it in
 hub format (config.json + model.safetensors + preprocessor_config.json) to a temporary folder,
