@@ -13,9 +13,12 @@ For each scene and cloud kind a point cloud is made (all synthetic):
   pixels at depth edges) at 160x120 along the same path, concatenated;
 * ``sensor_single``: one sensor-like view of the input camera at 320x240.
 
-Each preset's fit (``vger_jax.udf.fit_udf``) is scored by ``vger_jax.udf.safety`` against two
-truths: the full input cloud (what ``vger fit`` reports) and the scene's exact geometry
-(signed distance; queries inside solids are left out; near queries around the cloud's points). Results are appended to the JSON
+Each preset's fit (``vger_jax.udf.fit_udf``) is scored by ``vger_jax.udf.safety`` against up
+to four truths: ``cloud``, every finite input point (what ``vger fit`` reports); ``kept``, the
+points the sparse-point filter kept (when it dropped any; ``vger fit``'s ``safety_kept``);
+``exact``, the scene's exact geometry (signed distance; queries inside solids are left out;
+near queries around the cloud's points); ``seen``, for the sensor kinds, the exact depth of the
+same views (the real surface the sensor saw: no noise, no flying pixels, no dropouts). Results are appended to the JSON
 after every fit, and a rerun skips the (scene, cloud, preset) triples already there.
 """
 
@@ -40,8 +43,15 @@ CLOUD_KINDS = ("fused", "single", "sensor", "sensor_single")
 DEFAULT_OUT = Path(__file__).resolve().parent / "json" / "field_trust.json"
 
 
-def make_cloud(scene_name: str, kind: str, seed: int = 0) -> tuple[np.ndarray, object]:
-    """(points (M, 3) float32 metres, scene) of one cloud kind (see the module docstring)."""
+def make_cloud(
+    scene_name: str, kind: str, seed: int = 0
+) -> tuple[np.ndarray, object, np.ndarray | None, np.ndarray | None]:
+    """(points (M, 3) float32 metres, scene, seen, flying) of one cloud kind (see the module docstring).
+
+    The sensor kinds come as organised scans do: every pixel a row, NaN where there is no
+    return (``vger fit`` loads an organised PCD so), views one after the other; ``seen`` is the
+    same views' exact depth (the surface the sensor saw, a truth) and ``flying`` (M,) marks
+    the flying pixels. Both are None for the exact kinds."""
     from vger_jax.scenes.benchmark import BenchmarkSettings, prepare_case, reconstruct
     from vger_jax.scenes.sensor import SensorModel, sensor_cloud
     from vger_jax.scenes.suite import get_scene
@@ -51,14 +61,15 @@ def make_cloud(scene_name: str, kind: str, seed: int = 0) -> tuple[np.ndarray, o
         settings = BenchmarkSettings(width=256, height=256, reference_points=1000, seed=seed)
         case = prepare_case(scene, settings)
         recon = reconstruct(case, "fusion" if kind == "fused" else "single_exact", settings)
-        pts = np.asarray(recon.to_point_cloud().points, np.float32)
-    elif kind == "sensor":
-        pts, _ = sensor_cloud(scene, n_views=10, width=160, height=120, model=SensorModel(seed=seed))
-    elif kind == "sensor_single":
-        pts, _ = sensor_cloud(scene, n_views=1, width=320, height=240, model=SensorModel(seed=seed))
-    else:
+        return np.asarray(recon.to_point_cloud().points, np.float32), scene, None, None
+    if kind not in ("sensor", "sensor_single"):
         raise ValueError(f"unknown cloud kind {kind!r}; choose from {CLOUD_KINDS}")
-    return pts, scene
+    views = dict(n_views=10, width=160, height=120) if kind == "sensor" else dict(n_views=1, width=320, height=240)
+    _, scans = sensor_cloud(scene, **views, model=SensorModel(seed=seed))  # pyright: ignore[reportArgumentType]
+    seen, _ = sensor_cloud(scene, **views, model=SensorModel.exact())  # pyright: ignore[reportArgumentType]
+    organised = np.concatenate([s.organised.reshape(-1, 3) for s in scans])
+    flying = np.concatenate([s.flying.reshape(-1) for s in scans])
+    return organised, scene, seen, flying
 
 
 def exact_distance(scene):
@@ -70,6 +81,7 @@ def run_one(scene_name: str, kind: str, preset: str, args, cache: dict) -> dict:
     from vger_jax.cloud import PointCloud
     from vger_jax.udf import UDFConfig, fit_udf
     from vger_jax.udf.safety import SafetyThresholds, field_safety, safety_queries
+    from vger_jax.udf.train import prepare_points
 
     key = (scene_name, kind)
     if key not in cache:
@@ -77,36 +89,60 @@ def run_one(scene_name: str, kind: str, preset: str, args, cache: dict) -> dict:
         cache.clear()  # one cloud at a time: the queries of a 300 000-point cloud are big
         cache[key] = {"points": make_cloud(scene_name, kind, args.seed), "cloud_s": time.perf_counter() - t0}
     entry = cache[key]
-    pts, scene = entry["points"]
+    pts, scene, seen, flying = entry["points"]
     overrides = {"steps": args.steps} if args.steps else {}
     config = UDFConfig.preset(preset, seed=args.seed, **overrides)
     thresholds = SafetyThresholds(n_box=args.n_box, n_near=args.n_near)
+    cloud = PointCloud(points=pts, source=f"{scene_name}/{kind}")
     t0, c0 = time.perf_counter(), time.process_time()
-    result = fit_udf(PointCloud(points=pts, source=f"{scene_name}/{kind}"), config, safety=None)
+    result = fit_udf(cloud, config, safety=None)
     fit_s, fit_cpu_s = time.perf_counter() - t0, time.process_time() - c0
     tr = result.transform
-    full_n = (np.asarray(pts, np.float64)[np.all(np.isfinite(pts), axis=1)] - tr.center) / tr.scale
+    finite = np.all(np.isfinite(pts), axis=1)
+    full_n = (np.asarray(pts, np.float64)[finite] - tr.center) / tr.scale
+    prepared = prepare_points(cloud, config)  # the same preprocessing again: the points the filter kept
+    kept_n = prepared.full
+    filter_counts = {"n_given": int(len(full_n)), "n_kept": int(len(kept_n))}
+    if flying is not None:
+        from scipy.spatial import cKDTree  # pyright: ignore[reportAttributeAccessIssue]
+
+        fly_n = full_n[flying[finite]]
+        kept_tree = cKDTree(kept_n)
+        # A given point is kept iff a kept point lies on it (the filter copies points; 1e-6: float32 rounding).
+        fly_kept = int((kept_tree.query(fly_n, k=1)[0] < 1e-6).sum()) if len(fly_n) else 0
+        filter_counts.update(n_flying=int(len(fly_n)), n_flying_kept=fly_kept)
+    truths = ["cloud", "exact"] + (["seen"] if seen is not None else [])
+    if len(kept_n) < len(full_n):
+        truths.append("kept")
     reports = {}
-    for truth in ("cloud", "exact"):
-        if truth not in entry:
-            t1 = time.perf_counter()
-            entry[truth] = safety_queries(
-                full_n,
-                center=tr.center,
-                scale=tr.scale,
-                thresholds=thresholds,
-                true_distance=exact_distance(scene) if truth == "exact" else None,
-            )
-            entry[truth + "_s"] = time.perf_counter() - t1
+    for truth in truths:
+        if truth == "kept":
+            queries = safety_queries(kept_n, center=tr.center, scale=tr.scale, thresholds=thresholds)
+        else:
+            if truth not in entry:
+                t1 = time.perf_counter()
+                reference = (np.asarray(seen, np.float64) - tr.center) / tr.scale if truth == "seen" else full_n
+                entry[truth] = safety_queries(
+                    reference,
+                    center=tr.center,
+                    scale=tr.scale,
+                    thresholds=thresholds,
+                    true_distance=exact_distance(scene) if truth == "exact" else None,
+                )
+                entry[truth + "_s"] = time.perf_counter() - t1
+            queries = entry[truth]
         reports[truth] = field_safety(
-            result.udf.normalized, center=tr.center, scale=tr.scale, queries=entry[truth]
+            result.udf.normalized, center=tr.center, scale=tr.scale, queries=queries
         ).to_dict()
     return {
         "scene": scene_name,
         "cloud": kind,
         "preset": preset,
-        "n_cloud_points": int(len(pts)),
+        "n_cloud_points": int(finite.sum()),
+        "n_rows": int(len(pts)),
         "n_points_fitted": result.report["n_points"],
+        "preprocessing": result.report["preprocessing"],
+        "filter": filter_counts,
         "steps": config.total_steps,
         "fit_s": fit_s,
         "fit_cpu_s": fit_cpu_s,
@@ -118,25 +154,31 @@ def run_one(scene_name: str, kind: str, preset: str, args, cache: dict) -> dict:
 
 
 def markdown(rows: list[dict]) -> str:
+    def rates(r: dict, truth: str) -> str:
+        rep = r["safety"].get(truth)
+        if rep is None:
+            return "–"
+        return f"{100 * rep['false_obstacle_rate']:.2f} / {rep['n_phantom']} / {100 * rep['missed_obstacle_rate']:.2f}"
+
     table = []
     for r in rows:
-        c, e = r["safety"]["cloud"], r["safety"]["exact"]
+        f = r.get("filter", {})
+        dropped = f"{f['n_given'] - f['n_kept']}" if f else "–"
+        if f.get("n_flying") is not None:
+            dropped += f" ({f['n_flying'] - f['n_flying_kept']} of {f['n_flying']} flying)"
         table.append(
             [
                 r["scene"],
                 r["cloud"],
                 r["preset"],
                 r["n_cloud_points"],
-                r["steps"],
+                dropped,
                 f"{r['fit_s']:.0f}",
-                f"{100 * c['false_obstacle_rate']:.2f}",
-                c["n_phantom"],
-                f"{100 * c['missed_obstacle_rate']:.2f}",
-                f"{100 * e['false_obstacle_rate']:.2f}",
-                e["n_phantom"],
-                f"{100 * e['missed_obstacle_rate']:.2f}",
-                f"{c['worst_under_read']:.3f}",
-                f"{c['worst_over_read']:.3f}",
+                f"{r['fit_cpu_s']:.0f}" if "fit_cpu_s" in r else "–",
+                rates(r, "cloud"),
+                rates(r, "kept"),
+                rates(r, "exact"),
+                rates(r, "seen"),
             ]
         )
     headers = [
@@ -144,16 +186,13 @@ def markdown(rows: list[dict]) -> str:
         "cloud",
         "preset",
         "points",
-        "steps",
-        "fit s",
-        "false % (cloud)",
-        "phantoms (cloud)",
-        "missed % (cloud)",
-        "false % (exact)",
-        "phantoms (exact)",
-        "missed % (exact)",
-        "worst under (cloud)",
-        "worst over (cloud)",
+        "filter dropped",
+        "fit wall s",
+        "fit CPU s",
+        "given cloud: false % / phantoms / missed %",
+        "kept cloud",
+        "exact geometry",
+        "seen surface",
     ]
     return markdown_table(headers, table)
 

@@ -47,8 +47,9 @@ def fit(
         confidence_percentile: Drop points below this percentile of confidence.
         confidence_threshold: Drop points with confidence below this value.
         nn_backend: Exact nearest-neighbour targets: kdtree (host), brute (in jit), auto.
-        far_fraction: Share of queries drawn uniformly in the box, teaching the field far from
-            the points (not in the paper; quick preset: 0.25, paper preset: 0).
+        far_fraction: Share of queries drawn uniformly in the box, teaching the SIREN far from
+            the points (not in the paper; quick_siren preset: 0.25; quick, paper and paper_grid: 0;
+            with the distance grid, quick and paper_grid, the grid answers far from the points).
         tensorboard: Also write the loss terms as TensorBoard scalars into this folder (needs tensorboardX).
     """
     from vger_jax.commands.fit import fit_command, summarize_fit

@@ -92,10 +92,12 @@ def render_fit_figure(result: FitResult, title: str):
     return fit_figure(result.udf, result.training_points, result.history, title=title, markers=markers)
 
 
-def safety_report_of(metrics: dict) -> SafetyReport | None:
-    """The fit's ``SafetyReport`` from its metrics record (``report["safety"]``; the marked
-    points are not stored, so they come back empty), or None when the fit had none."""
-    record = metrics.get("report", {}).get("safety")
+def safety_report_of(metrics: dict, key: str = "safety") -> SafetyReport | None:
+    """The fit's ``SafetyReport`` from its metrics record (``report[key]``: ``"safety"``,
+    against every finite input point, or ``"safety_kept"``, against the points the sparse-point
+    filter kept; the marked points are not stored, so they come back empty), or None when the
+    fit had none."""
+    record = metrics.get("report", {}).get(key)
     if not record:
         return None
     names = {f.name for f in dataclasses.fields(SafetyReport)}
@@ -197,6 +199,14 @@ def summarize_fit(metrics: dict, out: Path) -> str:
     ]
     safety = safety_report_of(metrics)
     lines.append("  " + (safety_summary(safety) if safety is not None else "field safety: not measured"))
+    prep = metrics["report"].get("preprocessing", {})
+    kept = safety_report_of(metrics, "safety_kept")
+    if kept is not None:
+        lines.append(
+            f"  the sparse-point filter dropped {prep.get('n_sparse_dropped')} of {prep.get('n_confident')} points "
+            "(flying pixels, outliers); the missed obstacles above count them. Against the kept points: "
+            + safety_summary(kept)
+        )
     if metrics.get("synthetic"):
         lines.append("  (" + SYNTHETIC_NOTE + ")")
     return "\n".join(lines)

@@ -26,6 +26,9 @@ class UDFConfig:
         None  # drop points with < outlier_min_neighbors others within this × median NN spacing (not in the paper)
     )
     outlier_min_neighbors: int = 3
+    outlier_when: Literal["always", "nonfinite"] = (
+        "always"  # "nonfinite": only when the given cloud has NaN/inf rows (an organised depth scan; outliers.py)
+    )
     # --- queries (multi-scale noise) ---
     surface_batch: int = 5_000  # |B_s|: surface points per step
     queries_per_point: int = 1  # noisy queries drawn around each surface point, |B_q| = |B_s|·this
@@ -95,6 +98,8 @@ class UDFConfig:
             errors.append(f"output must be abs or linear (got {self.output!r})")
         if self.outlier_factor is not None and self.outlier_factor <= 0:
             errors.append(f"outlier_factor must be > 0 (got {self.outlier_factor})")
+        if self.outlier_when not in ("always", "nonfinite"):
+            errors.append(f"outlier_when must be always or nonfinite (got {self.outlier_when!r})")
         if self.far_field not in ("none", "grid"):
             errors.append(f"far_field must be none or grid (got {self.far_field!r})")
         if self.grid_resolution < 2:
@@ -186,6 +191,8 @@ class UDFConfig:
             far_fraction=0.0,
             far_field="grid",
             targets="cloud",
+            outlier_factor=4.0,
+            outlier_when="nonfinite",
         )
         base.update(overrides)
         return cls(**base)

@@ -132,6 +132,9 @@ class FitResult:
     transform: Similarity
     report: dict  # preprocessing counts, backend, timings, warnings, "safety" (SafetyReport.to_dict())
     safety: SafetyReport | None = None  # false/missed obstacles against the full input cloud
+    safety_kept: SafetyReport | None = (
+        None  # the same against the points the sparse-point filter kept (when it dropped any)
+    )
 
 
 def _fingerprint(config: UDFConfig, points: np.ndarray) -> dict:
@@ -224,7 +227,8 @@ def prepare_points(cloud: PointCloud, config: UDFConfig) -> PreparedPoints:
 
     Preprocessing (``vger_jax.cloud.prepare_cloud``): drop non-finite points, the confidence
     filter in ``config``, normalisation to [-1, 1] (``given`` stops here), the sparse-point
-    filter when ``config.outlier_factor`` is set (``full``), subsampling to |P| (``points``).
+    filter when ``config.outlier_factor`` is set (with ``outlier_when = "nonfinite"``: only for a
+    cloud with non-finite rows, an organised depth scan) (``full``), subsampling to |P| (``points``).
     The report holds the counts and the warnings (also issued with ``warnings.warn``).
     """
     report: dict = {"warnings": []}
@@ -242,7 +246,12 @@ def prepare_points(cloud: PointCloud, config: UDFConfig) -> PreparedPoints:
         seed=config.seed,
     )
     given = full
-    if config.outlier_factor is not None:
+    organised = prep["n_finite"] < prep["n_input"]  # NaN/inf rows: the no-return pixels of a depth scan
+    prep["nonfinite_rows"] = bool(organised)
+    filtering = config.outlier_factor is not None and (config.outlier_when == "always" or organised)
+    prep["sparse_filter"] = bool(filtering)
+    if filtering:
+        assert config.outlier_factor is not None
         keep = sparse_point_mask(np.asarray(full.points), config.outlier_factor, config.outlier_min_neighbors)
         prep["n_sparse_dropped"] = int((~keep).sum())
         full = PointCloud(points=np.asarray(full.points)[keep], source=full.source)
@@ -360,7 +369,9 @@ def fit_udf(
     are computed first (``grid.distance_grid``) and stored in the UDF. ``config.targets ==
     "cloud"``: L_fit's targets are distances to the full cloud instead of the |P| points.
     ``safety``: the false/missed-obstacle report against the full cloud
-    (``safety.field_safety``) goes into ``FitResult.safety`` and ``report["safety"]``; None skips it.
+    (``safety.field_safety``) goes into ``FitResult.safety`` and ``report["safety"]``; when the
+    sparse-point filter dropped points, the same against the kept points goes into
+    ``FitResult.safety_kept`` and ``report["safety_kept"]``; None skips both.
     """
     config = config or UDFConfig()
     points_np, full_np, given_np, transform, report = prepare_points(cloud, config)
@@ -422,13 +433,20 @@ def fit_udf(
         config=config,
         grid=grid,
     )
-    safety_report = None
+    safety_report = safety_kept = None
     if safety is not None:
         t0 = time.perf_counter()
         safety_report = field_safety(
             udf.normalized, given_np, center=transform.center, scale=transform.scale, thresholds=safety
         )
         report["safety"] = safety_report.to_dict()
+        if len(full_np) < len(given_np):
+            # The filter's dropped points are obstacles to the given cloud (flying pixels among
+            # them: what the filter is for); against the kept cloud they are not.
+            safety_kept = field_safety(
+                udf.normalized, full_np, center=transform.center, scale=transform.scale, thresholds=safety
+            )
+            report["safety_kept"] = safety_kept.to_dict()
         report["timings"]["safety_s"] = time.perf_counter() - t0
     return FitResult(
         udf=udf,
@@ -437,4 +455,5 @@ def fit_udf(
         transform=transform,
         report=report,
         safety=safety_report,
+        safety_kept=safety_kept,
     )
