@@ -80,3 +80,47 @@ def test_sensor_cloud_of_several_views_and_bad_model():
     assert np.all(np.isfinite(pts))
     with pytest.raises(ValueError, match="dropout"):
         SensorModel(dropout=1.5)
+
+
+def _two_layer_scan(with_nans: bool):
+    """An organised 80 x 60 pinhole scan (camera at the origin looking +z): a wall at z = 1 (left
+    half), a wall at z = 2 (right half), a real 1-pixel-wide pole at z = 0.7 in front of the
+    left wall, flying pixels between the two walls at their edge, and NaN no-return pixels."""
+    w, h, fl = 80, 60, 80.0
+    z = np.where(np.arange(w)[None, :] < w // 2, 1.0, 2.0) * np.ones((h, 1))
+    pole = np.zeros((h, w), bool)
+    pole[10:50, 20] = True
+    z[pole] = 0.7
+    flying = np.zeros((h, w), bool)
+    flying[2::5, w // 2 - 1] = True  # every 5th row of the edge column reads between the walls
+    z[flying] = np.random.default_rng(1).uniform(1.2, 1.8, flying.sum())
+    if with_nans:
+        z[np.random.default_rng(2).random((h, w)) < 0.02] = np.nan
+        flying &= np.isfinite(z)
+        pole &= np.isfinite(z)
+    v, u = np.mgrid[0:h, 0:w]
+    pts = np.stack([(u - w / 2) / fl * z, (v - h / 2) / fl * z, z], -1).reshape(-1, 3)
+    return pts, flying.reshape(-1), pole.reshape(-1)
+
+
+@pytest.mark.parametrize("with_nans", [True, False])
+def test_quick_drops_flying_pixels_of_an_organised_scan_and_keeps_a_thin_pole(with_nans):
+    from vger_jax.cloud import PointCloud
+    from vger_jax.udf import UDFConfig
+    from vger_jax.udf.train import prepare_points
+
+    pts, flying, pole = _two_layer_scan(with_nans)
+    config = UDFConfig.quick()
+    prepared = prepare_points(PointCloud(pts), config)
+    finite = np.all(np.isfinite(pts), axis=1)
+    given = prepared.given  # normalised, the finite rows in order
+    kept = {tuple(p) for p in np.round(prepared.full, 9)}
+    is_kept = np.array([tuple(p) in kept for p in np.round(given, 9)])
+    fly, pol = flying[finite], pole[finite]
+    assert prepared.report["preprocessing"]["sparse_filter"] is with_nans
+    if with_nans:  # an organised scan (NaN rows): the sparse-point filter runs
+        assert fly.sum() >= 10 and not is_kept[fly].any()  # every flying pixel between the walls is gone
+        assert is_kept[pol].all()  # the thin real pole stays
+        assert is_kept[~fly].mean() > 0.995  # and the walls (their image corners may go)
+    else:  # no NaN rows (a fused or already cleaned cloud): nothing is dropped
+        assert is_kept.all()

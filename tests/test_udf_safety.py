@@ -245,3 +245,79 @@ def test_a_signed_truth_leaves_out_queries_inside_solids():
     assert rep.n_phantom == 0 and rep.n_false == 0
     inside_share = (4 / 3 * math.pi * RADIUS**3) / 8.0
     assert rep.n_false_candidates < (1 - inside_share + 0.02) * SMALL.n_box
+
+
+# ------------------------------------------------------------------ analytic references of each metric
+
+
+def test_false_obstacle_rate_is_the_analytic_share_of_an_under_reading_half():
+    def half_low(x):  # reads d/3 (< d/2) where x > 0, the truth elsewhere
+        return jnp.where(x[..., 0] > 0, sphere_distance(x) / 3.0, sphere_distance(x))
+
+    rep = _report(half_low, true_distance=exact_sphere_np)
+    # The candidates (d >= 0.05) are symmetric in x: half of them read low. Binomial, 5 sigma.
+    n = rep.n_false_candidates
+    assert abs(rep.n_false - n / 2) < 5 * math.sqrt(n / 4)
+    assert rep.n_missed == 0
+    # Worst under-read: d − d/3 at the farthest query with x > 0, which lies toward a corner
+    # (d <= |(1, 1, 1)| − 0.8 = 0.932; 20 000 uniform queries come within 0.1 of it).
+    assert rep.worst_under_read == pytest.approx(2 / 3 * rep.worst_under_read_d, abs=1e-5)
+    assert rep.worst_under_read_at[0] > 0 and 0.83 < rep.worst_under_read_d <= math.sqrt(3) - RADIUS
+    # Phantoms need f < 0.02 with d >= 0.1: f = d/3 >= 0.033 there, so none.
+    assert rep.n_phantom == 0
+
+
+def _box_distance(x, half=0.5):
+    q = np.abs(x) - half
+    return np.linalg.norm(np.maximum(q, 0.0), axis=-1) + np.minimum(np.max(q, axis=-1), 0.0)
+
+
+def test_missed_obstacle_rate_is_the_analytic_share_of_an_over_read_box_face():
+    half = 0.5
+    rng = np.random.default_rng(3)
+    faces = []
+    for axis in range(3):  # the cube's surface, uniform: equal points on each of the six faces
+        for sign in (-1.0, 1.0):
+            p = rng.uniform(-half, half, (4000, 3))
+            p[:, axis] = sign * half
+            faces.append(p)
+    cloud = np.concatenate(faces)
+
+    def box_udf(x):
+        q = jnp.abs(x) - half
+        return jnp.abs(jnp.linalg.norm(jnp.maximum(q, 0.0), axis=-1) + jnp.minimum(jnp.max(q, axis=-1), 0.0))
+
+    def top_face_blind(x):  # 0.05 too much where +z is the nearest face's side
+        top = (x[..., 2] > jnp.abs(x[..., 0])) & (x[..., 2] > jnp.abs(x[..., 1]))
+        return box_udf(x) + jnp.where(top, 0.05, 0.0)
+
+    truth = lambda x: np.abs(_box_distance(x, half))
+    rep = field_safety(top_face_blind, cloud, center=np.zeros(3), scale=1.0, thresholds=SMALL, true_distance=truth)
+    # Near queries are drawn around the six faces equally: a sixth of the candidates see the
+    # over-read (queries within σ <= 0.02 of an edge may fall on the neighbour's side: 3 %).
+    assert rep.missed_obstacle_rate == pytest.approx(1 / 6, abs=0.03)
+    assert rep.worst_over_read == pytest.approx(0.05, abs=1e-5)
+    assert rep.worst_over_read_at[2] > 0 and rep.n_false == 0
+    exact = field_safety(box_udf, cloud, center=np.zeros(3), scale=1.0, thresholds=SMALL, true_distance=truth)
+    assert exact.n_missed == 0 and exact.n_false == 0 and exact.meets()
+
+
+def test_a_fit_of_an_organised_cloud_filters_it_and_reports_both_truths():
+    i = np.arange(6000) + 0.5  # a Fibonacci sphere: even spacing, as a depth scan's surface has
+    polar, azimuth = np.arccos(1 - 2 * i / 6000), math.pi * (1 + 5**0.5) * i
+    pts = (0.6 * np.stack([np.cos(azimuth) * np.sin(polar), np.sin(azimuth) * np.sin(polar), np.cos(polar)], 1)).astype(
+        np.float32
+    )
+    stray = np.asarray([[0.0, 0.0, 0.0], [0.1, 0.05, -0.1], [0.0, 0.9, 0.9]], np.float32)  # isolated, in free space
+    nan_row = np.full((1, 3), np.nan, np.float32)  # a no-return pixel: the cloud is an organised scan
+    cfg = UDFConfig.quick(n_points=800, surface_batch=400, width=32, hidden_layers=2, steps=10, grid_resolution=32)
+    res = fit_udf(PointCloud(np.concatenate([pts, stray, nan_row])), cfg, safety=SafetyThresholds(2000, 2000))
+    prep = res.report["preprocessing"]
+    assert prep["nonfinite_rows"] and prep["sparse_filter"] and prep["n_sparse_dropped"] == 3
+    assert res.safety.n_reference_points == 6003 and res.safety_kept.n_reference_points == 6000
+    assert res.report["safety_kept"]["n_reference_points"] == 6000
+    # The same points without the NaN row: not an organised scan, nothing is filtered.
+    from vger_jax.udf.train import prepare_points
+
+    plain = prepare_points(PointCloud(np.concatenate([pts, stray])), cfg)
+    assert not plain.report["preprocessing"]["sparse_filter"] and len(plain.full) == len(plain.given) == 6003

@@ -38,7 +38,8 @@ def fit(
     Args:
         cloud: Point cloud file.
         out: Output folder (new, empty, or an earlier run of the same fit).
-        preset: quick (CPU, about a minute; distance grid blended with the SIREN, phantom-free),
+        preset: quick (the CPU default, 1200 steps: distance grid blended with the SIREN,
+            phantom-free; flying pixels of organised scans, clouds with NaN rows, filtered),
             quick_siren (the SIREN alone, the former quick), paper (the paper's 16 000-step
             recipe, phantom-prone) or paper_grid (the paper's recipe with the distance grid).
         steps: Total optimiser steps (default: the preset's).

@@ -85,7 +85,7 @@ UDF_NOT_SWEEPABLE = {
     },
     **{
         name: "a sweep takes the cloud's points as given (sparse-point filtering belongs to vger fit)"
-        for name in ("outlier_factor", "outlier_min_neighbors")
+        for name in ("outlier_factor", "outlier_min_neighbors", "outlier_when")
     },
 }
 UDF_SPACE = SweepSpace(

@@ -165,7 +165,7 @@ class UDFConfig:
     @classmethod
     def quick(cls, **overrides) -> UDFConfig:
         """The CPU default (``vger fit``): the paper's network and loss, fewer points and steps
-        (|P| = 4000, |B_s| = 2000, 1200 steps), and two deviations from the paper for a field a
+        (|P| = 4000, |B_s| = 2000, 1200 steps), and three deviations from the paper for a field a
         policy can trust (issue 14; measured in EXPERIMENTS.md, "Field trust"):
 
         * ``far_field = "grid"``: exact distances to the FULL cloud on a 128³ grid, blended with
@@ -174,11 +174,17 @@ class UDFConfig:
           box queries: false obstacles 7.5 % -> 0.00 %, phantoms 1283 -> 0 (EXPERIMENTS.md).
         * ``targets = "cloud"``: L_fit's distances are to the full cloud, not to the |P| kept
           points, so the network does not learn holes between them (missed obstacles).
-
-        Sensor clouds with flying pixels: add ``outlier_factor=3`` (``outliers.py``; sensor-like
-        cabinet scan, one view: 318 of 348 flying pixels dropped, 534 of 37 000 others). It is
-        off by default: on the fused cloud it drops real, sparse grazing-angle points and the
-        field then misses them (0.39 % missed obstacles against the full cloud).
+        * On an organised depth scan — a cloud with non-finite rows, the no-return pixels, as an
+          organised PCD loads — the sparse-point filter (``outliers.py``) at ``outlier_factor``
+          = 4 drops flying pixels before everything else (``outlier_when = "nonfinite"``).
+          Measured without a fit, with the exact distance to the kept points in the network's
+          place (sensor-like cabinet scans, EXPERIMENTS.md): 10 views, false obstacles against
+          the exact geometry 7.7 % -> 0.03 %, 90 -> 0 phantoms, missed obstacles against the
+          seen surface 0.05 %; factor 3 drops too many real points (0.20 % missed), 5 keeps too
+          many flying pixels (0.16 % false); one 320 × 240 view: 0.01 % false, 0.19 % missed
+          (factor 5: 0.08 %, 0.09 %). A fused or cleaned cloud (no NaN rows) is not
+          filtered: there the filter drops real, sparse grazing-angle points. Force it with
+          ``outlier_when="always"``; switch it off with ``outlier_factor=None``.
 
         With the grid answering far away, no queries are spent in free space (``far_fraction``
         = 0). ``quick_siren`` is the former SIREN-only preset.

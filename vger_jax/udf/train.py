@@ -309,7 +309,7 @@ def train_udf(
     train_chunk = make_train_chunk(config)
     sample = jax.jit(sample_chunk, static_argnums=(1, 3))
     compiled: dict[int, Callable] = {}
-    compile_s = train_s = 0.0
+    compile_s = train_s = compile_cpu_s = train_cpu_s = 0.0  # wall and process CPU time (all threads)
     step = start = int(state.step)
     if step < total:
         size = min(chunk, total - step)
@@ -317,11 +317,12 @@ def train_udf(
         targets = targets_for(batches)
     while step < total:
         if size not in compiled:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             compiled[size] = train_chunk.lower(state, batches, targets).compile()
             compile_s += time.perf_counter() - t0
+            compile_cpu_s += time.process_time() - c0
         next_step = step + size
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         if next_step < total:  # draw the next chunk while this one trains
             next_size = min(chunk, total - next_step)
             next_batches = sample(points, config, jnp.asarray(next_step, jnp.int32), next_size)
@@ -330,6 +331,7 @@ def train_udf(
             next_targets = targets_for(next_batches)
         losses = np.asarray(losses)
         train_s += time.perf_counter() - t0
+        train_cpu_s += time.process_time() - c0
         history = np.concatenate([history, losses])
         step = next_step
         if not np.all(np.isfinite(losses)):
@@ -343,6 +345,8 @@ def train_udf(
         "compile_s": compile_s,
         "train_s": train_s,
         "steps_per_s": (total - start) / train_s if train_s > 0 else None,
+        "compile_cpu_s": compile_cpu_s,
+        "train_cpu_s": train_cpu_s,
     }
     return state, history, timings
 
@@ -409,11 +413,11 @@ def fit_udf(
         if on_chunk is not None:
             on_chunk(step, losses)
 
-    grid, grid_s = None, 0.0
+    grid, grid_s, grid_cpu_s = None, 0.0, 0.0
     if config.far_field == "grid":
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         grid = jnp.asarray(distance_grid(full_np, config.grid_resolution, config.grid_half_width))
-        grid_s = time.perf_counter() - t0
+        grid_s, grid_cpu_s = time.perf_counter() - t0, time.process_time() - c0
     state, history, timings = train_udf(
         state,
         history,
@@ -423,7 +427,7 @@ def fit_udf(
         target_points=full_np if config.targets == "cloud" else None,
         after_chunk=after_chunk,
     )
-    report["timings"] = {**timings, "grid_s": grid_s}
+    report["timings"] = {**timings, "grid_s": grid_s, "grid_cpu_s": grid_cpu_s}
     report["steps"] = total
     report["epochs"] = total / config.steps_per_epoch
     udf = UDF(
