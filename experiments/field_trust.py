@@ -3,6 +3,8 @@
     python experiments/field_trust.py                                    # all scenes, clouds, presets
     python experiments/field_trust.py --scenes cabinet --clouds fused --presets quick,quick_siren
     python experiments/field_trust.py --presets paper,paper_grid         # on a GPU
+    python experiments/field_trust.py --scenes cabinet --clouds sensor,sensor_single --n-box 50000 --n-near 50000 \
+        --filter-study none,3:3,4:3,5:3,4:6,5:8,6:12 --out experiments/json/field_trust_filter.json   # no fits
 
 For each scene and cloud kind a point cloud is made (all synthetic):
 
@@ -197,9 +199,94 @@ def markdown(rows: list[dict]) -> str:
     return markdown_table(headers, table)
 
 
+FILTER_VARIANTS = "none,3:3,4:3,5:3,4:6,5:8,6:12"  # outlier_factor:outlier_min_neighbors
+
+
+def filter_study(scene_name: str, kind: str, variants: str, thresholds) -> list[dict]:
+    """Which sparse-point filter for sensor clouds, without a fit: the field a perfect network
+    would give, the guarded blend (``grid.blend_with_grid``) of the exact distance to the kept
+    points with the distance grid built from them, scored against the four truths."""
+    import jax.numpy as jnp
+    from scipy.spatial import cKDTree  # pyright: ignore[reportAttributeAccessIssue]
+
+    from vger_jax.cloud import PointCloud, prepare_cloud
+    from vger_jax.udf import UDFConfig
+    from vger_jax.udf.grid import blend_with_grid, distance_grid
+    from vger_jax.udf.outliers import sparse_point_mask
+    from vger_jax.udf.safety import safety_queries
+
+    pts, scene, seen, flying = make_cloud(scene_name, kind)
+    if seen is None or flying is None:
+        raise ValueError("the filter study is for the sensor kinds")
+    finite = np.all(np.isfinite(pts), axis=1)
+    full, tr, _ = prepare_cloud(PointCloud(points=pts), n_points=int(finite.sum()), method="uniform", seed=0)
+    given = np.asarray(full.points, np.float64)  # prepare_cloud keeps the order of the finite rows at n = all
+    fly = flying[finite]
+    cfg = UDFConfig.quick()
+    common = dict(center=tr.center, scale=tr.scale, thresholds=thresholds)
+    fixed = {
+        "cloud": safety_queries(given, **common),
+        "exact": safety_queries(given, true_distance=exact_distance(scene), **common),
+        "seen": safety_queries((np.asarray(seen, np.float64) - tr.center) / tr.scale, **common),
+    }
+    rows = []
+    for variant in variants.split(","):
+        if variant == "none":
+            keep = np.ones(len(given), bool)
+        else:
+            factor, neighbours = variant.split(":")
+            keep = sparse_point_mask(given, float(factor), int(neighbours))
+        kept = given[keep]
+        grid = jnp.asarray(distance_grid(kept, cfg.grid_resolution, cfg.grid_half_width))
+        tree = cKDTree(kept)
+
+        def field(x: np.ndarray) -> np.ndarray:
+            d = jnp.asarray(tree.query(x, k=1, workers=-1)[0], jnp.float32)
+            return np.asarray(
+                blend_with_grid(
+                    d,
+                    jnp.asarray(x, jnp.float32),
+                    grid,
+                    half_width=cfg.grid_half_width,
+                    inner=cfg.blend_inner,
+                    outer=cfg.blend_outer,
+                    guard=cfg.grid_guard,
+                )
+            )
+
+        row = {
+            "scene": scene_name,
+            "cloud": kind,
+            "filter": variant,
+            "n_given": int(len(given)),
+            "n_dropped": int((~keep).sum()),
+            "n_flying": int(fly.sum()),
+            "n_flying_dropped": int((~keep & fly).sum()),
+            "truths": {},
+        }
+        for truth, q in {**fixed, "kept": safety_queries(kept, **common)}.items():
+            f_box, f_near = field(q.box), field(q.near)
+            th = q.thresholds
+            false_cand = q.d_box >= th.false_min_distance
+            missed_cand = q.d_near <= th.missed_max_distance
+            row["truths"][truth] = {
+                "false_obstacle_rate": float(
+                    (false_cand & (f_box < th.false_ratio * q.d_box)).sum() / false_cand.sum()
+                ),
+                "n_phantom": int(((q.d_box >= th.phantom_min_distance) & (f_box < th.phantom_max_value)).sum()),
+                "missed_obstacle_rate": float(
+                    (missed_cand & (f_near > q.d_near + th.missed_margin)).sum() / missed_cand.sum()
+                ),
+            }
+        print(scene_name, kind, variant, row["n_dropped"], row["n_flying_dropped"], row["truths"], flush=True)
+        rows.append(row)
+    return rows
+
+
 def main(argv=None) -> dict:
     from vger_jax.scenes.suite import SCENE_NAMES
     from vger_jax.storage import atomic_write_json, atomic_write_text
+    from vger_jax.udf.safety import SafetyThresholds
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenes", default=",".join(SCENE_NAMES), help="comma-separated scene names")
@@ -213,9 +300,25 @@ def main(argv=None) -> dict:
         "--machine", default="", help="where it runs, for the record (e.g. '2-core CPU, shared, contended')"
     )
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    parser.add_argument(
+        "--filter-study",
+        default=None,
+        metavar="VARIANTS",
+        help=f"no fits: score sparse-point filters (e.g. {FILTER_VARIANTS}) on the sensor clouds with the exact "
+        "distance to the kept points in the network's place; writes --out",
+    )
     args = parser.parse_args(argv)
 
     import json
+
+    if args.filter_study:
+        thresholds = SafetyThresholds(n_box=args.n_box, n_near=args.n_near)
+        study = {"synthetic": SYNTHETIC_BANNER, "machine": args.machine, "commit": git_commit(), "rows": []}
+        for scene_name in args.scenes.split(","):
+            for kind in args.clouds.split(","):
+                study["rows"] += filter_study(scene_name, kind, args.filter_study, thresholds)
+                atomic_write_json(args.out, study)
+        return study
 
     payload = {"synthetic": SYNTHETIC_BANNER, "rows": []}
     if args.out.is_file():
