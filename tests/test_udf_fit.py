@@ -1,5 +1,6 @@
 """End-to-end fits on analytic shapes, persistence, resume, determinism, bad input."""
 
+import json
 import warnings
 
 import jax
@@ -205,3 +206,24 @@ def test_far_queries_teach_the_field_free_space():
     far = fit_udf(cloud, TINY.replace(far_fraction=0.25))
     box = lambda r: udf_accuracy(r.udf, r.training_points, n_queries=3000)["uniform_box"]["all"]["mean"]
     assert box(far) < 0.5 * box(near)
+
+
+@pytest.mark.slow  # ~40 s of CPU: the default network, 128³ grid and 4·10⁵ safety queries
+def test_vger_fit_sensor_filter_flag_and_its_summary(tmp_path, capsys):
+    """--sensor-filter always filters a cloud without NaN rows; the summary then reports the
+    safety against the kept points beside the given ones."""
+    from vger_jax.cli import main
+    from vger_jax.cloud import save_cloud
+
+    v = np.random.default_rng(0).normal(size=(400, 3))
+    pts = np.concatenate([0.5 * v / np.linalg.norm(v, axis=1, keepdims=True), [[0.0, 0.0, 0.0]]])  # + a stray point
+    cloud = tmp_path / "c.ply"
+    save_cloud(cloud, PointCloud(pts.astype(np.float32)))
+    out = tmp_path / "run"
+    flags = ["--steps", "2", "--n-points", "300", "--sensor-filter", "always"]
+    assert main(["fit", str(cloud), "--out", str(out), *flags]) == 0
+    metrics = json.loads((out / "metrics.json").read_text())
+    prep = metrics["report"]["preprocessing"]
+    assert metrics["config"]["outlier_when"] == "always" and prep["sparse_filter"] and not prep["nonfinite_rows"]
+    assert prep["n_sparse_dropped"] >= 1 and metrics["report"]["safety_kept"]["n_reference_points"] < 401
+    assert "Against the kept points" in capsys.readouterr().out

@@ -27,6 +27,7 @@ def fit(
     confidence_threshold: float | None = None,
     nn_backend: Literal["auto", "kdtree", "brute"] = "auto",
     far_fraction: float | None = None,
+    sensor_filter: Literal["preset", "always", "off"] = "preset",
     tensorboard: Path | None = None,
 ) -> None:
     """Fits a SIREN unsigned distance field to a point cloud (PLY, PCD, XYZ or NPZ).
@@ -51,9 +52,13 @@ def fit(
         far_fraction: Share of queries drawn uniformly in the box, teaching the SIREN far from
             the points (not in the paper; quick_siren preset: 0.25; quick, paper and paper_grid: 0;
             with the distance grid, quick and paper_grid, the grid answers far from the points).
+        sensor_filter: The sparse-point filter against flying pixels: preset (quick: on for clouds
+            with NaN rows, organised scans; the other presets: off), always (also for a cloud without
+            NaN rows, e.g. a scan saved with its no-return pixels removed) or off.
         tensorboard: Also write the loss terms as TensorBoard scalars into this folder (needs tensorboardX).
     """
     from vger_jax.commands.fit import fit_command, summarize_fit
+    from vger_jax.udf import UDFConfig
 
     overrides: dict[str, Any] = {
         k: v
@@ -65,6 +70,11 @@ def fit(
         ).items()
         if v is not None
     }
+    if sensor_filter == "off":
+        overrides["outlier_factor"] = None
+    elif sensor_filter == "always":
+        overrides["outlier_factor"] = UDFConfig.preset(preset).outlier_factor or UDFConfig.quick().outlier_factor
+        overrides["outlier_when"] = "always"
     metrics = fit_command(
         cloud, out, preset=preset, steps=steps, seed=seed, nn_backend=nn_backend, tensorboard=tensorboard, **overrides
     )
