@@ -5,6 +5,11 @@ surface explains. Its neighbours along the edge read other, independent depths, 
 points near it, while a surface sample has its neighbours at the sampling spacing. The test:
 keep a point when at least ``min_neighbors`` other points lie within ``factor`` times the
 cloud's median nearest-neighbour spacing.
+
+``UDFConfig.quick`` runs it at ``factor`` = 4 on organised depth scans only (clouds with NaN
+rows; ``outlier_when = "nonfinite"``): chosen by measurement on sensor-like scans (EXPERIMENTS.md,
+section 5.1), where factor 3 also drops real points seen at grazing angles and factor 5 keeps
+too many flying pixels. On fused clouds it is off: there it drops real, sparse points.
 """
 
 from __future__ import annotations
