@@ -26,6 +26,9 @@ class UDFConfig:
         None  # drop points with < outlier_min_neighbors others within this × median NN spacing (not in the paper)
     )
     outlier_min_neighbors: int = 3
+    outlier_when: Literal["always", "nonfinite"] = (
+        "always"  # "nonfinite": only when the given cloud has NaN/inf rows (an organised depth scan; outliers.py)
+    )
     # --- queries (multi-scale noise) ---
     surface_batch: int = 5_000  # |B_s|: surface points per step
     queries_per_point: int = 1  # noisy queries drawn around each surface point, |B_q| = |B_s|·this
@@ -95,6 +98,8 @@ class UDFConfig:
             errors.append(f"output must be abs or linear (got {self.output!r})")
         if self.outlier_factor is not None and self.outlier_factor <= 0:
             errors.append(f"outlier_factor must be > 0 (got {self.outlier_factor})")
+        if self.outlier_when not in ("always", "nonfinite"):
+            errors.append(f"outlier_when must be always or nonfinite (got {self.outlier_when!r})")
         if self.far_field not in ("none", "grid"):
             errors.append(f"far_field must be none or grid (got {self.far_field!r})")
         if self.grid_resolution < 2:
@@ -160,7 +165,7 @@ class UDFConfig:
     @classmethod
     def quick(cls, **overrides) -> UDFConfig:
         """The CPU default (``vger fit``): the paper's network and loss, fewer points and steps
-        (|P| = 4000, |B_s| = 2000, 1200 steps), and two deviations from the paper for a field a
+        (|P| = 4000, |B_s| = 2000, 1200 steps), and three deviations from the paper for a field a
         policy can trust (issue 14; measured in EXPERIMENTS.md, "Field trust"):
 
         * ``far_field = "grid"``: exact distances to the FULL cloud on a 128³ grid, blended with
@@ -169,11 +174,17 @@ class UDFConfig:
           box queries: false obstacles 7.5 % -> 0.00 %, phantoms 1283 -> 0 (EXPERIMENTS.md).
         * ``targets = "cloud"``: L_fit's distances are to the full cloud, not to the |P| kept
           points, so the network does not learn holes between them (missed obstacles).
-
-        Sensor clouds with flying pixels: add ``outlier_factor=3`` (``outliers.py``; sensor-like
-        cabinet scan, one view: 318 of 348 flying pixels dropped, 534 of 37 000 others). It is
-        off by default: on the fused cloud it drops real, sparse grazing-angle points and the
-        field then misses them (0.39 % missed obstacles against the full cloud).
+        * On an organised depth scan — a cloud with non-finite rows, the no-return pixels, as an
+          organised PCD loads — the sparse-point filter (``outliers.py``) at ``outlier_factor``
+          = 4 drops flying pixels before everything else (``outlier_when = "nonfinite"``).
+          Measured without a fit, with the exact distance to the kept points in the network's
+          place (sensor-like cabinet scans, EXPERIMENTS.md): 10 views, false obstacles against
+          the exact geometry 7.7 % -> 0.03 %, 90 -> 0 phantoms, missed obstacles against the
+          seen surface 0.05 %; factor 3 drops too many real points (0.20 % missed), 5 keeps too
+          many flying pixels (0.16 % false); one 320 × 240 view: 0.01 % false, 0.19 % missed
+          (factor 5: 0.08 %, 0.09 %). A fused or cleaned cloud (no NaN rows) is not
+          filtered: there the filter drops real, sparse grazing-angle points. Force it with
+          ``outlier_when="always"``; switch it off with ``outlier_factor=None``.
 
         With the grid answering far away, no queries are spent in free space (``far_fraction``
         = 0). ``quick_siren`` is the former SIREN-only preset.
@@ -186,6 +197,8 @@ class UDFConfig:
             far_fraction=0.0,
             far_field="grid",
             targets="cloud",
+            outlier_factor=4.0,
+            outlier_when="nonfinite",
         )
         base.update(overrides)
         return cls(**base)

@@ -132,6 +132,9 @@ class FitResult:
     transform: Similarity
     report: dict  # preprocessing counts, backend, timings, warnings, "safety" (SafetyReport.to_dict())
     safety: SafetyReport | None = None  # false/missed obstacles against the full input cloud
+    safety_kept: SafetyReport | None = (
+        None  # the same against the points the sparse-point filter kept (when it dropped any)
+    )
 
 
 def _fingerprint(config: UDFConfig, points: np.ndarray) -> dict:
@@ -224,7 +227,8 @@ def prepare_points(cloud: PointCloud, config: UDFConfig) -> PreparedPoints:
 
     Preprocessing (``vger_jax.cloud.prepare_cloud``): drop non-finite points, the confidence
     filter in ``config``, normalisation to [-1, 1] (``given`` stops here), the sparse-point
-    filter when ``config.outlier_factor`` is set (``full``), subsampling to |P| (``points``).
+    filter when ``config.outlier_factor`` is set (with ``outlier_when = "nonfinite"``: only for a
+    cloud with non-finite rows, an organised depth scan) (``full``), subsampling to |P| (``points``).
     The report holds the counts and the warnings (also issued with ``warnings.warn``).
     """
     report: dict = {"warnings": []}
@@ -242,7 +246,12 @@ def prepare_points(cloud: PointCloud, config: UDFConfig) -> PreparedPoints:
         seed=config.seed,
     )
     given = full
-    if config.outlier_factor is not None:
+    organised = prep["n_finite"] < prep["n_input"]  # NaN/inf rows: the no-return pixels of a depth scan
+    prep["nonfinite_rows"] = bool(organised)
+    filtering = config.outlier_factor is not None and (config.outlier_when == "always" or organised)
+    prep["sparse_filter"] = bool(filtering)
+    if filtering:
+        assert config.outlier_factor is not None
         keep = sparse_point_mask(np.asarray(full.points), config.outlier_factor, config.outlier_min_neighbors)
         prep["n_sparse_dropped"] = int((~keep).sum())
         full = PointCloud(points=np.asarray(full.points)[keep], source=full.source)
@@ -300,7 +309,7 @@ def train_udf(
     train_chunk = make_train_chunk(config)
     sample = jax.jit(sample_chunk, static_argnums=(1, 3))
     compiled: dict[int, Callable] = {}
-    compile_s = train_s = 0.0
+    compile_s = train_s = compile_cpu_s = train_cpu_s = 0.0  # wall and process CPU time (all threads)
     step = start = int(state.step)
     if step < total:
         size = min(chunk, total - step)
@@ -308,11 +317,12 @@ def train_udf(
         targets = targets_for(batches)
     while step < total:
         if size not in compiled:
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             compiled[size] = train_chunk.lower(state, batches, targets).compile()
             compile_s += time.perf_counter() - t0
+            compile_cpu_s += time.process_time() - c0
         next_step = step + size
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         if next_step < total:  # draw the next chunk while this one trains
             next_size = min(chunk, total - next_step)
             next_batches = sample(points, config, jnp.asarray(next_step, jnp.int32), next_size)
@@ -321,6 +331,7 @@ def train_udf(
             next_targets = targets_for(next_batches)
         losses = np.asarray(losses)
         train_s += time.perf_counter() - t0
+        train_cpu_s += time.process_time() - c0
         history = np.concatenate([history, losses])
         step = next_step
         if not np.all(np.isfinite(losses)):
@@ -334,6 +345,8 @@ def train_udf(
         "compile_s": compile_s,
         "train_s": train_s,
         "steps_per_s": (total - start) / train_s if train_s > 0 else None,
+        "compile_cpu_s": compile_cpu_s,
+        "train_cpu_s": train_cpu_s,
     }
     return state, history, timings
 
@@ -360,7 +373,9 @@ def fit_udf(
     are computed first (``grid.distance_grid``) and stored in the UDF. ``config.targets ==
     "cloud"``: L_fit's targets are distances to the full cloud instead of the |P| points.
     ``safety``: the false/missed-obstacle report against the full cloud
-    (``safety.field_safety``) goes into ``FitResult.safety`` and ``report["safety"]``; None skips it.
+    (``safety.field_safety``) goes into ``FitResult.safety`` and ``report["safety"]``; when the
+    sparse-point filter dropped points, the same against the kept points goes into
+    ``FitResult.safety_kept`` and ``report["safety_kept"]``; None skips both.
     """
     config = config or UDFConfig()
     points_np, full_np, given_np, transform, report = prepare_points(cloud, config)
@@ -398,11 +413,11 @@ def fit_udf(
         if on_chunk is not None:
             on_chunk(step, losses)
 
-    grid, grid_s = None, 0.0
+    grid, grid_s, grid_cpu_s = None, 0.0, 0.0
     if config.far_field == "grid":
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         grid = jnp.asarray(distance_grid(full_np, config.grid_resolution, config.grid_half_width))
-        grid_s = time.perf_counter() - t0
+        grid_s, grid_cpu_s = time.perf_counter() - t0, time.process_time() - c0
     state, history, timings = train_udf(
         state,
         history,
@@ -412,7 +427,7 @@ def fit_udf(
         target_points=full_np if config.targets == "cloud" else None,
         after_chunk=after_chunk,
     )
-    report["timings"] = {**timings, "grid_s": grid_s}
+    report["timings"] = {**timings, "grid_s": grid_s, "grid_cpu_s": grid_cpu_s}
     report["steps"] = total
     report["epochs"] = total / config.steps_per_epoch
     udf = UDF(
@@ -422,13 +437,20 @@ def fit_udf(
         config=config,
         grid=grid,
     )
-    safety_report = None
+    safety_report = safety_kept = None
     if safety is not None:
         t0 = time.perf_counter()
         safety_report = field_safety(
             udf.normalized, given_np, center=transform.center, scale=transform.scale, thresholds=safety
         )
         report["safety"] = safety_report.to_dict()
+        if len(full_np) < len(given_np):
+            # The filter's dropped points are obstacles to the given cloud (flying pixels among
+            # them: what the filter is for); against the kept cloud they are not.
+            safety_kept = field_safety(
+                udf.normalized, full_np, center=transform.center, scale=transform.scale, thresholds=safety
+            )
+            report["safety_kept"] = safety_kept.to_dict()
         report["timings"]["safety_s"] = time.perf_counter() - t0
     return FitResult(
         udf=udf,
@@ -437,4 +459,5 @@ def fit_udf(
         transform=transform,
         report=report,
         safety=safety_report,
+        safety_kept=safety_kept,
     )
