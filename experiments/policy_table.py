@@ -25,6 +25,7 @@ skips the entries it already holds (resume). SYNTHETIC scenes.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import inspect
 import json
 import sys
@@ -56,7 +57,8 @@ def _fit(case, kind, points, udf_config, cache: Path):
     from vger_jax.cloud import PointCloud
     from vger_jax.udf import UDF, fit_udf
 
-    folder = cache / f"{case.scene.name}_{kind}_{udf_config.n_points}_{udf_config.total_steps}"
+    digest = hashlib.sha1(json.dumps(udf_config.to_dict(), sort_keys=True, default=str).encode()).hexdigest()[:10]
+    folder = cache / f"{case.scene.name}_{kind}_{udf_config.n_points}_{udf_config.total_steps}_{digest}"
     if (folder / "udf.json").is_file():
         report = json.loads((folder / "fit_report.json").read_text()) if (folder / "fit_report.json").is_file() else {}
         return UDF.load(folder), {**report, "cached": True}
@@ -88,12 +90,71 @@ def _starts(case, exact_base, n, r, rng, lower, upper):
     return np.asarray(picked[:n], np.float32)
 
 
+def _diagnose(policy, field, scene, sim, starts, traj, reached, signed, cloud_tree, r, max_rows=64):
+    """Why each failing trajectory failed (guided policy): per unreached or colliding
+    trajectory, where it ended, the field there against the true distance and the cloud's,
+    whether the map had an answer at its start and end, its last-100-step displacement, and
+    for a collision the field vs the truth where it came closest. Normalised units."""
+    base = policy.base
+    goal = np.asarray(base.goal, np.float64)
+    bad = np.flatnonzero(~reached | (signed.min(axis=1) < 0))
+    rows, counts = [], {}
+    for i in bad[:max_rows]:
+        t = traj[i]
+        end = t[-1]
+        j = int(np.argmin(signed[i]))
+        pts = np.stack([end, t[j], starts[i]]).astype(np.float32)
+        f_vals = np.asarray(field(jnp.asarray(pts)))
+        ans = np.asarray(base.has_answer(jnp.asarray(pts)))
+        d_cloud = cloud_tree.query(pts.astype(np.float64))[0] if cloud_tree is not None else [None] * 3
+        true_end = float(signed[i, -1])
+        moved = float(np.linalg.norm(t[-1] - t[-101])) if len(t) > 101 else None
+        goal_err = float(np.linalg.norm(end - goal))
+        collided = bool(signed[i].min() < 0)
+        if ans[2] < 0.5:
+            cause = "start without answer"
+        elif collided:
+            cause = "collision"
+        elif moved is not None and moved > 0.05:
+            cause = "still moving"
+        elif ans[0] < 0.5:
+            cause = "stopped where the map has no answer"
+        elif goal_err < 2 * r:
+            cause = "stopped near the goal"
+        else:
+            cause = "stopped with an answer"
+        counts[cause] = counts.get(cause, 0) + 1
+        rows.append(
+            {
+                "index": int(i),
+                "cause": cause,
+                "end": end.tolist(),
+                "goal_error": goal_err,
+                "moved_last_100": moved,
+                "field_end": float(f_vals[0]),
+                "true_end": true_end,
+                "cloud_end": None if d_cloud[0] is None else float(d_cloud[0]),
+                "answer_start": float(ans[2]),
+                "answer_end": float(ans[0]),
+                "geodesic_end": float(np.asarray(base.geodesic_distance(jnp.asarray(end[None], jnp.float32)))[0]),
+                "closest_true": float(signed[i, j]),
+                "field_at_closest": float(f_vals[1]),
+                "cloud_at_closest": None if d_cloud[1] is None else float(d_cloud[1]),
+            }
+        )
+    if len(bad) > max_rows:
+        counts["not diagnosed (beyond max_rows)"] = int(len(bad) - max_rows)
+    return {"counts": counts, "trajectories": rows}
+
+
 def main(argv=None) -> dict:
+    from vger_jax.evaluation import scene_suite as bench
     from vger_jax.metrics.trajectory import closest_approach
     from vger_jax.policy import (
         GoalUnreachableError,
         GuidanceConfig,
         PolicyConfig,
+        field_error_margin,
         geodesic_guidance,
         guidance_clearance,
         guidance_grid,
@@ -102,7 +163,6 @@ def main(argv=None) -> dict:
         rollout,
     )
     from vger_jax.scenes import SCENE_NAMES, field_in_normalized_frame
-    from vger_jax.scenes import benchmark as bench
     from vger_jax.udf import UDFConfig
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -120,10 +180,12 @@ def main(argv=None) -> dict:
     parser.add_argument("--resolution", type=int, default=64, help="guidance grid samples per axis")
     parser.add_argument(
         "--inflation",
-        type=float,
-        default=0.0,
-        help="added to guidance's r for UDF fields (normalised units; the field's over-read)",
+        default="0",
+        help="added to guidance's r for UDF fields (normalised units; the field's over-read), or 'auto': "
+        "field_error_margin of the field against the full cloud within r (its --inflation-quantile)",
     )
+    parser.add_argument("--inflation-quantile", type=float, default=0.99, help="quantile for --inflation auto")
+    parser.add_argument("--udf-preset", default="quick", help="UDFConfig preset of the UDF fields (vger fit's default)")
     parser.add_argument("--quick", action="store_true", help="tiny renders, a tiny UDF, few starts (tests)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--print-table", action="store_true", help="print the markdown table of --out and stop")
@@ -134,7 +196,11 @@ def main(argv=None) -> dict:
         return payload
 
     settings = bench.BenchmarkSettings.quick() if args.quick else bench.BenchmarkSettings()
-    udf_config = UDFConfig.quick(n_points=500, surface_batch=250, epochs_per_lr=3) if args.quick else UDFConfig.quick()
+    udf_config = (
+        UDFConfig.preset(args.udf_preset, n_points=500, surface_batch=250, epochs_per_lr=3)
+        if args.quick
+        else UDFConfig.preset(args.udf_preset)
+    )
     config = PolicyConfig()
     r = guidance_clearance(config.k, config.beta, config.eps, GuidanceConfig())
     payload = json.loads(args.out.read_text()) if args.out.is_file() else {}
@@ -194,6 +260,7 @@ def main(argv=None) -> dict:
                 "policies": {},
             }
             cloud_tree = None
+            inflation = 0.0
             if field_kind == "exact":
                 field = exact_field
             else:
@@ -201,11 +268,22 @@ def main(argv=None) -> dict:
                 udf, fit_report = _fit(case, field_kind, points, udf_config, args.cache)
                 field = field_in_normalized_frame(udf, sim)
                 entry["fit"] = fit_report
+                entry["udf_preset"] = args.udf_preset
+                entry["udf_config"] = udf_config.to_dict()
                 from scipy.spatial import cKDTree
 
                 full = sim.to_normalized(np.asarray(points, np.float64))
                 cloud_tree = cKDTree(full[np.all(np.isfinite(full), axis=1)])
                 entry["cloud_points"] = int(cloud_tree.n)
+                if args.inflation == "auto":
+                    margin = field_error_margin(
+                        field, full, band=r, quantile=args.inflation_quantile, n_queries=2000 if args.quick else 20_000
+                    )
+                    entry["field_error"] = margin
+                    inflation = margin["margin"]
+                else:
+                    inflation = float(args.inflation)
+                entry["inflation"] = inflation
             grid = None
             for policy_name in args.policies:
                 stats = {
@@ -228,13 +306,14 @@ def main(argv=None) -> dict:
                         if policy_name == "paper":
                             policy = make_policy(field, jnp.asarray(g, jnp.float32), config=config)
                         else:
-                            inflation = args.inflation if field_kind != "exact" else 0.0
                             policy = make_guided_policy(
                                 field,
                                 g,
                                 grid=grid,
                                 config=config,
-                                guidance=GuidanceConfig(resolution=args.resolution, inflation=inflation),
+                                guidance=GuidanceConfig(
+                                    resolution=args.resolution, inflation=inflation if field_kind != "exact" else 0.0
+                                ),
                             )
                     except GoalUnreachableError as err:  # the fitted field may close the goal in
                         stats["errors"].append(str(err))
@@ -265,6 +344,9 @@ def main(argv=None) -> dict:
                     stats["true_clearance"].append(float(clear.min()))
                     if cloud_tree is not None:
                         stats["cloud_approach"].append(float(closest_approach(traj, None, tree=cloud_tree).min()))
+                    if policy_name == "guided":
+                        diag = _diagnose(policy, field, scene, sim, s, traj, reached, signed, cloud_tree, r)
+                        stats.setdefault("diagnosis", []).append(diag)
                     ratio = np.asarray(out.path_length) / np.maximum(geodesic[gi], 1e-6)
                     stats["path_ratio"] += ratio[reached].tolist()
                 n = len(stats["reached"])
@@ -279,10 +361,12 @@ def main(argv=None) -> dict:
                     "map_s_mean": float(np.mean(stats["build_s"])) if stats["build_s"] else None,
                     "rollout_s_mean": float(np.mean(stats["rollout_s"])) if stats["rollout_s"] else None,
                     "errors": stats["errors"],
+                    "diagnosis": stats.get("diagnosis"),
                 }
                 entry["policies"][policy_name] = summary
                 print(
-                    f"{key} {policy_name}: " + json.dumps({k: v for k, v in summary.items() if k != "errors"}),
+                    f"{key} {policy_name}: "
+                    + json.dumps({k: v for k, v in summary.items() if k not in ("errors", "diagnosis")}),
                     flush=True,
                 )
             rows[key] = entry

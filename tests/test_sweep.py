@@ -424,7 +424,8 @@ def test_policy_sweep_command_on_a_udf_folder_writes_the_table(tmp_path):
         progress=False,
     )
     assert report["n_runs"] == 4 and report["n_groups"] == 1 and report["n_failed"] == 0
-    assert report["synthetic"] is False and report["data"]["frame"] == "the cloud's units"
+    assert report["synthetic"] is False and report["data"]["frame"].startswith("the UDF's normalised units")
+    assert report["guidance"] == "none" and report["frame_scale"] > 0
     stored = json.loads((out / "sweep.json").read_text())
     assert [s["k"] for s in stored["summary"]] == [5.0, 20.0] and all(s["n_ok"] == 2 for s in stored["summary"])
     assert len((out / "sweep.csv").read_text().splitlines()) == 1 + 4
@@ -460,3 +461,103 @@ def test_a_sweep_sharded_over_a_mesh_equals_the_plain_vmapped_sweep(policy_resul
         assert a["status"] == b["status"]
         for key in ("success_rate", "collision_rate", "min_clearance", "mean_path_length"):
             assert (a[key] is None and b[key] is None) or a[key] == pytest.approx(b[key], abs=POLICY_ATOL), key
+
+
+# ---------------------------------------------------------------------------- guidance and frame
+
+
+def _cup(center=(0.0, 0.0, 0.0), scale=1.0):
+    """A U open towards -x (a cup on its side), seen in a world frame x = center + scale x_n."""
+    from vger_jax.policy import fields as F
+
+    cup = F.union(
+        F.box((0.3, 0.0, 0.0), (0.05, 0.5, 0.5)),
+        F.box((0.0, 0.45, 0.0), (0.3, 0.05, 0.5)),
+        F.box((0.0, -0.45, 0.0), (0.3, 0.05, 0.5)),
+    )
+    return F.framed_field(cup, np.asarray(center, np.float64), scale)
+
+
+CUP_GOAL = np.array([1.0, 0.0, 0.0])
+CUP_STARTS = np.array([[-1.0, 0.05, 0.02], [-1.0, 0.15, 0.1], [-0.8, -0.1, 0.05]], np.float32)  # facing its bottom
+CUP_SETTINGS = RolloutSettings(steps=1200, dt=0.01, integrator="euler", goal_tolerance=0.02, robot_radius=0.02)
+FRAME_ATOL = 1e-4  # float32 metrics of a scene scaled by 7.3 and shifted, in policy units
+
+
+def _cup_problem(center=(0.0, 0.0, 0.0), scale=1.0):
+    c = np.asarray(center, np.float64)
+    return PolicyProblem(
+        field=_cup(c, scale),
+        goals=(c + scale * CUP_GOAL)[None],
+        lo=c - 1.5 * scale,
+        hi=c + 1.5 * scale,
+        starts=(c + scale * CUP_STARTS).astype(np.float32),
+        source="analytic cup",
+    )
+
+
+@pytest.fixture(scope="module")
+def cup_sweeps():
+    grid = {"beta": [100.0, 60.0]}
+    kw = dict(base_rollout=CUP_SETTINGS, progress=False)
+    return {
+        "paper": policy_sweep(_cup_problem(), grid, **kw),
+        "guided": policy_sweep(_cup_problem(), grid, guidance="geodesic", **kw),
+        "guided_scaled": policy_sweep(_cup_problem((3.0, -2.0, 11.0), 7.3), grid, guidance="geodesic", **kw),
+    }
+
+
+@pytest.mark.slow
+def test_guided_policy_sweep_reaches_where_the_paper_stalls_and_records_which_ran(cup_sweeps):
+    from vger_jax.policy import make_guided_policy
+
+    paper, guided = cup_sweeps["paper"], cup_sweeps["guided"]
+    assert paper.meta["guidance"] == "none" and guided.meta["guidance"] == "geodesic"
+    assert guided.meta["guidance_info"]["maps_built"] == 2  # r follows beta: one map per (r, goal)
+    assert all(r["reached_rate"] == 0.0 for r in paper.rows())  # stalls inside the cup
+    assert all(r["status"] == OK and r["success_rate"] == 1.0 for r in guided.rows())
+    # A row is the guided policy rolled out alone, on the same grid box and resolution.
+    row = next(r for r in guided.rows() if r["beta"] == 60.0)
+    lo, hi = guided.meta["guidance_info"]["grid_box"]
+    policy = make_guided_policy(_cup(), CUP_GOAL, lower=lo, upper=hi, config=PolicyConfig(beta=60.0))
+    traj = np.asarray(
+        rollout(
+            policy,
+            jnp.asarray(CUP_STARTS),
+            steps=CUP_SETTINGS.steps,
+            dt=CUP_SETTINGS.dt,
+            integrator="euler",
+            goal_tolerance=CUP_SETTINGS.goal_tolerance,
+        ).trajectories
+    )
+    clear = np.asarray(_cup().signed(jnp.asarray(traj))).min(axis=1)
+    length = np.linalg.norm(np.diff(traj.astype(np.float64), axis=1), axis=-1).sum(axis=1)
+    assert row["min_clearance"] == pytest.approx(clear.min(), abs=POLICY_ATOL)
+    assert row["mean_path_length"] == pytest.approx(length.mean(), abs=POLICY_ATOL)
+
+
+@pytest.mark.slow
+def test_policy_sweep_runs_in_the_fields_frame(cup_sweeps):
+    """The same cup scaled by 7.3 and shifted: k, beta, eps, the speed, the tolerance, the
+    radius and the reported lengths are in its normalised units, so the table is the same."""
+    a, b = cup_sweeps["guided"], cup_sweeps["guided_scaled"]
+    assert b.meta["frame_scale"] == pytest.approx(7.3) and a.meta["frame_scale"] == 1.0
+    for ra, rb in zip(a.rows(), b.rows()):
+        for key in policy_sweeps.POLICY_METRICS:
+            assert ra[key] == pytest.approx(rb[key], abs=FRAME_ATOL), key
+
+
+def test_guided_sweep_with_an_unreachable_goal_records_the_configuration_failed():
+    problem = PolicyProblem(
+        field=_cup(),
+        goals=np.array([[0.3, 0.0, 0.0]]),
+        lo=-1.5 * np.ones(3),
+        hi=1.5 * np.ones(3),
+        starts=CUP_STARTS[:1],
+    )  # the goal is inside the cup's bottom
+    settings = RolloutSettings(steps=5, dt=0.01, integrator="euler")
+    result = policy_sweep(problem, {"k": [20.0]}, base_rollout=settings, progress=False, guidance="geodesic")
+    (row,) = result.rows()
+    assert row["status"] == FAILED and "guidance:" in row["reason"] and "inside an obstacle" in row["reason"]
+    with pytest.raises(ValueError, match="guidance must be one of"):
+        policy_sweep(problem, {"k": [20.0]}, base_rollout=settings, progress=False, guidance="straight")

@@ -221,6 +221,8 @@ def sweep(
     scene: str | None = None,
     goal: tuple[float, float, float] | None = None,
     starts: int = 32,
+    guidance: Guidance = "none",
+    guidance_resolution: int = 64,
     retry_failed: bool = False,
     shard: bool = False,
 ) -> None:
@@ -249,10 +251,15 @@ def sweep(
         scene: Synthetic scene of a policy sweep (exact geometry).
         goal: Goal X Y Z of a policy sweep on --udf-dir (cloud units).
         starts: Random starts per seed (policy).
+        guidance: Base DS of a policy sweep: none (the paper's attractor, default: the sweep studies
+            the paper's metric) or geodesic (around obstacles, beyond the paper; one map per
+            clearance r and goal, r following each configuration's k, beta, eps).
+        guidance_resolution: Geodesic guidance: grid samples along each axis.
         retry_failed: Re-run groups that failed with an error last time.
         shard: Shard each group's configurations over all local devices (jax.sharding mesh).
     """
     from vger_jax.commands.sweep import summarize_sweep, sweep_command
+    from vger_jax.policy.guidance import GuidanceConfig
 
     mesh = None
     if shard:
@@ -272,6 +279,8 @@ def sweep(
         scene=scene,
         goal=goal,
         starts=starts,
+        guidance=guidance,
+        guidance_config=GuidanceConfig(resolution=guidance_resolution),
         retry_failed=retry_failed,
         mesh=mesh,
     )

@@ -35,7 +35,12 @@ effector x'_e = [I - w u u^T] g_base(x_e), and link spheres i with Jacobians J_i
   limit within dt is held at its largest admissible rate and the system is re-solved for the
   others, so they take over its share of the tasks instead of the clip simply losing it.
 
-f_blow reaches 1e6 at 3 cm with the paper's k = 20, beta = 100, so in float32 a sphere's
+The policy's frame (``PolicyConfig.frame``): the end effector's weight is the policy's own
+(``MetricPolicy.weight``: k, beta, eps applied to f / frame_scale, and a guided policy's goal
+relaxation), so x'_e is exactly the task-space policy's velocity at x_e; a sphere's f_blow is
+taken at d_i / frame_scale likewise.
+
+f_blow reaches 1e6 at 3 cm with the paper's k = 20, beta = 100 (world frame), so in float32 a sphere's
 weight eta f_blow is capped at ``metric_cap`` (the normal speed left at contact is about
 1 / (1 + cap) of the unconstrained one) to keep the n x n solve well conditioned: measured on
 the Panda with a sphere 2 mm from an obstacle, the float32 solution differs from float64 by
@@ -68,7 +73,7 @@ from flax import struct
 from vger_jax.arm.kinematics import ArmKinematics, forward_kinematics
 from vger_jax.arm.model import Arm
 from vger_jax.numerics import safe_normalize
-from vger_jax.policy.metric import MetricPolicy, blow_up, distance_and_gradient, modulate, modulation_weight
+from vger_jax.policy.metric import MetricPolicy, blow_up, distance_and_gradient, modulate
 
 AVOIDANCE = ("whole_arm", "ee")
 
@@ -265,9 +270,13 @@ def joint_velocity(arm: Arm, controller: ArmController, q: jax.Array, dt: jax.Ar
     distance, gradient = distance.astype(dtype), gradient.astype(dtype)
     normal, _ = safe_normalize(gradient)
     k, beta, eps = (jnp.asarray(v, dtype) for v in (policy.k, policy.beta, policy.eps))
+    # The policy's frame (``PolicyConfig.frame``): k, beta, eps act on f / frame_scale, as in
+    # ``MetricPolicy.weight``; the end effector's weight is that method's (with the goal
+    # relaxation of a guided policy), so it follows exactly the task-space policy.
+    frame_scale = jnp.asarray(policy.frame_scale, dtype)
 
     x_e, u_e, f_e = kin.ee_position, normal[-1], distance[-1]
-    ee_velocity = modulate(policy.base(x_e).astype(dtype), u_e, modulation_weight(f_e, k, beta, eps))
+    ee_velocity = modulate(policy.base(x_e).astype(dtype), u_e, policy.weight(x_e, f_e).astype(dtype))
     jac_e = kin.ee_jacobian
     damping2 = controller.damping.astype(dtype) ** 2
     qdot0 = limit_avoidance_velocity(arm, q, controller.limit_gain.astype(dtype))
@@ -278,7 +287,7 @@ def joint_velocity(arm: Arm, controller: ArmController, q: jax.Array, dt: jax.Ar
     qdot_free = solve_spd(matrix, rhs)  # the end-effector-only solution (the paper's)
     if controller.avoidance == "whole_arm":
         # blow_up's cap is a NumPy float64 scalar, which would widen float32 under x64.
-        f_blow = blow_up(sphere_distance, k, beta, eps).astype(dtype)
+        f_blow = blow_up(sphere_distance / frame_scale, k, beta, eps).astype(dtype)
         weight = jnp.minimum(controller.link_weight.astype(dtype) * f_blow, controller.metric_cap.astype(dtype))  # (S,)
         normal_rows = jnp.einsum("si,sin->sn", normal[:-1], kin.sphere_jacobians)  # a_i^T = u_i^T J_i, (S, n)
         scale = controller.approach_speed.astype(dtype)

@@ -30,6 +30,7 @@ import jax
 
 from vger_jax import layout
 from vger_jax.cloud import default_cloud_path, load_cloud
+from vger_jax.policy.guidance import GuidanceConfig
 from vger_jax.storage import (
     atomic_write_bytes,
     atomic_write_json,
@@ -254,8 +255,11 @@ def plan_policy_sweep(
     min_start_clearance: float = 0.05,
     progress: bool = True,
     sweep_fn=None,
+    guidance: str = "none",
+    guidance_config: GuidanceConfig | None = None,
 ) -> SweepPlan:
-    """A policy sweep on a ``vger fit`` folder ``udf_dir`` or a synthetic ``scene``'s exact geometry."""
+    """A policy sweep on a ``vger fit`` folder ``udf_dir`` or a synthetic ``scene``'s exact
+    geometry; guidance: the base DS, "none" (the paper's attractor) or "geodesic"."""
     if (udf_dir is None) == (scene is None):
         raise ValueError(
             "a policy sweep needs exactly one of udf_dir (a `vger fit` folder) or scene (a synthetic scene name)"
@@ -267,10 +271,28 @@ def plan_policy_sweep(
         problem = scene_problem(scene, goal=goal, n_starts=starts, min_start_clearance=min_start_clearance)  # pyright: ignore[reportArgumentType]  (exactly one of udf_dir or scene, checked above)
         identity = {"scene": scene}
     data = {**identity, **problem.describe()}
-    spec = {"kind": "policy", "grid": grid, "seeds": seed_list(seeds, seed), "data": data}
+    guidance_config = guidance_config or GuidanceConfig()
+    spec = {
+        "kind": "policy",
+        "grid": grid,
+        "seeds": seed_list(seeds, seed),
+        "data": data,
+        "guidance": guidance,
+        **({"guidance_config": guidance_config.to_dict()} if guidance == "geodesic" else {}),
+    }
 
     def run(store: SweepStore) -> SweepResult:
-        result = policy_sweep(problem, grid, seeds, base_seed=seed, progress=progress, store=store, sweep_fn=sweep_fn)
+        result = policy_sweep(
+            problem,
+            grid,
+            seeds,
+            base_seed=seed,
+            progress=progress,
+            store=store,
+            sweep_fn=sweep_fn,
+            guidance=guidance,
+            guidance_config=guidance_config,
+        )
         result.meta["data"] = data
         return result
 
@@ -325,6 +347,8 @@ def sweep_command(
     starts: int = 32,
     min_start_clearance: float = 0.05,
     held_out_queries: int = 20_000,
+    guidance: str = "none",
+    guidance_config: GuidanceConfig | None = None,
     retry_failed: bool = False,
     progress: bool = True,
     sweep_fn=None,
@@ -339,7 +363,9 @@ def sweep_command(
     that setting; seeds: N seeds from ``seed``; steps: shorthand for a one-value ``steps``
     entry (training steps of a udf sweep, rollout steps of a policy sweep); starts,
     min_start_clearance: random starts per seed (policy); held_out_queries: held-out queries
-    of each kind (udf); mesh: a ``jax.sharding.Mesh`` to shard each group's configurations over
+    of each kind (udf); guidance, guidance_config: the policy's base DS, "none" (the paper's
+    attractor) or "geodesic" (``vger_jax.sweep.policy.SweepGuidance``), recorded in
+    ``sweep_spec.json`` and ``sweep.json``; mesh: a ``jax.sharding.Mesh`` to shard each group's configurations over
     (``mesh_sweep_fn``); sweep_fn: a replacement for the vmapped group function.
     A folder another process is writing is refused at once (``RunFolderBusy``).
     """
@@ -356,6 +382,8 @@ def sweep_command(
     if kind == "udf":
         if udf_dir is not None or scene is not None or goal is not None:
             raise ValueError("udf_dir, scene and goal belong to a policy sweep; a udf sweep takes cloud")
+        if guidance != "none":
+            raise ValueError("guidance belongs to a policy sweep; a udf sweep fits fields")
         plan = plan_udf_sweep(
             grid,
             seeds,
@@ -380,6 +408,8 @@ def sweep_command(
             min_start_clearance=min_start_clearance,
             progress=progress,
             sweep_fn=sweep_fn,
+            guidance=guidance,
+            guidance_config=guidance_config,
         )
     with run_folder_lock(out):
         store = SweepStore(out, plan.spec, retry_failed=retry_failed)

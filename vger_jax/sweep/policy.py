@@ -11,6 +11,17 @@ within the tolerance, clearance never below the robot radius), collision rate, r
 rate, min clearance (over every start and time; signed where the field has ``signed``,
 like the analytic scenes), mean of the per-trajectory clearance, mean path length and mean
 path length over the straight-line distance.
+
+The policy's frame (``PolicyConfig.frame``, as ``vger rollout``): on a field that stores its
+normalisation (a UDF) k, beta, eps, max_speed, the goal tolerance, the robot radius and the
+reported clearances and path lengths are in its normalised units by default ("field"); on
+the synthetic scenes' exact geometry (already normalised) the two frames coincide.
+
+Guidance (``guidance="geodesic"``, beyond the paper; default "none", the paper's attractor):
+the base DS is ``GeodesicGuidance`` over one grid of the problem's field (``SweepGuidance``,
+built once per sweep), with one distance map per (clearance r, goal): r follows each
+configuration's k, beta, eps (``guidance_clearance``), so configurations that share them share
+maps. A configuration whose goal the map cannot reach is recorded failed with the reason.
 """
 
 from __future__ import annotations
@@ -29,7 +40,15 @@ from vger_jax import layout, progress
 from vger_jax.metrics.trajectory import clearance, goal_reached, path_length
 from vger_jax.numerics import safe_norm
 from vger_jax.policy.base import GoalAttractor
-from vger_jax.policy.metric import MetricPolicy, PolicyConfig
+from vger_jax.policy.guidance import (
+    GoalUnreachableError,
+    GuidanceConfig,
+    GuidanceGrid,
+    geodesic_guidance,
+    guidance_clearance,
+    guidance_grid,
+)
+from vger_jax.policy.metric import MetricPolicy, PolicyConfig, field_frame_scale
 from vger_jax.policy.rollout import INTEGRATORS, rollout
 from vger_jax.sweep.engine import FAILED, OK, Group, GroupResult, RunResult, timed_call
 from vger_jax.sweep.grid import Run, SweepSpace, field_types
@@ -73,6 +92,7 @@ def check_policy_config(config: PolicyConfig) -> None:
         raise ValueError("invalid PolicyConfig: " + "; ".join(bad))
 
 
+GUIDANCE_CHOICES = ("none", "geodesic")
 POLICY_ARRAY_SETTINGS = ("k", "beta", "eps", "gain", "max_speed", "dt", "goal_tolerance", "robot_radius")
 POLICY_STATIC_SETTINGS = ("steps", "integrator")
 POLICY_SPACE = SweepSpace(
@@ -82,7 +102,7 @@ POLICY_SPACE = SweepSpace(
     types=field_types(PolicyConfig, RolloutSettings),
     not_sweepable={
         "seed": "give the number of start sets with --seeds N (each seed draws new random starts)",
-        "frame": "a policy sweep runs the problem's field in its own units (no normalisation to change)",
+        "frame": "the frame is the sweep's (PolicyConfig.frame, the field's normalised units by default), not a grid axis",
     },
 )
 POLICY_METRICS = (
@@ -246,7 +266,7 @@ def udf_problem(
         min_start_clearance=min_start_clearance,
         min_goal_distance=min_goal_distance,
         source=f"UDF folder {Path(udf_dir).name}",
-        frame="the cloud's units",
+        frame="the UDF's normalised units (PolicyConfig.frame 'field'; starts, goals and the box in the cloud's units)",
         synthetic=synthetic,
     )
 
@@ -274,24 +294,30 @@ class PolicyHyper(NamedTuple):
     dt: Any
     goal_tolerance: Any
     robot_radius: Any
+    # World units per policy unit (``PolicyConfig.frame``); None: 1 (world units).
+    frame_scale: Any = None
 
     @classmethod
-    def of(cls, c: PolicyConfiguration) -> PolicyHyper:
+    def of(cls, c: PolicyConfiguration, frame_scale: float = 1.0) -> PolicyHyper:
         p, r = c.policy, c.rollout
         return cls(
             *(
                 np.asarray(v, np.float32)
-                for v in (p.k, p.beta, p.eps, p.gain, p.max_speed, r.dt, r.goal_tolerance, r.robot_radius)
+                for v in (p.k, p.beta, p.eps, p.gain, p.max_speed, r.dt, r.goal_tolerance, r.robot_radius, frame_scale)
             )
         )
 
 
 class PolicySweepInputs(NamedTuple):
-    """hyper; starts, goals (B, 3): one configuration's problems (leading axis C when batched)."""
+    """hyper; starts, goals (B, 3): one configuration's problems (leading axis C when batched);
+    guided sweeps: guidance, a ``GeodesicGuidance`` with one map per goal (leading axis G),
+    and goal_index (B,) int32, each start's map."""
 
     hyper: PolicyHyper
     starts: Any
     goals: Any
+    goal_index: Any = None
+    guidance: Any = None
 
 
 def chunked_trajectories(
@@ -359,17 +385,30 @@ def make_policy_evaluation(
         h = inputs.hyper
         dtype = inputs.starts.dtype
         cast = lambda v: jnp.asarray(v, dtype)
+        scale = cast(1.0 if h.frame_scale is None else h.frame_scale)
         policy = MetricPolicy(
             field=field,
-            base=GoalAttractor(inputs.goals[0], cast(h.gain), cast(h.max_speed)),
+            base=GoalAttractor(inputs.goals[0], cast(h.gain), cast(h.max_speed) * scale),
             k=cast(h.k),
             beta=cast(h.beta),
             eps=cast(h.eps),
+            frame_scale=scale,
         )
 
-        def one(start, goal):
+        def aimed(goal, gi):
+            if inputs.guidance is None:
+                return policy.with_goal(goal)
+            # The map of this start's goal; the attractor (speed profile, blend) with this
+            # configuration's gain and speed. The map was built for this goal (not re-aimed).
+            base = jax.tree.map(lambda a: a[gi], inputs.guidance)
+            base = base.replace(attractor=GoalAttractor(goal, cast(h.gain), cast(h.max_speed) * scale))
+            return policy.replace(base=base, relax_radius=base.relax_radius)  # pyright: ignore[reportAttributeAccessIssue]  (flax.struct.dataclass adds replace at runtime)
+
+        goal_index = jnp.zeros(inputs.starts.shape[0], jnp.int32) if inputs.goal_index is None else inputs.goal_index
+
+        def one(start, goal, gi):
             return chunked_trajectories(
-                policy.with_goal(goal),
+                aimed(goal, gi),
                 start,
                 steps=steps,
                 dt=h.dt,
@@ -379,13 +418,14 @@ def make_policy_evaluation(
                 every=every,
             )
 
-        traj = jax.vmap(one)(inputs.starts, inputs.goals)  # (B, T+1, 3)
+        traj = jax.vmap(one)(inputs.starts, inputs.goals, goal_index)  # (B, T+1, 3)
         finite = jnp.all(jnp.isfinite(traj), axis=(1, 2))
-        clear = clearance(traj, field)  # (B,) signed where the field has it
-        reached = jax.vmap(lambda t, g: goal_reached(t, g, h.goal_tolerance))(traj, inputs.goals)
+        # Lengths in the policy's frame: tolerance and radius are, and so are the metrics.
+        clear = clearance(traj, field) / scale  # (B,) signed where the field has it
+        reached = jax.vmap(lambda t, g: goal_reached(t, g, h.goal_tolerance * scale))(traj, inputs.goals)
         collided = clear < h.robot_radius
-        length = path_length(traj)
-        straight = safe_norm(inputs.starts - inputs.goals)
+        length = path_length(traj) / scale
+        straight = safe_norm(inputs.starts - inputs.goals) / scale
         return {
             "success_rate": jnp.mean(reached & ~collided),
             "collision_rate": jnp.mean(collided),
@@ -412,16 +452,92 @@ def policy_sweep_function(
     return jax.jit(jax.vmap(evaluate, in_axes=(None, 0)))
 
 
-def policy_inputs(problem: PolicyProblem, configs: Sequence[PolicyConfiguration]) -> PolicySweepInputs:
-    """Stacked inputs (leading axis C); the starts of each seed are drawn once."""
+def problem_frame_scale(problem: PolicyProblem, config: PolicyConfig) -> float:
+    """World units per policy unit of ``problem``'s field under ``config.frame``."""
+    scale = field_frame_scale(problem.field) if config.frame == "field" else None
+    return 1.0 if scale is None else float(np.asarray(scale))
+
+
+@dataclasses.dataclass(eq=False)
+class SweepGuidance:
+    """Geodesic guidance for a policy sweep: one ``GuidanceGrid`` of the problem's field over
+    its start box (grown by ``box_pad`` of its largest side on every side), and the distance
+    maps built so far, one per (r, goal) (``maps``)."""
+
+    grid: GuidanceGrid
+    config: GuidanceConfig
+    maps: dict = dataclasses.field(default_factory=dict)
+
+    @classmethod
+    def for_problem(
+        cls,
+        problem: PolicyProblem,
+        config: GuidanceConfig | None = None,
+        *,
+        policy_config: PolicyConfig | None = None,
+        box_pad: float = 0.1,
+    ) -> SweepGuidance:
+        config = config or GuidanceConfig()
+        lo, hi = np.asarray(problem.lo, np.float64), np.asarray(problem.hi, np.float64)
+        goals = np.atleast_2d(np.asarray(problem.goals, np.float64))
+        lo, hi = np.minimum(lo, goals.min(0)), np.maximum(hi, goals.max(0))
+        pad = box_pad * float(np.max(hi - lo))
+        scale = problem_frame_scale(problem, policy_config or PolicyConfig())
+        grid = guidance_grid(problem.field, lo - pad, hi + pad, resolution=config.resolution, frame_scale=scale)
+        return cls(grid, config)
+
+    def map_for(self, policy: PolicyConfig, goal: np.ndarray):
+        """The ``GeodesicGuidance`` towards ``goal`` for ``policy``'s k, beta, eps (cached);
+        raises ``GoalUnreachableError`` as ``geodesic_guidance`` does."""
+        r = guidance_clearance(policy.k, policy.beta, policy.eps, self.config)
+        key = (round(r, 12), tuple(np.asarray(goal, np.float64).round(9).tolist()))
+        if key not in self.maps:
+            try:
+                self.maps[key] = geodesic_guidance(self.grid, goal, r=r, config=self.config)
+            except GoalUnreachableError as err:
+                self.maps[key] = err
+        if isinstance(self.maps[key], GoalUnreachableError):
+            raise self.maps[key]
+        return self.maps[key]
+
+    def describe(self) -> dict:
+        return {
+            "guidance_config": self.config.to_dict(),
+            "grid_resolution": list(self.grid.shape),
+            "grid_box": [
+                self.grid.origin.tolist(),
+                (self.grid.origin + self.grid.spacing * (np.asarray(self.grid.shape) - 1)).tolist(),
+            ],
+            "grid_build_s": float(self.grid.seconds),
+            "frame_scale": float(self.grid.frame_scale),
+        }
+
+
+def _stack(trees: Sequence[Any]):
+    return jax.tree.map(lambda *xs: jnp.stack(xs), *trees)
+
+
+def policy_inputs(
+    problem: PolicyProblem, configs: Sequence[PolicyConfiguration], guidance: SweepGuidance | None = None
+) -> PolicySweepInputs:
+    """Stacked inputs (leading axis C); the starts of each seed are drawn once. guidance: the
+    maps of each configuration's goals (``GoalUnreachableError`` when one cannot be built)."""
     per_seed: dict[int, tuple[np.ndarray, np.ndarray]] = {}
     for c in configs:
         if c.seed not in per_seed:
             per_seed[c.seed] = problem.starts_and_goals(c.seed)
-    hyper = PolicyHyper(*(np.stack(v) for v in zip(*(PolicyHyper.of(c) for c in configs))))
+    scales = [problem_frame_scale(problem, c.policy) for c in configs]
+    hyper = PolicyHyper(*(np.stack(v) for v in zip(*(PolicyHyper.of(c, s) for c, s in zip(configs, scales)))))
     starts = np.stack([per_seed[c.seed][0] for c in configs])
     goals = np.stack([per_seed[c.seed][1] for c in configs])
-    return PolicySweepInputs(hyper, starts, goals)
+    if guidance is None:
+        return PolicySweepInputs(hyper, starts, goals)
+    unique = np.unique(goals.reshape(-1, 3), axis=0)
+    index = np.stack([[int(np.flatnonzero(np.all(unique == g, axis=1))[0]) for g in row] for row in goals])
+    maps = [[guidance.map_for(c.policy, g) for g in unique] for c in configs]
+    common = maps[0][0].source  # one grid: equal static parts, one compile
+    maps = _stack([_stack([m.replace(source=common) for m in row]) for row in maps])
+    return PolicySweepInputs(hyper, starts, goals, index.astype(np.int32), maps)
 
 
 def interpret_policy_metrics(raw: dict, i: int) -> RunResult:
@@ -433,15 +549,37 @@ def interpret_policy_metrics(raw: dict, i: int) -> RunResult:
 
 
 def run_policy_group(
-    group: Group, problem: PolicyProblem, *, sweep_fn=None, progress_fn: progress.ProgressFn | None = None
+    group: Group,
+    problem: PolicyProblem,
+    *,
+    sweep_fn=None,
+    progress_fn: progress.ProgressFn | None = None,
+    guidance: SweepGuidance | None = None,
 ) -> GroupResult:
     """Rolls out every valid configuration of ``group`` in one ``jit(vmap(...))`` call.
     sweep_fn: a replacement for ``policy_sweep_function`` (same arguments; passed
     ``progress_fn`` only when one is given). progress_fn: ``progress_fn(step, steps)`` from
-    inside the group's rollouts, so a bar moves within the group."""
-    valid = group.valid
+    inside the group's rollouts, so a bar moves within the group. guidance: geodesic
+    guidance (``SweepGuidance``); a configuration whose map cannot reach its goal fails."""
+    valid = list(group.valid)
+    errors = list(group.errors)
+    if guidance is not None:
+        per_seed: dict[int, np.ndarray] = {}
+        for i in list(valid):
+            c = group.configs[i]
+            if c.seed not in per_seed:
+                per_seed[c.seed] = problem.starts_and_goals(c.seed)[1]
+            try:
+                for g in np.unique(per_seed[c.seed], axis=0):
+                    guidance.map_for(c.policy, g)
+            except GoalUnreachableError as err:
+                valid.remove(i)
+                errors[i] = f"guidance: {err}"
     configs = [group.configs[i] for i in valid]
-    inputs = policy_inputs(problem, configs)
+    if not configs:
+        failed: list[RunResult] = [RunResult(FAILED, err or "", {m: None for m in POLICY_METRICS}) for err in errors]
+        return GroupResult(group.index, group.key, [r.index for r in group.runs], failed, info={})
+    inputs = policy_inputs(problem, configs, guidance)
     settings = configs[0].rollout
     extra: dict[str, Any] = {} if progress_fn is None else {"progress_fn": progress_fn}
     fn = (sweep_fn or policy_sweep_function)(settings.steps, settings.integrator, **extra)
@@ -449,12 +587,13 @@ def run_policy_group(
     results: list[RunResult | None] = [None] * len(group.runs)
     for j, i in enumerate(valid):
         results[i] = interpret_policy_metrics(raw, j)
-    for i, err in enumerate(group.errors):
+    for i, err in enumerate(errors):
         if err is not None:
             results[i] = RunResult(FAILED, err, {m: None for m in POLICY_METRICS})
     info = {
         "steps": settings.steps,
         "integrator": settings.integrator,
+        "guidance": "none" if guidance is None else "geodesic",
         "configurations_vmapped": len(configs),
         "starts_per_configuration": int(inputs.starts.shape[1]),
     }

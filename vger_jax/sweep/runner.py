@@ -15,6 +15,7 @@ from typing import Any, Protocol
 import jax
 
 from vger_jax.parallel import batch_map
+from vger_jax.policy.guidance import GuidanceConfig
 from vger_jax.policy.metric import PolicyConfig
 from vger_jax.sweep import policy as policy_sweeps
 from vger_jax.sweep import udf as udf_sweeps
@@ -110,16 +111,27 @@ def policy_sweep(
     progress: bool = True,
     store: GroupStore | None = None,
     sweep_fn=None,
+    guidance: str = "none",
+    guidance_config: GuidanceConfig | None = None,
 ) -> SweepResult:
     """Rolls the metric policy out on ``problem`` (a ``PolicyProblem``) for every grid point ×
     seed (each seed draws its own starts).
 
     grid: {name: values} or ``name=v1,v2`` strings (``vger_jax.sweep.policy.POLICY_SPACE``);
     base_policy: ``PolicyConfig`` (paper values by default); base_rollout: ``RolloutSettings``.
+    guidance: the base DS, "none" (the paper's attractor) or "geodesic" (``GeodesicGuidance``,
+    settings ``guidance_config``; one grid per sweep, one map per (r, goal)).
     One ``jit(vmap(...))`` per (steps, integrator).
     """
     base_policy = base_policy or PolicyConfig()
     base_rollout = base_rollout or policy_sweeps.RolloutSettings()
+    if guidance not in policy_sweeps.GUIDANCE_CHOICES:
+        raise ValueError(f"guidance must be one of {policy_sweeps.GUIDANCE_CHOICES}, got {guidance!r}")
+    guide = (
+        policy_sweeps.SweepGuidance.for_problem(problem, guidance_config, policy_config=base_policy)
+        if guidance == "geodesic"
+        else None
+    )
     grid = as_grid("policy", grid)
     runs = expand_runs(grid, seed_list(seeds, base_seed))
     groups = plan_groups(
@@ -128,7 +140,7 @@ def policy_sweep(
     results = _run(
         groups,
         lambda g, progress_fn=None: policy_sweeps.run_policy_group(
-            g, problem, sweep_fn=sweep_fn, progress_fn=progress_fn
+            g, problem, sweep_fn=sweep_fn, progress_fn=progress_fn, guidance=guide
         ),
         policy_sweeps.POLICY_METRICS,
         store,
@@ -138,6 +150,9 @@ def policy_sweep(
     meta = {
         "base": {"policy": dataclasses.asdict(base_policy), "rollout": dataclasses.asdict(base_rollout)},
         "data": problem.describe(),
+        "frame_scale": policy_sweeps.problem_frame_scale(problem, base_policy),
+        "guidance": guidance,
+        **({"guidance_info": {**guide.describe(), "maps_built": len(guide.maps)}} if guide is not None else {}),
     }
     return SweepResult(
         "policy",
