@@ -8,9 +8,14 @@ evaluation on the grid is jitted JAX on that device, the fast marching (scikit-f
 distance transform run on the host CPU. The field is the paper's SIREN (3 x 256, omega0 25,
 random reference initialisation: the cost does not depend on the weights) made to look like a
 scene by adding the exact distance of a box, so that part of the grid is blocked; and, for
-comparison, the analytic box alone. Reported: grid evaluation seconds (compile excluded: the
-first call is a warm-up, best of --repeats), map seconds (FMM + EDT, best of --repeats),
-total = grid + map, and the count of non-finite velocities and Jacobians of the guided
+comparison, the analytic box alone; and the quick preset's field (``UDFConfig.quick``: the same
+SIREN blended with a 128^3 distance grid of a cloud, here 20 000 points on the box's surface),
+whose network the grid sampling skips where the field is its distance grid alone
+(``guidance_grid(skip_far=True)``, the default; the row "..._no_skip" evaluates it everywhere).
+Reported: grid evaluation seconds (compile excluded: the first call is a warm-up, best of
+--repeats), map seconds (FMM + EDT, best of --repeats), total = grid + map, each as wall time
+and as this process's CPU time (``time.process_time``: on a contended machine the wall time
+includes other processes' share), and the count of non-finite velocities and Jacobians of the guided
 policy over --states random states (uniform in a box 20 % larger than the grid, a tenth of
 them on the box's surface, a tenth inside it).
 """
@@ -18,6 +23,7 @@ them on the box's surface, a tenth inside it).
 from __future__ import annotations
 
 import argparse
+import os
 import platform
 import sys
 import time
@@ -51,13 +57,32 @@ class SirenScene:
 
 
 def _best(fn, repeats):
+    """(best wall s, median wall s, CPU s of the best-wall repeat) after a warm-up call."""
     fn()  # warm-up (compile)
     times = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - t0)
-    return min(times), float(np.median(times))
+        times.append((time.perf_counter() - t0, time.process_time() - c0))
+    best = min(times)
+    return best[0], float(np.median([t for t, _ in times])), best[1]
+
+
+def _quick_udf(solid, n_points=20_000, seed=0):
+    """The quick preset's field structure: the SIREN (random reference initialisation) blended
+    with the 128^3 distance grid of ``n_points`` points on ``solid``'s surface (box faces)."""
+    from vger_jax.udf import UDFConfig
+    from vger_jax.udf.grid import distance_grid
+
+    rng = np.random.default_rng(seed)
+    c, e = np.asarray(solid.center, np.float64), np.asarray(solid.half_extents, np.float64)
+    p = rng.uniform(-1.0, 1.0, (n_points, 3))
+    axis = rng.integers(0, 3, n_points)
+    p[np.arange(n_points), axis] = np.sign(p[np.arange(n_points), axis])
+    pts = c + e * p
+    config = UDFConfig.quick()
+    grid = jnp.asarray(distance_grid(pts, config.grid_resolution, config.grid_half_width))
+    return init_udf(jax.random.key(0), config).replace(grid=grid)
 
 
 def main(argv=None) -> dict:
@@ -71,23 +96,32 @@ def main(argv=None) -> dict:
     args = parser.parse_args(argv)
     if args.quick:
         args.resolution, args.states, args.repeats = 16, 10_000, 1
+    load_start = os.getloadavg()
     lower, upper = np.full(3, -1.0), np.full(3, 1.0)
     solid = box((0.2, 0.0, 0.0), (0.1, 0.5, 0.5))
-    fields = {"siren_3x256_plus_box": SirenScene(init_udf(jax.random.key(0)), solid), "analytic_box": solid}
+    quick = _quick_udf(solid) if not args.quick else None
+    fields = {
+        "siren_3x256_plus_box": SirenScene(init_udf(jax.random.key(0)), solid),
+        "analytic_box": solid,
+        **({"quick_preset_udf": quick, "quick_preset_udf_no_skip": quick} if quick is not None else {}),
+    }
     goal = np.array([0.8, 0.0, 0.0])
     rows = {}
     for name, field in fields.items():
-        grid_best, grid_median = _best(
-            lambda: guidance_grid(field, lower, upper, resolution=args.resolution), args.repeats
-        )
-        grid = guidance_grid(field, lower, upper, resolution=args.resolution)
-        map_best, map_median = _best(lambda: geodesic_guidance(grid, goal), args.repeats)
+        skip = not name.endswith("_no_skip")
+        sample = lambda: guidance_grid(field, lower, upper, resolution=args.resolution, skip_far=skip)
+        grid_best, grid_median, grid_cpu = _best(sample, args.repeats)
+        grid = sample()
+        map_best, map_median, map_cpu = _best(lambda: geodesic_guidance(grid, goal), args.repeats)
         rows[name] = {
             "grid_s_best": grid_best,
             "grid_s_median": grid_median,
+            "grid_cpu_s": grid_cpu,
             "map_s_best": map_best,
             "map_s_median": map_median,
+            "map_cpu_s": map_cpu,
             "total_s_best": grid_best + map_best,
+            "total_cpu_s": grid_cpu + map_cpu,
         }
         print(name, rows[name], flush=True)
     # No NaN / inf: velocities and Jacobians of the guided policy over random states.
@@ -115,6 +149,9 @@ def main(argv=None) -> dict:
         "device": str(jax.devices()[0]),
         "backend": jax.default_backend(),
         "platform": platform.platform(),
+        "cpu_count": os.cpu_count(),
+        "load_average_start": load_start,
+        "load_average_end": os.getloadavg(),
         "resolution": args.resolution,
         "repeats": args.repeats,
         "rows": rows,

@@ -47,6 +47,7 @@ FIELDS = {
     "exact": "exact geometry",
     "fusion": "SIREN UDF of the fused multi-view cloud",
     "single": "SIREN UDF of the single-view (smeared depth) cloud",
+    "sensor": "UDF of a sensor-like multi-view scan (10 views, 160x120, noise, dropouts, flying pixels, NaNs)",
 }
 POLICIES = ("paper", "guided")
 RECON = {"fusion": "fusion", "single": "single_smeared"}
@@ -179,6 +180,12 @@ def main(argv=None) -> dict:
     parser.add_argument("--min-goal-clearance", type=float, default=0.03, help="normalised units, true geometry")
     parser.add_argument("--resolution", type=int, default=64, help="guidance grid samples per axis")
     parser.add_argument(
+        "--robot-radius",
+        type=float,
+        default=0.02,
+        help="normalised units: a trajectory closer than this to a point of the full cloud counts in cloud_within_radius_pct",
+    )
+    parser.add_argument(
         "--inflation",
         default="0",
         help="added to guidance's r for UDF fields (normalised units; the field's over-read), or 'auto': "
@@ -264,7 +271,19 @@ def main(argv=None) -> dict:
             if field_kind == "exact":
                 field = exact_field
             else:
-                points = bench.reconstruct(case, RECON[field_kind], settings).points
+                if field_kind == "sensor":
+                    from vger_jax.scenes.sensor import SensorModel, sensor_cloud
+
+                    points, _ = sensor_cloud(
+                        scene,
+                        n_views=2 if args.quick else 10,
+                        width=40 if args.quick else 160,
+                        height=30 if args.quick else 120,
+                        model=SensorModel(seed=args.seed),
+                    )
+                    points = points[np.all(np.isfinite(points), axis=1)]
+                else:
+                    points = bench.reconstruct(case, RECON[field_kind], settings).points
                 udf, fit_report = _fit(case, field_kind, points, udf_config, args.cache)
                 field = field_in_normalized_frame(udf, sim)
                 entry["fit"] = fit_report
@@ -343,7 +362,9 @@ def main(argv=None) -> dict:
                     stats["collided"] += (clear < 0).tolist()
                     stats["true_clearance"].append(float(clear.min()))
                     if cloud_tree is not None:
-                        stats["cloud_approach"].append(float(closest_approach(traj, None, tree=cloud_tree).min()))
+                        approach = closest_approach(traj, None, tree=cloud_tree)
+                        stats["cloud_approach"].append(float(approach.min()))
+                        stats.setdefault("within_radius", []).extend((approach < args.robot_radius).tolist())
                     if policy_name == "guided":
                         diag = _diagnose(policy, field, scene, sim, s, traj, reached, signed, cloud_tree, r)
                         stats.setdefault("diagnosis", []).append(diag)
@@ -357,6 +378,9 @@ def main(argv=None) -> dict:
                     "mean_path_over_geodesic": float(np.mean(stats["path_ratio"])) if stats["path_ratio"] else None,
                     "min_true_clearance": min(stats["true_clearance"]) if stats["true_clearance"] else None,
                     "min_cloud_approach": min(stats["cloud_approach"]) if stats["cloud_approach"] else None,
+                    "cloud_within_radius_pct": 100.0 * float(np.mean(stats["within_radius"]))
+                    if stats.get("within_radius")
+                    else None,
                     "grid_s": stats.get("grid_s"),
                     "map_s_mean": float(np.mean(stats["build_s"])) if stats["build_s"] else None,
                     "rollout_s_mean": float(np.mean(stats["rollout_s"])) if stats["rollout_s"] else None,
@@ -377,16 +401,21 @@ def main(argv=None) -> dict:
 
 def markdown(payload: dict) -> str:
     """The table of a payload: one row per (scene, field, policy)."""
-    head = "| scene | field | policy | rollouts | reach % | collision % | path / geodesic | min true clearance | min cloud approach | grid s | map s / goal | rollout s / goal |"
+    head = (
+        "| scene | field | policy | rollouts | reach % | collision % | path / geodesic | min true clearance "
+        "| min cloud approach | within radius of cloud % | inflation | grid s | map s / goal | rollout s / goal |"
+    )
     lines = [head, "|" + "---|" * (head.count("|") - 1)]
     fmt = lambda v, f="{:.3g}": "–" if v is None else f.format(v)
     for key, entry in payload.get("rows", {}).items():
         scene, field = key.split("/")
         for name, row in entry["policies"].items():
+            inflation = entry.get("inflation") if name == "guided" and field != "exact" else None
             lines.append(
                 f"| {scene} | {field} | {name} | {row['n_rollouts']} | {fmt(row['reach_pct'], '{:.1f}')} | "
                 f"{fmt(row['collision_pct'], '{:.1f}')} | {fmt(row['mean_path_over_geodesic'], '{:.3f}')} | "
-                f"{fmt(row['min_true_clearance'])} | {fmt(row['min_cloud_approach'])} | {fmt(row['grid_s'])} | "
+                f"{fmt(row['min_true_clearance'])} | {fmt(row['min_cloud_approach'])} | "
+                f"{fmt(row.get('cloud_within_radius_pct'), '{:.1f}')} | {fmt(inflation)} | {fmt(row['grid_s'])} | "
                 f"{fmt(row['map_s_mean'])} | {fmt(row['rollout_s_mean'])} |"
             )
     return "\n".join(lines)

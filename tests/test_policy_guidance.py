@@ -27,6 +27,7 @@ from vger_jax.policy.metric import PolicyConfig, modulation_weight
 FMM_TOL = 0.03  # relative error of the fast-marching distance vs the analytic path length (64^3 grid, 2nd order)
 SIMILARITY_TOL = 2e-5  # float32 trajectories of a scene scaled by 7.3 and shifted, in its normalised units
 FD_STEP, FD_RTOL, FD_ATOL = 1e-6, 1e-5, 1e-9  # float64 central differences
+FAR_SKIP_RTOL = 2e-6  # float32: one expression compiled in two programs (fusion, FMA; measured 5.5e-7)
 
 
 def _cup():
@@ -241,3 +242,37 @@ def test_closest_approach_and_field_error_margin():
     margin = field_error_margin(over, pts, band=0.1, n_queries=2000)
     assert abs(margin["margin"] - 0.03) < 1e-5
     assert field_error_margin(cloud, pts, band=0.1, n_queries=2000)["margin"] < 1e-5
+
+
+def test_grid_sampling_skips_the_network_only_where_the_udf_is_its_distance_grid():
+    """A UDF with a far-field distance grid (the quick preset's): where the blend weight is 1
+    the field is the grid alone, so the guidance grid takes that value without the network —
+    the same numbers (to float32 rounding) as evaluating the field everywhere, directly and through the wrappers."""
+    from vger_jax.policy.guidance import _far_value, has_far_value
+    from vger_jax.udf import UDFConfig, init_udf
+    from vger_jax.udf.grid import distance_grid
+
+    rng = np.random.default_rng(0)
+    pts = rng.normal(size=(400, 3))
+    pts = 0.5 * pts / np.linalg.norm(pts, axis=1, keepdims=True)  # a sphere of radius 0.5 (normalised)
+    config = UDFConfig(width=16, hidden_layers=1, far_field="grid", grid_resolution=24)
+    grid = jnp.asarray(distance_grid(pts, config.grid_resolution, config.grid_half_width))
+    udf = init_udf(jax.random.key(0), config).replace(
+        grid=grid, center=jnp.asarray([0.3, -0.1, 2.0]), scale=jnp.asarray(1.7)
+    )
+    assert has_far_value(udf) and not has_far_value(F.sphere((0.0, 0.0, 0.0), 0.5))
+    lo, hi = np.array([0.3, -0.1, 2.0]) - 1.7 * 1.2, np.array([0.3, -0.1, 2.0]) + 1.7 * 1.2
+    from vger_jax.cloud import Similarity
+    from vger_jax.scenes import field_in_normalized_frame
+
+    seen = field_in_normalized_frame(udf, Similarity(center=np.array([0.1, 0.2, 0.3]), scale=0.8))
+    framed = F.framed_field(udf, np.array([1.0, 0.0, 0.0]), 2.0)  # a UDF seen at twice its size
+    boxes = (lo, hi), ((lo - 0.1) / 0.8, (hi - 0.3) / 0.8), (1.0 + 2.0 * lo, 1.0 + 2.0 * hi)
+    for field, (a, b) in zip((udf, seen, framed), boxes):
+        fast = guidance_grid(field, a, b, resolution=20)
+        slow = guidance_grid(field, a, b, resolution=20, skip_far=False)
+        np.testing.assert_allclose(fast.values, slow.values, rtol=FAR_SKIP_RTOL, atol=0)
+    _, exact = _far_value(
+        udf, jnp.asarray(guidance_grid(udf, lo, hi, resolution=20).points().reshape(-1, 3), jnp.float32)
+    )
+    assert 0.3 < float(np.mean(np.asarray(exact))) < 0.99  # most nodes skip the network, not all

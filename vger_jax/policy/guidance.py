@@ -134,7 +134,16 @@ def goal_relax_radius(goal_clearance: float, r: float) -> float:
 def _sample(field, x):
     """The field's signed distance where it has one (inside a solid is then blocked, not a
     far-from-surface free cell), else its unsigned value."""
-    return field.signed(x) if hasattr(field, "signed") else field(x)
+    return field.signed(x) if _has_signed(field) else field(x)
+
+
+def _has_signed(field) -> bool:
+    """``field.signed`` exists and works: a wrapper (``FramedField``) defines it whether or not
+    the field it wraps has one."""
+    if not hasattr(field, "signed"):
+        return False
+    inner = getattr(field, "field", None)
+    return inner is None or not callable(inner) or _has_signed(inner)
 
 
 _field_batch_jit = jax.jit(_sample)
@@ -145,6 +154,40 @@ def _field_batch(field, x):
     if isinstance(field, types.FunctionType):
         return jax.jit(field)(x)
     return _field_batch_jit(field, x)
+
+
+def _far_value(field, x):
+    """(value (B,), exact (B,) bool) for fields whose value far from the surface is a cheap
+    distance grid: a UDF with a far-field grid (``vger_jax.udf.grid``: f = g exactly where the
+    blend weight w = 1, i.e. g >= blend_outer), also seen through the normalising wrappers
+    (``FramedField``: scale * inner((x - c) / scale); the scenes' ``NormalizedField``:
+    inner(x * scale + c) / scale), mirrored operation by operation so that ``value`` equals the
+    field's own where ``exact``. None for any other field (evaluate it everywhere)."""
+    if all(hasattr(field, a) for a in ("field", "center", "scale")):
+        if hasattr(field, "_xn"):  # FramedField
+            inner = _far_value(field.field, field._xn(x))
+            return None if inner is None else (jnp.asarray(field.scale, x.dtype) * inner[0], inner[1])
+        if hasattr(field, "_world"):  # NormalizedField (scenes)
+            inner = _far_value(field.field, field._world(x))
+            return None if inner is None else (inner[0] / field.scale.astype(x.dtype), inner[1])
+        return None
+    grid, config = getattr(field, "grid", None), getattr(field, "config", None)
+    if grid is None or config is None or not hasattr(config, "blend_outer") or not hasattr(field, "params"):
+        return None
+    from vger_jax.udf.grid import trilinear  # the UDF's own interpolation (lazy: policy does not need udf)
+
+    xn = (x - field.center.astype(x.dtype)) / field.scale.astype(x.dtype)
+    g = trilinear(jax.lax.stop_gradient(grid), config.grid_half_width, xn)
+    t = (g - config.blend_inner) / (config.blend_outer - config.blend_inner)
+    return field.scale.astype(x.dtype) * g, t >= 1.0
+
+
+def has_far_value(field) -> bool:
+    """Whether ``guidance_grid`` can skip the network far from the surface for ``field``."""
+    return _far_value(field, jnp.zeros((1, 3), jnp.float32)) is not None
+
+
+_far_batch_jit = jax.jit(_far_value)
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -183,13 +226,17 @@ def guidance_grid(
     frame_scale: float = 1.0,
     dtype=jnp.float32,
     progress_fn: Callable[[int, int], None] | None = None,
+    skip_far: bool = True,
 ) -> GuidanceGrid:
     """Samples ``field`` on a grid over the box [lower, upper] (3,) world units (its
     ``signed`` distance when it has one, so the inside of a solid counts as blocked).
 
     resolution: samples per axis (int or 3 ints, >= 4). Evaluation is one jitted program of
     ``GRID_BATCH`` points, called on padded batches (one compile per field structure).
-    progress_fn(done, total), if given, is called after each batch.
+    progress_fn(done, total), if given, is called after each batch of network evaluations.
+    skip_far: for a UDF with a far-field distance grid (``vger_jax.udf.grid``; also through
+    its normalising wrappers), nodes where the field is that grid alone (blend weight 1) take
+    its value without evaluating the network (the same number; ``_far_value``).
     """
     lower = np.asarray(lower, np.float64).reshape(-1)
     upper = np.asarray(upper, np.float64).reshape(-1)
@@ -210,12 +257,25 @@ def guidance_grid(
     batch = min(GRID_BATCH, total)
     out = np.empty(total, np.float64)
     pad = np.zeros((batch, 3), np.dtype(dtype))
-    for i in range(0, total, batch):
-        chunk = points[i : i + batch]
-        pad[: len(chunk)] = chunk
-        out[i : i + len(chunk)] = np.asarray(_field_batch(field, jnp.asarray(pad)))[: len(chunk)]
+    todo = np.arange(total)
+    far = skip_far and not _has_signed(field) and not isinstance(field, types.FunctionType)
+    if far and has_far_value(field):
+        # Far from the surface the field is its distance grid: evaluate that (cheap) on every
+        # node, and the network only where the blend still uses it.
+        exact = np.empty(total, bool)
+        for i in range(0, total, batch):
+            chunk = points[i : i + batch]
+            pad[: len(chunk)] = chunk
+            value, ok = _far_batch_jit(field, jnp.asarray(pad))
+            out[i : i + len(chunk)] = np.asarray(value)[: len(chunk)]
+            exact[i : i + len(chunk)] = np.asarray(ok)[: len(chunk)]
+        todo = np.flatnonzero(~exact)
+    for i in range(0, len(todo), batch):
+        idx = todo[i : i + batch]
+        pad[: len(idx)] = points[idx]
+        out[idx] = np.asarray(_field_batch(field, jnp.asarray(pad)))[: len(idx)]
         if progress_fn is not None:
-            progress_fn(min(i + batch, total), total)
+            progress_fn(min(i + batch, len(todo)), len(todo))
     values = out.reshape(shape)
     if not np.all(np.isfinite(values)):
         raise ValueError(f"the field is not finite at {int((~np.isfinite(values)).sum())} of {total} grid samples")
