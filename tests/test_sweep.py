@@ -11,7 +11,7 @@ import pytest
 from vger_jax.cloud import PointCloud, save_cloud
 from vger_jax.commands import sweep as sweep_cmd
 from vger_jax.commands.sweep import SweepMismatchError, summarize_sweep, sweep_command
-from vger_jax.policy import PolicyConfig, make_policy, rollout, sphere
+from vger_jax.policy import GuidanceConfig, PolicyConfig, make_policy, rollout, sphere
 from vger_jax.sweep import (
     POLICY_SPACE,
     UDF_SPACE,
@@ -429,6 +429,25 @@ def test_policy_sweep_command_on_a_udf_folder_writes_the_table(tmp_path):
     stored = json.loads((out / "sweep.json").read_text())
     assert [s["k"] for s in stored["summary"]] == [5.0, 20.0] and all(s["n_ok"] == 2 for s in stored["summary"])
     assert len((out / "sweep.csv").read_text().splitlines()) == 1 + 4
+    # The guided policy: recorded in the spec and the report, whatever the rows say.
+    guided = sweep_command(
+        "policy",
+        ["k=20", "steps=20", "integrator=euler", "dt=0.05", "robot_radius=0.0"],
+        1,
+        tmp_path / "guided",
+        udf_dir=tmp_path / "fit",
+        goal=(0.5, 0.0, 0.0),
+        starts=2,
+        min_start_clearance=0.0,
+        progress=False,
+        guidance="geodesic",
+        guidance_config=GuidanceConfig(resolution=16),
+    )
+    spec = json.loads((tmp_path / "guided" / "sweep_spec.json").read_text())
+    assert spec["guidance"] == guided["guidance"] == "geodesic" and spec["guidance_config"]["resolution"] == 16
+    assert guided["guidance_info"]["grid_resolution"] == [16, 16, 16] and guided["n_runs"] == 1
+    with pytest.raises(ValueError, match="guidance belongs to a policy sweep"):
+        sweep_command("udf", ["steps=2"], 1, tmp_path / "u", guidance="geodesic", progress=False)
     with pytest.raises(ValueError, match="needs a goal"):
         sweep_command("policy", grid, 1, tmp_path / "other", udf_dir=tmp_path / "fit", progress=False)
     with pytest.raises(ValueError, match="exactly one of udf_dir"):
