@@ -149,3 +149,17 @@ def test_moved_modules_leave_no_file_behind(old, new):
     assert not old_path.with_suffix(".py").exists() and not old_path.is_dir()
     new_path = ROOT.parent.joinpath(*new.split("."))
     assert new_path.with_suffix(".py").is_file() or (new_path / "__init__.py").is_file()
+
+
+def test_open3d_is_imported_only_through_the_libusb_loader():
+    """open3d's Linux wheels link libusb-1.0, which a fresh machine lacks: ``_env.import_open3d``
+    loads the copy the libusb-package wheel ships first. A plain ``import open3d`` anywhere else
+    fails there (the viewer's iso-surface did: ImportError libusb-1.0.so.0)."""
+    direct = [
+        f"{path.relative_to(ROOT.parent)}:{line}"
+        for path, name, imports in _all_imports()
+        if name != "vger_jax._env"
+        for line, module in imports
+        if module == "open3d" or module.startswith("open3d.")
+    ]
+    assert direct == [], direct

@@ -397,7 +397,9 @@ def isosurface(volume: np.ndarray, axes, level: float) -> tuple[np.ndarray, np.n
     evenly spaced 1-D arrays), by open3d's flying edges (marching cubes). Returns vertices
     (V, 3) float32 in scene units and triangles (F, 3) int32; both empty when the level is
     not crossed."""
-    import open3d as o3d
+    from vger_jax._env import import_open3d  # loads the libusb that open3d's Linux wheels link
+
+    o3d = import_open3d()
 
     volume = np.asarray(volume, np.float32)
     if not (np.nanmin(volume) < level < np.nanmax(volume)):
