@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from _cup import CUP_GOAL, CUP_STARTS, HI, LO, cup_field
 from vger_jax.policy import fields as F
 from vger_jax.policy.eikonal import eikonal_distance, masked_distance
 from vger_jax.policy.guidance import (
@@ -160,23 +161,9 @@ def test_float32_agrees_with_float64(x64):
     )
 
 
-def _cup():
-    """tests/test_policy_guidance.py's U (a cup on its side) open towards -x."""
-    return F.union(
-        F.box((0.3, 0.0, 0.0), (0.05, 0.5, 0.5)),
-        F.box((0.0, 0.45, 0.0), (0.3, 0.05, 0.5)),
-        F.box((0.0, -0.45, 0.0), (0.3, 0.05, 0.5)),
-    )
-
-
-LO, HI = np.full(3, -1.5), np.full(3, 1.5)
-CUP_GOAL = np.array([1.0, 0.0, 0.0])
-CUP_STARTS = np.array([[-1.0, 0.05, 0.02], [-1.0, 0.15, 0.1], [-0.8, -0.1, 0.05]])
-
-
 @pytest.fixture(scope="module")
 def cup_grid():
-    return guidance_grid(_cup(), LO, HI, resolution=40)
+    return guidance_grid(cup_field(), LO, HI, resolution=40)
 
 
 @pytest.mark.parametrize("solver", ["fmm", "jax"])
@@ -185,10 +172,10 @@ def test_guidance_reaches_around_the_cup_with_either_solver(cup_grid, solver):
 
     config = GuidanceConfig(resolution=40, solver=solver)
     assert config.to_dict()["solver_used"] == solver
-    policy = make_guided_policy(_cup(), CUP_GOAL, grid=cup_grid, guidance=config)
+    policy = make_guided_policy(cup_field(), CUP_GOAL, grid=cup_grid, guidance=config)
     result = rollout(policy, CUP_STARTS, steps=1200, dt=0.01, goal_tolerance=0.02)
     assert np.all(np.asarray(result.reached))
-    assert float(np.asarray(_cup().signed(result.trajectories)).min()) > 0.05
+    assert float(np.asarray(cup_field().signed(result.trajectories)).min()) > 0.05
     # The two solvers' maps: the same cells answered, D within a fraction of a cell.
     other = geodesic_guidance(cup_grid, CUP_GOAL, config=GuidanceConfig(solver="fmm" if solver == "jax" else "jax"))
     np.testing.assert_array_equal(np.asarray(policy.base.answer), np.asarray(other.answer))

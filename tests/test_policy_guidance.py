@@ -10,6 +10,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from _cup import CUP_GOAL, CUP_STARTS, HI, LO, cup_field
 from vger_jax.policy import fields as F
 from vger_jax.policy import make_policy, rollout
 from vger_jax.policy.guidance import (
@@ -28,22 +29,6 @@ FMM_TOL = 0.03  # relative error of the fast-marching distance vs the analytic p
 SIMILARITY_TOL = 2e-5  # float32 trajectories of a scene scaled by 7.3 and shifted, in its normalised units
 FD_STEP, FD_RTOL, FD_ATOL = 1e-6, 1e-5, 1e-9  # float64 central differences
 FAR_SKIP_RTOL = 2e-6  # float32: one expression compiled in two programs (fusion, FMA; measured 5.5e-7)
-
-
-def _cup():
-    """A U (a cup on its side) open towards -x: a start at -x faces its bottom."""
-    return F.union(
-        F.box((0.3, 0.0, 0.0), (0.05, 0.5, 0.5)),
-        F.box((0.0, 0.45, 0.0), (0.3, 0.05, 0.5)),
-        F.box((0.0, -0.45, 0.0), (0.3, 0.05, 0.5)),
-    )
-
-
-LO, HI = np.full(3, -1.5), np.full(3, 1.5)
-CUP_GOAL = np.array([1.0, 0.0, 0.0])
-# Off the cup's symmetry planes: on them the geodesic distance has a ridge (two equal ways
-# round) and the direction is decided by rounding.
-CUP_STARTS = np.array([[-1.0, 0.05, 0.02], [-1.0, 0.15, 0.1], [-0.8, -0.1, 0.05]])
 
 
 def test_half_weight_rule():
@@ -72,7 +57,7 @@ def test_fast_marching_against_analytic_paths(x64):
 
 
 def test_concave_obstacle_paper_stalls_guided_reaches():
-    cup = _cup()
+    cup = cup_field()
     paper = rollout(make_policy(cup, CUP_GOAL), CUP_STARTS, steps=1200, dt=0.01, goal_tolerance=0.02)
     guided_policy = make_guided_policy(cup, CUP_GOAL, lower=LO, upper=HI)
     guided = rollout(guided_policy, CUP_STARTS, steps=1200, dt=0.01, goal_tolerance=0.02)
@@ -118,11 +103,11 @@ def test_enclosed_goal_and_goal_inside_are_clear_errors():
     with pytest.raises(GoalUnreachableError, match="no start can reach"):
         make_guided_policy(shell, (0.0, 0.0, 0.0), lower=LO, upper=HI, starts=[[1.0, 1.0, 1.0]])
     with pytest.raises(GoalUnreachableError, match="inside an obstacle"):
-        make_guided_policy(_cup(), (0.3, 0.0, 0.0), lower=LO, upper=HI)  # inside the cup's bottom
+        make_guided_policy(cup_field(), (0.3, 0.0, 0.0), lower=LO, upper=HI)  # inside the cup's bottom
 
 
 def test_velocities_finite_everywhere():
-    cup = _cup()
+    cup = cup_field()
     policy = make_guided_policy(cup, CUP_GOAL, lower=LO, upper=HI)
     rng = np.random.default_rng(0)
     x = rng.uniform(-2.0, 2.0, (20_000, 3))  # inside and outside the grid
@@ -140,7 +125,7 @@ def test_velocities_finite_everywhere():
 
 def test_similarity_invariance_scaled_scene():
     # One scene in its normalised frame, seen in two world frames: identity, and x 7.3 + shift.
-    scene_n = _cup()
+    scene_n = cup_field()
     scale, shift = 7.3, np.array([3.0, -2.0, 11.0])
     base_field = F.framed_field(scene_n, np.zeros(3), 1.0)
     big_field = F.framed_field(scene_n, shift, scale)
@@ -163,7 +148,7 @@ def test_similarity_invariance_scaled_scene():
 
 
 def test_new_goal_rebuilds_map_without_recompiling_and_batches():
-    cup = _cup()
+    cup = cup_field()
     policy = make_guided_policy(cup, CUP_GOAL, lower=LO, upper=HI)
     starts = jnp.asarray(CUP_STARTS, jnp.float32)
     rollout(policy, starts, steps=50, dt=0.01)
@@ -193,7 +178,7 @@ def _loss(result):
 
 
 def test_fd_gradients_with_guidance(x64):
-    cup = _cup()
+    cup = cup_field()
     grid = guidance_grid(cup, LO, HI, resolution=32, dtype=jnp.float64)
     base = geodesic_guidance(grid, CUP_GOAL, dtype=jnp.float64)
     policy = make_policy(cup, jnp.asarray(CUP_GOAL), base=base).replace(relax_radius=base.relax_radius)

@@ -8,6 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from _cup import CUP_GOAL, cup_field
+from _cup import CUP_STARTS as CUP_STARTS_F64
 from vger_jax.cloud import PointCloud, save_cloud
 from vger_jax.commands import sweep as sweep_cmd
 from vger_jax.commands.sweep import SweepMismatchError, summarize_sweep, sweep_command
@@ -489,16 +491,10 @@ def _cup(center=(0.0, 0.0, 0.0), scale=1.0):
     """A U open towards -x (a cup on its side), seen in a world frame x = center + scale x_n."""
     from vger_jax.policy import fields as F
 
-    cup = F.union(
-        F.box((0.3, 0.0, 0.0), (0.05, 0.5, 0.5)),
-        F.box((0.0, 0.45, 0.0), (0.3, 0.05, 0.5)),
-        F.box((0.0, -0.45, 0.0), (0.3, 0.05, 0.5)),
-    )
-    return F.framed_field(cup, np.asarray(center, np.float64), scale)
+    return F.framed_field(cup_field(), np.asarray(center, np.float64), scale)
 
 
-CUP_GOAL = np.array([1.0, 0.0, 0.0])
-CUP_STARTS = np.array([[-1.0, 0.05, 0.02], [-1.0, 0.15, 0.1], [-0.8, -0.1, 0.05]], np.float32)  # facing its bottom
+CUP_STARTS = CUP_STARTS_F64.astype(np.float32)  # facing its bottom
 CUP_SETTINGS = RolloutSettings(steps=1200, dt=0.01, integrator="euler", goal_tolerance=0.02, robot_radius=0.02)
 FRAME_ATOL = 1e-4  # float32 metrics of a scene scaled by 7.3 and shifted, in policy units
 
