@@ -1372,15 +1372,22 @@ def table(records: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _is_highest(variant: str) -> bool:
+    """A row at float32 with highest-precision matmuls: the only rows a ratio compares (a
+    "tf32x3 (3-pass TF32, not highest)" or a TF32 row is not one)."""
+    v = variant.lower()
+    return "highest" in v and "not highest" not in v and "tf32" not in v and "bf16" not in v
+
+
 def ratios(records: list[dict]) -> list[str]:
     """Ours / torch at each B and UDF steps/s ratios, from the records of this run."""
     by = {r.get("part"): r for r in records}
     lines = []
-    ours = [x for x in by.get("policy_ours", {}).get("rows", []) if "highest" in x["variant"]]
+    ours = [x for x in by.get("policy_ours", {}).get("rows", []) if _is_highest(x["variant"])]
     torch_rows = by.get("policy_torch", {}).get("rows", []) + by.get("policy_torch_compile", {}).get("rows", [])
     for batch in sorted({x["batch"] for x in ours}):
         best_ours = max((x for x in ours if x["batch"] == batch), key=lambda x: x["state_steps_per_s"])
-        ref = [x for x in torch_rows if x["batch"] == batch and "TF32" not in x["variant"]]
+        ref = [x for x in torch_rows if x["batch"] == batch and _is_highest(x["variant"])]
         if ref:
             best_ref = max(ref, key=lambda x: x["state_steps_per_s"])
             lines.append(
@@ -1408,6 +1415,32 @@ def ratios(records: list[dict]) -> list[str]:
     return lines
 
 
+def table_from(folders: list[Path], out: Path) -> list[dict]:
+    """The table and ratios over the part JSON files of ``folders`` (run nothing), written to
+    ``out / "gpu_all_table.md"``; the part order is the registry's."""
+    found: dict[str, dict] = {}
+    for folder in folders:
+        if not folder.is_dir():
+            raise SystemExit(f"--table-from: {folder} is not a folder")
+        for p in sorted(folder.glob("*.json")):
+            try:
+                rec = json.loads(p.read_text())
+            except json.JSONDecodeError as e:
+                raise SystemExit(f"--table-from: {p} is not valid JSON ({e})") from e
+            if isinstance(rec, dict) and rec.get("part") == p.stem:
+                found[p.stem] = rec
+    if not found:
+        raise SystemExit(f"--table-from: no part JSON files in {', '.join(map(str, folders))}")
+    order = {name: i for i, name in enumerate(PARTS)}
+    records = sorted(found.values(), key=lambda r: (order.get(split_name(r["part"])[0], len(order)), r["part"]))
+    extra = ratios(records)
+    text = table(records) + ("\n" + "\n".join(extra) + "\n" if extra else "")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "gpu_all_table.md").write_text(text)
+    print(text, flush=True)
+    return records
+
+
 def main(argv=None) -> list[dict]:
     argv = sys.argv[1:] if argv is None else argv
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -1429,6 +1462,15 @@ def main(argv=None) -> list[dict]:
         "--label", default=None, help="provenance recorded in every JSON, e.g. the commit (no git on the device)"
     )
     parser.add_argument("--list", action="store_true", help="list the parts and groups and exit")
+    parser.add_argument(
+        "--table-from",
+        type=Path,
+        nargs="+",
+        default=None,
+        metavar="DIR",
+        help="run nothing: rebuild gpu_all_table.md (rows and ratios) in --out from the part JSON files "
+        "of these folders (several calls of one session; a later folder's file of the same part wins)",
+    )
     parser.add_argument("--run-one", default=None, help=argparse.SUPPRESS)
     parser.add_argument("--part-budget-s", type=float, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -1447,6 +1489,8 @@ def main(argv=None) -> list[dict]:
         return []
     if args.run_one:
         return [run_one(args.run_one, args.out, args.quick, args.part_budget_s or args.budget_s)]
+    if args.table_from:
+        return table_from(args.table_from, args.out)
 
     names = expand(args.part or [n for n in PARTS if not n.startswith("selftest")])
     start = time.perf_counter()

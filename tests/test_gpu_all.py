@@ -69,6 +69,31 @@ def test_a_part_in_its_own_process(tmp_path):
     assert rec["status"] == "ok" and (tmp_path / "env.json").is_file()
 
 
+def test_table_from_folders_of_several_calls(tmp_path):
+    a, b = tmp_path / "call1", tmp_path / "call2"
+    a.mkdir(), b.mkdir()
+    ours = {
+        "part": "policy_ours",
+        "status": "ok",
+        "rows": [{"variant": "fused highest", "batch": 64, "state_steps_per_s": 6e6}],
+    }
+    (a / "policy_ours.json").write_text(json.dumps(ours))
+    (a / "policy_torch.json").write_text(json.dumps({"part": "policy_torch", "status": "skipped", "reason": "budget"}))
+    torch_ok = {
+        "part": "policy_torch",
+        "status": "ok",
+        "rows": [{"variant": "eager highest", "batch": 64, "state_steps_per_s": 2e6}],
+    }
+    (b / "policy_torch.json").write_text(json.dumps(torch_ok))  # the later call's record wins
+    (b / "notes.json").write_text(json.dumps({"something": "else"}))  # not a part record: ignored
+    records = gpu_all.main(["--table-from", str(a), str(b), "--out", str(tmp_path / "t")])
+    assert [r["part"] for r in records] == ["policy_ours", "policy_torch"]
+    text = (tmp_path / "t" / "gpu_all_table.md").read_text()
+    assert "B=64" in text and "3.00x" in text and "skipped" not in text
+    with pytest.raises(SystemExit, match="no part JSON"):
+        gpu_all.main(["--table-from", str(tmp_path / "t"), "--out", str(tmp_path / "u")])
+
+
 @pytest.mark.slow
 def test_a_part_past_its_timeout_keeps_its_finished_rows(tmp_path):
     rec = gpu_all.run_subprocess("selftest_timeout", tmp_path, quick=True, timeout_s=30)
@@ -102,6 +127,10 @@ def test_ratios_from_records():
         },
         {"part": "udf_ours", "fit_udf": {"steps_per_s": 1000.0}},
     ]
+    # a faster row that is not float32-highest is neither ours nor the reference in a ratio
+    records[0]["rows"].append(
+        {"variant": "fused tf32x3 (3-pass TF32, not highest)", "batch": 1024, "state_steps_per_s": 8e6}
+    )
     lines = gpu_all.ratios(records)
     assert any("B=1024" in l and "2.00x" in l and "fused highest" in l for l in lines)  # TF32 is not the reference
     # the eager reference is the fast-target one, and the best torch mode is named beside it
