@@ -430,7 +430,7 @@ def part_udf_ablation(
     from vger_jax.cloud import load_cloud, prepare_cloud
     from vger_jax.cloud.io import default_cloud_path
     from vger_jax.policy import point_cloud_distance
-    from vger_jax.scenes.benchmark import TrajectorySettings
+    from vger_jax.evaluation.scene_suite import TrajectorySettings
 
     t_start = time.perf_counter()
     out = Path(out_dir) / "udf_ablation"
@@ -705,7 +705,7 @@ def part_paper_experiments(
     (default ``experiments/data/paper_clouds``; in ``quick`` mode the tiny clouds are made
     here if open3d is importable, else the committed ones are subsampled). Writes
     ``out_dir/paper/trajectories_<scene>_s<seed>.json``, ``trajectories_paper.json`` and ``.md``."""
-    from vger_jax.scenes import benchmark as bench
+    from vger_jax.evaluation import scene_suite as bench
 
     t_start = time.perf_counter()
     out = Path(out_dir) / "paper"
@@ -840,7 +840,7 @@ def _load_clouds(clouds_dir: Path, scenes, quick: bool, n_points: int) -> dict:
 def _scene_rollouts(name: str, seed: int, arrays: dict, rows: dict, traj, template) -> dict:
     """Rollouts and metrics of one (scene, seed): rows = {structure: (UDF, fit info, FitJob)}."""
     from vger_jax.policy import point_cloud_distance
-    from vger_jax.scenes import benchmark as bench
+    from vger_jax.evaluation import scene_suite as bench
     from vger_jax.scenes.scene import field_in_normalized_frame
 
     case = _case(name, arrays, seed)

@@ -66,7 +66,7 @@ def reconstruct_structure(case, structure: str, settings):
     """World points (M, 3) of ``structure`` for a ``benchmark.prepare_case`` case."""
     from vger_jax.host.interface import filter_by_confidence
     from vger_jax.host.offline import SingleViewDepth
-    from vger_jax.scenes import benchmark as bench
+    from vger_jax.evaluation import scene_suite as bench
 
     if structure == "ground_truth":
         return np.asarray(case.reference)
@@ -81,7 +81,7 @@ def reconstruct_structure(case, structure: str, settings):
 def make_scene(name: str, seeds, structures, n_points: int, quick: bool) -> tuple[dict, dict]:
     """(arrays for the scene's NPZ, meta dict)."""
     from vger_jax.cloud import PointCloud, prepare_cloud
-    from vger_jax.scenes import benchmark as bench
+    from vger_jax.evaluation import scene_suite as bench
 
     arrays: dict = {}
     meta = {"scene": name, "seeds": list(seeds), "structures": list(structures), "n_points": n_points, "counts": {}}

@@ -187,7 +187,7 @@ def paper_preset(args) -> dict:
     import gpu_paper
     from make_paper_clouds import DEFAULT_STRUCTURES, STAND_INS, reconstruct_structure
     from vger_jax.cloud import PointCloud
-    from vger_jax.scenes import benchmark as bench
+    from vger_jax.evaluation import scene_suite as bench
     from vger_jax.udf import fit_udf
 
     watch = Stopwatch()
