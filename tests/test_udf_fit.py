@@ -179,6 +179,54 @@ def test_brute_and_kdtree_backends_agree():
     np.testing.assert_allclose(a.history, b.history, rtol=1e-4, atol=1e-7)
 
 
+# The explicit step (UDFConfig.step = "explicit", siren_grad.fused_udf_loss) against the
+# autodiff step, float32, one step from the same state on the same batch (measured at width
+# 64: losses 1.2e-7 relative, gradients 4.7e-7 of their largest entry, parameters 5.6e-9).
+STEP_LOSS_RTOL = 1e-6
+STEP_GRAD_ATOL = 1e-5  # times the largest |gradient| entry
+# Adam's first update is lr·g/(|g| + eps): only a gradient entry whose sign flips at rounding
+# level could move a parameter by ~2·lr; none on this batch, so the parameters agree to rounding.
+STEP_PARAM_ATOL = 1e-7
+
+
+def test_explicit_step_matches_autodiff():
+    """One step of each from the same state: same loss terms, gradients and parameters. (The
+    explicit pass's input gradient against float64 autodiff and finite differences, and its
+    parameter gradient against the library's: tests/test_siren_grad.py.)"""
+    from vger_jax.udf.sampling import sample_chunk
+    from vger_jax.udf.targets import brute_targets
+    from vger_jax.udf.train import init_state, make_train_chunk, step_loss
+
+    config = UDFConfig.quick(n_points=512, surface_batch=256, width=64, steps=1, steps_per_chunk=1)
+    points = jnp.asarray(np.random.default_rng(7).uniform(-1, 1, (512, 3)), jnp.float32)
+    batches = sample_chunk(points, config, jnp.int32(0), 1)
+    targets = brute_targets(batches.queries, points)
+    runs = {}
+    for kind in ("autodiff", "explicit"):
+        cfg = config.replace(step=kind)
+        grad = jax.jit(jax.grad(step_loss(cfg), has_aux=True))
+        g, _ = grad(init_state(cfg).params, surface=batches.surface[0], queries=batches.queries[0], targets=targets[0])
+        state, losses = make_train_chunk(cfg)(init_state(cfg), batches, targets)
+        runs[kind] = (g, state, np.asarray(losses))
+    (g_a, s_a, l_a), (g_e, s_e, l_e) = runs["autodiff"], runs["explicit"]
+    np.testing.assert_allclose(l_e, l_a, rtol=STEP_LOSS_RTOL)
+    for a, b in zip(jax.tree.leaves(g_e), jax.tree.leaves(g_a)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=STEP_GRAD_ATOL * float(jnp.abs(b).max()))
+    for a, b in zip(jax.tree.leaves(s_e.params), jax.tree.leaves(s_a.params)):
+        np.testing.assert_allclose(np.asarray(a), np.asarray(b), atol=STEP_PARAM_ATOL)
+    assert int(s_e.step) == int(s_a.step) == 1
+
+
+def test_explicit_step_fit_follows_the_autodiff_fit_and_bad_step_is_refused():
+    cloud = PointCloud(sphere_points(400))
+    cfg = RESUME.replace(steps=20)
+    a = fit_udf(cloud, cfg.replace(step="autodiff"))
+    b = fit_udf(cloud, cfg.replace(step="explicit"))
+    np.testing.assert_allclose(b.history, a.history, rtol=1e-4, atol=1e-7)  # as the two NN backends
+    with pytest.raises(ValueError, match="step must be one of autodiff, explicit"):
+        UDFConfig(step="fused")  # pyright: ignore[reportArgumentType]
+
+
 def test_fewer_points_than_the_batch_samples_with_replacement_and_says_so():
     cloud = PointCloud(sphere_points(120), source="small.ply")
     with warnings.catch_warnings(record=True) as caught:

@@ -6,6 +6,8 @@ import dataclasses
 from typing import Any, Literal
 
 NNBackend = Literal["auto", "kdtree", "brute"]
+TrainStepKind = Literal["autodiff", "explicit"]
+TRAIN_STEPS = ("autodiff", "explicit")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -64,6 +66,7 @@ class UDFConfig:
     seed: int = 0  # initialisation, sampling, noise
     # --- execution (does not change the maths, except 'brute' vs 'kdtree' rounding) ---
     nn_backend: NNBackend = "auto"  # exact NN targets: host KD-tree (CPU) or brute force in jit (GPU)
+    step: TrainStepKind = "autodiff"  # the optimiser step's loss: "autodiff" (jax.grad of the flax SIREN's vmapped value_and_grad) or "explicit" (siren_grad.py's value-and-gradient pass; same maths, float32 rounding)
     steps_per_chunk: int = 200  # steps per jitted lax.scan dispatch
     checkpoint_every: int = 10  # chunks between checkpoints (and at least every 30 s) when a folder is given
 
@@ -112,6 +115,8 @@ class UDFConfig:
             errors.append(f"targets must be subsample or cloud (got {self.targets!r})")
         if self.nn_backend not in ("auto", "kdtree", "brute"):
             errors.append(f"nn_backend must be auto, kdtree or brute (got {self.nn_backend!r})")
+        if self.step not in TRAIN_STEPS:
+            errors.append(f"step must be one of {', '.join(TRAIN_STEPS)} (got {self.step!r})")
         if errors:
             raise ValueError("invalid UDFConfig: " + "; ".join(errors))
         object.__setattr__(self, "learning_rates", tuple(float(v) for v in self.learning_rates))

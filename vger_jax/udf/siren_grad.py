@@ -24,7 +24,10 @@ cosine and scaling next to them, one sine-cosine pair per layer from a shared ra
   modules. Parameter tangents (training through a rollout) fall back to the plain JVP.
 * ``fused_udf_loss`` / ``make_fused_train_chunk``: the fit's loss and jitted chunk on the same
   pass; ``layout="concat"`` evaluates the surface and query batches as one batch of
-  |B_s| + |B_q| rows (fewer, larger kernels), ``"separate"`` as two.
+  |B_s| + |B_q| rows (fewer, larger kernels), ``"separate"`` as two. ``fit_udf`` trains on
+  the separate layout when ``UDFConfig.step == "explicit"`` (``train.step_loss``; the quick
+  preset's step, measured on the 2-core CPU in BENCHMARKS.md, "UDF fit on the 2-core CPU
+  (default preset)").
 * ``make_fast_train_chunk``: a chunk that also computes the exact targets inside each step
   (``nearest_distance_fused``: one fused reduction; or ``nearest_distance_mm``: matmul-ranked
   candidates, exact recomputation), with the fused or the library loss; measured by
@@ -276,17 +279,10 @@ def fused_udf_loss(params, config, surface: jax.Array, queries: jax.Array, targe
 def make_fused_train_chunk(config, layout: str = "concat"):
     """Jitted ``train_chunk(state, batches, targets) -> (state, losses (S, 4))`` with the same
     state, optimiser, batches and targets as ``vger_jax.udf.train.make_train_chunk``."""
-    from vger_jax.udf.train import TrainState, make_optimizer
+    from vger_jax.udf.train import make_optimizer, make_train_step
 
-    optimizer = make_optimizer(config)
-    grad_fn = jax.grad(functools.partial(fused_udf_loss, config=config, layout=layout), has_aux=True)
-
-    def step(state, batch):
-        surface, queries, targets = batch
-        grads, losses = grad_fn(state.params, surface=surface, queries=queries, targets=targets)
-        updates, opt_state = optimizer.update(grads, state.opt_state, state.params)
-        params = optax.apply_updates(state.params, updates)
-        return TrainState(step=state.step + 1, params=params, opt_state=opt_state), losses
+    loss_fn = functools.partial(fused_udf_loss, config=config, layout=layout)
+    step = make_train_step(None, make_optimizer(config), config, loss_fn=loss_fn)
 
     def train_chunk(state, batches, targets):
         return jax.lax.scan(step, state, (batches.surface, batches.queries, targets))

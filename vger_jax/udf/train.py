@@ -82,19 +82,50 @@ def udf_loss(params, module: Siren, config: UDFConfig, surface: jax.Array, queri
     return loss, jnp.stack([loss, l_fit, l_surf, l_eik])
 
 
-def init_state(config: UDFConfig) -> TrainState:
+def _init_state(config: UDFConfig) -> TrainState:
     key_init, _, _ = stream_keys(config.seed)
     _, params = init_siren(key_init, config.hidden_layers, config.width, config.omega0, config.output)
     return TrainState(step=jnp.zeros((), jnp.int32), params=params, opt_state=make_optimizer(config).init(params))
 
 
-def make_train_step(module: Siren, optimizer: optax.GradientTransformation, weights) -> Callable:
+# One compiled program instead of an eager dispatch (and compile) per initialiser and
+# optimiser leaf: the same values (jax.random is the same under jit), ~1 s less CPU a fit.
+_init_state_jit = jax.jit(_init_state, static_argnums=0)
+
+
+def init_state(config: UDFConfig) -> TrainState:
+    """Step 0: the reference SIREN initialisation from ``config.seed`` and Adam's zero moments."""
+    return _init_state_jit(config)
+
+
+def step_loss(config: UDFConfig) -> Callable:
+    """The loss the optimiser step differentiates, ``loss(params, surface=, queries=, targets=)
+    -> (L, (L, L_fit, L_surf, L_eik))``, by ``config.step``: ``"autodiff"``: ``udf_loss`` on the
+    flax SIREN (the input gradient by ``jax.vmap(jax.value_and_grad)``); ``"explicit"``:
+    ``siren_grad.fused_udf_loss`` with the separate layout (a forward over the surface batch,
+    one explicit value-and-gradient pass over the queries). Same maths; float32 rounding
+    differs (tests/test_udf_fit.py, ``test_explicit_step_matches_autodiff``)."""
+    if config.step == "explicit":
+        from vger_jax.udf.siren_grad import fused_udf_loss
+
+        return functools.partial(fused_udf_loss, config=config, layout="separate")
+    return functools.partial(udf_loss, module=siren_for(config), config=config)
+
+
+def make_train_step(
+    module: Siren | None, optimizer: optax.GradientTransformation, weights, loss_fn: Callable | None = None
+) -> Callable:
     """The pure optimiser step ``step(state, (surface, queries, targets)) -> (state, losses (4,))``.
 
     ``weights``: anything with ``alpha_surf`` and ``alpha_eik`` (a ``UDFConfig``, or a sweep's
     traced hyperparameters); the step has no Python state, so it scans, jits and vmaps.
+    ``loss_fn`` (``step_loss``): the loss to differentiate in place of ``udf_loss`` on ``module``.
     """
-    grad_fn = jax.grad(functools.partial(udf_loss, module=module, config=weights), has_aux=True)
+    if loss_fn is None:
+        if module is None:
+            raise ValueError("make_train_step needs a module or a loss_fn")
+        loss_fn = functools.partial(udf_loss, module=module, config=weights)
+    grad_fn = jax.grad(loss_fn, has_aux=True)
 
     def step(state: TrainState, batch):
         surface, queries, targets = batch
@@ -107,8 +138,9 @@ def make_train_step(module: Siren, optimizer: optax.GradientTransformation, weig
 
 
 def make_train_chunk(config: UDFConfig) -> Callable:
-    """Returns jitted ``train_chunk(state, batches, targets) -> (state, losses (S, 4))``."""
-    step = make_train_step(siren_for(config), make_optimizer(config), config)
+    """Returns jitted ``train_chunk(state, batches, targets) -> (state, losses (S, 4))``, its
+    step's loss chosen by ``config.step`` (``step_loss``)."""
+    step = make_train_step(None, make_optimizer(config), config, loss_fn=step_loss(config))
 
     def train_chunk(state, batches: Batches, targets):
         return jax.lax.scan(step, state, (batches.surface, batches.queries, targets))
@@ -295,6 +327,7 @@ def train_udf(
     current one trains. ``after_chunk(state, history, losses)`` is called after every chunk
     (the driver checkpoints and reports progress there). Returns (state, history, timings).
     """
+    t_setup, c_setup = time.perf_counter(), time.process_time()
     points = jnp.asarray(points_np)
     target_np = points_np if target_points is None else np.asarray(target_points)
     kdtree = KDTreeTargets(target_np) if backend == "kdtree" else None
@@ -315,6 +348,8 @@ def train_udf(
         size = min(chunk, total - step)
         batches = sample(points, config, jnp.asarray(step, jnp.int32), size)
         targets = targets_for(batches)
+    # the KD-tree, the sampler's compile and the first chunk's batches and targets
+    setup_s, setup_cpu_s = time.perf_counter() - t_setup, time.process_time() - c_setup
     while step < total:
         if size not in compiled:
             t0, c0 = time.perf_counter(), time.process_time()
@@ -342,6 +377,8 @@ def train_udf(
         if next_step < total:
             batches, targets, size = next_batches, next_targets, next_size
     timings = {
+        "setup_s": setup_s,
+        "setup_cpu_s": setup_cpu_s,
         "compile_s": compile_s,
         "train_s": train_s,
         "steps_per_s": (total - start) / train_s if train_s > 0 else None,
@@ -378,12 +415,17 @@ def fit_udf(
     ``FitResult.safety_kept`` and ``report["safety_kept"]``; None skips both.
     """
     config = config or UDFConfig()
+    t0, c0 = time.perf_counter(), time.process_time()
     points_np, full_np, given_np, transform, report = prepare_points(cloud, config)
+    prepare_s, prepare_cpu_s = time.perf_counter() - t0, time.process_time() - c0
     backend = resolve_backend(config)
     report["nn_backend"] = backend
     report["device"] = str(jax.devices()[0])
 
+    t0, c0 = time.perf_counter(), time.process_time()
     state = init_state(config)
+    jax.block_until_ready(state)
+    init_s, init_cpu_s = time.perf_counter() - t0, time.process_time() - c0
     history = np.zeros((0, len(LOSS_NAMES)), np.float32)
     ckpt = None
     if checkpoint_dir is not None:
@@ -427,7 +469,15 @@ def fit_udf(
         target_points=full_np if config.targets == "cloud" else None,
         after_chunk=after_chunk,
     )
-    report["timings"] = {**timings, "grid_s": grid_s, "grid_cpu_s": grid_cpu_s}
+    report["timings"] = {
+        "prepare_s": prepare_s,
+        "prepare_cpu_s": prepare_cpu_s,
+        "init_s": init_s,
+        "init_cpu_s": init_cpu_s,
+        **timings,
+        "grid_s": grid_s,
+        "grid_cpu_s": grid_cpu_s,
+    }
     report["steps"] = total
     report["epochs"] = total / config.steps_per_epoch
     udf = UDF(
@@ -439,7 +489,7 @@ def fit_udf(
     )
     safety_report = safety_kept = None
     if safety is not None:
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         safety_report = field_safety(
             udf.normalized, given_np, center=transform.center, scale=transform.scale, thresholds=safety
         )
@@ -452,6 +502,7 @@ def fit_udf(
             )
             report["safety_kept"] = safety_kept.to_dict()
         report["timings"]["safety_s"] = time.perf_counter() - t0
+        report["timings"]["safety_cpu_s"] = time.process_time() - c0
     return FitResult(
         udf=udf,
         history=history,
