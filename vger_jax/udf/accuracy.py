@@ -30,7 +30,7 @@ def evaluate_normalized(udf: UDF, xn: np.ndarray, chunk: int = 8192) -> tuple[np
     xn = np.asarray(xn, np.float32)
     for i in range(0, len(xn), chunk):
         block = xn[i : i + chunk]
-        pad = chunk - len(block) if len(xn) > chunk else 0  # fixed shapes: one compile
+        pad = chunk - len(block)  # fixed shapes: one compile for every call (a fit's report makes three)
         if pad:
             block = np.concatenate([block, np.repeat(block[:1], pad, 0)])
         f, g = _value_and_grad_normalized(udf, jnp.asarray(block))
