@@ -42,19 +42,25 @@ import numpy as np
 from _common import SYNTHETIC_BANNER, environment, git_commit, markdown_table
 
 CLOUD_KINDS = ("fused", "single", "sensor", "sensor_single")
+# Presets by another name: (UDFConfig preset, overrides). quick_sparse is the default before the
+# flying-pixel filter (the sparse-point filter on every cloud with NaN rows, no grid stages).
+PRESET_VARIANTS = {
+    "quick_sparse": ("quick", dict(flying_factor=None, smooth_factor=None, outlier_when="nonfinite")),
+}
 DEFAULT_OUT = Path(__file__).resolve().parent / "json" / "field_trust.json"
 
 
 def make_cloud(
     scene_name: str, kind: str, seed: int = 0
-) -> tuple[np.ndarray, object, np.ndarray | None, np.ndarray | None]:
-    """(points (M, 3) float32 metres, scene, seen, flying) of one cloud kind (see the module docstring).
+) -> tuple[np.ndarray, object, np.ndarray | None, np.ndarray | None, tuple[int, int] | None]:
+    """(points (M, 3) float32 metres, scene, seen, flying, grid) of one cloud kind (see the module docstring).
 
     The sensor kinds come as organised scans do: every pixel a row, NaN where there is no
-    return (``vger fit`` loads an organised PCD so), views one after the other; ``seen`` is the
-    same views' exact depth (the surface the sensor saw, a truth) and ``flying`` (M,) marks
-    the flying pixels. Both are None for the exact kinds."""
-    from vger_jax.scenes.benchmark import BenchmarkSettings, prepare_case, reconstruct
+    return (``vger fit`` loads an organised PCD so), views one after the other, and ``grid``
+    = (height, width) of a view (``PointCloud.grid``); ``seen`` is the same views' exact depth
+    (the surface the sensor saw, a truth) and ``flying`` (M,) marks the flying pixels. All
+    three are None for the exact kinds."""
+    from vger_jax.evaluation.scene_suite import BenchmarkSettings, prepare_case, reconstruct
     from vger_jax.scenes.sensor import SensorModel, sensor_cloud
     from vger_jax.scenes.suite import get_scene
 
@@ -63,7 +69,7 @@ def make_cloud(
         settings = BenchmarkSettings(width=256, height=256, reference_points=1000, seed=seed)
         case = prepare_case(scene, settings)
         recon = reconstruct(case, "fusion" if kind == "fused" else "single_exact", settings)
-        return np.asarray(recon.to_point_cloud().points, np.float32), scene, None, None
+        return np.asarray(recon.to_point_cloud().points, np.float32), scene, None, None, None
     if kind not in ("sensor", "sensor_single"):
         raise ValueError(f"unknown cloud kind {kind!r}; choose from {CLOUD_KINDS}")
     views = dict(n_views=10, width=160, height=120) if kind == "sensor" else dict(n_views=1, width=320, height=240)
@@ -71,7 +77,7 @@ def make_cloud(
     seen, _ = sensor_cloud(scene, **views, model=SensorModel.exact())  # pyright: ignore[reportArgumentType]
     organised = np.concatenate([s.organised.reshape(-1, 3) for s in scans])
     flying = np.concatenate([s.flying.reshape(-1) for s in scans])
-    return organised, scene, seen, flying
+    return organised, scene, seen, flying, (views["height"], views["width"])
 
 
 def exact_distance(scene):
@@ -91,11 +97,12 @@ def run_one(scene_name: str, kind: str, preset: str, args, cache: dict) -> dict:
         cache.clear()  # one cloud at a time: the queries of a 300 000-point cloud are big
         cache[key] = {"points": make_cloud(scene_name, kind, args.seed), "cloud_s": time.perf_counter() - t0}
     entry = cache[key]
-    pts, scene, seen, flying = entry["points"]
+    pts, scene, seen, flying, grid = entry["points"]
     overrides = {"steps": args.steps} if args.steps else {}
-    config = UDFConfig.preset(preset, seed=args.seed, **overrides)
+    base, variant = PRESET_VARIANTS.get(preset, (preset, {}))
+    config = UDFConfig.preset(base, seed=args.seed, **variant, **overrides)
     thresholds = SafetyThresholds(n_box=args.n_box, n_near=args.n_near)
-    cloud = PointCloud(points=pts, source=f"{scene_name}/{kind}")
+    cloud = PointCloud(points=pts, source=f"{scene_name}/{kind}", grid=grid)
     t0, c0 = time.perf_counter(), time.process_time()
     result = fit_udf(cloud, config, safety=None)
     fit_s, fit_cpu_s = time.perf_counter() - t0, time.process_time() - c0
@@ -104,14 +111,26 @@ def run_one(scene_name: str, kind: str, preset: str, args, cache: dict) -> dict:
     full_n = (np.asarray(pts, np.float64)[finite] - tr.center) / tr.scale
     prepared = prepare_points(cloud, config)  # the same preprocessing again: the points the filter kept
     kept_n = prepared.full
-    filter_counts = {"n_given": int(len(full_n)), "n_kept": int(len(kept_n))}
+    filter_counts: dict[str, int | None] = {"n_given": int(len(full_n)), "n_kept": int(len(kept_n))}
     if flying is not None:
         from scipy.spatial import cKDTree  # pyright: ignore[reportAttributeAccessIssue]
 
         fly_n = full_n[flying[finite]]
-        kept_tree = cKDTree(kept_n)
-        # A given point is kept iff a kept point lies on it (the filter copies points; 1e-6: float32 rounding).
-        fly_kept = int((kept_tree.query(fly_n, k=1)[0] < 1e-6).sum()) if len(fly_n) else 0
+        prep = prepared.report["preprocessing"]
+        if prep["smoothed"] and not prep["sparse_filter"]:  # smoothed points are no copies: count by the mask
+            from vger_jax.cloud import flying_pixel_mask
+
+            keep_rows = np.ones(len(full_n), bool)
+            if prep["flying_filter"]:
+                assert config.flying_factor is not None  # prepare_cloud filtered with it
+                keep_rows = flying_pixel_mask(cloud, config.flying_factor, config.flying_min_support)[finite]
+            fly_kept = int((keep_rows & flying[finite]).sum())
+        elif prep["smoothed"]:
+            fly_kept = None  # smoothed and sparse-filtered: not counted
+        else:
+            kept_tree = cKDTree(kept_n)
+            # A given point is kept iff a kept point lies on it (the filter copies points; 1e-6: float32 rounding).
+            fly_kept = int((kept_tree.query(fly_n, k=1)[0] < 1e-6).sum()) if len(fly_n) else 0
         filter_counts.update(n_flying=int(len(fly_n)), n_flying_kept=fly_kept)
     truths = ["cloud", "exact"] + (["seen"] if seen is not None else [])
     if len(kept_n) < len(full_n):
@@ -166,7 +185,7 @@ def markdown(rows: list[dict]) -> str:
     for r in rows:
         f = r.get("filter", {})
         dropped = f"{f['n_given'] - f['n_kept']}" if f else "–"
-        if f.get("n_flying") is not None:
+        if f.get("n_flying") is not None and f.get("n_flying_kept") is not None:
             dropped += f" ({f['n_flying'] - f['n_flying_kept']} of {f['n_flying']} flying)"
         table.append(
             [
@@ -199,24 +218,31 @@ def markdown(rows: list[dict]) -> str:
     return markdown_table(headers, table)
 
 
-FILTER_VARIANTS = "none,3:3,4:3,5:3,4:6,5:8,6:12"  # outlier_factor:outlier_min_neighbors
+# "F:K": sparse-point filter, outlier_factor:outlier_min_neighbors; "fly:F:S": flying-pixel filter,
+# flying_factor:flying_min_support; "fly:F:S+F:K": both, the flying-pixel filter first (as prepare_points);
+# "oracle": drops exactly the flying pixels the sensor model made; "smooth:F": plane smoothing on
+# the pixel grid (cloud.flying.plane_smoothed_grid, factor F), applied to the points the others keep.
+FILTER_VARIANTS = "none,3:3,4:3,5:3,4:6,fly:2:3,fly:3:3,fly:3:4,fly:3:3+4:3,fly:3:3+5:3"
 
 
 def filter_study(scene_name: str, kind: str, variants: str, thresholds) -> list[dict]:
-    """Which sparse-point filter for sensor clouds, without a fit: the field a perfect network
-    would give, the guarded blend (``grid.blend_with_grid``) of the exact distance to the kept
-    points with the distance grid built from them, scored against the four truths."""
+    """Which point filter for sensor clouds, without a fit: the field a perfect network would
+    give, the guarded blend (``grid.blend_with_grid``) of the exact distance to the kept points
+    with the distance grid built from them, scored against the four truths. Filters: the
+    sparse-point filter (``udf.outliers``), the flying-pixel filter on the pixel grid
+    (``cloud.flying``), or both (see ``FILTER_VARIANTS``); each row has its CPU time."""
     import jax.numpy as jnp
     from scipy.spatial import cKDTree  # pyright: ignore[reportAttributeAccessIssue]
 
-    from vger_jax.cloud import PointCloud, prepare_cloud
+    from vger_jax.cloud import PointCloud, flying_pixel_mask, prepare_cloud
+    from vger_jax.cloud.flying import plane_smoothed_grid
     from vger_jax.udf import UDFConfig
     from vger_jax.udf.grid import blend_with_grid, distance_grid
     from vger_jax.udf.outliers import sparse_point_mask
     from vger_jax.udf.safety import safety_queries
 
-    pts, scene, seen, flying = make_cloud(scene_name, kind)
-    if seen is None or flying is None:
+    pts, scene, seen, flying, grid = make_cloud(scene_name, kind)
+    if seen is None or flying is None or grid is None:
         raise ValueError("the filter study is for the sensor kinds")
     finite = np.all(np.isfinite(pts), axis=1)
     full, tr, _ = prepare_cloud(PointCloud(points=pts), n_points=int(finite.sum()), method="uniform", seed=0)
@@ -230,14 +256,32 @@ def filter_study(scene_name: str, kind: str, variants: str, thresholds) -> list[
         "seen": safety_queries((np.asarray(seen, np.float64) - tr.center) / tr.scale, **common),
     }
     rows = []
+    organised = PointCloud(points=pts, grid=grid)
+    raw = given
     for variant in variants.split(","):
-        if variant == "none":
-            keep = np.ones(len(given), bool)
-        else:
-            factor, neighbours = variant.split(":")
-            keep = sparse_point_mask(given, float(factor), int(neighbours))
+        c0 = time.process_time()
+        keep = np.ones(len(given), bool)
+        given = raw
+        for part in sorted(variant.split("+"), key=lambda part: not part.startswith("smooth:")):
+            if part == "none":
+                continue
+            if part.startswith("smooth:"):  # before the other parts, as in prepare_cloud
+                smoothed = plane_smoothed_grid(organised.grid_points(), float(part.split(":")[1]))
+                given = tr.to_normalized(smoothed.reshape(-1, 3)[finite])
+                continue
+            if part == "oracle":  # drops exactly the flying pixels (the sensor model's mask): the floor
+                keep &= ~fly
+                continue
+            if part.startswith("fly:"):
+                _, factor, support = part.split(":")
+                keep &= flying_pixel_mask(organised, float(factor), int(support))[finite]
+            else:
+                factor, neighbours = part.split(":")
+                idx = np.flatnonzero(keep)
+                keep[idx[~sparse_point_mask(given[idx], float(factor), int(neighbours))]] = False
+        filter_cpu_s = time.process_time() - c0
         kept = given[keep]
-        grid = jnp.asarray(distance_grid(kept, cfg.grid_resolution, cfg.grid_half_width))
+        dgrid = jnp.asarray(distance_grid(kept, cfg.grid_resolution, cfg.grid_half_width))
         tree = cKDTree(kept)
 
         def field(x: np.ndarray) -> np.ndarray:
@@ -246,7 +290,7 @@ def filter_study(scene_name: str, kind: str, variants: str, thresholds) -> list[
                 blend_with_grid(
                     d,
                     jnp.asarray(x, jnp.float32),
-                    grid,
+                    dgrid,
                     half_width=cfg.grid_half_width,
                     inner=cfg.blend_inner,
                     outer=cfg.blend_outer,
@@ -262,6 +306,7 @@ def filter_study(scene_name: str, kind: str, variants: str, thresholds) -> list[
             "n_dropped": int((~keep).sum()),
             "n_flying": int(fly.sum()),
             "n_flying_dropped": int((~keep & fly).sum()),
+            "filter_cpu_s": filter_cpu_s,
             "truths": {},
         }
         for truth, q in {**fixed, "kept": safety_queries(kept, **common)}.items():
@@ -291,7 +336,11 @@ def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenes", default=",".join(SCENE_NAMES), help="comma-separated scene names")
     parser.add_argument("--clouds", default=",".join(CLOUD_KINDS), help=f"comma-separated, of {CLOUD_KINDS}")
-    parser.add_argument("--presets", default="quick,quick_siren", help="comma-separated UDFConfig presets")
+    parser.add_argument(
+        "--presets",
+        default="quick,quick_siren",
+        help=f"comma-separated UDFConfig presets, or of {sorted(PRESET_VARIANTS)}",
+    )
     parser.add_argument("--steps", type=int, default=None, help="override every preset's steps (smoke runs)")
     parser.add_argument("--n-box", type=int, default=100_000)
     parser.add_argument("--n-near", type=int, default=100_000)

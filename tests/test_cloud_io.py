@@ -200,6 +200,7 @@ def test_organised_binary_pcd_with_nan_pixels(tmp_path, rng):
     per_pixel = rng.random(640 * 480).astype(np.float32)
     cloud = load_cloud(path, confidence=per_pixel)
     assert len(cloud) == 640 * 480  # organised layout kept, NaN pixels included
+    assert cloud.grid == (480, 640)  # the pixel grid, for the flying-pixel filter
     np.testing.assert_array_equal(np.isnan(cloud.points).any(axis=1), invalid)
     clean = drop_nonfinite(cloud)
     assert len(clean) == int((~invalid).sum())
@@ -218,9 +219,44 @@ def test_organised_binary_compressed_pcd_with_nan_pixels(tmp_path, rng):
     data = data.replace(b"WIDTH 307200\nHEIGHT 1\n", b"WIDTH 640\nHEIGHT 480\n", 1)
     path.write_bytes(data)
     cloud = load_cloud(path)
-    assert len(cloud) == 640 * 480
+    assert len(cloud) == 640 * 480 and cloud.grid == (480, 640)
     np.testing.assert_array_equal(np.isnan(cloud.points).any(axis=1), invalid)
     np.testing.assert_array_equal(drop_nonfinite(cloud).points, pts[~invalid])
+    assert drop_nonfinite(cloud).grid is None  # rows removed: no longer a grid
+
+
+@pytest.mark.parametrize("suffix, kwargs", [(".pcd", {}), (".pcd", {"ascii": True}), (".npz", {})])
+def test_organised_round_trip_keeps_the_grid(tmp_path, rng, suffix, kwargs):
+    pts, _ = _organised_points(rng)
+    cloud = PointCloud(points=pts, confidence=rng.random(len(pts)), grid=(480, 640))
+    back = load_cloud(save_cloud(tmp_path / f"org{suffix}", cloud, **kwargs))
+    assert back.grid == (480, 640)
+    np.testing.assert_array_equal(np.isnan(back.points), np.isnan(pts))
+    np.testing.assert_allclose(back.points, cloud.points, rtol=ASCII_RTOL)
+
+
+def test_npz_grid_from_the_points_shape_and_several_images(tmp_path, rng):
+    images = rng.normal(size=(3, 4, 5, 3)).astype(np.float32)
+    path = tmp_path / "views.npz"
+    np.savez(path, points=images, confidence=np.ones((3, 4, 5)))
+    cloud = load_cloud(path)
+    assert cloud.grid == (4, 5) and cloud.n_images == 3 and cloud.confidence is not None
+    np.testing.assert_array_equal(cloud.grid_points(), images)
+    back = load_cloud(save_cloud(tmp_path / "again.npz", cloud))
+    assert back.grid == (4, 5) and back.n_images == 3
+    # A PLY or text file has no grid, nor does a several-image PCD (open3d writes HEIGHT 1).
+    for suffix in (".ply", ".xyz", ".pcd"):
+        assert load_cloud(save_cloud(tmp_path / f"flat{suffix}", cloud)).grid is None
+
+
+def test_bad_npz_grid(tmp_path):
+    path = tmp_path / "bad_grid.npz"
+    np.savez(path, points=np.zeros((12, 3)), grid=np.array([5, 5]))
+    _assert_cloud_error(path, "whole 5 x 5 images")
+    np.savez(path, points=np.zeros((12, 3)), grid=np.array([1.5, 2.0]))
+    _assert_cloud_error(path, "'grid' must be two integers")
+    np.savez(path, points=np.zeros((3, 4, 3)), grid=np.array([4, 3]))
+    _assert_cloud_error(path, "disagrees")
 
 
 # ------------------------------------------------------------------------------ bad inputs

@@ -40,7 +40,9 @@ def fit(
         cloud: Point cloud file.
         out: Output folder (new, empty, or an earlier run of the same fit).
         preset: quick (the CPU default, 1200 steps: distance grid blended with the SIREN,
-            phantom-free; flying pixels of organised scans, clouds with NaN rows, filtered),
+            phantom-free; organised scans cleaned: on the pixel grid of an organised PCD or NPZ,
+            flying pixels dropped and depth noise smoothed, or a sparse-point filter when only
+            NaN rows are left of the grid),
             quick_siren (the SIREN alone, the former quick), paper (the paper's 16 000-step
             recipe, phantom-prone) or paper_grid (the paper's recipe with the distance grid).
         steps: Total optimiser steps (default: the preset's).
@@ -52,9 +54,11 @@ def fit(
         far_fraction: Share of queries drawn uniformly in the box, teaching the SIREN far from
             the points (not in the paper; quick_siren preset: 0.25; quick, paper and paper_grid: 0;
             with the distance grid, quick and paper_grid, the grid answers far from the points).
-        sensor_filter: The sparse-point filter against flying pixels: preset (quick: on for clouds
-            with NaN rows, organised scans; the other presets: off), always (also for a cloud without
-            NaN rows, e.g. a scan saved with its no-return pixels removed) or off.
+        sensor_filter: The scan cleaning against flying pixels: preset (quick: on an organised
+            scan's pixel grid, the flying-pixel filter and plane smoothing; on a cloud with NaN rows
+            but no grid, the sparse-point filter; the other presets: off), always (quick's, plus the
+            sparse-point filter on every cloud, also one without NaN rows, e.g. a scan saved with its
+            no-return pixels removed) or off (none of them).
         tensorboard: Also write the loss terms as TensorBoard scalars into this folder (needs tensorboardX).
     """
     from vger_jax.commands.fit import fit_command, summarize_fit
@@ -71,9 +75,11 @@ def fit(
         if v is not None
     }
     if sensor_filter == "off":
-        overrides["outlier_factor"] = None
+        overrides.update(outlier_factor=None, flying_factor=None, smooth_factor=None)
     elif sensor_filter == "always":
-        overrides["outlier_factor"] = UDFConfig.preset(preset).outlier_factor or UDFConfig.quick().outlier_factor
+        chosen, quick = UDFConfig.preset(preset), UDFConfig.quick()
+        for name in ("outlier_factor", "flying_factor", "smooth_factor"):
+            overrides[name] = getattr(chosen, name) or getattr(quick, name)
         overrides["outlier_when"] = "always"
     metrics = fit_command(
         cloud, out, preset=preset, steps=steps, seed=seed, nn_backend=nn_backend, tensorboard=tensorboard, **overrides

@@ -12,12 +12,19 @@ Format notes, and why each reader is what it is:
   fields such as ``confidence``; its header is checked here first, because open3d returns
   zeros for the missing rows of a truncated ascii PCD without a word. NaN points are kept:
   an organised W x H cloud loads as N = W * H points, row-major, so a per-pixel confidence
-  passed alongside it stays aligned. ``drop_nonfinite`` (first stage of ``prepare_cloud``)
-  removes them.
+  passed alongside it stays aligned, with ``PointCloud.grid = (H, W)`` (HEIGHT > 1), which
+  the flying-pixel filter needs. ``drop_nonfinite`` (first stage of ``prepare_cloud``)
+  removes them. Writing keeps the grid of a one-image cloud (open3d writes HEIGHT 1; the
+  header is set to WIDTH W, HEIGHT H).
 * XYZ / TXT: whitespace-separated text, one point a line, the first three columns x y z;
   further columns are ignored and ``#`` starts a comment. Written with 9 significant digits,
   which round-trips float32 exactly. Only positions are written.
-* NPZ: arrays ``points`` (N, 3), optional ``colors`` (N, 3) and ``confidence`` (N,).
+* NPZ: arrays ``points`` (N, 3), optional ``colors`` (N, 3) and ``confidence`` (N,). An
+  organised scan: ``points`` (H, W, 3) or (V, H, W, 3) (V images one after another; colours
+  and confidence of the same leading shape), or (N, 3) with ``grid`` = [H, W], as
+  ``save_cloud`` writes it.
+* PLY and XYZ/TXT have no pixel grid: an organised scan saved so loads unorganised (its NaN
+  rows, if kept, still make ``UDFConfig.quick`` run the sparse-point filter).
 
 Every write is atomic: a temporary file in the destination folder, then a rename.
 """
@@ -189,7 +196,7 @@ def _read_ply(path: Path):
             break
     conf_name = _pick_confidence(prop_names)
     confidence = None if conf_name is None else columns[conf_name]
-    return points, colors, confidence
+    return points, colors, confidence, None  # PLY has no pixel grid
 
 
 def _ply_bytes(cloud: PointCloud, ascii: bool, comments) -> bytes:
@@ -222,9 +229,10 @@ def _ply_bytes(cloud: PointCloud, ascii: bool, comments) -> bytes:
 # --------------------------------------------------------------------------------------- PCD
 
 
-def _check_pcd(path: Path, data: bytes) -> int:
+def _check_pcd(path: Path, data: bytes) -> tuple[int, tuple[int, int] | None]:
     """Validates the PCD header and that the data section is as long as it declares;
-    returns the declared point count."""
+    returns the declared point count and, for an organised cloud (HEIGHT > 1, WIDTH x HEIGHT
+    points), its (height, width)."""
     header: dict[str, list[str]] = {}
     pos = 0
     while True:
@@ -243,6 +251,8 @@ def _check_pcd(path: Path, data: bytes) -> int:
         fields = header["FIELDS"]
         sizes = [int(v) for v in header["SIZE"]]
         counts = [int(v) for v in header.get("COUNT", ["1"] * len(fields))]
+        width = int(header["WIDTH"][0]) if "WIDTH" in header else None
+        height = int(header["HEIGHT"][0]) if "HEIGHT" in header else None
         if "POINTS" in header:
             n_points = int(header["POINTS"][0])
         else:
@@ -281,13 +291,15 @@ def _check_pcd(path: Path, data: bytes) -> int:
             raise _fail(path, f"truncated: {compressed} compressed bytes declared, {len(body) - 8} present")
     else:
         raise _fail(path, f"unsupported PCD DATA kind {kind!r}")
-    return n_points
+    if width is not None and height is not None and height > 1 and width * height == n_points > 0:
+        return n_points, (height, width)
+    return n_points, None
 
 
 def _read_pcd(path: Path):
     from vger_jax._env import import_open3d
 
-    n_points = _check_pcd(path, path.read_bytes())
+    n_points, grid = _check_pcd(path, path.read_bytes())
     o3d = import_open3d()
     # We raise our own error below; open3d's console warnings would only duplicate it.
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
@@ -303,7 +315,18 @@ def _read_pcd(path: Path):
     colors = _colors_from_channels(pcd.point["colors"].numpy()) if "colors" in keys else None
     conf_name = _pick_confidence(sorted(keys))
     confidence = None if conf_name is None else pcd.point[conf_name].numpy().reshape(-1)
-    return points, colors, confidence
+    return points, colors, confidence, grid
+
+
+def _organise_pcd_header(data: bytes, n: int, grid: tuple[int, int]) -> bytes:
+    """open3d writes every cloud as WIDTH N, HEIGHT 1: the header of an organised one instead."""
+    end = data.find(b"\nDATA ")
+    head, body = data[:end], data[end:]
+    new_head = head.replace(f"\nWIDTH {n}\n".encode(), f"\nWIDTH {grid[1]}\n".encode(), 1)
+    new_head = new_head.replace(b"\nHEIGHT 1\n", f"\nHEIGHT {grid[0]}\n".encode(), 1)
+    if end < 0 or new_head.count(b"\nWIDTH ") != 1 or f"\nHEIGHT {grid[0]}\n".encode() not in new_head:
+        raise CloudError("open3d's PCD header is not as expected (WIDTH N, HEIGHT 1); cannot mark it organised")
+    return new_head + body
 
 
 def _write_pcd(path: Path, cloud: PointCloud, ascii: bool, compressed: bool) -> None:
@@ -322,6 +345,9 @@ def _write_pcd(path: Path, cloud: PointCloud, ascii: bool, compressed: bool) -> 
         ok = o3d.t.io.write_point_cloud(tmp, pcd, write_ascii=ascii, compressed=compressed and not ascii)  # pyright: ignore[reportArgumentType]  (open3d's stubs say PathLike; it takes str)
         if not ok:
             raise CloudError(f"cannot write point cloud '{path}': open3d's PCD writer failed")
+        if cloud.grid is not None and cloud.n_images == 1:
+            data = Path(tmp).read_bytes()
+            Path(tmp).write_bytes(_organise_pcd_header(data, len(cloud), cloud.grid))
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -339,7 +365,7 @@ def _read_xyz(path: Path):
             table = np.loadtxt(path, dtype=np.float64, comments="#", usecols=(0, 1, 2), ndmin=2)
     except (ValueError, IndexError) as err:
         raise _fail(path, f"corrupt text cloud, expected 3+ numeric columns per line ({err})") from err
-    return table.reshape(-1, 3), None, None
+    return table.reshape(-1, 3), None, None, None
 
 
 def _read_npz(path: Path):
@@ -350,7 +376,22 @@ def _read_npz(path: Path):
         raise _fail(path, f"corrupt or unsupported NPZ ({err})") from err
     if "points" not in arrays:
         raise _fail(path, f"NPZ has no 'points' array (arrays: {sorted(arrays)})")
-    return arrays["points"], arrays.get("colors"), arrays.get("confidence")
+    points, grid = arrays["points"], None
+    if points.ndim in (3, 4) and points.shape[-1] == 3:  # (H, W, 3) or (V, H, W, 3): organised
+        grid = (int(points.shape[-3]), int(points.shape[-2]))
+        points = points.reshape(-1, 3)
+    if "grid" in arrays:
+        shape = np.asarray(arrays["grid"]).reshape(-1)
+        if shape.shape != (2,) or not np.issubdtype(shape.dtype, np.integer):
+            raise _fail(path, f"NPZ 'grid' must be two integers (height, width), got {arrays['grid']!r}")
+        if grid is not None and tuple(int(v) for v in shape) != grid:
+            raise _fail(path, f"NPZ 'grid' {shape.tolist()} disagrees with the points' shape {arrays['points'].shape}")
+        grid = (int(shape[0]), int(shape[1]))
+    colors, confidence = arrays.get("colors"), arrays.get("confidence")
+    if grid is not None:  # per-pixel colours and confidence come as images too
+        colors = None if colors is None else colors.reshape(-1, 3)
+        confidence = None if confidence is None else confidence.reshape(-1)
+    return points, colors, confidence, grid
 
 
 _READERS = {
@@ -385,7 +426,7 @@ def load_cloud(path: str | os.PathLike, *, confidence=None) -> PointCloud:
         raise _fail(path, f"unknown extension {path.suffix!r} (supported: {supported})")
     if path.stat().st_size == 0:
         raise _fail(path, "empty file (0 bytes)")
-    points, colors, file_confidence = _READERS[ext](path)
+    points, colors, file_confidence, grid = _READERS[ext](path)
     n = len(points)
     if confidence is not None:
         confidence = np.asarray(confidence)
@@ -394,7 +435,7 @@ def load_cloud(path: str | os.PathLike, *, confidence=None) -> PointCloud:
                 path, f"confidence has {confidence.size} values (shape {confidence.shape}) but the cloud has {n} points"
             )
         file_confidence = confidence.reshape(-1)
-    cloud = PointCloud(points=points, colors=colors, confidence=file_confidence, source=str(path))
+    cloud = PointCloud(points=points, colors=colors, confidence=file_confidence, source=str(path), grid=grid)
     if n == 0:
         raise _fail(path, "the file holds no points")
     if not np.isfinite(cloud.points).all(axis=1).any():
@@ -444,6 +485,8 @@ def save_cloud(
         np.savetxt(buf, cloud.points, fmt="%.9g")
         return atomic_write_bytes(path, buf.getvalue().encode("ascii"))
     arrays = {"points": cloud.points}
+    if cloud.grid is not None:
+        arrays["grid"] = np.asarray(cloud.grid, np.int64)
     if cloud.colors is not None:
         arrays["colors"] = cloud.colors
     if cloud.confidence is not None:

@@ -1,5 +1,6 @@
 """From a raw cloud to the UDF's training set: drop non-finite points, keep confident ones,
-rescale to [-1, 1] (paper Sec. 4), subsample to |P| points (10 000 in Table A1).
+rescale to [-1, 1] (paper Sec. 4), subsample to |P| points (10 000 in Table A1); on an
+organised scan, optionally drop flying pixels first (``vger_jax.cloud.flying``; not in the paper).
 
 Each stage raises ``CloudError`` rather than return an empty cloud, naming itself and the
 cloud's file, so a pipeline that fails says where.
@@ -11,6 +12,7 @@ from typing import Literal
 
 import numpy as np
 
+from vger_jax.cloud.flying import flying_pixel_mask, plane_smoothed_grid
 from vger_jax.cloud.types import CloudError, PointCloud, Similarity, describe_source
 
 
@@ -19,13 +21,18 @@ def _require_points(cloud: PointCloud, stage: str) -> None:
         raise CloudError(f"{describe_source(cloud.source)}: {stage} got an empty cloud")
 
 
+def _finite_rows(cloud: PointCloud) -> np.ndarray:
+    keep = np.asarray(np.isfinite(cloud.points).all(axis=1))
+    if cloud.confidence is not None:
+        keep &= np.isfinite(cloud.confidence)
+    return keep
+
+
 def drop_nonfinite(cloud: PointCloud) -> PointCloud:
     """Removes points with a NaN/inf coordinate or a NaN/inf confidence (e.g. the invalid
     pixels of an organised depth cloud). Returns ``cloud`` itself when nothing is removed."""
     _require_points(cloud, "drop_nonfinite")
-    keep = np.isfinite(cloud.points).all(axis=1)
-    if cloud.confidence is not None:
-        keep &= np.isfinite(cloud.confidence)
+    keep = _finite_rows(cloud)
     if keep.all():
         return cloud
     if not keep.any():
@@ -103,6 +110,7 @@ def normalize_cloud(cloud: PointCloud, *, margin: float = 1.0) -> tuple[PointClo
         colors=cloud.colors,
         confidence=cloud.confidence,
         source=cloud.source,
+        grid=cloud.grid,
     )
     return normalised, similarity
 
@@ -176,13 +184,20 @@ def prepare_cloud(
     confidence_percentile: float | None = None,
     method: Literal["uniform", "farthest"] = "uniform",
     seed: int = 0,
+    flying_factor: float | None = None,
+    flying_min_support: int = 3,
+    smooth_factor: float | None = None,
 ) -> tuple[PointCloud, Similarity, dict]:
     """drop_nonfinite -> filter_confidence (when a threshold or percentile is given) ->
-    normalize_cloud -> subsample_cloud.
+    normalize_cloud -> on an organised cloud (``cloud.grid``), computed on the pixel grid
+    before any row is dropped (``vger_jax.cloud.flying``): plane smoothing (when
+    ``smooth_factor`` is given: each point moved onto the plane of its surface neighbours)
+    and the flying-pixel filter (when ``flying_factor`` is given) -> subsample_cloud.
 
-    The bounding box is taken before subsampling, so the map to [-1, 1] does not depend on the
-    seed. The returned dict records the count after each stage and the settings used, for
-    metrics.json.
+    The bounding box is taken before smoothing, the flying-pixel filter and subsampling, so the
+    map to [-1, 1] is that of every finite, confident point as given and does not depend on the
+    seed. An unorganised cloud skips both grid stages. The returned dict records the count
+    after each stage and the settings used, for metrics.json.
 
     Returns:
       (cloud of min(n_points, available) points in [-1, 1], Similarity world -> normalised,
@@ -197,15 +212,47 @@ def prepare_cloud(
         "confidence_percentile": confidence_percentile,
         "subsample_method": method,
         "seed": int(seed),
+        "flying_factor": None if flying_factor is None else float(flying_factor),
+        "flying_min_support": int(flying_min_support),
+        "flying_filter": False,
+        "n_flying_dropped": 0,
+        "smooth_factor": None if smooth_factor is None else float(smooth_factor),
+        "smoothed": False,
     }
+    flying_keep = None
+    if flying_factor is not None and cloud.grid is not None:
+        flying_keep = flying_pixel_mask(cloud, flying_factor, flying_min_support)
+        report["flying_filter"] = True
+    rows = np.flatnonzero(_finite_rows(cloud))  # the input rows still in ``current``
     current = drop_nonfinite(cloud)
     report["n_finite"] = len(current)
     if confidence_threshold is not None or confidence_percentile is not None:
         cut = _confidence_threshold(current, confidence_threshold, confidence_percentile)
+        assert current.confidence is not None  # _confidence_threshold raised otherwise
+        rows = rows[current.confidence >= cut]
         current = filter_confidence(current, threshold=cut)
         report["confidence_threshold"] = cut
     report["n_confident"] = len(current)
     current, similarity = normalize_cloud(current)
+    if smooth_factor is not None and cloud.grid is not None:
+        smoothed = plane_smoothed_grid(cloud.grid_points(), smooth_factor).reshape(-1, 3)[rows]
+        current = PointCloud(
+            points=similarity.to_normalized(smoothed).astype(np.float32),
+            colors=current.colors,
+            confidence=current.confidence,
+            source=current.source,
+        )
+        report["smoothed"] = True
+    if flying_keep is not None:
+        keep = flying_keep[rows]
+        report["n_flying_dropped"] = int((~keep).sum())
+        if not keep.any():
+            raise CloudError(
+                f"{describe_source(cloud.source)}: the flying-pixel filter (factor {flying_factor}, "
+                f"min_support {flying_min_support}) kept none of {len(current)} points"
+            )
+        if not keep.all():
+            current = current.select(keep)
     current = subsample_cloud(current, n_points, method=method, seed=seed)
     report["n_output"] = len(current)
     report["similarity"] = similarity.to_dict()

@@ -57,6 +57,22 @@ def _coerce_colors(colors: Any, n: int, where: str) -> np.ndarray:
     raise CloudError(f"{where}: colors have unsupported dtype {c.dtype}")
 
 
+def _coerce_grid(grid: Any, n: int, where: str) -> tuple[int, int]:
+    try:
+        height, width = (int(v) for v in grid)
+        exact = all(int(v) == v for v in grid)
+    except (TypeError, ValueError) as err:
+        raise CloudError(f"{where}: grid must be (height, width), got {grid!r}") from err
+    if not exact or height < 1 or width < 1:
+        raise CloudError(f"{where}: grid must be two integers >= 1 (height, width), got {grid!r}")
+    if n == 0 or n % (height * width):
+        raise CloudError(
+            f"{where}: an organised cloud's {n} points must fill whole {height} x {width} images "
+            f"(a positive multiple of {height * width})"
+        )
+    return height, width
+
+
 @dataclasses.dataclass(frozen=True, eq=False, repr=False)
 class PointCloud:
     """N points with optional per-point colour and confidence.
@@ -70,12 +86,19 @@ class PointCloud:
       confidence: (N,) float32 per-point confidence (larger = more trusted), or None.
         An (N, 1) column is flattened.
       source: the file the cloud was read from, used to name it in error messages.
+      grid: (height, width) when the rows are an organised depth scan: one or more images of
+        height x width pixels, row-major, one after another (N a multiple of height * width,
+        invalid pixels NaN rows), as an organised PCD or an NPZ of (H, W, 3) or (V, H, W, 3)
+        points loads; None for an unorganised cloud. The flying-pixel filter
+        (``vger_jax.cloud.flying``) needs it. A selection drops it (the rows no longer tile
+        the images); so does ``drop_nonfinite`` when it removes any row.
     """
 
     points: np.ndarray
     colors: np.ndarray | None = None
     confidence: np.ndarray | None = None
     source: str | None = None
+    grid: tuple[int, int] | None = None
 
     def __post_init__(self):
         where = describe_source(self.source)
@@ -101,17 +124,33 @@ class PointCloud:
             object.__setattr__(self, "confidence", _frozen(conf))
         if self.source is not None:
             object.__setattr__(self, "source", str(self.source))
+        if self.grid is not None:
+            object.__setattr__(self, "grid", _coerce_grid(self.grid, n, where))
+
+    @property
+    def n_images(self) -> int:
+        """How many height x width images the rows hold (0 when ``grid`` is None)."""
+        if self.grid is None:
+            return 0
+        return len(self) // (self.grid[0] * self.grid[1])
+
+    def grid_points(self) -> np.ndarray:
+        """The points as (images, height, width, 3), a read-only view; needs ``grid``."""
+        if self.grid is None:
+            raise CloudError(f"{describe_source(self.source)}: not an organised cloud (no grid)")
+        return self.points.reshape(self.n_images, self.grid[0], self.grid[1], 3)
 
     def __len__(self) -> int:
         return int(self.points.shape[0])
 
     def __repr__(self) -> str:
         extras = [name for name in ("colors", "confidence") if getattr(self, name) is not None]
-        return f"PointCloud(n={len(self)}, with={extras or 'positions only'}, source={self.source!r})"
+        grid = "" if self.grid is None else f", grid={self.n_images}x{self.grid[0]}x{self.grid[1]}"
+        return f"PointCloud(n={len(self)}, with={extras or 'positions only'}{grid}, source={self.source!r})"
 
     def select(self, mask_or_index) -> PointCloud:
         """The subset picked by a boolean mask of shape (N,) or an integer index array;
-        colours and confidence stay aligned with their points."""
+        colours and confidence stay aligned with their points. The result has no ``grid``."""
         where = describe_source(self.source)
         index = np.asarray(mask_or_index)
         if index.dtype == np.bool_:

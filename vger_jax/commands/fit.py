@@ -202,8 +202,13 @@ def summarize_fit(metrics: dict, out: Path) -> str:
     prep = metrics["report"].get("preprocessing", {})
     kept = safety_report_of(metrics, "safety_kept")
     if kept is not None:
+        dropped = []
+        if prep.get("n_flying_dropped"):
+            dropped.append(f"the flying-pixel filter {prep['n_flying_dropped']}")
+        if prep.get("n_sparse_dropped"):
+            dropped.append(f"the sparse-point filter {prep['n_sparse_dropped']}")
         lines.append(
-            f"  the sparse-point filter dropped {prep.get('n_sparse_dropped')} of {prep.get('n_confident')} points "
+            f"  of {prep.get('n_confident')} points, {' and '.join(dropped)} dropped "
             "(flying pixels, outliers); the missed obstacles above count them. Against the kept points: "
             + safety_summary(kept)
         )

@@ -84,8 +84,15 @@ UDF_NOT_SWEEPABLE = {
         )
     },
     **{
-        name: "a sweep takes the cloud's points as given (sparse-point filtering belongs to vger fit)"
-        for name in ("outlier_factor", "outlier_min_neighbors", "outlier_when")
+        name: "a sweep takes the cloud's points as given (sparse-point and flying-pixel filtering belong to vger fit)"
+        for name in (
+            "outlier_factor",
+            "outlier_min_neighbors",
+            "outlier_when",
+            "flying_factor",
+            "flying_min_support",
+            "smooth_factor",
+        )
     },
 }
 UDF_SPACE = SweepSpace(

@@ -26,8 +26,15 @@ class UDFConfig:
         None  # drop points with < outlier_min_neighbors others within this × median NN spacing (not in the paper)
     )
     outlier_min_neighbors: int = 3
-    outlier_when: Literal["always", "nonfinite"] = (
-        "always"  # "nonfinite": only when the given cloud has NaN/inf rows (an organised depth scan; outliers.py)
+    outlier_when: Literal["always", "nonfinite", "flattened"] = (
+        "always"  # "nonfinite": only when the given cloud has NaN/inf rows (an organised depth scan); "flattened": NaN rows but no PointCloud.grid (outliers.py)
+    )
+    flying_factor: float | None = (
+        None  # organised clouds (PointCloud.grid) only: drop pixels with < flying_min_support of 8 neighbours within this × the pixel footprint (cloud/flying.py; not in the paper)
+    )
+    flying_min_support: int = 3  # supporting grid neighbours (1..8) a pixel needs to stay
+    smooth_factor: float | None = (
+        None  # organised clouds only: move each pixel onto the plane of its 5x5 surface neighbours (within this × footprint; cloud/flying.py; not in the paper)
     )
     # --- queries (multi-scale noise) ---
     surface_batch: int = 5_000  # |B_s|: surface points per step
@@ -98,8 +105,14 @@ class UDFConfig:
             errors.append(f"output must be abs or linear (got {self.output!r})")
         if self.outlier_factor is not None and self.outlier_factor <= 0:
             errors.append(f"outlier_factor must be > 0 (got {self.outlier_factor})")
-        if self.outlier_when not in ("always", "nonfinite"):
-            errors.append(f"outlier_when must be always or nonfinite (got {self.outlier_when!r})")
+        if self.flying_factor is not None and not self.flying_factor > 0:
+            errors.append(f"flying_factor must be > 0 (got {self.flying_factor})")
+        if self.smooth_factor is not None and not self.smooth_factor > 0:
+            errors.append(f"smooth_factor must be > 0 (got {self.smooth_factor})")
+        if not 1 <= self.flying_min_support <= 8:
+            errors.append(f"flying_min_support must be in 1..8 (got {self.flying_min_support})")
+        if self.outlier_when not in ("always", "nonfinite", "flattened"):
+            errors.append(f"outlier_when must be always, nonfinite or flattened (got {self.outlier_when!r})")
         if self.far_field not in ("none", "grid"):
             errors.append(f"far_field must be none or grid (got {self.far_field!r})")
         if self.grid_resolution < 2:
@@ -198,7 +211,10 @@ class UDFConfig:
             far_field="grid",
             targets="cloud",
             outlier_factor=4.0,
-            outlier_when="nonfinite",
+            outlier_when="flattened",
+            flying_factor=3.0,
+            flying_min_support=3,
+            smooth_factor=3.0,
         )
         base.update(overrides)
         return cls(**base)

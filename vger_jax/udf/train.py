@@ -32,7 +32,7 @@ from vger_jax.storage import atomic_save_npz, atomic_write_bytes, atomic_write_j
 from vger_jax.udf.config import UDFConfig
 from vger_jax.udf.grid import distance_grid
 from vger_jax.udf.model import UDF
-from vger_jax.udf.outliers import sparse_point_mask
+from vger_jax.udf.outliers import sparse_filter_applies, sparse_point_mask
 from vger_jax.udf.safety import SafetyReport, SafetyThresholds, field_safety
 from vger_jax.udf.sampling import Batches, sample_chunk, stream_keys
 from vger_jax.udf.siren import Siren, init_siren, siren_for
@@ -227,8 +227,10 @@ def prepare_points(cloud: PointCloud, config: UDFConfig) -> PreparedPoints:
 
     Preprocessing (``vger_jax.cloud.prepare_cloud``): drop non-finite points, the confidence
     filter in ``config``, normalisation to [-1, 1] (``given`` stops here), the sparse-point
-    filter when ``config.outlier_factor`` is set (with ``outlier_when = "nonfinite"``: only for a
-    cloud with non-finite rows, an organised depth scan) (``full``), subsampling to |P| (``points``).
+    filter when ``config.outlier_factor`` is set and ``outlier_when`` asks for it
+    (``outliers.sparse_filter_applies``) (``full``), subsampling to |P| (``points``).
+    On an organised cloud (``cloud.grid``), ``config.smooth_factor`` and ``config.flying_factor``
+    first smooth it and drop its flying pixels on the pixel grid (``vger_jax.cloud.flying``).
     The report holds the counts and the warnings (also issued with ``warnings.warn``).
     """
     report: dict = {"warnings": []}
@@ -244,11 +246,24 @@ def prepare_points(cloud: PointCloud, config: UDFConfig) -> PreparedPoints:
         confidence_percentile=config.confidence_percentile,
         method="uniform",
         seed=config.seed,
+        flying_factor=config.flying_factor,
+        flying_min_support=config.flying_min_support,
+        smooth_factor=config.smooth_factor,
     )
     given = full
+    if prep["n_flying_dropped"] or prep["smoothed"]:  # the safety truth: every finite point as given
+        given = prepare_cloud(
+            cloud,
+            n_points=max(len(cloud), 1),
+            confidence_threshold=config.confidence_threshold,
+            confidence_percentile=config.confidence_percentile,
+            seed=config.seed,
+        )[0]
     organised = prep["n_finite"] < prep["n_input"]  # NaN/inf rows: the no-return pixels of a depth scan
     prep["nonfinite_rows"] = bool(organised)
-    filtering = config.outlier_factor is not None and (config.outlier_when == "always" or organised)
+    filtering = config.outlier_factor is not None and sparse_filter_applies(
+        config.outlier_when, organised, cloud.grid is not None
+    )
     prep["sparse_filter"] = bool(filtering)
     if filtering:
         assert config.outlier_factor is not None

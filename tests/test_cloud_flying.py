@@ -1,0 +1,212 @@
+"""The flying-pixel filter on an organised depth grid (vger_jax.cloud.flying), and the pixel grid
+that carries it (PointCloud.grid, prepare_cloud)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vger_jax.cloud import CloudError, PointCloud, flying_pixel_grid_mask, flying_pixel_mask, prepare_cloud
+from vger_jax.cloud.flying import plane_smoothed_grid
+
+FOCAL = 50.0  # px: a pixel footprint of 2 cm at 1 m
+NEAR, FAR = 1.0, 1.5  # m: the two walls of the step edge (a jump of 25 footprints)
+SAFE_T = 0.15  # a flying pixel kept must lie within this share of the jump of one side
+NOISE = 0.01  # m, depth noise std of the smoothing tests (half a footprint at 1 m)
+SMOOTH_GAIN = 3.0  # a 5 x 5 plane fit cuts the noise by about sqrt(25) = 5; asked: at least this
+
+
+def _step_edge(rng, height=40, width=60, views=1):
+    """(V, H, W, 3) points of a pinhole camera at the origin looking along +z at a near wall
+    (left half) and a far wall (right half); the near side's last column reads a depth
+    interpolated between the walls at random pixels. Returns (grid, flying (V, H, W), t)."""
+    v, u = np.mgrid[0:height, 0:width]
+    x, y = (u - width / 2 + 0.5) / FOCAL, (v - height / 2 + 0.5) / FOCAL
+    depth = np.where(u < width // 2, NEAR, FAR)
+    grids, flyings, ts = [], [], []
+    for _ in range(views):
+        flying = (u == width // 2 - 1) & (rng.random((height, width)) < 0.5)
+        t = rng.random((height, width))
+        z = np.where(flying, NEAR + t * (FAR - NEAR), depth)
+        grids.append(np.stack([x * z, y * z, z], axis=-1))
+        flyings.append(flying)
+        ts.append(t)
+    return np.stack(grids), np.stack(flyings), np.stack(ts)
+
+
+def test_step_edge_drops_the_flying_pixels_and_keeps_the_edge(rng):
+    grid, flying, t = _step_edge(rng, views=2)
+    keep = flying_pixel_grid_mask(grid, factor=3.0, min_support=3)
+    assert keep.shape == flying.shape
+    kept_flying = keep & flying
+    # Any flying pixel kept lies next to one of the walls (harmless); those in between go.
+    assert np.all((t[kept_flying] < SAFE_T) | (t[kept_flying] > 1 - SAFE_T))
+    assert (~keep & flying).sum() >= 0.7 * flying.sum()
+    # Every real pixel stays: the near wall's edge column, the far wall's first column, the
+    # border; except that an edge pixel in the image's top or bottom row has 5 neighbours, 2 on
+    # its wall, and goes when its one neighbour along the edge is flying.
+    inner = np.ones(flying.shape, bool)
+    inner[:, [0, -1]] = False
+    assert keep[~flying & inner].all()
+    assert keep[~flying].sum() >= (~flying).sum() - 2 * len(flying)
+
+
+def test_nan_pixels_and_isolated_returns(rng):
+    grid, flying, _ = _step_edge(rng)
+    grid = grid.copy()
+    grid[0, 10:15, 5:10] = np.nan  # a hole of no return
+    grid[0, 12, 7] = grid[0, 12, 7] * 0 + [0.0, 0.0, 1.2]  # a lone return inside it, in free space
+    keep = flying_pixel_grid_mask(grid[0], factor=3.0, min_support=3)  # one (H, W, 3) image
+    assert keep.shape == grid.shape[1:3]
+    assert not keep[12, 7]  # no neighbour supports it
+    assert not keep[10:15, 5:10].any()  # NaN pixels are never kept
+    ring = np.zeros(keep.shape, bool)
+    ring[9:16, 4:11] = True
+    ring[10:15, 5:10] = False
+    assert keep[ring & ~flying[0]].all()  # the hole's rim is real surface
+
+
+def test_scale_free(rng):
+    grid, _, _ = _step_edge(rng)
+    np.testing.assert_array_equal(
+        flying_pixel_grid_mask(grid, 3.0, 3), flying_pixel_grid_mask(grid * 0.01 + 5.0, 3.0, 3)
+    )
+
+
+def test_bad_input_is_named():
+    with pytest.raises(CloudError, match=r"\(H, W, 3\) or \(V, H, W, 3\)"):
+        flying_pixel_grid_mask(np.zeros((10, 3)), 3.0, 3)
+    with pytest.raises(CloudError, match="factor"):
+        flying_pixel_grid_mask(np.zeros((4, 4, 3)), 0.0, 3)
+    with pytest.raises(CloudError, match="min_support"):
+        flying_pixel_grid_mask(np.zeros((4, 4, 3)), 3.0, 9)
+    with pytest.raises(CloudError, match="no pixel grid"):
+        flying_pixel_mask(PointCloud(points=np.zeros((4, 3))), 3.0, 3)
+
+
+def test_point_cloud_grid_is_validated_and_dropped_by_select():
+    pts = np.zeros((2 * 3 * 4, 3))
+    cloud = PointCloud(points=pts, grid=(3, 4))
+    assert cloud.grid == (3, 4) and cloud.n_images == 2 and cloud.grid_points().shape == (2, 3, 4, 3)
+    assert "grid=2x3x4" in repr(cloud)
+    assert cloud.select(np.arange(5)).grid is None
+    with pytest.raises(CloudError, match="whole 5 x 5 images"):
+        PointCloud(points=pts, grid=(5, 5), source="scan.pcd")
+    with pytest.raises(CloudError, match=r"\(height, width\)"):
+        PointCloud(points=pts, grid=(3, 4, 2))  # pyright: ignore[reportArgumentType]  (the bad input under test)
+    with pytest.raises(CloudError, match=">= 1"):
+        PointCloud(points=pts, grid=(0, 4))
+    with pytest.raises(CloudError, match="not an organised cloud"):
+        PointCloud(points=pts).grid_points()
+
+
+def test_prepare_cloud_filters_organised_clouds_only(rng):
+    grid, flying, _ = _step_edge(rng)
+    pts = grid.reshape(-1, 3).copy()
+    pts[::17] = np.nan  # dropouts: the rows stay, as an organised scan's do
+    n_finite = int(np.isfinite(pts).all(axis=1).sum())
+    organised = PointCloud(points=pts, grid=grid.shape[1:3])
+    plain = PointCloud(points=pts)
+    base, sim_base, rep_base = prepare_cloud(organised, n_points=len(pts))
+    kept, sim, rep = prepare_cloud(organised, n_points=len(pts), flying_factor=3.0, flying_min_support=3)
+    untouched, sim_plain, rep_plain = prepare_cloud(plain, n_points=len(pts), flying_factor=3.0)
+    assert rep["flying_filter"] and rep["n_flying_dropped"] > 0
+    assert len(kept) == n_finite - rep["n_flying_dropped"]
+    assert not rep_plain["flying_filter"] and len(untouched) == n_finite == len(base)
+    # The map to [-1, 1] is that of every finite point, the flying pixels included.
+    np.testing.assert_array_equal(sim.center, sim_base.center)
+    assert sim.scale == sim_base.scale == sim_plain.scale
+    # The points kept are the finite rows the grid mask keeps, in order.
+    mask = flying_pixel_mask(organised, 3.0, 3)
+    np.testing.assert_array_equal(kept.points, sim.to_normalized(organised.points[mask]))
+    assert not rep_base["flying_filter"] and rep_base["n_flying_dropped"] == 0
+
+
+def _noisy_step(rng, height=30, width=40):
+    v, u = np.mgrid[0:height, 0:width]
+    x, y = (u - width / 2 + 0.5) / FOCAL, (v - height / 2 + 0.5) / FOCAL
+    exact = np.where(u < width // 2, NEAR, FAR)
+    z = exact + NOISE * rng.normal(size=exact.shape)
+    return np.stack([x * z, y * z, z], axis=-1), exact, u
+
+
+def test_plane_smoothing_cuts_noise_and_keeps_the_edge(rng):
+    grid, exact, u = _noisy_step(rng)
+    smoothed = plane_smoothed_grid(grid, factor=3.0)
+    # Distance to the true wall planes z = NEAR / FAR, away from the image border.
+    inner = np.zeros(exact.shape, bool)
+    inner[2:-2, 2:-2] = True
+    before = np.abs(grid[..., 2] - exact)[inner]
+    after = np.abs(smoothed[..., 2] - exact)[inner]
+    assert after.std() * SMOOTH_GAIN < before.std()
+    # The edge columns stay on their own walls: no point is pulled across the jump.
+    for col in (u == 19) | (u == 20), (u == 21) | (u == 18):
+        assert np.abs(smoothed[..., 2] - exact)[col].max() < 4 * NOISE
+
+
+def test_plane_smoothing_leaves_nan_and_isolated_pixels(rng):
+    grid, _, _ = _noisy_step(rng)
+    grid[5:10, 5:10] = np.nan
+    grid[7, 7] = [0.0, 0.0, 1.2]  # alone in a hole: no plane to fit
+    hole = np.isnan(grid).any(axis=-1)
+    smoothed = plane_smoothed_grid(grid[None], factor=3.0)[0]
+    assert np.isnan(smoothed[hole]).all() and np.isfinite(smoothed[~hole]).all()
+    np.testing.assert_array_equal(smoothed[7, 7], grid[7, 7])
+    with pytest.raises(CloudError, match="plane smoothing"):
+        plane_smoothed_grid(np.zeros((5, 3)), 3.0)
+
+
+def test_prepare_cloud_smooths_organised_clouds_only(rng):
+    grid, _, _ = _noisy_step(rng)
+    pts = grid.reshape(-1, 3)
+    smooth, sim, rep = prepare_cloud(PointCloud(points=pts, grid=grid.shape[:2]), n_points=len(pts), smooth_factor=3.0)
+    plain, sim_plain, rep_plain = prepare_cloud(PointCloud(points=pts), n_points=len(pts), smooth_factor=3.0)
+    assert rep["smoothed"] and not rep_plain["smoothed"]
+    assert sim.scale == sim_plain.scale  # the map is that of the points as given
+    expected = sim.to_normalized(plane_smoothed_grid(grid.astype(np.float32), 3.0).reshape(-1, 3)).astype(np.float32)
+    np.testing.assert_allclose(smooth.points, expected, atol=1e-6)
+    np.testing.assert_array_equal(plain.points, sim.to_normalized(pts.astype(np.float32)))
+
+
+def test_quick_preset_cleans_a_scan_on_its_grid_or_by_density_without_it(rng):
+    """UDFConfig.quick: the grid stages on an organised cloud with its grid, the sparse-point
+    filter on one that kept only its NaN rows, neither on a cloud without NaN rows."""
+    from vger_jax.udf import UDFConfig
+    from vger_jax.udf.train import prepare_points
+
+    grid, flying, _ = _step_edge(rng)
+    pts = grid.reshape(-1, 3).copy()
+    pts[::23] = np.nan
+    finite = np.isfinite(pts).all(axis=1)
+    config = UDFConfig.quick(n_points=500, surface_batch=100)
+    on_grid = prepare_points(PointCloud(points=pts, grid=grid.shape[1:3]), config)
+    prep = on_grid.report["preprocessing"]
+    assert prep["flying_filter"] and prep["smoothed"] and not prep["sparse_filter"]
+    assert prep["n_flying_dropped"] > 0 and len(on_grid.full) == finite.sum() - prep["n_flying_dropped"]
+    assert len(on_grid.given) == finite.sum()  # the safety truth: every finite point as given
+    flat = prepare_points(PointCloud(points=pts), config).report["preprocessing"]
+    assert flat["sparse_filter"] and not flat["flying_filter"] and not flat["smoothed"]
+    clean = prepare_points(PointCloud(points=pts[finite]), config).report["preprocessing"]
+    assert not (clean["sparse_filter"] or clean["flying_filter"] or clean["smoothed"])
+
+
+def test_config_validates_the_grid_stages():
+    from vger_jax.udf import UDFConfig
+    from vger_jax.udf.outliers import sparse_filter_applies
+
+    for bad, word in (
+        (dict(flying_factor=0.0), "flying_factor"),
+        (dict(flying_min_support=9), "flying_min_support"),
+        (dict(smooth_factor=-1.0), "smooth_factor"),
+        (dict(outlier_when="sometimes"), "outlier_when"),
+    ):
+        with pytest.raises(ValueError, match=word):
+            UDFConfig(**bad)
+    assert [sparse_filter_applies("flattened", nan, grid) for nan, grid in ((1, 0), (1, 1), (0, 0))] == [
+        True,
+        False,
+        False,
+    ]
+    assert sparse_filter_applies("nonfinite", True, True) and sparse_filter_applies("always", False, False)
+    with pytest.raises(ValueError, match="outlier_when"):
+        sparse_filter_applies("sometimes", True, True)

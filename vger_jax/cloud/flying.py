@@ -1,0 +1,151 @@
+"""Flying pixels out of an organised depth scan, on its pixel grid, before the NaN rows go.
+
+A depth sensor's pixel that straddles a depth edge reads a depth between the near and the far
+side (mixed returns of a time-of-flight pixel, a stereo window across the edge): a point in
+free space between the two surfaces. In 3D it lies on the line from its near neighbour to its
+far one, so it looks like a steep surface, and a density test cannot tell it from a real
+surface seen at a grazing angle (EXPERIMENTS.md, section 5). On the pixel grid it can be told:
+a real surface pixel has neighbours on its own surface, one pixel footprint away, while a
+flying pixel's neighbours across the edge are a fraction of the jump away and those along the
+edge read other, independent depths.
+
+The test, per pixel p of each image:
+
+* the pixel footprint s(p): the median, over the valid pixels of the (2r+1)² window around p
+  (r = ``WINDOW_RADIUS``), of each pixel's smallest 3D distance to a valid 4-neighbour. It
+  grows with the range (and the noise), so the test is range-aware without knowing where the
+  sensor was: it works on clouds in the world frame and on several views one after another;
+* p's support: how many of its 8 neighbours lie within ``factor`` · s(p) of it in 3D;
+* p is kept when its support is at least ``min_support``.
+
+A pixel on a surface has 8 supporting neighbours (5 at an image border, about 3–5 at an edge,
+2 on a one-pixel-wide line); a pixel isolated by no-return neighbours has none and goes too.
+Scale-free: the same on world metres and on normalised units.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from vger_jax.cloud.types import CloudError, PointCloud, describe_source
+
+WINDOW_RADIUS = 2  # the footprint window is 5 x 5 pixels
+
+# (dy, dx) of the 8 neighbours; the first four are the 4-neighbours.
+_OFFSETS = ((0, 1), (1, 0), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
+
+
+def _neighbour_distances(grid: np.ndarray) -> np.ndarray:
+    """(8, V, H, W) 3D distance from each pixel to each neighbour; NaN where either is invalid
+    or the neighbour is outside the image."""
+    v, h, w, _ = grid.shape
+    padded = np.pad(grid, ((0, 0), (1, 1), (1, 1), (0, 0)), constant_values=np.nan)
+    out = np.empty((len(_OFFSETS), v, h, w), np.float64)
+    for k, (dy, dx) in enumerate(_OFFSETS):
+        other = padded[:, 1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
+        out[k] = np.sqrt(((other - grid) ** 2).sum(axis=-1))
+    return out
+
+
+def _window_median(values: np.ndarray, radius: int) -> np.ndarray:
+    """(V, H, W) NaN-ignoring median over each pixel's (2 radius + 1)² window (NaN where the
+    window holds no value)."""
+    v, h, w = values.shape
+    padded = np.pad(values, ((0, 0), (radius, radius), (radius, radius)), constant_values=np.nan)
+    side = 2 * radius + 1
+    windows = np.lib.stride_tricks.sliding_window_view(padded, (side, side), axis=(1, 2))  # (V, H, W, side, side)
+    stacked = windows.reshape(v, h, w, side * side)
+    out = np.full((v, h, w), np.nan)
+    has = np.isfinite(stacked).any(axis=-1)
+    out[has] = np.nanmedian(stacked[has], axis=-1)
+    return out
+
+
+def flying_pixel_grid_mask(grid: np.ndarray, factor: float, min_support: int) -> np.ndarray:
+    """(V, H, W) bool, True for the valid pixels to keep (see the module docstring).
+
+    grid: (V, H, W, 3) or (H, W, 3) points of organised images, NaN (any coordinate) for no
+    return; an (H, W, 3) grid gives an (H, W) mask. factor > 0: the support radius in pixel
+    footprints; min_support in 1..8: supporting neighbours needed.
+    """
+    g = np.asarray(grid, np.float64)
+    single = g.ndim == 3
+    if single:
+        g = g[None]
+    if g.ndim != 4 or g.shape[-1] != 3:
+        raise CloudError(f"flying-pixel filter: the grid must be (H, W, 3) or (V, H, W, 3) points, got {g.shape}")
+    if not (np.isfinite(factor) and factor > 0):
+        raise CloudError(f"flying-pixel filter: factor must be finite and > 0, got {factor}")
+    if int(min_support) != min_support or not 1 <= min_support <= 8:
+        raise CloudError(f"flying-pixel filter: min_support must be an integer in 1..8, got {min_support}")
+    valid = np.asarray(np.isfinite(g).all(axis=-1))
+    g = np.where(valid[..., None], g, np.nan)  # a partly finite pixel is no return
+    dist = _neighbour_distances(g)
+    with np.errstate(invalid="ignore"):
+        nearest4 = np.full(valid.shape, np.nan)
+        has4 = np.isfinite(dist[:4]).any(axis=0)
+        nearest4[has4] = np.nanmin(dist[:4][:, has4], axis=0)
+        footprint = _window_median(nearest4, WINDOW_RADIUS)
+        support = (dist <= factor * footprint[None]).sum(axis=0)  # NaN compares False
+    keep = valid & (support >= min_support)
+    return keep[0] if single else keep
+
+
+def flying_pixel_mask(cloud: PointCloud, factor: float, min_support: int) -> np.ndarray:
+    """(N,) bool over ``cloud``'s rows: True for the finite points the filter keeps, False for
+    flying pixels and for non-finite rows. ``cloud`` must be organised (``cloud.grid``)."""
+    if cloud.grid is None:
+        raise CloudError(
+            f"{describe_source(cloud.source)}: the flying-pixel filter needs an organised cloud "
+            "(PointCloud.grid = (height, width)); this one has no pixel grid"
+        )
+    return flying_pixel_grid_mask(cloud.grid_points(), factor, min_support).reshape(-1)
+
+
+def plane_smoothed_grid(grid: np.ndarray, factor: float, radius: int = WINDOW_RADIUS) -> np.ndarray:
+    """(V, H, W, 3): each valid pixel moved onto the plane fitted (least squares) to itself and
+    the pixels of its (2 radius + 1)² window that lie on its surface, those within ``factor``
+    · s(p) · max(|dy|, |dx|) of it (s(p) the pixel footprint of ``flying_pixel_grid_mask``);
+    pixels with fewer than 3 such points stay. Depth noise across the surface shrinks by about
+    the square root of the points in the fit; depth edges are not crossed. grid as in
+    ``flying_pixel_grid_mask``, NaN pixels stay NaN."""
+    g = np.asarray(grid, np.float64)
+    single = g.ndim == 3
+    if single:
+        g = g[None]
+    if g.ndim != 4 or g.shape[-1] != 3:
+        raise CloudError(f"plane smoothing: the grid must be (H, W, 3) or (V, H, W, 3) points, got {g.shape}")
+    if not (np.isfinite(factor) and factor > 0):
+        raise CloudError(f"plane smoothing: factor must be finite and > 0, got {factor}")
+    valid = np.asarray(np.isfinite(g).all(axis=-1))
+    g = np.where(valid[..., None], g, np.nan)
+    with np.errstate(invalid="ignore"):
+        dist = _neighbour_distances(g)
+        nearest4 = np.full(valid.shape, np.nan)
+        has4 = np.isfinite(dist[:4]).any(axis=0)
+        nearest4[has4] = np.nanmin(dist[:4][:, has4], axis=0)
+        footprint = _window_median(nearest4, WINDOW_RADIUS)
+    v, h, w, _ = g.shape
+    padded = np.pad(g, ((0, 0), (radius, radius), (radius, radius), (0, 0)), constant_values=np.nan)
+    count = np.zeros((v, h, w))
+    total = np.zeros((v, h, w, 3))
+    outer = np.zeros((v, h, w, 3, 3))
+    for dy in range(-radius, radius + 1):
+        for dx in range(-radius, radius + 1):
+            other = padded[:, radius + dy : radius + dy + h, radius + dx : radius + dx + w] - g  # relative to p
+            with np.errstate(invalid="ignore"):
+                near = np.sqrt((other**2).sum(-1)) <= factor * footprint * max(abs(dy), abs(dx), 1)
+            other = np.where(near[..., None], other, 0.0)
+            count += near
+            total += other
+            outer += other[..., :, None] * other[..., None, :]
+    ok = valid & (count >= 3)
+    out = g.copy()
+    n = count[ok][:, None]
+    mean = total[ok] / n
+    cov = outer[ok] / n[..., None] - mean[:, :, None] * mean[:, None, :]
+    _, vecs = np.linalg.eigh(cov)
+    normal = vecs[:, :, 0]  # smallest eigenvalue's vector
+    offset = (mean * normal).sum(-1)  # p's signed distance below the plane (p is the origin here)
+    out[ok] = g[ok] + offset[:, None] * normal
+    return out[0] if single else out
