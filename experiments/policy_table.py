@@ -6,7 +6,11 @@
 
 For each scene (``vger_jax.scenes``, exact signed distance known), each field — the exact
 geometry, a SIREN UDF fitted (``vger_jax.udf.fit_udf``, preset "quick") to the multi-view
-fused cloud, and one fitted to the single-view (smeared depth) cloud — and each policy —
+fused cloud, one fitted to the single-view (smeared depth) cloud, and ones fitted to a
+sensor-like multi-view scan (``vger_jax.scenes.sensor``): "sensor" passes it organised, with
+its NaN rows, as ``vger fit`` gets an organised scan (the quick preset's sparse-point filter
+then drops isolated points such as flying pixels), "sensor_unfiltered" only its finite points
+(no filter) — and each policy —
 "paper" (``make_policy``: metric over the straight-line attractor) and "guided"
 (``make_guided_policy``: the same metric over geodesic guidance built on that field) — the
 policy is rolled out from random feasible starts (uniform in the scene box, true clearance
@@ -47,8 +51,12 @@ FIELDS = {
     "exact": "exact geometry",
     "fusion": "SIREN UDF of the fused multi-view cloud",
     "single": "SIREN UDF of the single-view (smeared depth) cloud",
-    "sensor": "UDF of a sensor-like multi-view scan (10 views, 160x120, noise, dropouts, flying pixels, NaNs)",
+    "sensor": "UDF of a sensor-like multi-view scan (10 views, 160x120, noise, dropouts, flying pixels), "
+    "organised as a sensor returns it (NaN rows kept: the quick preset's sparse-point filter runs)",
+    "sensor_unfiltered": "UDF of the same sensor-like scan with its NaN rows dropped before the fit "
+    "(the quick preset's organised-scan filter then does not run)",
 }
+SENSOR_FIELDS = ("sensor", "sensor_unfiltered")
 POLICIES = ("paper", "guided")
 RECON = {"fusion": "fusion", "single": "single_smeared"}
 
@@ -68,7 +76,13 @@ def _fit(case, kind, points, udf_config, cache: Path):
     result = fit_udf(
         PointCloud(points=np.asarray(points, np.float32), source=f"{case.scene.name}: {kind}"), udf_config, **kwargs
     )
-    report = {"fit_s": time.perf_counter() - t0, "n_points": int(result.report.get("n_points", 0))}
+    prep = result.report.get("preprocessing", {})
+    report = {
+        "fit_s": time.perf_counter() - t0,
+        "n_points": int(result.report.get("n_points", 0)),
+        "n_full_cloud": result.report.get("n_full_cloud"),
+        **{k: prep[k] for k in ("nonfinite_rows", "sparse_filter", "n_sparse_dropped") if k in prep},
+    }
     result.udf.save(folder)
     (folder / "fit_report.json").write_text(json.dumps(report))
     return result.udf, {**report, "cached": False}
@@ -89,6 +103,96 @@ def _starts(case, exact_base, n, r, rng, lower, upper):
         if len(picked) >= n:
             break
     return np.asarray(picked[:n], np.float32)
+
+
+def _sensor_points(case, quick: bool, seed: int, *, organised: bool, udf_config):
+    """(points, record, kept, genuine): the sensor-like scan of ``case`` (world), with its NaN rows (the
+    no-return pixels, as an organised scan loads) when ``organised``, else only its finite
+    points; a record of its flying pixels: how many, how many of them the sparse-point filter
+    at ``udf_config.outlier_factor`` drops (the fit's filter on an organised scan), and how
+    many it keeps farther than 0.1 (normalised) from the true surface; and the finite points
+    that filter keeps (all of them when ``udf_config.outlier_factor`` is None); and the finite
+    points that are not flying pixels (the sensor model knows which are: SYNTHETIC only)."""
+    from vger_jax.scenes.sensor import SensorModel, sensor_scans
+    from vger_jax.udf.outliers import sparse_point_mask
+
+    scene, sim = case.scene, case.similarity
+    n_views, width, height = (2, 40, 30) if quick else (10, 160, 120)
+    cameras = scene.video_cameras(n_views, width, height)
+    scans = sensor_scans(scene, cameras, SensorModel(seed=seed))
+    rows = np.concatenate([s.organised.reshape(-1, 3) for s in scans])
+    flying = np.concatenate([s.flying.reshape(-1) for s in scans])
+    finite = np.all(np.isfinite(rows), axis=1)
+    pts, fly = rows[finite], flying[finite]
+    true = np.abs(scene.signed_distance(pts)) / sim.scale
+    record = {"points": int(len(pts)), "flying": int(fly.sum()), "flying_far_0.1": int((fly & (true > 0.1)).sum())}
+    keep = np.ones(len(pts), bool)
+    if udf_config.outlier_factor is not None:
+        keep = sparse_point_mask(pts, udf_config.outlier_factor, udf_config.outlier_min_neighbors)
+        record.update(
+            filter_factor=udf_config.outlier_factor,
+            filter_dropped=int((~keep).sum()),
+            filter_dropped_flying=int((~keep & fly).sum()),
+            filter_kept_flying_far_0_1=int((keep & fly & (true > 0.1)).sum()),
+        )
+    return (rows if organised else pts), record, pts[keep], pts[~fly]
+
+
+def _connectivity(case, exact_grid, goals, starts, r, quick: bool, seed: int, udf_config) -> dict:
+    """Which sensor points disconnect feasible starts from the goals (SYNTHETIC: the sensor
+    model marks its flying pixels). For the sensor scan and point subsets of it, the
+    guidance map over the distance to those points (on ``exact_grid``'s nodes; the quick
+    preset's field is that distance farther than its blend band, 0.04-0.08, from the points,
+    and r is beyond the band) at clearance r: how many starts per goal it connects (an int,
+    or the ``GoalUnreachableError``), and the nearest returned points to each goal."""
+    from scipy.spatial import cKDTree  # pyright: ignore[reportAttributeAccessIssue]  (compiled)
+
+    from vger_jax.policy import GoalUnreachableError, geodesic_guidance
+    from vger_jax.policy.guidance import GuidanceGrid
+    from vger_jax.scenes.sensor import SensorModel, sensor_scans
+    from vger_jax.udf.outliers import sparse_point_mask
+
+    scene, sim = case.scene, case.similarity
+    n_views, width, height = (2, 40, 30) if quick else (10, 160, 120)
+    scans = sensor_scans(scene, scene.video_cameras(n_views, width, height), SensorModel(seed=seed))
+    rows = np.concatenate([s.organised.reshape(-1, 3) for s in scans])
+    flying = np.concatenate([s.flying.reshape(-1) for s in scans])
+    finite = np.all(np.isfinite(rows), axis=1)
+    pts = sim.to_normalized(rows[finite].astype(np.float64))
+    fly = flying[finite]
+    true = np.abs(scene.signed_distance(rows[finite])) / sim.scale
+    subsets = {"all returned points": np.ones(len(pts), bool), "minus the flying pixels": ~fly}
+    for tau in (0.1, 0.2):
+        subsets[f"minus the flying pixels > {tau} from the true surface"] = ~(fly & (true > tau))
+    if udf_config.outlier_factor is not None:
+        subsets[f"kept by the fit's filter (factor {udf_config.outlier_factor:g})"] = sparse_point_mask(
+            pts, udf_config.outlier_factor, udf_config.outlier_min_neighbors
+        )
+    nodes = exact_grid.points().reshape(-1, 3)
+    out: dict = {"r": r, "subsets": {}}
+    for name, keep in subsets.items():
+        sub = pts[keep]
+        values = cKDTree(sub).query(nodes, workers=-1)[0].reshape(exact_grid.shape)
+        cloud = jnp.asarray(sub, jnp.float32)
+        field = lambda x, cloud=cloud: jnp.sqrt(jnp.min(jnp.sum((x[:, None, :] - cloud[None]) ** 2, -1), -1))
+        grid = GuidanceGrid(values, exact_grid.origin, exact_grid.spacing, field, 1.0, 0.0)
+        connected = []
+        for g, st in zip(goals, starts):
+            try:
+                base = geodesic_guidance(grid, g, r=r)
+                connected.append(int((np.asarray(base.has_answer(jnp.asarray(st))) >= 0.5).sum()))
+            except GoalUnreachableError as err:
+                connected.append(str(err))
+        out["subsets"][name] = {"points": int(keep.sum()), "connected_starts": connected}
+    tree = cKDTree(pts)
+    out["nearest_to_goals"] = []
+    for g in goals:
+        d, i = tree.query(np.asarray(g, np.float64), k=5)
+        out["nearest_to_goals"].append(
+            {"distance": d.tolist(), "flying": fly[i].tolist(), "true_distance": true[i].tolist()}
+        )
+    out["n_starts"] = [len(st) for st in starts]
+    return out
 
 
 def _diagnose(policy, field, scene, sim, starts, traj, reached, signed, cloud_tree, r, max_rows=64):
@@ -196,6 +300,12 @@ def main(argv=None) -> dict:
     parser.add_argument("--quick", action="store_true", help="tiny renders, a tiny UDF, few starts (tests)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--print-table", action="store_true", help="print the markdown table of --out and stop")
+    parser.add_argument(
+        "--connectivity-only",
+        action="store_true",
+        help="for each scene: which sensor points disconnect the feasible starts from the goals "
+        "(payload['connectivity'][scene]; no fit, no rollout), then stop",
+    )
     args = parser.parse_args(argv)
     if args.print_table:
         payload = json.loads(args.out.read_text())
@@ -260,28 +370,34 @@ def main(argv=None) -> dict:
                     f"reference maps {time.perf_counter() - t0:.1f} s",
                     flush=True,
                 )
+            if args.connectivity_only:
+                payload.setdefault("connectivity", {})[scene_name] = conn = _connectivity(
+                    case, exact_grid, goals, starts, r, args.quick, args.seed, udf_config
+                )
+                for name, row in conn["subsets"].items():
+                    print(f"{scene_name} {name}: {row['points']} points, connected starts {row['connected_starts']}")
+                _write(args.out, payload)
+                break
             entry = {
                 "field": FIELDS[field_kind],
                 "goals": [g.tolist() for g in goals],
                 "n_starts": [len(s) for s in starts],
                 "policies": {},
             }
-            cloud_tree = None
+            cloud_tree = kept_tree = genuine_tree = None
             inflation = 0.0
             if field_kind == "exact":
                 field = exact_field
             else:
-                if field_kind == "sensor":
-                    from vger_jax.scenes.sensor import SensorModel, sensor_cloud
+                from scipy.spatial import cKDTree  # pyright: ignore[reportAttributeAccessIssue]  (compiled)
 
-                    points, _ = sensor_cloud(
-                        scene,
-                        n_views=2 if args.quick else 10,
-                        width=40 if args.quick else 160,
-                        height=30 if args.quick else 120,
-                        model=SensorModel(seed=args.seed),
+                if field_kind in SENSOR_FIELDS:
+                    points, entry["flying_pixels"], kept, genuine = _sensor_points(
+                        case, args.quick, args.seed, organised=field_kind == "sensor", udf_config=udf_config
                     )
-                    points = points[np.all(np.isfinite(points), axis=1)]
+                    genuine_tree = cKDTree(sim.to_normalized(np.asarray(genuine, np.float64)))
+                    if field_kind == "sensor":  # the fit's filter ran: also measure against what it kept
+                        kept_tree = cKDTree(sim.to_normalized(np.asarray(kept, np.float64)))
                 else:
                     points = bench.reconstruct(case, RECON[field_kind], settings).points
                 udf, fit_report = _fit(case, field_kind, points, udf_config, args.cache)
@@ -289,14 +405,18 @@ def main(argv=None) -> dict:
                 entry["fit"] = fit_report
                 entry["udf_preset"] = args.udf_preset
                 entry["udf_config"] = udf_config.to_dict()
-                from scipy.spatial import cKDTree
-
                 full = sim.to_normalized(np.asarray(points, np.float64))
-                cloud_tree = cKDTree(full[np.all(np.isfinite(full), axis=1)])
+                full = full[np.all(np.isfinite(full), axis=1)]  # every point the sensor returned
+                cloud_tree = cKDTree(full)
                 entry["cloud_points"] = int(cloud_tree.n)
-                if args.inflation == "auto":
+                if args.inflation == "auto":  # against the cloud the field was fitted to (after the filter)
+                    fitted = full if kept_tree is None else np.asarray(kept_tree.data)
                     margin = field_error_margin(
-                        field, full, band=r, quantile=args.inflation_quantile, n_queries=2000 if args.quick else 20_000
+                        field,
+                        fitted,
+                        band=r,
+                        quantile=args.inflation_quantile,
+                        n_queries=2000 if args.quick else 20_000,
                     )
                     entry["field_error"] = margin
                     inflation = margin["margin"]
@@ -365,6 +485,12 @@ def main(argv=None) -> dict:
                         approach = closest_approach(traj, None, tree=cloud_tree)
                         stats["cloud_approach"].append(float(approach.min()))
                         stats.setdefault("within_radius", []).extend((approach < args.robot_radius).tolist())
+                    if kept_tree is not None:
+                        approach = closest_approach(traj, None, tree=kept_tree)
+                        stats.setdefault("within_radius_kept", []).extend((approach < args.robot_radius).tolist())
+                    if genuine_tree is not None:
+                        approach = closest_approach(traj, None, tree=genuine_tree)
+                        stats.setdefault("within_radius_genuine", []).extend((approach < args.robot_radius).tolist())
                     if policy_name == "guided":
                         diag = _diagnose(policy, field, scene, sim, s, traj, reached, signed, cloud_tree, r)
                         stats.setdefault("diagnosis", []).append(diag)
@@ -380,6 +506,12 @@ def main(argv=None) -> dict:
                     "min_cloud_approach": min(stats["cloud_approach"]) if stats["cloud_approach"] else None,
                     "cloud_within_radius_pct": 100.0 * float(np.mean(stats["within_radius"]))
                     if stats.get("within_radius")
+                    else None,
+                    "cloud_within_radius_pct_kept": 100.0 * float(np.mean(stats["within_radius_kept"]))
+                    if stats.get("within_radius_kept")
+                    else None,
+                    "cloud_within_radius_pct_not_flying": 100.0 * float(np.mean(stats["within_radius_genuine"]))
+                    if stats.get("within_radius_genuine")
                     else None,
                     "grid_s": stats.get("grid_s"),
                     "map_s_mean": float(np.mean(stats["build_s"])) if stats["build_s"] else None,
@@ -415,10 +547,24 @@ def markdown(payload: dict) -> str:
                 f"| {scene} | {field} | {name} | {row['n_rollouts']} | {fmt(row['reach_pct'], '{:.1f}')} | "
                 f"{fmt(row['collision_pct'], '{:.1f}')} | {fmt(row['mean_path_over_geodesic'], '{:.3f}')} | "
                 f"{fmt(row['min_true_clearance'])} | {fmt(row['min_cloud_approach'])} | "
-                f"{fmt(row.get('cloud_within_radius_pct'), '{:.1f}')} | {fmt(inflation)} | {fmt(row['grid_s'])} | "
+                f"{_radius_cell(row)} | {fmt(inflation)} | {fmt(row['grid_s'])} | "
                 f"{fmt(row['map_s_mean'])} | {fmt(row['rollout_s_mean'])} |"
             )
     return "\n".join(lines)
+
+
+def _radius_cell(row: dict) -> str:
+    """ "all" or "all / kept / not flying": the share of trajectories within the robot radius of
+    any returned point, of the points the fit's filter kept, of the points that are not flying
+    pixels (the last two where recorded: the sensor rows)."""
+    values = [row.get(k) for k in ("cloud_within_radius_pct", "cloud_within_radius_pct_kept")]
+    values.append(row.get("cloud_within_radius_pct_not_flying"))
+    shown = [v for v in values if v is not None]
+    if not shown:
+        return "–"
+    if len(shown) == 1:
+        return f"{shown[0]:.1f}"
+    return " / ".join("–" if v is None else f"{v:.1f}" for v in values)
 
 
 def _write(path: Path, payload: dict) -> None:
