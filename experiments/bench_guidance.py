@@ -3,6 +3,7 @@
     python experiments/bench_guidance.py --out benchmarks/bench_guidance_cpu.json
     python experiments/bench_guidance.py --quick --out /tmp/bg.json          # tests
     python experiments/bench_guidance.py --solver jax --out /tmp/bg_jax.json # one eikonal solver only
+    python experiments/bench_guidance.py --sweep-only --states 1000000 --out /tmp/bg_sweep.json  # NaN sweep
 
 Runs on whatever device jax sees (CPU or one GPU; nothing in it names a device): the field
 evaluation on the grid is jitted JAX on that device; the map's eikonal solve is scikit-fmm
@@ -24,7 +25,9 @@ and the rest (mask, EDT), each wall and process CPU time (best of --repeats; on 
 the wall times are contended), the solve's compile (first call minus best) and its
 iteration count; then the count of non-finite velocities and Jacobians of the guided policy
 (first solver) over --states random states (uniform in a box 20 % larger than the grid, a
-tenth of them on the box's surface, a tenth inside it).
+tenth of them on the box's surface, a tenth inside it), for each of --sweep-fields (default:
+the analytic box and, without --quick, the quick preset's field; the top-level counts are the
+first's, ``sweep`` holds each). --sweep-only skips the timings.
 """
 
 from __future__ import annotations
@@ -155,6 +158,38 @@ def _map_timing(grid, goal, solver: str, repeats: int) -> dict:
     }
 
 
+def _nan_sweep(field, goal, lower, upper, resolution: int, solver: str, states: int, seed: int = 0) -> dict:
+    """Non-finite velocities and Jacobians of the guided policy over ``field`` at ``states``
+    random states: uniform in a box 20 % larger than the grid, a tenth on the box's +x face (on
+    the surface), a tenth inside the box (blocked cells); Jacobians on the first 262 144."""
+    grid = guidance_grid(field, lower, upper, resolution=resolution)
+    base = geodesic_guidance(grid, goal, config=GuidanceConfig(solver=solver))
+    policy = make_policy(field, jnp.asarray(goal, jnp.float32), base=base)
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-1.2, 1.2, (states, 3)).astype(np.float32)
+    m = states // 10
+    x[:m, 0] = 0.3  # on the box's +x face
+    x[:m, 1:] = rng.uniform(-0.5, 0.5, (m, 2))
+    x[m : 2 * m] = rng.uniform((0.1, -0.5, -0.5), (0.3, 0.5, 0.5), (m, 3))  # inside (blocked cells)
+    velocity = jax.jit(lambda p, y: p(y))
+    jacobian = jax.jit(lambda p, y: jax.vmap(jax.jacfwd(p))(y))
+    bad_v = bad_j = 0
+    t0, c0 = time.perf_counter(), time.process_time()
+    for i in range(0, len(x), 65_536):
+        chunk = jnp.asarray(x[i : i + 65_536])
+        bad_v += int((~np.isfinite(np.asarray(velocity(policy, chunk)))).any(axis=-1).sum())
+        if i < 4 * 65_536:  # Jacobians on the first 262 144 states (they cost 3 passes)
+            bad_j += int((~np.isfinite(np.asarray(jacobian(policy, chunk)))).any(axis=(-1, -2)).sum())
+    return {
+        "states": states,
+        "nonfinite_velocities": bad_v,
+        "jacobian_states": min(states, 4 * 65_536),
+        "nonfinite_jacobians": bad_j,
+        "wall_s": time.perf_counter() - t0,
+        "cpu_s": time.process_time() - c0,
+    }
+
+
 def main(argv=None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, required=True)
@@ -169,6 +204,14 @@ def main(argv=None) -> dict:
         default="all",
         help="the map's eikonal solver (GuidanceConfig.solver); all: each one that runs here, auto's pick first",
     )
+    parser.add_argument(
+        "--sweep-fields",
+        nargs="+",
+        default=None,
+        help="fields of the NaN sweep (default: analytic_box, and quick_preset_udf where it is built, i.e. "
+        "without --quick); choices: analytic_box, siren_3x256_plus_box, quick_preset_udf",
+    )
+    parser.add_argument("--sweep-only", action="store_true", help="skip the build timings, run the NaN sweep alone")
     args = parser.parse_args(argv)
     if args.quick:
         args.resolution, args.states, args.repeats = 16, 10_000, 1
@@ -182,9 +225,13 @@ def main(argv=None) -> dict:
         "analytic_box": solid,
         **({"quick_preset_udf": quick, "quick_preset_udf_no_skip": quick} if quick is not None else {}),
     }
+    sweep_fields = args.sweep_fields or ["analytic_box", *(["quick_preset_udf"] if quick is not None else [])]
+    unknown = [name for name in sweep_fields if name not in fields or name.endswith("_no_skip")]
+    if unknown:
+        raise SystemExit(f"--sweep-fields: {', '.join(unknown)} not among this run's fields ({', '.join(fields)})")
     goal = np.array([0.8, 0.0, 0.0])
     rows = {}
-    for name, field in fields.items():
+    for name, field in {} if args.sweep_only else fields.items():
         skip = not name.endswith("_no_skip")
         sample = lambda: guidance_grid(field, lower, upper, resolution=args.resolution, skip_far=skip)
         grid_best, grid_median, grid_cpu = _best(sample, args.repeats)
@@ -210,25 +257,12 @@ def main(argv=None) -> dict:
         ]
         print(f"{name}: grid {grid_best:.3f} s; " + "; ".join(parts), flush=True)
     # No NaN / inf: velocities and Jacobians of the guided policy over random states.
-    field = fields["analytic_box"]
-    grid = guidance_grid(field, lower, upper, resolution=args.resolution)
-    base = geodesic_guidance(grid, goal, config=GuidanceConfig(solver=solvers[0]))
-    policy = make_policy(field, jnp.asarray(goal, jnp.float32), base=base)
-    rng = np.random.default_rng(0)
-    x = rng.uniform(-1.2, 1.2, (args.states, 3)).astype(np.float32)
-    m = args.states // 10
-    x[:m, 0] = 0.3  # on the box's +x face
-    x[:m, 1:] = rng.uniform(-0.5, 0.5, (m, 2))
-    x[m : 2 * m] = rng.uniform((0.1, -0.5, -0.5), (0.3, 0.5, 0.5), (m, 3))  # inside (blocked cells)
-    velocity = jax.jit(lambda p, y: p(y))
-    jacobian = jax.jit(lambda p, y: jax.vmap(jax.jacfwd(p))(y))
-    bad_v = bad_j = 0
     t0 = time.perf_counter()
-    for i in range(0, len(x), 65_536):
-        chunk = jnp.asarray(x[i : i + 65_536])
-        bad_v += int((~np.isfinite(np.asarray(velocity(policy, chunk)))).any(axis=-1).sum())
-        if i < 4 * 65_536:  # Jacobians on the first 262 144 states (they cost 3 passes)
-            bad_j += int((~np.isfinite(np.asarray(jacobian(policy, chunk)))).any(axis=(-1, -2)).sum())
+    sweep = {}
+    for name in sweep_fields:
+        sweep[name] = _nan_sweep(fields[name], goal, lower, upper, args.resolution, solvers[0], args.states)
+        print(f"sweep {name}: " + ", ".join(f"{k} {v}" for k, v in sweep[name].items()), flush=True)
+    first = sweep[sweep_fields[0]]
     payload = {
         "what": "geodesic guidance build time (grid of the field + fast-marching map) and a NaN sweep",
         "label": args.label,
@@ -241,16 +275,23 @@ def main(argv=None) -> dict:
         "repeats": args.repeats,
         "rows": rows,
         "states": args.states,
-        "nonfinite_velocities": bad_v,
-        "jacobian_states": min(args.states, 4 * 65_536),
-        "nonfinite_jacobians": bad_j,
+        "sweep_field": sweep_fields[0],
+        "nonfinite_velocities": first["nonfinite_velocities"],
+        "jacobian_states": first["jacobian_states"],
+        "nonfinite_jacobians": first["nonfinite_jacobians"],
         "nan_sweep_s": time.perf_counter() - t0,
+        "sweep": sweep,
         "cpu_count": os.cpu_count(),
         "load_average_start": load_start,
         "load_average_end": os.getloadavg(),
     }
     atomic_write_json(args.out, payload)
-    print(f"{bad_v} non-finite velocities of {args.states}; {bad_j} non-finite Jacobians", flush=True)
+    for name, row in sweep.items():
+        print(
+            f"{name}: {row['nonfinite_velocities']} non-finite velocities of {args.states}; "
+            f"{row['nonfinite_jacobians']} non-finite Jacobians of {row['jacobian_states']}",
+            flush=True,
+        )
     return payload
 
 
