@@ -328,7 +328,7 @@ def main(argv=None) -> dict:
             "environment": environment(),
             "policy_config": config.__dict__,
             "guidance_r": r,
-            "settings": {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
+            "settings": {k: (_portable(v) if isinstance(v, Path) else v) for k, v in vars(args).items()},
             "udf_config": udf_config.to_dict(),
         }
     )
@@ -565,6 +565,15 @@ def _radius_cell(row: dict) -> str:
     if len(shown) == 1:
         return f"{shown[0]:.1f}"
     return " / ".join("–" if v is None else f"{v:.1f}" for v in values)
+
+
+def _portable(path: Path) -> str:
+    """``path`` relative to the repository when inside it, else its name (no machine paths in the JSON)."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        return str(path.resolve().relative_to(root))
+    except ValueError:
+        return path.name
 
 
 def _write(path: Path, payload: dict) -> None:
