@@ -24,8 +24,9 @@ map's seconds split into the solve (``_marching_distance``), the node gradients 
 and the rest (mask, EDT), each wall and process CPU time (best of --repeats; on a shared CPU
 the wall times are contended), the solve's compile (first call minus best) and its
 iteration count; then the count of non-finite velocities and Jacobians of the guided policy
-(first solver) over --states random states (uniform in a box 20 % larger than the grid, a
-tenth of them on the box's surface, a tenth inside it), for each of --sweep-fields (default:
+(first solver) over --states random states (Jacobians on the first --jacobian-states; uniform
+in a box 20 % larger than the grid, a tenth of them on the box's surface, a tenth inside it),
+for each of --sweep-fields (default:
 the analytic box and, without --quick, the quick preset's field; the top-level counts are the
 first's, ``sweep`` holds each). --sweep-only skips the timings.
 """
@@ -158,10 +159,21 @@ def _map_timing(grid, goal, solver: str, repeats: int) -> dict:
     }
 
 
-def _nan_sweep(field, goal, lower, upper, resolution: int, solver: str, states: int, seed: int = 0) -> dict:
+def _nan_sweep(
+    field,
+    goal,
+    lower,
+    upper,
+    resolution: int,
+    solver: str,
+    states: int,
+    jacobian_states: int = 4 * 65_536,
+    seed: int = 0,
+) -> dict:
     """Non-finite velocities and Jacobians of the guided policy over ``field`` at ``states``
     random states: uniform in a box 20 % larger than the grid, a tenth on the box's +x face (on
-    the surface), a tenth inside the box (blocked cells); Jacobians on the first 262 144."""
+    the surface), a tenth inside the box (blocked cells); Jacobians on the first
+    ``jacobian_states`` (rounded up to whole chunks of 65 536, at most ``states``)."""
     grid = guidance_grid(field, lower, upper, resolution=resolution)
     base = geodesic_guidance(grid, goal, config=GuidanceConfig(solver=solver))
     policy = make_policy(field, jnp.asarray(goal, jnp.float32), base=base)
@@ -173,17 +185,18 @@ def _nan_sweep(field, goal, lower, upper, resolution: int, solver: str, states: 
     x[m : 2 * m] = rng.uniform((0.1, -0.5, -0.5), (0.3, 0.5, 0.5), (m, 3))  # inside (blocked cells)
     velocity = jax.jit(lambda p, y: p(y))
     jacobian = jax.jit(lambda p, y: jax.vmap(jax.jacfwd(p))(y))
-    bad_v = bad_j = 0
+    bad_v = bad_j = n_j = 0
     t0, c0 = time.perf_counter(), time.process_time()
     for i in range(0, len(x), 65_536):
         chunk = jnp.asarray(x[i : i + 65_536])
         bad_v += int((~np.isfinite(np.asarray(velocity(policy, chunk)))).any(axis=-1).sum())
-        if i < 4 * 65_536:  # Jacobians on the first 262 144 states (they cost 3 passes)
+        if i < jacobian_states:  # Jacobians on the first jacobian_states (they cost 3 passes)
             bad_j += int((~np.isfinite(np.asarray(jacobian(policy, chunk)))).any(axis=(-1, -2)).sum())
+            n_j = min(i + 65_536, states)
     return {
         "states": states,
         "nonfinite_velocities": bad_v,
-        "jacobian_states": min(states, 4 * 65_536),
+        "jacobian_states": n_j,
         "nonfinite_jacobians": bad_j,
         "wall_s": time.perf_counter() - t0,
         "cpu_s": time.process_time() - c0,
@@ -212,6 +225,7 @@ def main(argv=None) -> dict:
         "without --quick); choices: analytic_box, siren_3x256_plus_box, quick_preset_udf",
     )
     parser.add_argument("--sweep-only", action="store_true", help="skip the build timings, run the NaN sweep alone")
+    parser.add_argument("--jacobian-states", type=int, default=4 * 65_536, help="the sweep's states with Jacobians")
     args = parser.parse_args(argv)
     if args.quick:
         args.resolution, args.states, args.repeats = 16, 10_000, 1
@@ -260,7 +274,9 @@ def main(argv=None) -> dict:
     t0 = time.perf_counter()
     sweep = {}
     for name in sweep_fields:
-        sweep[name] = _nan_sweep(fields[name], goal, lower, upper, args.resolution, solvers[0], args.states)
+        sweep[name] = _nan_sweep(
+            fields[name], goal, lower, upper, args.resolution, solvers[0], args.states, args.jacobian_states
+        )
         print(f"sweep {name}: " + ", ".join(f"{k} {v}" for k, v in sweep[name].items()), flush=True)
     first = sweep[sweep_fields[0]]
     payload = {
