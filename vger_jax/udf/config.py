@@ -71,7 +71,7 @@ class UDFConfig:
     epochs_per_lr: int = 2000  # epochs spent at each learning rate
     steps: int | None = None  # total steps; None: epochs_per_lr · len(learning_rates) · steps_per_epoch
     seed: int = 0  # initialisation, sampling, noise
-    # --- execution (does not change the maths, except 'brute' vs 'kdtree' rounding) ---
+    # --- execution (does not change the maths, except rounding: 'brute' vs 'kdtree', 'autodiff' vs 'explicit') ---
     nn_backend: NNBackend = "auto"  # exact NN targets: host KD-tree (CPU) or brute force in jit (GPU)
     step: TrainStepKind = "autodiff"  # the optimiser step's loss: "autodiff" (jax.grad of the flax SIREN's vmapped value_and_grad) or "explicit" (siren_grad.py's value-and-gradient pass; same maths, float32 rounding)
     steps_per_chunk: int = 200  # steps per jitted lax.scan dispatch
@@ -192,20 +192,26 @@ class UDFConfig:
           box queries: false obstacles 7.5 % -> 0.00 %, phantoms 1283 -> 0 (EXPERIMENTS.md).
         * ``targets = "cloud"``: L_fit's distances are to the full cloud, not to the |P| kept
           points, so the network does not learn holes between them (missed obstacles).
-        * On an organised depth scan — a cloud with non-finite rows, the no-return pixels, as an
-          organised PCD loads — the sparse-point filter (``outliers.py``) at ``outlier_factor``
-          = 4 drops flying pixels before everything else (``outlier_when = "nonfinite"``).
-          Measured without a fit, with the exact distance to the kept points in the network's
-          place (sensor-like cabinet scans, EXPERIMENTS.md): 10 views, false obstacles against
-          the exact geometry 7.7 % -> 0.03 %, 90 -> 0 phantoms, missed obstacles against the
-          seen surface 0.05 %; factor 3 drops too many real points (0.20 % missed), 5 keeps too
-          many flying pixels (0.16 % false); one 320 × 240 view: 0.01 % false, 0.19 % missed
-          (factor 5: 0.08 %, 0.09 %). A fused or cleaned cloud (no NaN rows) is not
-          filtered: there the filter drops real, sparse grazing-angle points. Force it with
-          ``outlier_when="always"``; switch it off with ``outlier_factor=None``.
+        * Scan cleaning of organised depth scans. With the pixel grid (``PointCloud.grid``, as an
+          organised PCD or an (H, W, 3) / (V, H, W, 3) NPZ loads): the flying-pixel filter
+          (``flying_factor`` = 3, ``flying_min_support`` = 3) and plane smoothing
+          (``smooth_factor`` = 3) on the grid (``vger_jax.cloud.flying``), before the NaN rows
+          go. A scan that kept its NaN rows but lost its grid (e.g. saved as PLY) gets the
+          sparse-point filter (``outliers.py``, ``outlier_factor`` = 4, ``outlier_when =
+          "flattened"``) instead. A fused or cleaned cloud (no NaN rows, no grid) is not
+          cleaned: there the filters drop real, sparse grazing-angle points. Chosen by
+          measurement on the sensor-like scans of the six scenes (EXPERIMENTS.md, sections 5.1
+          and 5.4). ``vger fit --sensor-filter always|off`` (``outlier_when="always"``;
+          ``outlier_factor``, ``flying_factor`` and ``smooth_factor`` None) overrides it.
 
         With the grid answering far away, no queries are spent in free space (``far_fraction``
         = 0). ``quick_siren`` is the former SIREN-only preset.
+
+        The optimiser step is the explicit value-and-gradient pass (``step = "explicit"``,
+        ``siren_grad.py``): the paper's loss and the same maths as ``"autodiff"`` (one step agrees
+        to float32 rounding, tests/test_udf_fit.py), 2–3 % less training time on the 2-core CPU
+        (1200 steps: 108.2–108.9 s against 110.4–112.2 s, the same held-out MAE; BENCHMARKS.md,
+        "UDF fit on the 2-core CPU (default preset)").
         """
         base: dict[str, Any] = dict(
             n_points=4000,
@@ -220,6 +226,7 @@ class UDFConfig:
             flying_factor=3.0,
             flying_min_support=3,
             smooth_factor=3.0,
+            step="explicit",
         )
         base.update(overrides)
         return cls(**base)
