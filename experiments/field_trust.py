@@ -9,7 +9,7 @@
 For each scene and cloud kind a point cloud is made (all synthetic):
 
 * ``fused``: exact-depth fusion of K = 10 frames of the rendered video at 256x256 (the demo's
-  cloud; ``scenes.benchmark.reconstruct(..., "fusion")``);
+  cloud; ``evaluation.scene_suite.reconstruct(..., "fusion")``);
 * ``single``: one exact-depth view (``single_exact``), the input camera, 256x256;
 * ``sensor``: 10 sensor-like views (``scenes.sensor``: range noise, dropouts, NaNs, flying
   pixels at depth edges) at 160x120 along the same path, concatenated;
@@ -42,9 +42,12 @@ import numpy as np
 from _common import SYNTHETIC_BANNER, environment, git_commit, markdown_table
 
 CLOUD_KINDS = ("fused", "single", "sensor", "sensor_single")
-# Presets by another name: (UDFConfig preset, overrides). quick_sparse is the default before the
-# flying-pixel filter (the sparse-point filter on every cloud with NaN rows, no grid stages).
+# Presets by another name: (UDFConfig preset, overrides), so that a table can hold quick with and
+# without the grid stages of vger_jax.cloud.flying whichever is the default (EXPERIMENTS.md 5.4).
+# quick_grid: the grid stages on organised scans, the sparse-point filter only on grid-less ones;
+# quick_sparse: no grid stage, the sparse-point filter on every cloud with NaN rows.
 PRESET_VARIANTS = {
+    "quick_grid": ("quick", dict(flying_factor=3.0, flying_min_support=3, smooth_factor=3.0, outlier_when="flattened")),
     "quick_sparse": ("quick", dict(flying_factor=None, smooth_factor=None, outlier_when="nonfinite")),
 }
 DEFAULT_OUT = Path(__file__).resolve().parent / "json" / "field_trust.json"
@@ -225,6 +228,15 @@ def markdown(rows: list[dict]) -> str:
 FILTER_VARIANTS = "none,3:3,4:3,5:3,4:6,fly:2:3,fly:3:3,fly:3:4,fly:3:3+4:3,fly:3:3+5:3"
 
 
+def _error_summary(points_n: np.ndarray, scene, tr) -> dict:
+    """|exact signed distance| of normalised points (normalised units): percentiles and the count
+    beyond half the false-obstacle distance (0.025: a point that far off can make a false obstacle)."""
+    world = (np.asarray(points_n, np.float64) * tr.scale + tr.center).astype(np.float32)
+    err = np.abs(exact_distance(scene)(world)) / tr.scale
+    p50, p90, p99, p999 = (float(v) for v in np.percentile(err, [50, 90, 99, 99.9]))
+    return {"p50": p50, "p90": p90, "p99": p99, "p99.9": p999, "n_beyond_0.025": int((err > 0.025).sum())}
+
+
 def filter_study(scene_name: str, kind: str, variants: str, thresholds) -> list[dict]:
     """Which point filter for sensor clouds, without a fit: the field a perfect network would
     give, the guarded blend (``grid.blend_with_grid``) of the exact distance to the kept points
@@ -307,6 +319,8 @@ def filter_study(scene_name: str, kind: str, variants: str, thresholds) -> list[
             "n_flying": int(fly.sum()),
             "n_flying_dropped": int((~keep & fly).sum()),
             "filter_cpu_s": filter_cpu_s,
+            # How far the kept points lie from the scene's surface (normalised): noise, flying pixels.
+            "kept_exact_error": _error_summary(kept, scene, tr),
             "truths": {},
         }
         for truth, q in {**fixed, "kept": safety_queries(kept, **common)}.items():

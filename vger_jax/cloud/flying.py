@@ -61,6 +61,14 @@ def _window_median(values: np.ndarray, radius: int) -> np.ndarray:
     return out
 
 
+def _footprint(dist: np.ndarray) -> np.ndarray:
+    """(V, H, W) pixel footprint s(p) from the (8, V, H, W) neighbour distances (module docstring)."""
+    nearest4 = np.full(dist.shape[1:], np.nan)
+    has4 = np.isfinite(dist[:4]).any(axis=0)
+    nearest4[has4] = np.nanmin(dist[:4][:, has4], axis=0)
+    return _window_median(nearest4, WINDOW_RADIUS)
+
+
 def flying_pixel_grid_mask(grid: np.ndarray, factor: float, min_support: int) -> np.ndarray:
     """(V, H, W) bool, True for the valid pixels to keep (see the module docstring).
 
@@ -81,11 +89,8 @@ def flying_pixel_grid_mask(grid: np.ndarray, factor: float, min_support: int) ->
     valid = np.asarray(np.isfinite(g).all(axis=-1))
     g = np.where(valid[..., None], g, np.nan)  # a partly finite pixel is no return
     dist = _neighbour_distances(g)
+    footprint = _footprint(dist)
     with np.errstate(invalid="ignore"):
-        nearest4 = np.full(valid.shape, np.nan)
-        has4 = np.isfinite(dist[:4]).any(axis=0)
-        nearest4[has4] = np.nanmin(dist[:4][:, has4], axis=0)
-        footprint = _window_median(nearest4, WINDOW_RADIUS)
         support = (dist <= factor * footprint[None]).sum(axis=0)  # NaN compares False
     keep = valid & (support >= min_support)
     return keep[0] if single else keep
@@ -119,12 +124,7 @@ def plane_smoothed_grid(grid: np.ndarray, factor: float, radius: int = WINDOW_RA
         raise CloudError(f"plane smoothing: factor must be finite and > 0, got {factor}")
     valid = np.asarray(np.isfinite(g).all(axis=-1))
     g = np.where(valid[..., None], g, np.nan)
-    with np.errstate(invalid="ignore"):
-        dist = _neighbour_distances(g)
-        nearest4 = np.full(valid.shape, np.nan)
-        has4 = np.isfinite(dist[:4]).any(axis=0)
-        nearest4[has4] = np.nanmin(dist[:4][:, has4], axis=0)
-        footprint = _window_median(nearest4, WINDOW_RADIUS)
+    footprint = _footprint(_neighbour_distances(g))
     v, h, w, _ = g.shape
     padded = np.pad(g, ((0, 0), (radius, radius), (radius, radius), (0, 0)), constant_values=np.nan)
     count = np.zeros((v, h, w))
