@@ -429,8 +429,8 @@ def part_udf_ablation(
     summary's short form."""
     from vger_jax.cloud import load_cloud, prepare_cloud
     from vger_jax.cloud.io import default_cloud_path
-    from vger_jax.policy import point_cloud_distance
     from vger_jax.evaluation.scene_suite import TrajectorySettings
+    from vger_jax.policy import point_cloud_distance
 
     t_start = time.perf_counter()
     out = Path(out_dir) / "udf_ablation"
@@ -839,8 +839,8 @@ def _load_clouds(clouds_dir: Path, scenes, quick: bool, n_points: int) -> dict:
 
 def _scene_rollouts(name: str, seed: int, arrays: dict, rows: dict, traj, template) -> dict:
     """Rollouts and metrics of one (scene, seed): rows = {structure: (UDF, fit info, FitJob)}."""
-    from vger_jax.policy import point_cloud_distance
     from vger_jax.evaluation import scene_suite as bench
+    from vger_jax.policy import point_cloud_distance
     from vger_jax.scenes.scene import field_in_normalized_frame
 
     case = _case(name, arrays, seed)

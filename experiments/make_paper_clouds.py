@@ -64,9 +64,9 @@ FORMAT = 1
 
 def reconstruct_structure(case, structure: str, settings):
     """World points (M, 3) of ``structure`` for a ``benchmark.prepare_case`` case."""
+    from vger_jax.evaluation import scene_suite as bench
     from vger_jax.host.interface import filter_by_confidence
     from vger_jax.host.offline import SingleViewDepth
-    from vger_jax.evaluation import scene_suite as bench
 
     if structure == "ground_truth":
         return np.asarray(case.reference)
