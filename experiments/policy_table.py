@@ -8,9 +8,9 @@ For each scene (``vger_jax.scenes``, exact signed distance known), each field �
 geometry, a SIREN UDF fitted (``vger_jax.udf.fit_udf``, preset "quick") to the multi-view
 fused cloud, one fitted to the single-view (smeared depth) cloud, and ones fitted to a
 sensor-like multi-view scan (``vger_jax.scenes.sensor``): "sensor" passes it organised, with
-its NaN rows, as ``vger fit`` gets an organised scan (the quick preset's sparse-point filter
-then drops isolated points such as flying pixels), "sensor_unfiltered" only its finite points
-(no filter) — and each policy —
+its NaN rows and its pixel grid, as ``vger fit`` gets an organised PCD or NPZ (the preset's
+scan cleaning then runs: for quick, the flying-pixel filter and plane smoothing on the grid),
+"sensor_unfiltered" only its finite points (no cleaning) — and each policy —
 "paper" (``make_policy``: metric over the straight-line attractor) and "guided"
 (``make_guided_policy``: the same metric over geodesic guidance built on that field) — the
 policy is rolled out from random feasible starts (uniform in the scene box, true clearance
@@ -52,7 +52,7 @@ FIELDS = {
     "fusion": "SIREN UDF of the fused multi-view cloud",
     "single": "SIREN UDF of the single-view (smeared depth) cloud",
     "sensor": "UDF of a sensor-like multi-view scan (10 views, 160x120, noise, dropouts, flying pixels), "
-    "organised as a sensor returns it (NaN rows kept: the quick preset's sparse-point filter runs)",
+    "organised as a sensor returns it (NaN rows and pixel grid kept: the preset's scan cleaning runs)",
     "sensor_unfiltered": "UDF of the same sensor-like scan with its NaN rows dropped before the fit "
     "(the quick preset's organised-scan filter then does not run)",
 }
@@ -61,8 +61,9 @@ POLICIES = ("paper", "guided")
 RECON = {"fusion": "fusion", "single": "single_smeared"}
 
 
-def _fit(case, kind, points, udf_config, cache: Path):
-    """The UDF of ``points`` (world), cached in ``cache``; returns (UDF, report)."""
+def _fit(case, kind, points, udf_config, cache: Path, grid=None):
+    """The UDF of ``points`` (world; ``grid`` (height, width) for an organised scan), cached in
+    ``cache``; returns (UDF, report)."""
     from vger_jax.cloud import PointCloud
     from vger_jax.udf import UDF, fit_udf
 
@@ -74,14 +75,20 @@ def _fit(case, kind, points, udf_config, cache: Path):
     t0 = time.perf_counter()
     kwargs = {"progress": False} if "progress" in inspect.signature(fit_udf).parameters else {}
     result = fit_udf(
-        PointCloud(points=np.asarray(points, np.float32), source=f"{case.scene.name}: {kind}"), udf_config, **kwargs
+        PointCloud(points=np.asarray(points, np.float32), source=f"{case.scene.name}: {kind}", grid=grid),
+        udf_config,
+        **kwargs,
     )
     prep = result.report.get("preprocessing", {})
     report = {
         "fit_s": time.perf_counter() - t0,
         "n_points": int(result.report.get("n_points", 0)),
         "n_full_cloud": result.report.get("n_full_cloud"),
-        **{k: prep[k] for k in ("nonfinite_rows", "sparse_filter", "n_sparse_dropped") if k in prep},
+        **{
+            k: prep[k]
+            for k in ("nonfinite_rows", "sparse_filter", "n_sparse_dropped", "n_flying_dropped", "smoothed")
+            if k in prep
+        },
     }
     result.udf.save(folder)
     (folder / "fit_report.json").write_text(json.dumps(report))
@@ -106,15 +113,21 @@ def _starts(case, exact_base, n, r, rng, lower, upper):
 
 
 def _sensor_points(case, quick: bool, seed: int, *, organised: bool, udf_config):
-    """(points, record, kept, genuine): the sensor-like scan of ``case`` (world), with its NaN rows (the
-    no-return pixels, as an organised scan loads) when ``organised``, else only its finite
-    points; a record of its flying pixels: how many, how many of them the sparse-point filter
-    at ``udf_config.outlier_factor`` drops (the fit's filter on an organised scan), and how
-    many it keeps farther than 0.1 (normalised) from the true surface; and the finite points
-    that filter keeps (all of them when ``udf_config.outlier_factor`` is None); and the finite
-    points that are not flying pixels (the sensor model knows which are: SYNTHETIC only)."""
+    """(points, grid, record, kept, genuine): the sensor-like scan of ``case`` (world).
+
+    ``organised``: every pixel a row (NaN where there is no return) and ``grid`` = (height,
+    width), as an organised PCD or NPZ loads, so the fit runs the preset's scan cleaning on the
+    pixel grid; else only the finite points and ``grid`` None. ``kept``: the finite points the
+    fit keeps after that cleaning (``udf.train.prepare_points`` with ``udf_config``, the same
+    call as the fit's; world units). ``record``: the scan's flying pixels (how many, how many
+    farther than 0.1, normalised, from the true surface) and what the cleaning did with them
+    (for the sparse-point filter and the flying-pixel filter, which work on rows: dropped, and
+    flying pixels dropped; for plane smoothing, which moves points: that it ran). ``genuine``:
+    the finite points that are not flying pixels (the sensor model knows which: SYNTHETIC only)."""
+    from vger_jax.cloud import PointCloud, flying_pixel_mask
     from vger_jax.scenes.sensor import SensorModel, sensor_scans
-    from vger_jax.udf.outliers import sparse_point_mask
+    from vger_jax.udf.outliers import sparse_filter_applies, sparse_point_mask
+    from vger_jax.udf.train import prepare_points
 
     scene, sim = case.scene, case.similarity
     n_views, width, height = (2, 40, 30) if quick else (10, 160, 120)
@@ -126,16 +139,35 @@ def _sensor_points(case, quick: bool, seed: int, *, organised: bool, udf_config)
     pts, fly = rows[finite], flying[finite]
     true = np.abs(scene.signed_distance(pts)) / sim.scale
     record = {"points": int(len(pts)), "flying": int(fly.sum()), "flying_far_0.1": int((fly & (true > 0.1)).sum())}
-    keep = np.ones(len(pts), bool)
-    if udf_config.outlier_factor is not None:
-        keep = sparse_point_mask(pts, udf_config.outlier_factor, udf_config.outlier_min_neighbors)
-        record.update(
-            filter_factor=udf_config.outlier_factor,
-            filter_dropped=int((~keep).sum()),
-            filter_dropped_flying=int((~keep & fly).sum()),
-            filter_kept_flying_far_0_1=int((keep & fly & (true > 0.1)).sum()),
-        )
-    return (rows if organised else pts), record, pts[keep], pts[~fly]
+    grid = (height, width) if organised else None
+    cloud = PointCloud(points=(rows if organised else pts).astype(np.float32), grid=grid)
+    prepared = prepare_points(cloud, udf_config)
+    kept = prepared.transform.to_world(prepared.full)
+    prep = prepared.report["preprocessing"]
+    record["smoothed"] = bool(prep.get("smoothed", False))
+    keep = np.ones(len(pts), bool)  # the row filters, in prepare_points' order (smoothing aside)
+    if organised and udf_config.flying_factor is not None:
+        keep &= flying_pixel_mask(cloud, udf_config.flying_factor, udf_config.flying_min_support)[finite]
+        record.update(flying_filter_factor=udf_config.flying_factor, flying_filter_dropped=int((~keep).sum()))
+    if udf_config.outlier_factor is not None and sparse_filter_applies(
+        udf_config.outlier_when, organised, grid is not None
+    ):
+        idx = np.flatnonzero(keep)
+        keep[
+            idx[
+                ~sparse_point_mask(
+                    sim.to_normalized(pts[idx]), udf_config.outlier_factor, udf_config.outlier_min_neighbors
+                )
+            ]
+        ] = False
+        record["filter_factor"] = udf_config.outlier_factor
+    record.update(
+        filter_dropped=int((~keep).sum()),
+        filter_dropped_flying=int((~keep & fly).sum()),
+        filter_kept_flying_far_0_1=int((keep & fly & (true > 0.1)).sum()),
+        fit_kept=int(len(kept)),
+    )
+    return (rows if organised else pts), grid, record, kept, pts[~fly]
 
 
 def _connectivity(case, exact_grid, goals, starts, r, quick: bool, seed: int, udf_config) -> dict:
@@ -392,15 +424,15 @@ def main(argv=None) -> dict:
                 from scipy.spatial import cKDTree  # pyright: ignore[reportAttributeAccessIssue]  (compiled)
 
                 if field_kind in SENSOR_FIELDS:
-                    points, entry["flying_pixels"], kept, genuine = _sensor_points(
+                    points, scan_grid, entry["flying_pixels"], kept, genuine = _sensor_points(
                         case, args.quick, args.seed, organised=field_kind == "sensor", udf_config=udf_config
                     )
                     genuine_tree = cKDTree(sim.to_normalized(np.asarray(genuine, np.float64)))
                     if field_kind == "sensor":  # the fit's filter ran: also measure against what it kept
                         kept_tree = cKDTree(sim.to_normalized(np.asarray(kept, np.float64)))
                 else:
-                    points = bench.reconstruct(case, RECON[field_kind], settings).points
-                udf, fit_report = _fit(case, field_kind, points, udf_config, args.cache)
+                    points, scan_grid = bench.reconstruct(case, RECON[field_kind], settings).points, None
+                udf, fit_report = _fit(case, field_kind, points, udf_config, args.cache, grid=scan_grid)
                 field = field_in_normalized_frame(udf, sim)
                 entry["fit"] = fit_report
                 entry["udf_preset"] = args.udf_preset
