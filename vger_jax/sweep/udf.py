@@ -69,6 +69,8 @@ UDF_NOT_SWEEPABLE = {
     "nn_backend": "a sweep computes its exact targets by brute force inside the jitted fit",
     "steps_per_chunk": "a sweep runs each fit as one scan (it has no chunks)",
     "checkpoint_every": "a sweep stores finished groups, not checkpoints",
+    "step": "a sweep trains with the autodiff step (its omega0 and loss weights are traced per fit; "
+    "the explicit pass of siren_grad.py reads them from one config)",
     # The trusted field's far-field grid and full-cloud targets are built around one fit
     # (vger_jax.udf.grid); a sweep trains and compares the SIREN alone.
     **{
