@@ -69,6 +69,22 @@ def _footprint(dist: np.ndarray) -> np.ndarray:
     return _window_median(nearest4, WINDOW_RADIUS)
 
 
+def _prepared_grid(grid, factor: float, what: str) -> tuple[np.ndarray, bool, np.ndarray]:
+    """(g (V, H, W, 3) float64 with NaN at every invalid pixel, single, valid (V, H, W)):
+    ``grid`` checked ((H, W, 3) or (V, H, W, 3) points, ``factor`` finite and > 0; errors name
+    ``what``); a partly finite pixel is no return."""
+    g = np.asarray(grid, np.float64)
+    single = g.ndim == 3
+    if single:
+        g = g[None]
+    if g.ndim != 4 or g.shape[-1] != 3:
+        raise CloudError(f"{what}: the grid must be (H, W, 3) or (V, H, W, 3) points, got {g.shape}")
+    if not (np.isfinite(factor) and factor > 0):
+        raise CloudError(f"{what}: factor must be finite and > 0, got {factor}")
+    valid = np.asarray(np.isfinite(g).all(axis=-1))
+    return np.where(valid[..., None], g, np.nan), single, valid
+
+
 def flying_pixel_grid_mask(grid: np.ndarray, factor: float, min_support: int) -> np.ndarray:
     """(V, H, W) bool, True for the valid pixels to keep (see the module docstring).
 
@@ -76,18 +92,9 @@ def flying_pixel_grid_mask(grid: np.ndarray, factor: float, min_support: int) ->
     return; an (H, W, 3) grid gives an (H, W) mask. factor > 0: the support radius in pixel
     footprints; min_support in 1..8: supporting neighbours needed.
     """
-    g = np.asarray(grid, np.float64)
-    single = g.ndim == 3
-    if single:
-        g = g[None]
-    if g.ndim != 4 or g.shape[-1] != 3:
-        raise CloudError(f"flying-pixel filter: the grid must be (H, W, 3) or (V, H, W, 3) points, got {g.shape}")
-    if not (np.isfinite(factor) and factor > 0):
-        raise CloudError(f"flying-pixel filter: factor must be finite and > 0, got {factor}")
+    g, single, valid = _prepared_grid(grid, factor, "flying-pixel filter")
     if int(min_support) != min_support or not 1 <= min_support <= 8:
         raise CloudError(f"flying-pixel filter: min_support must be an integer in 1..8, got {min_support}")
-    valid = np.asarray(np.isfinite(g).all(axis=-1))
-    g = np.where(valid[..., None], g, np.nan)  # a partly finite pixel is no return
     dist = _neighbour_distances(g)
     footprint = _footprint(dist)
     with np.errstate(invalid="ignore"):
@@ -114,16 +121,7 @@ def plane_smoothed_grid(grid: np.ndarray, factor: float, radius: int = WINDOW_RA
     pixels with fewer than 3 such points stay. Depth noise across the surface shrinks by about
     the square root of the points in the fit; depth edges are not crossed. grid as in
     ``flying_pixel_grid_mask``, NaN pixels stay NaN."""
-    g = np.asarray(grid, np.float64)
-    single = g.ndim == 3
-    if single:
-        g = g[None]
-    if g.ndim != 4 or g.shape[-1] != 3:
-        raise CloudError(f"plane smoothing: the grid must be (H, W, 3) or (V, H, W, 3) points, got {g.shape}")
-    if not (np.isfinite(factor) and factor > 0):
-        raise CloudError(f"plane smoothing: factor must be finite and > 0, got {factor}")
-    valid = np.asarray(np.isfinite(g).all(axis=-1))
-    g = np.where(valid[..., None], g, np.nan)
+    g, single, valid = _prepared_grid(grid, factor, "plane smoothing")
     footprint = _footprint(_neighbour_distances(g))
     v, h, w, _ = g.shape
     padded = np.pad(g, ((0, 0), (radius, radius), (radius, radius), (0, 0)), constant_values=np.nan)
