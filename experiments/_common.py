@@ -17,6 +17,17 @@ SYNTHETIC_BANNER = (
 )
 
 
+def cpu_model() -> str | None:
+    """The processor's model name (Linux /proc/cpuinfo), None where it cannot be read."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return None
+
+
 def git_commit(repo: Path | None = None) -> str:
     """The checkout's commit (short hash, "+dirty" when the tree differs), or why not."""
     repo = repo or Path(__file__).resolve().parent.parent

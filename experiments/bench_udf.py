@@ -169,13 +169,10 @@ def _describe_tree(tree: Path) -> str:
 
 
 def _cpu_model() -> str | None:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return None
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from _common import cpu_model
+
+    return cpu_model()
 
 
 def _sensor_cloud(scene: str, workdir: Path) -> Path:

@@ -87,16 +87,13 @@ CUDA_ON_CPU_NOTE = (
 
 
 def cpu_name() -> str:
-    """The processor's model name (Linux /proc/cpuinfo), else platform.machine()."""
+    """The processor's model name (``_common.cpu_model``), else platform.machine()."""
     import platform
 
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.machine()
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from _common import cpu_model
+
+    return cpu_model() or platform.machine()
 
 
 @contextlib.contextmanager
