@@ -1,24 +1,11 @@
 """The experiment scripts run in --quick mode and write their tables and figures."""
 
-import importlib.util
 import json
-import sys
 from pathlib import Path
 
 import pytest
 
-EXPERIMENTS = Path(__file__).resolve().parent.parent / "experiments"
-
-
-def _load(name):
-    spec = importlib.util.spec_from_file_location(f"experiment_{name}", EXPERIMENTS / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.path.insert(0, str(EXPERIMENTS))
-    try:
-        spec.loader.exec_module(module)
-    finally:
-        sys.path.remove(str(EXPERIMENTS))
-    return module
+from _experiments import load_experiment
 
 
 def _check_outputs(out: Path, stem: str) -> dict:
@@ -30,7 +17,9 @@ def _check_outputs(out: Path, stem: str) -> dict:
 
 
 def test_reconstruction_table_quick(tmp_path):
-    payload = _load("reconstruction_table").main(["--quick", "--out", str(tmp_path), "--scenes", "table", "cabinet"])
+    payload = load_experiment("reconstruction_table").main(
+        ["--quick", "--out", str(tmp_path), "--scenes", "table", "cabinet"]
+    )
     _check_outputs(tmp_path, "reconstruction")
     for scene in ("table", "cabinet"):
         row = payload["results"][scene]
@@ -44,7 +33,9 @@ def test_reconstruction_table_quick(tmp_path):
 
 
 def test_ablation_frames_quick(tmp_path):
-    payload = _load("ablation_frames").main(["--quick", "--out", str(tmp_path), "--ks", "3", "10", "--noise", "0"])
+    payload = load_experiment("ablation_frames").main(
+        ["--quick", "--out", str(tmp_path), "--ks", "3", "10", "--noise", "0"]
+    )
     _check_outputs(tmp_path, "ablation_frames")
     rows = payload["series_by_depth_noise_m"]["0"]
     assert rows["3"]["frames"] == [0, 10, 20]
@@ -53,7 +44,7 @@ def test_ablation_frames_quick(tmp_path):
 
 @pytest.mark.slow
 def test_trajectory_table_quick(tmp_path):
-    payload = _load("trajectory_table").main(["--quick", "--out", str(tmp_path), "--scenes", "table"])
+    payload = load_experiment("trajectory_table").main(["--quick", "--out", str(tmp_path), "--scenes", "table"])
     _check_outputs(tmp_path, "trajectories")
     fields = payload["results"]["table"]["fields"]
     assert fields["exact"]["normalized_dfd_mean"] == 0.0

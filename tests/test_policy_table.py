@@ -2,35 +2,19 @@
 rows and pixel grid kept), so the preset's scan cleaning runs on it as it does in ``vger fit``;
 "sensor_unfiltered" hands it the finite points only, and no cleaning runs."""
 
-import importlib.util
-import sys
 import types
-from pathlib import Path
 
 import numpy as np
 
+from _experiments import load_experiment
 from vger_jax.cloud import PointCloud, Similarity
 from vger_jax.scenes import get_scene
 from vger_jax.udf import UDFConfig
 from vger_jax.udf.train import prepare_points
 
-EXPERIMENTS = Path(__file__).resolve().parent.parent / "experiments"
-
-
-def _policy_table():
-    spec = importlib.util.spec_from_file_location("experiment_policy_table", EXPERIMENTS / "policy_table.py")
-    assert spec is not None and spec.loader is not None
-    module = importlib.util.module_from_spec(spec)
-    sys.path.insert(0, str(EXPERIMENTS))
-    try:
-        spec.loader.exec_module(module)
-    finally:
-        sys.path.remove(str(EXPERIMENTS))
-    return module
-
 
 def test_sensor_field_keeps_the_scan_organised_so_the_fit_filters_it():
-    pt = _policy_table()
+    pt = load_experiment("policy_table")
     case = types.SimpleNamespace(scene=get_scene("table"), similarity=Similarity(center=np.zeros(3), scale=1.0))
     config = UDFConfig.quick()
     organised, grid, record, kept, genuine = pt._sensor_points(case, True, 0, organised=True, udf_config=config)

@@ -1,16 +1,14 @@
 """vger_jax.uncertainty: per-point uncertainty, the field u(x), the inflated policy, the
 hallucination model, and the experiment's quick run."""
 
-import importlib.util
 import json
-import sys
-from pathlib import Path
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from _experiments import load_experiment
 from vger_jax.cloud import PointCloud, subsample_cloud
 from vger_jax.host.cameras import look_at_camera
 from vger_jax.host.hallucination import HallucinatingFusion
@@ -54,8 +52,6 @@ ROUNDTRIP_TOLERANCE = 1e-5
 U_ROUNDTRIP_TOLERANCE = 1e-6
 # Angles from float64 camera axes.
 ANGLE_TOLERANCE_DEG = 1e-6
-
-EXPERIMENTS = Path(__file__).resolve().parent.parent / "experiments"
 
 
 def _rollouts(field, starts, goal, steps=300, dt=0.02):
@@ -382,13 +378,7 @@ def test_point_uncertainty_is_higher_far_from_the_input_view(cabinet_video):
 
 
 def test_uncertainty_table_quick(tmp_path):
-    spec = importlib.util.spec_from_file_location("experiment_uncertainty_table", EXPERIMENTS / "uncertainty_table.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.path.insert(0, str(EXPERIMENTS))
-    try:
-        spec.loader.exec_module(module)
-    finally:
-        sys.path.remove(str(EXPERIMENTS))
+    module = load_experiment("uncertainty_table")
     payload = module.main(
         [
             "--quick",
