@@ -150,6 +150,8 @@ GROUPS = {
     "s2": ["env", "udf_fused", "udf_torch", "udf_ours", "policy_grid", "arm", "policy_torch_compile"],
     # the compile-time flag sets on the UDF chunks and the arm; the full policy rows
     "s2b": ["udf_fused.cublas", "arm.cublas", "policy_ours", "policy_torch", "udf_fused.autotune0"],
+    # 2026-12-22 (third session): the GEMM bound beside the policy rows it bounds
+    "s3": ["env", "gemm_roofline", "policy_grid", "policy_torch_compile"],
 }
 
 
@@ -443,6 +445,135 @@ def part_env(ctx: Context) -> dict:
         ["env", "fp32 limit (trig 16 FLOP)", lim.get("state_steps_per_s_limit_with_trig"), "state-steps/s"],
     ]
     return info
+
+
+@part(
+    "gemm_roofline",
+    60,
+    "measured float32-highest GEMM throughput at the policy's shapes (JAX and torch): the bound it puts on "
+    "state-steps/s and arm-steps/s for any implementation of the same network",
+)
+def part_gemm_roofline(ctx: Context) -> dict:
+    """What the card's float32 GEMMs can do at the shapes one policy state-step needs.
+
+    A state-step of the metric policy evaluates the SIREN's value and gradient: per 256x256
+    hidden layer one forward GEMM ``(B, 256) @ (256, 256)`` and one backward GEMM with the
+    transposed weight; with the paper's 3 x 256 network that is 4 square GEMMs (the 3->256 and
+    256->1 layers are < 1 % of the FLOPs). Timed here is a chain of those GEMMs alone, no sine,
+    no policy arithmetic, in float32 with highest-precision matmuls (no TF32) on both sides:
+    JAX (``lax.fori_loop`` of the chain in one jit, XLA's GEMM choice) and torch (``torch.mm``
+    in a Python loop, cuBLAS, TF32 off). The chain's measured FLOP/s, divided by the counted
+    FLOPs of a state-step (``policy_flops_per_state_step``), bounds the state-steps/s of any
+    implementation that does the same matmuls with the same GEMM library; the arm's bound is
+    that over its 16 link spheres (each arm-step evaluates the field at every sphere)."""
+    import jax
+    import jax.numpy as jnp
+
+    from vger_jax.udf.siren_grad import policy_flops_per_state_step
+
+    count = policy_flops_per_state_step()
+    flops_step = count["flops_per_state_step_excluding_trig"]
+    width = 256
+    sizes = [64, 256] if ctx.quick else [16384, 65536]
+    reps = 4 if ctx.quick else 200  # GEMMs per timed call (each chain step is one GEMM)
+    rows, summary, errors = [], [], {}
+    key = jax.random.key(0)
+    w1 = jax.random.normal(key, (width, width), jnp.float32) / width**0.5
+    w2 = jax.random.normal(jax.random.key(1), (width, width), jnp.float32) / width**0.5
+
+    @jax.jit
+    def chain_jax(x):
+        def body(i, y):
+            # forward W1, W2, backward W2^T, W1^T: the 4 square GEMMs of a state-step
+            y = jnp.dot(y, w1, precision="highest")
+            y = jnp.dot(y, w2, precision="highest")
+            y = jnp.dot(y, w2.T, precision="highest")
+            return jnp.dot(y, w1.T, precision="highest")
+
+        return jax.lax.fori_loop(0, reps // 4, body, x)
+
+    from _common import time_calls
+
+    for batch in sizes:
+        x = jax.random.normal(jax.random.key(2), (batch, width), jnp.float32)
+        first, best, median = time_calls(lambda: chain_jax(x), 3 if ctx.quick else 5)
+        flops = 2.0 * batch * width * width * (reps // 4) * 4
+        tflops = flops / best / 1e12
+        rows.append(
+            {
+                "impl": "jax",
+                "batch": batch,
+                "gemms": (reps // 4) * 4,
+                "best_s": best,
+                "median_s": median,
+                "first_call_s": first,
+                "tflops": tflops,
+                "state_steps_per_s_bound": tflops * 1e12 / flops_step,
+                "arm_steps_per_s_bound_16_spheres": tflops * 1e12 / flops_step / 16,
+            }
+        )
+        ctx.log(
+            f"  jax GEMM chain B={batch}: {tflops:.1f} TFLOP/s -> bound "
+            f"{rows[-1]['state_steps_per_s_bound'] / 1e6:.1f} M state-steps/s"
+        )
+    try:
+        import torch
+
+        _set_torch_precision(False)
+        dev = _torch_device()
+        tw1 = torch.from_numpy(jax.device_get(w1)).to(dev)
+        tw2 = torch.from_numpy(jax.device_get(w2)).to(dev)
+        tw1t, tw2t = tw1.t().contiguous(), tw2.t().contiguous()
+        for batch in sizes:
+            tx = torch.randn(batch, width, device=dev)
+
+            def chain_torch():
+                y = tx
+                for _ in range(reps // 4):
+                    y = torch.mm(torch.mm(torch.mm(torch.mm(y, tw1), tw2), tw2t), tw1t)
+                return y
+
+            chain_torch()
+            _sync_torch()
+            times = []
+            for _ in range(3 if ctx.quick else 5):
+                t0 = time.perf_counter()
+                chain_torch()
+                _sync_torch()
+                times.append(time.perf_counter() - t0)
+            best = min(times)
+            flops = 2.0 * batch * width * width * (reps // 4) * 4
+            tflops = flops / best / 1e12
+            rows.append(
+                {
+                    "impl": "torch",
+                    "batch": batch,
+                    "gemms": (reps // 4) * 4,
+                    "best_s": best,
+                    "median_s": sorted(times)[len(times) // 2],
+                    "tflops": tflops,
+                    "state_steps_per_s_bound": tflops * 1e12 / flops_step,
+                    "arm_steps_per_s_bound_16_spheres": tflops * 1e12 / flops_step / 16,
+                }
+            )
+            ctx.log(
+                f"  torch GEMM chain B={batch}: {tflops:.1f} TFLOP/s -> bound "
+                f"{rows[-1]['state_steps_per_s_bound'] / 1e6:.1f} M state-steps/s"
+            )
+    except Exception as err:  # noqa: BLE001
+        errors["torch"] = f"{type(err).__name__}: {err}"[:2000]
+    for r in rows:
+        summary.append([f"gemm {r['impl']} 256x256 fp32 highest", f"B={r['batch']}", r["tflops"], "TFLOP/s"])
+        summary.append([f"gemm {r['impl']} bound", f"B={r['batch']}", r["state_steps_per_s_bound"], "state-steps/s"])
+    return {
+        "env": _jax_env(),
+        "what": part_gemm_roofline.__doc__,
+        "flops_per_state_step_excluding_trig": flops_step,
+        "square_gemms_per_state_step": 4,
+        "rows": rows,
+        "errors": errors,
+        "summary": summary,
+    }
 
 
 def _chunk_loop(points_np, config, chunk_fn, ctx: Context, label: str, in_step_targets: str | None = None) -> dict:
