@@ -45,7 +45,10 @@ def progress_overhead(out_dir: Path, *, quick: bool, timeout_s: float) -> dict:
     out = out_dir / "bench_progress.json"
     cmd = [sys.executable, str(ROOT / "experiments" / "bench_progress.py"), "--out", str(out)]
     cmd += ["--quick", "--batch", "16", "--steps", "60", "--repeats", "3"] if quick else []
-    env = {**os.environ, "XLA_PYTHON_CLIENT_PREALLOCATE": "false", "PYTHONPATH": str(ROOT)}
+    # the repository root first, then whatever PYTHONPATH the caller set (the device's carried
+    # wheels, e.g. tyro, live there: replacing it broke the child's ``import vger_jax``)
+    path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p)
+    env = {**os.environ, "XLA_PYTHON_CLIENT_PREALLOCATE": "false", "PYTHONPATH": path}
     t0 = time.perf_counter()
     try:
         proc = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout_s)
