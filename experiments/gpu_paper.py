@@ -989,6 +989,12 @@ def main(argv=None) -> dict:
     parser.add_argument("--scenes", nargs="+", default=None)
     parser.add_argument("--seeds", type=int, nargs="+", default=None)
     parser.add_argument(
+        "--structures",
+        nargs="+",
+        default=None,
+        help="part 2's structures (default: every one in the NPZ; ground_truth is always added)",
+    )
+    parser.add_argument(
         "--precision", default="highest", choices=["highest", "default"], help="part 2's matmul precision"
     )
     parser.add_argument(
@@ -1009,6 +1015,7 @@ def main(argv=None) -> dict:
             clouds_dir=args.clouds,
             scenes=args.scenes,
             seeds=args.seeds,
+            structures=args.structures,
             precision=args.precision,
             budget_s=DEFAULT_PAPER_BUDGET_S if args.budget_s is None else args.budget_s,
             far_fraction=args.far_fraction,
