@@ -49,6 +49,12 @@ CLOUD_KINDS = ("fused", "single", "sensor", "sensor_single")
 PRESET_VARIANTS = {
     "quick_grid": ("quick", dict(flying_factor=3.0, flying_min_support=3, smooth_factor=3.0, outlier_when="flattened")),
     "quick_sparse": ("quick", dict(flying_factor=None, smooth_factor=None, outlier_when="nonfinite")),
+    # the paper's recipe with the grid blend and quick's scan cleaning (flying pixels, plane
+    # smoothing on the pixel grid, the sparse-point filter after flattening)
+    "paper_grid_clean": (
+        "paper_grid",
+        dict(flying_factor=3.0, flying_min_support=3, smooth_factor=3.0, outlier_factor=4.0, outlier_when="flattened"),
+    ),
 }
 DEFAULT_OUT = Path(__file__).resolve().parent / "json" / "field_trust.json"
 
@@ -83,6 +89,38 @@ def make_cloud(
     return organised, scene, seen, flying, (views["height"], views["width"])
 
 
+def cloud_file(folder: Path, scene_name: str, kind: str, seed: int) -> Path:
+    return Path(folder) / f"{scene_name}_{kind}_s{seed}.npz"
+
+
+def save_cloud(folder: Path, scene_name: str, kind: str, seed: int) -> Path:
+    """``make_cloud``'s arrays as NPZ (for a machine without open3d, e.g. the GPU one)."""
+    from vger_jax.storage import atomic_save_npz
+
+    points, _, seen, flying, grid = make_cloud(scene_name, kind, seed)
+    arrays = {"points": points}
+    if seen is not None:
+        arrays.update(seen=np.asarray(seen, np.float32), flying=np.asarray(flying, bool), grid=np.asarray(grid))
+    path = cloud_file(folder, scene_name, kind, seed)
+    atomic_save_npz(path, **arrays)
+    return path
+
+
+def load_cloud(folder: Path, scene_name: str, kind: str, seed: int):
+    """``make_cloud``'s tuple from ``save_cloud``'s NPZ (the scene is rebuilt: its exact distance
+    is JAX, no open3d)."""
+    from vger_jax.scenes.suite import get_scene
+
+    path = cloud_file(folder, scene_name, kind, seed)
+    if not path.is_file():
+        raise FileNotFoundError(f"{path}: no saved cloud (make it with --save-clouds {folder} where open3d is)")
+    with np.load(path) as d:
+        grid = tuple(int(v) for v in d["grid"]) if "grid" in d else None
+        seen = d.get("seen", None)
+        flying = d.get("flying", None)
+        return d["points"], get_scene(scene_name), seen, flying, grid
+
+
 def exact_distance(scene):
     """The scene's signed distance (world points -> metres, < 0 inside: those queries are left out)."""
     return lambda x: scene.signed_distance(np.asarray(x, np.float32)).astype(np.float64)
@@ -98,7 +136,11 @@ def run_one(scene_name: str, kind: str, preset: str, args, cache: dict) -> dict:
     if key not in cache:
         t0 = time.perf_counter()
         cache.clear()  # one cloud at a time: the queries of a 300 000-point cloud are big
-        cache[key] = {"points": make_cloud(scene_name, kind, args.seed), "cloud_s": time.perf_counter() - t0}
+        if args.load_clouds:
+            made = load_cloud(args.load_clouds, scene_name, kind, args.seed)
+        else:
+            made = make_cloud(scene_name, kind, args.seed)
+        cache[key] = {"points": made, "cloud_s": time.perf_counter() - t0}
     entry = cache[key]
     pts, scene, seen, flying, grid = entry["points"]
     overrides = {"steps": args.steps} if args.steps else {}
@@ -370,9 +412,29 @@ def main(argv=None) -> dict:
         help=f"no fits: score sparse-point filters (e.g. {FILTER_VARIANTS}) on the sensor clouds with the exact "
         "distance to the kept points in the network's place; writes --out",
     )
+    parser.add_argument(
+        "--save-clouds",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="no fits: write each (scene, cloud) as DIR/<scene>_<cloud>_s<seed>.npz (needs open3d) and stop",
+    )
+    parser.add_argument(
+        "--load-clouds",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="read the clouds from --save-clouds' NPZ instead of rendering them (a machine without open3d)",
+    )
     args = parser.parse_args(argv)
 
     import json
+
+    if args.save_clouds:
+        for scene_name in args.scenes.split(","):
+            for kind in args.clouds.split(","):
+                print(save_cloud(args.save_clouds, scene_name, kind, args.seed), flush=True)
+        return {}
 
     if args.filter_study:
         thresholds = SafetyThresholds(n_box=args.n_box, n_near=args.n_near)
