@@ -447,6 +447,9 @@ def part_env(ctx: Context) -> dict:
     return info
 
 
+ARM_FIELD_POINTS = 17  # Panda whole-arm: 16 link spheres + the end effector, one field evaluation each
+
+
 @part(
     "gemm_roofline",
     60,
@@ -465,7 +468,8 @@ def part_gemm_roofline(ctx: Context) -> dict:
     in a Python loop, cuBLAS, TF32 off). The chain's measured FLOP/s, divided by the counted
     FLOPs of a state-step (``policy_flops_per_state_step``), bounds the state-steps/s of any
     implementation that does the same matmuls with the same GEMM library; the arm's bound is
-    that over its 16 link spheres (each arm-step evaluates the field at every sphere)."""
+    that over its ``ARM_FIELD_POINTS`` = 17 field points an arm-step (16 link spheres and the end
+    effector). (The first run's JSON, 2026-12-22, divided by 16: ``arm_steps_per_s_bound_16_spheres``.)"""
     import jax
     import jax.numpy as jnp
 
@@ -509,7 +513,7 @@ def part_gemm_roofline(ctx: Context) -> dict:
                 "first_call_s": first,
                 "tflops": tflops,
                 "state_steps_per_s_bound": tflops * 1e12 / flops_step,
-                "arm_steps_per_s_bound_16_spheres": tflops * 1e12 / flops_step / 16,
+                "arm_steps_per_s_bound_17_points": tflops * 1e12 / flops_step / ARM_FIELD_POINTS,
             }
         )
         ctx.log(
@@ -553,7 +557,7 @@ def part_gemm_roofline(ctx: Context) -> dict:
                     "median_s": sorted(times)[len(times) // 2],
                     "tflops": tflops,
                     "state_steps_per_s_bound": tflops * 1e12 / flops_step,
-                    "arm_steps_per_s_bound_16_spheres": tflops * 1e12 / flops_step / 16,
+                    "arm_steps_per_s_bound_17_points": tflops * 1e12 / flops_step / ARM_FIELD_POINTS,
                 }
             )
             ctx.log(
