@@ -775,7 +775,7 @@ def part_udf_fused(ctx: Context) -> dict:
     150,
     "PyTorch reference of the recipe, exact fast targets: eager, func(+compile, +CUDA graphs), compile; cdist row",
 )
-def part_udf_torch(ctx: Context) -> dict:
+def part_udf_torch(ctx: Context, only: tuple[tuple[str, str], ...] | None = None) -> dict:
     import jax.numpy as jnp
     import numpy as np
     import torch
@@ -798,6 +798,8 @@ def part_udf_torch(ctx: Context) -> dict:
         ("compile", "fast", 6.0),
         ("eager", "cdist_direct", 6.0),
     ]
+    if only is not None:
+        runs = [r for r in runs if (r[0], r[1]) in only]
     if ctx.quick:
         runs = [(m, t, 6.0) for m, t, _ in runs]
     rows, summary = [], []
@@ -931,6 +933,13 @@ def _in_scan_jax(policy, ctx: Context, label: str) -> dict:
     row = {"variant": label, "steps": steps, "best_us": 1e6 * best / steps, "median_us": 1e6 * median / steps}
     ctx.log(f"  {label} in-scan single step: {row['best_us']:.2f} us (median {row['median_us']:.2f})")
     return row
+
+
+@part(
+    "udf_torch_eager", 40, "the PyTorch reference of the recipe, eager with the exact fast targets only (a short call)"
+)
+def part_udf_torch_eager(ctx: Context) -> dict:
+    return part_udf_torch(ctx, only=(("eager", "fast"),))
 
 
 @part(
