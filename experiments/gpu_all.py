@@ -72,6 +72,9 @@ FLAG_SETS = {
     # H100 run compiled the highest-precision programs in 10-25 s against 1.8-2.7 s with TF32,
     # a sign that the float32 GEMMs' autotuning is most of it.
     "cublas": "--xla_gpu_enable_triton_gemm=false",
+    # Triton GEMMs back on: the XLA default, and the project's before 2026-12-22 (``import vger_jax``
+    # now turns them off on a GPU, vger_jax._env.GPU_XLA_FLAG)
+    "triton": "--xla_gpu_enable_triton_gemm=true",
 }
 
 
@@ -1424,6 +1427,14 @@ def run_one(name: str, out: Path, quick: bool, budget_s: float) -> dict:
     return record
 
 
+def merge_xla_flags(existing: str, extra: str) -> str:
+    """``existing`` XLA_FLAGS with ``extra``'s flags added, each replacing any value of the same
+    flag already there (``import vger_jax`` adds ``--xla_gpu_enable_triton_gemm=false``)."""
+    names = {f.split("=", 1)[0] for f in extra.split()}
+    kept = [f for f in existing.split() if f.split("=", 1)[0] not in names]
+    return " ".join([*kept, *extra.split()])
+
+
 def run_subprocess(name: str, out: Path, quick: bool, timeout_s: float) -> dict:
     base, tag = split_name(name)
     cmd = [
@@ -1440,7 +1451,7 @@ def run_subprocess(name: str, out: Path, quick: bool, timeout_s: float) -> dict:
         cmd.append("--quick")
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     if tag in FLAG_SETS:
-        env["XLA_FLAGS"] = (env.get("XLA_FLAGS", "") + " " + FLAG_SETS[tag]).strip()
+        env["XLA_FLAGS"] = merge_xla_flags(env.get("XLA_FLAGS", ""), FLAG_SETS[tag])
     path = out / f"{name}.json"
     if path.exists():
         path.unlink()

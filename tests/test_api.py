@@ -28,7 +28,7 @@ def test_user_xla_flag_choice_is_kept():
         "print(os.environ['XLA_FLAGS'])"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
-    assert out == "--xla_cpu_use_fusion_emitters=true"
+    assert out == "--xla_cpu_use_fusion_emitters=true --xla_gpu_enable_triton_gemm=false"  # the GPU GEMM flag is added
 
 
 def test_flag_is_not_set_for_a_jaxlib_that_no_longer_knows_it(monkeypatch):

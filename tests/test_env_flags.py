@@ -1,4 +1,5 @@
-"""MJX's CPU XLA flag is confined to processes that run the arm (vger_jax._env)."""
+"""MJX's CPU XLA flag is confined to processes that run the arm; the GPU GEMM flag comes with
+import vger_jax (vger_jax._env)."""
 
 import subprocess
 import sys
@@ -23,7 +24,12 @@ def test_loading_the_arm_sets_the_flag_before_jax_computes():
         "import jax; jax.numpy.zeros(1).block_until_ready(); "
         "print(repr(a), os.environ['XLA_FLAGS'])"
     )
-    assert out == ["''", "--xla_cpu_use_fusion_emitters=false"]
+    # import vger_jax adds only the GPU GEMM flag; the arm adds MJX's CPU flag
+    assert out == [
+        "'--xla_gpu_enable_triton_gemm=false'",
+        "--xla_gpu_enable_triton_gemm=false",
+        "--xla_cpu_use_fusion_emitters=false",
+    ]
 
 
 def test_too_late_is_said_and_a_user_choice_kept():
@@ -37,7 +43,20 @@ def test_too_late_is_said_and_a_user_choice_kept():
         "import vger_jax.arm; vger_jax.arm.load_arm('planar3'); print(os.environ['XLA_FLAGS'])",
         env_flags="--xla_cpu_use_fusion_emitters=true",
     )
-    assert out == ["--xla_cpu_use_fusion_emitters=true"]
+    assert out == ["--xla_cpu_use_fusion_emitters=true", "--xla_gpu_enable_triton_gemm=false"]
+
+
+def test_gpu_gemm_flag_at_import_unless_chosen_or_too_late():
+    """cuBLAS GEMMs on an NVIDIA GPU (vger_jax._env.GPU_XLA_FLAG): added by import vger_jax; a
+    user's value is kept; after jax has initialised its backend nothing changes."""
+    assert _run("import vger_jax; print(os.environ['XLA_FLAGS'])") == ["--xla_gpu_enable_triton_gemm=false"]
+    kept = _run("import vger_jax; print(os.environ['XLA_FLAGS'])", env_flags="--xla_gpu_enable_triton_gemm=true")
+    assert kept == ["--xla_gpu_enable_triton_gemm=true"]
+    late = _run(
+        "import jax; jax.numpy.zeros(1).block_until_ready(); import vger_jax; "
+        "print(repr(os.environ.get('XLA_FLAGS', '')))"
+    )
+    assert late == ["''"]
 
 
 def test_run_pipeline_with_the_arm_sets_it(monkeypatch):

@@ -198,3 +198,23 @@ def test_bucketed_arm_rollout_chunks_match_one_call():
     assert float(jnp.abs(ref[:, -1] - ref[:, 0]).max()) > 1e-3  # it moved
     with pytest.raises(ValueError, match="power of two"):
         bucketed_arm_rollout(arm, controller, q0, maximum=3, **kw)
+
+
+def test_a_flag_set_replaces_the_same_flag_already_set():
+    merged = gpu_all.merge_xla_flags(
+        "--xla_gpu_enable_triton_gemm=false --xla_force_host_platform_device_count=2", gpu_all.FLAG_SETS["triton"]
+    )
+    assert merged == "--xla_force_host_platform_device_count=2 --xla_gpu_enable_triton_gemm=true"
+    assert gpu_all.merge_xla_flags("", "--a=1 --b=2") == "--a=1 --b=2"
+
+
+def test_gemm_roofline_bounds_follow_from_the_measured_rate(tmp_path):
+    ctx = gpu_all.Context(quick=True, out=tmp_path, tag=None, budget_s=60)
+    rec = gpu_all.part_gemm_roofline(ctx)
+    flops = rec["flops_per_state_step_excluding_trig"]
+    jax_rows = [r for r in rec["rows"] if r["impl"] == "jax"]
+    assert [r["batch"] for r in jax_rows] == [64, 256]
+    for r in jax_rows:
+        assert r["tflops"] == pytest.approx(2.0 * r["batch"] * 256 * 256 * r["gemms"] / r["best_s"] / 1e12)
+        assert r["state_steps_per_s_bound"] == pytest.approx(r["tflops"] * 1e12 / flops)
+        assert r["arm_steps_per_s_bound_17_points"] == pytest.approx(r["state_steps_per_s_bound"] / 17)

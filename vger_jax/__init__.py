@@ -8,9 +8,11 @@ own sub-packages (``cloud``, ``udf``, ``policy``, ``arm``, ``uncertainty``, ``me
 writes them (see ARCHITECTURE.md, "Layers").
 """
 
+from vger_jax._env import configure_gpu_gemm_flag as _configure_gpu_gemm_flag
 from vger_jax._env import configure_xla_flags as _configure_xla_flags
 
 _configure_xla_flags()  # before anything imports jax
+_configure_gpu_gemm_flag()  # cuBLAS GEMMs on an NVIDIA GPU (measured: vger_jax._env)
 
 from vger_jax import _deprecated  # noqa: E402
 

@@ -11,6 +11,14 @@ Two facts measured on the project's CPU machines (PAPER_NOTES §6, BENCHMARKS.md
   of the ``vger arm`` command, and by ``run_pipeline`` with the arm stage, which is in time
   whenever that happens before jax initialises its CPU backend (the flag is read once, then);
   otherwise a warning says how to get it. ``import vger_jax`` alone no longer sets it.
+* On an NVIDIA GPU, XLA's Triton GEMMs cost compile time and no speed for this project's
+  float32 highest-precision matmuls (one H100, jax 0.11.2, BENCHMARKS.md "cuBLAS GEMMs"): with
+  every GEMM on cuBLAS (``--xla_gpu_enable_triton_gemm=false``) the paper-recipe UDF fit compiles
+  in 1.1 s instead of 12.4 s at the same speed, the Panda arm in 10.1 s instead of 16.6 s, and the
+  policy runs 0-8 % faster. So ``import vger_jax`` adds that flag (``GPU_XLA_FLAG``) unless the
+  user chose a value for it (e.g. ``XLA_FLAGS=--xla_gpu_enable_triton_gemm=true``, which multi-pass
+  dot algorithms such as 3-pass TF32 want: they run 1.7-2.8x slower on cuBLAS) or jax's backend is
+  already initialised (then it is too late and nothing changes). The CPU ignores it.
 * open3d's Linux wheels link ``libusb-1.0.so.0``, which a fresh machine lacks. The
   ``libusb-package`` wheel ships that library; loading it with ``RTLD_GLOBAL`` before open3d
   lets open3d import without any system package.
@@ -24,6 +32,19 @@ import sys
 import warnings
 
 CPU_XLA_FLAG = "--xla_cpu_use_fusion_emitters=false"
+GPU_XLA_FLAG = "--xla_gpu_enable_triton_gemm=false"
+
+
+def configure_gpu_gemm_flag() -> bool:
+    """Adds ``GPU_XLA_FLAG`` to ``XLA_FLAGS`` (see the module docstring) unless the user chose a
+    value for it or jax's backend is already initialised; returns whether it is in effect."""
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_gpu_enable_triton_gemm" in flags:
+        return GPU_XLA_FLAG in flags.split()
+    if "jax" in sys.modules and _jax_backends_initialised():
+        return False
+    os.environ["XLA_FLAGS"] = (flags + " " + GPU_XLA_FLAG).strip()
+    return True
 
 
 def _jaxlib_knows_the_flag() -> bool:
