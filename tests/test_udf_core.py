@@ -72,6 +72,20 @@ def test_brute_targets_handle_non_multiple_blocks_and_batch_shapes(rng):
     assert got.shape == (7, 11)
 
 
+def test_padded_target_points_leave_the_nearest_distance_unchanged(rng):
+    from vger_jax.udf.targets import pad_target_points
+
+    pts = rng.normal(size=(1000, 3)).astype(np.float32)
+    padded = pad_target_points(pts, bucket=4096)
+    assert padded.shape == (4096, 3) and np.array_equal(padded[:1000], pts)
+    assert pad_target_points(padded, bucket=4096) is padded  # already a multiple: as is
+    q = rng.normal(size=(500, 3)).astype(np.float32)
+    got = np.asarray(nearest_distance_brute(jnp.asarray(q), jnp.asarray(padded)))
+    np.testing.assert_array_equal(got, np.asarray(nearest_distance_brute(jnp.asarray(q), jnp.asarray(pts))))
+    with pytest.raises(ValueError, match="non-empty"):
+        pad_target_points(np.zeros((0, 3)))
+
+
 def test_loss_gradients_are_finite_including_queries_on_the_surface(rng):
     cfg = UDFConfig(width=32, n_points=200, surface_batch=100)
     module = Siren(cfg.hidden_layers, cfg.width, cfg.omega0)

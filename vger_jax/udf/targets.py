@@ -44,6 +44,24 @@ def _blocked(fn, q: jax.Array, block: int) -> jax.Array:
     return out.reshape(-1)[:n]
 
 
+TARGET_ROWS_BUCKET = 4096
+
+
+def pad_target_points(points: np.ndarray, bucket: int = TARGET_ROWS_BUCKET) -> np.ndarray:
+    """``points`` (N, 3) with copies of its first row appended up to the next multiple of
+    ``bucket``: the nearest distance to them is unchanged (a copy is no nearer than its
+    original), and the brute-force search compiles once per bucket instead of once per cloud
+    size. (On an H100 one cloud size, 99 395 points, took 2 min 9 s to compile where 103 105
+    took about a second; EXPERIMENTS.md §5.5.)"""
+    points = np.asarray(points)
+    if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
+        raise ValueError(f"target points must be a non-empty (N, 3) array, got shape {points.shape}")
+    pad = (-len(points)) % bucket
+    if not pad:
+        return points
+    return np.concatenate([points, np.broadcast_to(points[:1], (pad, 3))])
+
+
 class KDTreeTargets:
     """Host-side exact targets from a cKDTree built once over the training points (float64)."""
 

@@ -36,7 +36,7 @@ from vger_jax.udf.outliers import sparse_filter_applies, sparse_point_mask
 from vger_jax.udf.safety import SafetyReport, SafetyThresholds, field_safety
 from vger_jax.udf.sampling import Batches, sample_chunk, stream_keys
 from vger_jax.udf.siren import Siren, init_siren, siren_for
-from vger_jax.udf.targets import KDTreeTargets, brute_targets
+from vger_jax.udf.targets import KDTreeTargets, brute_targets, pad_target_points
 
 LOSS_NAMES = ("loss", "fit", "surf", "eik")
 CHECKPOINT_FORMAT = 1
@@ -346,7 +346,7 @@ def train_udf(
     points = jnp.asarray(points_np)
     target_np = points_np if target_points is None else np.asarray(target_points)
     kdtree = KDTreeTargets(target_np) if backend == "kdtree" else None
-    target_dev = None if kdtree is not None else jnp.asarray(target_np, jnp.float32)
+    target_dev = None if kdtree is not None else jnp.asarray(pad_target_points(target_np), jnp.float32)
 
     def targets_for(batches: Batches):
         if kdtree is not None:
