@@ -161,6 +161,7 @@ def run(
     overhead_wall = overheads(times)
     on_cpu = jax.default_backend() == "cpu"
     overhead = overheads(cpu) if on_cpu else overhead_wall
+    basis = "process CPU seconds (all threads)" if on_cpu else "wall seconds (an accelerator backend)"
     return {
         "batch": batch,
         "steps": steps,
@@ -175,9 +176,9 @@ def run(
         "first_call_s": compile_s,
         "overhead": overhead,
         "overhead_wall": overhead_wall,
-        "overhead_measure": "median over interleaved rounds (order rotated) of "
-        + ("process CPU seconds (all threads)" if on_cpu else "wall seconds (an accelerator backend)")
-        + " per call, variant / baseline in the same round - 1",
+        "overhead_basis": basis,
+        "overhead_measure": f"median over interleaved rounds (order rotated) of {basis} per call, "
+        "variant / baseline in the same round - 1",
         "overhead_of_medians": {v: median_cpu[v] / median_cpu[b] - 1.0 for v, b in pairs.items()},
         "max_abs_difference": same,
         "same_trajectories": all(v <= SAME_TRAJECTORY_ATOL for v in same.values()),
@@ -216,7 +217,7 @@ def main(argv=None) -> dict:
     o = result["overhead"]
     print(
         f"{batch} starts x {steps} steps, median of {repeats}: plain {result['median_s']['plain']:.3f} s wall, "
-        f"{result['median_cpu_s']['plain']:.3f} s CPU; overheads ({result['overhead_measure'].split(' of ')[1].split(' per')[0]}): "
+        f"{result['median_cpu_s']['plain']:.3f} s CPU; overheads ({result['overhead_basis']}): "
         f"progress every {result['every_default']} steps {o['progress'] * 100:+.1f} %, every step "
         f"{o['progress_every_step'] * 100:+.1f} %, sweep chunks vs rollout {o['sweep_chunks'] * 100:+.1f} %, "
         f"rollout(progress_fn=) vs rollout {o['rollout_progress'] * 100:+.1f} % "

@@ -501,28 +501,31 @@ def part_gemm_roofline(ctx: Context) -> dict:
 
     from _common import time_calls
 
-    for batch in sizes:
-        x = jax.random.normal(jax.random.key(2), (batch, width), jnp.float32)
-        first, best, median = time_calls(lambda: chain_jax(x), 3 if ctx.quick else 5)
-        flops = 2.0 * batch * width * width * (reps // 4) * 4
-        tflops = flops / best / 1e12
+    gemms = (reps // 4) * 4
+    repeats = 3 if ctx.quick else 5
+
+    def add_row(impl: str, batch: int, timed) -> None:
+        first, best, median = time_calls(timed, repeats)
+        tflops = 2.0 * batch * width * width * gemms / best / 1e12
+        bound = tflops * 1e12 / flops_step
         rows.append(
             {
-                "impl": "jax",
+                "impl": impl,
                 "batch": batch,
-                "gemms": (reps // 4) * 4,
+                "gemms": gemms,
                 "best_s": best,
                 "median_s": median,
                 "first_call_s": first,
                 "tflops": tflops,
-                "state_steps_per_s_bound": tflops * 1e12 / flops_step,
-                "arm_steps_per_s_bound_17_points": tflops * 1e12 / flops_step / ARM_FIELD_POINTS,
+                "state_steps_per_s_bound": bound,
+                "arm_steps_per_s_bound_17_points": bound / ARM_FIELD_POINTS,
             }
         )
-        ctx.log(
-            f"  jax GEMM chain B={batch}: {tflops:.1f} TFLOP/s -> bound "
-            f"{rows[-1]['state_steps_per_s_bound'] / 1e6:.1f} M state-steps/s"
-        )
+        ctx.log(f"  {impl} GEMM chain B={batch}: {tflops:.1f} TFLOP/s -> bound {bound / 1e6:.1f} M state-steps/s")
+
+    for batch in sizes:
+        x = jax.random.normal(jax.random.key(2), (batch, width), jnp.float32)
+        add_row("jax", batch, lambda: chain_jax(x))
     try:
         import torch
 
@@ -538,35 +541,10 @@ def part_gemm_roofline(ctx: Context) -> dict:
                 y = tx
                 for _ in range(reps // 4):
                     y = torch.mm(torch.mm(torch.mm(torch.mm(y, tw1), tw2), tw2t), tw1t)
+                _sync_torch()  # time_calls blocks on jax arrays only
                 return y
 
-            chain_torch()
-            _sync_torch()
-            times = []
-            for _ in range(3 if ctx.quick else 5):
-                t0 = time.perf_counter()
-                chain_torch()
-                _sync_torch()
-                times.append(time.perf_counter() - t0)
-            best = min(times)
-            flops = 2.0 * batch * width * width * (reps // 4) * 4
-            tflops = flops / best / 1e12
-            rows.append(
-                {
-                    "impl": "torch",
-                    "batch": batch,
-                    "gemms": (reps // 4) * 4,
-                    "best_s": best,
-                    "median_s": sorted(times)[len(times) // 2],
-                    "tflops": tflops,
-                    "state_steps_per_s_bound": tflops * 1e12 / flops_step,
-                    "arm_steps_per_s_bound_17_points": tflops * 1e12 / flops_step / ARM_FIELD_POINTS,
-                }
-            )
-            ctx.log(
-                f"  torch GEMM chain B={batch}: {tflops:.1f} TFLOP/s -> bound "
-                f"{rows[-1]['state_steps_per_s_bound'] / 1e6:.1f} M state-steps/s"
-            )
+            add_row("torch", batch, chain_torch)
     except Exception as err:  # noqa: BLE001
         errors["torch"] = f"{type(err).__name__}: {err}"[:2000]
     for r in rows:

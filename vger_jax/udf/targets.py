@@ -36,30 +36,31 @@ def nearest_distance_brute(queries: jax.Array, points: jax.Array, block: int = 5
     return jnp.sqrt(d2).reshape(q_shape)
 
 
+def _pad_rows(x, multiple: int):
+    """``x`` (N, 3) with copies of its first row appended up to the next multiple of ``multiple``
+    (``x`` itself when N already is one): a copy changes no nearest distance, to it or from it."""
+    pad = (-x.shape[0]) % multiple
+    return jnp.concatenate([x, jnp.broadcast_to(x[:1], (pad, x.shape[1]))]) if pad else x
+
+
 def _blocked(fn, q: jax.Array, block: int) -> jax.Array:
     n = q.shape[0]
-    pad = (-n) % block
-    qp = jnp.concatenate([q, jnp.broadcast_to(q[:1], (pad, 3))]) if pad else q
-    out = jax.lax.map(fn, qp.reshape(-1, block, 3))
+    out = jax.lax.map(fn, _pad_rows(q, block).reshape(-1, block, 3))
     return out.reshape(-1)[:n]
 
 
 TARGET_ROWS_BUCKET = 4096
 
 
-def pad_target_points(points: np.ndarray, bucket: int = TARGET_ROWS_BUCKET) -> np.ndarray:
+def pad_target_points(points, bucket: int = TARGET_ROWS_BUCKET):
     """``points`` (N, 3) with copies of its first row appended up to the next multiple of
     ``bucket``: the nearest distance to them is unchanged (a copy is no nearer than its
     original), and the brute-force search compiles once per bucket instead of once per cloud
     size. (On an H100 one cloud size, 99 395 points, took 2 min 9 s to compile where 103 105
     took about a second; EXPERIMENTS.md §5.5.)"""
-    points = np.asarray(points)
     if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
         raise ValueError(f"target points must be a non-empty (N, 3) array, got shape {points.shape}")
-    pad = (-len(points)) % bucket
-    if not pad:
-        return points
-    return np.concatenate([points, np.broadcast_to(points[:1], (pad, 3))])
+    return _pad_rows(points, bucket)
 
 
 class KDTreeTargets:
