@@ -53,3 +53,16 @@ def test_trajectory_table_quick(tmp_path):
             assert 0.0 <= fields[f"{structure}/{kind}"]["success_rate"] <= 1.0
     assert (tmp_path / "trajectories_table.npz").exists()
     assert (tmp_path / "table_trajectories_udf.png").exists()
+
+
+def test_bench_brute_targets_records_equal_hashes_and_timeouts(tmp_path):
+    """The GPU compile benchmark on the CPU with tiny sizes: the one-stage and two-stage min give
+    the same distances (hash), and a case past its timeout is recorded, not fatal."""
+    bench = load_experiment("bench_brute_targets")
+    out = tmp_path / "b.json"
+    payload = bench.main(["--sizes", "300", "--point-blocks", "64,none", "--queries", "500", "--out", str(out)])
+    rows = payload["rows"]
+    assert [r["status"] for r in rows] == ["ok", "ok"] and rows[0]["sha256"] == rows[1]["sha256"]
+    assert json.loads(out.read_text())["rows"] == rows
+    slow = bench.run_case(300, "64", 500, timeout_s=0.01)
+    assert slow["status"] == "timeout" and slow["timeout_s"] == 0.01

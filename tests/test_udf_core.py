@@ -72,6 +72,22 @@ def test_brute_targets_handle_non_multiple_blocks_and_batch_shapes(rng):
     assert got.shape == (7, 11)
 
 
+def test_two_stage_brute_min_is_bit_equal_to_one_min_over_all_points(rng):
+    """The min over rows of POINT_BLOCK points then over the rows (what the GPU compiles fast)
+    gives the same float32 bits as one min over every point, for N below, at and above a
+    multiple of the row length."""
+    from vger_jax.udf.targets import brute_targets
+
+    q = jnp.asarray(rng.uniform(-1.2, 1.2, (700, 3)).astype(np.float32))
+    for n in (100, 256, 257, 1000):
+        pts = jnp.asarray(rng.normal(size=(n, 3)).astype(np.float32))
+        one = np.asarray(brute_targets(q, pts, block=128, point_block=None))
+        two = np.asarray(brute_targets(q, pts, block=128, point_block=64))
+        assert np.array_equal(one, two), n
+        ref, _ = cKDTree(np.asarray(pts, np.float64)).query(np.asarray(q, np.float64))
+        np.testing.assert_allclose(two, ref, rtol=1e-5)
+
+
 def test_padded_target_points_leave_the_nearest_distance_unchanged(rng):
     from vger_jax.udf.targets import pad_target_points
 

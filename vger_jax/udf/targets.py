@@ -19,18 +19,37 @@ import jax.numpy as jnp
 import numpy as np
 from scipy.spatial import cKDTree  # pyright: ignore[reportAttributeAccessIssue]  (compiled; pyright cannot see it)
 
+POINT_BLOCK = 1024
 
-def nearest_distance_brute(queries: jax.Array, points: jax.Array, block: int = 512) -> jax.Array:
+
+def nearest_distance_brute(
+    queries: jax.Array, points: jax.Array, block: int = 512, point_block: int | None = POINT_BLOCK
+) -> jax.Array:
     """Distances (Q,) from queries (Q, 3) to their nearest point among points (N, 3).
 
     Memory is O(block · N); XLA fuses the difference, square, sum and min per block.
+    point_block: the min over the points runs in two stages, over rows of ``point_block`` points
+    and then over the rows (the points padded with copies of one point, which changes no nearest
+    distance). The inner reduction then has the same length whatever N is: on an H200 a single
+    min over 94 208 points took XLA 4 min 26 s to compile (EXPERIMENTS.md §5.5). ``None``: one
+    min over all N. Both give bit-equal distances (a min is exact; each |q − p|² is the same sum).
+    Rows of 1024 keep the padding small: on the 2-core CPU they cost the same as one min (9000
+    points: 0.58 s against 0.59 s for 20 000 queries), rows of 4096 cost 45 % more there.
     """
     q_shape = queries.shape[:-1]
     q = queries.reshape(-1, 3)
+    if point_block is not None and points.shape[0] > point_block:
+        rows = _pad_rows(points, point_block).reshape(-1, point_block, 3)
 
-    def nearest(qi):
-        diff = qi[:, None, :] - points[None, :, :]
-        return jnp.min(jnp.sum(diff * diff, axis=-1), axis=-1)
+        def nearest(qi):
+            diff = qi[:, None, None, :] - rows[None, :, :, :]
+            return jnp.min(jnp.min(jnp.sum(diff * diff, axis=-1), axis=-1), axis=-1)
+
+    else:
+
+        def nearest(qi):
+            diff = qi[:, None, :] - points[None, :, :]
+            return jnp.min(jnp.sum(diff * diff, axis=-1), axis=-1)
 
     d2 = _blocked(nearest, q, block)
     return jnp.sqrt(d2).reshape(q_shape)
@@ -56,8 +75,8 @@ def pad_target_points(points, bucket: int = TARGET_ROWS_BUCKET):
     """``points`` (N, 3) with copies of its first row appended up to the next multiple of
     ``bucket``: the nearest distance to them is unchanged (a copy is no nearer than its
     original), and the brute-force search compiles once per bucket instead of once per cloud
-    size. (On an H100 one cloud size, 99 395 points, took 2 min 9 s to compile where 103 105
-    took about a second; EXPERIMENTS.md §5.5.)"""
+    size. (A bucket alone did not keep each compile short: one min over 94 208 points still took
+    4 min 26 s on an H200; the two-stage min of ``nearest_distance_brute`` does, EXPERIMENTS.md §5.5.)"""
     if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
         raise ValueError(f"target points must be a non-empty (N, 3) array, got shape {points.shape}")
     return _pad_rows(points, bucket)
@@ -76,6 +95,8 @@ class KDTreeTargets:
         return d.reshape(q.shape[:-1]).astype(np.float32)
 
 
-@functools.partial(jax.jit, static_argnames=("block",))
-def brute_targets(queries: jax.Array, points: jax.Array, block: int = 512) -> jax.Array:
-    return nearest_distance_brute(queries, points, block)
+@functools.partial(jax.jit, static_argnames=("block", "point_block"))
+def brute_targets(
+    queries: jax.Array, points: jax.Array, block: int = 512, point_block: int | None = POINT_BLOCK
+) -> jax.Array:
+    return nearest_distance_brute(queries, points, block, point_block)
