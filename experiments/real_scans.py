@@ -1,0 +1,370 @@
+"""Real scans: the default fit's false and missed obstacles, and how often the policy gets there.
+
+The scans are public test data of the Point Cloud Library (``experiments/data/real_scans/``,
+BSD licence, README there): an organised 640x480 stereo scan of a table top and an organised
+640x480 Kinect scan of an office, each with NaN pixels. What a user does with a scan of their
+own, through the same functions as ``vger fit`` and ``vger rollout``:
+
+1. ``vger fit SCAN`` with the default preset (``fit_command``): the fit's own safety report,
+   against every finite point of the scan (``safety``) and against the points its cleaning kept
+   (``safety_kept``). These scans have no exact geometry; the cloud is the only truth.
+2. Goals: ``--goals`` per scan, drawn uniformly in the scan's box with at least
+   ``goal_clearance`` (metres) from every finite point of the scan.
+3. Two sets of 64 starts per goal: ``box``, what ``vger rollout FIT --goal G --random-starts 64
+   --cloud SCAN`` draws (uniform in the box, clear of the surface by the field; some lie behind
+   the measured surface, in space the sensor never saw: behind a wall, inside a cabinet), and
+   ``seen``, drawn like the goals in observed free space, at least 0.05 m (the CLI's start
+   clearance) from every finite point. Each with the guided policy (the default) and the
+   paper's (``--guidance none``): reach %, collisions by the field, and each
+   trajectory's closest approach to every finite point of the scan, to the points the cleaning
+   kept, and to the points it dropped (flying pixels, sparse points), in metres; the share of
+   trajectories that come within the robot radius (0.02 m) of each.
+
+    python experiments/real_scans.py                      # both scans, ~8 min on the 2-core CPU
+    python experiments/real_scans.py --scans pcl_table --steps 300 --starts 8   # a smoke run
+
+JSON: ``experiments/json/real_scans.json`` (and ``.md``). Real data: no SYNTHETIC label.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "experiments"))
+
+import vger_jax  # noqa: E402, F401  (sets XLA flags before jax starts)
+
+DATA = ROOT / "experiments" / "data" / "real_scans"
+# name: (file, what it is, goal clearance in metres from every finite point)
+SCANS = {
+    "pcl_table": (
+        "table_scene_mug_stereo_textured.pcd",
+        "stereo, table top with a mug, 640x480 organised, 0.7-2.6 m deep",
+        0.16,
+    ),
+    "pcl_office": ("office1.pcd", "Kinect, office, 640x480 organised, 1.8-5.4 m deep", 0.3),
+}
+DEFAULT_OUT = ROOT / "experiments" / "json" / "real_scans.json"
+
+
+def choose_goals(finite: np.ndarray, n: int, clearance: float, seed: int) -> np.ndarray:
+    """``n`` goals (n, 3) in free space the sensor saw: each on the line of sight from the
+    sensor (the origin, the scans' VIEWPOINT) to a random scan point, at 20-90 % of its range,
+    and at least ``clearance`` from every point of ``finite`` (cKDTree). Raises ValueError when
+    10^5 candidates hold fewer than ``n``."""
+    from scipy.spatial import cKDTree
+
+    rng = np.random.default_rng(seed)
+    rays = finite[rng.integers(0, len(finite), 100_000)]
+    candidates = rays * rng.uniform(0.2, 0.9, (len(rays), 1))
+    d, _ = cKDTree(finite).query(candidates, k=1)
+    ok = candidates[d >= clearance]
+    if len(ok) < n:
+        raise ValueError(f"only {len(ok)} of 10^5 candidates have clearance >= {clearance} m; asked for {n} goals")
+    return ok[:n]
+
+
+def cleaning_mask(cloud, config, prepared) -> np.ndarray:
+    """Which finite rows of ``cloud`` the fit's cleaning keeps (bool over the finite rows), by the
+    same row filters as ``udf.train.prepare_points``: the flying-pixel filter on the pixel grid,
+    then the sparse-point filter where the preset applies it (on the points before plane
+    smoothing, which moves points but drops none; the count is checked against the fit's)."""
+    from vger_jax.cloud import flying_pixel_mask
+    from vger_jax.udf.outliers import sparse_filter_applies, sparse_point_mask
+
+    rows = np.asarray(cloud.points, np.float64)
+    finite = np.all(np.isfinite(rows), axis=1)
+    pts = rows[finite]
+    keep = np.ones(len(pts), bool)
+    if cloud.grid is not None and config.flying_factor is not None:
+        keep &= flying_pixel_mask(cloud, config.flying_factor, config.flying_min_support)[finite]
+    if config.outlier_factor is not None and sparse_filter_applies(
+        config.outlier_when, bool((~finite).any()), cloud.grid is not None
+    ):
+        idx = np.flatnonzero(keep)
+        normalised = prepared.transform.to_normalized(pts[idx])
+        keep[idx[~sparse_point_mask(normalised, config.outlier_factor, config.outlier_min_neighbors)]] = False
+    if keep.sum() != len(prepared.full):
+        raise RuntimeError(f"cleaning mask keeps {keep.sum()} points, the fit keeps {len(prepared.full)}")
+    return keep
+
+
+def behind_surface(x: np.ndarray, finite: np.ndarray, cone_deg: float = 0.3, margin: float = 0.02) -> np.ndarray:
+    """Which points of ``x`` (B, 3) lie behind the measured surface as the sensor (the origin)
+    saw it: farther along their line of sight than the nearest scan point within ``cone_deg``
+    of that direction, by more than ``margin`` metres (unobserved space: behind a wall, inside
+    a cabinet). A point with no scan point in its cone counts as not behind."""
+    rng = np.linalg.norm(finite, axis=1)
+    dirs = finite / rng[:, None]
+    cos = np.cos(np.radians(cone_deg))
+    out = np.zeros(len(x), bool)
+    for i, xi in enumerate(np.asarray(x, np.float64)):
+        r = np.linalg.norm(xi)
+        near = dirs @ (xi / r) > cos
+        out[i] = bool(near.any()) and r > rng[near].min() + margin
+    return out
+
+
+def _closest(trajectories: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Each trajectory's closest approach (B,) to ``points`` (metres); inf without points."""
+    from vger_jax.metrics.trajectory import closest_approach
+
+    if not len(points):
+        return np.full(len(trajectories), np.inf)
+    return np.asarray(closest_approach(trajectories, points))
+
+
+def scan_rows(name: str, args, work: Path) -> list[dict]:
+    from vger_jax.cloud import load_cloud
+    from vger_jax.commands.fit import fit_command
+    from vger_jax.commands.rollout import rollout_command
+    from vger_jax.policy import GoalUnreachableError
+    from vger_jax.policy.evaluation import (
+        DEFAULT_GOAL_TOLERANCE,
+        DEFAULT_MIN_START_CLEARANCE,
+        DEFAULT_ROBOT_RADIUS,
+        START_GOAL_DISTANCE_TOLERANCES,
+    )
+    from vger_jax.udf import UDFConfig
+    from vger_jax.udf.train import prepare_points
+
+    file, what, goal_clearance = SCANS[name]
+    path = DATA / file
+    cloud = load_cloud(path)
+    rows_all = np.asarray(cloud.points, np.float64)
+    finite = rows_all[np.all(np.isfinite(rows_all), axis=1)]
+    config = UDFConfig.preset(args.preset, **({"steps": args.fit_steps} if args.fit_steps else {}))
+    prepared = prepare_points(cloud, config)
+    kept = prepared.transform.to_world(prepared.full)
+    keep = cleaning_mask(cloud, config, prepared)
+    dropped = finite[~keep]
+
+    fit_dir = work / f"{name}_fit"
+    t0 = time.perf_counter()
+    metrics = fit_command(path, fit_dir, preset=args.preset, steps=args.fit_steps, progress=False)
+    fit_s = time.perf_counter() - t0
+    report = metrics["report"]
+    safety = {k: _safety_cell(report.get(k)) for k in ("safety", "safety_kept")}
+
+    goals = choose_goals(finite, args.goals, goal_clearance, args.seed)
+    rows = []
+    seen_starts = choose_goals(finite, 8 * args.starts, DEFAULT_MIN_START_CLEARANCE, args.seed + 1)
+    for gi, goal in enumerate(goals):
+        far = np.linalg.norm(seen_starts - goal, axis=1) >= START_GOAL_DISTANCE_TOLERANCES * DEFAULT_GOAL_TOLERANCE
+        start_sets = {"box": None, "seen": seen_starts[far][: args.starts]}
+        for (start_kind, starts), guidance in itertools.product(start_sets.items(), ("geodesic", "none")):
+            t1 = time.perf_counter()
+            try:
+                m = rollout_command(
+                    fit_dir,
+                    goal,
+                    out=work / f"{name}_goal{gi}_{start_kind}_{guidance}",
+                    start=starts,
+                    random_starts=None if starts is not None else args.starts,
+                    steps=args.steps,
+                    seed=args.seed,
+                    guidance=guidance,
+                    cloud=finite,
+                    progress=False,
+                )
+            except GoalUnreachableError as err:
+                rows.append(
+                    {
+                        "scan": name,
+                        "goal_index": gi,
+                        "goal": goal.tolist(),
+                        "starts_from": start_kind,
+                        "policy": "guided",
+                        "error": str(err),
+                    }
+                )
+                print(f"{name} goal {gi}: unreachable: {err}", flush=True)
+                continue
+            traj = np.load(work / f"{name}_goal{gi}_{start_kind}_{guidance}" / "trajectories.npz")["trajectories"]
+            to_all = np.asarray(m["per_trajectory"]["closest_cloud_approach"], np.float64)
+            to_kept, to_dropped = _closest(traj, kept), _closest(traj, dropped)
+            radius = DEFAULT_ROBOT_RADIUS
+            s = m["summary"]
+            rows.append(
+                {
+                    "scan": name,
+                    "goal_index": gi,
+                    "goal": goal.tolist(),
+                    "goal_clearance_m": goal_clearance,
+                    "policy": "guided" if guidance == "geodesic" else "paper",
+                    "starts_from": start_kind,
+                    "starts_behind_surface": int(
+                        behind_surface(np.asarray(m["per_trajectory"]["start"]), finite).sum()
+                    ),
+                    "starts": int(m["num_starts"]),
+                    "reached": float(s["reached_fraction"]),
+                    "collided_by_field": float(s["collision_fraction"]),
+                    "closest_all_m": float(to_all.min()),
+                    "closest_kept_m": float(to_kept.min()),
+                    "closest_dropped_m": float(to_dropped.min()),
+                    "within_radius_all": float((to_all < radius).mean()),
+                    "within_radius_kept": float((to_kept < radius).mean()),
+                    "within_radius_dropped": float((to_dropped < radius).mean()),
+                    "mean_path_ratio": s["mean_path_ratio"],
+                    "rollout_s": time.perf_counter() - t1,
+                    "guidance": {k: m["timings_s"][k] for k in ("guidance_grid", "guidance_map")},
+                }
+            )
+            r = rows[-1]
+            print(
+                f"{name} goal {gi} {start_kind:>4} starts {r['policy']:>6}: reached {100 * r['reached']:.0f} %, within {radius} m of "
+                f"any point {100 * r['within_radius_all']:.0f} % / kept {100 * r['within_radius_kept']:.0f} % / "
+                f"dropped {100 * r['within_radius_dropped']:.0f} %",
+                flush=True,
+            )
+    for r in rows:
+        r.update(
+            file=f"experiments/data/real_scans/{file}",
+            what=what,
+            preset=args.preset,
+            fit_s=fit_s,
+            fit_report_timings=report.get("timings"),
+            n_finite=int(len(finite)),
+            n_kept=int(len(kept)),
+            n_dropped=int(len(dropped)),
+            n_fitted=int(report.get("n_points", 0)),
+            safety=safety,
+        )
+    return rows
+
+
+def _safety_cell(record: dict | None) -> dict | None:
+    if not record:
+        return None
+    keep = (
+        "n_false",
+        "n_false_candidates",
+        "n_phantom",
+        "n_missed",
+        "n_missed_candidates",
+        "worst_under_read",
+        "worst_over_read",
+        "scale",
+        "n_reference_points",
+    )
+    cell = {k: record[k] for k in keep if k in record}
+    cell["false_obstacle_rate"] = record["n_false"] / max(record["n_false_candidates"], 1)
+    cell["missed_obstacle_rate"] = record["n_missed"] / max(record["n_missed_candidates"], 1)
+    return cell
+
+
+def markdown(rows: list[dict]) -> str:
+    from _common import markdown_table
+
+    fit_rows, seen = [], set()
+    for r in rows:
+        if r["scan"] in seen:
+            continue
+        seen.add(r["scan"])
+        cells = []
+        for key in ("safety", "safety_kept"):
+            c = r["safety"][key]
+            cells.append(
+                "–"
+                if c is None
+                else f"{100 * c['false_obstacle_rate']:.2f} / {c['n_phantom']} / {100 * c['missed_obstacle_rate']:.2f}"
+            )
+        fit_rows.append(
+            [r["scan"], r["n_finite"], r["n_kept"], r["n_dropped"], r["n_fitted"], f"{r['fit_s']:.0f}", *cells]
+        )
+    fits = markdown_table(
+        [
+            "scan",
+            "finite points",
+            "kept by cleaning",
+            "dropped",
+            "fitted |P|",
+            "fit s",
+            "vs every finite point: false % / phantoms / missed %",
+            "vs kept points",
+        ],
+        fit_rows,
+    )
+    policy_rows = [
+        [r["scan"], r["goal_index"], r["starts_from"], r["policy"], "goal unreachable (error)", "", "", "", "", ""]
+        if "error" in r
+        else [
+            r["scan"],
+            r["goal_index"],
+            r["starts_from"],
+            r["policy"],
+            f"{r['starts_behind_surface']} / {r['starts']}",
+            f"{100 * r['reached']:.1f}",
+            f"{100 * r['collided_by_field']:.1f}",
+            f"{r['closest_all_m']:.3f} / {r['closest_kept_m']:.3f} / {r['closest_dropped_m']:.3f}",
+            f"{100 * r['within_radius_all']:.1f} / {100 * r['within_radius_kept']:.1f} / {100 * r['within_radius_dropped']:.1f}",
+            "–" if r["mean_path_ratio"] is None else f"{r['mean_path_ratio']:.3f}",
+        ]
+        for r in rows
+    ]
+    policies = markdown_table(
+        [
+            "scan",
+            "goal",
+            "starts",
+            "policy",
+            "starts behind the surface",
+            "reached %",
+            "collided (field) %",
+            "closest m: all / kept / dropped",
+            "within 0.02 m %: all / kept / dropped",
+            "path / straight",
+        ],
+        policy_rows,
+    )
+    return fits + "\n\n" + policies + "\n"
+
+
+def main(argv=None) -> dict:
+    import tempfile
+
+    from _common import environment, git_commit
+    from vger_jax.storage import atomic_write_json, atomic_write_text
+
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scans", default=",".join(SCANS), help=f"comma-separated, of {tuple(SCANS)}")
+    parser.add_argument("--preset", default="quick", help="UDFConfig preset (default: vger fit's)")
+    parser.add_argument("--fit-steps", type=int, default=None, help="override the preset's steps (smoke runs)")
+    parser.add_argument("--goals", type=int, default=3, help="goals per scan")
+    parser.add_argument("--starts", type=int, default=64, help="random starts per goal")
+    parser.add_argument("--steps", type=int, default=1000, help="rollout steps (vger rollout's default)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--machine", default="", help="where it runs, for the record")
+    parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
+    parser.add_argument("--work", type=Path, default=None, help="folder for the fits and rollouts (default: temporary)")
+    args = parser.parse_args(argv)
+    for name in args.scans.split(","):
+        if name not in SCANS:
+            parser.error(f"unknown scan {name!r}; choose from {tuple(SCANS)}")
+    payload = {
+        "data": "REAL scans: Point Cloud Library test data (experiments/data/real_scans/README.md)",
+        "machine": args.machine,
+        "commit": git_commit(),
+        "environment": environment(),
+        "settings": {k: v for k, v in vars(args).items() if k not in ("out", "work")},
+        "rows": [],
+    }
+    with tempfile.TemporaryDirectory() as tmp:
+        work = args.work or Path(tmp)
+        for name in args.scans.split(","):
+            payload["rows"] += scan_rows(name, args, work)
+            atomic_write_json(args.out, payload)
+            atomic_write_text(args.out.with_suffix(".md"), markdown(payload["rows"]))
+    print(markdown(payload["rows"]))
+    return payload
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,54 @@
+"""The committed real scans (PCL test data, experiments/data/real_scans/) and the parts of
+experiments/real_scans.py that need no fit: the files load as the organised scans they are,
+the cleaning mask is the fit's own, and the goals keep their clearance."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from _experiments import load_experiment
+
+real_scans = load_experiment("real_scans")
+
+# (file, finite points, depth range in metres) as documented in the data folder's README
+EXPECTED = {
+    "pcl_table": (209_280, (0.69, 2.60)),
+    "pcl_office": (254_456, (1.83, 5.37)),
+}
+
+
+@pytest.mark.parametrize("name", sorted(EXPECTED))
+def test_real_scans_load_organised_with_their_documented_size(name):
+    from vger_jax.cloud import load_cloud
+
+    cloud = load_cloud(real_scans.DATA / real_scans.SCANS[name][0])
+    pts = np.asarray(cloud.points)
+    finite = np.all(np.isfinite(pts), axis=1)
+    n_finite, (z_lo, z_hi) = EXPECTED[name]
+    assert cloud.grid == (480, 640) and len(pts) == 480 * 640
+    assert int(finite.sum()) == n_finite
+    z = pts[finite, 2]
+    assert z_lo <= z.min() and z.max() <= z_hi
+
+
+def test_cleaning_mask_keeps_what_the_fit_keeps_and_goals_keep_their_clearance():
+    from vger_jax.cloud import load_cloud
+    from vger_jax.udf import UDFConfig
+    from vger_jax.udf.train import prepare_points
+
+    cloud = load_cloud(real_scans.DATA / real_scans.SCANS["pcl_office"][0])
+    config = UDFConfig.quick()
+    prepared = prepare_points(cloud, config)
+    keep = real_scans.cleaning_mask(cloud, config, prepared)  # raises when the counts differ
+    pts = np.asarray(cloud.points, np.float64)
+    finite = pts[np.all(np.isfinite(pts), axis=1)]
+    assert keep.shape == (len(finite),) and 0 < (~keep).sum() < 0.2 * len(finite)
+    goals = real_scans.choose_goals(finite, 5, 0.3, seed=1)
+    d, _ = cKDTree(finite).query(goals)
+    assert goals.shape == (5, 3) and np.all(d >= 0.3)
+    # on the line of sight of a scan point, nearer than it: in front of the measured surface
+    assert np.all(np.linalg.norm(goals, axis=1) < np.linalg.norm(finite, axis=1).max())
+    with pytest.raises(ValueError, match="clearance"):
+        real_scans.choose_goals(finite, 5, 50.0, seed=1)
