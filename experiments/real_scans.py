@@ -10,12 +10,12 @@ own, through the same functions as ``vger fit`` and ``vger rollout``:
    (``safety_kept``). These scans have no exact geometry; the cloud is the only truth.
 2. Goals: ``--goals`` per scan, drawn uniformly in the scan's box with at least
    ``goal_clearance`` (metres) from every finite point of the scan.
-3. Two sets of 64 starts per goal: ``box``, what ``vger rollout FIT --goal G --random-starts 64
-   --cloud SCAN`` draws (uniform in the box, clear of the surface by the field; some lie behind
-   the measured surface, in space the sensor never saw: behind a wall, inside a cabinet), and
-   ``seen``, drawn like the goals in observed free space, at least 0.05 m (the CLI's start
-   clearance) from every finite point. Each with the guided policy (the default) and the
-   paper's (``--guidance none``): reach %, collisions by the field, and each
+3. Two sets of 64 random starts per goal, both ``vger rollout FIT --goal G --random-starts 64
+   --cloud SCAN``: ``--starts-in box`` (uniform in the box, clear of the surface by the field;
+   some lie behind the measured surface, in space the sensor never saw: behind a wall, inside a
+   cabinet) and ``--starts-in seen`` (the default: the same, but only in the free space the
+   organised scan saw, ``vger_jax.cloud.seen_space``). Each with the guided policy (the
+   default) and the paper's (``--guidance none``): reach %, collisions by the field, and each
    trajectory's closest approach to every finite point of the scan, to the points the cleaning
    kept, and to the points it dropped (flying pixels, sparse points), in metres; the share of
    trajectories that come within the robot radius (0.02 m) of each.
@@ -127,10 +127,7 @@ def scan_rows(name: str, args, work: Path) -> list[dict]:
     from vger_jax.commands.rollout import rollout_command
     from vger_jax.policy import GoalUnreachableError
     from vger_jax.policy.evaluation import (
-        DEFAULT_GOAL_TOLERANCE,
-        DEFAULT_MIN_START_CLEARANCE,
         DEFAULT_ROBOT_RADIUS,
-        START_GOAL_DISTANCE_TOLERANCES,
     )
     from vger_jax.udf import UDFConfig
     from vger_jax.udf.train import prepare_points
@@ -155,23 +152,20 @@ def scan_rows(name: str, args, work: Path) -> list[dict]:
 
     goals = choose_goals(finite, args.goals, goal_clearance, args.seed)
     rows = []
-    seen_starts = choose_goals(finite, 8 * args.starts, DEFAULT_MIN_START_CLEARANCE, args.seed + 1)
     for gi, goal in enumerate(goals):
-        far = np.linalg.norm(seen_starts - goal, axis=1) >= START_GOAL_DISTANCE_TOLERANCES * DEFAULT_GOAL_TOLERANCE
-        start_sets = {"box": None, "seen": seen_starts[far][: args.starts]}
-        for (start_kind, starts), guidance in itertools.product(start_sets.items(), ("geodesic", "none")):
+        for starts_in, guidance in itertools.product(("box", "seen"), ("geodesic", "none")):
             t1 = time.perf_counter()
             try:
                 m = rollout_command(
                     fit_dir,
                     goal,
-                    out=work / f"{name}_goal{gi}_{start_kind}_{guidance}",
-                    start=starts,
-                    random_starts=None if starts is not None else args.starts,
+                    out=work / f"{name}_goal{gi}_{starts_in}_{guidance}",
+                    random_starts=args.starts,
+                    starts_in=starts_in,
                     steps=args.steps,
                     seed=args.seed,
                     guidance=guidance,
-                    cloud=finite,
+                    cloud=cloud,
                     progress=False,
                 )
             except GoalUnreachableError as err:
@@ -180,16 +174,20 @@ def scan_rows(name: str, args, work: Path) -> list[dict]:
                         "scan": name,
                         "goal_index": gi,
                         "goal": goal.tolist(),
-                        "starts_from": start_kind,
+                        "starts_from": starts_in,
                         "policy": "guided",
                         "error": str(err),
                     }
                 )
                 print(f"{name} goal {gi}: unreachable: {err}", flush=True)
                 continue
-            traj = np.load(work / f"{name}_goal{gi}_{start_kind}_{guidance}" / "trajectories.npz")["trajectories"]
+            traj = np.load(work / f"{name}_goal{gi}_{starts_in}_{guidance}" / "trajectories.npz")["trajectories"]
             to_all = np.asarray(m["per_trajectory"]["closest_cloud_approach"], np.float64)
             to_kept, to_dropped = _closest(traj, kept), _closest(traj, dropped)
+            # the issue-15 protocol's feasible starts: true clearance >= the guidance's r
+            r_world = float(m["policy"].get("r_world", 0.0)) if guidance == "geodesic" else None
+            start_clear = _closest(traj[:, :1], finite)
+            reached_each = np.asarray(m["per_trajectory"]["reached_step"]) >= 0
             radius = DEFAULT_ROBOT_RADIUS
             s = m["summary"]
             rows.append(
@@ -199,7 +197,9 @@ def scan_rows(name: str, args, work: Path) -> list[dict]:
                     "goal": goal.tolist(),
                     "goal_clearance_m": goal_clearance,
                     "policy": "guided" if guidance == "geodesic" else "paper",
-                    "starts_from": start_kind,
+                    "starts_from": starts_in,
+                    "starts_in_used": m["starts_in"],
+                    "start_source": m["start_source"],
                     "starts_behind_surface": int(
                         behind_surface(np.asarray(m["per_trajectory"]["start"]), finite).sum()
                     ),
@@ -213,17 +213,35 @@ def scan_rows(name: str, args, work: Path) -> list[dict]:
                     "within_radius_kept": float((to_kept < radius).mean()),
                     "within_radius_dropped": float((to_dropped < radius).mean()),
                     "mean_path_ratio": s["mean_path_ratio"],
+                    "start_clearance_m": start_clear.tolist(),
+                    "reached_each": reached_each.tolist(),
+                    "r_world": r_world,
                     "rollout_s": time.perf_counter() - t1,
                     "guidance": {k: m["timings_s"][k] for k in ("guidance_grid", "guidance_map")},
                 }
             )
             r = rows[-1]
             print(
-                f"{name} goal {gi} {start_kind:>4} starts {r['policy']:>6}: reached {100 * r['reached']:.0f} %, within {radius} m of "
+                f"{name} goal {gi} {starts_in:>4} starts {r['policy']:>6}: reached {100 * r['reached']:.0f} %, within {radius} m of "
                 f"any point {100 * r['within_radius_all']:.0f} % / kept {100 * r['within_radius_kept']:.0f} % / "
                 f"dropped {100 * r['within_radius_dropped']:.0f} %",
                 flush=True,
             )
+    for r in rows:
+        if "error" in r:
+            continue
+        twin = next(
+            (
+                t
+                for t in rows
+                if t.get("r_world") and t["goal_index"] == r["goal_index"] and t["starts_from"] == r["starts_from"]
+            ),
+            None,
+        )
+        if twin is not None:
+            clear = np.asarray(r["start_clearance_m"]) >= twin["r_world"]
+            r["starts_clear_of_r"] = int(clear.sum())
+            r["reached_clear_of_r"] = float(np.asarray(r["reached_each"])[clear].mean()) if clear.any() else None
     for r in rows:
         r.update(
             file=f"experiments/data/real_scans/{file}",
@@ -293,7 +311,7 @@ def markdown(rows: list[dict]) -> str:
         fit_rows,
     )
     policy_rows = [
-        [r["scan"], r["goal_index"], r["starts_from"], r["policy"], "goal unreachable (error)", "", "", "", "", ""]
+        [r["scan"], r["goal_index"], r["starts_from"], r["policy"], "goal unreachable (error)", "", "", "", "", "", ""]
         if "error" in r
         else [
             r["scan"],
@@ -306,6 +324,9 @@ def markdown(rows: list[dict]) -> str:
             f"{r['closest_all_m']:.3f} / {r['closest_kept_m']:.3f} / {r['closest_dropped_m']:.3f}",
             f"{100 * r['within_radius_all']:.1f} / {100 * r['within_radius_kept']:.1f} / {100 * r['within_radius_dropped']:.1f}",
             "–" if r["mean_path_ratio"] is None else f"{r['mean_path_ratio']:.3f}",
+            "–"
+            if r.get("reached_clear_of_r") is None
+            else f"{100 * r['reached_clear_of_r']:.1f} ({r['starts_clear_of_r']})",
         ]
         for r in rows
     ]
@@ -321,6 +342,7 @@ def markdown(rows: list[dict]) -> str:
             "closest m: all / kept / dropped",
             "within 0.02 m %: all / kept / dropped",
             "path / straight",
+            "reached % from starts clear of r (how many)",
         ],
         policy_rows,
     )

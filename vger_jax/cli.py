@@ -104,6 +104,7 @@ def rollout(
     guidance_resolution: int = 64,
     guidance_clearance: float | None = None,
     cloud: Path | None = None,
+    starts_in: Literal["seen", "box"] = "seen",
 ) -> None:
     """Rolls the metric-modulated policy out on a trained UDF towards GOAL.
 
@@ -132,6 +133,9 @@ def rollout(
             metric's half-weight distance + 0.02).
         cloud: Full-resolution cloud file to measure each trajectory's closest approach
             against (default: the UDF's training points).
+        starts_in: Where --random-starts are drawn: seen (when --cloud is an organised
+            one-view scan in its sensor's frame, only in the free space it saw, not behind its
+            surfaces; else the box) or box (anywhere in the box).
     """
     from vger_jax.commands.rollout import rollout_command, summarize_rollout
     from vger_jax.policy.guidance import GuidanceConfig
@@ -151,6 +155,7 @@ def rollout(
         uncertainty_dir=uncertainty_dir,
         guidance=guidance,
         cloud=cloud,
+        starts_in=starts_in,
         guidance_config=GuidanceConfig(resolution=guidance_resolution, clearance=guidance_clearance),
     )
     print(summarize_rollout(metrics, out))

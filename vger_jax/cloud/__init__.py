@@ -13,11 +13,13 @@ from vger_jax.cloud.preprocess import (
     prepare_cloud,
     subsample_cloud,
 )
+from vger_jax.cloud.seen import SeenSpace, seen_space
 from vger_jax.cloud.types import CloudError, PointCloud, Similarity
 
 __all__ = [
     "CloudError",
     "PointCloud",
+    "SeenSpace",
     "Similarity",
     "default_cloud_path",
     "drop_nonfinite",
@@ -29,5 +31,6 @@ __all__ = [
     "normalize_cloud",
     "prepare_cloud",
     "save_cloud",
+    "seen_space",
     "subsample_cloud",
 ]

@@ -19,6 +19,7 @@ import jax
 import numpy as np
 
 from vger_jax import layout
+from vger_jax.cloud import PointCloud, load_cloud, seen_space
 from vger_jax.policy.evaluation import (
     DEFAULT_GOAL_TOLERANCE,
     DEFAULT_MIN_START_CLEARANCE,
@@ -40,6 +41,9 @@ TRAJECTORIES_FILE = layout.TRAJECTORIES_FILE
 METRICS_FILE = layout.ROLLOUT_METRICS_FILE
 ROLLOUT_FIGURE = layout.ROLLOUT_FIGURE_FILE
 VECTOR_FIELD_FIGURE = layout.VECTOR_FIELD_FIGURE_FILE
+# Where random starts are drawn: "seen" (the free space an organised one-view scan saw, when
+# --cloud is one; else the box) or "box" (anywhere in the box, clear of the surface).
+STARTS_IN_CHOICES = ("seen", "box")
 # The figures' box: the start box and the trajectories, grown by this share of its largest side.
 FIGURE_PAD = 0.1
 
@@ -74,9 +78,11 @@ def choose_starts(
     seed: int = 0,
     goal_tolerance: float = DEFAULT_GOAL_TOLERANCE,
     min_start_clearance: float = DEFAULT_MIN_START_CLEARANCE,
+    seen=None,
 ) -> tuple[np.ndarray, str]:
     """(starts (B, 3), how they were chosen): ``start`` ((3,) or (B, 3)) as given, or
-    ``random_starts`` N in ``start_box(points, goal)`` clear of the surface and the goal."""
+    ``random_starts`` N in ``start_box(points, goal)`` clear of the surface and the goal, and,
+    with ``seen`` (a ``vger_jax.cloud.SeenSpace``), only in the free space the scan saw."""
     if (start is None) == (random_starts is None):
         raise ValueError("give exactly one of start or random_starts")
     if start is not None:
@@ -92,8 +98,10 @@ def choose_starts(
         min_clearance=min_start_clearance,
         min_goal_distance=START_GOAL_DISTANCE_TOLERANCES * goal_tolerance,
         seed=seed,
+        keep=None if seen is None else seen.contains,
     )
-    return starts, f"random ({random_starts}, seed {seed})"
+    where = "" if seen is None else ", in the free space the scan saw"
+    return starts, f"random ({random_starts}, seed {seed}{where})"
 
 
 def rollout_metrics(
@@ -184,6 +192,7 @@ def rollout_command(
     guidance: str = "geodesic",
     guidance_config: GuidanceConfig | None = None,
     cloud=None,
+    starts_in: str = "seen",
     progress: bool = True,
 ) -> dict:
     """Rolls the metric-modulated policy of the UDF in ``udf_dir`` out towards ``goal`` (3,).
@@ -204,8 +213,12 @@ def rollout_command(
     guidance: the policy's base DS, "geodesic" (default; ``GuidanceConfig``
     ``guidance_config``, its grid over the cloud's box grown to hold the starts) or "none"
     (the paper's attractor). A goal no start can reach is a ``GoalUnreachableError``.
-    Every trajectory's closest approach to ``cloud`` ((N, 3) points or a cloud file; default:
-    the UDF's training points) is reported as ``closest_cloud_approach``.
+    Every trajectory's closest approach to ``cloud`` ((N, 3) points, a ``PointCloud`` or a cloud
+    file; default: the UDF's training points) is reported as ``closest_cloud_approach``.
+    starts_in: "seen" (default): when ``cloud`` is an organised one-view scan in its sensor's
+    frame (``vger_jax.cloud.seen_space``), random starts are drawn only in the free space it saw
+    (not behind its surfaces, where no robot can be known to be); otherwise, and with "box",
+    anywhere in the box. The metrics record which (``starts_in``).
     A folder another process is writing is refused at once (``RunFolderBusy``).
     progress: a bar moving from inside the compiled rollout (quiet when stderr is not a terminal).
     Returns the metrics dictionary.
@@ -216,11 +229,20 @@ def rollout_command(
     goal = np.asarray(goal, np.float64)
     if goal.shape != (3,) or not np.all(np.isfinite(goal)):
         raise ValueError(f"goal must be 3 finite numbers, got {goal.tolist()}")
+    if starts_in not in STARTS_IN_CHOICES:
+        raise ValueError(f"starts_in must be one of {STARTS_IN_CHOICES}, got {starts_in!r}")
     with run_folder_lock(out):
         t0 = time.perf_counter()
         field, points = load_rollout_field(
             udf_dir, uncertainty_radius=uncertainty_radius, uncertainty_dir=uncertainty_dir
         )
+        if isinstance(cloud, (str, Path)):
+            cloud = load_cloud(Path(cloud))
+        seen = None
+        if isinstance(cloud, PointCloud):
+            if starts_in == "seen" and random_starts is not None:
+                seen = seen_space(cloud)
+            cloud = cloud.points
         starts, start_source = choose_starts(
             field,
             points,
@@ -230,11 +252,8 @@ def rollout_command(
             seed=seed,
             goal_tolerance=goal_tolerance,
             min_start_clearance=min_start_clearance,
+            seen=seen,
         )
-        if isinstance(cloud, (str, Path)):
-            from vger_jax.cloud import load_cloud
-
-            cloud = load_cloud(Path(cloud)).points
         load_s = time.perf_counter() - t0
         outcome = compute_rollouts(
             field,
@@ -255,6 +274,7 @@ def rollout_command(
         metrics = rollout_metrics(
             outcome, udf_dir=udf_dir, start_source=start_source, uncertainty_radius=uncertainty_radius, load_s=load_s
         )
+        metrics["starts_in"] = "given" if random_starts is None else ("seen" if seen is not None else "box")
         figures = render_rollout_figures(outcome, points=points, title=f"Rollouts on {udf_dir.name}")
         write_rollout_folder(out, outcome, figures, metrics)
     return metrics
@@ -264,7 +284,8 @@ def summarize_rollout(metrics: dict, out) -> str:
     """A few lines for the terminal."""
     s = metrics["summary"]
     lines = [
-        f"rollouts: {out}  ({metrics['num_starts']} starts, {metrics['steps']} steps of {metrics['dt']:g}, {metrics['integrator']})",
+        f"rollouts: {out}  ({metrics['num_starts']} starts: {metrics['start_source']}; "
+        f"{metrics['steps']} steps of {metrics['dt']:g}, {metrics['integrator']})",
         f"  policy: {policy_line(metrics.get('policy'))}",
         f"  reached {100 * s['reached_fraction']:.1f}%  collided {100 * s['collision_fraction']:.1f}%  "
         f"min distance {s['min_distance']:.4g}  mean path ratio {s['mean_path_ratio']:.3f}",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import jax
@@ -15,11 +16,21 @@ START_BOX_PAD = 0.1
 
 
 def sample_starts(
-    field: Any, n: int, lo, hi, *, goal, min_clearance: float, min_goal_distance: float, seed: int = 0
+    field: Any,
+    n: int,
+    lo,
+    hi,
+    *,
+    goal,
+    min_clearance: float,
+    min_goal_distance: float,
+    seed: int = 0,
+    keep: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> np.ndarray:
     """``n`` starts (n, 3) uniform in the box [lo, hi] (3,), at least ``min_clearance`` from
-    the surfaces (by the field) and ``min_goal_distance`` from the goal. Raises ValueError
-    when the box has too little free space to find them."""
+    the surfaces (by the field) and ``min_goal_distance`` from the goal; ``keep`` (candidates
+    (M, 3) -> (M,) bool), if given, must accept them too (e.g. ``SeenSpace.contains``: only
+    space the scan saw). Raises ValueError when the box has too little such space to find them."""
     if n <= 0:
         raise ValueError(f"random_starts must be > 0, got {n}")
     rng = np.random.default_rng(seed)
@@ -32,12 +43,15 @@ def sample_starts(
         tries += 1
         if tries > MAX_SAMPLING_ROUNDS:
             raise ValueError(
-                f"found only {count} of {n} starts with clearance >= {min_clearance} in the box {lo.tolist()}..{hi.tolist()}; "
-                "lower min_clearance or give --start"
+                f"found only {count} of {n} starts with clearance >= {min_clearance} in the box {lo.tolist()}..{hi.tolist()}"
+                + (" and in the space the scan saw" if keep is not None else "")
+                + "; lower min_clearance or give --start"
             )
         candidates = rng.uniform(lo, hi, (max(4 * n, 256), 3))
         distance = np.asarray(evaluate(field, jnp.asarray(candidates, jnp.float32)))
         ok = (distance >= min_clearance) & (np.linalg.norm(candidates - goal, axis=-1) >= min_goal_distance)
+        if keep is not None:
+            ok &= np.asarray(keep(candidates), bool)
         found.append(candidates[ok])
         count += int(ok.sum())
     return np.concatenate(found)[:n]
