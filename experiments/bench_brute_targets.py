@@ -34,13 +34,11 @@ queries = jnp.asarray(rng.uniform(-1.1, 1.1, (n_queries, 3)).astype(np.float32))
 t0 = time.perf_counter()
 fn = jax.jit(brute_targets, static_argnames=("block", "point_block")).lower(queries, points, point_block=point_block).compile()
 compile_s = time.perf_counter() - t0
-out = fn(queries, points).block_until_ready()
-times = []
-for _ in range(3):
-    t0 = time.perf_counter()
-    out = fn(queries, points).block_until_ready()
-    times.append(time.perf_counter() - t0)
-print("RESULT " + json.dumps({"compile_s": compile_s, "run_s": min(times),
+sys.path.insert(0, sys.argv[4])
+from _common import time_calls
+_, run_s, _ = time_calls(lambda: fn(queries, points), 3)
+out = fn(queries, points)
+print("RESULT " + json.dumps({"compile_s": compile_s, "run_s": run_s,
       "sha256": hashlib.sha256(np.asarray(out).tobytes()).hexdigest()[:16], "device": str(jax.devices()[0])}))
 """
 
@@ -50,7 +48,7 @@ def run_case(n: int, point_block: str, n_queries: int, timeout_s: float) -> dict
     t0 = time.perf_counter()
     try:
         proc = subprocess.run(
-            [sys.executable, "-c", CHILD, str(n), point_block, str(n_queries)],
+            [sys.executable, "-c", CHILD, str(n), point_block, str(n_queries), str(ROOT / "experiments")],
             capture_output=True,
             text=True,
             timeout=timeout_s,

@@ -8,8 +8,9 @@ own, through the same functions as ``vger fit`` and ``vger rollout``:
 1. ``vger fit SCAN`` with the default preset (``fit_command``): the fit's own safety report,
    against every finite point of the scan (``safety``) and against the points its cleaning kept
    (``safety_kept``). These scans have no exact geometry; the cloud is the only truth.
-2. Goals: ``--goals`` per scan, drawn uniformly in the scan's box with at least
-   ``goal_clearance`` (metres) from every finite point of the scan.
+2. Goals: ``--goals`` per scan, in free space the sensor saw (on the line of sight to a scan
+   point, at 20-90 % of its range) with at least ``goal_clearance`` (metres) from every finite
+   point of the scan.
 3. Two sets of 64 random starts per goal, both ``vger rollout FIT --goal G --random-starts 64
    --cloud SCAN``: ``--starts-in box`` (uniform in the box, clear of the surface by the field;
    some lie behind the measured surface, in space the sensor never saw: behind a wall, inside a
@@ -148,7 +149,7 @@ def scan_rows(name: str, args, work: Path) -> list[dict]:
     metrics = fit_command(path, fit_dir, preset=args.preset, steps=args.fit_steps, progress=False)
     fit_s = time.perf_counter() - t0
     report = metrics["report"]
-    safety = {k: _safety_cell(report.get(k)) for k in ("safety", "safety_kept")}
+    safety = {k: _safety_cell(metrics, k) for k in ("safety", "safety_kept")}
 
     goals = choose_goals(finite, args.goals, goal_clearance, args.seed)
     rows = []
@@ -258,23 +259,18 @@ def scan_rows(name: str, args, work: Path) -> list[dict]:
     return rows
 
 
-def _safety_cell(record: dict | None) -> dict | None:
-    if not record:
+def _safety_cell(metrics: dict, key: str) -> dict | None:
+    """The fit's safety report ``key`` (``commands.fit.safety_report_of``) as counts and rates."""
+    from vger_jax.commands.fit import safety_report_of
+
+    report = safety_report_of(metrics, key)
+    if report is None:
         return None
-    keep = (
-        "n_false",
-        "n_false_candidates",
-        "n_phantom",
-        "n_missed",
-        "n_missed_candidates",
-        "worst_under_read",
-        "worst_over_read",
-        "scale",
-        "n_reference_points",
-    )
-    cell = {k: record[k] for k in keep if k in record}
-    cell["false_obstacle_rate"] = record["n_false"] / max(record["n_false_candidates"], 1)
-    cell["missed_obstacle_rate"] = record["n_missed"] / max(record["n_missed_candidates"], 1)
+    names = ("n_false", "n_false_candidates", "n_phantom", "n_missed", "n_missed_candidates")
+    cell = {
+        k: getattr(report, k) for k in (*names, "worst_under_read", "worst_over_read", "scale", "n_reference_points")
+    }
+    cell.update(false_obstacle_rate=report.false_obstacle_rate, missed_obstacle_rate=report.missed_obstacle_rate)
     return cell
 
 

@@ -40,16 +40,12 @@ def nearest_distance_brute(
     q = queries.reshape(-1, 3)
     if point_block is not None and points.shape[0] > point_block:
         rows = _pad_rows(points, point_block).reshape(-1, point_block, 3)
-
-        def nearest(qi):
-            diff = qi[:, None, None, :] - rows[None, :, :, :]
-            return jnp.min(jnp.min(jnp.sum(diff * diff, axis=-1), axis=-1), axis=-1)
-
     else:
+        rows = points[None]  # one row of all N points: the one-stage min
 
-        def nearest(qi):
-            diff = qi[:, None, :] - points[None, :, :]
-            return jnp.min(jnp.sum(diff * diff, axis=-1), axis=-1)
+    def nearest(qi):
+        diff = qi[:, None, None, :] - rows[None, :, :, :]
+        return jnp.min(jnp.min(jnp.sum(diff * diff, axis=-1), axis=-1), axis=-1)
 
     d2 = _blocked(nearest, q, block)
     return jnp.sqrt(d2).reshape(q_shape)
