@@ -109,9 +109,15 @@ def test_rollout_guidance_choice_is_recorded(tiny_cloud, tmp_path, capsys):
     ]
     assert main([*common, "--out", str(tmp_path / "paper"), "--guidance", "none"]) == 0
     assert main([*common, "--out", str(tmp_path / "guided"), "--guidance-resolution", "16"]) == 0
+    both = ["--guidance-resolution", "16", "--guidance-metric", "both"]
+    assert main([*common, "--out", str(tmp_path / "guided_both"), *both]) == 0
     paper = json.loads((tmp_path / "paper" / "rollout_metrics.json").read_text())
     guided = json.loads((tmp_path / "guided" / "rollout_metrics.json").read_text())
+    guided_both = json.loads((tmp_path / "guided_both" / "rollout_metrics.json").read_text())
     assert paper["policy"]["guidance"] == "none" and guided["policy"]["guidance"] == "geodesic"
+    assert paper["policy"]["metric_sides"] == "both" and guided["policy"]["metric_sides"] == "approach"
+    assert guided_both["policy"]["metric_sides"] == "both"
+    assert guided_both["policy"]["guidance_config"]["metric_sides"] == "both"
     assert guided["policy"]["grid_resolution"] == [16, 16, 16] and guided["policy"]["frame"] == "field"
     for m in (paper, guided):
         assert m["summary"]["closest_cloud_approach"] >= 0

@@ -69,6 +69,28 @@ def test_concave_obstacle_paper_stalls_guided_reaches():
     assert np.all(np.asarray(guided.path_length) < 1.6 * 2.0 * np.sqrt(1.0 + 0.55**2))
 
 
+def test_starts_inside_r_leave_the_band_with_the_approach_only_metric():
+    # Starts 0.05-0.07 from the cup (r = 0.136): inside it against its bottom and walls, and
+    # behind its bottom. The map points out of the band; the paper's two-sided metric removes
+    # that outward velocity and they stall; approach only lets them out and round to the goal.
+    cup = cup_field()
+    starts = np.array([[0.2, 0.03, 0.05], [0.0, 0.35, -0.1], [-0.2, -0.34, 0.1]])
+    assert np.all(np.asarray(cup(jnp.asarray(starts))) < 0.5 * guidance_clearance(20.0, 100.0))
+    out = {}
+    for sides in ("both", "approach"):
+        policy = make_guided_policy(cup, CUP_GOAL, lower=LO, upper=HI, guidance=GuidanceConfig(metric_sides=sides))
+        assert policy.sides == sides
+        out[sides] = rollout(policy, starts, steps=1500, dt=0.01, goal_tolerance=0.02)
+    assert not np.any(np.asarray(out["both"].reached))
+    assert np.all(np.asarray(out["approach"].reached))
+    # Leaving the band never takes it closer to the cup than it started.
+    signed = np.asarray(cup.signed(out["approach"].trajectories))
+    assert np.all(signed.min(axis=1) >= signed[:, 0] - 1e-3)
+    assert GuidanceConfig().metric_sides == "approach"
+    with pytest.raises(ValueError, match="metric_sides"):
+        GuidanceConfig(metric_sides="away")
+
+
 def test_goal_5cm_above_plane_reached_without_contact():
     floor = F.plane((0.0, 0.0, 1.0), 0.0)
     goal = np.array([0.1, -0.05, 0.05])
@@ -177,11 +199,12 @@ def _loss(result):
     return jnp.mean(jnp.sum((traj - jnp.array([0.2, 0.3, -0.1])) ** 2, -1)) + jnp.sum(result.path_length)
 
 
-def test_fd_gradients_with_guidance(x64):
+@pytest.mark.parametrize("sides", ["both", "approach"])
+def test_fd_gradients_with_guidance(x64, sides):
     cup = cup_field()
     grid = guidance_grid(cup, LO, HI, resolution=32, dtype=jnp.float64)
     base = geodesic_guidance(grid, CUP_GOAL, dtype=jnp.float64)
-    policy = make_policy(cup, jnp.asarray(CUP_GOAL), base=base).replace(relax_radius=base.relax_radius)
+    policy = make_policy(cup, jnp.asarray(CUP_GOAL), base=base).replace(relax_radius=base.relax_radius, sides=sides)
 
     def fun(p):
         b = policy.base.with_goal_fixed_map(p["goal"])

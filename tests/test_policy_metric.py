@@ -1,5 +1,6 @@
 """Metric modulation: Sherman–Morrison equals the dense solve and the QP minimiser; the
-weight never overflows or NaNs (f < 0, f = 0, zero gradient); 10^6 states stay finite."""
+weight never overflows or NaNs (f < 0, f = 0, zero gradient); 10^6 states stay finite; the
+approach-only metric blocks approach like the paper's and lets departure pass."""
 
 import jax
 import jax.numpy as jnp
@@ -14,6 +15,7 @@ from vger_jax.policy import (
     box,
     make_policy,
     metric_tensor,
+    modulate,
     modulation_weight,
     qp_objective,
     qp_velocity,
@@ -24,6 +26,8 @@ from vger_jax.policy import (
 SHERMAN_MORRISON_ATOL = 1e-10  # float64, f_blow <= 1e4 (cond(G) <= 1e4)
 QP_STATIONARITY_ATOL = 1e-9  # float64 gradient of the QP objective at its minimiser
 WEIGHT_RTOL = 1e-12  # float64 log-domain sigmoid vs the direct formula where it is finite
+# approach-only vs its limits, float64: |m(s) - min(s, 0)| <= (delta |v|)^2 / (4 |s|) for |s| >> delta |v|
+SIDES_ATOL = 1e-12
 
 
 @struct.dataclass
@@ -120,6 +124,60 @@ def test_modulation_removes_normal_motion_at_the_surface():
     v = policy(x)
     normal = x / jnp.linalg.norm(x)
     assert abs(float(v @ normal)) < 1e-3 * float(jnp.linalg.norm(policy.base(x)))
+
+
+def test_approach_only_blocks_approach_and_passes_departure(x64, rng):
+    from vger_jax.policy.metric import SIDE_SOFTNESS
+
+    u = jnp.asarray(rng.normal(size=(4096, 3)))
+    u = u / jnp.linalg.norm(u, axis=-1, keepdims=True)
+    v = jnp.asarray(rng.normal(size=(4096, 3)))
+    w = jnp.asarray(rng.uniform(0.0, 1.0, 4096))
+    s = jnp.sum(u * v, -1)
+    both, approach = modulate(v, u, w, "both"), modulate(v, u, w, "approach")
+    s_out = jnp.sum(u * approach, -1)
+    # Never more approach than the input, and never less than the paper's metric leaves.
+    assert bool(jnp.all(s_out >= s - SIDES_ATOL))
+    assert bool(jnp.all(s_out >= jnp.sum(u * both, -1) - SIDES_ATOL))
+    # Only the normal component changes.
+    tangential = lambda a: a - jnp.sum(u * a, -1, keepdims=True) * u
+    np.testing.assert_allclose(tangential(approach), tangential(v), atol=SIDES_ATOL)
+    # Far from s = 0 it is the one-sided projection: all of w removed when approaching, none
+    # when leaving, to (delta |v|)^2 / (4 |s|).
+    speed2 = jnp.sum(v * v, -1)
+    bound = SIDE_SOFTNESS**2 * speed2 / (4.0 * jnp.abs(s)) + SIDES_ATOL
+    clear = jnp.abs(s) > 0.5 * jnp.sqrt(speed2)
+    expected = jnp.where(s < 0, s * (1.0 - w), s)
+    assert bool(jnp.all((jnp.abs(s_out - expected) <= bound) | ~clear))
+    # At s = 0 it pushes out by w delta |v| / 2; with w = 0 it is the identity.
+    v0 = jnp.array([1.0, 0.0, 0.0])
+    n = jnp.array([0.0, 0.0, 1.0])
+    assert float(modulate(v0, n, jnp.asarray(1.0), "approach")[2]) == pytest.approx(SIDE_SOFTNESS / 2, rel=1e-9)
+    np.testing.assert_array_equal(modulate(v, u, jnp.zeros(4096), "approach"), v)
+    # Finite gradients at v = 0 (the goal) and at s = 0.
+    for v_at in (jnp.zeros(3), v0):
+        jac = jax.jacfwd(lambda a: modulate(a, n, jnp.asarray(0.7), "approach"))(v_at)
+        assert bool(jnp.all(jnp.isfinite(jac)))
+    with pytest.raises(ValueError, match="sides"):
+        modulate(v, u, w, "away")
+
+
+def test_approach_only_policy_leaves_a_surface_the_paper_metric_holds_it_to():
+    ball = sphere([0.0, 0.0, 0.0], 0.3)
+    # A base that points straight away from the ball at a state 0.02 from its surface.
+    x = jnp.array([0.32, 0.0, 0.0])
+    paper = make_policy(ball, [2.0, 0.0, 0.0])
+    leaving = paper.replace(sides="approach")
+    assert float(paper(x)[0]) < 1e-3 * float(paper.base(x)[0])  # the two-sided metric holds it
+    from vger_jax.policy.metric import SIDE_SOFTNESS
+
+    ratio = float(leaving(x)[0]) / float(paper.base(x)[0])  # departure passes (+ w (sqrt(1 + d^2) - 1) / 2)
+    assert 1.0 <= ratio <= 1.0 + SIDE_SOFTNESS**2 / 4 + 1e-6
+    towards = paper.with_goal(jnp.array([-2.0, 0.0, 0.0]))
+    blocked = float(towards.replace(sides="approach")(x)[0])  # all approach removed, at most d^2 / 4 out
+    assert 0.0 <= blocked <= (SIDE_SOFTNESS**2 / 4 + 1e-6) * abs(float(towards.base(x)[0]))
+    with pytest.raises(ValueError, match="two-sided"):
+        metric_tensor(leaving, x)
 
 
 def test_million_states_including_exact_surface_points_are_finite(rng):

@@ -103,6 +103,7 @@ def rollout(
     guidance: Guidance = "geodesic",
     guidance_resolution: int = 64,
     guidance_clearance: float | None = None,
+    guidance_metric: Literal["approach", "both"] = "approach",
     cloud: Path | None = None,
     starts_in: Literal["seen", "box"] = "seen",
 ) -> None:
@@ -131,6 +132,9 @@ def rollout(
         guidance_resolution: Geodesic guidance: grid samples along each axis.
         guidance_clearance: Geodesic guidance: clearance r in normalised units (default: the
             metric's half-weight distance + 0.02).
+        guidance_metric: Geodesic guidance: the metric over it, approach (removes only the
+            velocity towards a surface, so a start closer than r can leave; the default) or both
+            (the paper's two-sided metric). --guidance none always uses the paper's.
         cloud: Full-resolution cloud file to measure each trajectory's closest approach
             against (default: the UDF's training points).
         starts_in: Where --random-starts are drawn: seen (when --cloud is an organised
@@ -156,7 +160,9 @@ def rollout(
         guidance=guidance,
         cloud=cloud,
         starts_in=starts_in,
-        guidance_config=GuidanceConfig(resolution=guidance_resolution, clearance=guidance_clearance),
+        guidance_config=GuidanceConfig(
+            resolution=guidance_resolution, clearance=guidance_clearance, metric_sides=guidance_metric
+        ),
     )
     print(summarize_rollout(metrics, out))
 
@@ -178,6 +184,7 @@ def arm(
     seed: int = 0,
     guidance: Guidance = "geodesic",
     guidance_resolution: int = 64,
+    guidance_metric: Literal["approach", "both"] = "approach",
 ) -> None:
     """Drives a robot arm (MJX kinematics, damped pseudoinverse) with the UDF's policy.
 
@@ -203,6 +210,9 @@ def arm(
         guidance: The end effector's task-space policy: geodesic (around obstacles, beyond the
             paper; the default) or none (the paper's attractor). The links avoid the field in either.
         guidance_resolution: Geodesic guidance: grid samples along each axis.
+        guidance_metric: Geodesic guidance: the metric over it, approach (removes only the
+            velocity towards a surface, so an end effector closer than r can leave; the default) or both
+            (the paper's two-sided metric). --guidance none always uses the paper's.
     """
     from vger_jax._env import configure_xla_flags
 
@@ -226,7 +236,7 @@ def arm(
         dynamics=dynamics,
         seed=seed,
         guidance=guidance,
-        guidance_config=GuidanceConfig(resolution=guidance_resolution),
+        guidance_config=GuidanceConfig(resolution=guidance_resolution, metric_sides=guidance_metric),
     )
     print(summarize_arm(metrics, out))
 
@@ -246,6 +256,7 @@ def sweep(
     starts: int = 32,
     guidance: Guidance = "none",
     guidance_resolution: int = 64,
+    guidance_metric: Literal["approach", "both"] = "approach",
     retry_failed: bool = False,
     shard: bool = False,
 ) -> None:
@@ -278,6 +289,8 @@ def sweep(
             the paper's metric) or geodesic (around obstacles, beyond the paper; one map per
             clearance r and goal, r following each configuration's k, beta, eps).
         guidance_resolution: Geodesic guidance: grid samples along each axis.
+        guidance_metric: Geodesic guidance: the metric over it, approach (only the velocity
+            towards a surface is removed; the default) or both (the paper's two-sided metric).
         retry_failed: Re-run groups that failed with an error last time.
         shard: Shard each group's configurations over all local devices (jax.sharding mesh).
     """
@@ -303,7 +316,7 @@ def sweep(
         goal=goal,
         starts=starts,
         guidance=guidance,
-        guidance_config=GuidanceConfig(resolution=guidance_resolution),
+        guidance_config=GuidanceConfig(resolution=guidance_resolution, metric_sides=guidance_metric),
         retry_failed=retry_failed,
         mesh=mesh,
     )

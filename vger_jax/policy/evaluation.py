@@ -118,13 +118,15 @@ class RolloutOutcome:
         }
 
     def policy_record(self) -> dict:
-        """Which policy ran: its name, base DS, frame and (guided) the guidance's r and build times."""
+        """Which policy ran: its name, base DS, frame, the metric's sides and (guided) the
+        guidance's r, config and build times."""
         guided = self.guidance == "geodesic"
         return {
             "name": "geodesic-guided metric policy" if guided else "paper metric policy (attractor base)",
             "guidance": self.guidance,
             "base": "geodesic" if guided else "attractor",
             "frame": self.config.frame,
+            "metric_sides": self.policy.sides,  # "both": the paper's metric; "approach": approach only
             **self.guidance_info,
         }
 

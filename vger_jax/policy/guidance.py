@@ -28,6 +28,12 @@ Closer than f_half the metric removes more than half of the normal velocity, so 
 grid calls free but that is narrower than 2 f_half is one the metric closes (the prototype's
 r = 0.05 lost 20 % of reach that way).
 
+The metric over the guidance (``GuidanceConfig.metric_sides``, default "approach"): it
+removes only the velocity towards a surface (``MetricPolicy.sides``). In the band closer than
+r the map points out towards the nearest free cell; the paper's two-sided metric removes most
+of that outward velocity there (w > 1/2 below f_half) and a start in the band stalls; approach
+only lets it leave. "both" keeps the paper's metric under the guidance.
+
 Goals near surfaces (``GuidanceConfig.relax_goal``): a goal whose clearance c = f(goal) is
 below r is declared free: within rho = 2 (r - c) of the goal, r_eff(x) =
 r_g + (r - r_g) s(|x - g| / rho) with r_g = c / 2 and s the C1 smoothstep (0 at the goal, 1
@@ -87,10 +93,16 @@ class GuidanceConfig:
     relax_goal: bool = True  # declare a goal closer than r to a surface free (relax r and the metric)
     min_goal_clearance: float = 1e-3  # a goal with f <= this is on or in an obstacle: an error
     solver: Literal["auto", "fmm", "jax"] = "auto"  # the distance map's eikonal solver (see resolve_solver)
+    # The metric over the guidance (``MetricPolicy.sides``): "approach" blocks only the
+    # velocity towards a surface, so a start closer than r can follow the map out of the band;
+    # "both": the paper's two-sided metric.
+    metric_sides: Literal["approach", "both"] = "approach"
 
     def __post_init__(self):
         if self.solver not in SOLVERS:
             raise ValueError(f"GuidanceConfig.solver must be one of {', '.join(SOLVERS)}, got {self.solver!r}")
+        if self.metric_sides not in ("approach", "both"):
+            raise ValueError(f"GuidanceConfig.metric_sides must be 'approach' or 'both', got {self.metric_sides!r}")
 
     def to_dict(self) -> dict:
         """The fields, and ``solver_used``: what ``solver`` resolves to in this process (the
@@ -656,14 +668,15 @@ def make_guided_policy(
     starts=None,
     dtype=jnp.float32,
 ):
-    """The paper's metric policy over ``field`` with ``GeodesicGuidance`` as its base DS.
+    """The metric policy over ``field`` with ``GeodesicGuidance`` as its base DS.
 
     grid: a ``GuidanceGrid`` of this field (reuse one across goals), or lower/upper (3,) world
     units to sample one with ``guidance.resolution`` samples per axis. config: the
     ``PolicyConfig`` (k, beta, eps, gain, max_speed, frame); guidance: the
     ``GuidanceConfig``. starts (B, 3), if given, are checked: ``GoalUnreachableError`` when
     none can reach the goal. The policy's metric is relaxed near the goal by the same radius
-    as the map (``MetricPolicy.relax_radius``). Returns a ``MetricPolicy``.
+    as the map (``MetricPolicy.relax_radius``) and acts on the sides ``guidance.metric_sides``
+    names (approach only by default; "both" is the paper's metric). Returns a ``MetricPolicy``.
     """
     from vger_jax.policy.metric import PolicyConfig, field_frame_scale, make_policy
 
@@ -689,7 +702,8 @@ def make_guided_policy(
         dtype=dtype,
     )
     policy = make_policy(field, jnp.asarray(np.asarray(goal), dtype), config=config, base=base)
-    policy = policy.replace(relax_radius=base.relax_radius)  # pyright: ignore[reportAttributeAccessIssue]  (flax.struct.dataclass adds replace at runtime); 0: off (an array, so goals share one compile)
+    # relax_radius 0: off (an array, so goals share one compile)
+    policy = policy.replace(relax_radius=base.relax_radius, sides=guidance.metric_sides)  # pyright: ignore[reportAttributeAccessIssue]  (flax.struct.dataclass adds replace at runtime)
     if starts is not None:
         require_reachable(base, starts)
     return policy

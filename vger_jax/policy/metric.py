@@ -7,6 +7,18 @@ f_blow = k / (f + eps)^4 * exp(-beta f), Sherman–Morrison gives
 
 which is also the minimiser of the local QP  1/2 v^T G v - v^T g_base  (``qp_velocity``).
 
+Sides (``MetricPolicy.sides``): "both" (the paper's) removes the fraction w of the velocity
+along +-u, towards the surface and away from it alike; a state close to a surface can then
+leave it only tangentially. "approach" removes the fraction w of the approaching part only,
+x' = g - w m(u.g) u with m(s) = (s - sqrt(s^2 + (delta |g|)^2)) / 2, a smooth min(s, 0)
+(``SIDE_SOFTNESS`` delta = 0.1): the velocity towards the surface is blocked as before, the
+velocity away from it passes (m -> 0 as s / |g| grows; at s = 0 it pushes out by
+w delta |g| / 2). With w = 1 it is the smoothed projection of g onto {v : u.v >= 0}, the
+constraint of a control-barrier QP, and the barrier RMPs of RMPflow and Geometric Fabrics act
+on approach only in the same way. Geodesic guidance uses it (``GuidanceConfig.metric_sides``):
+its base points out of the band closer than r, and the paper's two-sided metric stops a start
+there from leaving (EXPERIMENTS section 7).
+
 Numerics (PAPER_NOTES §5): f_blow itself overflows float32 near the surface, and a SIREN can
 predict f < 0. The policy therefore never forms f_blow: w is computed as
 sigmoid(log k - 4 log(max(f, 0) + eps) - beta max(f, 0)), which is finite for every finite f
@@ -30,6 +42,8 @@ from vger_jax.numerics import safe_norm, safe_normalize
 from vger_jax.policy.base import GoalAttractor, goal_attractor
 
 FRAMES = ("field", "world")
+SIDES = ("both", "approach")  # MetricPolicy.sides: the paper's two-sided metric, or approach only
+SIDE_SOFTNESS = 0.1  # delta of the smooth min(s, 0) of sides="approach", a fraction of |g|
 
 
 def field_frame_scale(field: Any):
@@ -97,9 +111,20 @@ def blow_up(f: jax.Array, k: jax.Array, beta: jax.Array, eps: jax.Array) -> jax.
     return jnp.exp(jnp.minimum(logit, cap))
 
 
-def modulate(v: jax.Array, u: jax.Array, w: jax.Array) -> jax.Array:
-    """[I - w u u^T] v for v, u (..., 3) and w (...): removes the fraction w of v along u."""
-    return v - (w * jnp.sum(u * v, -1))[..., None] * u
+def modulate(v: jax.Array, u: jax.Array, w: jax.Array, sides: str = "both") -> jax.Array:
+    """[I - w u u^T] v for v, u (..., 3) and w (...): removes the fraction w of v along u.
+
+    sides="approach": removes the fraction w of the approaching part only, v - w m(u.v) u with
+    m the smooth min(s, 0) of the module docstring (finite gradients at v = 0)."""
+    s = jnp.sum(u * v, -1)
+    if sides == "both":
+        return v - (w * s)[..., None] * u
+    if sides != "approach":
+        raise ValueError(f"sides must be one of {SIDES}, got {sides!r}")
+    soft2 = SIDE_SOFTNESS**2 * jnp.sum(v * v, -1)
+    tiny = jnp.asarray(np.finfo(jnp.result_type(s)).tiny, s.dtype)
+    m = 0.5 * (s - jnp.sqrt(s * s + soft2 + tiny))
+    return v - (w * m)[..., None] * u
 
 
 @struct.dataclass
@@ -124,6 +149,9 @@ class MetricPolicy:
     # smoothstep(|x - goal| / rho), so a goal near a surface can be approached (see
     # ``vger_jax.policy.guidance``).
     relax_radius: Any = None
+    # "both": the paper's two-sided metric; "approach": only the velocity towards the surface
+    # is removed (see the module docstring). Static: a change is a new compile.
+    sides: str = struct.field(pytree_node=False, default="both")
 
     @property
     def goal(self) -> jax.Array:
@@ -144,7 +172,7 @@ class MetricPolicy:
         f, df = distance_and_gradient(self.field, x)
         u, _ = safe_normalize(df)
         w = self.weight(x, f)
-        return modulate(self.base(x), u, w), f
+        return modulate(self.base(x), u, w, self.sides), f
 
     def weight(self, x: jax.Array, f: jax.Array) -> jax.Array:
         """The metric's weight w (...) at states x (..., 3) with field values f (...)."""
@@ -211,7 +239,10 @@ def make_policy(field: Any, goal, *, config: PolicyConfig | None = None, base: A
 
 
 def metric_tensor(policy: MetricPolicy, x: jax.Array) -> jax.Array:
-    """G(x) = I + f_blow u u^T, (..., 3, 3) for x (..., 3); symmetric positive definite."""
+    """G(x) = I + f_blow u u^T, (..., 3, 3) for x (..., 3); symmetric positive definite. The
+    paper's two-sided metric: a policy with sides="approach" has no such G (a ValueError)."""
+    if policy.sides != "both":
+        raise ValueError(f"metric_tensor is the two-sided metric's; this policy has sides={policy.sides!r}")
     f, df = distance_and_gradient(policy.field, x)
     u, _ = safe_normalize(df)
     fb = blow_up(f / jnp.asarray(policy.frame_scale, f.dtype), policy.k, policy.beta, policy.eps)
@@ -237,6 +268,8 @@ def qp_velocity(policy: MetricPolicy, x: jax.Array) -> jax.Array:
 
 __all__ = [
     "FRAMES",
+    "SIDES",
+    "SIDE_SOFTNESS",
     "MetricPolicy",
     "PolicyConfig",
     "blow_up",

@@ -402,7 +402,8 @@ def make_policy_evaluation(
             # configuration's gain and speed. The map was built for this goal (not re-aimed).
             base = jax.tree.map(lambda a: a[gi], inputs.guidance)
             base = base.replace(attractor=GoalAttractor(goal, cast(h.gain), cast(h.max_speed) * scale))
-            return policy.replace(base=base, relax_radius=base.relax_radius)  # pyright: ignore[reportAttributeAccessIssue]  (flax.struct.dataclass adds replace at runtime)
+            sides = base.source.config.metric_sides if base.source is not None else "both"
+            return policy.replace(base=base, relax_radius=base.relax_radius, sides=sides)  # pyright: ignore[reportAttributeAccessIssue]  (flax.struct.dataclass adds replace at runtime)
 
         goal_index = jnp.zeros(inputs.starts.shape[0], jnp.int32) if inputs.goal_index is None else inputs.goal_index
 
