@@ -16,12 +16,14 @@ own, through the same functions as ``vger fit`` and ``vger rollout``:
    some lie behind the measured surface, in space the sensor never saw: behind a wall, inside a
    cabinet) and ``--starts-in seen`` (the default: the same, but only in the free space the
    organised scan saw, ``vger_jax.cloud.seen_space``). Each with the guided policy (the
-   default) and the paper's (``--guidance none``): reach %, collisions by the field, and each
+   default: geodesic guidance, the metric on approach only), the same guidance under the
+   paper's two-sided metric (``guided_two_sided``) and the paper's policy (``--guidance
+   none``): reach %, collisions by the field, and each
    trajectory's closest approach to every finite point of the scan, to the points the cleaning
    kept, and to the points it dropped (flying pixels, sparse points), in metres; the share of
    trajectories that come within the robot radius (0.02 m) of each.
 
-    python experiments/real_scans.py                      # both scans, ~8 min on the 2-core CPU
+    python experiments/real_scans.py                      # both scans, ~12 min on the 2-core CPU
     python experiments/real_scans.py --scans pcl_table --steps 300 --starts 8   # a smoke run
 
 JSON: ``experiments/json/real_scans.json`` (and ``.md``). Real data: no SYNTHETIC label.
@@ -53,6 +55,8 @@ SCANS = {
     "pcl_office": ("office1.pcd", "Kinect, office, 640x480 organised, 1.8-5.4 m deep", 0.3),
 }
 DEFAULT_OUT = ROOT / "experiments" / "json" / "real_scans.json"
+# policy: (vger rollout's --guidance, GuidanceConfig.metric_sides; None: no guidance)
+POLICIES = {"guided": ("geodesic", "approach"), "guided_two_sided": ("geodesic", "both"), "paper": ("none", None)}
 
 
 def choose_goals(finite: np.ndarray, n: int, clearance: float, seed: int) -> np.ndarray:
@@ -126,7 +130,7 @@ def scan_rows(name: str, args, work: Path) -> list[dict]:
     from vger_jax.cloud import load_cloud
     from vger_jax.commands.fit import fit_command
     from vger_jax.commands.rollout import rollout_command
-    from vger_jax.policy import GoalUnreachableError
+    from vger_jax.policy import GoalUnreachableError, GuidanceConfig
     from vger_jax.policy.evaluation import (
         DEFAULT_ROBOT_RADIUS,
     )
@@ -154,18 +158,21 @@ def scan_rows(name: str, args, work: Path) -> list[dict]:
     goals = choose_goals(finite, args.goals, goal_clearance, args.seed)
     rows = []
     for gi, goal in enumerate(goals):
-        for starts_in, guidance in itertools.product(("box", "seen"), ("geodesic", "none")):
+        for starts_in, policy_name in itertools.product(("box", "seen"), args.policies.split(",")):
+            guidance, sides = POLICIES[policy_name]
+            run_dir = work / f"{name}_goal{gi}_{starts_in}_{policy_name}"
             t1 = time.perf_counter()
             try:
                 m = rollout_command(
                     fit_dir,
                     goal,
-                    out=work / f"{name}_goal{gi}_{starts_in}_{guidance}",
+                    out=run_dir,
                     random_starts=args.starts,
                     starts_in=starts_in,
                     steps=args.steps,
                     seed=args.seed,
                     guidance=guidance,
+                    guidance_config=None if sides is None else GuidanceConfig(metric_sides=sides),
                     cloud=cloud,
                     progress=False,
                 )
@@ -176,13 +183,13 @@ def scan_rows(name: str, args, work: Path) -> list[dict]:
                         "goal_index": gi,
                         "goal": goal.tolist(),
                         "starts_from": starts_in,
-                        "policy": "guided",
+                        "policy": policy_name,
                         "error": str(err),
                     }
                 )
                 print(f"{name} goal {gi}: unreachable: {err}", flush=True)
                 continue
-            traj = np.load(work / f"{name}_goal{gi}_{starts_in}_{guidance}" / "trajectories.npz")["trajectories"]
+            traj = np.load(run_dir / "trajectories.npz")["trajectories"]
             to_all = np.asarray(m["per_trajectory"]["closest_cloud_approach"], np.float64)
             to_kept, to_dropped = _closest(traj, kept), _closest(traj, dropped)
             # the issue-15 protocol's feasible starts: true clearance >= the guidance's r
@@ -197,7 +204,8 @@ def scan_rows(name: str, args, work: Path) -> list[dict]:
                     "goal_index": gi,
                     "goal": goal.tolist(),
                     "goal_clearance_m": goal_clearance,
-                    "policy": "guided" if guidance == "geodesic" else "paper",
+                    "policy": policy_name,
+                    "metric_sides": m["policy"]["metric_sides"],
                     "starts_from": starts_in,
                     "starts_in_used": m["starts_in"],
                     "start_source": m["start_source"],
@@ -357,6 +365,13 @@ def main(argv=None) -> dict:
     parser.add_argument("--fit-steps", type=int, default=None, help="override the preset's steps (smoke runs)")
     parser.add_argument("--goals", type=int, default=3, help="goals per scan")
     parser.add_argument("--starts", type=int, default=64, help="random starts per goal")
+    parser.add_argument(
+        "--policies",
+        default=",".join(POLICIES),
+        help=f"comma-separated, of {tuple(POLICIES)}: guided (vger rollout's default: geodesic guidance, the "
+        "metric on approach only), guided_two_sided (the same guidance under the paper's two-sided metric), "
+        "paper (--guidance none)",
+    )
     parser.add_argument("--steps", type=int, default=1000, help="rollout steps (vger rollout's default)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--machine", default="", help="where it runs, for the record")
