@@ -2,12 +2,13 @@
 
 ``make_policy`` applies k, beta, eps to f / frame_scale when the field stores a normalisation;
 the arm controller must do the same, at the end effector (where its commanded velocity is the
-policy's velocity, goal relaxation included) and at every link sphere (the whole-arm metric).
+policy's velocity, goal relaxation and the metric's sides included) and at every link sphere (the whole-arm metric).
 """
 
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 from vger_jax.arm import ArmConfig, forward_kinematics, joint_velocity, load_arm, make_controller
 from vger_jax.policy import PolicyConfig, make_policy
@@ -36,13 +37,15 @@ def _setup(q, near="elbow"):
     return arm, field, goal, ee
 
 
-def test_end_effector_velocity_is_the_policys_in_the_field_frame(x64):
+@pytest.mark.parametrize("sides", ["both", "approach"])
+def test_end_effector_velocity_is_the_policys_in_the_field_frame(x64, sides):
     q = np.array([0.4, 0.9, 0.7])
     arm, field, goal, ee = _setup(q, near="ee")
     policy = make_policy(field, jnp.asarray(goal), config=PolicyConfig(gain=2.0, max_speed=0.5))
     assert float(policy.frame_scale) == SCALE
-    # A goal relaxation radius reaching the end effector: the controller must apply it too.
-    policy = policy.replace(relax_radius=jnp.asarray(0.2))
+    # A goal relaxation radius reaching the end effector, and the metric's sides (a guided
+    # policy's approach-only metric): the controller must apply both too.
+    policy = policy.replace(relax_radius=jnp.asarray(0.2), sides=sides)
     step = jax.jit(joint_velocity)(arm, make_controller(policy, ArmConfig(avoidance="ee")), jnp.asarray(q), 0.01)
     expected = np.asarray(policy(jnp.asarray(ee)))
     assert 0.1 < float(policy.weight(jnp.asarray(ee), field(jnp.asarray(ee)))) < 0.9  # the metric (relaxed) acts here

@@ -37,7 +37,8 @@ effector x'_e = [I - w u u^T] g_base(x_e), and link spheres i with Jacobians J_i
 
 The policy's frame (``PolicyConfig.frame``): the end effector's weight is the policy's own
 (``MetricPolicy.weight``: k, beta, eps applied to f / frame_scale, and a guided policy's goal
-relaxation), so x'_e is exactly the task-space policy's velocity at x_e; a sphere's f_blow is
+relaxation) on the policy's sides (``MetricPolicy.sides``: a guided policy's approach-only
+metric), so x'_e is exactly the task-space policy's velocity at x_e; a sphere's f_blow is
 taken at d_i / frame_scale likewise.
 
 f_blow reaches 1e6 at 3 cm with the paper's k = 20, beta = 100 (world frame), so in float32 a sphere's
@@ -276,7 +277,7 @@ def joint_velocity(arm: Arm, controller: ArmController, q: jax.Array, dt: jax.Ar
     frame_scale = jnp.asarray(policy.frame_scale, dtype)
 
     x_e, u_e, f_e = kin.ee_position, normal[-1], distance[-1]
-    ee_velocity = modulate(policy.base(x_e).astype(dtype), u_e, policy.weight(x_e, f_e).astype(dtype))
+    ee_velocity = modulate(policy.base(x_e).astype(dtype), u_e, policy.weight(x_e, f_e).astype(dtype), policy.sides)
     jac_e = kin.ee_jacobian
     damping2 = controller.damping.astype(dtype) ** 2
     qdot0 = limit_avoidance_velocity(arm, q, controller.limit_gain.astype(dtype))
