@@ -11,8 +11,10 @@ sensor-like multi-view scan (``vger_jax.scenes.sensor``): "sensor" passes it org
 its NaN rows and its pixel grid, as ``vger fit`` gets an organised PCD or NPZ (the preset's
 scan cleaning then runs: for quick, the flying-pixel filter and plane smoothing on the grid),
 "sensor_unfiltered" only its finite points (no cleaning) — and each policy —
-"paper" (``make_policy``: metric over the straight-line attractor) and "guided"
-(``make_guided_policy``: the same metric over geodesic guidance built on that field) — the
+"paper" (``make_policy``: metric over the straight-line attractor), "guided"
+(``make_guided_policy``: geodesic guidance built on that field, the metric on approach only,
+the product's default) and "guided_two_sided" (the same guidance under the paper's two-sided
+metric) — the
 policy is rolled out from random feasible starts (uniform in the scene box, true clearance
 >= r, able to reach the goal in the true geometry) to each goal (the scene's goals with true
 clearance >= ``--min-goal-clearance`` whose free space connects to the starts). Everything
@@ -57,7 +59,9 @@ FIELDS = {
     "(the quick preset's organised-scan filter then does not run)",
 }
 SENSOR_FIELDS = ("sensor", "sensor_unfiltered")
-POLICIES = ("paper", "guided")
+# policy: GuidanceConfig.metric_sides of the guided ones (None: the paper's, no guidance)
+POLICY_SIDES = {"paper": None, "guided": "approach", "guided_two_sided": "both"}
+POLICIES = tuple(POLICY_SIDES)
 RECON = {"fusion": "fusion", "single": "single_smeared"}
 
 
@@ -147,7 +151,9 @@ def _sensor_points(case, quick: bool, seed: int, *, organised: bool, udf_config)
     record["smoothed"] = bool(prep.get("smoothed", False))
     keep = np.ones(len(pts), bool)  # the row filters, in prepare_points' order (smoothing aside)
     if organised and udf_config.flying_factor is not None:
-        keep &= flying_pixel_mask(cloud, udf_config.flying_factor, udf_config.flying_min_support)[finite]
+        keep &= flying_pixel_mask(
+            cloud, udf_config.flying_factor, udf_config.flying_min_support, ramps=udf_config.flying_ramps
+        )[finite]
         record.update(flying_filter_factor=udf_config.flying_factor, flying_filter_dropped=int((~keep).sum()))
     if udf_config.outlier_factor is not None and sparse_filter_applies(
         udf_config.outlier_when, organised, grid is not None
@@ -307,7 +313,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--cache", type=Path, default=Path("results/policy_table_cache"), help="UDF fit cache")
     parser.add_argument("--scenes", nargs="+", default=list(SCENE_NAMES), choices=SCENE_NAMES)
     parser.add_argument("--fields", nargs="+", default=list(FIELDS), choices=list(FIELDS))
-    parser.add_argument("--policies", nargs="+", default=list(POLICIES), choices=list(POLICIES))
+    parser.add_argument("--policies", nargs="+", default=["paper", "guided"], choices=list(POLICIES))
     parser.add_argument("--starts", type=int, default=64, help="random feasible starts per goal")
     parser.add_argument("--goals", type=int, default=3, help="at most this many of the scene's goals")
     parser.add_argument("--steps", type=int, default=1500)
@@ -467,7 +473,8 @@ def main(argv=None) -> dict:
                     "rollout_s": [],
                     "errors": [],
                 }
-                if policy_name == "guided":
+                sides = POLICY_SIDES[policy_name]
+                if sides is not None and grid is None:
                     t0 = time.perf_counter()
                     grid = guidance_grid(field, lower, upper, resolution=args.resolution)
                     stats["grid_s"] = time.perf_counter() - t0
@@ -483,7 +490,9 @@ def main(argv=None) -> dict:
                                 grid=grid,
                                 config=config,
                                 guidance=GuidanceConfig(
-                                    resolution=args.resolution, inflation=inflation if field_kind != "exact" else 0.0
+                                    resolution=args.resolution,
+                                    inflation=inflation if field_kind != "exact" else 0.0,
+                                    metric_sides=sides,
                                 ),
                             )
                     except GoalUnreachableError as err:  # the fitted field may close the goal in
@@ -523,13 +532,14 @@ def main(argv=None) -> dict:
                     if genuine_tree is not None:
                         approach = closest_approach(traj, None, tree=genuine_tree)
                         stats.setdefault("within_radius_genuine", []).extend((approach < args.robot_radius).tolist())
-                    if policy_name == "guided":
+                    if sides is not None:
                         diag = _diagnose(policy, field, scene, sim, s, traj, reached, signed, cloud_tree, r)
                         stats.setdefault("diagnosis", []).append(diag)
                     ratio = np.asarray(out.path_length) / np.maximum(geodesic[gi], 1e-6)
                     stats["path_ratio"] += ratio[reached].tolist()
                 n = len(stats["reached"])
                 summary = {
+                    "metric_sides": sides or "both",
                     "n_rollouts": n,
                     "reach_pct": 100.0 * float(np.mean(stats["reached"])) if n else None,
                     "collision_pct": 100.0 * float(np.mean(stats["collided"])) if n else None,
@@ -574,7 +584,7 @@ def markdown(payload: dict) -> str:
     for key, entry in payload.get("rows", {}).items():
         scene, field = key.split("/")
         for name, row in entry["policies"].items():
-            inflation = entry.get("inflation") if name == "guided" and field != "exact" else None
+            inflation = entry.get("inflation") if name.startswith("guided") and field != "exact" else None
             lines.append(
                 f"| {scene} | {field} | {name} | {row['n_rollouts']} | {fmt(row['reach_pct'], '{:.1f}')} | "
                 f"{fmt(row['collision_pct'], '{:.1f}')} | {fmt(row['mean_path_over_geodesic'], '{:.3f}')} | "

@@ -5,7 +5,8 @@ field pytree (the trained ``vger_jax.udf.UDF`` or the analytic fields here);
 ``rollout(policy, starts, steps=T, dt=dt)`` integrates it in one jitted ``lax.scan``;
 ``compute_rollouts(field, goal, starts)`` rolls out and evaluates a batch (``RolloutOutcome``).
 ``make_guided_policy(field, goal, lower=..., upper=...)`` puts geodesic guidance under the
-same metric (``vger_jax.policy.guidance``).
+metric (``vger_jax.policy.guidance``), acting on approach only by default
+(``MetricPolicy.sides``; "both" is the paper's two-sided metric).
 """
 
 from vger_jax.policy.base import (
@@ -58,6 +59,7 @@ from vger_jax.policy.losses import TERMS as LOSS_TERMS
 from vger_jax.policy.losses import RolloutLossConfig, combine_terms, rollout_loss, rollout_loss_terms
 from vger_jax.policy.metric import (
     FRAMES,
+    SIDES,
     MetricPolicy,
     PolicyConfig,
     blow_up,
@@ -91,6 +93,7 @@ __all__ = [
     "require_reachable",
     "stack_guidance",
     "FRAMES",
+    "SIDES",
     "field_frame_scale",
     "LOSS_TERMS",
     "RolloutLossConfig",
