@@ -47,13 +47,28 @@ CLOUD_KINDS = ("fused", "single", "sensor", "sensor_single")
 # quick_grid: the grid stages on organised scans, the sparse-point filter only on grid-less ones;
 # quick_sparse: no grid stage, the sparse-point filter on every cloud with NaN rows.
 PRESET_VARIANTS = {
-    "quick_grid": ("quick", dict(flying_factor=3.0, flying_min_support=3, smooth_factor=3.0, outlier_when="flattened")),
+    "quick_grid": (
+        "quick",
+        dict(flying_factor=3.0, flying_min_support=3, flying_ramps=True, smooth_factor=3.0, outlier_when="flattened"),
+    ),
+    # quick's cleaning before the grazing-angle ramps were kept (EXPERIMENTS.md 5.6)
+    "quick_grid_no_ramps": (
+        "quick",
+        dict(flying_factor=3.0, flying_min_support=3, flying_ramps=False, smooth_factor=3.0, outlier_when="flattened"),
+    ),
     "quick_sparse": ("quick", dict(flying_factor=None, smooth_factor=None, outlier_when="nonfinite")),
     # the paper's recipe with the grid blend and quick's scan cleaning (flying pixels, plane
     # smoothing on the pixel grid, the sparse-point filter after flattening)
     "paper_grid_clean": (
         "paper_grid",
-        dict(flying_factor=3.0, flying_min_support=3, smooth_factor=3.0, outlier_factor=4.0, outlier_when="flattened"),
+        dict(
+            flying_factor=3.0,
+            flying_min_support=3,
+            flying_ramps=True,
+            smooth_factor=3.0,
+            outlier_factor=4.0,
+            outlier_when="flattened",
+        ),
     ),
 }
 DEFAULT_OUT = Path(__file__).resolve().parent / "json" / "field_trust.json"
@@ -168,7 +183,9 @@ def run_one(scene_name: str, kind: str, preset: str, args, cache: dict) -> dict:
             keep_rows = np.ones(len(full_n), bool)
             if prep["flying_filter"]:
                 assert config.flying_factor is not None  # prepare_cloud filtered with it
-                keep_rows = flying_pixel_mask(cloud, config.flying_factor, config.flying_min_support)[finite]
+                keep_rows = flying_pixel_mask(
+                    cloud, config.flying_factor, config.flying_min_support, ramps=config.flying_ramps
+                )[finite]
             fly_kept = int((keep_rows & flying[finite]).sum())
         elif prep["smoothed"]:
             fly_kept = None  # smoothed and sparse-filtered: not counted
@@ -264,7 +281,8 @@ def markdown(rows: list[dict]) -> str:
 
 
 # "F:K": sparse-point filter, outlier_factor:outlier_min_neighbors; "fly:F:S": flying-pixel filter,
-# flying_factor:flying_min_support; "fly:F:S+F:K": both, the flying-pixel filter first (as prepare_points);
+# flying_factor:flying_min_support ("fly:F:S:ramp": keeping grazing-angle ramps, flying_ramps);
+# "fly:F:S+F:K": both, the flying-pixel filter first (as prepare_points);
 # "oracle": drops exactly the flying pixels the sensor model made; "smooth:F": plane smoothing on
 # the pixel grid (cloud.flying.plane_smoothed_grid, factor F), applied to the points the others keep.
 FILTER_VARIANTS = "none,3:3,4:3,5:3,4:6,fly:2:3,fly:3:3,fly:3:4,fly:3:3+4:3,fly:3:3+5:3"
@@ -327,8 +345,8 @@ def filter_study(scene_name: str, kind: str, variants: str, thresholds) -> list[
                 keep &= ~fly
                 continue
             if part.startswith("fly:"):
-                _, factor, support = part.split(":")
-                keep &= flying_pixel_mask(organised, float(factor), int(support))[finite]
+                _, factor, support, *ramp = part.split(":")
+                keep &= flying_pixel_mask(organised, float(factor), int(support), ramps=ramp == ["ramp"])[finite]
             else:
                 factor, neighbours = part.split(":")
                 idx = np.flatnonzero(keep)

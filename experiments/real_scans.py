@@ -89,7 +89,9 @@ def cleaning_mask(cloud, config, prepared) -> np.ndarray:
     pts = rows[finite]
     keep = np.ones(len(pts), bool)
     if cloud.grid is not None and config.flying_factor is not None:
-        keep &= flying_pixel_mask(cloud, config.flying_factor, config.flying_min_support)[finite]
+        keep &= flying_pixel_mask(cloud, config.flying_factor, config.flying_min_support, ramps=config.flying_ramps)[
+            finite
+        ]
     if config.outlier_factor is not None and sparse_filter_applies(
         config.outlier_when, bool((~finite).any()), cloud.grid is not None
     ):

@@ -51,6 +51,35 @@ def test_step_edge_drops_the_flying_pixels_and_keeps_the_edge(rng):
     assert keep[~flying].sum() >= (~flying).sum() - 2 * len(flying)
 
 
+def _grazing_floor(height=40, width=60, tilt_deg=80.0, focal=400.0):
+    """(H, W, 3) points of a pinhole camera at the origin (looking along +z, a narrow ``focal``)
+    at a plane through (0, 0, 1) turned ``tilt_deg`` about the image's y axis: along each image
+    row the pixels are stretched to several footprints, down each column they are one apart."""
+    v, u = np.mgrid[0:height, 0:width]
+    x, y = (u - width / 2 + 0.5) / focal, (v - height / 2 + 0.5) / focal
+    c, s = np.cos(np.radians(tilt_deg)), np.sin(np.radians(tilt_deg))
+    z = c / (c - s * x)  # the ray (x, y, 1) z meets the plane n.p = -c, n = (s, 0, -c)
+    return np.stack([x * z, y * z, z], axis=-1)
+
+
+def test_ramps_keep_a_grazing_surface_and_still_drop_the_flying_pixels(rng):
+    floor = _grazing_floor()
+    along = np.linalg.norm(np.diff(floor, axis=1), axis=-1)[:-1]
+    down = np.linalg.norm(np.diff(floor, axis=0), axis=-1)[:, :-1]
+    assert (along > 3.0 * down).all()  # stretched along rows beyond the support radius
+    plain = flying_pixel_grid_mask(floor, factor=3.0, min_support=3)
+    kept = flying_pixel_grid_mask(floor, factor=3.0, min_support=3, ramps=True)
+    assert plain.mean() < 0.1  # the support test calls almost all of it flying
+    # With ramps every pixel stays but the image's border: two columns at each side (a ramp is
+    # five pixels along a row) and the top and bottom rows (no neighbour across the row).
+    assert kept[1:-1, 2:-2].all() and kept.mean() > 0.85
+    grid, flying, t = _step_edge(rng, views=2)
+    with_ramps = flying_pixel_grid_mask(grid, factor=3.0, min_support=3, ramps=True)
+    assert np.array_equal(with_ramps, flying_pixel_grid_mask(grid, factor=3.0, min_support=3))
+    cloud = PointCloud(points=floor.reshape(-1, 3), grid=floor.shape[:2])
+    assert flying_pixel_mask(cloud, 3.0, 3, ramps=True).mean() > 0.85
+
+
 def test_nan_pixels_and_isolated_returns(rng):
     grid, flying, _ = _step_edge(rng)
     grid = grid.copy()

@@ -21,6 +21,19 @@ The test, per pixel p of each image:
 A pixel on a surface has 8 supporting neighbours (5 at an image border, about 3–5 at an edge,
 2 on a one-pixel-wide line); a pixel isolated by no-return neighbours has none and goes too.
 Scale-free: the same on world metres and on normalised units.
+
+Ramps (``ramps=True``): a surface seen at a grazing angle is stretched along one image
+direction, so its neighbours along it lie several footprints away and the support test drops
+it like a flying pixel. On the grid the two differ: along the stretched direction the grazing
+surface is a *ramp*, five pixels p - 2d, p - d, p, p + d, p + 2d with steps of about one length
+(the longest at most ``RAMP_RATIO`` times the shortest) on a nearly straight line (the bend
+|a - 2p + b| at most ``RAMP_BEND`` |b - a|), while a flying pixel sits inside a *step*: its own
+two steps are fractions of the depth jump and the steps beyond them one footprint on each
+surface. A pixel that fails the support test is kept when it lies on a ramp along some
+direction d (axial or diagonal) and both its neighbours across d support it (within
+``factor`` · s(p): the surface continues sideways). A flying pixel's neighbours across the edge
+are on the two surfaces, so neither condition holds for it; one to two pixels of mixed depth
+at an edge cannot make five steps of one length.
 """
 
 from __future__ import annotations
@@ -30,6 +43,8 @@ import numpy as np
 from vger_jax.cloud.types import CloudError, PointCloud, describe_source
 
 WINDOW_RADIUS = 2  # the footprint window is 5 x 5 pixels
+RAMP_RATIO = 2.0  # along a ramp the longest of its four steps is at most this times the shortest
+RAMP_BEND = 0.25  # and |a - 2p + b| (a, b the neighbours along it) at most this times |b - a|
 
 # (dy, dx) of the 8 neighbours; the first four are the 4-neighbours.
 _OFFSETS = ((0, 1), (1, 0), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
@@ -85,12 +100,38 @@ def _prepared_grid(grid, factor: float, what: str) -> tuple[np.ndarray, bool, np
     return np.where(valid[..., None], g, np.nan), single, valid
 
 
-def flying_pixel_grid_mask(grid: np.ndarray, factor: float, min_support: int) -> np.ndarray:
+# Line directions of the ramp test and, for each, the direction across it.
+_LINES = (((0, 1), (1, 0)), ((1, 0), (0, 1)), ((1, 1), (1, -1)), ((1, -1), (1, 1)))
+
+
+def _ramp_pixels(g: np.ndarray, footprint: np.ndarray, factor: float) -> np.ndarray:
+    """(V, H, W) bool: pixels on a ramp along some line direction whose two neighbours across
+    that direction lie within ``factor`` · footprint (module docstring, "Ramps")."""
+    v, h, w, _ = g.shape
+    pad = 2
+    padded = np.pad(g, ((0, 0), (pad, pad), (pad, pad), (0, 0)), constant_values=np.nan)
+    at = lambda dy, dx: padded[:, pad + dy : pad + dy + h, pad + dx : pad + dx + w]
+    norm = lambda x: np.sqrt((x**2).sum(axis=-1))
+    out = np.zeros((v, h, w), bool)
+    with np.errstate(invalid="ignore"):
+        for (dy, dx), (cy, cx) in _LINES:
+            a, b, a2, b2 = at(-dy, -dx), at(dy, dx), at(-2 * dy, -2 * dx), at(2 * dy, 2 * dx)
+            steps = np.stack([norm(g - a), norm(b - g), norm(a - a2), norm(b2 - b)])
+            ramp = np.isfinite(steps).all(axis=0)
+            ramp &= steps.max(axis=0) <= RAMP_RATIO * steps.min(axis=0)
+            ramp &= norm(a - 2.0 * g + b) <= RAMP_BEND * norm(b - a)
+            across = (norm(at(-cy, -cx) - g) <= factor * footprint) & (norm(at(cy, cx) - g) <= factor * footprint)
+            out |= ramp & across  # NaN compares False
+    return out
+
+
+def flying_pixel_grid_mask(grid: np.ndarray, factor: float, min_support: int, ramps: bool = False) -> np.ndarray:
     """(V, H, W) bool, True for the valid pixels to keep (see the module docstring).
 
     grid: (V, H, W, 3) or (H, W, 3) points of organised images, NaN (any coordinate) for no
     return; an (H, W, 3) grid gives an (H, W) mask. factor > 0: the support radius in pixel
-    footprints; min_support in 1..8: supporting neighbours needed.
+    footprints; min_support in 1..8: supporting neighbours needed; ramps: also keep the
+    unsupported pixels of surfaces seen at a grazing angle (module docstring, "Ramps").
     """
     g, single, valid = _prepared_grid(grid, factor, "flying-pixel filter")
     if int(min_support) != min_support or not 1 <= min_support <= 8:
@@ -100,10 +141,12 @@ def flying_pixel_grid_mask(grid: np.ndarray, factor: float, min_support: int) ->
     with np.errstate(invalid="ignore"):
         support = (dist <= factor * footprint[None]).sum(axis=0)  # NaN compares False
     keep = valid & (support >= min_support)
+    if ramps:
+        keep |= valid & _ramp_pixels(g, footprint, factor)
     return keep[0] if single else keep
 
 
-def flying_pixel_mask(cloud: PointCloud, factor: float, min_support: int) -> np.ndarray:
+def flying_pixel_mask(cloud: PointCloud, factor: float, min_support: int, ramps: bool = False) -> np.ndarray:
     """(N,) bool over ``cloud``'s rows: True for the finite points the filter keeps, False for
     flying pixels and for non-finite rows. ``cloud`` must be organised (``cloud.grid``)."""
     if cloud.grid is None:
@@ -111,7 +154,7 @@ def flying_pixel_mask(cloud: PointCloud, factor: float, min_support: int) -> np.
             f"{describe_source(cloud.source)}: the flying-pixel filter needs an organised cloud "
             "(PointCloud.grid = (height, width)); this one has no pixel grid"
         )
-    return flying_pixel_grid_mask(cloud.grid_points(), factor, min_support).reshape(-1)
+    return flying_pixel_grid_mask(cloud.grid_points(), factor, min_support, ramps).reshape(-1)
 
 
 def plane_smoothed_grid(grid: np.ndarray, factor: float, radius: int = WINDOW_RADIUS) -> np.ndarray:

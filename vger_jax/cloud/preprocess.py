@@ -187,12 +187,14 @@ def prepare_cloud(
     flying_factor: float | None = None,
     flying_min_support: int = 3,
     smooth_factor: float | None = None,
+    flying_ramps: bool = False,
 ) -> tuple[PointCloud, Similarity, dict]:
     """drop_nonfinite -> filter_confidence (when a threshold or percentile is given) ->
     normalize_cloud -> on an organised cloud (``cloud.grid``), computed on the pixel grid
     before any row is dropped (``vger_jax.cloud.flying``): plane smoothing (when
     ``smooth_factor`` is given: each point moved onto the plane of its surface neighbours)
-    and the flying-pixel filter (when ``flying_factor`` is given) -> subsample_cloud.
+    and the flying-pixel filter (when ``flying_factor`` is given; ``flying_ramps``: keeping
+    surfaces seen at a grazing angle) -> subsample_cloud.
 
     The bounding box is taken before smoothing, the flying-pixel filter and subsampling, so the
     map to [-1, 1] is that of every finite, confident point as given and does not depend on the
@@ -214,6 +216,7 @@ def prepare_cloud(
         "seed": int(seed),
         "flying_factor": None if flying_factor is None else float(flying_factor),
         "flying_min_support": int(flying_min_support),
+        "flying_ramps": bool(flying_ramps),
         "flying_filter": False,
         "n_flying_dropped": 0,
         "smooth_factor": None if smooth_factor is None else float(smooth_factor),
@@ -221,7 +224,7 @@ def prepare_cloud(
     }
     flying_keep = None
     if flying_factor is not None and cloud.grid is not None:
-        flying_keep = flying_pixel_mask(cloud, flying_factor, flying_min_support)
+        flying_keep = flying_pixel_mask(cloud, flying_factor, flying_min_support, ramps=flying_ramps)
         report["flying_filter"] = True
     rows = np.flatnonzero(_finite_rows(cloud))  # the input rows still in ``current``
     current = drop_nonfinite(cloud)

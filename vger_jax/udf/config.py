@@ -35,6 +35,9 @@ class UDFConfig:
         None  # organised clouds (PointCloud.grid) only: drop pixels with < flying_min_support of 8 neighbours within this × the pixel footprint (cloud/flying.py; not in the paper)
     )
     flying_min_support: int = 3  # supporting grid neighbours (1..8) a pixel needs to stay
+    flying_ramps: bool = (
+        False  # the flying-pixel filter also keeps grazing-angle surfaces (ramps on the grid; cloud/flying.py)
+    )
     smooth_factor: float | None = (
         None  # organised clouds only: move each pixel onto the plane of its 5x5 surface neighbours (within this × footprint; cloud/flying.py; not in the paper)
     )
@@ -194,14 +197,14 @@ class UDFConfig:
           points, so the network does not learn holes between them (missed obstacles).
         * Scan cleaning of organised depth scans. With the pixel grid (``PointCloud.grid``, as an
           organised PCD or an (H, W, 3) / (V, H, W, 3) NPZ loads): the flying-pixel filter
-          (``flying_factor`` = 3, ``flying_min_support`` = 3) and plane smoothing
-          (``smooth_factor`` = 3) on the grid (``vger_jax.cloud.flying``), before the NaN rows
-          go. A scan that kept its NaN rows but lost its grid (e.g. saved as PLY) gets the
+          (``flying_factor`` = 3, ``flying_min_support`` = 3, ``flying_ramps``: surfaces seen at
+          a grazing angle kept) and plane smoothing (``smooth_factor`` = 3) on the grid
+          (``vger_jax.cloud.flying``), before the NaN rows go. A scan that kept its NaN rows but lost its grid (e.g. saved as PLY) gets the
           sparse-point filter (``outliers.py``, ``outlier_factor`` = 4, ``outlier_when =
           "flattened"``) instead. A fused or cleaned cloud (no NaN rows, no grid) is not
           cleaned: there the filters drop real, sparse grazing-angle points. Chosen by
-          measurement on the sensor-like scans of the six scenes (EXPERIMENTS.md, sections 5.1
-          and 5.4). ``vger fit --sensor-filter always|off`` (``outlier_when="always"``;
+          measurement on the sensor-like scans of the six scenes (EXPERIMENTS.md, sections 5.1,
+          5.4 and 5.6). ``vger fit --sensor-filter always|off`` (``outlier_when="always"``;
           ``outlier_factor``, ``flying_factor`` and ``smooth_factor`` None) overrides it.
 
         With the grid answering far away, no queries are spent in free space (``far_fraction``
@@ -225,6 +228,7 @@ class UDFConfig:
             outlier_when="flattened",
             flying_factor=3.0,
             flying_min_support=3,
+            flying_ramps=True,
             smooth_factor=3.0,
             step="explicit",
         )

@@ -281,6 +281,7 @@ def prepare_points(cloud: PointCloud, config: UDFConfig) -> PreparedPoints:
         flying_factor=config.flying_factor,
         flying_min_support=config.flying_min_support,
         smooth_factor=config.smooth_factor,
+        flying_ramps=config.flying_ramps,
     )
     given = full
     if prep["n_flying_dropped"] or prep["smoothed"]:  # the safety truth: every finite point as given
