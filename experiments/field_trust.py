@@ -173,27 +173,9 @@ def run_one(scene_name: str, kind: str, preset: str, args, cache: dict) -> dict:
     kept_n = prepared.full
     filter_counts: dict[str, int | None] = {"n_given": int(len(full_n)), "n_kept": int(len(kept_n))}
     if flying is not None:
-        from scipy.spatial import cKDTree  # pyright: ignore[reportAttributeAccessIssue]
-
-        fly_n = full_n[flying[finite]]
-        prep = prepared.report["preprocessing"]
-        if prep["smoothed"] and not prep["sparse_filter"]:  # smoothed points are no copies: count by the mask
-            from vger_jax.cloud import flying_pixel_mask
-
-            keep_rows = np.ones(len(full_n), bool)
-            if prep["flying_filter"]:
-                assert config.flying_factor is not None  # prepare_cloud filtered with it
-                keep_rows = flying_pixel_mask(
-                    cloud, config.flying_factor, config.flying_min_support, ramps=config.flying_ramps
-                )[finite]
-            fly_kept = int((keep_rows & flying[finite]).sum())
-        elif prep["smoothed"]:
-            fly_kept = None  # smoothed and sparse-filtered: not counted
-        else:
-            kept_tree = cKDTree(kept_n)
-            # A given point is kept iff a kept point lies on it (the filter copies points; 1e-6: float32 rounding).
-            fly_kept = int((kept_tree.query(fly_n, k=1)[0] < 1e-6).sum()) if len(fly_n) else 0
-        filter_counts.update(n_flying=int(len(fly_n)), n_flying_kept=fly_kept)
+        kept_rows = np.isin(np.flatnonzero(finite), prepared.kept_rows)  # the finite rows the cleaning kept
+        fly_kept = int((kept_rows & flying[finite]).sum())
+        filter_counts.update(n_flying=int(flying[finite].sum()), n_flying_kept=fly_kept)
     truths = ["cloud", "exact"] + (["seen"] if seen is not None else [])
     if len(kept_n) < len(full_n):
         truths.append("kept")

@@ -128,9 +128,8 @@ def _sensor_points(case, quick: bool, seed: int, *, organised: bool, udf_config)
     (for the sparse-point filter and the flying-pixel filter, which work on rows: dropped, and
     flying pixels dropped; for plane smoothing, which moves points: that it ran). ``genuine``:
     the finite points that are not flying pixels (the sensor model knows which: SYNTHETIC only)."""
-    from vger_jax.cloud import PointCloud, flying_pixel_mask
+    from vger_jax.cloud import PointCloud
     from vger_jax.scenes.sensor import SensorModel, sensor_scans
-    from vger_jax.udf.outliers import sparse_filter_applies, sparse_point_mask
     from vger_jax.udf.train import prepare_points
 
     scene, sim = case.scene, case.similarity
@@ -149,23 +148,13 @@ def _sensor_points(case, quick: bool, seed: int, *, organised: bool, udf_config)
     kept = prepared.transform.to_world(prepared.full)
     prep = prepared.report["preprocessing"]
     record["smoothed"] = bool(prep.get("smoothed", False))
-    keep = np.ones(len(pts), bool)  # the row filters, in prepare_points' order (smoothing aside)
-    if organised and udf_config.flying_factor is not None:
-        keep &= flying_pixel_mask(
-            cloud, udf_config.flying_factor, udf_config.flying_min_support, ramps=udf_config.flying_ramps
-        )[finite]
-        record.update(flying_filter_factor=udf_config.flying_factor, flying_filter_dropped=int((~keep).sum()))
-    if udf_config.outlier_factor is not None and sparse_filter_applies(
-        udf_config.outlier_when, organised, grid is not None
-    ):
-        idx = np.flatnonzero(keep)
-        keep[
-            idx[
-                ~sparse_point_mask(
-                    sim.to_normalized(pts[idx]), udf_config.outlier_factor, udf_config.outlier_min_neighbors
-                )
-            ]
-        ] = False
+    # The rows the fit's cleaning kept (prepare_points: its flying-pixel and sparse-point filters), over pts.
+    keep = np.isin(np.flatnonzero(finite) if organised else np.arange(len(pts)), prepared.kept_rows)
+    if prep.get("flying_filter"):
+        record.update(
+            flying_filter_factor=udf_config.flying_factor, flying_filter_dropped=int(prep["n_flying_dropped"])
+        )
+    if prep.get("sparse_filter"):
         record["filter_factor"] = udf_config.outlier_factor
     record.update(
         filter_dropped=int((~keep).sum()),

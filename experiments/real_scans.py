@@ -76,31 +76,13 @@ def choose_goals(finite: np.ndarray, n: int, clearance: float, seed: int) -> np.
     return ok[:n]
 
 
-def cleaning_mask(cloud, config, prepared) -> np.ndarray:
-    """Which finite rows of ``cloud`` the fit's cleaning keeps (bool over the finite rows), by the
-    same row filters as ``udf.train.prepare_points``: the flying-pixel filter on the pixel grid,
-    then the sparse-point filter where the preset applies it (on the points before plane
-    smoothing, which moves points but drops none; the count is checked against the fit's)."""
-    from vger_jax.cloud import flying_pixel_mask
-    from vger_jax.udf.outliers import sparse_filter_applies, sparse_point_mask
-
+def cleaning_mask(cloud, prepared) -> np.ndarray:
+    """Which finite rows of ``cloud`` the fit's cleaning keeps (bool over the finite rows), from
+    ``prepared.kept_rows`` (``udf.train.prepare_points``: the rows its flying-pixel and
+    sparse-point filters kept)."""
     rows = np.asarray(cloud.points, np.float64)
     finite = np.all(np.isfinite(rows), axis=1)
-    pts = rows[finite]
-    keep = np.ones(len(pts), bool)
-    if cloud.grid is not None and config.flying_factor is not None:
-        keep &= flying_pixel_mask(cloud, config.flying_factor, config.flying_min_support, ramps=config.flying_ramps)[
-            finite
-        ]
-    if config.outlier_factor is not None and sparse_filter_applies(
-        config.outlier_when, bool((~finite).any()), cloud.grid is not None
-    ):
-        idx = np.flatnonzero(keep)
-        normalised = prepared.transform.to_normalized(pts[idx])
-        keep[idx[~sparse_point_mask(normalised, config.outlier_factor, config.outlier_min_neighbors)]] = False
-    if keep.sum() != len(prepared.full):
-        raise RuntimeError(f"cleaning mask keeps {keep.sum()} points, the fit keeps {len(prepared.full)}")
-    return keep
+    return np.isin(np.flatnonzero(finite), prepared.kept_rows)
 
 
 def behind_surface(x: np.ndarray, finite: np.ndarray, cone_deg: float = 0.3, margin: float = 0.02) -> np.ndarray:
@@ -147,7 +129,7 @@ def scan_rows(name: str, args, work: Path) -> list[dict]:
     config = UDFConfig.preset(args.preset, **({"steps": args.fit_steps} if args.fit_steps else {}))
     prepared = prepare_points(cloud, config)
     kept = prepared.transform.to_world(prepared.full)
-    keep = cleaning_mask(cloud, config, prepared)
+    keep = cleaning_mask(cloud, prepared)
     dropped = finite[~keep]
 
     fit_dir = work / f"{name}_fit"

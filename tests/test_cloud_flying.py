@@ -219,6 +219,34 @@ def test_quick_preset_cleans_a_scan_on_its_grid_or_by_density_without_it(rng):
     assert not (clean["sparse_filter"] or clean["flying_filter"] or clean["smoothed"])
 
 
+def test_prepared_points_name_the_input_rows_they_kept(rng):
+    """PreparedPoints.kept_rows: the input rows of ``full``, through the flying-pixel filter,
+    the sparse-point filter and both (without smoothing the points are those rows exactly)."""
+    from vger_jax.cloud import flying_pixel_mask
+    from vger_jax.udf import UDFConfig
+    from vger_jax.udf.outliers import sparse_point_mask
+    from vger_jax.udf.train import prepare_points
+
+    grid, _, _ = _step_edge(rng)
+    pts = grid.reshape(-1, 3).copy()
+    pts[::23] = np.nan
+    pts[5] = [3.0, 3.0, 3.0]  # a stray point for the sparse-point filter
+    finite = np.flatnonzero(np.isfinite(pts).all(axis=1))
+    organised = PointCloud(points=pts, grid=grid.shape[1:3])
+    fly = UDFConfig.quick(n_points=500, surface_batch=100, smooth_factor=None)
+    both = UDFConfig.quick(n_points=500, surface_batch=100, smooth_factor=None, outlier_when="always")
+    for cloud, config in ((organised, fly), (PointCloud(points=pts), fly), (organised, both)):
+        prepared = prepare_points(cloud, config)
+        rows = prepared.kept_rows
+        assert len(rows) == len(prepared.full) and np.all(np.diff(rows) > 0) and np.isin(rows, finite).all()
+        np.testing.assert_allclose(prepared.transform.to_world(prepared.full), pts[rows], atol=1e-5)
+    # The rows are those of the filters run by hand, in prepare_points' order.
+    expected = finite[flying_pixel_mask(organised, 3.0, 3, ramps=True)[finite]]
+    expected = expected[sparse_point_mask(prepared.transform.to_normalized(pts[expected]), 4.0, 3)]
+    np.testing.assert_array_equal(prepared.kept_rows, expected)
+    assert 5 not in prepared.kept_rows
+
+
 def test_config_validates_the_grid_stages():
     from vger_jax.udf import UDFConfig
     from vger_jax.udf.outliers import sparse_filter_applies

@@ -41,10 +41,11 @@ def test_cleaning_mask_keeps_what_the_fit_keeps_and_goals_keep_their_clearance()
     cloud = load_cloud(real_scans.DATA / real_scans.SCANS["pcl_office"][0])
     config = UDFConfig.quick()
     prepared = prepare_points(cloud, config)
-    keep = real_scans.cleaning_mask(cloud, config, prepared)  # raises when the counts differ
+    keep = real_scans.cleaning_mask(cloud, prepared)
     pts = np.asarray(cloud.points, np.float64)
     finite = pts[np.all(np.isfinite(pts), axis=1)]
     assert keep.shape == (len(finite),) and 0 < (~keep).sum() < 0.2 * len(finite)
+    assert keep.sum() == len(prepared.full)  # one kept row per point the fit keeps
     goals = real_scans.choose_goals(finite, 5, 0.3, seed=1)
     d, _ = cKDTree(finite).query(goals)
     assert goals.shape == (5, 3) and np.all(d >= 0.3)

@@ -8,7 +8,7 @@ cloud's file, so a pipeline that fails says where.
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Literal, overload
 
 import numpy as np
 
@@ -158,6 +158,19 @@ def subsample_cloud(
         with the same generator, in the order picked (any prefix is itself well spread).
       seed: makes either method deterministic.
     """
+    index = subsample_indices(cloud, n, method=method, seed=seed)
+    return cloud if index is None else cloud.select(index)
+
+
+def subsample_indices(
+    cloud: PointCloud,
+    n: int,
+    *,
+    method: Literal["uniform", "farthest"] = "uniform",
+    seed: int = 0,
+) -> np.ndarray | None:
+    """The row indices ``subsample_cloud`` picks (see there), or None when it keeps the cloud
+    whole (``n`` >= its size)."""
     where = describe_source(cloud.source)
     _require_points(cloud, "subsample_cloud")
     if int(n) != n or n < 1:
@@ -166,14 +179,48 @@ def subsample_cloud(
         raise CloudError(f"{where}: unknown subsample method {method!r} (uniform or farthest)")
     n = int(n)
     if n >= len(cloud):
-        return cloud
+        return None
     rng = np.random.default_rng(seed)
     if method == "uniform":
-        return cloud.select(np.sort(rng.choice(len(cloud), size=n, replace=False)))
+        return np.sort(rng.choice(len(cloud), size=n, replace=False))
     if not np.isfinite(cloud.points).all():
         raise CloudError(f"{where}: farthest-point sampling got non-finite points; apply drop_nonfinite first")
     start = int(rng.integers(len(cloud)))
-    return cloud.select(farthest_point_indices(cloud.points, n, start))
+    return farthest_point_indices(cloud.points, n, start)
+
+
+@overload
+def prepare_cloud(
+    cloud: PointCloud,
+    *,
+    n_points: int,
+    confidence_threshold: float | None = ...,
+    confidence_percentile: float | None = ...,
+    method: Literal["uniform", "farthest"] = ...,
+    seed: int = ...,
+    flying_factor: float | None = ...,
+    flying_min_support: int = ...,
+    smooth_factor: float | None = ...,
+    flying_ramps: bool = ...,
+    return_rows: Literal[False] = ...,
+) -> tuple[PointCloud, Similarity, dict]: ...
+
+
+@overload
+def prepare_cloud(
+    cloud: PointCloud,
+    *,
+    n_points: int,
+    confidence_threshold: float | None = ...,
+    confidence_percentile: float | None = ...,
+    method: Literal["uniform", "farthest"] = ...,
+    seed: int = ...,
+    flying_factor: float | None = ...,
+    flying_min_support: int = ...,
+    smooth_factor: float | None = ...,
+    flying_ramps: bool = ...,
+    return_rows: Literal[True],
+) -> tuple[PointCloud, Similarity, dict, np.ndarray]: ...
 
 
 def prepare_cloud(
@@ -188,7 +235,8 @@ def prepare_cloud(
     flying_min_support: int = 3,
     smooth_factor: float | None = None,
     flying_ramps: bool = False,
-) -> tuple[PointCloud, Similarity, dict]:
+    return_rows: bool = False,
+) -> tuple[PointCloud, Similarity, dict] | tuple[PointCloud, Similarity, dict, np.ndarray]:
     """drop_nonfinite -> filter_confidence (when a threshold or percentile is given) ->
     normalize_cloud -> on an organised cloud (``cloud.grid``), computed on the pixel grid
     before any row is dropped (``vger_jax.cloud.flying``): plane smoothing (when
@@ -203,7 +251,8 @@ def prepare_cloud(
 
     Returns:
       (cloud of min(n_points, available) points in [-1, 1], Similarity world -> normalised,
-       report dict).
+       report dict), and with ``return_rows`` the (n,) indices of the input rows the returned
+      points come from (in their order).
     """
     _require_points(cloud, "prepare_cloud")
     report: dict = {
@@ -256,7 +305,12 @@ def prepare_cloud(
             )
         if not keep.all():
             current = current.select(keep)
-    current = subsample_cloud(current, n_points, method=method, seed=seed)
+            rows = rows[keep]
+    index = subsample_indices(current, n_points, method=method, seed=seed)
+    if index is not None:
+        current, rows = current.select(index), rows[index]
     report["n_output"] = len(current)
     report["similarity"] = similarity.to_dict()
+    if return_rows:
+        return current, similarity, report, rows
     return current, similarity, report

@@ -245,13 +245,16 @@ class PreparedPoints(NamedTuple):
     """What a fit is given, normalised: ``points`` (N, 3) float32, the |P| it trains on;
     ``full`` (M, 3) float64, the cloud they are drawn from (grid, full-cloud targets);
     ``given`` (K, 3) float64, every finite, confident point before the sparse-point filter
-    (the truth of the safety report); ``transform`` world -> normalised; ``report``."""
+    (the truth of the safety report); ``transform`` world -> normalised; ``report``;
+    ``kept_rows`` (M,) int: the rows of the input cloud the points of ``full`` come from (in
+    their order), i.e. what the scan cleaning kept."""
 
     points: np.ndarray
     full: np.ndarray
     given: np.ndarray
     transform: Similarity
     report: dict
+    kept_rows: np.ndarray
 
 
 def prepare_points(cloud: PointCloud, config: UDFConfig) -> PreparedPoints:
@@ -271,8 +274,9 @@ def prepare_points(cloud: PointCloud, config: UDFConfig) -> PreparedPoints:
         report["warnings"].append(msg)
         warnings.warn(msg, stacklevel=4)
 
-    full, transform, prep = prepare_cloud(
+    full, transform, prep, kept_rows = prepare_cloud(
         cloud,
+        return_rows=True,
         n_points=max(len(cloud), 1),
         confidence_threshold=config.confidence_threshold,
         confidence_percentile=config.confidence_percentile,
@@ -303,6 +307,7 @@ def prepare_points(cloud: PointCloud, config: UDFConfig) -> PreparedPoints:
         keep = sparse_point_mask(np.asarray(full.points), config.outlier_factor, config.outlier_min_neighbors)
         prep["n_sparse_dropped"] = int((~keep).sum())
         full = PointCloud(points=np.asarray(full.points)[keep], source=full.source)
+        kept_rows = kept_rows[keep]
     prepared = subsample_cloud(full, config.n_points, method=config.subsample, seed=config.seed)
     prep.update(n_requested=int(config.n_points), subsample_method=config.subsample, n_output=len(prepared))
     report["preprocessing"] = prep
@@ -321,7 +326,7 @@ def prepare_points(cloud: PointCloud, config: UDFConfig) -> PreparedPoints:
     report["n_points"] = n
     report["surface_batch_with_replacement"] = n < config.surface_batch
     report["n_full_cloud"] = len(full_np)
-    return PreparedPoints(points_np, full_np, given_np, transform, report)
+    return PreparedPoints(points_np, full_np, given_np, transform, report, np.asarray(kept_rows))
 
 
 def train_udf(
@@ -432,7 +437,7 @@ def fit_udf(
     """
     config = config or UDFConfig()
     t0, c0 = time.perf_counter(), time.process_time()
-    points_np, full_np, given_np, transform, report = prepare_points(cloud, config)
+    points_np, full_np, given_np, transform, report, _ = prepare_points(cloud, config)
     prepare_s, prepare_cpu_s = time.perf_counter() - t0, time.process_time() - c0
     backend = resolve_backend(config)
     report["nn_backend"] = backend
