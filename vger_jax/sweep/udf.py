@@ -93,6 +93,7 @@ UDF_NOT_SWEEPABLE = {
             "outlier_when",
             "flying_factor",
             "flying_min_support",
+            "flying_ramps",
             "smooth_factor",
         )
     },
