@@ -250,7 +250,9 @@ def test_view_command_serves_until_ctrl_c(run_dir):
     import urllib.request
 
     # The command logs its lines; the CLI's handler (vger_jax.cli.configure_logging) shows them.
+    # faulthandler on SIGUSR1: if it does not stop, the failure shows where every thread is.
     code = (
+        "import faulthandler, signal; faulthandler.register(signal.SIGUSR1, all_threads=True); "
         "from vger_jax.cli import configure_logging; from vger_jax.commands.view import view_command; "
         f"configure_logging(); view_command({str(run_dir / 'rollout')!r}, port=0)"
     )
@@ -267,7 +269,17 @@ def test_view_command_serves_until_ctrl_c(run_dir):
         with urllib.request.urlopen(url, timeout=START_TIMEOUT_S) as response:
             assert response.status == 200 and b"<html" in response.read().lower()
         proc.send_signal(signal.SIGINT)
-        status = proc.wait(timeout=START_TIMEOUT_S)
+        try:
+            status = proc.wait(timeout=START_TIMEOUT_S)
+        except subprocess.TimeoutExpired:
+            proc.send_signal(signal.SIGUSR1)  # dump the threads' stacks into the output, then fail with it
+            time.sleep(3.0)
+            proc.kill()
+            reader.join(timeout=START_TIMEOUT_S)
+            while not lines.empty():
+                seen.append(lines.get())
+            output = "".join(seen)
+            pytest.fail(f"vger view did not stop within {START_TIMEOUT_S:.0f} s of SIGINT; its output:\n{output}")
     finally:
         if proc.poll() is None:
             proc.kill()
