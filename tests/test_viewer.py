@@ -239,9 +239,11 @@ def test_cli_exits_2_naming_the_folder(tmp_path, capsys):
     assert "nothing_here: nothing to view" in capsys.readouterr().err
 
 
-def test_view_command_serves_until_ctrl_c(run_dir):
+@pytest.mark.parametrize("sigint_ignored", [False, True])
+def test_view_command_serves_until_ctrl_c(run_dir, sigint_ignored):
     """The blocking command in its own process: prints the URL, serves the page there, and
-    stops cleanly (exit 0) on SIGINT. A bare rollout folder keeps it light."""
+    stops cleanly (exit 0) on SIGINT, also when it inherits SIGINT ignored (started in the
+    background by a non-interactive shell, as CI does). A bare rollout folder keeps it light."""
     import queue
     import signal
     import subprocess
@@ -256,7 +258,10 @@ def test_view_command_serves_until_ctrl_c(run_dir):
         "from vger_jax.cli import configure_logging; from vger_jax.commands.view import view_command; "
         f"configure_logging(); view_command({str(run_dir / 'rollout')!r}, port=0)"
     )
-    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    ignore = (lambda: signal.signal(signal.SIGINT, signal.SIG_IGN)) if sigint_ignored else None
+    proc = subprocess.Popen(
+        [sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, preexec_fn=ignore
+    )
     lines: queue.Queue = queue.Queue()
     reader = threading.Thread(target=lambda: [lines.put(line) for line in proc.stdout], daemon=True)
     reader.start()

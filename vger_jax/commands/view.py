@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import logging
+import signal
+import threading
 import time
 
 from vger_jax.viz.viewer import GRID_RESOLUTION, load_view_data, serve_viewer, viewer_url
@@ -19,11 +21,16 @@ def view_command(
     _LOG.info(f"vger view: {data.root}: {', '.join(data.parts())}" + (" [SYNTHETIC]" if data.synthetic else ""))
     for note in data.notes:
         _LOG.info(f"  {note}")
+    # A process started in the background by a non-interactive shell (``vger view ... &``, CI)
+    # inherits SIGINT ignored, and Python then never raises KeyboardInterrupt: the page would
+    # outlive every Ctrl-C and SIGINT. "Served until Ctrl-C" is the contract, so restore it.
+    if threading.current_thread() is threading.main_thread() and signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     server = serve_viewer(run_dir, host, port, open_browser, resolution=resolution, data=data)
     try:
         _LOG.info(f"vger view: open {viewer_url(server)}  (Ctrl-C to stop)")
         while True:
-            time.sleep(3600)
+            time.sleep(1.0)
     except KeyboardInterrupt:
         _LOG.info("vger view: stopped")
     finally:
