@@ -27,6 +27,7 @@ after every fit, and a rerun skips the (scene, cloud, preset) triples already th
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import sys
 import time
 from pathlib import Path
@@ -51,12 +52,24 @@ PRESET_VARIANTS = {
         "quick",
         dict(flying_factor=3.0, flying_min_support=3, flying_ramps=True, smooth_factor=3.0, outlier_when="flattened"),
     ),
+    # quick's cleaning before free-space carving (EXPERIMENTS.md 5.7)
+    "quick_no_carving": ("quick", dict(carve_margin=None)),
     # quick's cleaning before the grazing-angle ramps were kept (EXPERIMENTS.md 5.6)
     "quick_grid_no_ramps": (
         "quick",
-        dict(flying_factor=3.0, flying_min_support=3, flying_ramps=False, smooth_factor=3.0, outlier_when="flattened"),
+        dict(
+            flying_factor=3.0,
+            flying_min_support=3,
+            flying_ramps=False,
+            smooth_factor=3.0,
+            outlier_when="flattened",
+            carve_margin=None,
+        ),
     ),
-    "quick_sparse": ("quick", dict(flying_factor=None, smooth_factor=None, outlier_when="nonfinite")),
+    "quick_sparse": (
+        "quick",
+        dict(flying_factor=None, smooth_factor=None, carve_margin=None, outlier_when="nonfinite"),
+    ),
     # the paper's recipe with the grid blend and quick's scan cleaning (flying pixels, plane
     # smoothing on the pixel grid, the sparse-point filter after flattening)
     "paper_grid_clean": (
@@ -177,6 +190,7 @@ def run_one(scene_name: str, kind: str, preset: str, args, cache: dict) -> dict:
         fly_kept = int((kept_rows & flying[finite]).sum())
         filter_counts.update(n_flying=int(flying[finite].sum()), n_flying_kept=fly_kept)
     truths = ["cloud", "exact"] + (["seen"] if seen is not None else [])
+    also_lower = [g for g in getattr(args, "also_guard_lower", None) or [] if g != config.grid_guard_lower]
     if len(kept_n) < len(full_n):
         truths.append("kept")
     reports = {}
@@ -199,6 +213,10 @@ def run_one(scene_name: str, kind: str, preset: str, args, cache: dict) -> dict:
         reports[truth] = field_safety(
             result.udf.normalized, center=tr.center, scale=tr.scale, queries=queries
         ).to_dict()
+        for lower in also_lower:  # the same fit read with another lower clip of the guard
+            other = dataclasses.replace(result.udf, config=dataclasses.replace(config, grid_guard_lower=lower))
+            alt = reports.setdefault(f"guard_lower={lower}", {})
+            alt[truth] = field_safety(other.normalized, center=tr.center, scale=tr.scale, queries=queries).to_dict()
     return {
         "scene": scene_name,
         "cloud": kind,
@@ -266,7 +284,8 @@ def markdown(rows: list[dict]) -> str:
 # flying_factor:flying_min_support ("fly:F:S:ramp": keeping grazing-angle ramps, flying_ramps);
 # "fly:F:S+F:K": both, the flying-pixel filter first (as prepare_points);
 # "oracle": drops exactly the flying pixels the sensor model made; "smooth:F": plane smoothing on
-# the pixel grid (cloud.flying.plane_smoothed_grid, factor F), applied to the points the others keep.
+# the pixel grid (cloud.flying.plane_smoothed_grid, factor F; "smooth:F:N": N passes), applied to the
+# points the others keep; "carve:M": free-space carving (cloud.carving.free_space_keep, relative margin M).
 FILTER_VARIANTS = "none,3:3,4:3,5:3,4:6,fly:2:3,fly:3:3,fly:3:4,fly:3:3+4:3,fly:3:3+5:3"
 
 
@@ -281,7 +300,7 @@ def _error_summary(points_n: np.ndarray, scene, tr) -> dict:
 
 def filter_study(scene_name: str, kind: str, variants: str, thresholds) -> list[dict]:
     """Which point filter for sensor clouds, without a fit: the field a perfect network would
-    give, the guarded blend (``grid.blend_with_grid``) of the exact distance to the kept points
+    give, the guarded blend (``grid.blend_for_config``, quick's settings) of the exact distance to the kept points
     with the distance grid built from them, scored against the four truths. Filters: the
     sparse-point filter (``udf.outliers``), the flying-pixel filter on the pixel grid
     (``cloud.flying``), or both (see ``FILTER_VARIANTS``); each row has its CPU time."""
@@ -289,9 +308,10 @@ def filter_study(scene_name: str, kind: str, variants: str, thresholds) -> list[
     from scipy.spatial import cKDTree  # pyright: ignore[reportAttributeAccessIssue]
 
     from vger_jax.cloud import PointCloud, flying_pixel_mask, prepare_cloud
+    from vger_jax.cloud.carving import free_space_keep
     from vger_jax.cloud.flying import plane_smoothed_grid
     from vger_jax.udf import UDFConfig
-    from vger_jax.udf.grid import blend_with_grid, distance_grid
+    from vger_jax.udf.grid import blend_for_config, distance_grid
     from vger_jax.udf.outliers import sparse_point_mask
     from vger_jax.udf.safety import safety_queries
 
@@ -316,12 +336,20 @@ def filter_study(scene_name: str, kind: str, variants: str, thresholds) -> list[
         c0 = time.process_time()
         keep = np.ones(len(given), bool)
         given = raw
+        smoothed = None
         for part in sorted(variant.split("+"), key=lambda part: not part.startswith("smooth:")):
             if part == "none":
                 continue
             if part.startswith("smooth:"):  # before the other parts, as in prepare_cloud
-                smoothed = plane_smoothed_grid(organised.grid_points(), float(part.split(":")[1]))
+                _, factor, *passes = part.split(":")
+                smoothed = organised.grid_points()
+                for _ in range(int(passes[0]) if passes else 1):
+                    smoothed = plane_smoothed_grid(smoothed, float(factor))
                 given = tr.to_normalized(smoothed.reshape(-1, 3)[finite])
+                continue
+            if part.startswith("carve:"):  # free-space carving (cloud.carving), after the smoothing
+                carve_keep, _ = free_space_keep(organised.grid_points(), float(part.split(":")[1]), smoothed)
+                keep &= carve_keep.reshape(-1)[finite]
                 continue
             if part == "oracle":  # drops exactly the flying pixels (the sensor model's mask): the floor
                 keep &= ~fly
@@ -340,17 +368,7 @@ def filter_study(scene_name: str, kind: str, variants: str, thresholds) -> list[
 
         def field(x: np.ndarray) -> np.ndarray:
             d = jnp.asarray(tree.query(x, k=1, workers=-1)[0], jnp.float32)
-            return np.asarray(
-                blend_with_grid(
-                    d,
-                    jnp.asarray(x, jnp.float32),
-                    dgrid,
-                    half_width=cfg.grid_half_width,
-                    inner=cfg.blend_inner,
-                    outer=cfg.blend_outer,
-                    guard=cfg.grid_guard,
-                )
-            )
+            return np.asarray(blend_for_config(d, jnp.asarray(x, jnp.float32), dgrid, cfg))
 
         row = {
             "scene": scene_name,
@@ -406,6 +424,12 @@ def main(argv=None) -> dict:
     )
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
     parser.add_argument(
+        "--also-guard-lower",
+        default="",
+        help="comma-separated grid_guard_lower values (corners, interpolated) to score each fit with as well "
+        "(the same network; the safety under 'guard_lower=<value>' in each row)",
+    )
+    parser.add_argument(
         "--filter-study",
         default=None,
         metavar="VARIANTS",
@@ -427,6 +451,7 @@ def main(argv=None) -> dict:
         help="read the clouds from --save-clouds' NPZ instead of rendering them (a machine without open3d)",
     )
     args = parser.parse_args(argv)
+    args.also_guard_lower = [g for g in args.also_guard_lower.split(",") if g]
 
     import json
 

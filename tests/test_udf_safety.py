@@ -1,5 +1,6 @@
 """Safety metrics (false/missed obstacles) on constructed fields, and the distance-grid far field."""
 
+import dataclasses
 import json
 import math
 
@@ -11,7 +12,15 @@ from scipy.spatial import cKDTree
 
 from vger_jax.cloud import PointCloud
 from vger_jax.udf import UDF, UDFConfig, UDFFormatError, fit_udf, init_udf
-from vger_jax.udf.grid import blend_with_grid, distance_grid, grid_axis, grid_error_bound, grid_spacing, trilinear
+from vger_jax.udf.grid import (
+    blend_with_grid,
+    corner_lower_bound,
+    distance_grid,
+    grid_axis,
+    grid_error_bound,
+    grid_spacing,
+    trilinear,
+)
 from vger_jax.udf.safety import SafetyThresholds, field_safety, safety_markers, safety_summary, udf_safety
 
 SMALL = SafetyThresholds(n_box=20_000, n_near=20_000)
@@ -145,6 +154,87 @@ def test_guarded_blend_stays_within_its_bounds_of_the_truth_whatever_the_network
     g = np.asarray(jax.jit(trilinear, static_argnums=1)(udf.grid, 1.1, jnp.asarray(q[far], jnp.float32)))
     np.testing.assert_allclose(f[far], g, atol=1e-6)
     assert np.max(np.abs(g - d[far])) <= delta + 1e-5
+
+
+def _tilted_plane_cloud(n=20000, seed=0):
+    u = np.random.default_rng(seed).uniform(-0.8, 0.8, (n, 2))
+    return np.c_[u, 0.1 * u[:, 0] - 0.05 * u[:, 1] + 0.2]
+
+
+def test_corner_lower_bound_is_a_lower_bound_exact_at_the_nodes_and_tighter_than_g_minus_delta():
+    pts = _tilted_plane_cloud()
+    g, hw = 32, 1.1
+    grid = jnp.asarray(distance_grid(pts, g, hw, exact_radius=10.0))
+    q = np.random.default_rng(1).uniform(-1.3, 1.3, (20000, 3))  # some outside the grid's box
+    d = cKDTree(pts).query(q)[0]  # float64 reference
+    qj = jnp.asarray(q, jnp.float32)
+    low = np.asarray(jax.jit(corner_lower_bound, static_argnums=1)(grid, hw, qj), np.float64)
+    interp = np.asarray(jax.jit(trilinear, static_argnums=1)(grid, hw, qj), np.float64)
+    assert np.all(low <= d + 1e-5)  # float32 grid and arithmetic
+    delta = grid_error_bound(g, hw)
+    inside = np.all(np.abs(q) <= hw, axis=1)
+    # next to a plane the corners' cones are much closer to d than g − δ (which is δ = 0.061 under)
+    assert np.mean((d - low)[inside]) < 0.3 * np.mean((d - (interp - delta))[inside])
+    ax = grid_axis(g, hw)
+    nodes = np.stack(np.meshgrid(ax, ax, ax, indexing="ij"), -1).reshape(-1, 3)[::97]
+    at_nodes = corner_lower_bound(grid, hw, jnp.asarray(nodes, jnp.float32))
+    np.testing.assert_allclose(np.asarray(at_nodes), np.asarray(grid).reshape(-1)[::97], atol=1e-5)
+
+
+@pytest.mark.parametrize("guard_lower", ["corners", "interpolated"])
+def test_guard_lower_clip_bounds_the_worst_network_and_corners_leave_no_false_obstacle(guard_lower):
+    """A network that reads 0 everywhere (the worst under-read) is lifted to the guard's lower
+    clip: g − δ lets it make false obstacles (f < d/2 at d >= 0.05) next to a plane, the
+    corners' cones do not."""
+    pts = _tilted_plane_cloud()
+    g, hw = 32, 1.1
+    grid = jnp.asarray(distance_grid(pts, g, hw, exact_radius=10.0))
+    q = np.random.default_rng(2).uniform(-1.1, 1.1, (20000, 3))
+    d = cKDTree(pts).query(q)[0]
+    kw = dict(half_width=hw, inner=0.04, outer=0.08, guard=True, guard_lower=guard_lower)
+    f = np.asarray(blend_with_grid(jnp.zeros(len(q)), jnp.asarray(q, jnp.float32), grid, **kw), np.float64)
+    delta = grid_error_bound(g, hw)
+    assert np.min(f - d) >= -2 * delta - 1e-5
+    n_false = int(((d >= 0.05) & (f < d / 2)).sum())
+    if guard_lower == "corners":
+        assert n_false == 0
+    else:
+        assert n_false > 20  # 97 with this cloud: the reason for the corners
+
+
+def test_blend_rejects_an_unknown_guard_lower():
+    with pytest.raises(ValueError, match="guard_lower"):
+        blend_with_grid(
+            jnp.zeros(2),
+            jnp.zeros((2, 3)),
+            jnp.zeros((4, 4, 4)),
+            half_width=1.0,
+            inner=0.04,
+            outer=0.08,
+            guard=True,
+            guard_lower="cones",
+        )
+
+
+def test_udf_saved_before_grid_guard_lower_existed_reads_as_it_was_fitted(tmp_path):
+    pts = sphere_cloud(2000, radius=0.6, seed=2)
+    udf = _grid_udf(pts, g=16)
+    assert udf.config.grid_guard_lower == "interpolated"  # the default: the guard as it was
+    folder = udf.save(tmp_path / "old")
+    meta = json.loads((folder / "udf.json").read_text())
+    del meta["config"]["grid_guard_lower"]  # as a folder written before the field existed
+    (folder / "udf.json").write_text(json.dumps(meta))
+    loaded = UDF.load(folder)
+    assert loaded.config.grid_guard_lower == "interpolated"
+    x = jnp.asarray(np.random.default_rng(0).uniform(-1, 1, (256, 3)), jnp.float32)
+    np.testing.assert_array_equal(np.asarray(loaded(x)), np.asarray(udf(x)))
+    zero = dataclasses.replace(udf, params=jax.tree.map(jnp.zeros_like, udf.params))  # reads 0: the worst under-read
+    corners = dataclasses.replace(zero, config=dataclasses.replace(udf.config, grid_guard_lower="corners"))
+    near = jnp.asarray(pts[:512] * 1.05, jnp.float32)  # 0.03 off the sphere: the network answers there
+    f_c, f_i = np.asarray(corners(near)), np.asarray(zero(near))
+    assert np.all(f_c >= f_i - 1e-6) and np.mean(f_c - f_i) > 1e-3  # the config's lower clip is the one used
+    with pytest.raises(ValueError, match="grid_guard_lower"):
+        UDFConfig(grid_guard_lower="cones")  # pyright: ignore[reportArgumentType]
 
 
 def test_blended_udf_has_finite_gradients_on_and_off_the_surface():

@@ -55,7 +55,8 @@ def fit(
             the points (not in the paper; quick_siren preset: 0.25; quick, paper and paper_grid: 0;
             with the distance grid, quick and paper_grid, the grid answers far from the points).
         sensor_filter: The scan cleaning against flying pixels: preset (quick: on an organised
-            scan's pixel grid, the flying-pixel filter and plane smoothing; on a cloud with NaN rows
+            scan's pixel grid, the flying-pixel filter and plane smoothing, and free-space carving
+            on a grid of several views; on a cloud with NaN rows
             but no grid, the sparse-point filter; the other presets: off), always (quick's, plus the
             sparse-point filter on every cloud, also one without NaN rows, e.g. a scan saved with its
             no-return pixels removed) or off (none of them).
@@ -75,10 +76,10 @@ def fit(
         if v is not None
     }
     if sensor_filter == "off":
-        overrides.update(outlier_factor=None, flying_factor=None, smooth_factor=None)
+        overrides.update(outlier_factor=None, flying_factor=None, smooth_factor=None, carve_margin=None)
     elif sensor_filter == "always":
         chosen, quick = UDFConfig.preset(preset), UDFConfig.quick()
-        for name in ("outlier_factor", "flying_factor", "smooth_factor"):
+        for name in ("outlier_factor", "flying_factor", "smooth_factor", "carve_margin"):
             overrides[name] = getattr(chosen, name) or getattr(quick, name)
         overrides["outlier_when"] = "always"
     metrics = fit_command(

@@ -3,6 +3,7 @@
 open3d is imported only when a PCD file is read or written.
 """
 
+from vger_jax.cloud.carving import fit_view_projection, free_space_keep
 from vger_jax.cloud.flying import flying_pixel_grid_mask, flying_pixel_mask
 from vger_jax.cloud.io import default_cloud_path, load_cloud, save_cloud
 from vger_jax.cloud.preprocess import (
@@ -27,6 +28,8 @@ __all__ = [
     "filter_confidence",
     "flying_pixel_grid_mask",
     "flying_pixel_mask",
+    "fit_view_projection",
+    "free_space_keep",
     "load_cloud",
     "normalize_cloud",
     "prepare_cloud",

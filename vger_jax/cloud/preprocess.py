@@ -12,6 +12,7 @@ from typing import Literal, overload
 
 import numpy as np
 
+from vger_jax.cloud.carving import free_space_keep
 from vger_jax.cloud.flying import flying_pixel_mask, plane_smoothed_grid
 from vger_jax.cloud.types import CloudError, PointCloud, Similarity, describe_source
 
@@ -202,6 +203,7 @@ def prepare_cloud(
     flying_min_support: int = ...,
     smooth_factor: float | None = ...,
     flying_ramps: bool = ...,
+    carve_margin: float | None = ...,
     return_rows: Literal[False] = ...,
 ) -> tuple[PointCloud, Similarity, dict]: ...
 
@@ -219,6 +221,7 @@ def prepare_cloud(
     flying_min_support: int = ...,
     smooth_factor: float | None = ...,
     flying_ramps: bool = ...,
+    carve_margin: float | None = ...,
     return_rows: Literal[True],
 ) -> tuple[PointCloud, Similarity, dict, np.ndarray]: ...
 
@@ -235,6 +238,7 @@ def prepare_cloud(
     flying_min_support: int = 3,
     smooth_factor: float | None = None,
     flying_ramps: bool = False,
+    carve_margin: float | None = None,
     return_rows: bool = False,
 ) -> tuple[PointCloud, Similarity, dict] | tuple[PointCloud, Similarity, dict, np.ndarray]:
     """drop_nonfinite -> filter_confidence (when a threshold or percentile is given) ->
@@ -242,7 +246,9 @@ def prepare_cloud(
     before any row is dropped (``vger_jax.cloud.flying``): plane smoothing (when
     ``smooth_factor`` is given: each point moved onto the plane of its surface neighbours)
     and the flying-pixel filter (when ``flying_factor`` is given; ``flying_ramps``: keeping
-    surfaces seen at a grazing angle) -> subsample_cloud.
+    surfaces seen at a grazing angle) and free-space carving (when ``carve_margin`` is given and
+    the grid holds several views: points another view saw through, ``vger_jax.cloud.carving``)
+    -> subsample_cloud.
 
     The bounding box is taken before smoothing, the flying-pixel filter and subsampling, so the
     map to [-1, 1] is that of every finite, confident point as given and does not depend on the
@@ -270,11 +276,21 @@ def prepare_cloud(
         "n_flying_dropped": 0,
         "smooth_factor": None if smooth_factor is None else float(smooth_factor),
         "smoothed": False,
+        "carve_margin": None if carve_margin is None else float(carve_margin),
+        "carving": None,
+        "n_carved": 0,
     }
     flying_keep = None
     if flying_factor is not None and cloud.grid is not None:
         flying_keep = flying_pixel_mask(cloud, flying_factor, flying_min_support, ramps=flying_ramps)
         report["flying_filter"] = True
+    smoothed_grid = None
+    if smooth_factor is not None and cloud.grid is not None:
+        smoothed_grid = plane_smoothed_grid(cloud.grid_points(), smooth_factor)
+    carve_keep = None
+    if carve_margin is not None and cloud.grid is not None and cloud.n_images > 1:
+        carve_keep, report["carving"] = free_space_keep(cloud.grid_points(), carve_margin, smoothed_grid)
+        carve_keep = carve_keep.reshape(-1)
     rows = np.flatnonzero(_finite_rows(cloud))  # the input rows still in ``current``
     current = drop_nonfinite(cloud)
     report["n_finite"] = len(current)
@@ -286,8 +302,8 @@ def prepare_cloud(
         report["confidence_threshold"] = cut
     report["n_confident"] = len(current)
     current, similarity = normalize_cloud(current)
-    if smooth_factor is not None and cloud.grid is not None:
-        smoothed = plane_smoothed_grid(cloud.grid_points(), smooth_factor).reshape(-1, 3)[rows]
+    if smoothed_grid is not None:
+        smoothed = smoothed_grid.reshape(-1, 3)[rows]
         current = PointCloud(
             points=similarity.to_normalized(smoothed).astype(np.float32),
             colors=current.colors,
@@ -303,6 +319,14 @@ def prepare_cloud(
                 f"{describe_source(cloud.source)}: the flying-pixel filter (factor {flying_factor}, "
                 f"min_support {flying_min_support}) kept none of {len(current)} points"
             )
+        if not keep.all():
+            current = current.select(keep)
+            rows = rows[keep]
+    if carve_keep is not None:
+        keep = carve_keep[rows]
+        report["n_carved"] = int((~keep).sum())  # beyond what the flying-pixel filter dropped
+        if not keep.any():
+            raise CloudError(f"{describe_source(cloud.source)}: free-space carving kept none of {len(current)} points")
         if not keep.all():
             current = current.select(keep)
             rows = rows[keep]

@@ -214,10 +214,12 @@ def summarize_fit(metrics: dict, out: Path) -> str:
         dropped = []
         if prep.get("n_flying_dropped"):
             dropped.append(f"the flying-pixel filter {prep['n_flying_dropped']}")
+        if prep.get("n_carved"):
+            dropped.append(f"free-space carving {prep['n_carved']}")
         if prep.get("n_sparse_dropped"):
             dropped.append(f"the sparse-point filter {prep['n_sparse_dropped']}")
         lines.append(
-            f"  of {prep.get('n_confident')} points, {' and '.join(dropped)} dropped "
+            f"  of {prep.get('n_confident')} points, {', '.join(dropped)} dropped "
             "(flying pixels, outliers); the missed obstacles above count them. Against the kept points: "
             + safety_summary(kept)
         )

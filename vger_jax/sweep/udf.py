@@ -82,6 +82,7 @@ UDF_NOT_SWEEPABLE = {
             "blend_inner",
             "blend_outer",
             "grid_guard",
+            "grid_guard_lower",
             "targets",
         )
     },
@@ -95,6 +96,7 @@ UDF_NOT_SWEEPABLE = {
             "flying_min_support",
             "flying_ramps",
             "smooth_factor",
+            "carve_margin",
         )
     },
 }

@@ -4,7 +4,7 @@ its accuracy report and its safety report (false / missed obstacles)."""
 
 from vger_jax.udf.accuracy import udf_accuracy
 from vger_jax.udf.config import UDFConfig
-from vger_jax.udf.grid import blend_with_grid, distance_grid
+from vger_jax.udf.grid import blend_for_config, blend_with_grid, corner_lower_bound, distance_grid
 from vger_jax.udf.model import UDF, UDFFormatError, init_udf, load_training_points
 from vger_jax.udf.outliers import sparse_point_mask
 from vger_jax.udf.safety import (
@@ -38,7 +38,9 @@ __all__ = [
     "SafetyQueries",
     "SafetyReport",
     "SafetyThresholds",
+    "blend_for_config",
     "blend_with_grid",
+    "corner_lower_bound",
     "distance_grid",
     "field_safety",
     "safety_markers",

@@ -41,6 +41,9 @@ class UDFConfig:
     smooth_factor: float | None = (
         None  # organised clouds only: move each pixel onto the plane of its 5x5 surface neighbours (within this × footprint; cloud/flying.py; not in the paper)
     )
+    carve_margin: float | None = (
+        None  # organised multi-view clouds only: drop points another view saw through by more than this share of its depth (cloud/carving.py; not in the paper)
+    )
     # --- queries (multi-scale noise) ---
     surface_batch: int = 5_000  # |B_s|: surface points per step
     queries_per_point: int = 1  # noisy queries drawn around each surface point, |B_q| = |B_s|·this
@@ -62,7 +65,10 @@ class UDFConfig:
     grid_half_width: float = 1.1  # the grid spans [-this, this]³, normalised units
     blend_inner: float = 0.04  # grid distance below which the SIREN alone answers
     blend_outer: float = 0.08  # grid distance above which the grid alone answers
-    grid_guard: bool = True  # clip the SIREN to [g − h·√3/2, g] (bounds over- and under-reads; grid.py)
+    grid_guard: bool = True  # clip the SIREN to [ℓ, g] (bounds over- and under-reads; grid.py)
+    grid_guard_lower: Literal["interpolated", "corners"] = (
+        "interpolated"  # ℓ: g − h·√3/2, or the corners' cones max_c(d_c − |c − x|) (>= g − h·√3/2; grid.py)
+    )
     targets: Literal["subsample", "cloud"] = (
         "subsample"  # L_fit targets: distance to the |P| points or to the full cloud
     )
@@ -115,12 +121,16 @@ class UDFConfig:
             errors.append(f"flying_factor must be > 0 (got {self.flying_factor})")
         if self.smooth_factor is not None and not self.smooth_factor > 0:
             errors.append(f"smooth_factor must be > 0 (got {self.smooth_factor})")
+        if self.carve_margin is not None and not 0 < self.carve_margin < 1:
+            errors.append(f"carve_margin must be in (0, 1) (got {self.carve_margin})")
         if not 1 <= self.flying_min_support <= 8:
             errors.append(f"flying_min_support must be in 1..8 (got {self.flying_min_support})")
         if self.outlier_when not in ("always", "nonfinite", "flattened"):
             errors.append(f"outlier_when must be always, nonfinite or flattened (got {self.outlier_when!r})")
         if self.far_field not in ("none", "grid"):
             errors.append(f"far_field must be none or grid (got {self.far_field!r})")
+        if self.grid_guard_lower not in ("interpolated", "corners"):
+            errors.append(f"grid_guard_lower must be interpolated or corners (got {self.grid_guard_lower!r})")
         if self.grid_resolution < 2:
             errors.append(f"grid_resolution must be >= 2 (got {self.grid_resolution})")
         if self.grid_half_width <= 0:
@@ -191,21 +201,25 @@ class UDFConfig:
 
         * ``far_field = "grid"``: exact distances to the FULL cloud on a 128³ grid, blended with
           the SIREN beyond 0.04–0.08 (normalised) from the points and clipping it to
-          [g − 0.015, g] everywhere (``grid.py``). Cabinet fused cloud (304 000 points), 10⁵
-          box queries: false obstacles 7.5 % -> 0.00 %, phantoms 1283 -> 0 (EXPERIMENTS.md).
+          [g − 0.015, g] everywhere (``grid.py``; ``grid_guard_lower``). Cabinet fused cloud
+          (304 000 points), 10⁵ box queries: false obstacles 7.5 % -> 0.00 %, phantoms 1283 -> 0
+          (EXPERIMENTS.md).
         * ``targets = "cloud"``: L_fit's distances are to the full cloud, not to the |P| kept
           points, so the network does not learn holes between them (missed obstacles).
         * Scan cleaning of organised depth scans. With the pixel grid (``PointCloud.grid``, as an
           organised PCD or an (H, W, 3) / (V, H, W, 3) NPZ loads): the flying-pixel filter
           (``flying_factor`` = 3, ``flying_min_support`` = 3, ``flying_ramps``: surfaces seen at
           a grazing angle kept) and plane smoothing (``smooth_factor`` = 3) on the grid
-          (``vger_jax.cloud.flying``), before the NaN rows go. A scan that kept its NaN rows but lost its grid (e.g. saved as PLY) gets the
+          (``vger_jax.cloud.flying``), before the NaN rows go; on a grid of several views,
+          free-space carving (``carve_margin`` = 0.05: points another view saw through,
+          ``vger_jax.cloud.carving``). A scan that kept its NaN rows but lost its grid (e.g. saved as PLY) gets the
           sparse-point filter (``outliers.py``, ``outlier_factor`` = 4, ``outlier_when =
           "flattened"``) instead. A fused or cleaned cloud (no NaN rows, no grid) is not
           cleaned: there the filters drop real, sparse grazing-angle points. Chosen by
           measurement on the sensor-like scans of the six scenes (EXPERIMENTS.md, sections 5.1,
-          5.4 and 5.6). ``vger fit --sensor-filter always|off`` (``outlier_when="always"``;
-          ``outlier_factor``, ``flying_factor`` and ``smooth_factor`` None) overrides it.
+          5.4, 5.6 and 5.7). ``vger fit --sensor-filter always|off`` (``outlier_when="always"``;
+          ``outlier_factor``, ``flying_factor``, ``smooth_factor`` and ``carve_margin`` None)
+          overrides it.
 
         With the grid answering far away, no queries are spent in free space (``far_fraction``
         = 0). ``quick_siren`` is the former SIREN-only preset.
@@ -230,6 +244,7 @@ class UDFConfig:
             flying_min_support=3,
             flying_ramps=True,
             smooth_factor=3.0,
+            carve_margin=0.05,
             step="explicit",
         )
         base.update(overrides)

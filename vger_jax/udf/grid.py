@@ -11,12 +11,27 @@ the network answer only where it is good: near the points.
 With g(x) the trilinear interpolation of the grid distances and s(x) the SIREN,
 
     w   = smoothstep((g − r_in) / (r_out − r_in))      (0 near the surface, 1 far from it)
-    s'  = clip(s, g − δ, g)                             (``grid_guard``; δ = h·√3/2)
+    s'  = clip(s, ℓ, g)                                 (``grid_guard``)
     f   = (1 − w) · s' + w · g
 
 Trilinear interpolation of a 1-Lipschitz function d is a convex combination of corner values
 each within |c − x| of d(x), so |g − d| <= Σ w_c |c − x| <= h·√3/2 = δ for a cell of side h
-(the bound is reached at a cell's centre next to a kink). Hence, whatever the network does,
+(the bound is reached at a cell's centre next to a kink). The lower clip ℓ is a lower bound of
+d (``grid_guard_lower``):
+
+* ``"interpolated"`` (the default): ℓ = g − δ;
+* ``"corners"``: ℓ = min(max(g − δ, max_c (d_c − |c − x|)), g), the best of the eight cones the
+  corners' exact distances d_c put under the 1-Lipschitz d (d(x) >= d_c − |c − x| for every
+  corner c). It is exact at the nodes and, next to a plane, off only by the corners'
+  misalignment with its normal, where g − δ is always δ under. Measured on the twelve
+  sensor-like scans (EXPERIMENTS.md 5.7, the same fits read both ways): it halves the false
+  obstacles the network's under-reads inside the guard make (office 10 views 0.30 → 0.16 %
+  against the seen surface) but raises the missed ones where the cleaning left holes, which
+  the SIREN's smooth under-read had filled (cabinet one view 0.16 → 0.29 %). With quick's
+  cleaning both targets are met in 9 of 12 scans with g − δ and in 8 with the corners, so it
+  is an option, not the default.
+
+Hence, whatever the network does,
 the guarded field reads d − 2δ <= f <= d + δ against the distance d to the full cloud
 (G = 128 over [−1.1, 1.1]: δ = 0.015, so no over-read reaches the 0.02 margin of a missed
 obstacle), and g (within δ) beyond r_out. Near the surface g >= d (interpolating across
@@ -96,21 +111,29 @@ def distance_grid(
     return out.astype(np.float32).reshape(g, g, g)
 
 
-def trilinear(grid: jax.Array, half_width: float, xn: jax.Array) -> jax.Array:
-    """Trilinear interpolation of ``grid`` (G, G, G) at normalised points xn (..., 3), continued
-    outside the box as g(clamp(x)) + |x − clamp(x)|. Returns (...)."""
+def _cell(grid: jax.Array, half_width: float, xn: jax.Array):
+    """(corner, t, outside): ``corner(a, b, c)`` the grid value at the corner (a, b, c) in {0, 1}³
+    of the cell holding clamp(xn), t (..., 3) the position in that cell in [0, 1], and
+    outside (...) = |xn − clamp(xn)|."""
     g = grid.shape[0]
     xc = jnp.clip(xn, -half_width, half_width)
     u = (xc + half_width) * ((g - 1) / (2.0 * half_width))
     i0 = jnp.clip(jnp.floor(u), 0, g - 2).astype(jnp.int32)
     t = u - i0.astype(u.dtype)
     i, j, k = i0[..., 0], i0[..., 1], i0[..., 2]
-    tx, ty, tz = t[..., 0], t[..., 1], t[..., 2]
     grid = grid.astype(xn.dtype)
 
-    def at(a, b, c):
+    def corner(a, b, c):
         return grid[i + a, j + b, k + c]
 
+    return corner, t, safe_norm(xn - xc)
+
+
+def trilinear(grid: jax.Array, half_width: float, xn: jax.Array) -> jax.Array:
+    """Trilinear interpolation of ``grid`` (G, G, G) at normalised points xn (..., 3), continued
+    outside the box as g(clamp(x)) + |x − clamp(x)|. Returns (...)."""
+    at, t, outside = _cell(grid, half_width, xn)
+    tx, ty, tz = t[..., 0], t[..., 1], t[..., 2]
     c00 = at(0, 0, 0) * (1 - tx) + at(1, 0, 0) * tx
     c10 = at(0, 1, 0) * (1 - tx) + at(1, 1, 0) * tx
     c01 = at(0, 0, 1) * (1 - tx) + at(1, 0, 1) * tx
@@ -118,7 +141,24 @@ def trilinear(grid: jax.Array, half_width: float, xn: jax.Array) -> jax.Array:
     c0 = c00 * (1 - ty) + c10 * ty
     c1 = c01 * (1 - ty) + c11 * ty
     inside = c0 * (1 - tz) + c1 * tz
-    return inside + safe_norm(xn - xc)
+    return inside + outside
+
+
+def corner_lower_bound(grid: jax.Array, half_width: float, xn: jax.Array) -> jax.Array:
+    """max over the 8 corners c of xn's cell of grid[c] − |c − xn| (normalised units), minus
+    |xn − clamp(xn)| outside the box: a lower bound of the distance wherever the corners'
+    values are exact distances (``distance_grid`` within its ``exact_radius``), since a
+    distance is 1-Lipschitz. Returns (...)."""
+    at, t, outside = _cell(grid, half_width, xn)
+    h = grid_spacing(grid.shape[0], half_width)
+    best = None
+    for a in (0, 1):
+        for b in (0, 1):
+            for c in (0, 1):
+                offset = (t - jnp.asarray([a, b, c], t.dtype)) * h
+                cone = at(a, b, c) - safe_norm(offset)
+                best = cone if best is None else jnp.maximum(best, cone)
+    return best - outside  # pyright: ignore[reportOptionalOperand]  (8 corners: never None)
 
 
 def smoothstep(t: jax.Array) -> jax.Array:
@@ -127,15 +167,45 @@ def smoothstep(t: jax.Array) -> jax.Array:
     return t * t * (3.0 - 2.0 * t)
 
 
+GUARD_LOWER = ("interpolated", "corners")
+
+
 def blend_with_grid(
-    f_network: jax.Array, xn: jax.Array, grid: jax.Array, *, half_width: float, inner: float, outer: float, guard: bool
+    f_network: jax.Array,
+    xn: jax.Array,
+    grid: jax.Array,
+    *,
+    half_width: float,
+    inner: float,
+    outer: float,
+    guard: bool,
+    guard_lower: str = "interpolated",
 ) -> jax.Array:
     """The blended field (...) at normalised points xn (..., 3), from the network's value
-    f_network (...) there and the distance grid (see the module docstring)."""
+    f_network (...) there and the distance grid (see the module docstring; ``guard_lower`` of
+    ``GUARD_LOWER``, the lower clip ℓ)."""
+    if guard_lower not in GUARD_LOWER:
+        raise ValueError(f"guard_lower must be one of {GUARD_LOWER}, got {guard_lower!r}")
     grid = jax.lax.stop_gradient(grid)
     gval = trilinear(grid, half_width, xn)
     if guard:
-        delta = grid_error_bound(grid.shape[0], half_width)
-        f_network = jnp.clip(f_network, gval - delta, gval)
+        lower = gval - grid_error_bound(grid.shape[0], half_width)
+        if guard_lower == "corners":
+            lower = jnp.minimum(jnp.maximum(lower, corner_lower_bound(grid, half_width, xn)), gval)
+        f_network = jnp.clip(f_network, lower, gval)
     w = smoothstep((gval - inner) / (outer - inner))
     return (1.0 - w) * f_network + w * gval
+
+
+def blend_for_config(f_network: jax.Array, xn: jax.Array, grid: jax.Array, config) -> jax.Array:
+    """``blend_with_grid`` with a ``UDFConfig``'s blend and guard settings (the UDF's field)."""
+    return blend_with_grid(
+        f_network,
+        xn,
+        grid,
+        half_width=config.grid_half_width,
+        inner=config.blend_inner,
+        outer=config.blend_outer,
+        guard=config.grid_guard,
+        guard_lower=config.grid_guard_lower,
+    )

@@ -27,7 +27,7 @@ from flax import serialization, struct
 from vger_jax import layout
 from vger_jax.storage import atomic_save_npz, atomic_write_bytes, atomic_write_json
 from vger_jax.udf.config import UDFConfig
-from vger_jax.udf.grid import blend_with_grid
+from vger_jax.udf.grid import blend_for_config
 from vger_jax.udf.siren import Siren, init_siren, siren_for
 
 FORMAT_VERSION = 1
@@ -59,10 +59,7 @@ class UDF:
         f: jax.Array = self.module.apply({"params": self.params}, xn)  # pyright: ignore[reportAssignmentType]  (flax's apply returns the output alone without mutable)
         if self.grid is None:
             return f
-        c = self.config
-        return blend_with_grid(
-            f, xn, self.grid, half_width=c.grid_half_width, inner=c.blend_inner, outer=c.blend_outer, guard=c.grid_guard
-        )
+        return blend_for_config(f, xn, self.grid, self.config)
 
     def network(self, xn: jax.Array) -> jax.Array:
         """The SIREN alone (no grid), normalised units at normalised points (..., 3)."""

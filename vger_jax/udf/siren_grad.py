@@ -226,17 +226,14 @@ class FusedUDF:
 
     def normalized(self, xn: jax.Array) -> jax.Array:
         """The field in the normalised frame, as ``UDF.normalized``: the SIREN (explicit pass),
-        blended with the UDF's distance grid when it has one (``grid.blend_with_grid``)."""
+        blended with the UDF's distance grid when it has one (``grid.blend_for_config``)."""
         f = fused_siren_apply(self.udf.config, self.udf.params, xn)
         grid = getattr(self.udf, "grid", None)
         if grid is None:
             return f
-        from vger_jax.udf.grid import blend_with_grid
+        from vger_jax.udf.grid import blend_for_config
 
-        c = self.udf.config
-        return blend_with_grid(
-            f, xn, grid, half_width=c.grid_half_width, inner=c.blend_inner, outer=c.blend_outer, guard=c.grid_guard
-        )
+        return blend_for_config(f, xn, grid, self.udf.config)
 
     def __call__(self, x: jax.Array) -> jax.Array:
         x = jnp.asarray(x)

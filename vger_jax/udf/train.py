@@ -286,9 +286,12 @@ def prepare_points(cloud: PointCloud, config: UDFConfig) -> PreparedPoints:
         flying_min_support=config.flying_min_support,
         smooth_factor=config.smooth_factor,
         flying_ramps=config.flying_ramps,
+        carve_margin=config.carve_margin,
     )
     given = full
-    if prep["n_flying_dropped"] or prep["smoothed"]:  # the safety truth: every finite point as given
+    if (
+        prep["n_flying_dropped"] or prep["smoothed"] or prep["n_carved"]
+    ):  # the safety truth: every finite point as given
         given = prepare_cloud(
             cloud,
             n_points=max(len(cloud), 1),
