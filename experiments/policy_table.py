@@ -90,7 +90,7 @@ def _fit(case, kind, points, udf_config, cache: Path, grid=None):
         "n_full_cloud": result.report.get("n_full_cloud"),
         **{
             k: prep[k]
-            for k in ("nonfinite_rows", "sparse_filter", "n_sparse_dropped", "n_flying_dropped", "smoothed")
+            for k in ("nonfinite_rows", "sparse_filter", "n_sparse_dropped", "n_flying_dropped", "n_carved", "smoothed")
             if k in prep
         },
     }

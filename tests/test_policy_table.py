@@ -41,7 +41,7 @@ def test_sensor_field_keeps_the_scan_organised_so_the_fit_filters_it():
     assert record_finite["filter_dropped"] == 0 and len(kept_finite) == len(finite)
     # Without the grid stages (the sparse-point filter on every scan with NaN rows), the record
     # follows that filter.
-    sparse = UDFConfig.quick(flying_factor=None, smooth_factor=None, outlier_when="nonfinite")
+    sparse = UDFConfig.quick(flying_factor=None, smooth_factor=None, carve_margin=None, outlier_when="nonfinite")
     _, _, record_sparse, kept_sparse, _ = pt._sensor_points(case, True, 0, organised=True, udf_config=sparse)
     prep_sparse = prepare_points(PointCloud(points=organised, grid=grid), sparse).report["preprocessing"]
     assert prep_sparse["sparse_filter"] and not prep_sparse["flying_filter"]
