@@ -48,6 +48,14 @@ def _two_views():
     return np.stack([a, b])
 
 
+def _planted(views):
+    """A copy of ``views`` with one flying point in view 0: pixel (10, 50) moved 40 % nearer along
+    its ray, in front of the wall that view 1 sees behind it."""
+    planted = views.copy()
+    planted[0, 10, 50] = 0.6 * planted[0, 10, 50]
+    return planted
+
+
 def test_projection_fit_recovers_a_pinhole_view_and_refuses_a_shuffled_one(rng):
     views = _two_views()
     fit = fit_view_projection(views[1])
@@ -68,32 +76,27 @@ def test_carving_drops_a_point_another_view_saw_through_and_no_real_point():
     keep, report = free_space_keep(views, margin=0.05)
     assert report["views_used"] == [0, 1] and report["n_carved"] == 0  # real surfaces, edges included
     assert keep.all()
-    planted = views.copy()
-    # a flying point of view 0 in front of the wall, where view 1 sees the wall behind it
-    planted[0, 10, 50] = 0.6 * planted[0, 10, 50]  # on the same pixel ray, 40 % nearer
+    planted = _planted(views)
     keep, report = free_space_keep(planted, margin=0.05)
     assert report["n_carved"] == 1 and not keep[0, 10, 50]
 
 
 def test_carving_keeps_what_no_other_view_saw_and_needs_two_usable_views(rng):
     views = _two_views()
-    planted = views.copy()
-    planted[0, 10, 50] = 0.6 * planted[0, 10, 50]
+    planted = _planted(views)
     planted[1] = np.nan  # view 1 saw nothing: it cannot carve
     planted[1, :4, :4] = views[1, :4, :4]  # a few pixels: too few for a projection
     keep, report = free_space_keep(planted, margin=0.05)
     assert report["views_used"] == [0] and report["n_carved"] == 0 and keep[0, 10, 50]
-    shuffled = views.copy()
+    shuffled = _planted(views)
     shuffled[1] = views[1].reshape(-1, 3)[rng.permutation(H * W)].reshape(H, W, 3)
-    shuffled[0, 10, 50] = 0.6 * shuffled[0, 10, 50]
     _, report = free_space_keep(shuffled, margin=0.05)
     assert report["views_used"] == [0] and report["n_carved"] == 0  # not a view: not used
 
 
 def test_a_window_with_no_return_does_not_carve():
     views = _two_views()
-    planted = views.copy()
-    planted[0, 10, 50] = 0.6 * planted[0, 10, 50]
+    planted = _planted(views)
     _, report = free_space_keep(planted, margin=0.05)
     assert report["n_carved"] == 1
     # view 1's pixels around where the planted point projects have no return: unknown space
@@ -117,8 +120,7 @@ def test_bad_carving_input_is_named():
 
 def test_prepare_cloud_carves_multi_view_scans_only():
     views = _two_views()
-    planted = views.copy()
-    planted[0, 10, 50] = 0.6 * planted[0, 10, 50]
+    planted = _planted(views)
     cloud = PointCloud(points=planted.reshape(-1, 3).astype(np.float32), grid=(H, W))
     out, _, report, rows = prepare_cloud(cloud, n_points=10**6, carve_margin=0.05, return_rows=True)
     planted_row = 10 * W + 50
@@ -139,8 +141,7 @@ def test_quick_preset_carves_and_the_config_validates_the_margin():
     with pytest.raises(ValueError, match="carve_margin"):
         UDFConfig(carve_margin=1.0)
     views = _two_views()
-    planted = views.copy()
-    planted[0, 10, 50] = 0.6 * planted[0, 10, 50]
+    planted = _planted(views)
     cloud = PointCloud(points=planted.reshape(-1, 3).astype(np.float32), grid=(H, W))
     prepared = prepare_points(cloud, UDFConfig.quick(n_points=500))
     carving = prepared.report["preprocessing"]["carving"]

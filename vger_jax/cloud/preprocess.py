@@ -311,22 +311,21 @@ def prepare_cloud(
             source=current.source,
         )
         report["smoothed"] = True
-    if flying_keep is not None:
-        keep = flying_keep[rows]
-        report["n_flying_dropped"] = int((~keep).sum())
+    # The grid stages' pixel masks, in order; each count is of the rows it drops beyond the former.
+    for grid_keep, count, stage in (
+        (
+            flying_keep,
+            "n_flying_dropped",
+            f"the flying-pixel filter (factor {flying_factor}, min_support {flying_min_support})",
+        ),
+        (carve_keep, "n_carved", "free-space carving"),
+    ):
+        if grid_keep is None:
+            continue
+        keep = grid_keep[rows]
+        report[count] = int((~keep).sum())
         if not keep.any():
-            raise CloudError(
-                f"{describe_source(cloud.source)}: the flying-pixel filter (factor {flying_factor}, "
-                f"min_support {flying_min_support}) kept none of {len(current)} points"
-            )
-        if not keep.all():
-            current = current.select(keep)
-            rows = rows[keep]
-    if carve_keep is not None:
-        keep = carve_keep[rows]
-        report["n_carved"] = int((~keep).sum())  # beyond what the flying-pixel filter dropped
-        if not keep.any():
-            raise CloudError(f"{describe_source(cloud.source)}: free-space carving kept none of {len(current)} points")
+            raise CloudError(f"{describe_source(cloud.source)}: {stage} kept none of {len(current)} points")
         if not keep.all():
             current = current.select(keep)
             rows = rows[keep]
