@@ -17,6 +17,12 @@ Parts (``--part NAME ...``; a group name expands to its parts; default: every pa
   library loss, fused separate, matmul-ranked candidates), the explicit value-and-gradient
   chunk with targets per chunk as ``fit_udf`` (``make_fused_train_chunk``), and concat with
   3-pass TF32 matmuls (labelled: not float32 highest). Each row names its target algorithm.
+* ``udf_speed``: what bounds ``fit_udf``'s step at the paper recipe (4000 steps a row, fit_udf's
+  loop): ``lax.scan`` unrolled 1, 2, 4, 8 times, the explicit step, 1000-step chunks, |B_s|
+  halved twice (a launch-bound step does not get faster with less work).
+* ``udf_paper_grid``: ``fit_udf`` at ``UDFConfig.paper_grid`` (the recipe with the distance grid
+  and full-cloud targets), seeds 0-2, and the paper as written beside it: held-out MAE by band,
+  the field-trust metrics, timings.
 * ``udf_torch``: the PyTorch reference (benchmarks/reference_torch/udf.py) with exact ``fast``
   targets (matmul-ranked candidates recomputed by direct differences; the headline), modes
   eager, func_compile, func_compile_cudagraphs, func, compile; and eager with the
@@ -35,7 +41,7 @@ Parts (``--part NAME ...``; a group name expands to its parts; default: every pa
   (``maximum``) beside its own compile; library field vs fused field.
 * ``guidance``: experiments/bench_guidance.py if it exists (``gpu_part(ctx)`` or ``main``).
 * parts of experiments/gpu_paper.py if it exists: its ``PARTS = {name: fn(ctx) -> dict}``.
-* ``NAME.FLAGSET``: part NAME with extra XLA flags (``FLAG_SETS``: triton_any, autotune0),
+* ``NAME.FLAGSET``: part NAME with extra XLA flags (``FLAG_SETS``: triton_any, autotune0, cublas, triton, cmdbuf),
   e.g. ``policy_ours.triton_any``.
 
 Each part runs in its own subprocess (``--inline`` runs them in this one) with a timeout, and
@@ -75,6 +81,9 @@ FLAG_SETS = {
     # Triton GEMMs back on: the XLA default, and the project's before 2026-12-22 (``import vger_jax``
     # now turns them off on a GPU, vger_jax._env.GPU_XLA_FLAG)
     "triton": "--xla_gpu_enable_triton_gemm=true",
+    # while loops (lax.scan) captured as CUDA graphs with conditional nodes too, beside XLA's
+    # default command-buffer types: no host round trip per loop iteration
+    "cmdbuf": "--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,CONDITIONAL,WHILE",
 }
 
 
@@ -561,7 +570,9 @@ def part_gemm_roofline(ctx: Context) -> dict:
     }
 
 
-def _chunk_loop(points_np, config, chunk_fn, ctx: Context, label: str, in_step_targets: str | None = None) -> dict:
+def _chunk_loop(
+    points_np, config, chunk_fn, ctx: Context, label: str, in_step_targets: str | None = None, accuracy: bool = True
+) -> dict:
     """fit_udf's loop (sample and targets of the next chunk while this one trains) around any
     jitted chunk; returns timings, the final parameters and the accuracy.
 
@@ -628,7 +639,9 @@ def _chunk_loop(points_np, config, chunk_fn, ctx: Context, label: str, in_step_t
         "targets": TARGET_ALGORITHMS["in_step_" + in_step_targets] if in_step_targets else TARGET_ALGORITHMS[backend],
     }
     try:
-        row.update(_accuracy(state.params, config, points_np))
+        row.update(
+            _accuracy(state.params, config, points_np) if accuracy else {"heldout_mae_training_distribution": None}
+        )
     except Exception as err:  # noqa: BLE001  (keep the timings when only the accuracy fails)
         row.update({"heldout_mae_training_distribution": None, "accuracy_error": f"{type(err).__name__}: {err}"[:2000]})
     mae = row["heldout_mae_training_distribution"]
@@ -682,6 +695,128 @@ def part_udf_ours(ctx: Context) -> dict:
             ["udf ours fit_udf", "held-out MAE", row["heldout_mae_training_distribution"], ""],
         ],
     }
+
+
+@part(
+    "udf_speed",
+    120,
+    "what bounds fit_udf's step: scan unroll, the explicit step, chunk length, |B_s| (4000 steps each, fit_udf's loop)",
+)
+def part_udf_speed(ctx: Context) -> dict:
+    """The paper recipe's optimiser step in ``fit_udf``'s loop (``_chunk_loop``: the next
+    chunk's batches and brute-force targets drawn while this one trains), 4000 steps a row:
+    ``lax.scan`` unrolled 1-8 times (fewer loop iterations, each a host round trip on a GPU),
+    the explicit value-and-gradient step, 1000-step chunks, and |B_s| halved twice (a step
+    whose time does not halve with its work is bound by launches, not arithmetic)."""
+    import jax
+
+    from vger_jax.udf.train import make_optimizer, make_train_step, step_loss
+
+    steps = 40 if ctx.quick else 4000
+    base = _paper_config(ctx, steps=steps)
+
+    def chunk_for(cfg, unroll: int):
+        step = make_train_step(None, make_optimizer(cfg), cfg, loss_fn=step_loss(cfg))
+
+        def train_chunk(state, batches, targets):
+            return jax.lax.scan(step, state, (batches.surface, batches.queries, targets), unroll=unroll)
+
+        return jax.jit(train_chunk, donate_argnums=0)
+
+    small = base.surface_batch
+    variants = [
+        ("autodiff, unroll 1 (fit_udf's chunk)", base, 1),
+        ("autodiff, unroll 4", base, 4),
+        ("explicit, unroll 1", base.replace(step="explicit"), 1),
+        ("autodiff, unroll 2", base, 2),
+        ("autodiff, unroll 8", base, 8),
+        ("explicit, unroll 4", base.replace(step="explicit"), 4),
+        ("autodiff, 1000-step chunks", base.replace(steps_per_chunk=10 if ctx.quick else 1000), 1),
+        (f"autodiff, |B_s| {small // 2}", base.replace(surface_batch=small // 2), 1),
+        (f"autodiff, |B_s| {small // 4}", base.replace(surface_batch=small // 4), 1),
+    ]
+    points = _prepared_points(base)
+    rows, errors, summary = [], {}, []
+    for label, cfg, unroll in variants:
+        if ctx.left() < 15:
+            errors[label] = "skipped: part time budget spent"
+            continue
+        try:
+            row = _chunk_loop(points, cfg, chunk_for(cfg, unroll), ctx, label, accuracy=False)
+            row.update(
+                unroll=unroll, step_kind=cfg.step, surface_batch=cfg.surface_batch, steps_per_chunk=cfg.steps_per_chunk
+            )
+            row["ms_per_step"] = 1e3 / row["steps_per_s"]
+            rows.append(row)
+            summary.append([f"udf step {label}", "steps/s", row["steps_per_s"], ""])
+            ctx.save_partial({"rows": rows, "errors": errors, "summary": summary})
+        except Exception as err:  # noqa: BLE001
+            errors[label] = f"{type(err).__name__}: {err}"[:2000]
+            ctx.log(f"  {label} failed: {errors[label][:300]}")
+    return {"env": _jax_env(), "config": base.to_dict(), "rows": rows, "errors": errors, "summary": summary}
+
+
+@part(
+    "udf_paper_grid",
+    120,
+    "fit_udf at UDFConfig.paper_grid (the paper recipe + distance grid + full-cloud targets), seeds 0-2: MAE, safety",
+)
+def part_udf_paper_grid(ctx: Context) -> dict:
+    """``fit_udf`` on the default cloud at ``UDFConfig.paper_grid`` (the paper's recipe with the
+    default preset's distance grid and full-cloud targets), seeds 0, 1, 2; the paper recipe as
+    written, seed 0, beside it: held-out MAE by band (``udf_accuracy``), the field-trust
+    metrics (``report["safety"]``, against the cloud), timings."""
+    from vger_jax.cloud import default_cloud_path, load_cloud
+    from vger_jax.udf import UDFConfig, fit_udf, udf_accuracy
+
+    cloud = load_cloud(default_cloud_path())
+    quick = (
+        dict(n_points=600, surface_batch=300, width=32, steps=40, steps_per_chunk=20, grid_resolution=16)
+        if ctx.quick
+        else {}
+    )
+    backend = "brute" if _backend() != "cpu" else "kdtree"
+    runs = [("paper_grid", s) for s in (0, 1, 2)] + [("paper", 0)]
+    rows, errors, summary = [], {}, []
+    for preset, seed in runs:
+        label = f"{preset} seed {seed}"
+        if ctx.left() < 25:
+            errors[label] = "skipped: part time budget spent"
+            continue
+        try:
+            config = UDFConfig.preset(preset, seed=seed, nn_backend=backend, **quick)
+            t0 = time.perf_counter()
+            result = fit_udf(cloud, config)
+            wall = time.perf_counter() - t0
+            acc = udf_accuracy(result.udf, result.training_points)
+            t = result.report["timings"]
+            safety = result.report.get("safety") or {}
+            row = {
+                "preset": preset,
+                "seed": seed,
+                "config": config.to_dict(),
+                "steps_per_s": t["steps_per_s"],
+                "train_s": t["train_s"],
+                "compile_s": t["compile_s"],
+                "grid_s": t.get("grid_s"),
+                "wall_s": wall,
+                "heldout_mae_training_distribution": acc["training_distribution"]["all"]["mean"],
+                "heldout_mae_uniform_box": acc["uniform_box"]["all"]["mean"],
+                "accuracy": acc,
+                "safety": safety,
+            }
+            rows.append(row)
+            ctx.log(
+                f"  {label}: MAE {row['heldout_mae_training_distribution']:.4f} / box {row['heldout_mae_uniform_box']:.4f}, "
+                f"{row['steps_per_s']:.0f} steps/s, train {row['train_s']:.2f} s, wall {wall:.1f} s"
+            )
+            summary.append([f"udf {label}", "held-out MAE", row["heldout_mae_training_distribution"], ""])
+            summary.append([f"udf {label}", "MAE box", row["heldout_mae_uniform_box"], ""])
+            ctx.save_partial({"rows": rows, "errors": errors, "summary": summary})
+        except Exception as err:  # noqa: BLE001
+            errors[label] = f"{type(err).__name__}: {err}"[:2000]
+            ctx.log(f"  {label} failed: {errors[label][:300]}")
+    return {"env": _jax_env(), "rows": rows, "errors": errors, "summary": summary}
 
 
 @part(
