@@ -20,6 +20,9 @@ Parts (``--part NAME ...``; a group name expands to its parts; default: every pa
 * ``udf_speed``: what bounds ``fit_udf``'s step at the paper recipe (4000 steps a row, fit_udf's
   loop): ``lax.scan`` unrolled 1, 2, 4, 8 times, the explicit step, 1000-step chunks, |B_s|
   halved twice (a launch-bound step does not get faster with less work).
+* ``udf_anatomy``: where the step's time goes: variants that each remove one piece of work (Adam
+  flattened or replaced by SGD, no eikonal term, TF32 matmuls, targets in the step), the target
+  program alone, kernel counts.
 * ``udf_paper_grid``: ``fit_udf`` at ``UDFConfig.paper_grid`` (the recipe with the distance grid
   and full-cloud targets), seeds 0-2, and the paper as written beside it: held-out MAE by band,
   the field-trust metrics, timings.
@@ -571,7 +574,14 @@ def part_gemm_roofline(ctx: Context) -> dict:
 
 
 def _chunk_loop(
-    points_np, config, chunk_fn, ctx: Context, label: str, in_step_targets: str | None = None, accuracy: bool = True
+    points_np,
+    config,
+    chunk_fn,
+    ctx: Context,
+    label: str,
+    in_step_targets: str | None = None,
+    accuracy: bool = True,
+    optimizer=None,
 ) -> dict:
     """fit_udf's loop (sample and targets of the next chunk while this one trains) around any
     jitted chunk; returns timings, the final parameters and the accuracy.
@@ -597,6 +607,8 @@ def _chunk_loop(
     sample = jax.jit(sample_chunk, static_argnums=(1, 3))
     total, size = config.total_steps, config.steps_per_chunk
     state = init_state(config)
+    if optimizer is not None:  # a chunk built on another optimiser: its own state
+        state = state.replace(opt_state=optimizer.init(state.params))
     t0 = time.perf_counter()
     batches = sample(points, config, jnp.asarray(0, jnp.int32), min(size, total))
     targets = jax.block_until_ready(targets_for(batches))
@@ -754,6 +766,143 @@ def part_udf_speed(ctx: Context) -> dict:
             errors[label] = f"{type(err).__name__}: {err}"[:2000]
             ctx.log(f"  {label} failed: {errors[label][:300]}")
     return {"env": _jax_env(), "config": base.to_dict(), "rows": rows, "errors": errors, "summary": summary}
+
+
+def _hlo_counts(compiled) -> dict:
+    """Kernels in an XLA program, roughly: fusions and custom calls (cuBLAS GEMMs on a GPU)."""
+    import re
+
+    text = compiled.as_text()
+    return {
+        "fusions": len(re.findall(r"= [^\n]*? fusion\(", text)),
+        "custom_calls": len(re.findall(r"custom-call\(", text)),
+        "dots": len(re.findall(r"= [^\n]*? dot\(", text)),
+        "while_loops": len(re.findall(r"= [^\n]*? while\(", text)),
+    }
+
+
+@part(
+    "udf_anatomy",
+    120,
+    "where the paper recipe's step time goes: Adam flattened, no optimiser, no eikonal term, TF32, targets per chunk, in-step targets",
+)
+def part_udf_anatomy(ctx: Context) -> dict:
+    """Variants of ``fit_udf``'s step (4000 steps each, ``_chunk_loop``), each removing one
+    piece of work, so the difference is what that piece costs: Adam on one flat vector
+    (``optax.flatten``), plain SGD in place of Adam, the loss without the eikonal term (no
+    input gradient, so no double backward), TF32 matmuls (GEMMs almost free; diagnostic,
+    labelled), the exact targets computed in each step instead of per chunk
+    (``make_fast_train_chunk``) with 200- and 1000-step chunks; the per-chunk target program
+    timed alone; kernel counts of each compiled chunk."""
+    import functools
+
+    import jax
+    import jax.numpy as jnp
+    import optax
+
+    from vger_jax.udf.siren import siren_for
+    from vger_jax.udf.siren_grad import make_fast_train_chunk
+    from vger_jax.udf.targets import brute_targets
+    from vger_jax.udf.train import make_lr_schedule, make_optimizer, make_train_step, step_loss
+
+    steps = 40 if ctx.quick else 4000
+    base = _paper_config(ctx, steps=steps)
+    module = siren_for(base)
+
+    def loss_no_eik(params, surface, queries, targets):
+        f = lambda x: module.apply({"params": params}, x)  # noqa: E731
+        l_fit = jnp.mean((f(queries) - targets) ** 2)
+        l_surf = jnp.mean(jnp.abs(f(surface)))
+        loss = l_fit + base.alpha_surf * l_surf
+        return loss, jnp.stack([loss, l_fit, l_surf, jnp.zeros_like(loss)])
+
+    def sgd(cfg):
+        return optax.sgd(make_lr_schedule(cfg))
+
+    def chunk(cfg, optimizer=None, loss_fn=None):
+        step = make_train_step(None, optimizer or make_optimizer(cfg), cfg, loss_fn=loss_fn or step_loss(cfg))
+        return jax.jit(lambda state, b, t: jax.lax.scan(step, state, (b.surface, b.queries, t)), donate_argnums=0)
+
+    flat_adam, plain_sgd = optax.flatten(make_optimizer(base)), sgd(base)
+    tf32 = base.replace(matmul_precision="default")
+    long = base.replace(steps_per_chunk=10 if ctx.quick else 1000)
+    variants = [
+        ("fit_udf's step (autodiff, Adam, targets per chunk)", base, lambda: chunk(base), None, None),
+        ("Adam on one flat vector (optax.flatten)", base, lambda: chunk(base, flat_adam), None, flat_adam),
+        ("SGD in place of Adam (diagnostic)", base, lambda: chunk(base, plain_sgd), None, plain_sgd),
+        ("no eikonal term: no input gradient (diagnostic)", base, lambda: chunk(base, loss_fn=loss_no_eik), None, None),
+        ("TF32 matmuls (diagnostic, not highest)", tf32, lambda: chunk(tf32), None, None),
+        (
+            "in-step targets (make_fast_train_chunk, library loss)",
+            base,
+            lambda: make_fast_train_chunk(base, loss="library"),
+            "direct",
+            None,
+        ),
+        (
+            "in-step targets, 1000-step chunks",
+            long,
+            lambda: make_fast_train_chunk(long, loss="library"),
+            "direct",
+            None,
+        ),
+        ("targets per chunk, 1000-step chunks", long, lambda: chunk(long), None, None),
+    ]
+    points = _prepared_points(base)
+    rows, errors, summary = [], {}, []
+    try:  # the per-chunk target program alone, as fit_udf dispatches it
+        from vger_jax.udf.sampling import sample_chunk
+
+        pts = jnp.asarray(points)
+        batches = jax.jit(sample_chunk, static_argnums=(1, 3))(
+            pts, base, jnp.asarray(0, jnp.int32), base.steps_per_chunk
+        )
+        fn = jax.jit(functools.partial(brute_targets))
+        jax.block_until_ready(fn(batches.queries, pts))
+        t0 = time.perf_counter()
+        for _ in range(5):
+            out = fn(batches.queries, pts)
+        jax.block_until_ready(out)
+        per_chunk = (time.perf_counter() - t0) / 5
+        targets_row = {"targets_per_chunk_s": per_chunk, "targets_ms_per_step": 1e3 * per_chunk / base.steps_per_chunk}
+        ctx.log(f"  brute targets alone: {per_chunk * 1e3:.1f} ms a {base.steps_per_chunk}-step chunk")
+    except Exception as err:  # noqa: BLE001
+        targets_row = {"error": f"{type(err).__name__}: {err}"[:2000]}
+    for label, cfg, make, in_step, opt in variants:
+        if ctx.left() < 15:
+            errors[label] = "skipped: part time budget spent"
+            continue
+        try:
+            fn = make()
+            row = _chunk_loop(points, cfg, fn, ctx, label, in_step_targets=in_step, accuracy=False, optimizer=opt)
+            row["ms_per_step"] = 1e3 / row["steps_per_s"]
+            try:
+                from vger_jax.udf.sampling import sample_chunk
+                from vger_jax.udf.train import init_state
+
+                b = jax.jit(sample_chunk, static_argnums=(1, 3))(
+                    jnp.asarray(points), cfg, jnp.asarray(0, jnp.int32), cfg.steps_per_chunk
+                )
+                t = jnp.asarray(points) if in_step else jnp.zeros(b.queries.shape[:2], jnp.float32)
+                st = init_state(cfg)
+                st = st if opt is None else st.replace(opt_state=opt.init(st.params))
+                row["hlo"] = _hlo_counts(fn.lower(st, b, t).compile())
+            except Exception as err:  # noqa: BLE001
+                row["hlo"] = {"error": f"{type(err).__name__}: {err}"[:500]}
+            rows.append(row)
+            summary.append([f"udf anatomy {label}", "ms/step", row["ms_per_step"], "ms"])
+            ctx.save_partial({"rows": rows, "errors": errors, "summary": summary, "targets_alone": targets_row})
+        except Exception as err:  # noqa: BLE001
+            errors[label] = f"{type(err).__name__}: {err}"[:2000]
+            ctx.log(f"  {label} failed: {errors[label][:300]}")
+    return {
+        "env": _jax_env(),
+        "config": base.to_dict(),
+        "rows": rows,
+        "targets_alone": targets_row,
+        "errors": errors,
+        "summary": summary,
+    }
 
 
 @part(
