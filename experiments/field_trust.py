@@ -71,7 +71,8 @@ PRESET_VARIANTS = {
         dict(flying_factor=None, smooth_factor=None, carve_margin=None, outlier_when="nonfinite"),
     ),
     # the paper's recipe with the grid blend and quick's scan cleaning (flying pixels, plane
-    # smoothing on the pixel grid, the sparse-point filter after flattening)
+    # smoothing on the pixel grid, free-space carving on multi-view grids, the sparse-point
+    # filter after flattening)
     "paper_grid_clean": (
         "paper_grid",
         dict(
@@ -79,6 +80,7 @@ PRESET_VARIANTS = {
             flying_min_support=3,
             flying_ramps=True,
             smooth_factor=3.0,
+            carve_margin=0.05,
             outlier_factor=4.0,
             outlier_when="flattened",
         ),

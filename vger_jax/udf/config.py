@@ -270,7 +270,12 @@ class UDFConfig:
     @classmethod
     def paper_grid(cls, **overrides) -> UDFConfig:
         """The paper's recipe (16 000 steps, |P| = 10 000, |B_s| = 5000) with the quick preset's
-        two deviations (distance grid, full-cloud targets): the GPU choice."""
+        two deviations (distance grid, full-cloud targets): the GPU choice.
+
+        Measured on one H100 at the default cloud, seeds 0-2 (EXPERIMENTS.md §3c, BENCHMARKS.md
+        "2026-12-24, night"): held-out MAE 0.0048-0.0049 on the training distribution and
+        0.0016-0.0017 uniform in the box, no false or missed obstacles; the paper as written:
+        0.0069, 0.174 and 61 % false obstacles. The grid changes only d >= 0.02."""
         base: dict[str, Any] = dict(far_field="grid", targets="cloud")
         base.update(overrides)
         return cls(**base)
