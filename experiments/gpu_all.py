@@ -709,6 +709,21 @@ def part_udf_ours(ctx: Context) -> dict:
     }
 
 
+def _scan_chunk(cfg, optimizer=None, loss_fn=None, unroll: int = 1):
+    """``train.make_train_chunk(cfg)`` with another optimiser, loss or scan unroll: jitted
+    ``chunk(state, batches, targets) -> (state, losses)``."""
+    import jax
+
+    from vger_jax.udf.train import make_optimizer, make_train_step, step_loss
+
+    step = make_train_step(None, optimizer or make_optimizer(cfg), cfg, loss_fn=loss_fn or step_loss(cfg))
+
+    def train_chunk(state, batches, targets):
+        return jax.lax.scan(step, state, (batches.surface, batches.queries, targets), unroll=unroll)
+
+    return jax.jit(train_chunk, donate_argnums=0)
+
+
 @part(
     "udf_speed",
     120,
@@ -720,20 +735,9 @@ def part_udf_speed(ctx: Context) -> dict:
     ``lax.scan`` unrolled 1-8 times (fewer loop iterations, each a host round trip on a GPU),
     the explicit value-and-gradient step, 1000-step chunks, and |B_s| halved twice (a step
     whose time does not halve with its work is bound by launches, not arithmetic)."""
-    import jax
-
-    from vger_jax.udf.train import make_optimizer, make_train_step, step_loss
 
     steps = 40 if ctx.quick else 4000
     base = _paper_config(ctx, steps=steps)
-
-    def chunk_for(cfg, unroll: int):
-        step = make_train_step(None, make_optimizer(cfg), cfg, loss_fn=step_loss(cfg))
-
-        def train_chunk(state, batches, targets):
-            return jax.lax.scan(step, state, (batches.surface, batches.queries, targets), unroll=unroll)
-
-        return jax.jit(train_chunk, donate_argnums=0)
 
     small = base.surface_batch
     variants = [
@@ -754,7 +758,7 @@ def part_udf_speed(ctx: Context) -> dict:
             errors[label] = "skipped: part time budget spent"
             continue
         try:
-            row = _chunk_loop(points, cfg, chunk_for(cfg, unroll), ctx, label, accuracy=False)
+            row = _chunk_loop(points, cfg, _scan_chunk(cfg, unroll=unroll), ctx, label, accuracy=False)
             row.update(
                 unroll=unroll, step_kind=cfg.step, surface_batch=cfg.surface_batch, steps_per_chunk=cfg.steps_per_chunk
             )
@@ -803,7 +807,7 @@ def part_udf_anatomy(ctx: Context) -> dict:
     from vger_jax.udf.siren import siren_for
     from vger_jax.udf.siren_grad import make_fast_train_chunk
     from vger_jax.udf.targets import brute_targets
-    from vger_jax.udf.train import make_lr_schedule, make_optimizer, make_train_step, step_loss
+    from vger_jax.udf.train import make_lr_schedule, make_optimizer
 
     steps = 40 if ctx.quick else 4000
     base = _paper_config(ctx, steps=steps)
@@ -819,10 +823,7 @@ def part_udf_anatomy(ctx: Context) -> dict:
     def sgd(cfg):
         return optax.sgd(make_lr_schedule(cfg))
 
-    def chunk(cfg, optimizer=None, loss_fn=None):
-        step = make_train_step(None, optimizer or make_optimizer(cfg), cfg, loss_fn=loss_fn or step_loss(cfg))
-        return jax.jit(lambda state, b, t: jax.lax.scan(step, state, (b.surface, b.queries, t)), donate_argnums=0)
-
+    chunk = _scan_chunk
     flat_adam, plain_sgd = optax.flatten(make_optimizer(base)), sgd(base)
     tf32 = base.replace(matmul_precision="default")
     long = base.replace(steps_per_chunk=10 if ctx.quick else 1000)
