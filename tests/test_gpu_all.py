@@ -94,6 +94,29 @@ def test_table_from_folders_of_several_calls(tmp_path):
         gpu_all.main(["--table-from", str(tmp_path / "t"), "--out", str(tmp_path / "u")])
 
 
+def test_udf_diagnostic_parts_run_on_the_cpu(tmp_path):
+    records = gpu_all.main(["--quick", "--inline", "--out", str(tmp_path), "--part", "udf_anatomy", "udf_paper_grid"])
+    for r in records:
+        assert r["status"] == "ok", r.get("error")
+    anatomy = json.loads((tmp_path / "udf_anatomy.json").read_text())
+    assert not anatomy["errors"] and len(anatomy["rows"]) == 8
+    for row in anatomy["rows"]:
+        assert row["ms_per_step"] > 0 and row["hlo"]["while_loops"] >= 1, row["variant"]
+        assert row["hlo"]["fusions"] + row["hlo"]["custom_calls"] + row["hlo"]["dots"] > 0
+    by = {row["variant"]: row for row in anatomy["rows"]}
+    # the loss without the eikonal term has no input gradient: fewer matrix products
+    assert (
+        by["no eikonal term: no input gradient (diagnostic)"]["hlo"]["dots"]
+        < by["fit_udf's step (autodiff, Adam, targets per chunk)"]["hlo"]["dots"]
+    )
+    assert anatomy["targets_alone"]["targets_per_chunk_s"] > 0
+    grid = json.loads((tmp_path / "udf_paper_grid.json").read_text())
+    assert [(r["preset"], r["seed"]) for r in grid["rows"]] == [("paper_grid", s) for s in (0, 1, 2)] + [("paper", 0)]
+    for row in grid["rows"]:
+        assert row["config"]["far_field"] == ("grid" if row["preset"] == "paper_grid" else "none")
+        assert row["heldout_mae_training_distribution"] > 0 and 0 <= row["safety"]["false_obstacle_rate"] <= 1
+
+
 @pytest.mark.slow
 def test_a_part_past_its_timeout_keeps_its_finished_rows(tmp_path):
     rec = gpu_all.run_subprocess("selftest_timeout", tmp_path, quick=True, timeout_s=30)
