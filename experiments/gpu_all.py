@@ -224,6 +224,13 @@ def _jax_env() -> dict:
             env[mod] = __import__(mod).__version__
         except Exception as err:  # noqa: BLE001
             env[mod] = f"unavailable ({err})"
+    from importlib.metadata import PackageNotFoundError, version
+
+    for dist in ("mujoco", "mujoco-mjx"):  # the arm's (carried as wheels on the GPU machine); not imported here
+        try:
+            env[dist] = version(dist)
+        except PackageNotFoundError:
+            env[dist] = "not installed"
     try:
         from _common import git_commit
 

@@ -167,6 +167,9 @@ def test_jax_parts_run_on_the_cpu(tmp_path):
     for r in records:
         assert r["status"] == "ok", r.get("error")
     policy = json.loads((tmp_path / "policy_ours.json").read_text())
+    from importlib.metadata import version
+
+    assert policy["env"]["mujoco"] == version("mujoco") and policy["env"]["mujoco-mjx"] == version("mujoco-mjx")
     assert {row["variant"] for row in policy["rows"]} >= {"library highest", "fused highest"}
     assert all(row["state_steps_per_s"] > 0 for row in policy["rows"])
     assert "skipped" in policy["errors"]["fused tf32x3 (3-pass TF32, not highest)"]
