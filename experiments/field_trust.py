@@ -43,6 +43,12 @@ import numpy as np
 from _common import SYNTHETIC_BANNER, environment, git_commit, markdown_table
 
 CLOUD_KINDS = ("fused", "single", "sensor", "sensor_single")
+# The sensor-like kinds' views (scenes.sensor.sensor_cloud's arguments): ten along the video
+# path at 160x120, or the input view alone at 320x240.
+SENSOR_VIEWS = {
+    "sensor": dict(n_views=10, width=160, height=120),
+    "sensor_single": dict(n_views=1, width=320, height=240),
+}
 # Presets by another name: (UDFConfig preset, overrides), so that a table can hold quick with and
 # without the grid stages of vger_jax.cloud.flying whichever is the default (EXPERIMENTS.md 5.4).
 # quick_grid: the grid stages on organised scans, the sparse-point filter only on grid-less ones;
@@ -111,7 +117,7 @@ def make_cloud(
         return np.asarray(recon.to_point_cloud().points, np.float32), scene, None, None, None
     if kind not in ("sensor", "sensor_single"):
         raise ValueError(f"unknown cloud kind {kind!r}; choose from {CLOUD_KINDS}")
-    views = dict(n_views=10, width=160, height=120) if kind == "sensor" else dict(n_views=1, width=320, height=240)
+    views = SENSOR_VIEWS[kind]
     _, scans = sensor_cloud(scene, **views, model=SensorModel(seed=seed))  # pyright: ignore[reportArgumentType]
     seen, _ = sensor_cloud(scene, **views, model=SensorModel.exact())  # pyright: ignore[reportArgumentType]
     organised = np.concatenate([s.organised.reshape(-1, 3) for s in scans])

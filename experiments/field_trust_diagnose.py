@@ -40,7 +40,7 @@ DEFAULT_OUT = Path(__file__).resolve().parent / "json" / "field_trust_diagnose.j
 def diagnose(scene_name: str, kind: str, n_box: int, n_near: int, seed: int = 0) -> dict:
     from scipy.spatial import cKDTree  # pyright: ignore[reportAttributeAccessIssue]
 
-    from field_trust import exact_distance, make_cloud
+    from field_trust import SENSOR_VIEWS, exact_distance, make_cloud
     from vger_jax.cloud import PointCloud
     from vger_jax.udf import UDFConfig
     from vger_jax.udf.safety import SafetyThresholds, safety_queries
@@ -60,7 +60,7 @@ def diagnose(scene_name: str, kind: str, n_box: int, n_near: int, seed: int = 0)
     # The seen surface, pixel by pixel: the same views' exact depth, organised like the scan.
     from vger_jax.scenes.sensor import SensorModel, sensor_cloud
 
-    views = dict(n_views=10, width=160, height=120) if kind == "sensor" else dict(n_views=1, width=320, height=240)
+    views = SENSOR_VIEWS[kind]
     _, exact_scans = sensor_cloud(scene, **views, model=SensorModel.exact())  # pyright: ignore[reportArgumentType]
     exact_rows = np.concatenate([s.organised.reshape(-1, 3) for s in exact_scans])
     seen_rows = np.flatnonzero(np.all(np.isfinite(exact_rows), axis=1))

@@ -40,33 +40,14 @@ DEFAULT_OUT = Path(__file__).resolve().parent / "json" / "field_trust_noise.json
 FLYING_FACTOR, FLYING_SUPPORT, SMOOTH_FACTOR = 3.0, 3, 3.0
 
 
-def neighbour_support(grid: np.ndarray, factor: float, radius: int = 2) -> np.ndarray:
-    """(V, H, W): the share of each valid pixel's (2 radius + 1)² − 1 window neighbours within
-    factor · s(p) · ring of it, the test ``plane_smoothed_grid`` selects its fit's points by."""
-    from vger_jax.cloud import flying
-
-    g = np.asarray(grid, np.float64)
-    footprint = flying._footprint(flying._neighbour_distances(g))
-    v, h, w, _ = g.shape
-    padded = np.pad(g, ((0, 0), (radius, radius), (radius, radius), (0, 0)), constant_values=np.nan)
-    near = np.zeros((v, h, w))
-    for dy in range(-radius, radius + 1):
-        for dx in range(-radius, radius + 1):
-            if dy == 0 and dx == 0:
-                continue
-            other = padded[:, radius + dy : radius + dy + h, radius + dx : radius + dx + w] - g
-            with np.errstate(invalid="ignore"):
-                near += np.sqrt((other**2).sum(-1)) <= factor * footprint * max(abs(dy), abs(dx))
-    return near / ((2 * radius + 1) ** 2 - 1)
-
-
 def measure(scene_name: str, kind: str, seed: int = 0, radii: tuple[int, ...] = (4,)) -> dict:
+    from field_trust import SENSOR_VIEWS
     from vger_jax.cloud import flying
     from vger_jax.scenes.sensor import SensorModel, sensor_cloud
     from vger_jax.scenes.suite import get_scene
 
     scene = get_scene(scene_name)
-    views = dict(n_views=10, width=160, height=120) if kind == "sensor" else dict(n_views=1, width=320, height=240)
+    views = SENSOR_VIEWS[kind]
     model = SensorModel(seed=seed)
     _, scans = sensor_cloud(scene, **views, model=model)  # pyright: ignore[reportArgumentType]
     grid = np.stack([s.organised for s in scans]).astype(np.float64)
@@ -77,8 +58,8 @@ def measure(scene_name: str, kind: str, seed: int = 0, radii: tuple[int, ...] = 
     use = valid & kept & ~fly
     smoothed = flying.plane_smoothed_grid(grid, SMOOTH_FACTOR)
     wider = {f"smoothed_radius_{r}": flying.plane_smoothed_grid(grid, SMOOTH_FACTOR, radius=r) for r in radii}
-    footprint = flying._footprint(flying._neighbour_distances(grid))
-    support = neighbour_support(grid, SMOOTH_FACTOR)
+    footprint = flying.pixel_footprint(grid)
+    support = flying.plane_smoothing_support(grid, SMOOTH_FACTOR)
     depth = np.linalg.norm(grid - centres[:, None, None, :], axis=-1)
     errors = {
         name: np.abs(scene.signed_distance(points[use].astype(np.float32)).astype(np.float64))

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from vger_jax.cloud import CloudError, PointCloud, flying_pixel_grid_mask, flying_pixel_mask, prepare_cloud
-from vger_jax.cloud.flying import plane_smoothed_grid
+from vger_jax.cloud.flying import pixel_footprint, plane_smoothed_grid, plane_smoothing_support
 
 FOCAL = 50.0  # px: a pixel footprint of 2 cm at 1 m
 NEAR, FAR = 1.0, 1.5  # m: the two walls of the step edge (a jump of 25 footprints)
@@ -267,3 +267,15 @@ def test_config_validates_the_grid_stages():
     assert sparse_filter_applies("nonfinite", True, True) and sparse_filter_applies("always", False, False)
     with pytest.raises(ValueError, match="outlier_when"):
         sparse_filter_applies("sometimes", True, True)
+
+
+def test_plane_smoothing_support_and_footprint_on_a_plane():
+    # a noise-free plane seen head-on at 1 cm pixels: every window neighbour passes the
+    # smoothing's test away from the border, a pixel without a return has none
+    ys, xs = np.mgrid[0:12, 0:16].astype(np.float64)
+    plane = np.stack([0.01 * xs, 0.01 * ys, np.full_like(xs, 2.0)], -1)
+    plane[5, 7] = np.nan
+    support = plane_smoothing_support(plane, 3.0)[0]
+    assert support[5, 7] == 0 and np.allclose(support[2, 2:-2], 1.0)
+    assert support[5, 6] == pytest.approx(23 / 24)  # its no-return neighbour is not on the surface
+    np.testing.assert_allclose(pixel_footprint(plane)[0][np.isfinite(plane[..., 0])], 0.01)

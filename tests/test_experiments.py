@@ -3,7 +3,6 @@
 import json
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from _experiments import load_experiment
@@ -71,10 +70,6 @@ def test_bench_brute_targets_records_equal_hashes_and_timeouts(tmp_path):
 
 def test_field_trust_noise_measures_the_smoothing_against_the_exact_surface(tmp_path):
     module = load_experiment("field_trust_noise")
-    # a noise-free plane seen head-on: every window neighbour passes the smoothing's test
-    ys, xs = np.mgrid[0:12, 0:16].astype(np.float64)
-    plane = np.stack([0.01 * xs, 0.01 * ys, np.full_like(xs, 2.0)], -1)[None]
-    assert np.allclose(module.neighbour_support(plane, 3.0)[0, 2:-2, 2:-2], 1.0)
     payload = module.main(["--scenes", "stone", "--kinds", "sensor_single", "--out", str(tmp_path / "n.json")])
     assert (tmp_path / "n.md").read_text().startswith("All numbers are SYNTHETIC")
     (row,) = payload["rows"]

@@ -157,6 +157,39 @@ def flying_pixel_mask(cloud: PointCloud, factor: float, min_support: int, ramps:
     return flying_pixel_grid_mask(cloud.grid_points(), factor, min_support, ramps).reshape(-1)
 
 
+def pixel_footprint(grid: np.ndarray) -> np.ndarray:
+    """(V, H, W) pixel footprint s(p) of an organised grid ((H, W, 3) or (V, H, W, 3) points,
+    NaN where no return; module docstring), in the grid's units; NaN where it has none."""
+    g, _, _ = _prepared_grid(grid, 1.0, "pixel footprint")
+    return _footprint(_neighbour_distances(g))
+
+
+def _surface_neighbours(g: np.ndarray, footprint: np.ndarray, factor: float, radius: int):
+    """Yields ((dy, dx), other, near) for every pixel of p's (2 radius + 1)² window, p itself
+    included: other (V, H, W, 3) that pixel's point relative to p's, near (V, H, W) whether it
+    lies on p's surface, within ``factor`` · s(p) · max(|dy|, |dx|, 1) of p."""
+    v, h, w, _ = g.shape
+    padded = np.pad(g, ((0, 0), (radius, radius), (radius, radius), (0, 0)), constant_values=np.nan)
+    for dy in range(-radius, radius + 1):
+        for dx in range(-radius, radius + 1):
+            other = padded[:, radius + dy : radius + dy + h, radius + dx : radius + dx + w] - g  # relative to p
+            with np.errstate(invalid="ignore"):
+                near = np.sqrt((other**2).sum(-1)) <= factor * footprint * max(abs(dy), abs(dx), 1)
+            yield (dy, dx), other, near
+
+
+def plane_smoothing_support(grid: np.ndarray, factor: float, radius: int = WINDOW_RADIUS) -> np.ndarray:
+    """(V, H, W): the share of each pixel's (2 radius + 1)² − 1 window neighbours that
+    ``plane_smoothed_grid`` takes into its plane fit (on p's surface, see ``_surface_neighbours``);
+    0 at pixels without a return. grid and factor as for ``plane_smoothed_grid``."""
+    g, _, _ = _prepared_grid(grid, factor, "plane smoothing support")
+    count = np.zeros(g.shape[:3])
+    for offset, _, near in _surface_neighbours(g, _footprint(_neighbour_distances(g)), factor, radius):
+        if offset != (0, 0):
+            count += near
+    return count / ((2 * radius + 1) ** 2 - 1)
+
+
 def plane_smoothed_grid(grid: np.ndarray, factor: float, radius: int = WINDOW_RADIUS) -> np.ndarray:
     """(V, H, W, 3): each valid pixel moved onto the plane fitted (least squares) to itself and
     the pixels of its (2 radius + 1)² window that lie on its surface, those within ``factor``
@@ -165,21 +198,15 @@ def plane_smoothed_grid(grid: np.ndarray, factor: float, radius: int = WINDOW_RA
     the square root of the points in the fit; depth edges are not crossed. grid as in
     ``flying_pixel_grid_mask``, NaN pixels stay NaN."""
     g, single, valid = _prepared_grid(grid, factor, "plane smoothing")
-    footprint = _footprint(_neighbour_distances(g))
     v, h, w, _ = g.shape
-    padded = np.pad(g, ((0, 0), (radius, radius), (radius, radius), (0, 0)), constant_values=np.nan)
     count = np.zeros((v, h, w))
     total = np.zeros((v, h, w, 3))
     outer = np.zeros((v, h, w, 3, 3))
-    for dy in range(-radius, radius + 1):
-        for dx in range(-radius, radius + 1):
-            other = padded[:, radius + dy : radius + dy + h, radius + dx : radius + dx + w] - g  # relative to p
-            with np.errstate(invalid="ignore"):
-                near = np.sqrt((other**2).sum(-1)) <= factor * footprint * max(abs(dy), abs(dx), 1)
-            other = np.where(near[..., None], other, 0.0)
-            count += near
-            total += other
-            outer += other[..., :, None] * other[..., None, :]
+    for _, other, near in _surface_neighbours(g, _footprint(_neighbour_distances(g)), factor, radius):
+        other = np.where(near[..., None], other, 0.0)
+        count += near
+        total += other
+        outer += other[..., :, None] * other[..., None, :]
     ok = valid & (count >= 3)
     out = g.copy()
     n = count[ok][:, None]
