@@ -132,7 +132,11 @@ def _cell(grid: jax.Array, half_width: float, xn: jax.Array):
 def trilinear(grid: jax.Array, half_width: float, xn: jax.Array) -> jax.Array:
     """Trilinear interpolation of ``grid`` (G, G, G) at normalised points xn (..., 3), continued
     outside the box as g(clamp(x)) + |x − clamp(x)|. Returns (...)."""
-    at, t, outside = _cell(grid, half_width, xn)
+    return _interpolated(*_cell(grid, half_width, xn))
+
+
+def _interpolated(at, t: jax.Array, outside: jax.Array) -> jax.Array:
+    """``trilinear`` from ``_cell``'s (corner, t, outside)."""
     tx, ty, tz = t[..., 0], t[..., 1], t[..., 2]
     c00 = at(0, 0, 0) * (1 - tx) + at(1, 0, 0) * tx
     c10 = at(0, 1, 0) * (1 - tx) + at(1, 1, 0) * tx
@@ -149,8 +153,11 @@ def corner_lower_bound(grid: jax.Array, half_width: float, xn: jax.Array) -> jax
     |xn − clamp(xn)| outside the box: a lower bound of the distance wherever the corners'
     values are exact distances (``distance_grid`` within its ``exact_radius``), since a
     distance is 1-Lipschitz. Returns (...)."""
-    at, t, outside = _cell(grid, half_width, xn)
-    h = grid_spacing(grid.shape[0], half_width)
+    return _corner_cones(*_cell(grid, half_width, xn), grid_spacing(grid.shape[0], half_width))
+
+
+def _corner_cones(at, t: jax.Array, outside: jax.Array, h: float) -> jax.Array:
+    """``corner_lower_bound`` from ``_cell``'s (corner, t, outside) and the grid spacing h."""
     best = None
     for a in (0, 1):
         for b in (0, 1):
@@ -187,11 +194,13 @@ def blend_with_grid(
     if guard_lower not in GUARD_LOWER:
         raise ValueError(f"guard_lower must be one of {GUARD_LOWER}, got {guard_lower!r}")
     grid = jax.lax.stop_gradient(grid)
-    gval = trilinear(grid, half_width, xn)
+    cell = _cell(grid, half_width, xn)  # one gather of the cell's corners for both reads
+    gval = _interpolated(*cell)
     if guard:
         lower = gval - grid_error_bound(grid.shape[0], half_width)
         if guard_lower == "corners":
-            lower = jnp.minimum(jnp.maximum(lower, corner_lower_bound(grid, half_width, xn)), gval)
+            cones = _corner_cones(*cell, grid_spacing(grid.shape[0], half_width))
+            lower = jnp.minimum(jnp.maximum(lower, cones), gval)
         f_network = jnp.clip(f_network, lower, gval)
     w = smoothstep((gval - inner) / (outer - inner))
     return (1.0 - w) * f_network + w * gval
