@@ -589,12 +589,16 @@ def _chunk_loop(
     in_step_targets: str | None = None,
     accuracy: bool = True,
     optimizer=None,
+    kernel_counts: bool = False,
 ) -> dict:
     """fit_udf's loop (sample and targets of the next chunk while this one trains) around any
     jitted chunk; returns timings, the final parameters and the accuracy.
 
     ``in_step_targets``: the chunk computes its targets inside each step (``siren_grad.
-    make_fast_train_chunk``) and gets the target points in their place; the value names how."""
+    make_fast_train_chunk``) and gets the target points in their place; the value names how.
+    ``optimizer``: the one ``chunk_fn`` was built on, when not the config's (its state is
+    initialised for it). ``kernel_counts``: the compiled chunk's kernel counts in ``row["hlo"]``
+    (``_hlo_counts``)."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -620,7 +624,7 @@ def _chunk_loop(
     batches = sample(points, config, jnp.asarray(0, jnp.int32), min(size, total))
     targets = jax.block_until_ready(targets_for(batches))
     prep_s = time.perf_counter() - t0
-    compiled, compile_s = {}, 0.0
+    compiled, compile_s, extra = {}, 0.0, {}
     step, train_s, history = 0, 0.0, []
     cur = min(size, total)
     while step < total:
@@ -628,6 +632,8 @@ def _chunk_loop(
             t0 = time.perf_counter()
             compiled[cur] = chunk_fn.lower(state, batches, targets).compile()
             compile_s += time.perf_counter() - t0
+            if kernel_counts and "hlo" not in extra:
+                extra["hlo"] = _hlo_counts(compiled[cur])
         fn = compiled[cur]
         nxt = step + cur
         t0 = time.perf_counter()
@@ -656,6 +662,7 @@ def _chunk_loop(
         "final_losses": hist[-1].tolist(),
         "nn_backend": "in the step" if in_step_targets else backend,
         "targets": TARGET_ALGORITHMS["in_step_" + in_step_targets] if in_step_targets else TARGET_ALGORITHMS[backend],
+        **extra,
     }
     try:
         row.update(
@@ -882,21 +889,10 @@ def part_udf_anatomy(ctx: Context) -> dict:
             continue
         try:
             fn = make()
-            row = _chunk_loop(points, cfg, fn, ctx, label, in_step_targets=in_step, accuracy=False, optimizer=opt)
+            row = _chunk_loop(
+                points, cfg, fn, ctx, label, in_step_targets=in_step, accuracy=False, optimizer=opt, kernel_counts=True
+            )
             row["ms_per_step"] = 1e3 / row["steps_per_s"]
-            try:
-                from vger_jax.udf.sampling import sample_chunk
-                from vger_jax.udf.train import init_state
-
-                b = jax.jit(sample_chunk, static_argnums=(1, 3))(
-                    jnp.asarray(points), cfg, jnp.asarray(0, jnp.int32), cfg.steps_per_chunk
-                )
-                t = jnp.asarray(points) if in_step else jnp.zeros(b.queries.shape[:2], jnp.float32)
-                st = init_state(cfg)
-                st = st if opt is None else st.replace(opt_state=opt.init(st.params))
-                row["hlo"] = _hlo_counts(fn.lower(st, b, t).compile())
-            except Exception as err:  # noqa: BLE001
-                row["hlo"] = {"error": f"{type(err).__name__}: {err}"[:500]}
             rows.append(row)
             summary.append([f"udf anatomy {label}", "ms/step", row["ms_per_step"], "ms"])
             ctx.save_partial({"rows": rows, "errors": errors, "summary": summary, "targets_alone": targets_row})
