@@ -53,13 +53,25 @@ SENSOR_VIEWS = {
 # without the grid stages of vger_jax.cloud.flying whichever is the default (EXPERIMENTS.md 5.4).
 # quick_grid: the grid stages on organised scans, the sparse-point filter only on grid-less ones;
 # quick_sparse: no grid stage, the sparse-point filter on every cloud with NaN rows.
+# The smoothing and flying-pixel settings of every cleaning before EXPERIMENTS.md 5.8: the
+# orthogonal plane fit, no stretched runs (quick's since: the affine fit, stretched runs on single views).
+_PLANE = dict(smooth_fit="plane", flying_stretched="off")
 PRESET_VARIANTS = {
     "quick_grid": (
         "quick",
-        dict(flying_factor=3.0, flying_min_support=3, flying_ramps=True, smooth_factor=3.0, outlier_when="flattened"),
+        dict(
+            flying_factor=3.0,
+            flying_min_support=3,
+            flying_ramps=True,
+            smooth_factor=3.0,
+            outlier_when="flattened",
+            **_PLANE,
+        ),
     ),
+    # quick's cleaning before the affine smoothing and the stretched runs (EXPERIMENTS.md 5.8)
+    "quick_plane": ("quick", dict(_PLANE)),
     # quick's cleaning before free-space carving (EXPERIMENTS.md 5.7)
-    "quick_no_carving": ("quick", dict(carve_margin=None)),
+    "quick_no_carving": ("quick", dict(carve_margin=None, **_PLANE)),
     # quick's cleaning before the grazing-angle ramps were kept (EXPERIMENTS.md 5.6)
     "quick_grid_no_ramps": (
         "quick",
@@ -70,25 +82,28 @@ PRESET_VARIANTS = {
             smooth_factor=3.0,
             outlier_when="flattened",
             carve_margin=None,
+            **_PLANE,
         ),
     ),
     "quick_sparse": (
         "quick",
         dict(flying_factor=None, smooth_factor=None, carve_margin=None, outlier_when="nonfinite"),
     ),
-    # the paper's recipe with the grid blend and quick's scan cleaning (flying pixels, plane
-    # smoothing on the pixel grid, free-space carving on multi-view grids, the sparse-point
-    # filter after flattening)
+    # the paper's recipe with the grid blend and quick's scan cleaning (flying pixels, stretched
+    # runs on single views, smoothing on the pixel grid, free-space carving on multi-view grids,
+    # the sparse-point filter after flattening) and quick's guard (the corners' bound on several views)
     "paper_grid_clean": (
         "paper_grid",
         dict(
             flying_factor=3.0,
             flying_min_support=3,
             flying_ramps=True,
+            flying_stretched="single_view",
             smooth_factor=3.0,
             carve_margin=0.05,
             outlier_factor=4.0,
             outlier_when="flattened",
+            grid_guard_lower="by_views",
         ),
     ),
 }
@@ -290,9 +305,12 @@ def markdown(rows: list[dict]) -> str:
 
 # "F:K": sparse-point filter, outlier_factor:outlier_min_neighbors; "fly:F:S": flying-pixel filter,
 # flying_factor:flying_min_support ("fly:F:S:ramp": keeping grazing-angle ramps, flying_ramps);
-# "fly:F:S+F:K": both, the flying-pixel filter first (as prepare_points);
+# "fly:F:S+F:K": both, the flying-pixel filter first (as prepare_points); "flys:F:S[:ramp]": the
+# flying-pixel filter on the smoothed grid (after "smooth:" / "affine:", on the raw grid without);
 # "oracle": drops exactly the flying pixels the sensor model made; "smooth:F": plane smoothing on
-# the pixel grid (cloud.flying.plane_smoothed_grid, factor F; "smooth:F:N": N passes), applied to the
+# the pixel grid with the orthogonal plane fit (cloud.flying.plane_smoothed_grid, fit="plane", factor F;
+# "smooth:F:N": N passes; what "smooth" meant in every JSON before section 5.8), "affine:F[:N]" the
+# same with the affine fit on the pixel offsets (fit="affine", quick's since 5.8), applied to the
 # points the others keep; "carve:M": free-space carving (cloud.carving.free_space_keep, relative margin M).
 FILTER_VARIANTS = "none,3:3,4:3,5:3,4:6,fly:2:3,fly:3:3,fly:3:4,fly:3:3+4:3,fly:3:3+5:3"
 
@@ -330,7 +348,8 @@ def filter_study(scene_name: str, kind: str, variants: str, thresholds) -> list[
     full, tr, _ = prepare_cloud(PointCloud(points=pts), n_points=int(finite.sum()), method="uniform", seed=0)
     given = np.asarray(full.points, np.float64)  # prepare_cloud keeps the order of the finite rows at n = all
     fly = flying[finite]
-    cfg = UDFConfig.quick()
+    # the guard's lower clip does not act on exact distances (both bounds are <= d)
+    cfg = UDFConfig.quick(grid_guard_lower="interpolated")
     common = dict(center=tr.center, scale=tr.scale, thresholds=thresholds)
     fixed = {
         "cloud": safety_queries(given, **common),
@@ -345,14 +364,16 @@ def filter_study(scene_name: str, kind: str, variants: str, thresholds) -> list[
         keep = np.ones(len(given), bool)
         given = raw
         smoothed = None
-        for part in sorted(variant.split("+"), key=lambda part: not part.startswith("smooth:")):
+        smoothing = ("smooth:", "affine:", "affinen:")
+        for part in sorted(variant.split("+"), key=lambda part: not part.startswith(smoothing)):
             if part == "none":
                 continue
-            if part.startswith("smooth:"):  # before the other parts, as in prepare_cloud
-                _, factor, *passes = part.split(":")
+            if part.startswith(smoothing):  # before the other parts, as in prepare_cloud
+                kind_, factor, *passes = part.split(":")
+                fit = {"smooth": "plane", "affine": "affine", "affinen": "affine_normal"}[kind_]
                 smoothed = organised.grid_points()
                 for _ in range(int(passes[0]) if passes else 1):
-                    smoothed = plane_smoothed_grid(smoothed, float(factor))
+                    smoothed = plane_smoothed_grid(smoothed, float(factor), fit=fit)
                 given = tr.to_normalized(smoothed.reshape(-1, 3)[finite])
                 continue
             if part.startswith("carve:"):  # free-space carving (cloud.carving), after the smoothing
@@ -364,7 +385,13 @@ def filter_study(scene_name: str, kind: str, variants: str, thresholds) -> list[
                 continue
             if part.startswith("fly:"):
                 _, factor, support, *ramp = part.split(":")
-                keep &= flying_pixel_mask(organised, float(factor), int(support), ramps=ramp == ["ramp"])[finite]
+                keep &= flying_pixel_mask(
+                    organised, float(factor), int(support), ramps="ramp" in ramp, stretched="stretch" in ramp
+                )[finite]
+            elif part.startswith("flys:"):  # the flying-pixel filter on the smoothed grid
+                _, factor, support, *ramp = part.split(":")
+                on = organised if smoothed is None else PointCloud(points=smoothed.reshape(-1, 3), grid=grid)
+                keep &= flying_pixel_mask(on, float(factor), int(support), ramps=ramp == ["ramp"])[finite]
             else:
                 factor, neighbours = part.split(":")
                 idx = np.flatnonzero(keep)

@@ -4,7 +4,9 @@ For each sensor-like cloud of the suite (``field_trust.make_cloud``'s kinds ``se
 at 160x120, ``sensor_single``: one view at 320x240; SYNTHETIC, ``vger_jax.scenes.sensor``) the
 points that ``quick``'s flying-pixel filter keeps (factor 3, support 3, ramps; the sensor
 model's own flying pixels left out, so that what is measured is range noise), before and after
-``quick``'s plane smoothing (``cloud.flying.plane_smoothed_grid``, factor 3), in bands of depth
+the plane smoothing ``quick`` had before EXPERIMENTS.md 5.8 (``cloud.flying.plane_smoothed_grid``,
+``fit="plane"``, factor 3; "smoothed" in the JSON) and ``quick``'s since (``fit="affine"``, the
+point as an affine function of its pixel offset; "affine"), in bands of depth
 from the camera:
 
 * |signed distance| to the scene's exact surface (the error a distance field inherits; an
@@ -15,8 +17,9 @@ from the camera:
   neighbours are left out of the fit;
 * the share of the 24 window neighbours that pass that test (the fit's support);
 * the same distances after smoothing with a larger window (``--radii``, default 4: 9x9; quick's
-  is 2: 5x5). Where the depth noise is larger than the window's extent across the surface, the
-  plane fitted to a 5x5 window takes its normal from the noise.
+  is 2: 5x5), with the plane fit. Where the depth noise is larger than the window's extent
+  across the surface, the plane fitted to a 5x5 window takes its normal from the noise; the
+  affine fit regresses on the noise-free pixel offsets instead.
 
     python experiments/field_trust_noise.py                       # all six scenes, both kinds
     python experiments/field_trust_noise.py --scenes office --kinds sensor_single --out /tmp/n.json
@@ -56,14 +59,17 @@ def measure(scene_name: str, kind: str, seed: int = 0, radii: tuple[int, ...] = 
     valid = np.all(np.isfinite(grid), -1)
     kept = flying.flying_pixel_grid_mask(grid, FLYING_FACTOR, FLYING_SUPPORT, ramps=True).reshape(valid.shape)
     use = valid & kept & ~fly
-    smoothed = flying.plane_smoothed_grid(grid, SMOOTH_FACTOR)
-    wider = {f"smoothed_radius_{r}": flying.plane_smoothed_grid(grid, SMOOTH_FACTOR, radius=r) for r in radii}
+    smoothed = flying.plane_smoothed_grid(grid, SMOOTH_FACTOR, fit="plane")
+    affine = flying.plane_smoothed_grid(grid, SMOOTH_FACTOR, fit="affine")
+    wider = {
+        f"smoothed_radius_{r}": flying.plane_smoothed_grid(grid, SMOOTH_FACTOR, radius=r, fit="plane") for r in radii
+    }
     footprint = flying.pixel_footprint(grid)
     support = flying.plane_smoothing_support(grid, SMOOTH_FACTOR)
     depth = np.linalg.norm(grid - centres[:, None, None, :], axis=-1)
     errors = {
         name: np.abs(scene.signed_distance(points[use].astype(np.float32)).astype(np.float64))
-        for name, points in (("raw", grid), ("smoothed", smoothed), *wider.items())
+        for name, points in (("raw", grid), ("smoothed", smoothed), ("affine", affine), *wider.items())
     }
     z = depth[use]
     bands = []
@@ -122,6 +128,7 @@ def main(argv=None) -> dict:
             "flying_min_support": FLYING_SUPPORT,
             "smooth_factor": SMOOTH_FACTOR,
             "smooth_radius": 2,
+            "smooth_fits": {"smoothed": "plane", "affine": "affine", "smoothed_radius_R": "plane"},
             "wider_radii": list(radii),
         },
         "commit": git_commit(),
@@ -139,6 +146,7 @@ def main(argv=None) -> dict:
             f"{1e3 * b['raw']['p50_m']:.1f} / {1e3 * b['smoothed']['p50_m']:.1f}",
             f"{1e3 * b['raw']['p99_m']:.1f} / {1e3 * b['smoothed']['p99_m']:.1f}",
             f"{100 * b['raw']['share_over_0.02_m']:.2f} / {100 * b['smoothed']['share_over_0.02_m']:.2f}",
+            f"{1e3 * b['affine']['p50_m']:.1f} / {1e3 * b['affine']['p99_m']:.1f} / {100 * b['affine']['share_over_0.02_m']:.2f}",
             *(
                 f"{1e3 * b[f'smoothed_radius_{r}']['p50_m']:.1f} / {100 * b[f'smoothed_radius_{r}']['share_over_0.02_m']:.2f}"
                 for r in radii
@@ -157,6 +165,7 @@ def main(argv=None) -> dict:
         "p50 mm raw / smoothed",
         "p99 mm raw / smoothed",
         "% > 2 cm raw / smoothed",
+        "affine fit: p50 mm / p99 mm / % > 2 cm",
         *(f"radius {r}: p50 mm / % > 2 cm" for r in radii),
     ]
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -80,6 +80,43 @@ def test_ramps_keep_a_grazing_surface_and_still_drop_the_flying_pixels(rng):
     assert flying_pixel_mask(cloud, 3.0, 3, ramps=True).mean() > 0.85
 
 
+def test_stretched_runs_keep_a_noisy_grazing_surface_and_leave_the_edge_alone(rng):
+    # The grazing floor with depth noise along the rays of 1.5 footprints (the cabinet's side
+    # at one view, EXPERIMENTS.md 5.8): the ramps' step ratio and bend fail on part of it.
+    # Measured at seeds 0-2: ramps keep 76-79 %, ramps + stretched runs 99-100 %.
+    floor = _grazing_floor()
+    footprint = np.median(np.linalg.norm(np.diff(floor, axis=0), axis=-1))
+    rays = floor / np.linalg.norm(floor, axis=-1, keepdims=True)
+    noisy = floor + (1.5 * footprint * rng.normal(size=floor.shape[:2]))[..., None] * rays
+    ramps = flying_pixel_grid_mask(noisy, 3.0, 3, ramps=True)
+    stretched = flying_pixel_grid_mask(noisy, 3.0, 3, ramps=True, stretched=True)
+    assert ramps.mean() <= 0.85 and stretched.mean() >= 0.97
+    assert stretched[1:-1, 2:-2].mean() >= 0.99  # the border: runs end there
+    # On the step edge no window is stretched: the same mask, flying pixels dropped as before.
+    grid, _, _ = _step_edge(rng, views=2)
+    np.testing.assert_array_equal(
+        flying_pixel_grid_mask(grid, 3.0, 3, ramps=True, stretched=True),
+        flying_pixel_grid_mask(grid, 3.0, 3, ramps=True),
+    )
+
+
+def test_prepare_cloud_keeps_stretched_runs_on_single_views_only(rng):
+    floor = _grazing_floor()
+    footprint = np.median(np.linalg.norm(np.diff(floor, axis=0), axis=-1))
+    rays = floor / np.linalg.norm(floor, axis=-1, keepdims=True)
+    noisy = floor + (1.5 * footprint * rng.normal(size=floor.shape[:2]))[..., None] * rays
+    common = dict(flying_factor=3.0, flying_ramps=True, flying_stretched="single_view")
+    one = PointCloud(points=noisy.reshape(-1, 3), grid=noisy.shape[:2])
+    two = PointCloud(points=np.concatenate([noisy, noisy]).reshape(-1, 3), grid=noisy.shape[:2])
+    _, _, rep_one = prepare_cloud(one, n_points=len(one), **common)
+    _, _, rep_two = prepare_cloud(two, n_points=len(two), **common)
+    _, _, rep_off = prepare_cloud(one, n_points=len(one), **{**common, "flying_stretched": "off"})
+    assert rep_one["n_flying_dropped"] < rep_off["n_flying_dropped"]
+    assert rep_two["n_flying_dropped"] == 2 * rep_off["n_flying_dropped"]  # two views: no runs
+    with pytest.raises(CloudError, match="flying_stretched"):
+        prepare_cloud(one, n_points=len(one), **{**common, "flying_stretched": "sometimes"})
+
+
 def test_nan_pixels_and_isolated_returns(rng):
     grid, flying, _ = _step_edge(rng)
     grid = grid.copy()
@@ -159,9 +196,10 @@ def _noisy_step(rng, height=30, width=40):
     return np.stack([x * z, y * z, z], axis=-1), exact, u
 
 
-def test_plane_smoothing_cuts_noise_and_keeps_the_edge(rng):
+@pytest.mark.parametrize("fit", ["affine", "plane"])
+def test_plane_smoothing_cuts_noise_and_keeps_the_edge(rng, fit):
     grid, exact, u = _noisy_step(rng)
-    smoothed = plane_smoothed_grid(grid, factor=3.0)
+    smoothed = plane_smoothed_grid(grid, factor=3.0, fit=fit)
     # Distance to the true wall planes z = NEAR / FAR, away from the image border.
     inner = np.zeros(exact.shape, bool)
     inner[2:-2, 2:-2] = True
@@ -183,6 +221,67 @@ def test_plane_smoothing_leaves_nan_and_isolated_pixels(rng):
     np.testing.assert_array_equal(smoothed[7, 7], grid[7, 7])
     with pytest.raises(CloudError, match="plane smoothing"):
         plane_smoothed_grid(np.zeros((5, 3)), 3.0)
+
+
+def _head_on_plane(rng, noise_over_footprint, depth=2.0, height=40, width=60):
+    """(grid, z exact): a wall at ``depth`` seen head-on, depth noise of the given multiple of
+    the pixel footprint (depth / FOCAL)."""
+    v, u = np.mgrid[0:height, 0:width]
+    x, y = (u - width / 2 + 0.5) / FOCAL, (v - height / 2 + 0.5) / FOCAL
+    z = depth + noise_over_footprint * depth / FOCAL * rng.normal(size=(height, width))
+    return np.stack([x * z, y * z, z], axis=-1), depth
+
+
+def test_affine_fit_smooths_where_the_depth_noise_exceeds_the_footprint(rng):
+    # The trap of the orthogonal plane fit (EXPERIMENTS.md 5.8): with depth noise 2.5 pixel
+    # footprints (the office's far band at one view), the 5 x 5 window's scatter is widest
+    # along the ray, so the plane's normal comes from the noise and the noise stays. The affine
+    # fit on the pixel offsets regresses on noise-free pixel coordinates. Measured: gain 2.8
+    # (affine) and 1.09 (plane) at this seed; asked: >= 2.5 and <= 1.5.
+    grid, depth = _head_on_plane(rng, 2.5)
+    inner = (slice(2, -2), slice(2, -2))
+    before = np.std(grid[inner][..., 2] - depth)
+    gain = {
+        fit: before / np.std(plane_smoothed_grid(grid, 3.0, fit=fit)[inner][..., 2] - depth)
+        for fit in ("affine", "plane")
+    }
+    assert gain["affine"] >= 2.5 and gain["plane"] <= 1.5, gain
+
+
+def test_affine_fit_keeps_a_tilted_plane_exactly():
+    # Its smoothed point is an affine combination of points of the surface, so on a plane it
+    # stays on the plane whatever the perspective (to float64 rounding, 1e-12 m asked).
+    v, u = np.mgrid[0:30, 0:40]
+    rays = np.stack([(u - 19.5) / FOCAL, (v - 14.5) / FOCAL, np.ones(u.shape)], axis=-1)
+    normal = np.array([0.3, -0.2, 1.0]) / np.linalg.norm([0.3, -0.2, 1.0])
+    grid = rays * (2.0 / (rays @ normal))[..., None]  # the plane normal . p = 2
+    smoothed = plane_smoothed_grid(grid, 3.0, fit="affine")
+    np.testing.assert_allclose(smoothed @ normal, 2.0, atol=1e-12)
+
+
+def test_affine_fit_does_not_extrapolate(rng):
+    # A 3 x 3 patch of returns: the centre's fit has the variance of 1/9 of a pixel's noise
+    # and moves; a corner's would be 1/9 + 1/3 (its pixels all to one side, more than
+    # AFFINE_MAX_VARIANCE = 1/4), so it stays where it was measured.
+    grid, _ = _head_on_plane(rng, 0.5, height=9, width=9)
+    grid[:3] = np.nan
+    grid[6:] = np.nan
+    grid[:, :3] = np.nan
+    grid[:, 6:] = np.nan
+    smoothed = plane_smoothed_grid(grid, 3.0, fit="affine")
+    np.testing.assert_array_equal(smoothed[3, 3], grid[3, 3])
+    assert not np.array_equal(smoothed[4, 4], grid[4, 4])
+
+
+def test_affine_fit_leaves_pixels_whose_support_spans_one_image_line(rng):
+    # a one-pixel-wide horizontal line (a wire) in an image without other returns: its
+    # neighbours all lie on one image row, so no affine map of two pixel directions fits
+    grid = np.full((9, 20, 3), np.nan)
+    xs = np.arange(20) / FOCAL
+    grid[4] = np.stack([xs, np.zeros(20), 1.0 + 0.01 * rng.normal(size=20)], axis=-1)
+    np.testing.assert_array_equal(plane_smoothed_grid(grid, 3.0, fit="affine"), grid)
+    with pytest.raises(CloudError, match="fit must be one of"):
+        plane_smoothed_grid(grid, 3.0, fit="quadric")
 
 
 def test_prepare_cloud_smooths_organised_clouds_only(rng):
@@ -255,6 +354,8 @@ def test_config_validates_the_grid_stages():
         (dict(flying_factor=0.0), "flying_factor"),
         (dict(flying_min_support=9), "flying_min_support"),
         (dict(smooth_factor=-1.0), "smooth_factor"),
+        (dict(smooth_fit="quadric"), "smooth_fit"),
+        (dict(flying_stretched="sometimes"), "flying_stretched"),
         (dict(outlier_when="sometimes"), "outlier_when"),
     ):
         with pytest.raises(ValueError, match=word):

@@ -237,6 +237,29 @@ def test_udf_saved_before_grid_guard_lower_existed_reads_as_it_was_fitted(tmp_pa
         UDFConfig(grid_guard_lower="cones")  # pyright: ignore[reportArgumentType]
 
 
+def test_guard_lower_by_views_is_settled_by_the_cloud():
+    # quick's "by_views": the corners' bound on an organised scan of several views, g - delta
+    # on one view, on an unorganised cloud and without a cloud (init_udf); fit_udf settles it.
+    from vger_jax.cloud import PointCloud
+    from vger_jax.udf import UDFConfig, blend_for_config, fit_udf, init_udf
+
+    quick = UDFConfig.quick()
+    assert quick.grid_guard_lower == "by_views"
+    grid = np.random.default_rng(0).uniform(-1.0, 1.0, (2, 6, 8, 3))
+    two = PointCloud(points=grid.reshape(-1, 3), grid=(6, 8))
+    one = PointCloud(points=grid[0].reshape(-1, 3), grid=(6, 8))
+    flat = PointCloud(points=grid.reshape(-1, 3))
+    settled = [quick.resolved_for(c).grid_guard_lower for c in (two, one, flat, None)]
+    assert settled == ["corners", "interpolated", "interpolated", "interpolated"]
+    assert UDFConfig.quick(grid_guard_lower="interpolated").resolved_for(two).grid_guard_lower == "interpolated"
+    assert init_udf(jax.random.key(0), quick).config.grid_guard_lower == "interpolated"
+    with pytest.raises(ValueError, match="resolved_for"):
+        blend_for_config(jnp.zeros(2), jnp.zeros((2, 3)), jnp.zeros((4, 4, 4)), quick)
+    cfg = UDFConfig.quick(n_points=200, surface_batch=50, epochs_per_lr=1, steps_per_chunk=2, grid_resolution=16)
+    res = fit_udf(two, cfg, safety=None)
+    assert res.udf.config.grid_guard_lower == "corners" and res.report["grid_guard_lower"] == "corners"
+
+
 def test_blended_udf_has_finite_gradients_on_and_off_the_surface():
     pts = sphere_cloud(2000, radius=0.6, seed=4)
     udf = _grid_udf(pts, g=16)

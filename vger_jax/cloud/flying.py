@@ -34,6 +34,20 @@ direction d (axial or diagonal) and both its neighbours across d support it (wit
 ``factor`` · s(p): the surface continues sideways). A flying pixel's neighbours across the edge
 are on the two surfaces, so neither condition holds for it; one to two pixels of mixed depth
 at an edge cannot make five steps of one length.
+
+Stretched runs (``stretched=True``): where the depth noise is of the size of a grazing
+surface's steps (a wall at 80° seen from 2 m, steps of 5 footprints and noise of 1.6), the
+ramp test's step ratio and bend fail on it too. What still marks it is that the whole window
+is stretched: the median over p's window of the 3D steps along an image axis, s_d(p), is
+at least ``STRETCH_MIN`` s(p). A pixel is the centre of a stretched run along d when the
+``STRETCH_RUN`` pixels on each side of it along d are valid, each step of the run is at most
+``STRETCH_STEP`` s_d(p), and the bend at p is at most ``STRETCH_BEND`` |b - a|; all the run's
+pixels are kept (so a surface keeps its last pixels before its silhouette). At a depth edge
+the window's median step across the edge is the surfaces' own footprint (most of the window
+lies on one side or the other), so a flying pixel's step, a fraction of the jump, fails. A
+pixel between two views' worth of evidence does not need it: measured, it lets a few flying
+pixels through on multi-view scans (EXPERIMENTS.md 5.8), so ``UDFConfig.quick`` uses it on
+single-view grids only (``flying_stretched = "single_view"``).
 """
 
 from __future__ import annotations
@@ -45,6 +59,11 @@ from vger_jax.cloud.types import CloudError, PointCloud, describe_source
 WINDOW_RADIUS = 2  # the footprint window is 5 x 5 pixels
 RAMP_RATIO = 2.0  # along a ramp the longest of its four steps is at most this times the shortest
 RAMP_BEND = 0.25  # and |a - 2p + b| (a, b the neighbours along it) at most this times |b - a|
+AFFINE_MAX_VARIANCE = 0.25  # the affine fit moves p only where its estimate's noise variance is at most this x p's own
+STRETCH_MIN = 1.5  # a stretched run: the window's step along its image axis is >= this x s(p)
+STRETCH_STEP = 1.5  # each of the run's steps at most this x that window step
+STRETCH_BEND = 0.5  # and |a - 2p + b| at most this x |b - a| at the run's centre
+STRETCH_RUN = 2  # pixels on each side of the centre: a run is 2 x this + 1 pixels
 
 # (dy, dx) of the 8 neighbours; the first four are the 4-neighbours.
 _OFFSETS = ((0, 1), (1, 0), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
@@ -125,13 +144,68 @@ def _ramp_pixels(g: np.ndarray, footprint: np.ndarray, factor: float) -> np.ndar
     return out
 
 
-def flying_pixel_grid_mask(grid: np.ndarray, factor: float, min_support: int, ramps: bool = False) -> np.ndarray:
+def _directional_footprint(dist: np.ndarray) -> np.ndarray:
+    """(8, V, H, W): for each neighbour direction k, the median over p's window of the 3D
+    steps along k's image axis (to the neighbour along k and against it): the pixel step
+    along that axis (module docstring, "Stretched runs")."""
+    opposite = {k: _OFFSETS.index((-dy, -dx)) for k, (dy, dx) in enumerate(_OFFSETS)}
+    out = np.empty_like(dist)
+    v, h, w = dist.shape[1:]
+    r = WINDOW_RADIUS
+    for k in range(len(_OFFSETS)):
+        if opposite[k] < k:
+            out[k] = out[opposite[k]]
+            continue
+        pair = np.stack([dist[k], dist[opposite[k]]], axis=-1)  # (V, H, W, 2)
+        padded = np.pad(pair, ((0, 0), (r, r), (r, r), (0, 0)), constant_values=np.nan)
+        windows = np.lib.stride_tricks.sliding_window_view(padded, (2 * r + 1, 2 * r + 1), axis=(1, 2))
+        stacked = windows.reshape(v, h, w, -1)
+        med = np.full((v, h, w), np.nan)
+        has = np.isfinite(stacked).any(axis=-1)
+        med[has] = np.nanmedian(stacked[has], axis=-1)
+        out[k] = med
+    return out
+
+
+def _stretched_run_pixels(g: np.ndarray, dist: np.ndarray, footprint: np.ndarray) -> np.ndarray:
+    """(V, H, W) bool: the pixels of stretched runs (module docstring, "Stretched runs")."""
+    v, h, w, _ = g.shape
+    pad = STRETCH_RUN
+    padded = np.pad(g, ((0, 0), (pad, pad), (pad, pad), (0, 0)), constant_values=np.nan)
+    at = lambda dy, dx: padded[:, pad + dy : pad + dy + h, pad + dx : pad + dx + w]
+    norm = lambda x: np.sqrt((x**2).sum(axis=-1))
+    step = _directional_footprint(dist)
+    out = np.zeros((v, h, w), bool)
+    with np.errstate(invalid="ignore"):  # NaN compares False
+        for dy, dx in (line for line, _ in _LINES):
+            axis_step = step[_OFFSETS.index((dy, dx))]
+            centre = axis_step >= STRETCH_MIN * footprint
+            for sign in (1, -1):
+                previous = g
+                for t in range(1, STRETCH_RUN + 1):
+                    following = at(sign * t * dy, sign * t * dx)
+                    centre &= norm(following - previous) <= STRETCH_STEP * axis_step
+                    previous = following
+            a, b = at(-dy, -dx), at(dy, dx)
+            centre &= norm(a - 2.0 * g + b) <= STRETCH_BEND * norm(b - a)
+            # every pixel of a centre's run: the centre shifted by -RUN..RUN along the axis
+            centres = np.pad(centre, ((0, 0), (pad, pad), (pad, pad)), constant_values=False)
+            for t in range(-STRETCH_RUN, STRETCH_RUN + 1):
+                out |= centres[:, pad + t * dy : pad + t * dy + h, pad + t * dx : pad + t * dx + w]
+    return out
+
+
+def flying_pixel_grid_mask(
+    grid: np.ndarray, factor: float, min_support: int, ramps: bool = False, stretched: bool = False
+) -> np.ndarray:
     """(V, H, W) bool, True for the valid pixels to keep (see the module docstring).
 
     grid: (V, H, W, 3) or (H, W, 3) points of organised images, NaN (any coordinate) for no
     return; an (H, W, 3) grid gives an (H, W) mask. factor > 0: the support radius in pixel
     footprints; min_support in 1..8: supporting neighbours needed; ramps: also keep the
-    unsupported pixels of surfaces seen at a grazing angle (module docstring, "Ramps").
+    unsupported pixels of surfaces seen at a grazing angle (module docstring, "Ramps");
+    stretched: also keep the pixels of stretched runs, grazing surfaces whose depth noise
+    breaks the ramp test (module docstring, "Stretched runs").
     """
     g, single, valid = _prepared_grid(grid, factor, "flying-pixel filter")
     if int(min_support) != min_support or not 1 <= min_support <= 8:
@@ -141,12 +215,16 @@ def flying_pixel_grid_mask(grid: np.ndarray, factor: float, min_support: int, ra
     with np.errstate(invalid="ignore"):
         support = (dist <= factor * footprint[None]).sum(axis=0)  # NaN compares False
     keep = valid & (support >= min_support)
+    if stretched:
+        keep |= valid & _stretched_run_pixels(g, dist, footprint)
     if ramps:
         keep |= valid & _ramp_pixels(g, footprint, factor)
     return keep[0] if single else keep
 
 
-def flying_pixel_mask(cloud: PointCloud, factor: float, min_support: int, ramps: bool = False) -> np.ndarray:
+def flying_pixel_mask(
+    cloud: PointCloud, factor: float, min_support: int, ramps: bool = False, stretched: bool = False
+) -> np.ndarray:
     """(N,) bool over ``cloud``'s rows: True for the finite points the filter keeps, False for
     flying pixels and for non-finite rows. ``cloud`` must be organised (``cloud.grid``)."""
     if cloud.grid is None:
@@ -154,7 +232,7 @@ def flying_pixel_mask(cloud: PointCloud, factor: float, min_support: int, ramps:
             f"{describe_source(cloud.source)}: the flying-pixel filter needs an organised cloud "
             "(PointCloud.grid = (height, width)); this one has no pixel grid"
         )
-    return flying_pixel_grid_mask(cloud.grid_points(), factor, min_support, ramps).reshape(-1)
+    return flying_pixel_grid_mask(cloud.grid_points(), factor, min_support, ramps, stretched).reshape(-1)
 
 
 def pixel_footprint(grid: np.ndarray) -> np.ndarray:
@@ -190,25 +268,66 @@ def plane_smoothing_support(grid: np.ndarray, factor: float, radius: int = WINDO
     return count / ((2 * radius + 1) ** 2 - 1)
 
 
-def plane_smoothed_grid(grid: np.ndarray, factor: float, radius: int = WINDOW_RADIUS) -> np.ndarray:
-    """(V, H, W, 3): each valid pixel moved onto the plane fitted (least squares) to itself and
-    the pixels of its (2 radius + 1)² window that lie on its surface, those within ``factor``
-    · s(p) · max(|dy|, |dx|) of it (s(p) the pixel footprint of ``flying_pixel_grid_mask``);
-    pixels with fewer than 3 such points stay. Depth noise across the surface shrinks by about
-    the square root of the points in the fit; depth edges are not crossed. grid as in
-    ``flying_pixel_grid_mask``, NaN pixels stay NaN."""
+SMOOTH_FITS = ("affine", "plane")
+
+
+def plane_smoothed_grid(
+    grid: np.ndarray, factor: float, radius: int = WINDOW_RADIUS, fit: str = "affine"
+) -> np.ndarray:
+    """(V, H, W, 3): each valid pixel moved onto the local surface fitted to itself and the
+    pixels of its (2 radius + 1)² window that lie on its surface, those within ``factor``
+    · s(p) · max(|dy|, |dx|) of it (s(p) the pixel footprint of ``flying_pixel_grid_mask``).
+    Depth edges are not crossed; NaN pixels stay NaN. grid as in ``flying_pixel_grid_mask``.
+
+    fit:
+      * ``"affine"`` (default): the point as an affine function of the pixel offset,
+        x(dy, dx) = c + a dx + b dy, fitted by least squares to the surface neighbours and read
+        at (0, 0): a first-order local regression on the pixel grid. It is unbiased on a plane
+        whatever the ratio of depth noise to pixel footprint, and shrinks the noise by about
+        the square root of the points in the fit. Pixels stay where their neighbours do not
+        span two pixel directions (fewer than 3, or all on one image line), or where the fit
+        would extrapolate: where the variance of its estimate at p, (G^-1)_00 of the offsets'
+        Gram matrix in units of one pixel's noise variance, exceeds ``AFFINE_MAX_VARIANCE``
+        (1/4; a full 5 x 5 window gives 1/25, a corner of a 3 x 3 patch 4/9). Without that
+        bound one far neighbour at the edge of the support can throw p several centimetres
+        off its surface (a phantom in the table's single view, EXPERIMENTS.md 5.8).
+      * ``"plane"``: the plane of least orthogonal distance (the smallest principal axis of
+        the neighbours' scatter) and p moved onto it along its normal; pixels with fewer than
+        3 neighbours stay. Where the depth noise is larger than the window's extent across the
+        surface, that plane takes its normal from the noise and leaves the noise in
+        (EXPERIMENTS.md 5.8); kept for the records before it.
+    """
     g, single, valid = _prepared_grid(grid, factor, "plane smoothing")
+    if fit not in SMOOTH_FITS:
+        raise CloudError(f"plane smoothing: fit must be one of {SMOOTH_FITS}, got {fit!r}")
     v, h, w, _ = g.shape
+    neighbours = _surface_neighbours(g, _footprint(_neighbour_distances(g)), factor, radius)
+    out = g.copy()
+    if fit == "affine":
+        gram = np.zeros((v, h, w, 3, 3))  # sum over the neighbours of u u^T, u = (1, dx, dy)
+        moment = np.zeros((v, h, w, 3, 3))  # sum of u x^T, x the neighbour relative to p
+        for (dy, dx), other, near in neighbours:
+            u = np.array([1.0, dx, dy])
+            gram += near[..., None, None] * np.outer(u, u)
+            moment += u[:, None] * np.where(near[..., None], other, 0.0)[..., None, :]
+        # det of the pixel offsets' Gram matrix: 0 when they lie on one line (or are < 3).
+        ok = valid & (np.linalg.det(gram) > 0.5)
+        coef = np.linalg.solve(gram[ok], moment[ok])  # rows: c, a, b
+        # (G^-1)_00: the variance of c in units of one pixel's noise variance (see the docstring)
+        spread = np.linalg.inv(gram[ok])[:, 0, 0]
+        use = spread <= AFFINE_MAX_VARIANCE
+        ok[ok] = use
+        out[ok] = g[ok] + coef[use, 0, :]
+        return out[0] if single else out
     count = np.zeros((v, h, w))
     total = np.zeros((v, h, w, 3))
     outer = np.zeros((v, h, w, 3, 3))
-    for _, other, near in _surface_neighbours(g, _footprint(_neighbour_distances(g)), factor, radius):
+    for _, other, near in neighbours:
         other = np.where(near[..., None], other, 0.0)
         count += near
         total += other
         outer += other[..., :, None] * other[..., None, :]
     ok = valid & (count >= 3)
-    out = g.copy()
     n = count[ok][:, None]
     mean = total[ok] / n
     cov = outer[ok] / n[..., None] - mean[:, :, None] * mean[:, None, :]

@@ -202,7 +202,9 @@ def prepare_cloud(
     flying_factor: float | None = ...,
     flying_min_support: int = ...,
     smooth_factor: float | None = ...,
+    smooth_fit: str = ...,
     flying_ramps: bool = ...,
+    flying_stretched: str = ...,
     carve_margin: float | None = ...,
     return_rows: Literal[False] = ...,
 ) -> tuple[PointCloud, Similarity, dict]: ...
@@ -220,7 +222,9 @@ def prepare_cloud(
     flying_factor: float | None = ...,
     flying_min_support: int = ...,
     smooth_factor: float | None = ...,
+    smooth_fit: str = ...,
     flying_ramps: bool = ...,
+    flying_stretched: str = ...,
     carve_margin: float | None = ...,
     return_rows: Literal[True],
 ) -> tuple[PointCloud, Similarity, dict, np.ndarray]: ...
@@ -237,16 +241,20 @@ def prepare_cloud(
     flying_factor: float | None = None,
     flying_min_support: int = 3,
     smooth_factor: float | None = None,
+    smooth_fit: str = "affine",
     flying_ramps: bool = False,
+    flying_stretched: str = "off",
     carve_margin: float | None = None,
     return_rows: bool = False,
 ) -> tuple[PointCloud, Similarity, dict] | tuple[PointCloud, Similarity, dict, np.ndarray]:
     """drop_nonfinite -> filter_confidence (when a threshold or percentile is given) ->
     normalize_cloud -> on an organised cloud (``cloud.grid``), computed on the pixel grid
     before any row is dropped (``vger_jax.cloud.flying``): plane smoothing (when
-    ``smooth_factor`` is given: each point moved onto the plane of its surface neighbours)
+    ``smooth_factor`` is given: each point moved onto the surface fitted to its surface
+    neighbours, ``smooth_fit`` as ``plane_smoothed_grid``'s ``fit``)
     and the flying-pixel filter (when ``flying_factor`` is given; ``flying_ramps``: keeping
-    surfaces seen at a grazing angle) and free-space carving (when ``carve_margin`` is given and
+    surfaces seen at a grazing angle; ``flying_stretched``: "single_view", "always" or "off",
+    keeping stretched runs on a grid of one view, on every grid, or not) and free-space carving (when ``carve_margin`` is given and
     the grid holds several views: points another view saw through, ``vger_jax.cloud.carving``)
     -> subsample_cloud.
 
@@ -272,9 +280,11 @@ def prepare_cloud(
         "flying_factor": None if flying_factor is None else float(flying_factor),
         "flying_min_support": int(flying_min_support),
         "flying_ramps": bool(flying_ramps),
+        "flying_stretched": str(flying_stretched),
         "flying_filter": False,
         "n_flying_dropped": 0,
         "smooth_factor": None if smooth_factor is None else float(smooth_factor),
+        "smooth_fit": str(smooth_fit),
         "smoothed": False,
         "carve_margin": None if carve_margin is None else float(carve_margin),
         "carving": None,
@@ -282,11 +292,18 @@ def prepare_cloud(
     }
     flying_keep = None
     if flying_factor is not None and cloud.grid is not None:
-        flying_keep = flying_pixel_mask(cloud, flying_factor, flying_min_support, ramps=flying_ramps)
+        if flying_stretched not in ("off", "single_view", "always"):
+            raise CloudError(
+                f"prepare_cloud: flying_stretched must be off, single_view or always, got {flying_stretched!r}"
+            )
+        stretched = flying_stretched == "always" or (flying_stretched == "single_view" and cloud.n_images == 1)
+        flying_keep = flying_pixel_mask(
+            cloud, flying_factor, flying_min_support, ramps=flying_ramps, stretched=stretched
+        )
         report["flying_filter"] = True
     smoothed_grid = None
     if smooth_factor is not None and cloud.grid is not None:
-        smoothed_grid = plane_smoothed_grid(cloud.grid_points(), smooth_factor)
+        smoothed_grid = plane_smoothed_grid(cloud.grid_points(), smooth_factor, fit=smooth_fit)
     carve_keep = None
     if carve_margin is not None and cloud.grid is not None and cloud.n_images > 1:
         carve_keep, report["carving"] = free_space_keep(cloud.grid_points(), carve_margin, smoothed_grid)

@@ -38,8 +38,14 @@ class UDFConfig:
     flying_ramps: bool = (
         False  # the flying-pixel filter also keeps grazing-angle surfaces (ramps on the grid; cloud/flying.py)
     )
+    flying_stretched: Literal["off", "single_view", "always"] = (
+        "off"  # the flying-pixel filter also keeps stretched runs (grazing surfaces under depth noise): on single-view grids, on every grid, or not (cloud/flying.py)
+    )
     smooth_factor: float | None = (
-        None  # organised clouds only: move each pixel onto the plane of its 5x5 surface neighbours (within this × footprint; cloud/flying.py; not in the paper)
+        None  # organised clouds only: move each pixel onto the surface fitted to its 5x5 surface neighbours (within this × footprint; smooth_fit; cloud/flying.py; not in the paper)
+    )
+    smooth_fit: Literal["affine", "plane"] = (
+        "affine"  # the smoothing's local surface: affine in the pixel offsets, or the orthogonal plane ("plane", before EXPERIMENTS 5.8; cloud/flying.py)
     )
     carve_margin: float | None = (
         None  # organised multi-view clouds only: drop points another view saw through by more than this share of its depth (cloud/carving.py; not in the paper)
@@ -66,8 +72,8 @@ class UDFConfig:
     blend_inner: float = 0.04  # grid distance below which the SIREN alone answers
     blend_outer: float = 0.08  # grid distance above which the grid alone answers
     grid_guard: bool = True  # clip the SIREN to [ℓ, g] (bounds over- and under-reads; grid.py)
-    grid_guard_lower: Literal["interpolated", "corners"] = (
-        "interpolated"  # ℓ: g − h·√3/2, or the corners' cones max_c(d_c − |c − x|) (>= g − h·√3/2; grid.py)
+    grid_guard_lower: Literal["interpolated", "corners", "by_views"] = (
+        "interpolated"  # ℓ: g − h·√3/2, or the corners' cones max_c(d_c − |c − x|) (>= g − h·√3/2; grid.py); "by_views": corners on an organised grid of several views, else interpolated (resolved_for)
     )
     targets: Literal["subsample", "cloud"] = (
         "subsample"  # L_fit targets: distance to the |P| points or to the full cloud
@@ -121,6 +127,10 @@ class UDFConfig:
             errors.append(f"flying_factor must be > 0 (got {self.flying_factor})")
         if self.smooth_factor is not None and not self.smooth_factor > 0:
             errors.append(f"smooth_factor must be > 0 (got {self.smooth_factor})")
+        if self.smooth_fit not in ("affine", "plane"):
+            errors.append(f"smooth_fit must be 'affine' or 'plane' (got {self.smooth_fit!r})")
+        if self.flying_stretched not in ("off", "single_view", "always"):
+            errors.append(f"flying_stretched must be 'off', 'single_view' or 'always' (got {self.flying_stretched!r})")
         if self.carve_margin is not None and not 0 < self.carve_margin < 1:
             errors.append(f"carve_margin must be in (0, 1) (got {self.carve_margin})")
         if not 1 <= self.flying_min_support <= 8:
@@ -129,8 +139,8 @@ class UDFConfig:
             errors.append(f"outlier_when must be always, nonfinite or flattened (got {self.outlier_when!r})")
         if self.far_field not in ("none", "grid"):
             errors.append(f"far_field must be none or grid (got {self.far_field!r})")
-        if self.grid_guard_lower not in ("interpolated", "corners"):
-            errors.append(f"grid_guard_lower must be interpolated or corners (got {self.grid_guard_lower!r})")
+        if self.grid_guard_lower not in ("interpolated", "corners", "by_views"):
+            errors.append(f"grid_guard_lower must be interpolated, corners or by_views (got {self.grid_guard_lower!r})")
         if self.grid_resolution < 2:
             errors.append(f"grid_resolution must be >= 2 (got {self.grid_resolution})")
         if self.grid_half_width <= 0:
@@ -193,6 +203,19 @@ class UDFConfig:
         ω0 = 25, queries only near the surface (pass ``far_fraction=0.25`` to also teach free space)."""
         return cls(**overrides)
 
+    def resolved_for(self, cloud) -> UDFConfig:
+        """This config with what depends on the cloud settled: ``grid_guard_lower = "by_views"``
+        becomes "corners" on an organised cloud of several views (``PointCloud.grid`` and
+        ``n_images`` > 1) and "interpolated" on any other, or without one (None; ``fit_udf``
+        and ``init_udf`` call it first, so a UDF's config is concrete). Measured on the sensor-like scans (EXPERIMENTS.md
+        5.8): on ten views the corners' bound takes the office's false obstacles from 0.115 to
+        0.069 % and leaves every missed rate <= 0.086 %; on one view it raises the missed rates,
+        because there the SIREN's smooth under-read fills the holes the cleaning leaves."""
+        if self.grid_guard_lower != "by_views":
+            return self
+        views = cloud.n_images if cloud is not None and cloud.grid is not None else 1
+        return dataclasses.replace(self, grid_guard_lower="corners" if views > 1 else "interpolated")
+
     @classmethod
     def quick(cls, **overrides) -> UDFConfig:
         """The CPU default (``vger fit``): the paper's network and loss, fewer points and steps
@@ -201,7 +224,8 @@ class UDFConfig:
 
         * ``far_field = "grid"``: exact distances to the FULL cloud on a 128³ grid, blended with
           the SIREN beyond 0.04–0.08 (normalised) from the points and clipping it to
-          [g − 0.015, g] everywhere (``grid.py``; ``grid_guard_lower``). Cabinet fused cloud
+          [ℓ, g] everywhere, ℓ = g − 0.015 or, on a scan of several views, the grid corners'
+          tighter bound (``grid.py``; ``grid_guard_lower = "by_views"``). Cabinet fused cloud
           (304 000 points), 10⁵ box queries: false obstacles 7.5 % -> 0.00 %, phantoms 1283 -> 0
           (EXPERIMENTS.md).
         * ``targets = "cloud"``: L_fit's distances are to the full cloud, not to the |P| kept
@@ -209,7 +233,9 @@ class UDFConfig:
         * Scan cleaning of organised depth scans. With the pixel grid (``PointCloud.grid``, as an
           organised PCD or an (H, W, 3) / (V, H, W, 3) NPZ loads): the flying-pixel filter
           (``flying_factor`` = 3, ``flying_min_support`` = 3, ``flying_ramps``: surfaces seen at
-          a grazing angle kept) and plane smoothing (``smooth_factor`` = 3) on the grid
+          a grazing angle kept; ``flying_stretched = "single_view"``: on a single view, also
+          grazing surfaces under depth noise) and smoothing (``smooth_factor`` = 3, the
+          affine fit on the pixel offsets, ``smooth_fit``) on the grid
           (``vger_jax.cloud.flying``), before the NaN rows go; on a grid of several views,
           free-space carving (``carve_margin`` = 0.05: points another view saw through,
           ``vger_jax.cloud.carving``). A scan that kept its NaN rows but lost its grid (e.g. saved as PLY) gets the
@@ -217,7 +243,7 @@ class UDFConfig:
           "flattened"``) instead. A fused or cleaned cloud (no NaN rows, no grid) is not
           cleaned: there the filters drop real, sparse grazing-angle points. Chosen by
           measurement on the sensor-like scans of the six scenes (EXPERIMENTS.md, sections 5.1,
-          5.4, 5.6 and 5.7). ``vger fit --sensor-filter always|off`` (``outlier_when="always"``;
+          5.4, 5.6, 5.7 and 5.8). ``vger fit --sensor-filter always|off`` (``outlier_when="always"``;
           ``outlier_factor``, ``flying_factor``, ``smooth_factor`` and ``carve_margin`` None)
           overrides it.
 
@@ -243,8 +269,10 @@ class UDFConfig:
             flying_factor=3.0,
             flying_min_support=3,
             flying_ramps=True,
+            flying_stretched="single_view",
             smooth_factor=3.0,
             carve_margin=0.05,
+            grid_guard_lower="by_views",
             step="explicit",
         )
         base.update(overrides)

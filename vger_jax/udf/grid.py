@@ -28,8 +28,11 @@ d (``grid_guard_lower``):
   obstacles the network's under-reads inside the guard make (office 10 views 0.30 → 0.16 %
   against the seen surface) but raises the missed ones where the cleaning left holes, which
   the SIREN's smooth under-read had filled (cabinet one view 0.16 → 0.29 %). With quick's
-  cleaning both targets are met in 9 of 12 scans with g − δ and in 8 with the corners, so it
-  is an option, not the default.
+  cleaning of 5.7 both targets were met in 9 of 12 scans with g − δ and in 8 with the corners.
+  With the cleaning of 5.8 the corners meet them on all six ten-view scans (office's false
+  obstacles 0.115 → 0.069 %) and still raise the single views' missed rates, so ``quick``
+  uses ``"by_views"``: the corners on an organised scan of several views, g − δ otherwise
+  (``UDFConfig.resolved_for``, which ``fit_udf`` applies).
 
 Hence, whatever the network does,
 the guarded field reads d − 2δ <= f <= d + δ against the distance d to the full cloud
@@ -208,6 +211,11 @@ def blend_with_grid(
 
 def blend_for_config(f_network: jax.Array, xn: jax.Array, grid: jax.Array, config) -> jax.Array:
     """``blend_with_grid`` with a ``UDFConfig``'s blend and guard settings (the UDF's field)."""
+    if config.grid_guard_lower == "by_views":
+        raise ValueError(
+            'grid_guard_lower="by_views" depends on the cloud: settle it with config.resolved_for(cloud) '
+            "(fit_udf does) before evaluating the field"
+        )
     return blend_with_grid(
         f_network,
         xn,

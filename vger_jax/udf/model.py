@@ -146,7 +146,7 @@ class UDF:
 def init_udf(key: jax.Array, config: UDFConfig | None = None) -> UDF:
     """An untrained UDF (reference SIREN initialisation) in the identity frame: for benchmarks
     and tests that need the network's cost, not a fitted field."""
-    config = config or UDFConfig()
+    config = (config or UDFConfig()).resolved_for(None)  # no cloud: grid_guard_lower "by_views" -> interpolated
     _, params = init_siren(key, config.hidden_layers, config.width, config.omega0, config.output)
     return UDF(params=params, center=jnp.zeros(3, jnp.float32), scale=jnp.ones((), jnp.float32), config=config)
 

@@ -285,7 +285,9 @@ def prepare_points(cloud: PointCloud, config: UDFConfig) -> PreparedPoints:
         flying_factor=config.flying_factor,
         flying_min_support=config.flying_min_support,
         smooth_factor=config.smooth_factor,
+        smooth_fit=config.smooth_fit,
         flying_ramps=config.flying_ramps,
+        flying_stretched=config.flying_stretched,
         carve_margin=config.carve_margin,
     )
     given = full
@@ -438,9 +440,10 @@ def fit_udf(
     sparse-point filter dropped points, the same against the kept points goes into
     ``FitResult.safety_kept`` and ``report["safety_kept"]``; None skips both.
     """
-    config = config or UDFConfig()
+    config = (config or UDFConfig()).resolved_for(cloud)  # a concrete grid_guard_lower for this cloud
     t0, c0 = time.perf_counter(), time.process_time()
     points_np, full_np, given_np, transform, report, _ = prepare_points(cloud, config)
+    report["grid_guard_lower"] = config.grid_guard_lower
     prepare_s, prepare_cpu_s = time.perf_counter() - t0, time.process_time() - c0
     backend = resolve_backend(config)
     report["nn_backend"] = backend
