@@ -1,7 +1,8 @@
 """Arm speed: arm-steps per second of batched joint-space rollouts, and compile time.
 
-One arm-step is everything a control step does for one configuration: MJX forward
-kinematics with the Jacobians of the end effector and every link sphere, the distance field
+One arm-step is everything a control step does for one configuration: forward kinematics
+with the Jacobians of the end effector and every link sphere (the arm's ``kinematics``:
+``--kinematics chain``, the default, or ``mjx``; recorded in the JSON), the distance field
 and its gradient at all of them (the paper's SIREN: 3 sine layers x 256, omega0 = 25, random
 reference initialisation; speed does not depend on the weights' values), the weighted
 least-squares solves (whole-arm avoidance with its gate re-solves and joint-saturation
@@ -34,7 +35,15 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import time_calls  # noqa: E402
-from vger_jax.arm import ArmConfig, arm_rollout, forward_kinematics, joint_velocity, load_arm, make_controller
+from vger_jax.arm import (
+    KINEMATICS_METHODS,
+    ArmConfig,
+    arm_rollout,
+    forward_kinematics,
+    joint_velocity,
+    load_arm,
+    make_controller,
+)
 from vger_jax.policy import PolicyConfig, distance_and_gradient, make_policy
 from vger_jax.storage import atomic_write_json
 from vger_jax.udf import UDF, init_udf
@@ -122,6 +131,12 @@ def main(argv=None) -> dict:
     parser.add_argument("--model", default="panda", help="shipped arm model (panda: 7 joints, 16 link spheres)")
     parser.add_argument("--modes", nargs="+", default=["whole_arm", "ee"], choices=["whole_arm", "ee"])
     parser.add_argument(
+        "--kinematics",
+        default=None,
+        choices=KINEMATICS_METHODS,
+        help="the arm's forward kinematics (default: load_arm's, chain where the model allows it)",
+    )
+    parser.add_argument(
         "--max-batch", type=int, default=None, help="largest batch (default 16384; 1024 with --quick on a CPU)"
     )
     parser.add_argument(
@@ -142,7 +157,7 @@ def main(argv=None) -> dict:
         jax.config.update("jax_default_matmul_precision", args.matmul_precision)
 
     on_cpu = jax.default_backend() == "cpu"
-    arm = load_arm(args.model)
+    arm = load_arm(args.model, kinematics=args.kinematics)
     field, field_description = paper_siren()
     if args.field == "fused":
         from vger_jax.udf.siren_grad import fused_udf
@@ -156,7 +171,8 @@ def main(argv=None) -> dict:
     work = (4e3 if args.quick else 2e4) if on_cpu else (4e6 if args.quick else 2e7)
     load_before = os.getloadavg()
     print(
-        f"device: {jax.devices()[0]}  arm: {args.model} ({arm.n_joints} joints, {arm.n_spheres} spheres)  "
+        f"device: {jax.devices()[0]}  arm: {args.model} ({arm.n_joints} joints, {arm.n_spheres} spheres, "
+        f"{arm.kinematics} kinematics)  "
         f"field: {field_description}",
         flush=True,
     )
@@ -184,7 +200,7 @@ def main(argv=None) -> dict:
         "cpu_count": os.cpu_count(),
         "platform": platform.platform(),
         "python": sys.version.split()[0],
-        "arm": {"model": args.model, "joints": arm.n_joints, "spheres": arm.n_spheres},
+        "arm": {"model": args.model, "joints": arm.n_joints, "spheres": arm.n_spheres, "kinematics": arm.kinematics},
         "field": field_description,
         "controller": {k: getattr(ArmConfig(), k) for k in ArmConfig.__dataclass_fields__},
         "load_average_before": load_before,

@@ -3,7 +3,8 @@
 Each measurement runs the library's sharded path (``vger_jax.parallel``) on a sub-mesh of the
 first k devices: task-space ``rollout(..., mesh=mesh)`` over the paper's SIREN (3 sine layers
 x 256, omega0 = 25, random reference initialisation; speed does not depend on the weights'
-values), optionally ``arm_rollout(..., mesh=mesh)`` (MJX kinematics), and a policy sweep
+values), optionally ``arm_rollout(..., mesh=mesh)`` (the arm's default kinematics, "chain";
+recorded per row), and a policy sweep
 (``vger_jax.sweep.policy``'s per-configuration evaluation, vmapped over configurations and
 ``batch_map``-ed over the mesh). Inputs are placed on the mesh before timing (``shard_batch``),
 compiles are excluded (one warm-up call), best and median of the repeats are kept. Speedup at
@@ -170,6 +171,7 @@ def bench_arm(model: str, field, counts, batches, *, steps, repeats, dt) -> list
                     "devices": k,
                     "path": "mesh",
                     "model": model,
+                    "kinematics": arm.kinematics,
                     "batch": batch,
                     "steps": steps,
                     "first_call_s": first,

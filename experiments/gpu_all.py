@@ -41,7 +41,9 @@ Parts (``--part NAME ...``; a group name expands to its parts; default: every pa
 * ``arm``: Panda, 16 link spheres, whole-arm avoidance, arm-steps/s at B = 16384 and 65536,
   compile s; batch sizes padded to a power of two (``_common.bucketed_arm_rollout``), so one
   compile serves 12 000 and 16 384, and 65 536 run as 4 calls of 16 384 rows shares it too
-  (``maximum``) beside its own compile; library field vs fused field.
+  (``maximum``) beside its own compile; library field vs fused field, with the arm's default
+  kinematics ("chain"), and the library field at 16 384 with "mjx" kinematics last (one more
+  compile; each row and the part's ``arm`` record name the kinematics).
 * ``guidance``: experiments/bench_guidance.py if it exists (``gpu_part(ctx)`` or ``main``).
 * parts of experiments/gpu_paper.py if it exists: its ``PARTS = {name: fn(ctx) -> dict}``.
 * ``NAME.FLAGSET``: part NAME with extra XLA flags (``FLAG_SETS``: triton_any, autotune0, cublas, triton, cmdbuf),
@@ -1454,7 +1456,11 @@ def part_policy_torch_compile(ctx: Context) -> dict:
     }
 
 
-@part("arm", 140, "Panda whole-arm arm-steps/s at B >= 16384, compile s, one compile per power-of-two bucket")
+@part(
+    "arm",
+    160,
+    "Panda whole-arm arm-steps/s at B >= 16384, compile s, one compile per power-of-two bucket; chain and mjx kinematics",
+)
 def part_arm(ctx: Context) -> dict:
     import jax.numpy as jnp
     import numpy as np
@@ -1472,15 +1478,19 @@ def part_arm(ctx: Context) -> dict:
     # (batch, max bucket): B = 65536 first in calls of 16384 rows (16384's compile serves it),
     # then in one call with its own compile, as on 2026-12-15
     chunked = (sizes[-1], sizes[0])
+    # (label, field, batches, kinematics); the default kinematics' rows keep their labels of
+    # earlier runs (those ran "mjx", the default before 2026-12-25; their rows have no "kinematics")
     variants = (
-        ("library field", lambda: _paper_udf(ctx), [sizes[0], sizes[1], chunked, sizes[2]]),
-        ("fused field", lambda: fused_udf(_paper_udf(ctx)), sizes[:2]),
-        ("fused field tf32x3 (not highest)", lambda: fused_udf(_paper_udf(ctx, "tf32x3")), sizes[:1]),
+        ("library field", lambda: _paper_udf(ctx), [sizes[0], sizes[1], chunked, sizes[2]], arm.kinematics),
+        ("fused field", lambda: fused_udf(_paper_udf(ctx)), sizes[:2], arm.kinematics),
+        ("fused field tf32x3 (not highest)", lambda: fused_udf(_paper_udf(ctx, "tf32x3")), sizes[:1], arm.kinematics),
+        ("library field, mjx kinematics", lambda: _paper_udf(ctx), sizes[:1], "mjx"),
     )
-    for label, make_field, batches in variants:
+    for label, make_field, batches, kinematics in variants:
         if "tf32x3" in label and _backend() == "cpu":
             errors[label] = "skipped: multi-pass dot algorithms are not supported by XLA:CPU"
             continue
+        variant_arm = arm.with_kinematics(kinematics)
         policy = make_policy(make_field(), jnp.array([0.4, 0.2, 0.4]), config=PolicyConfig(gain=2.0, max_speed=0.5))
         controller = make_controller(policy, ArmConfig(avoidance="whole_arm"))
         for item in batches:
@@ -1498,12 +1508,13 @@ def part_arm(ctx: Context) -> dict:
                 traces = arm_rollout_module._TRACE_COUNT[0]
                 run = lambda: (
                     bucketed_arm_rollout(
-                        arm, controller, q0, maximum=maximum, steps=steps, dt=0.01, record_spheres=False
+                        variant_arm, controller, q0, maximum=maximum, steps=steps, dt=0.01, record_spheres=False
                     ).joints
                 )
                 first, best, median = time_calls(run, 2 if ctx.quick else 3)
                 row = {
                     "variant": label,
+                    "kinematics": variant_arm.kinematics,
                     "avoidance": "whole_arm",
                     "batch": batch,
                     "bucket": int(maximum or 2 ** math.ceil(math.log2(batch))),
@@ -1532,7 +1543,7 @@ def part_arm(ctx: Context) -> dict:
                 ctx.log(f"  arm {label} {tag} failed: {errors[f'{label} {tag}'][:300]}")
     return {
         "env": _jax_env(),
-        "arm": {"model": "panda", "joints": arm.n_joints, "spheres": arm.n_spheres},
+        "arm": {"model": "panda", "joints": arm.n_joints, "spheres": arm.n_spheres, "kinematics": arm.kinematics},
         "field_points_per_arm_step": arm.n_spheres + 1,
         "rows": rows,
         "errors": errors,

@@ -35,6 +35,7 @@ def test_arm_command_writes_trajectories_metrics_and_figure(udf_dir, tmp_path):
         udf_dir, [0.5, -0.3, 0.0], out=out, model="planar3", batch=2, steps=40, dt=0.02, compare=False, guidance="none"
     )  # an untrained field has no free space for a geodesic map
     assert metrics["policy"]["guidance"] == "none" and "paper metric policy" in summarize_arm(metrics, out)
+    assert metrics["kinematics"] == "chain"  # load_arm's default, recorded
     assert json.loads((out / METRICS_FILE).read_text())["summary"] == metrics["summary"]
     assert (out / FIGURE_FILE).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     with np.load(out / TRAJECTORIES_FILE) as data:
@@ -73,6 +74,8 @@ def test_arm_command_bad_input_leaves_no_output(udf_dir, tmp_path):
         arm_command(udf_dir, [0.5, 0.0, 0.0], out=out, model="planar3", q0=[3.0, 0.0, 0.0])
     with pytest.raises(ValueError, match="goal"):
         arm_command(udf_dir, [0.5, np.inf, 0.0], out=out, model="planar3")
+    with pytest.raises(ArmModelError, match="kinematics must be one of 'chain', 'mjx'"):
+        arm_command(udf_dir, [0.5, 0.0, 0.0], out=out, model="planar3", kinematics="dh")
     assert not out.exists()
 
 

@@ -19,7 +19,11 @@ from vger_jax.arm import (
 from vger_jax.policy import PolicyConfig, make_policy, sphere
 
 SOLVE_TOL = 1e-10  # relative, float64 unrolled Cholesky vs numpy
-DLS_TOL = 1e-5  # rad/s, float32 weighted solve vs the explicit pseudoinverse formula
+# rad/s, float32 weighted solve vs the explicit pseudoinverse formula: float32 rounding amplified
+# by cond(J J^T + damping^2 I) ~ 260 at the test's configuration; measured 5.0e-6 with MJX's
+# Jacobian, 1.03e-5 with the chain's (the default; each within 1e-5 of float64, where the two
+# agree to 2e-14)
+DLS_TOL = 2e-5
 PRECISION_TOL = 1e-4  # relative, float32 whole-arm solve at contact vs the same in float64 (measured 7e-7)
 
 _step = jax.jit(joint_velocity)

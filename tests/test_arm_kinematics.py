@@ -1,4 +1,5 @@
-"""MJX kinematics of the shipped arms against C MuJoCo and the Panda's published DH table."""
+"""The kinematics of the shipped arms (each method, "chain" and "mjx") against C MuJoCo, and the
+Panda's published DH table."""
 
 import jax
 import jax.numpy as jnp
@@ -6,10 +7,18 @@ import mujoco
 import numpy as np
 import pytest
 
-from vger_jax.arm import MODELS, ArmModelError, forward_kinematics, link_positions, load_arm, quat_to_matrix
+from vger_jax.arm import (
+    KINEMATICS_METHODS,
+    MODELS,
+    ArmModelError,
+    forward_kinematics,
+    link_positions,
+    load_arm,
+    quat_to_matrix,
+)
 from vger_jax.arm.model import MODELS_DIR
 
-KINEMATICS_TOL_F32 = 2e-5  # m and m/rad: MJX in float32 vs C MuJoCo in float64
+KINEMATICS_TOL_F32 = 2e-5  # m and m/rad: either method in float32 vs C MuJoCo in float64
 KINEMATICS_TOL_F64 = 1e-9  # the same with x64 (both float64)
 DH_TOL = 1e-9  # m: the MJCF against the DH table, both float64
 
@@ -44,9 +53,10 @@ def _c_mujoco(name, q):
     return np.array(positions), np.array(jacobians)
 
 
+@pytest.mark.parametrize("method", KINEMATICS_METHODS)
 @pytest.mark.parametrize("name", sorted(MODELS))
-def test_positions_and_jacobians_match_c_mujoco(name):
-    arm = load_arm(name, base_position=BASE_POSITION, base_quat=BASE_QUAT)
+def test_positions_and_jacobians_match_c_mujoco(name, method):
+    arm = load_arm(name, base_position=BASE_POSITION, base_quat=BASE_QUAT, kinematics=method)
     qs = _random_configurations(arm, 6)
     kin = _fk(arm, jnp.asarray(qs, jnp.float32))
     for b, q in enumerate(qs):
@@ -57,8 +67,9 @@ def test_positions_and_jacobians_match_c_mujoco(name):
         np.testing.assert_allclose(kin.ee_jacobian[b], ref_j[-1], atol=KINEMATICS_TOL_F32)
 
 
-def test_float64_kinematics_match_c_mujoco(x64):
-    arm = load_arm("planar3", base_position=BASE_POSITION, base_quat=BASE_QUAT)
+@pytest.mark.parametrize("method", KINEMATICS_METHODS)
+def test_float64_kinematics_match_c_mujoco(method, x64):
+    arm = load_arm("planar3", base_position=BASE_POSITION, base_quat=BASE_QUAT, kinematics=method)
     qs = _random_configurations(arm, 3, seed=1)
     kin = _fk(arm, jnp.asarray(qs))
     assert kin.ee_jacobian.dtype == jnp.float64

@@ -55,8 +55,8 @@ def fit(
             the points (not in the paper; quick_siren preset: 0.25; quick, paper and paper_grid: 0;
             with the distance grid, quick and paper_grid, the grid answers far from the points).
         sensor_filter: The scan cleaning against flying pixels: preset (quick: on an organised
-            scan's pixel grid, the flying-pixel filter and plane smoothing, and free-space carving
-            on a grid of several views; on a cloud with NaN rows
+            scan's pixel grid, the flying-pixel filter (keeping grazing surfaces) and smoothing,
+            and free-space carving on a grid of several views; on a cloud with NaN rows
             but no grid, the sparse-point filter; the other presets: off), always (quick's, plus the
             sparse-point filter on every cloud, also one without NaN rows, e.g. a scan saved with its
             no-return pixels removed) or off (none of them).
@@ -81,6 +81,11 @@ def fit(
         chosen, quick = UDFConfig.preset(preset), UDFConfig.quick()
         for name in ("outlier_factor", "flying_factor", "smooth_factor", "carve_margin"):
             overrides[name] = getattr(chosen, name) or getattr(quick, name)
+        if chosen.flying_factor is None:  # quick's whole flying-pixel filter, not its factor alone
+            for name in ("flying_min_support", "flying_ramps", "flying_stretched"):
+                overrides[name] = getattr(quick, name)
+        if chosen.smooth_factor is None:
+            overrides["smooth_fit"] = quick.smooth_fit
         overrides["outlier_when"] = "always"
     metrics = fit_command(
         cloud, out, preset=preset, steps=steps, seed=seed, nn_backend=nn_backend, tensorboard=tensorboard, **overrides
@@ -186,8 +191,9 @@ def arm(
     guidance: Guidance = "geodesic",
     guidance_resolution: int = 64,
     guidance_metric: Literal["approach", "both"] = "approach",
+    kinematics: Literal["chain", "mjx"] | None = None,
 ) -> None:
-    """Drives a robot arm (MJX kinematics, damped pseudoinverse) with the UDF's policy.
+    """Drives a robot arm (MuJoCo model, damped pseudoinverse) with the UDF's policy.
 
     Writes into OUT: arm_trajectories.npz (joint and sphere trajectories), arm_metrics.json
     (end-effector path vs the task-space trajectory, link clearance, joint-limit violations)
@@ -214,6 +220,10 @@ def arm(
         guidance_metric: Geodesic guidance: the metric over it, approach (removes only the
             velocity towards a surface, so an end effector closer than r can leave; the default) or both
             (the paper's two-sided metric). --guidance none always uses the paper's.
+        kinematics: How link and end-effector positions and Jacobians are computed: chain (the
+            joint chain written out from the MuJoCo model, the default; agrees with C MuJoCo to
+            float rounding and compiles 1.7-3.6x faster, BENCHMARKS.md) or mjx (MJX's kinematics). Default: chain,
+            or mjx for a model the chain cannot reproduce (docs/ROBOTS.md).
     """
     from vger_jax._env import configure_xla_flags
 
@@ -238,6 +248,7 @@ def arm(
         seed=seed,
         guidance=guidance,
         guidance_config=GuidanceConfig(resolution=guidance_resolution, metric_sides=guidance_metric),
+        kinematics=kinematics,
     )
     print(summarize_arm(metrics, out))
 

@@ -1,7 +1,8 @@
 """The task-space policy on a robot arm (paper §3.3, "pull the DS into configuration space").
 
 ``load_arm(name)`` gives a shipped MJCF model placed in the scene; ``forward_kinematics``
-its end-effector and link-sphere positions and Jacobians (MJX); ``make_controller(policy,
+its end-effector and link-sphere positions and Jacobians (the arm's ``kinematics``: the
+hinge-chain recursion by default, or MJX); ``make_controller(policy,
 ArmConfig())`` the damped least-squares controller with joint-limit avoidance and, beyond the
 paper, whole-arm avoidance; ``arm_rollout`` batched, differentiable joint-space rollouts
 (kinematic, or MJX dynamics with servos); ``arm.metrics`` the path, clearance and limit
@@ -26,7 +27,13 @@ from vger_jax.arm.control import (
 )
 from vger_jax.arm.drive import ArmOutcome, ArmRun, arm_starts, compute_arm_rollouts
 from vger_jax.arm.evaluate import compare_avoidance, place_base
-from vger_jax.arm.kinematics import ArmKinematics, ee_position, forward_kinematics, link_positions
+from vger_jax.arm.kinematics import (
+    ArmKinematics,
+    ChainKinematicsError,
+    ee_position,
+    forward_kinematics,
+    link_positions,
+)
 from vger_jax.arm.metrics import (
     clearance_values,
     limit_violations,
@@ -36,6 +43,7 @@ from vger_jax.arm.metrics import (
     tracking_summary,
 )
 from vger_jax.arm.model import (
+    KINEMATICS_METHODS,
     MODELS,
     Arm,
     ArmModelError,
@@ -59,8 +67,10 @@ __all__ = [
     "ArmModelError",
     "ArmRollout",
     "ArmSpec",
+    "ChainKinematicsError",
     "ControlStep",
     "JointLimitError",
+    "KINEMATICS_METHODS",
     "MODELS",
     "ArmOutcome",
     "ArmRun",

@@ -24,12 +24,22 @@ distance field's frame), joint limits and sphere radii are arrays, so ``jax.grad
 the base pose; the MuJoCo model sits in a static ``ArmSpec`` that compares by identity.
 ``load_arm`` caches one spec per model (per file and modification time for a path), so arms
 built by separate calls share the compiled programs.
+
+``Arm.kinematics`` (static, like the spec) names how ``forward_kinematics`` computes the
+link-sphere and end-effector positions and Jacobians everywhere the arm is used (controller,
+rollout, drive, evaluation): ``"chain"`` (the default, a hinge-chain recursion written from
+the MjModel's arrays) or ``"mjx"`` (MJX's kinematics, com_pos and jac); see
+``vger_jax.arm.kinematics`` for the two and why the chain is the default. ``load_arm(...,
+kinematics=...)`` sets it, ``arm.with_kinematics(...)`` switches it; being static, it is part
+of every compiled program's cache key, so the two never share (or mix up) a compiled program.
 """
 
 from __future__ import annotations
 
 import functools
 import os
+import warnings
+import weakref
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +62,10 @@ SPHERE_PREFIX = "sphere_"
 VELOCITY_LIMIT = "velocity_limit"
 HOME_KEY = "home"
 WORKSPACE_SAMPLES = 8192  # random configurations behind the reach estimate
+# How forward_kinematics computes the sites' positions and Jacobians (Arm.kinematics; the
+# first is the default, vger_jax.arm.kinematics says why).
+KINEMATICS_METHODS = ("chain", "mjx")
+DEFAULT_KINEMATICS = KINEMATICS_METHODS[0]
 
 
 def import_mjx():
@@ -77,6 +91,16 @@ class ArmModelError(ValueError):
 
 class JointLimitError(ValueError):
     """A start configuration outside the joint position limits (or of the wrong shape)."""
+
+
+def check_kinematics(method) -> str:
+    """``method`` if it names a kinematics method (``KINEMATICS_METHODS``); else ArmModelError
+    naming the valid ones."""
+    if not isinstance(method, str) or method not in KINEMATICS_METHODS:
+        raise ArmModelError(
+            f"kinematics must be one of {', '.join(repr(m) for m in KINEMATICS_METHODS)}, got {method!r}"
+        )
+    return method
 
 
 def _convention_problems(m) -> list[str]:
@@ -308,12 +332,15 @@ def _file_spec(path: str, mtime_ns: int) -> ArmSpec:
 
 @struct.dataclass
 class Arm:
-    """An arm placed in the scene. Leaves are arrays (traced); ``spec`` is static.
+    """An arm placed in the scene. Leaves are arrays (traced); ``spec`` and ``kinematics``
+    are static.
 
     base_position: (3,) m, the base frame's origin in the world (the field's frame);
     base_rotation: (3, 3), base frame -> world rotation;
     q_lower, q_upper: (n,) rad joint position limits; velocity_limit: (n,) rad/s;
-    sphere_radius: (S,) m, the collision spheres' radii.
+    sphere_radius: (S,) m, the collision spheres' radii;
+    kinematics: "chain" or "mjx", how ``forward_kinematics`` computes the sites' positions
+    and Jacobians (module docstring; ``with_kinematics`` switches it).
     """
 
     base_position: jax.Array
@@ -323,6 +350,10 @@ class Arm:
     velocity_limit: jax.Array
     sphere_radius: jax.Array
     spec: ArmSpec = struct.field(pytree_node=False)
+    kinematics: str = struct.field(pytree_node=False, default=DEFAULT_KINEMATICS)
+
+    def __post_init__(self):
+        check_kinematics(self.kinematics)
 
     @property
     def n_joints(self) -> int:
@@ -342,9 +373,49 @@ class Arm:
         rotation = self.base_rotation if quat is None else quat_to_matrix(quat, self.base_rotation.dtype)
         return self.replace(base_position=jnp.asarray(position, self.base_position.dtype), base_rotation=rotation)  # pyright: ignore[reportAttributeAccessIssue]  (flax.struct.dataclass adds replace at runtime)
 
+    def with_kinematics(self, method: str) -> Arm:
+        """The same arm with ``forward_kinematics`` computed by ``method``, "chain" or "mjx"
+        (module docstring). Raises ArmModelError for another name, ChainKinematicsError
+        (an ArmModelError) for "chain" on a model the chain cannot reproduce. A new method means
+        new compiled programs (the field is static): switch before the first call."""
+        check_kinematics(method)
+        if method == "chain":
+            _require_chain(self.spec)
+        return self.replace(kinematics=method)  # pyright: ignore[reportAttributeAccessIssue]  (flax.struct.dataclass adds replace at runtime)
+
     def to_world(self, points: jax.Array) -> jax.Array:
         """Base-frame points (..., 3) -> world (..., 3)."""
         return points @ self.base_rotation.T + self.base_position
+
+
+def _require_chain(spec: ArmSpec) -> None:
+    """Raises ChainKinematicsError when the chain recursion cannot reproduce ``spec``'s model
+    (its host tables are built once per spec and kept for the traces)."""
+    from vger_jax.arm.kinematics import _spec_chain_tables
+
+    _spec_chain_tables(spec)
+
+
+_FELL_BACK: weakref.WeakSet[ArmSpec] = weakref.WeakSet()  # specs whose fallback to "mjx" was warned about
+
+
+def _default_kinematics(spec: ArmSpec) -> str:
+    """The default kinematics of ``spec``: "chain" where the chain recursion reproduces its
+    model, else "mjx" (with one warning per spec, naming what the chain cannot do)."""
+    from vger_jax.arm.kinematics import ChainKinematicsError
+
+    try:
+        _require_chain(spec)
+    except ChainKinematicsError as err:
+        if spec not in _FELL_BACK:
+            _FELL_BACK.add(spec)
+            warnings.warn(
+                f'{spec.path}: arm kinematics "mjx" instead of the default "chain" ({err})',
+                RuntimeWarning,
+                stacklevel=3,
+            )
+        return "mjx"
+    return "chain"
 
 
 def quat_to_matrix(quat, dtype=None) -> jax.Array:
@@ -366,16 +437,34 @@ def yaw_quat(yaw: float) -> np.ndarray:
 
 
 def load_arm(
-    name: str | os.PathLike = "panda", base_position=(0.0, 0.0, 0.0), base_quat=(1.0, 0.0, 0.0, 0.0), dtype=None
+    name: str | os.PathLike = "panda",
+    base_position=(0.0, 0.0, 0.0),
+    base_quat=(1.0, 0.0, 0.0, 0.0),
+    dtype=None,
+    *,
+    kinematics: str | None = None,
 ) -> Arm:
     """The arm ``name`` with its base at ``base_position`` (3,) m, oriented by ``base_quat``
     (4,) (w, x, y, z). name: a shipped model (see ``MODELS``) or the path of your own MJCF
     file that follows the conventions of docs/ROBOTS.md. dtype: float type of the leaves
-    (default: jax's default float, float64 under x64). Raises ArmModelError for an unknown
-    name (the message lists the valid ones), a model file that breaks the conventions (the
-    message names the file and lists every problem) or a non-finite / zero base pose.
+    (default: jax's default float, float64 under x64).
+
+    kinematics: how ``forward_kinematics`` computes the sites' positions and Jacobians, kept on
+    the arm (``Arm.kinematics``, static): "chain" (the hinge-chain recursion: the Panda
+    rollout's first call 5.8 s against MJX's 10.1 s on an H100, 2.8 against 10.0 s on a 2-core
+    CPU, the same run time, results equal to rounding; vger_jax.arm.kinematics) or "mjx" (MJX's kinematics,
+    com_pos and jac). None (the default): "chain", or "mjx" with a RuntimeWarning (once per
+    model) for a model the chain cannot reproduce (mocap bodies, ball or free joints);
+    "chain" asked for explicitly raises ``ChainKinematicsError`` (an ArmModelError) for such
+    a model instead. ``arm.with_kinematics(...)`` switches it later.
+
+    Raises ArmModelError for an unknown name (the message lists the valid ones), a model file
+    that breaks the conventions (the message names the file and lists every problem), a
+    non-finite / zero base pose, or an unknown ``kinematics`` (the message lists the valid ones).
     """
     configure_xla_flags(arm=True)  # before this function's first jax computation (vger_jax._env)
+    if kinematics is not None:
+        check_kinematics(kinematics)
     spec = arm_spec(name)
     dtype = dtype or jnp.result_type(float)
     position = np.asarray(base_position, np.float64)
@@ -384,6 +473,10 @@ def load_arm(
         raise ArmModelError(f"base_position must be 3 finite numbers, got {position.tolist()}")
     if quat.shape != (4,) or not np.all(np.isfinite(quat)) or np.linalg.norm(quat) < 1e-9:
         raise ArmModelError(f"base_quat must be 4 finite numbers (w, x, y, z), not all zero, got {quat.tolist()}")
+    if kinematics is None:
+        kinematics = _default_kinematics(spec)
+    elif kinematics == "chain":
+        _require_chain(spec)
     as_array = lambda v: jnp.asarray(v, dtype)
     return Arm(
         base_position=as_array(position),
@@ -393,6 +486,7 @@ def load_arm(
         velocity_limit=as_array(spec.velocity_limit),
         sphere_radius=as_array(spec.sphere_radius),
         spec=spec,
+        kinematics=kinematics,
     )
 
 
@@ -460,6 +554,8 @@ def closest_reachable(arm: Arm, goal, *, seeds: int = 8) -> tuple[np.ndarray, fl
 
 __all__ = [
     "CONVENTIONS_DOC",
+    "DEFAULT_KINEMATICS",
+    "KINEMATICS_METHODS",
     "MODELS",
     "Arm",
     "ArmModelError",
@@ -467,6 +563,7 @@ __all__ = [
     "JointLimitError",
     "arm_spec",
     "check_configuration",
+    "check_kinematics",
     "closest_reachable",
     "load_arm",
     "quat_to_matrix",

@@ -10,9 +10,9 @@
   dt / timestep physics steps (the model's gravity is compensated, gravcomp). The tracking
   error q_{t+1} - q_ref,t and q'_{t+1} - q'_cmd,t is recorded.
 
-Jitted once per (arm model, avoidance mode, steps, dynamics, substeps, recording, shapes,
-dtypes, field/clearance pytree structure); new starts, goals, gains, base poses, dt or field
-parameters reuse the compiled program. ``jax.grad`` of any loss of the result w.r.t. q0,
+Jitted once per (arm model, its kinematics method (``Arm.kinematics``), avoidance mode, steps,
+dynamics, substeps, recording, shapes, dtypes, field/clearance pytree structure); new starts,
+goals, gains, base poses, dt or field parameters reuse the compiled program. ``jax.grad`` of any loss of the result w.r.t. q0,
 the goal, the controller's gains, the base pose or the field parameters works unchanged.
 ``arm_rollout(..., mesh=make_mesh())`` splits the batch of starts over the mesh's devices
 (``vger_jax.parallel``).

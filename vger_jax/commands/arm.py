@@ -42,6 +42,7 @@ def arm_metrics(outcome, *, udf_dir, model: str, base_position, base_yaw: float)
         "steps": outcome.steps,
         "dt": outcome.dt,
         "integration": "mjx dynamics (position + velocity servos)" if outcome.dynamics else "kinematic",
+        "kinematics": outcome.arm.kinematics,  # how the controller's kinematics were computed: chain or mjx
         "avoidance": outcome.avoidance,
         "clearance_reference": outcome.clearance_reference,
         "policy_config": {k: getattr(outcome.policy_config, k) for k in outcome.policy_config.__dataclass_fields__},
@@ -135,6 +136,7 @@ def arm_command(
     guidance: str = "geodesic",
     guidance_config=None,
     progress: bool = True,
+    kinematics: str | None = None,
 ) -> dict:
     """Drives arm ``model`` with the metric policy of the UDF in ``udf_dir`` towards ``goal``.
 
@@ -147,7 +149,9 @@ def arm_command(
     dynamics with the model's servos instead of kinematic integration; model: a shipped name
     or the path of an MJCF file that follows docs/ROBOTS.md; guidance: the end effector's
     task-space policy, "geodesic" (default; ``GuidanceConfig`` ``guidance_config``) or
-    "none" (the paper's attractor), with the link spheres' avoidance in either.
+    "none" (the paper's attractor), with the link spheres' avoidance in either. kinematics:
+    the arm's forward kinematics, "chain" or "mjx" (``load_arm``'s; None, the default: "chain"
+    where the model allows it, else "mjx"), recorded in the metrics.
 
     Clearance is measured against the UDF's training points (the geometry the UDF was fitted
     to, by a KD-tree), or against the UDF itself when the folder has none.
@@ -155,7 +159,7 @@ def arm_command(
     (B, T, n), ee_path (B, T+1, 3), sphere_paths (B, T+1, S, 3), clearance (B, T+1, S),
     task_path (B, T+1, 3), the same prefixed ``compare_`` for the other mode, goal, starts,
     dt), arm_metrics.json and arm.png. Returns the metrics dictionary. Raises ArmModelError
-    for an unknown model (listing the valid ones), JointLimitError for q0 outside the limits,
+    for an unknown model or kinematics (listing the valid ones), JointLimitError for q0 outside the limits,
     RunFolderBusy (at once) for a folder another process is writing. progress: a bar moving
     from inside the compiled rollouts (quiet when stderr is not a terminal).
     """
@@ -169,7 +173,7 @@ def arm_command(
         raise ValueError(f"goal must be 3 finite numbers, got {np.asarray(goal).tolist()}")
     if avoidance not in AVOIDANCE:
         raise ValueError(f"avoidance must be one of {AVOIDANCE}, got {avoidance!r}")
-    arm = load_arm(model, base_position=base_position, base_quat=yaw_quat(float(base_yaw)))
+    arm = load_arm(model, base_position=base_position, base_quat=yaw_quat(float(base_yaw)), kinematics=kinematics)
     q0 = check_configuration(arm, arm.home if q0 is None else q0)
     if q0.ndim != 1:
         raise ValueError(f"q0 must be one configuration ({arm.n_joints},); use batch for several starts")
