@@ -75,7 +75,9 @@ def test_field_trust_noise_measures_the_smoothing_against_the_exact_surface(tmp_
     (row,) = payload["rows"]
     assert row["bands"] and row["n_points"] > 1000
     for band in row["bands"]:
-        # quick's plane smoothing moves the kept points towards the exact surface
+        # both smoothing fits (the plane, quick's before; the affine, quick's now) move the kept
+        # points towards the exact surface
         assert band["smoothed"]["p50_m"] < band["raw"]["p50_m"]
+        assert band["affine"]["p50_m"] < band["raw"]["p50_m"]
         assert 0 < band["smoothing_support_share_median"] <= 1
         assert "smoothed_radius_4" in band

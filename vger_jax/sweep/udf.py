@@ -95,7 +95,9 @@ UDF_NOT_SWEEPABLE = {
             "flying_factor",
             "flying_min_support",
             "flying_ramps",
+            "flying_stretched",
             "smooth_factor",
+            "smooth_fit",
             "carve_margin",
         )
     },
