@@ -500,6 +500,18 @@ def _compare_table(rows: list[dict]) -> str:
     return markdown_table(headers, body)
 
 
+def _attempt(run, what: dict) -> dict:
+    """``run()``'s row, or ``what`` with the error it raised; a row with an error is printed
+    as failed, recorded, and the next one runs."""
+    try:
+        row = run()
+    except Exception as err:  # noqa: BLE001  (a failed row is recorded, the next one runs)
+        row = {**what, "error": f"{type(err).__name__}: {err}"}
+    if "error" in row:
+        print(f"  failed: {row['error'][-300:]}", flush=True)
+    return row
+
+
 def main(argv=None) -> dict | None:
     parser = argparse.ArgumentParser(description=(__doc__ or "").split("\n")[0])
     parser.add_argument("--out", help="JSON output path")
@@ -567,18 +579,15 @@ def main(argv=None) -> dict | None:
                 for method in args.methods:
                     print(f"round {round_ + 1}/{args.rounds}: {program} {method} B={batch} ...", flush=True)
                     what = {"method": method, "program": program, "batch": batch, "round": round_}
-                    try:
-                        if args.inline:
-                            row = measure_one(method, program, batch, args.steps, args.repeats, args.field)
-                        else:
-                            row = _in_subprocess(["--one", method, program, str(batch)], args, what)
-                    except Exception as err:  # noqa: BLE001  (a failed row is recorded, the next one runs)
-                        row = {**what, "error": f"{type(err).__name__}: {err}"}
+                    row = _attempt(
+                        (lambda: measure_one(method, program, batch, args.steps, args.repeats, args.field))
+                        if args.inline
+                        else (lambda: _in_subprocess(["--one", method, program, str(batch)], args, what)),
+                        what,
+                    )
                     row["round"] = round_
                     report["rows"].append(row)
-                    if "error" in row:
-                        print(f"  failed: {row['error'][-300:]}", flush=True)
-                    else:
+                    if "error" not in row:
                         print(
                             f"  trace {row['trace_s']:.2f} s, lower {row['lower_s']:.2f} s, compile "
                             f"{row['compile_s']:.2f} s, {row['hlo']['instructions']} HLO instructions, "
@@ -591,19 +600,18 @@ def main(argv=None) -> dict | None:
             for program in args.programs:
                 print(f"compare: {program} B={batch}, {args.compare_rounds} alternating rounds ...", flush=True)
                 what = {"program": program, "batch": batch}
-                try:
-                    if args.inline:
-                        row = compare_methods(
+                row = _attempt(
+                    (
+                        lambda: compare_methods(
                             program, batch, args.steps, args.compare_rounds, args.field, not args.no_reference
                         )
-                    else:
-                        row = _in_subprocess(["--compare", program, str(batch)], args, what)
-                except Exception as err:  # noqa: BLE001  (a failed row is recorded, the next one runs)
-                    row = {**what, "error": f"{type(err).__name__}: {err}"}
+                    )
+                    if args.inline
+                    else (lambda: _in_subprocess(["--compare", program, str(batch)], args, what)),
+                    what,
+                )
                 report["compare"].append(row)
-                if "error" in row:
-                    print(f"  failed: {row['error'][-300:]}", flush=True)
-                else:
+                if "error" not in row:
                     print(
                         f"  mjx {row['mjx_us_per_unit_best']:.2f}, chain {row['chain_us_per_unit_best']:.2f} us per "
                         f"{row['units'][:-1]} (median ratio {row['chain_over_mjx_median_ratio']:.3f})",

@@ -304,9 +304,9 @@ def markdown(rows: list[dict]) -> str:
 
 
 # "F:K": sparse-point filter, outlier_factor:outlier_min_neighbors; "fly:F:S": flying-pixel filter,
-# flying_factor:flying_min_support ("fly:F:S:ramp": keeping grazing-angle ramps, flying_ramps);
-# "fly:F:S+F:K": both, the flying-pixel filter first (as prepare_points); "flys:F:S[:ramp]": the
-# flying-pixel filter on the smoothed grid (after "smooth:" / "affine:", on the raw grid without);
+# flying_factor:flying_min_support ("fly:F:S:ramp": keeping grazing-angle ramps, flying_ramps;
+# "fly:F:S:ramp:stretch": also keeping stretched runs on every grid, flying_stretched="always");
+# "fly:F:S+F:K": both, the flying-pixel filter first (as prepare_points);
 # "oracle": drops exactly the flying pixels the sensor model made; "smooth:F": plane smoothing on
 # the pixel grid with the orthogonal plane fit (cloud.flying.plane_smoothed_grid, fit="plane", factor F;
 # "smooth:F:N": N passes; what "smooth" meant in every JSON before section 5.8), "affine:F[:N]" the
@@ -364,13 +364,13 @@ def filter_study(scene_name: str, kind: str, variants: str, thresholds) -> list[
         keep = np.ones(len(given), bool)
         given = raw
         smoothed = None
-        smoothing = ("smooth:", "affine:", "affinen:")
+        smoothing = ("smooth:", "affine:")
         for part in sorted(variant.split("+"), key=lambda part: not part.startswith(smoothing)):
             if part == "none":
                 continue
             if part.startswith(smoothing):  # before the other parts, as in prepare_cloud
                 kind_, factor, *passes = part.split(":")
-                fit = {"smooth": "plane", "affine": "affine", "affinen": "affine_normal"}[kind_]
+                fit = "plane" if kind_ == "smooth" else "affine"
                 smoothed = organised.grid_points()
                 for _ in range(int(passes[0]) if passes else 1):
                     smoothed = plane_smoothed_grid(smoothed, float(factor), fit=fit)
@@ -388,10 +388,6 @@ def filter_study(scene_name: str, kind: str, variants: str, thresholds) -> list[
                 keep &= flying_pixel_mask(
                     organised, float(factor), int(support), ramps="ramp" in ramp, stretched="stretch" in ramp
                 )[finite]
-            elif part.startswith("flys:"):  # the flying-pixel filter on the smoothed grid
-                _, factor, support, *ramp = part.split(":")
-                on = organised if smoothed is None else PointCloud(points=smoothed.reshape(-1, 3), grid=grid)
-                keep &= flying_pixel_mask(on, float(factor), int(support), ramps=ramp == ["ramp"])[finite]
             else:
                 factor, neighbours = part.split(":")
                 idx = np.flatnonzero(keep)

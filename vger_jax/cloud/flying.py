@@ -38,7 +38,7 @@ at an edge cannot make five steps of one length.
 Stretched runs (``stretched=True``): where the depth noise is of the size of a grazing
 surface's steps (a wall at 80° seen from 2 m, steps of 5 footprints and noise of 1.6), the
 ramp test's step ratio and bend fail on it too. What still marks it is that the whole window
-is stretched: the median over p's window of the 3D steps along an image axis, s_d(p), is
+is stretched: the median over p's window of the 3D steps along an image axis (both ways), s_d(p), is
 at least ``STRETCH_MIN`` s(p). A pixel is the centre of a stretched run along d when the
 ``STRETCH_RUN`` pixels on each side of it along d are valid, each step of the run is at most
 ``STRETCH_STEP`` s_d(p), and the bend at p is at most ``STRETCH_BEND`` |b - a|; all the run's
@@ -83,12 +83,14 @@ def _neighbour_distances(grid: np.ndarray) -> np.ndarray:
 
 def _window_median(values: np.ndarray, radius: int) -> np.ndarray:
     """(V, H, W) NaN-ignoring median over each pixel's (2 radius + 1)² window (NaN where the
-    window holds no value)."""
-    v, h, w = values.shape
-    padded = np.pad(values, ((0, 0), (radius, radius), (radius, radius)), constant_values=np.nan)
+    window holds no value); values (V, H, W), or (V, H, W, K) for K values a pixel, all of
+    them in the median."""
+    v, h, w = values.shape[:3]
+    pad = ((0, 0), (radius, radius), (radius, radius)) + ((0, 0),) * (values.ndim - 3)
+    padded = np.pad(values, pad, constant_values=np.nan)
     side = 2 * radius + 1
-    windows = np.lib.stride_tricks.sliding_window_view(padded, (side, side), axis=(1, 2))  # (V, H, W, side, side)
-    stacked = windows.reshape(v, h, w, side * side)
+    windows = np.lib.stride_tricks.sliding_window_view(padded, (side, side), axis=(1, 2))  # (V, H, W, [K,] side, side)
+    stacked = windows.reshape(v, h, w, -1)
     out = np.full((v, h, w), np.nan)
     has = np.isfinite(stacked).any(axis=-1)
     out[has] = np.nanmedian(stacked[has], axis=-1)
@@ -123,15 +125,23 @@ def _prepared_grid(grid, factor: float, what: str) -> tuple[np.ndarray, bool, np
 _LINES = (((0, 1), (1, 0)), ((1, 0), (0, 1)), ((1, 1), (1, -1)), ((1, -1), (1, 1)))
 
 
+def _shifter(g: np.ndarray, pad: int):
+    """``at(dy, dx)``: the (V, H, W, 3) grid of each pixel's neighbour at offset (dy, dx),
+    |dy|, |dx| <= pad, NaN beyond the image."""
+    v, h, w, _ = g.shape
+    padded = np.pad(g, ((0, 0), (pad, pad), (pad, pad), (0, 0)), constant_values=np.nan)
+    return lambda dy, dx: padded[:, pad + dy : pad + dy + h, pad + dx : pad + dx + w]
+
+
+def _norm(x: np.ndarray) -> np.ndarray:
+    return np.sqrt((x**2).sum(axis=-1))
+
+
 def _ramp_pixels(g: np.ndarray, footprint: np.ndarray, factor: float) -> np.ndarray:
     """(V, H, W) bool: pixels on a ramp along some line direction whose two neighbours across
     that direction lie within ``factor`` · footprint (module docstring, "Ramps")."""
-    v, h, w, _ = g.shape
-    pad = 2
-    padded = np.pad(g, ((0, 0), (pad, pad), (pad, pad), (0, 0)), constant_values=np.nan)
-    at = lambda dy, dx: padded[:, pad + dy : pad + dy + h, pad + dx : pad + dx + w]
-    norm = lambda x: np.sqrt((x**2).sum(axis=-1))
-    out = np.zeros((v, h, w), bool)
+    at, norm = _shifter(g, 2), _norm
+    out = np.zeros(g.shape[:3], bool)
     with np.errstate(invalid="ignore"):
         for (dy, dx), (cy, cx) in _LINES:
             a, b, a2, b2 = at(-dy, -dx), at(dy, dx), at(-2 * dy, -2 * dx), at(2 * dy, 2 * dx)
@@ -144,41 +154,17 @@ def _ramp_pixels(g: np.ndarray, footprint: np.ndarray, factor: float) -> np.ndar
     return out
 
 
-def _directional_footprint(dist: np.ndarray) -> np.ndarray:
-    """(8, V, H, W): for each neighbour direction k, the median over p's window of the 3D
-    steps along k's image axis (to the neighbour along k and against it): the pixel step
-    along that axis (module docstring, "Stretched runs")."""
-    opposite = {k: _OFFSETS.index((-dy, -dx)) for k, (dy, dx) in enumerate(_OFFSETS)}
-    out = np.empty_like(dist)
-    v, h, w = dist.shape[1:]
-    r = WINDOW_RADIUS
-    for k in range(len(_OFFSETS)):
-        if opposite[k] < k:
-            out[k] = out[opposite[k]]
-            continue
-        pair = np.stack([dist[k], dist[opposite[k]]], axis=-1)  # (V, H, W, 2)
-        padded = np.pad(pair, ((0, 0), (r, r), (r, r), (0, 0)), constant_values=np.nan)
-        windows = np.lib.stride_tricks.sliding_window_view(padded, (2 * r + 1, 2 * r + 1), axis=(1, 2))
-        stacked = windows.reshape(v, h, w, -1)
-        med = np.full((v, h, w), np.nan)
-        has = np.isfinite(stacked).any(axis=-1)
-        med[has] = np.nanmedian(stacked[has], axis=-1)
-        out[k] = med
-    return out
-
-
 def _stretched_run_pixels(g: np.ndarray, dist: np.ndarray, footprint: np.ndarray) -> np.ndarray:
     """(V, H, W) bool: the pixels of stretched runs (module docstring, "Stretched runs")."""
     v, h, w, _ = g.shape
     pad = STRETCH_RUN
-    padded = np.pad(g, ((0, 0), (pad, pad), (pad, pad), (0, 0)), constant_values=np.nan)
-    at = lambda dy, dx: padded[:, pad + dy : pad + dy + h, pad + dx : pad + dx + w]
-    norm = lambda x: np.sqrt((x**2).sum(axis=-1))
-    step = _directional_footprint(dist)
+    at, norm = _shifter(g, pad), _norm
     out = np.zeros((v, h, w), bool)
     with np.errstate(invalid="ignore"):  # NaN compares False
         for dy, dx in (line for line, _ in _LINES):
-            axis_step = step[_OFFSETS.index((dy, dx))]
+            # s_d(p): the window median of the steps along this image axis, both ways
+            along, against = dist[_OFFSETS.index((dy, dx))], dist[_OFFSETS.index((-dy, -dx))]
+            axis_step = _window_median(np.stack([along, against], axis=-1), WINDOW_RADIUS)
             centre = axis_step >= STRETCH_MIN * footprint
             for sign in (1, -1):
                 previous = g
@@ -312,12 +298,13 @@ def plane_smoothed_grid(
             moment += u[:, None] * np.where(near[..., None], other, 0.0)[..., None, :]
         # det of the pixel offsets' Gram matrix: 0 when they lie on one line (or are < 3).
         ok = valid & (np.linalg.det(gram) > 0.5)
-        coef = np.linalg.solve(gram[ok], moment[ok])  # rows: c, a, b
-        # (G^-1)_00: the variance of c in units of one pixel's noise variance (see the docstring)
-        spread = np.linalg.inv(gram[ok])[:, 0, 0]
-        use = spread <= AFFINE_MAX_VARIANCE
+        # One solve for the fit (rows c, a, b) and, through the extra right-hand side e0,
+        # (G^-1)_00: the variance of c in units of one pixel's noise variance (see the docstring).
+        e0 = np.broadcast_to(np.array([1.0, 0.0, 0.0])[:, None], (int(ok.sum()), 3, 1))
+        solved = np.linalg.solve(gram[ok], np.concatenate([moment[ok], e0], axis=-1))
+        use = solved[:, 0, 3] <= AFFINE_MAX_VARIANCE
         ok[ok] = use
-        out[ok] = g[ok] + coef[use, 0, :]
+        out[ok] = g[ok] + solved[use, 0, :3]
         return out[0] if single else out
     count = np.zeros((v, h, w))
     total = np.zeros((v, h, w, 3))

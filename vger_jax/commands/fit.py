@@ -76,11 +76,7 @@ def fit_metrics(
         "synthetic": synthetic,
         **({"note": SYNTHETIC_NOTE} if synthetic else {}),
         "preset": preset,
-        # grid_guard_lower as the fit settled it for this cloud (UDFConfig.resolved_for)
-        "config": {
-            **config.to_dict(),
-            "grid_guard_lower": result.report.get("grid_guard_lower", config.grid_guard_lower),
-        },
+        "config": result.udf.config.to_dict(),  # as the fit settled it for this cloud (UDFConfig.resolved_for)
         "steps": config.total_steps,
         "epochs": result.report["epochs"],
         "report": result.report,
