@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from vger_jax.cloud import CloudError, PointCloud, flying_pixel_grid_mask, flying_pixel_mask, prepare_cloud
-from vger_jax.cloud.flying import pixel_footprint, plane_smoothed_grid, plane_smoothing_support
+from vger_jax.cloud.flying import depth_level_step, pixel_footprint, plane_smoothed_grid, plane_smoothing_support
 
 FOCAL = 50.0  # px: a pixel footprint of 2 cm at 1 m
 NEAR, FAR = 1.0, 1.5  # m: the two walls of the step edge (a jump of 25 footprints)
@@ -67,8 +67,14 @@ def test_ramps_keep_a_grazing_surface_and_still_drop_the_flying_pixels(rng):
     along = np.linalg.norm(np.diff(floor, axis=1), axis=-1)[:-1]
     down = np.linalg.norm(np.diff(floor, axis=0), axis=-1)[:, :-1]
     assert (along > 3.0 * down).all()  # stretched along rows beyond the support radius
-    plain = flying_pixel_grid_mask(floor, factor=3.0, min_support=3)
-    kept = flying_pixel_grid_mask(floor, factor=3.0, min_support=3, ramps=True)
+    # This noise-free plane's depth is constant down each column, one "depth level" a column,
+    # spaced as a disparity sensor's (its inverse depth is affine in the pixel): the support test
+    # with the levels keeps it alone (test_cloud_depth_levels.py). The ramps are tested without.
+    assert depth_level_step(floor).views[0]["quantized"]
+    assert flying_pixel_grid_mask(floor, factor=3.0, min_support=3).mean() > 0.85
+    off = np.zeros(floor.shape[:2])
+    plain = flying_pixel_grid_mask(floor, factor=3.0, min_support=3, level_step=off)
+    kept = flying_pixel_grid_mask(floor, factor=3.0, min_support=3, ramps=True, level_step=off)
     assert plain.mean() < 0.1  # the support test calls almost all of it flying
     # With ramps every pixel stays but the image's border: two columns at each side (a ramp is
     # five pixels along a row) and the top and bottom rows (no neighbour across the row).
@@ -77,7 +83,7 @@ def test_ramps_keep_a_grazing_surface_and_still_drop_the_flying_pixels(rng):
     with_ramps = flying_pixel_grid_mask(grid, factor=3.0, min_support=3, ramps=True)
     assert np.array_equal(with_ramps, flying_pixel_grid_mask(grid, factor=3.0, min_support=3))
     cloud = PointCloud(points=floor.reshape(-1, 3), grid=floor.shape[:2])
-    assert flying_pixel_mask(cloud, 3.0, 3, ramps=True).mean() > 0.85
+    assert flying_pixel_mask(cloud, 3.0, 3, ramps=True, level_step=off).mean() > 0.85
 
 
 def test_stretched_runs_keep_a_noisy_grazing_surface_and_leave_the_edge_alone(rng):

@@ -4,7 +4,7 @@ open3d is imported only when a PCD file is read or written.
 """
 
 from vger_jax.cloud.carving import fit_view_projection, free_space_keep
-from vger_jax.cloud.flying import flying_pixel_grid_mask, flying_pixel_mask
+from vger_jax.cloud.flying import DepthLevels, depth_level_step, flying_pixel_grid_mask, flying_pixel_mask
 from vger_jax.cloud.io import default_cloud_path, load_cloud, save_cloud
 from vger_jax.cloud.preprocess import (
     drop_nonfinite,
@@ -19,10 +19,12 @@ from vger_jax.cloud.types import CloudError, PointCloud, Similarity
 
 __all__ = [
     "CloudError",
+    "DepthLevels",
     "PointCloud",
     "SeenSpace",
     "Similarity",
     "default_cloud_path",
+    "depth_level_step",
     "drop_nonfinite",
     "farthest_point_indices",
     "filter_confidence",

@@ -48,12 +48,35 @@ lies on one side or the other), so a flying pixel's step, a fraction of the jump
 pixel between two views' worth of evidence does not need it: measured, it lets a few flying
 pixels through on multi-view scans (EXPERIMENTS.md 5.8), so ``UDFConfig.quick`` uses it on
 single-view grids only (``flying_stretched = "single_view"``).
+
+Depth levels (``level_step``): a structured-light or stereo sensor measures disparity in steps,
+so its depths take discrete levels whose spacing grows with the range (the Kinect office scan of
+EXPERIMENTS.md 7: 125 levels, 1.2 cm apart at 2 m and 7.5 cm at 5 m, against a pixel footprint
+of 1 cm there). A return one level off its neighbours (the sensor's noise at that range) then
+lies several footprints from all of them and fails the support test although it is a return of
+the surface; a flying pixel lies a fraction of the edge's jump off, which is no level of the
+sensor's. ``depth_level_step`` finds the levels of each view from the scan alone: the depth w
+of the view's fitted projection (``cloud.carving.fit_view_projection``), sorted, splits into
+levels at relative gaps above ``LEVEL_GAP``; the view is quantized when the levels of at least
+``LEVEL_MIN_PIXELS`` returns whose relative span is at most ``LEVEL_SPAN`` hold ``LEVEL_COVER``
+of its returns and there are at least ``LEVEL_MIN_COUNT`` of them. The step is a power law of the depth, c w^k, fitted in log-log to the spacings of
+adjacent levels (k = 2.0 on both PCL scans, as disparity quantization gives; spacings that skip
+levels no return fell on are left out), read at the pixel's depth as a 3D length along its ray; the
+support radius is ``factor`` · s(p) plus that step, so a neighbour one level off supports p and
+one two levels off does not. On a sensor without levels (continuous noise, the suite's sensor
+model, any view that is not a pinhole image) the step is 0 and the filter is unchanged. A
+noise-free plane tilted about an image axis has levels too (its depth is constant down each
+column and its inverse depth affine in the pixel, as a disparity is) and reads as quantized: on
+such a synthetic grid the support radius reaches the next column, and the plane is kept.
 """
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 
+from vger_jax.cloud.carving import PROJECTION_MAX_RESIDUAL_PX, fit_view_projection
 from vger_jax.cloud.types import CloudError, PointCloud, describe_source
 
 WINDOW_RADIUS = 2  # the footprint window is 5 x 5 pixels
@@ -64,6 +87,13 @@ STRETCH_MIN = 1.5  # a stretched run: the window's step along its image axis is 
 STRETCH_STEP = 1.5  # each of the run's steps at most this x that window step
 STRETCH_BEND = 0.5  # and |a - 2p + b| at most this x |b - a| at the run's centre
 STRETCH_RUN = 2  # pixels on each side of the centre: a run is 2 x this + 1 pixels
+LEVEL_GAP = 3e-5  # sorted depths more than this relative gap apart lie on different depth levels
+LEVEL_SPAN = 1e-5  # a depth level's relative span (max - min) / max is at most this
+LEVEL_MIN_PIXELS = 3  # a level holds at least this many returns ...
+LEVEL_COVER = 0.99  # ... and such levels hold at least this share of a quantized view's returns
+LEVEL_MIN_COUNT = 16  # a quantized view has at least this many levels
+LEVEL_MISSING = 1.5  # a spacing over this x the fitted step skips levels no return fell on
+LEVEL_FIT_ROUNDS = 3  # fits of the step's power law, each without the former's skipping spacings
 
 # (dy, dx) of the 8 neighbours; the first four are the 4-neighbours.
 _OFFSETS = ((0, 1), (1, 0), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
@@ -181,8 +211,78 @@ def _stretched_run_pixels(g: np.ndarray, dist: np.ndarray, footprint: np.ndarray
     return out
 
 
+@dataclasses.dataclass(frozen=True)
+class DepthLevels:
+    """The depth levels of an organised grid's views (``depth_level_step``).
+
+    step: (V, H, W) the 3D length, in the grid's units, of one depth level along each pixel's
+    ray; 0 at pixels without a return and on views without levels. views: one record a view,
+    {"quantized", "levels", "step_power", "step_min", "step_max"} (the fitted power k of the
+    step in the depth; steps in the grid's units; None when not quantized), for reports."""
+
+    step: np.ndarray
+    views: tuple[dict, ...]
+
+
+def _view_levels(view: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, dict]:
+    out = np.zeros(valid.shape)
+    record: dict = {"quantized": False, "levels": 0, "step_power": None, "step_min": None, "step_max": None}
+    fit = fit_view_projection(view)
+    if fit is None or fit[1] > PROJECTION_MAX_RESIDUAL_PX:
+        return out, record
+    P = fit[0]
+    x = view[valid]
+    w = np.c_[x, np.ones(len(x))] @ P[2]
+    if not (w > 0).all():  # a return behind its own camera: not one pinhole view
+        return out, record
+    order = np.argsort(w)
+    ws = w[order]
+    split = np.flatnonzero(np.diff(ws) > LEVEL_GAP * ws[1:]) + 1
+    starts, ends = np.r_[0, split], np.r_[split, len(ws)]
+    low, high, counts = ws[starts], ws[ends - 1], ends - starts
+    level = (counts >= LEVEL_MIN_PIXELS) & (high - low <= LEVEL_SPAN * high)
+    record["levels"] = int(level.sum())
+    if level.sum() < LEVEL_MIN_COUNT or counts[level].sum() < LEVEL_COVER * len(ws):
+        return out, record
+    # The step as a power law of the depth, step = c w^k, fitted in log-log to the spacings of
+    # adjacent levels; a spacing over LEVEL_MISSING x the fit spans missing levels (no return
+    # there) and is left out of the next fit, so a lone object between far-apart levels gets
+    # the step of its own depth.
+    centre = 0.5 * (low + high)[level]
+    log_w, log_gap = np.log(0.5 * (centre[1:] + centre[:-1])), np.log(np.diff(centre))
+    use = np.ones(len(log_gap), bool)
+    for _ in range(LEVEL_FIT_ROUNDS):
+        k, log_c = np.polyfit(log_w[use], log_gap[use], 1)
+        use = log_gap <= log_c + k * log_w + np.log(LEVEL_MISSING)
+        if use.sum() < 2:
+            break
+    step_w = np.exp(log_c) * w**k
+    _, _, vt = np.linalg.svd(P)
+    camera = vt[-1, :3] / vt[-1, 3]  # P's null space: the camera centre, w(camera) = 0
+    # w is linear and 0 at the camera, so a depth step dw at x is |x - camera| dw / w along the ray
+    out[valid] = step_w * np.linalg.norm(x - camera, axis=1) / w
+    record.update(
+        quantized=True, step_power=float(k), step_min=float(out[valid].min()), step_max=float(out[valid].max())
+    )
+    return out, record
+
+
+def depth_level_step(grid: np.ndarray) -> DepthLevels:
+    """The depth levels of a quantized sensor in each view of an organised grid ((H, W, 3) or
+    (V, H, W, 3) points as the sensor gave them, NaN where no return; module docstring, "Depth
+    levels"). An (H, W, 3) grid gives a (1, H, W) step."""
+    g, _, valid = _prepared_grid(grid, 1.0, "depth levels")
+    views = [_view_levels(g[i], valid[i]) for i in range(len(g))]
+    return DepthLevels(step=np.stack([v[0] for v in views]), views=tuple(v[1] for v in views))
+
+
 def flying_pixel_grid_mask(
-    grid: np.ndarray, factor: float, min_support: int, ramps: bool = False, stretched: bool = False
+    grid: np.ndarray,
+    factor: float,
+    min_support: int,
+    ramps: bool = False,
+    stretched: bool = False,
+    level_step: np.ndarray | None = None,
 ) -> np.ndarray:
     """(V, H, W) bool, True for the valid pixels to keep (see the module docstring).
 
@@ -191,15 +291,20 @@ def flying_pixel_grid_mask(
     footprints; min_support in 1..8: supporting neighbours needed; ramps: also keep the
     unsupported pixels of surfaces seen at a grazing angle (module docstring, "Ramps");
     stretched: also keep the pixels of stretched runs, grazing surfaces whose depth noise
-    breaks the ramp test (module docstring, "Stretched runs").
+    breaks the ramp test (module docstring, "Stretched runs"); level_step: the grid's depth
+    levels (``depth_level_step(grid).step``, (V, H, W) or (H, W)), added to the support radius
+    (module docstring, "Depth levels"); None computes them, zeros turn them off.
     """
     g, single, valid = _prepared_grid(grid, factor, "flying-pixel filter")
+    if level_step is None:
+        level_step = depth_level_step(g).step
+    level_step = np.asarray(level_step, np.float64).reshape(g.shape[:3])
     if int(min_support) != min_support or not 1 <= min_support <= 8:
         raise CloudError(f"flying-pixel filter: min_support must be an integer in 1..8, got {min_support}")
     dist = _neighbour_distances(g)
     footprint = _footprint(dist)
     with np.errstate(invalid="ignore"):
-        support = (dist <= factor * footprint[None]).sum(axis=0)  # NaN compares False
+        support = (dist <= (factor * footprint + level_step)[None]).sum(axis=0)  # NaN compares False
     keep = valid & (support >= min_support)
     if stretched:
         keep |= valid & _stretched_run_pixels(g, dist, footprint)
@@ -209,16 +314,22 @@ def flying_pixel_grid_mask(
 
 
 def flying_pixel_mask(
-    cloud: PointCloud, factor: float, min_support: int, ramps: bool = False, stretched: bool = False
+    cloud: PointCloud,
+    factor: float,
+    min_support: int,
+    ramps: bool = False,
+    stretched: bool = False,
+    level_step: np.ndarray | None = None,
 ) -> np.ndarray:
     """(N,) bool over ``cloud``'s rows: True for the finite points the filter keeps, False for
-    flying pixels and for non-finite rows. ``cloud`` must be organised (``cloud.grid``)."""
+    flying pixels and for non-finite rows. ``cloud`` must be organised (``cloud.grid``); the
+    other arguments as ``flying_pixel_grid_mask``'s."""
     if cloud.grid is None:
         raise CloudError(
             f"{describe_source(cloud.source)}: the flying-pixel filter needs an organised cloud "
             "(PointCloud.grid = (height, width)); this one has no pixel grid"
         )
-    return flying_pixel_grid_mask(cloud.grid_points(), factor, min_support, ramps, stretched).reshape(-1)
+    return flying_pixel_grid_mask(cloud.grid_points(), factor, min_support, ramps, stretched, level_step).reshape(-1)
 
 
 def pixel_footprint(grid: np.ndarray) -> np.ndarray:

@@ -13,7 +13,7 @@ from typing import Literal, overload
 import numpy as np
 
 from vger_jax.cloud.carving import free_space_keep
-from vger_jax.cloud.flying import flying_pixel_mask, plane_smoothed_grid
+from vger_jax.cloud.flying import depth_level_step, flying_pixel_mask, plane_smoothed_grid
 from vger_jax.cloud.types import CloudError, PointCloud, Similarity, describe_source
 
 
@@ -254,7 +254,9 @@ def prepare_cloud(
     neighbours, ``smooth_fit`` as ``plane_smoothed_grid``'s ``fit``)
     and the flying-pixel filter (when ``flying_factor`` is given; ``flying_ramps``: keeping
     surfaces seen at a grazing angle; ``flying_stretched``: "single_view", "always" or "off",
-    keeping stretched runs on a grid of one view, on every grid, or not) and free-space carving (when ``carve_margin`` is given and
+    keeping stretched runs on a grid of one view, on every grid, or not; the support radius
+    adds one depth level where the sensor's depths are quantized, ``flying.depth_level_step``,
+    recorded per view under "depth_levels") and free-space carving (when ``carve_margin`` is given and
     the grid holds several views: points another view saw through, ``vger_jax.cloud.carving``)
     -> subsample_cloud.
 
@@ -283,6 +285,7 @@ def prepare_cloud(
         "flying_stretched": str(flying_stretched),
         "flying_filter": False,
         "n_flying_dropped": 0,
+        "depth_levels": None,
         "smooth_factor": None if smooth_factor is None else float(smooth_factor),
         "smooth_fit": str(smooth_fit),
         "smoothed": False,
@@ -297,8 +300,10 @@ def prepare_cloud(
                 f"prepare_cloud: flying_stretched must be off, single_view or always, got {flying_stretched!r}"
             )
         stretched = flying_stretched == "always" or (flying_stretched == "single_view" and cloud.n_images == 1)
+        levels = depth_level_step(cloud.grid_points())
+        report["depth_levels"] = list(levels.views)
         flying_keep = flying_pixel_mask(
-            cloud, flying_factor, flying_min_support, ramps=flying_ramps, stretched=stretched
+            cloud, flying_factor, flying_min_support, ramps=flying_ramps, stretched=stretched, level_step=levels.step
         )
         report["flying_filter"] = True
     smoothed_grid = None
