@@ -110,3 +110,29 @@ def test_prepare_cloud_reports_the_levels(rng):
     assert view["step_max"] == pytest.approx(depth_level_step(grid).step.max())
     _, _, report = prepare_cloud(cloud, n_points=len(cloud))  # no flying-pixel filter: nothing found
     assert report["depth_levels"] is None
+
+
+def test_fit_summary_names_the_levels(rng):
+    from pathlib import Path
+
+    from vger_jax.commands.fit import summarize_fit
+
+    grid, _, _, _ = _scan(rng)
+    cloud = PointCloud(points=grid.reshape(-1, 3), grid=grid.shape[:2])
+    _, _, prep = prepare_cloud(cloud, n_points=len(cloud), flying_factor=3.0, flying_min_support=3)
+    metrics = {
+        "steps": 1,
+        "accuracy": {"training_distribution": {"all": {"mean": 0.0, "median": 0.0, "p90": 0.0}}},
+        "report": {
+            "n_points": 1,
+            "nn_backend": "brute",
+            "timings": {"compile_s": 0.0, "train_s": 0.0, "steps_per_s": None},
+            "preprocessing": prep,
+        },
+    }
+    line = summarize_fit(metrics, Path("fit")).splitlines()[-1]
+    view = prep["depth_levels"][0]
+    assert line.startswith("  depth levels (a quantized sensor): 1 of 1 view(s)")
+    assert f"{view['levels']}-{view['levels']} levels" in line and f"{view['step_max']:.3g}" in line
+    prep["depth_levels"] = [dict(view, quantized=False)]  # no levels: no line
+    assert "depth levels" not in summarize_fit(metrics, Path("fit"))

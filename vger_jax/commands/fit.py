@@ -223,6 +223,14 @@ def summarize_fit(metrics: dict, out: Path) -> str:
             "(flying pixels, outliers); the missed obstacles above count them. Against the kept points: "
             + safety_summary(kept)
         )
+    levels = [v for v in prep.get("depth_levels") or [] if v.get("quantized")]
+    if levels:
+        lines.append(
+            f"  depth levels (a quantized sensor): {len(levels)} of {len(prep['depth_levels'])} view(s), "
+            f"{min(v['levels'] for v in levels)}-{max(v['levels'] for v in levels)} levels, one level "
+            f"{min(v['step_min'] for v in levels):.3g}-{max(v['step_max'] for v in levels):.3g} (cloud units); "
+            "the flying-pixel filter keeps returns one level off their neighbours"
+        )
     if metrics.get("synthetic"):
         lines.append("  (" + SYNTHETIC_NOTE + ")")
     return "\n".join(lines)
