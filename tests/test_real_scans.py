@@ -53,3 +53,21 @@ def test_cleaning_mask_keeps_what_the_fit_keeps_and_goals_keep_their_clearance()
     assert np.all(np.linalg.norm(goals, axis=1) < np.linalg.norm(finite, axis=1).max())
     with pytest.raises(ValueError, match="clearance"):
         real_scans.choose_goals(finite, 5, 50.0, seed=1)
+
+
+@pytest.mark.parametrize(
+    ("name", "levels", "step_lo", "step_hi"),
+    [("pcl_office", 125, 0.0117, 0.0915), ("pcl_table", 928, 0.00034, 0.00486)],
+)
+def test_the_real_scans_are_quantized_by_disparity(name, levels, step_lo, step_hi):
+    """Both PCL scans measure disparity in steps (EXPERIMENTS.md 5.9): the Kinect's 125 depth
+    levels are 1.2-9.1 cm apart along the ray, the stereo camera's 928 levels 0.3-4.9 mm; the
+    fitted step grows as the depth squared."""
+    from vger_jax.cloud import depth_level_step, load_cloud
+
+    cloud = load_cloud(real_scans.DATA / real_scans.SCANS[name][0])
+    (view,) = depth_level_step(cloud.grid_points()).views
+    assert view["quantized"] and view["levels"] == levels
+    assert view["step_power"] == pytest.approx(2.0, abs=0.005)  # measured 1.9996 and 2.0001
+    assert view["step_min"] == pytest.approx(step_lo, rel=0.01)
+    assert view["step_max"] == pytest.approx(step_hi, rel=0.01)
