@@ -10,6 +10,11 @@ Parts (``--part NAME ...``; a group name expands to its parts; default: every pa
   PCIe, H100 NVL, H200; and SMs x 128 lanes x 2 x max clock where NVML answers), the SIREN's
   FLOPs per state-step (counted, ``vger_jax.udf.siren_grad``) and the float32 FLOP limit of
   the policy they give.
+* ``pallas_field``: the Pallas probe (benchmarks/pallas_field.py): one (B, 256) x (256, 256)
+  float32 GEMM through XLA vs a plain Pallas kernel, and the SIREN's value and gradient (library,
+  vmap of value_and_grad, one fused Pallas kernel at several block sizes) in evaluations/s at
+  B = 65536 and 16384, each Pallas row with its max difference from the library; a row whose
+  lowering fails records the error.
 * ``udf_ours``: ``fit_udf`` at the paper recipe (16 000 steps, |P| 10 000, |B_s| 5000, brute
   targets): steps/s, train s after compile, compile s, held-out MAE.
 * ``udf_fused``: ``fit_udf``'s loop (``_chunk_loop``) and batches through other chunks: the exact
@@ -580,6 +585,187 @@ def part_gemm_roofline(ctx: Context) -> dict:
         "errors": errors,
         "summary": summary,
     }
+
+
+# the Pallas probe's fused-kernel configurations: (block_rows, chunk, trig, inner, num_warps, precision)
+# in the order they run; at the smaller B only the first two. A Triton compile takes ~6 s (inner
+# "loop") to ~30 s ("unrolled"), so the Pallas field rows stop once the part has run PALLAS_FIELD_CAP_S (the rest are recorded as
+# skipped). "highest" rows are float32 highest; the tf32x3 row is labelled (3 TF32 passes: not
+# float32 highest).
+PALLAS_FIELD_CONFIGS = [
+    (32, 32, "poly", "loop", 4, "highest"),
+    (64, 32, "poly", "loop", 8, "highest"),
+    (32, 64, "poly", "loop", 4, "highest"),
+    (64, 64, "poly", "loop", 8, "highest"),
+    (16, 32, "poly", "loop", 4, "highest"),
+    (32, 32, "libdevice", "loop", 4, "highest"),
+    (32, 32, "poly", "loop", 4, "tf32x3"),
+    (32, 32, "poly", "unrolled", 4, "highest"),  # compiles in ~30 s: last
+]
+PALLAS_FIELD_CAP_S = 75.0
+PALLAS_GEMM_CONFIGS = [(64, 64, 32, 4), (128, 128, 32, 8)]  # (block_m, block_n, block_k, warps)
+
+
+@part(
+    "pallas_field",
+    90,
+    "Pallas (Triton) probe: one float32 GEMM through XLA vs a plain Pallas kernel, and the SIREN's value and "
+    "gradient (library vs one fused Pallas kernel, benchmarks/pallas_field.py) in evaluations/s, with the max difference",
+)
+def part_pallas_field(ctx: Context) -> dict:
+    """Can a Pallas kernel that computes the sines and cosines inside the GEMMs beat cuBLAS +
+    XLA fusions for the policy's field evaluation (issue 16)? Float32, highest-precision
+    matmuls (no TF32) except rows labelled otherwise.
+
+    (a) ``gemm``: a chain of (B, 256) x (256, 256) GEMMs in one jit (``lax.fori_loop``): XLA
+    (``jnp.dot``, precision highest: cuBLAS) against ``pallas_field.matmul_pallas`` (Triton's
+    float32 IEEE dot) at a few block sizes: what Pallas's float32 dot can do at all.
+    (b) ``field``: ``reps`` evaluations of f and ∇f at B points chained in one jit (each
+    evaluation's points moved by 1e-3 ∇f, as a rollout does): the library's explicit pass
+    (``siren_value_and_grad``), ``jax.vmap(jax.value_and_grad(Siren))``, and
+    ``siren_value_and_grad_pallas`` at the configurations of ``PALLAS_FIELD_CONFIGS``; each
+    Pallas row with max |Δf| and max |Δ∇f| against the library at the same points. A row whose
+    lowering or compile fails records the exception and the part goes on."""
+    import functools
+    from typing import Any
+
+    import jax
+    import jax.numpy as jnp
+
+    from _common import time_calls
+    from benchmarks.pallas_field import matmul_pallas, siren_value_and_grad_pallas
+    from vger_jax.udf.siren import Siren, init_siren
+    from vger_jax.udf.siren_grad import siren_value_and_grad
+
+    quick = ctx.quick
+    width = 32 if quick else 256
+    omega0 = 25.0
+    sizes = [64] if quick else [65536, 16384]  # the issue's B first
+    reps = 2 if quick else 20  # GEMMs or field evaluations per timed call
+    repeats = 2 if quick else 5
+    gemm_configs = [(32, 16, 16, 4)] if quick else PALLAS_GEMM_CONFIGS
+    field_configs = [(16, 16, "poly", "unrolled", 4, "highest"), (32, 16, "poly", "loop", 4, "highest")]
+    if not quick:
+        field_configs = PALLAS_FIELD_CONFIGS
+    rows, summary, errors = [], [], {}
+    payload = {"rows": rows, "errors": errors, "summary": summary}
+
+    def err_text(e: BaseException) -> str:
+        return f"{type(e).__name__}: {e}"[:3000]
+
+    def timed_row(row: dict, fn) -> dict:
+        first, best, median = time_calls(fn, repeats)
+        row.update(first_call_s=first, best_s=best, median_s=median)
+        return row
+
+    # (a) one square GEMM, chained
+    w = jax.random.normal(jax.random.key(0), (width, width), jnp.float32) / width**0.5
+
+    def gemm_chain(dot):
+        return jax.jit(lambda x: jax.lax.fori_loop(0, reps, lambda i, y: dot(y), x))
+
+    gemm_impls = [("xla", "highest", lambda y: jnp.dot(y, w, precision="highest"))]
+    for bm, bn, bk, warps in gemm_configs:
+        dot = functools.partial(matmul_pallas, w=w, block_m=bm, block_n=bn, block_k=bk, num_warps=warps)
+        gemm_impls.append(("pallas", f"bm{bm} bn{bn} bk{bk} w{warps} highest", lambda y, dot=dot: dot(y)))
+    for batch in sizes:
+        x = jax.random.normal(jax.random.key(1), (batch, width), jnp.float32)
+        for index, (impl, config, dot) in enumerate(gemm_impls):
+            row = {"kind": "gemm", "impl": impl, "config": config, "batch": batch, "width": width, "reps": reps}
+            if batch != sizes[0] and index >= 2:  # XLA and the first Pallas configuration
+                row["skipped"] = "only the first Pallas configuration at the smaller B"
+                rows.append(row)
+                continue
+            if ctx.left() < 20:
+                row["skipped"] = "part budget"
+                rows.append(row)
+                continue
+            try:
+                timed_row(row, functools.partial(gemm_chain(dot), x))
+                row["tflops"] = 2.0 * batch * width * width * reps / row["best_s"] / 1e12
+                # the field's 4 square GEMMs per evaluation at this rate (the bound gemm_roofline reports)
+                row["evals_per_s_bound_4_gemms"] = row["tflops"] * 1e12 / (4 * 2.0 * width * width)
+                if impl == "pallas":
+                    ref = jnp.dot(x, w, precision="highest")
+                    row["max_abs_diff_vs_xla"] = float(jnp.max(jnp.abs(dot(x) - ref)))
+                ctx.log(f"  gemm {impl} {config} B={batch}: {row['tflops']:.1f} TFLOP/s")
+                summary.append([f"gemm {impl} {config}", f"B={batch}", row["tflops"], "TFLOP/s"])
+            except Exception as e:  # noqa: BLE001
+                row["error"] = err_text(e)
+                ctx.log(f"  gemm {impl} {config} B={batch}: FAILED {row['error'][:300]}")
+            rows.append(row)
+            ctx.save_partial(payload)
+
+    # (b) the field's value and gradient
+    _, params = init_siren(jax.random.key(ctx.seed), hidden_layers=3, width=width, omega0=omega0, output="abs")
+    module = Siren(hidden_layers=3, width=width, omega0=omega0, output="abs", precision="highest")
+
+    def library(p, x):
+        return siren_value_and_grad(p, x, omega0=omega0, output="abs", precision="highest")
+
+    def autodiff(p, x):
+        return jax.vmap(jax.value_and_grad(lambda xi: module.apply({"params": p}, xi)))(x)
+
+    field_impls = [
+        ("library", "siren_value_and_grad highest", library),
+        ("autodiff", "vmap(value_and_grad) highest", autodiff),
+    ]
+    for bm, chunk, trig, inner, warps, prec in field_configs:
+        kw: dict[str, Any] = dict(block_rows=bm, chunk=chunk, trig=trig, inner=inner, num_warps=warps)
+        kw["precision"] = jax.lax.Precision.HIGHEST if prec == "highest" else matmul_precision(prec)
+        label = f"bm{bm} chunk{chunk} {trig} {inner} w{warps} " + (
+            "highest" if prec == "highest" else f"{prec} (not highest)"
+        )
+        field_impls.append(("pallas", label, functools.partial(siren_value_and_grad_pallas, omega0=omega0, **kw)))
+
+    def field_chain(fn):
+        def run(p, x):
+            def body(i, carry):
+                y, acc = carry
+                f, g = fn(p, y)
+                return y + 1e-3 * g, acc + jnp.sum(f)
+
+            return jax.lax.fori_loop(0, reps, body, (x, jnp.zeros((), jnp.float32)))
+
+        return jax.jit(run)
+
+    for batch in sizes:
+        x = jax.random.uniform(jax.random.key(2), (batch, 3), jnp.float32, -1.0, 1.0)
+        f_ref, g_ref = jax.jit(library)(params, x)
+        for index, (impl, config, fn) in enumerate(field_impls):
+            row = {"kind": "field", "impl": impl, "config": config, "batch": batch, "width": width, "reps": reps}
+            if batch != sizes[0] and index >= 4:  # library, autodiff and the first 2 Pallas configurations
+                row["skipped"] = "only the first 2 Pallas configurations at the smaller B"
+                rows.append(row)
+                continue
+            if impl == "pallas" and not quick and ctx.elapsed() > PALLAS_FIELD_CAP_S:
+                row["skipped"] = f"part time cap (PALLAS_FIELD_CAP_S = {PALLAS_FIELD_CAP_S:.0f} s)"
+                rows.append(row)
+                continue
+            if ctx.left() < 20:
+                row["skipped"] = "part budget"
+                rows.append(row)
+                continue
+            try:
+                timed_row(row, functools.partial(field_chain(fn), params, x))
+                row["evals_per_s"] = batch * reps / row["best_s"]
+                if impl != "library":
+                    f, g = jax.jit(fn)(params, x)
+                    row["max_abs_df"] = float(jnp.max(jnp.abs(f - f_ref)))
+                    row["max_abs_dgrad"] = float(jnp.max(jnp.abs(g - g_ref)))
+                    row["max_abs_grad"] = float(jnp.max(jnp.abs(g_ref)))
+                ctx.log(
+                    f"  field {impl} {config} B={batch}: {row['evals_per_s'] / 1e6:.2f} M evals/s"
+                    + (f", max|dgrad| {row['max_abs_dgrad']:.2e}" if "max_abs_dgrad" in row else "")
+                )
+                summary.append([f"field {impl} {config}", f"B={batch}", row["evals_per_s"], "evals/s"])
+            except Exception as e:  # noqa: BLE001
+                row["error"] = err_text(e)
+                ctx.log(f"  field {impl} {config} B={batch}: FAILED {row['error'][:300]}")
+                summary.append([f"field {impl} {config}", f"B={batch}", "error", row["error"][:80]])
+            rows.append(row)
+            ctx.save_partial(payload)
+    return {"env": _jax_env(), "what": part_pallas_field.__doc__, **payload}
 
 
 def _chunk_loop(
