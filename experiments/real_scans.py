@@ -25,6 +25,8 @@ own, through the same functions as ``vger fit`` and ``vger rollout``:
 
     python experiments/real_scans.py                      # both scans, ~12 min on the 2-core CPU
     python experiments/real_scans.py --scans pcl_table --steps 300 --starts 8   # a smoke run
+    python experiments/real_scans.py --write-npz DIR        # the scans as NPZ, for a machine without open3d
+    python experiments/real_scans.py --clouds-dir DIR --preset paper_grid_clean   # e.g. on the GPU
 
 JSON: ``experiments/json/real_scans.json`` (and ``.md``). Real data: no SYNTHETIC label.
 """
@@ -110,6 +112,25 @@ def _closest(trajectories: np.ndarray, points: np.ndarray) -> np.ndarray:
     return np.asarray(closest_approach(trajectories, points))
 
 
+def resolve_preset(name: str) -> tuple[str, dict]:
+    """(UDFConfig preset, overrides) of a preset name: one of ``UDFConfig``'s, or one of
+    ``field_trust.PRESET_VARIANTS`` (e.g. ``paper_grid_clean``: the paper's recipe with the grid
+    and ``quick``'s cleaning). ValueError naming both lists for any other."""
+    from field_trust import PRESET_VARIANTS
+    from vger_jax.udf import UDFConfig
+
+    if name in PRESET_VARIANTS:
+        base, overrides = PRESET_VARIANTS[name]
+        return base, dict(overrides)
+    try:
+        UDFConfig.preset(name)
+    except (KeyError, ValueError) as err:
+        raise ValueError(
+            f"unknown preset {name!r}: not a UDFConfig preset ({err}) nor one of {tuple(PRESET_VARIANTS)}"
+        ) from err
+    return name, {}
+
+
 def scan_rows(name: str, args, work: Path) -> list[dict]:
     from vger_jax.cloud import load_cloud
     from vger_jax.commands.fit import fit_command
@@ -122,11 +143,12 @@ def scan_rows(name: str, args, work: Path) -> list[dict]:
     from vger_jax.udf.train import prepare_points
 
     file, what, goal_clearance = SCANS[name]
-    path = DATA / file
+    path = DATA / file if args.clouds_dir is None else args.clouds_dir / Path(file).with_suffix(".npz").name
     cloud = load_cloud(path)
     rows_all = np.asarray(cloud.points, np.float64)
     finite = rows_all[np.all(np.isfinite(rows_all), axis=1)]
-    config = UDFConfig.preset(args.preset, **({"steps": args.fit_steps} if args.fit_steps else {}))
+    base, overrides = resolve_preset(args.preset)
+    config = UDFConfig.preset(base, **overrides, **({"steps": args.fit_steps} if args.fit_steps else {}))
     prepared = prepare_points(cloud, config)
     kept = prepared.transform.to_world(prepared.full)
     keep = cleaning_mask(cloud, prepared)
@@ -134,13 +156,13 @@ def scan_rows(name: str, args, work: Path) -> list[dict]:
 
     fit_dir = work / f"{name}_fit"
     t0 = time.perf_counter()
-    metrics = fit_command(path, fit_dir, preset=args.preset, steps=args.fit_steps, progress=False)
+    metrics = fit_command(path, fit_dir, preset=base, steps=args.fit_steps, progress=False, **overrides)
     fit_s = time.perf_counter() - t0
     report = metrics["report"]
     safety = {k: _safety_cell(metrics, k) for k in ("safety", "safety_kept")}
 
-    goals = choose_goals(finite, args.goals, goal_clearance, args.seed)
-    rows = []
+    goals = choose_goals(finite, args.goals, goal_clearance, args.seed) if args.goals else np.zeros((0, 3))
+    rows = [] if args.goals else [{"scan": name, "fit_only": True}]
     for gi, goal in enumerate(goals):
         for starts_in, policy_name in itertools.product(("box", "seen"), args.policies.split(",")):
             guidance, sides = POLICIES[policy_name]
@@ -221,7 +243,7 @@ def scan_rows(name: str, args, work: Path) -> list[dict]:
                 flush=True,
             )
     for r in rows:
-        if "error" in r:
+        if "error" in r or r.get("fit_only"):
             continue
         twin = next(
             (
@@ -317,7 +339,10 @@ def markdown(rows: list[dict]) -> str:
             else f"{100 * r['reached_clear_of_r']:.1f} ({r['starts_clear_of_r']})",
         ]
         for r in rows
+        if not r.get("fit_only")
     ]
+    if not policy_rows:
+        return fits + "\n"
     policies = markdown_table(
         [
             "scan",
@@ -345,9 +370,13 @@ def main(argv=None) -> dict:
 
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scans", default=",".join(SCANS), help=f"comma-separated, of {tuple(SCANS)}")
-    parser.add_argument("--preset", default="quick", help="UDFConfig preset (default: vger fit's)")
+    parser.add_argument(
+        "--preset",
+        default="quick",
+        help="UDFConfig preset (default: vger fit's) or one of field_trust.py's variants, e.g. paper_grid_clean",
+    )
     parser.add_argument("--fit-steps", type=int, default=None, help="override the preset's steps (smoke runs)")
-    parser.add_argument("--goals", type=int, default=3, help="goals per scan")
+    parser.add_argument("--goals", type=int, default=3, help="goals per scan (0: the fits alone, no rollouts)")
     parser.add_argument("--starts", type=int, default=64, help="random starts per goal")
     parser.add_argument(
         "--policies",
@@ -361,10 +390,40 @@ def main(argv=None) -> dict:
     parser.add_argument("--machine", default="", help="where it runs, for the record")
     parser.add_argument("--out", type=Path, default=DEFAULT_OUT)
     parser.add_argument("--work", type=Path, default=None, help="folder for the fits and rollouts (default: temporary)")
+    parser.add_argument(
+        "--clouds-dir",
+        type=Path,
+        default=None,
+        help="read each scan from DIR/<name>.npz (written by --write-npz) instead of its PCD: for machines "
+        "without open3d, e.g. the GPU machine",
+    )
+    parser.add_argument(
+        "--write-npz",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="write each scan as an organised NPZ into DIR (for --clouds-dir) and stop",
+    )
     args = parser.parse_args(argv)
+    try:
+        resolve_preset(args.preset)
+    except ValueError as err:
+        parser.error(str(err))
+    if args.goals < 0:
+        parser.error(f"--goals must be >= 0, got {args.goals}")
     for name in args.scans.split(","):
         if name not in SCANS:
             parser.error(f"unknown scan {name!r}; choose from {tuple(SCANS)}")
+    if args.write_npz is not None:
+        from vger_jax.cloud import load_cloud, save_cloud
+
+        for name in args.scans.split(","):
+            file = SCANS[name][0]
+            target = args.write_npz / Path(file).with_suffix(".npz").name
+            cloud = load_cloud(DATA / file)
+            save_cloud(target, cloud)
+            print(f"wrote {target} ({cloud.grid} grid)")
+        return {"written": str(args.write_npz)}
     payload = {
         "data": "REAL scans: Point Cloud Library test data (experiments/data/real_scans/README.md)",
         "machine": args.machine,

@@ -71,3 +71,21 @@ def test_the_real_scans_are_quantized_by_disparity(name, levels, step_lo, step_h
     assert view["step_power"] == pytest.approx(2.0, abs=0.005)  # measured 1.9996 and 2.0001
     assert view["step_min"] == pytest.approx(step_lo, rel=0.01)
     assert view["step_max"] == pytest.approx(step_hi, rel=0.01)
+
+
+def test_presets_by_name_and_the_npz_copies(tmp_path):
+    """--preset takes UDFConfig's presets and field_trust's variants (the paper's recipe with
+    quick's cleaning, for the GPU); --write-npz copies a scan exactly, grid included, for a
+    machine without open3d (--clouds-dir)."""
+    from vger_jax.cloud import load_cloud
+
+    assert real_scans.resolve_preset("quick") == ("quick", {})
+    base, overrides = real_scans.resolve_preset("paper_grid_clean")
+    assert base == "paper_grid" and overrides["flying_factor"] == 3.0
+    with pytest.raises(ValueError, match="paper_grid_clean"):
+        real_scans.resolve_preset("nope")
+    real_scans.main(["--scans", "pcl_table", "--write-npz", str(tmp_path)])
+    copy = load_cloud(tmp_path / "table_scene_mug_stereo_textured.npz")
+    original = load_cloud(real_scans.DATA / real_scans.SCANS["pcl_table"][0])
+    assert copy.grid == original.grid == (480, 640)
+    np.testing.assert_array_equal(copy.points, original.points)
