@@ -136,3 +136,15 @@ def test_fit_summary_names_the_levels(rng):
     assert f"{view['levels']}-{view['levels']} levels" in line and f"{view['step_max']:.3g}" in line
     prep["depth_levels"] = [dict(view, quantized=False)]  # no levels: no line
     assert "depth levels" not in summarize_fit(metrics, Path("fit"))
+
+
+def test_flat_faces_at_random_depths_are_not_levels(rng):
+    """Twenty noise-free walls facing the image at random depths: twenty exact depths, each on
+    many pixels (every return on a tight level), but their spacings follow no power law of the
+    depth as a sensor's steps do, so the view is not quantized."""
+    v, u = np.mgrid[0:HEIGHT, 0:WIDTH]
+    x, y = (u - WIDTH / 2 + 0.5) / FOCAL, (v - HEIGHT / 2 + 0.5) / FOCAL
+    z = rng.uniform(2.0, 5.0, 20)[u * 20 // WIDTH]
+    (view,) = depth_level_step(np.stack([x * z, y * z, z], axis=-1)).views
+    assert view["levels"] == 20 and not view["quantized"]
+    assert view["step_residual_p90"] > 0.1  # the PCL scans: 0.02-0.04

@@ -69,6 +69,7 @@ def test_the_real_scans_are_quantized_by_disparity(name, levels, step_lo, step_h
     (view,) = depth_level_step(cloud.grid_points()).views
     assert view["quantized"] and view["levels"] == levels
     assert view["step_power"] == pytest.approx(2.0, abs=0.005)  # measured 1.9996 and 2.0001
+    assert view["step_residual_p90"] < 0.05  # measured 0.040 and 0.021 (the bound: 0.1)
     assert view["step_min"] == pytest.approx(step_lo, rel=0.01)
     assert view["step_max"] == pytest.approx(step_hi, rel=0.01)
 

@@ -59,9 +59,12 @@ sensor's. ``depth_level_step`` finds the levels of each view from the scan alone
 of the view's fitted projection (``cloud.carving.fit_view_projection``), sorted, splits into
 levels at relative gaps above ``LEVEL_GAP``; the view is quantized when the levels of at least
 ``LEVEL_MIN_PIXELS`` returns whose relative span is at most ``LEVEL_SPAN`` hold ``LEVEL_COVER``
-of its returns and there are at least ``LEVEL_MIN_COUNT`` of them. The step is a power law of the depth, c w^k, fitted in log-log to the spacings of
-adjacent levels (k = 2.0 on both PCL scans, as disparity quantization gives; spacings that skip
-levels no return fell on are left out), read at the pixel's depth as a 3D length along its ray; the
+of its returns and there are at least ``LEVEL_MIN_COUNT`` of them. The step is a power law of
+the depth, c w^k, fitted in log-log to the spacings of adjacent levels (k = 2.0 on both PCL scans, as disparity quantization gives; spacings that skip
+levels no return fell on are left out), and the view is quantized only if that law explains
+``LEVEL_FIT_MIN_USED`` of the spacings with a p90 log residual of at most
+``LEVEL_FIT_MAX_RESIDUAL`` (a noise-free scene's flat faces facing the image give a few depths
+with no such law). The step is read at the pixel's depth as a 3D length along its ray; the
 support radius is ``factor`` · s(p) plus that step, so a neighbour one level off supports p and
 one two levels off does not. On a sensor without levels (continuous noise, the suite's sensor
 model, any view that is not a pinhole image) the step is 0 and the filter is unchanged. A
@@ -94,6 +97,8 @@ LEVEL_COVER = 0.99  # ... and such levels hold at least this share of a quantize
 LEVEL_MIN_COUNT = 16  # a quantized view has at least this many levels
 LEVEL_MISSING = 1.5  # a spacing over this x the fitted step skips levels no return fell on
 LEVEL_FIT_ROUNDS = 3  # fits of the step's power law, each without the former's skipping spacings
+LEVEL_FIT_MIN_USED = 0.75  # a quantized view's law explains at least this share of its spacings ...
+LEVEL_FIT_MAX_RESIDUAL = 0.1  # ... their p90 |log(spacing / law)| at most this (PCL scans: 0.02-0.04)
 
 # (dy, dx) of the 8 neighbours; the first four are the 4-neighbours.
 _OFFSETS = ((0, 1), (1, 0), (0, -1), (-1, 0), (1, 1), (1, -1), (-1, 1), (-1, -1))
@@ -217,8 +222,9 @@ class DepthLevels:
 
     step: (V, H, W) the 3D length, in the grid's units, of one depth level along each pixel's
     ray; 0 at pixels without a return and on views without levels. views: one record a view,
-    {"quantized", "levels", "step_power", "step_min", "step_max"} (the fitted power k of the
-    step in the depth; steps in the grid's units; None when not quantized), for reports."""
+    {"quantized", "levels", "step_power", "step_residual_p90", "step_min", "step_max"} (the
+    fitted power k of the step in the depth, the p90 of the spacings' |log| residual from it;
+    steps in the grid's units; None when not reached), for reports."""
 
     step: np.ndarray
     views: tuple[dict, ...]
@@ -226,7 +232,14 @@ class DepthLevels:
 
 def _view_levels(view: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, dict]:
     out = np.zeros(valid.shape)
-    record: dict = {"quantized": False, "levels": 0, "step_power": None, "step_min": None, "step_max": None}
+    record: dict = {
+        "quantized": False,
+        "levels": 0,
+        "step_power": None,
+        "step_residual_p90": None,
+        "step_min": None,
+        "step_max": None,
+    }
     fit = fit_view_projection(view)
     if fit is None or fit[1] > PROJECTION_MAX_RESIDUAL_PX:
         return out, record
@@ -256,6 +269,12 @@ def _view_levels(view: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, dict]
         use = log_gap <= log_c + k * log_w + np.log(LEVEL_MISSING)
         if use.sum() < 2:
             break
+    # A sensor's steps follow the law closely; the few depths of a noise-free scene's flat faces
+    # (several facing the image) do not.
+    residual = float(np.percentile(np.abs(log_gap - log_c - k * log_w)[use], 90)) if use.sum() >= 2 else np.inf
+    record.update(step_residual_p90=residual)
+    if use.mean() < LEVEL_FIT_MIN_USED or residual > LEVEL_FIT_MAX_RESIDUAL:
+        return out, record
     step_w = np.exp(log_c) * w**k
     _, _, vt = np.linalg.svd(P)
     camera = vt[-1, :3] / vt[-1, 3]  # P's null space: the camera centre, w(camera) = 0
