@@ -271,13 +271,17 @@ def _view_levels(view: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, dict]
             break
     # A sensor's steps follow the law closely; the few depths of a noise-free scene's flat faces
     # (several facing the image) do not.
-    residual = float(np.percentile(np.abs(log_gap - log_c - k * log_w)[use], 90)) if use.sum() >= 2 else np.inf
+    if use.sum() < 2:
+        return out, record
+    residual = float(np.percentile(np.abs(log_gap - log_c - k * log_w)[use], 90))
     record.update(step_residual_p90=residual)
     if use.mean() < LEVEL_FIT_MIN_USED or residual > LEVEL_FIT_MAX_RESIDUAL:
         return out, record
-    step_w = np.exp(log_c) * w**k
     _, _, vt = np.linalg.svd(P)
+    if abs(vt[-1, 3]) < 1e-12 * np.abs(vt[-1, :3]).max():  # a camera at infinity: no pinhole
+        return out, record
     camera = vt[-1, :3] / vt[-1, 3]  # P's null space: the camera centre, w(camera) = 0
+    step_w = np.exp(log_c) * w**k
     # w is linear and 0 at the camera, so a depth step dw at x is |x - camera| dw / w along the ray
     out[valid] = step_w * np.linalg.norm(x - camera, axis=1) / w
     record.update(
