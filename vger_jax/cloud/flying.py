@@ -319,11 +319,11 @@ def flying_pixel_grid_mask(
     (module docstring, "Depth levels"); None computes them, zeros turn them off.
     """
     g, single, valid = _prepared_grid(grid, factor, "flying-pixel filter")
+    if int(min_support) != min_support or not 1 <= min_support <= 8:
+        raise CloudError(f"flying-pixel filter: min_support must be an integer in 1..8, got {min_support}")
     if level_step is None:
         level_step = depth_level_step(g).step
     level_step = np.asarray(level_step, np.float64).reshape(g.shape[:3])
-    if int(min_support) != min_support or not 1 <= min_support <= 8:
-        raise CloudError(f"flying-pixel filter: min_support must be an integer in 1..8, got {min_support}")
     dist = _neighbour_distances(g)
     footprint = _footprint(dist)
     with np.errstate(invalid="ignore"):
