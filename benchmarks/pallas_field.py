@@ -140,6 +140,22 @@ def _field_kernel(
     def loop(body):
         jax.lax.fori_loop(0, chunks, lambda j, carry: (body(j), carry)[1], 0)
 
+    def chunk_product(src, regs, mat_ref, cj):
+        """(bm, chunk): the block's rows times the column chunk cj of mat_ref (W or W^T), summed
+        over the K chunks; the rows are scratch slot ``src`` (inner "loop": K in a loop) or
+        ``regs``, their K chunks already in registers (inner "unrolled")."""
+        if regs is None:
+            return jax.lax.fori_loop(
+                0,
+                chunks,
+                lambda k, acc: acc + _dot(act_ref[src, :, col(k)], mat_ref[col(k), cj], precision),
+                jnp.zeros((block_rows, chunk), jnp.float32),
+            )
+        acc = _dot(regs[0], mat_ref[cols[0], cj], precision)
+        for k in range(1, chunks):
+            acc = acc + _dot(regs[k], mat_ref[cols[k], cj], precision)
+        return acc
+
     # input layer: K = in_dim (3), elementwise
     xs = [x_ref[:, i][:, None] for i in range(in_dim)]  # (bm, 1) each
 
@@ -163,17 +179,7 @@ def _field_kernel(
 
         def hidden_chunk(j, h=h, w_ref=w_ref, b_ref=b_ref, src=src, dst=dst, layer=layer):
             cj = col(j)
-            if h is None:  # inner "loop": the K chunks in a loop, read from the scratch
-                acc = jax.lax.fori_loop(
-                    0,
-                    chunks,
-                    lambda k, acc: acc + _dot(act_ref[src, :, col(k)], w_ref[col(k), cj], precision),
-                    jnp.zeros((block_rows, chunk), jnp.float32),
-                )
-            else:
-                acc = _dot(h[0], w_ref[cols[0], cj], precision)
-                for k in range(1, chunks):
-                    acc = acc + _dot(h[k], w_ref[cols[k], cj], precision)
+            acc = chunk_product(src, h, w_ref, cj)
             s, c = _sincos(omega0 * (acc + b_ref[cj][None, :]), trig)
             act_ref[dst, :, cj] = s
             cos_ref[layer, :, cj] = c
@@ -200,18 +206,7 @@ def _field_kernel(
 
         def backward_chunk(k, g=g_in, wt_ref=wt_ref, src=src, dst=dst, layer=layer):
             ck = col(k)
-            if g is None:
-                acc = jax.lax.fori_loop(
-                    0,
-                    chunks,
-                    lambda j, acc: acc + _dot(act_ref[src, :, col(j)], wt_ref[col(j), ck], precision),
-                    jnp.zeros((block_rows, chunk), jnp.float32),
-                )
-            else:
-                acc = _dot(g[0], wt_ref[cols[0], ck], precision)
-                for j in range(1, chunks):
-                    acc = acc + _dot(g[j], wt_ref[cols[j], ck], precision)
-            act_ref[dst, :, ck] = omega0 * cos_ref[layer - 1, :, ck] * acc
+            act_ref[dst, :, ck] = omega0 * cos_ref[layer - 1, :, ck] * chunk_product(src, g, wt_ref, ck)
 
         loop(backward_chunk)
         sync()
