@@ -653,6 +653,10 @@ def part_pallas_field(ctx: Context) -> dict:
     def err_text(e: BaseException) -> str:
         return f"{type(e).__name__}: {e}"[:3000]
 
+    def skip(row: dict, why: str) -> None:
+        row["skipped"] = why
+        rows.append(row)
+
     def timed_row(row: dict, fn) -> dict:
         first, best, median = time_calls(fn, repeats)
         row.update(first_call_s=first, best_s=best, median_s=median)
@@ -673,12 +677,10 @@ def part_pallas_field(ctx: Context) -> dict:
         for index, (impl, config, dot) in enumerate(gemm_impls):
             row = {"kind": "gemm", "impl": impl, "config": config, "batch": batch, "width": width, "reps": reps}
             if batch != sizes[0] and index >= 2:  # XLA and the first Pallas configuration
-                row["skipped"] = "only the first Pallas configuration at the smaller B"
-                rows.append(row)
+                skip(row, "only the first Pallas configuration at the smaller B")
                 continue
             if ctx.left() < 20:
-                row["skipped"] = "part budget"
-                rows.append(row)
+                skip(row, "part budget")
                 continue
             try:
                 timed_row(row, functools.partial(gemm_chain(dot), x))
@@ -735,16 +737,13 @@ def part_pallas_field(ctx: Context) -> dict:
         for index, (impl, config, fn) in enumerate(field_impls):
             row = {"kind": "field", "impl": impl, "config": config, "batch": batch, "width": width, "reps": reps}
             if batch != sizes[0] and index >= 4:  # library, autodiff and the first 2 Pallas configurations
-                row["skipped"] = "only the first 2 Pallas configurations at the smaller B"
-                rows.append(row)
+                skip(row, "only the first 2 Pallas configurations at the smaller B")
                 continue
             if impl == "pallas" and not quick and ctx.elapsed() > PALLAS_FIELD_CAP_S:
-                row["skipped"] = f"part time cap (PALLAS_FIELD_CAP_S = {PALLAS_FIELD_CAP_S:.0f} s)"
-                rows.append(row)
+                skip(row, f"part time cap (PALLAS_FIELD_CAP_S = {PALLAS_FIELD_CAP_S:.0f} s)")
                 continue
             if ctx.left() < 20:
-                row["skipped"] = "part budget"
-                rows.append(row)
+                skip(row, "part budget")
                 continue
             try:
                 timed_row(row, functools.partial(field_chain(fn), params, x))
