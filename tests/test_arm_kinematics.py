@@ -7,6 +7,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from _mujoco_reference import BASE_POSITION, BASE_QUAT, shipped_reference
 from vger_jax.arm import (
     KINEMATICS_METHODS,
     MODELS,
@@ -16,14 +17,10 @@ from vger_jax.arm import (
     load_arm,
     quat_to_matrix,
 )
-from vger_jax.arm.model import MODELS_DIR
 
 KINEMATICS_TOL_F32 = 2e-5  # m and m/rad: either method in float32 vs C MuJoCo in float64
 KINEMATICS_TOL_F64 = 1e-9  # the same with x64 (both float64)
 DH_TOL = 1e-9  # m: the MJCF against the DH table, both float64
-
-BASE_POSITION = np.array([0.3, -0.2, 0.1])
-BASE_QUAT = np.array([0.9, 0.1, -0.2, 0.35]) / np.linalg.norm([0.9, 0.1, -0.2, 0.35])
 
 _fk = jax.jit(forward_kinematics)
 
@@ -33,26 +30,6 @@ def _random_configurations(arm, n, seed=0):
     return rng.uniform(np.asarray(arm.q_lower), np.asarray(arm.q_upper), (n, arm.n_joints))
 
 
-def _c_mujoco(name, q):
-    """C MuJoCo positions (P, 3) and Jacobians (P, 3, n) of the spheres then the end effector,
-    with the base moved to the test pose inside the model itself."""
-    m = mujoco.MjModel.from_xml_path(str(MODELS_DIR / MODELS[name]))
-    base = m.body("base").id
-    m.body_pos[base] = BASE_POSITION
-    m.body_quat[base] = BASE_QUAT
-    d = mujoco.MjData(m)
-    d.qpos[:] = q
-    mujoco.mj_forward(m, d)
-    sites = [i for i in range(m.nsite) if m.site(i).name.startswith("sphere_")] + [m.site("ee").id]
-    positions, jacobians = [], []
-    for s in sites:
-        jac = np.zeros((3, m.nv))
-        mujoco.mj_jacSite(m, d, jac, None, s)
-        positions.append(d.site_xpos[s].copy())
-        jacobians.append(jac)
-    return np.array(positions), np.array(jacobians)
-
-
 @pytest.mark.parametrize("method", KINEMATICS_METHODS)
 @pytest.mark.parametrize("name", sorted(MODELS))
 def test_positions_and_jacobians_match_c_mujoco(name, method):
@@ -60,7 +37,7 @@ def test_positions_and_jacobians_match_c_mujoco(name, method):
     qs = _random_configurations(arm, 6)
     kin = _fk(arm, jnp.asarray(qs, jnp.float32))
     for b, q in enumerate(qs):
-        ref_x, ref_j = _c_mujoco(name, q)
+        ref_x, ref_j = shipped_reference(name, q)
         np.testing.assert_allclose(kin.sphere_positions[b], ref_x[:-1], atol=KINEMATICS_TOL_F32)
         np.testing.assert_allclose(kin.ee_position[b], ref_x[-1], atol=KINEMATICS_TOL_F32)
         np.testing.assert_allclose(kin.sphere_jacobians[b], ref_j[:-1], atol=KINEMATICS_TOL_F32)
@@ -74,7 +51,7 @@ def test_float64_kinematics_match_c_mujoco(method, x64):
     kin = _fk(arm, jnp.asarray(qs))
     assert kin.ee_jacobian.dtype == jnp.float64
     for b, q in enumerate(qs):
-        ref_x, ref_j = _c_mujoco("planar3", q)
+        ref_x, ref_j = shipped_reference("planar3", q)
         np.testing.assert_allclose(kin.ee_position[b], ref_x[-1], atol=KINEMATICS_TOL_F64)
         np.testing.assert_allclose(kin.sphere_jacobians[b], ref_j[:-1], atol=KINEMATICS_TOL_F64)
 

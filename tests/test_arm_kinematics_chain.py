@@ -15,6 +15,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from _mujoco_reference import BASE_POSITION, BASE_QUAT, c_mujoco_sites, shipped_reference
 from vger_jax.arm import (
     KINEMATICS_METHODS,
     MODELS,
@@ -36,8 +37,6 @@ CHAIN_TOL_F32 = 1e-5  # the chain in float32 vs C MuJoCo (float64)
 STEP_TOL_F64 = 1e-8  # rad/s, m/s, m: the control step with either method, float64
 ROLLOUT_TOL_F64 = 1e-8  # rad, rad/s, m: a short rollout with either method, float64
 
-BASE_POSITION = np.array([0.3, -0.2, 0.1])
-BASE_QUAT = np.array([0.9, 0.1, -0.2, 0.35]) / np.linalg.norm([0.9, 0.1, -0.2, 0.35])
 
 _chain = jax.jit(lambda arm, q: forward_kinematics(arm, q, method="chain"))
 _mjx = jax.jit(lambda arm, q: forward_kinematics(arm, q, method="mjx"))
@@ -47,60 +46,32 @@ def _configurations(lower, upper, n, seed=0):
     return np.random.default_rng(seed).uniform(lower, upper, (n, len(lower)))
 
 
-def _c_mujoco_sites(m, q, sites):
-    """C MuJoCo (mj_kinematics, mj_comPos, mj_jacSite; float64): positions (P, 3), Jacobians (P, 3, nv)."""
-    d = mujoco.MjData(m)
-    d.qpos[:] = q
-    mujoco.mj_kinematics(m, d)
-    mujoco.mj_comPos(m, d)
-    positions, jacobians = [], []
-    for s in sites:
-        jac = np.zeros((3, m.nv))
-        mujoco.mj_jacSite(m, d, jac, None, s)
-        positions.append(d.site_xpos[s].copy())
-        jacobians.append(jac)
-    return np.array(positions), np.array(jacobians)
-
-
-def _shipped_reference(arm, name, q):
-    """C MuJoCo with the base moved to the test pose inside the model itself."""
-    m = mujoco.MjModel.from_xml_path(str(arm.spec.path))
-    m.body_pos[m.body("base").id] = BASE_POSITION
-    m.body_quat[m.body("base").id] = BASE_QUAT
-    sites = list(arm.spec.sphere_site_ids) + [arm.spec.ee_site_id]
-    return _c_mujoco_sites(m, q, sites)
-
-
 def _stacked(kin):
     points = np.concatenate([kin.sphere_positions, kin.ee_position[:, None]], 1)
     jacobians = np.concatenate([kin.sphere_jacobians, kin.ee_jacobian[:, None]], 1)
     return points, jacobians
 
 
-@pytest.mark.parametrize("name", sorted(MODELS))
-def test_chain_matches_c_mujoco_in_float64(name, x64):
+def _check_chain_against_c_mujoco(name, dtype, atol, seed):
     arm = load_arm(name, base_position=BASE_POSITION, base_quat=BASE_QUAT)
-    qs = _configurations(np.asarray(arm.q_lower), np.asarray(arm.q_upper), 8, seed=1)
-    kin = _chain(arm, jnp.asarray(qs))
-    assert kin.ee_jacobian.dtype == jnp.float64
+    qs = _configurations(np.asarray(arm.q_lower), np.asarray(arm.q_upper), 8, seed=seed)
+    kin = _chain(arm, jnp.asarray(qs, dtype))
+    assert kin.ee_jacobian.dtype == dtype
     points, jacobians = _stacked(kin)
     for b, q in enumerate(qs):
-        ref_x, ref_j = _shipped_reference(arm, name, q)
-        np.testing.assert_allclose(points[b], ref_x, rtol=0, atol=CHAIN_TOL_F64)
-        np.testing.assert_allclose(jacobians[b], ref_j, rtol=0, atol=CHAIN_TOL_F64)
+        ref_x, ref_j = shipped_reference(name, q)
+        np.testing.assert_allclose(points[b], ref_x, rtol=0, atol=atol)
+        np.testing.assert_allclose(jacobians[b], ref_j, rtol=0, atol=atol)
+
+
+@pytest.mark.parametrize("name", sorted(MODELS))
+def test_chain_matches_c_mujoco_in_float64(name, x64):
+    _check_chain_against_c_mujoco(name, jnp.float64, CHAIN_TOL_F64, seed=1)
 
 
 @pytest.mark.parametrize("name", sorted(MODELS))
 def test_chain_matches_c_mujoco_in_float32(name):
-    arm = load_arm(name, base_position=BASE_POSITION, base_quat=BASE_QUAT)
-    qs = _configurations(np.asarray(arm.q_lower), np.asarray(arm.q_upper), 8, seed=2)
-    kin = _chain(arm, jnp.asarray(qs, jnp.float32))
-    assert kin.ee_jacobian.dtype == jnp.float32
-    points, jacobians = _stacked(kin)
-    for b, q in enumerate(qs):
-        ref_x, ref_j = _shipped_reference(arm, name, q)
-        np.testing.assert_allclose(points[b], ref_x, rtol=0, atol=CHAIN_TOL_F32)
-        np.testing.assert_allclose(jacobians[b], ref_j, rtol=0, atol=CHAIN_TOL_F32)
+    _check_chain_against_c_mujoco(name, jnp.float32, CHAIN_TOL_F32, seed=2)
 
 
 # Slide joints, a hinge off its body's origin about a slanted axis, a reference angle (qpos0),
@@ -147,7 +118,7 @@ def test_chain_handles_slides_offsets_references_and_branches(x64):
     qs = _configurations(-np.full(m.nq, 2.0), np.full(m.nq, 2.0), 6, seed=3)
     points, jacobians = step(jnp.asarray(qs))
     for b, q in enumerate(qs):
-        ref_x, ref_j = _c_mujoco_sites(m, q, sites)
+        ref_x, ref_j = c_mujoco_sites(m, q, sites)
         np.testing.assert_allclose(points[b], ref_x, rtol=0, atol=CHAIN_TOL_F64)
         np.testing.assert_allclose(jacobians[b], ref_j, rtol=0, atol=CHAIN_TOL_F64)
     # The Jacobians are those of the positions (forward mode through the chain).
