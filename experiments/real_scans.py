@@ -112,6 +112,11 @@ def _closest(trajectories: np.ndarray, points: np.ndarray) -> np.ndarray:
     return np.asarray(closest_approach(trajectories, points))
 
 
+def npz_copy(folder: Path, name: str) -> Path:
+    """Where ``--write-npz`` puts scan ``name``'s NPZ copy in ``folder`` and ``--clouds-dir`` reads it."""
+    return folder / Path(SCANS[name][0]).with_suffix(".npz").name
+
+
 def resolve_preset(name: str) -> tuple[str, dict]:
     """(UDFConfig preset, overrides) of a preset name: one of ``UDFConfig``'s, or one of
     ``field_trust.PRESET_VARIANTS`` (e.g. ``paper_grid_clean``: the paper's recipe with the grid
@@ -143,7 +148,7 @@ def scan_rows(name: str, args, work: Path) -> list[dict]:
     from vger_jax.udf.train import prepare_points
 
     file, what, goal_clearance = SCANS[name]
-    path = DATA / file if args.clouds_dir is None else args.clouds_dir / Path(file).with_suffix(".npz").name
+    path = DATA / file if args.clouds_dir is None else npz_copy(args.clouds_dir, name)
     cloud = load_cloud(path)
     rows_all = np.asarray(cloud.points, np.float64)
     finite = rows_all[np.all(np.isfinite(rows_all), axis=1)]
@@ -418,9 +423,8 @@ def main(argv=None) -> dict:
         from vger_jax.cloud import load_cloud, save_cloud
 
         for name in args.scans.split(","):
-            file = SCANS[name][0]
-            target = args.write_npz / Path(file).with_suffix(".npz").name
-            cloud = load_cloud(DATA / file)
+            target = npz_copy(args.write_npz, name)
+            cloud = load_cloud(DATA / SCANS[name][0])
             save_cloud(target, cloud)
             print(f"wrote {target} ({cloud.grid} grid)")
         return {"written": str(args.write_npz)}
